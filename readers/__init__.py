@@ -1,0 +1,103 @@
+"""Reader plugins: one module per log format, found by sniffing.
+
+A plugin is a name, an ``accepts(path, head)`` sniff over the first bytes of
+the file (``head`` is ``b""`` for a folder) and an ``open(path, options)``
+that returns a :class:`~certgrid.readers.base.Log`.  Built-in plugins
+register themselves at the end of their module, as Pillow's do; third-party
+packages add theirs through the entry-point group ``certgrid.readers``, whose
+entries point at a :class:`ReaderPlugin` (or a callable returning one) and are
+loaded lazily, the first time a log is opened.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Callable
+
+from .base import InputError, Log
+
+__all__ = ["ReaderPlugin", "ReadOptions", "register", "plugins", "open_log", "InputError", "Log"]
+
+HEAD_BYTES = 4096
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """What to read: topic selection, pose source and a time window.
+
+    ``start`` and ``end`` are seconds from the start of the log.
+    """
+
+    topics: tuple[str, ...] = ()
+    pose_source: str | None = None
+    start: float | None = None
+    end: float | None = None
+    chunk_size: int = 65536
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ReaderPlugin:
+    name: str
+    accepts: Callable[[str, bytes], bool]
+    open: Callable[[str, ReadOptions], Log]
+    description: str = ""
+
+
+_PLUGINS: dict[str, ReaderPlugin] = {}
+_BUILTINS = ("csvlog", "mcaplog", "rosbag", "carmen")
+_loaded = False
+
+
+def register(plugin: ReaderPlugin) -> None:
+    """Add a reader; a later registration under the same name replaces it."""
+    _PLUGINS[plugin.name] = plugin
+
+
+def _load() -> None:
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in _BUILTINS:
+        try:
+            importlib.import_module(f"{__name__}.{module}")
+        except ModuleNotFoundError as err:  # a built-in not written yet
+            if err.name != f"{__name__}.{module}":
+                raise
+    for ep in entry_points(group="certgrid.readers"):
+        plugin = ep.load()
+        register(plugin if isinstance(plugin, ReaderPlugin) else plugin())
+
+
+def plugins() -> dict[str, ReaderPlugin]:
+    """The registered readers by name, built-ins first."""
+    _load()
+    return dict(_PLUGINS)
+
+
+def sniff(path: str) -> ReaderPlugin:
+    """The reader that accepts ``path``, or an :class:`InputError`."""
+    if path != "-" and not os.path.exists(path):
+        raise InputError(path, "no such file or folder")
+    head = b""
+    if path != "-" and os.path.isfile(path):
+        try:
+            with open(path, "rb") as f:
+                head = f.read(HEAD_BYTES)
+        except OSError as err:
+            raise InputError(path, f"cannot read ({err.strerror})") from None
+        if not head:
+            raise InputError(path, "file is empty")
+    for plugin in plugins().values():
+        if plugin.accepts(path, head):
+            return plugin
+    raise InputError(path, "not a log format certgrid reads "
+                     f"(readers: {', '.join(plugins())})")
+
+
+def open_log(path: str, options: ReadOptions | None = None) -> Log:
+    """Open ``path`` with the reader that recognises it."""
+    return sniff(path).open(path, options or ReadOptions())

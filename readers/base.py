@@ -1,0 +1,157 @@
+"""The data model every reader produces and the pipeline consumes.
+
+Times are float64 seconds (log time, not wall time); lengths are metres and
+angles radians.  A reader yields a :class:`Log`: the sensors it found, the pose
+track (small, loaded first) and the range readings as a stream of
+:class:`Readings` chunks, so memory is bounded by the chunk, not the log.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+
+__all__ = ["InputError", "Sensor", "PoseTrack", "Readings", "Log", "SENSOR_KINDS", "CONE_KINDS", "wrap_angle"]
+
+SENSOR_KINDS = ("sonar", "infrared", "laser", "points")
+#: Kinds whose reading is a cone (a lobe with a half-angle) rather than a ray.
+CONE_KINDS = ("sonar", "infrared")
+
+
+class InputError(Exception):
+    """Bad input: a file, a value or an option the user can fix.
+
+    ``str(err)`` is one line that names the file (and line, key or topic).
+    The command line prints it and exits 1; it is never a traceback.
+    """
+
+    def __init__(self, where: str, problem: str):
+        super().__init__(f"{where}: {problem}" if where else problem)
+        self.where = where
+        self.problem = problem
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """One range sensor.  Fields a log does not tell are ``None``.
+
+    ``x, y, yaw`` is the mount in the robot frame, ``half_angle`` the half
+    opening of the lobe (0 for a ray), ``source`` says where each value came
+    from (``{"x": "config", "half_angle": "log"}``) for ``certgrid info``.
+    """
+
+    name: str
+    kind: str | None = None
+    x: float | None = None
+    y: float | None = None
+    yaw: float | None = None
+    half_angle: float | None = None
+    min_range: float | None = None
+    max_range: float | None = None
+    topic: str | None = None
+    frame_id: str | None = None
+    model: str | None = None
+    no_return: str | None = None
+    gate: bool | None = None
+    source: dict = field(default_factory=dict, compare=False)
+
+    def merged(self, **known) -> "Sensor":
+        """A copy with the given fields set where they are not ``None``."""
+        values = {k: v for k, v in known.items() if v is not None}
+        return dataclasses.replace(self, **values)
+
+
+def wrap_angle(a):
+    """Angles wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class PoseTrack:
+    """Robot poses in the map frame, sorted by time (float64 arrays)."""
+
+    time: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    @property
+    def span(self) -> tuple[float, float]:
+        return float(self.time[0]), float(self.time[-1])
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Pose at times ``t``: linear in x, y, shortest arc in yaw.
+
+        Returns ``(x, y, yaw, inside)``; ``inside`` is False for times outside
+        the track's span, whose poses are never extrapolated (they are clamped
+        and must be dropped by the caller).
+        """
+        t = np.asarray(t, dtype=np.float64)
+        t0, t1 = self.span
+        inside = (t >= t0) & (t <= t1)
+        if len(self.time) == 1:
+            n = len(t)
+            return (np.full(n, self.x[0]), np.full(n, self.y[0]), np.full(n, self.yaw[0]), inside)
+        k = np.clip(np.searchsorted(self.time, t, side="right") - 1, 0, len(self.time) - 2)
+        dt = self.time[k + 1] - self.time[k]
+        w = np.where(dt > 0, (t - self.time[k]) / np.where(dt > 0, dt, 1.0), 0.0)
+        w = np.clip(w, 0.0, 1.0)
+        x = self.x[k] + w * (self.x[k + 1] - self.x[k])
+        y = self.y[k] + w * (self.y[k + 1] - self.y[k])
+        turn = wrap_angle(self.yaw[k + 1] - self.yaw[k])  # shortest arc
+        yaw = wrap_angle(self.yaw[k] + w * turn)
+        return x, y, yaw, inside
+
+
+@dataclass(frozen=True)
+class Readings:
+    """A chunk of range readings, in time order.
+
+    ``sensor`` indexes ``Log.sensors``; ``bearing`` is the beam direction
+    relative to the sensor axis (0 for a sonar, the beam angle for one
+    beam of a scanner or one point of a cloud).  ``range`` may be ``inf``
+    (no return) but never NaN or negative: readers drop or reject those.
+    """
+
+    time: np.ndarray  # float64 seconds
+    sensor: np.ndarray  # int32
+    range: np.ndarray  # float32 metres
+    bearing: np.ndarray  # float32 radians
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    @staticmethod
+    def of(time, sensor, range_, bearing=None) -> "Readings":
+        time = np.asarray(time, dtype=np.float64)
+        bearing = np.zeros(len(time), np.float32) if bearing is None else bearing
+        return Readings(time, np.asarray(sensor, dtype=np.int32),
+                        np.asarray(range_, dtype=np.float32), np.asarray(bearing, dtype=np.float32))
+
+    def take(self, keep: np.ndarray) -> "Readings":
+        return Readings(self.time[keep], self.sensor[keep], self.range[keep], self.bearing[keep])
+
+
+@dataclass
+class Log:
+    """One opened log.
+
+    ``chunks()`` can be called more than once; each call streams the
+    readings again from the start.  ``skipped`` counts what the reader
+    left out, by reason (``{"unknown message type": 3}``).
+    """
+
+    path: str
+    format: str
+    sensors: list[Sensor]
+    poses: PoseTrack
+    chunks: Callable[[], Iterator[Readings]]
+    reading_count: int | None = None
+    topics: list[dict] = field(default_factory=list)
+    skipped: dict = field(default_factory=dict)
+    pose_source: str | None = None

@@ -1,0 +1,205 @@
+"""CSV logs: one header row, then poses and/or readings, one per row.
+
+Columns (DESIGN.md §4): ``time`` (seconds) always; pose columns ``x, y, yaw``
+(metres, radians, map frame) and/or reading columns ``sensor, range`` with an
+optional ``bearing`` (radians from the sensor axis, for one beam of a
+scanner).  A row may hold a pose, a reading or both; empty cells are absent
+values.  Other columns are ignored.  Sensor geometry comes from the config.
+
+The file is read twice: once for the poses, the sensor names and validation
+(so bad input fails before any map work), once to stream the readings.
+A log on standard input (``-``) is first spooled to a temporary file.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+import sys
+import tempfile
+
+import numpy as np
+
+from . import ReaderPlugin, ReadOptions, register
+from .base import InputError, Log, PoseTrack, Readings, Sensor
+
+POSE_COLUMNS = ("x", "y", "yaw")
+READING_COLUMNS = ("sensor", "range")
+
+
+def accepts(path: str, head: bytes) -> bool:
+    if path == "-":
+        return True
+    if path.lower().endswith(".csv"):
+        return True
+    try:
+        first = head.decode("utf-8").splitlines()[0]
+    except (UnicodeDecodeError, IndexError):
+        return False
+    return "time" in [c.strip() for c in first.split(",")]
+
+
+def _open_text(path: str):
+    if path == "-":
+        spool = tempfile.TemporaryFile("w+", newline="", encoding="utf-8")
+        shutil.copyfileobj(sys.stdin, spool)
+        return spool
+    try:
+        return open(path, newline="", encoding="utf-8")
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror})") from None
+
+
+class _Columns:
+    def __init__(self, name: str, header: list[str]):
+        cols = [c.strip() for c in header]
+        if "time" not in cols:
+            raise InputError(name, "line 1: no 'time' column in the header "
+                             f"(found: {', '.join(cols) or 'nothing'})")
+        self.index = {c: i for i, c in enumerate(cols)}
+        has_pose = [c in self.index for c in POSE_COLUMNS]
+        has_reading = [c in self.index for c in READING_COLUMNS]
+        if any(has_pose) and not all(has_pose):
+            missing = [c for c, h in zip(POSE_COLUMNS, has_pose) if not h]
+            raise InputError(name, f"line 1: pose column '{missing[0]}' missing (pose columns are x, y, yaw)")
+        if any(has_reading) and not all(has_reading):
+            missing = [c for c, h in zip(READING_COLUMNS, has_reading) if not h]
+            raise InputError(name, f"line 1: reading column '{missing[0]}' missing (reading columns are sensor, range)")
+        if not any(has_pose) and not any(has_reading):
+            raise InputError(name, "line 1: no pose columns (x, y, yaw) and no reading columns (sensor, range)")
+        self.pose = all(has_pose)
+        self.reading = all(has_reading)
+
+
+def _number(name: str, line: int, column: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(name, f"line {line}: column '{column}': {text!r} is not a number") from None
+
+
+def _rows(f, name: str):
+    """(line number, cells) for every data row."""
+    reader = csv.reader(f)
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise InputError(name, "file is empty") from None
+    except csv.Error as err:
+        raise InputError(name, f"line 1: {err}") from None
+    cols = _Columns(name, header)
+    try:
+        for cells in reader:
+            if cells and any(c.strip() for c in cells):
+                yield cols, reader.line_num, cells
+    except csv.Error as err:
+        raise InputError(name, f"line {reader.line_num}: {err}") from None
+
+
+def _cell(cells, cols, column):
+    i = cols.index.get(column)
+    return cells[i].strip() if i is not None and i < len(cells) else ""
+
+
+class _Scan:
+    """First pass: poses, sensor names (in order of appearance), validation."""
+
+    def __init__(self, f, name: str):
+        pose_rows, sensors, first_line = [], {}, {}
+        n_readings, last_time, sorted_ = 0, -math.inf, True
+        cols = None
+        for cols, line, cells in _rows(f, name):
+            t = _number(name, line, "time", _cell(cells, cols, "time"))
+            if not math.isfinite(t):
+                raise InputError(name, f"line {line}: column 'time': {t} is not a finite time")
+            is_pose = cols.pose and all(_cell(cells, cols, c) for c in POSE_COLUMNS)
+            is_reading = cols.reading and _cell(cells, cols, "sensor") != ""
+            if cols.pose and not is_pose and any(_cell(cells, cols, c) for c in POSE_COLUMNS):
+                raise InputError(name, f"line {line}: a pose needs all of x, y, yaw")
+            if is_pose:
+                p = [_number(name, line, c, _cell(cells, cols, c)) for c in POSE_COLUMNS]
+                if not all(math.isfinite(v) for v in p):
+                    raise InputError(name, f"line {line}: pose values must be finite numbers")
+                pose_rows.append((t, *p))
+            if is_reading:
+                r = _cell(cells, cols, "range")
+                if r == "":
+                    raise InputError(name, f"line {line}: column 'range' is empty")
+                r = _number(name, line, "range", r)
+                if math.isnan(r) or r < 0:
+                    raise InputError(name, f"line {line}: column 'range': {r} is not a valid range (NaN or negative)")
+                b = _cell(cells, cols, "bearing")
+                if b and not math.isfinite(_number(name, line, "bearing", b)):
+                    raise InputError(name, f"line {line}: column 'bearing': {b} is not finite")
+                s = _cell(cells, cols, "sensor")
+                if s not in sensors:
+                    sensors[s] = len(sensors)
+                    first_line[s] = line
+                n_readings += 1
+                sorted_ &= t >= last_time
+                last_time = t
+            if not is_pose and not is_reading:
+                raise InputError(name, f"line {line}: row holds neither a pose (x, y, yaw) nor a reading (sensor, range)")
+        if cols is None:
+            raise InputError(name, "no data rows after the header")
+        self.poses = pose_rows
+        self.sensors = sensors
+        self.first_line = first_line
+        self.n_readings = n_readings
+        self.sorted = sorted_
+
+
+def _pose_track(name: str, rows) -> PoseTrack:
+    if not rows:
+        raise InputError(name, "no pose rows (a pose row has time, x, y, yaw)")
+    a = np.array(rows, dtype=np.float64)
+    a = a[np.argsort(a[:, 0], kind="stable")]
+    return PoseTrack(a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy(), a[:, 3].copy())
+
+
+def open_csv(path: str, options: ReadOptions) -> Log:
+    name = "<stdin>" if path == "-" else path
+    f = _open_text(path)
+    f.seek(0)
+    scan = _Scan(f, name)
+    poses = _pose_track(name, scan.poses)
+    sensors = [Sensor(s, source={"name": f"line {scan.first_line[s]}"}) for s in scan.sensors]
+    index = scan.sensors
+    chunk_size = options.chunk_size
+    t_first = poses.time[0]
+
+    def chunks():
+        f.seek(0)
+        buf = []
+
+        def flush():
+            a = np.array(buf, dtype=np.float64).reshape(-1, 4)
+            buf.clear()
+            return Readings.of(a[:, 0], a[:, 1], a[:, 2], a[:, 3])
+
+        rows = _rows(f, name)
+        if not scan.sorted:  # a clock that jumps back: stream in time order
+            rows = sorted(rows, key=lambda r: float(_cell(r[2], r[0], "time")))
+        for cols, _line, cells in rows:
+            s = _cell(cells, cols, "sensor") if cols.reading else ""
+            if not s:
+                continue
+            t = float(_cell(cells, cols, "time"))
+            if options.start is not None and t - t_first < options.start:
+                continue
+            if options.end is not None and t - t_first > options.end:
+                continue
+            b = _cell(cells, cols, "bearing")
+            buf.append((t, index[s], float(_cell(cells, cols, "range")), float(b) if b else 0.0))
+            if len(buf) >= chunk_size:
+                yield flush()
+        if buf:
+            yield flush()
+
+    return Log(path=name, format="csv", sensors=sensors, poses=poses, chunks=chunks,
+               reading_count=scan.n_readings, pose_source="x, y, yaw columns",
+               topics=[{"topic": "sensor column", "type": "reading", "count": scan.n_readings},
+                       {"topic": "x, y, yaw columns", "type": "pose", "count": len(poses)}])
+
+
+register(ReaderPlugin("csv", accepts, open_csv, "CSV: time, x, y, yaw and/or sensor, range[, bearing]"))
