@@ -1,0 +1,239 @@
+"""The TOML config: grid, robot, sensors and method parameters.
+
+    [grid]          resolution = 0.1, bounds = [xmin, ymin, xmax, ymax]
+    [robot]         preset = "pioneer3dx", min_translation = 0.14, min_rotation_deg = 10
+    [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
+                    topic, frame_id, model, no_return, gate
+    [method.NAME]   the calculus's parameters (``certgrid methods`` lists them)
+
+``--set KEY=VALUE`` overrides any dotted key (the value is read as TOML,
+else as a string).  Unknown keys and wrong types are errors naming the key
+and the line of the file.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from certgrid.readers.base import SENSOR_KINDS, InputError, Sensor
+
+from .presets import ROBOTS
+
+__all__ = ["Config", "load_config", "config_beside"]
+
+SENSOR_KEYS = {
+    "kind": str, "x": float, "y": float, "yaw_deg": float, "half_angle_deg": float,
+    "min_range": float, "max_range": float, "topic": str, "frame_id": str,
+    "model": str, "no_return": str, "gate": bool,
+}
+TABLES = {
+    "grid": {"resolution": float, "bounds": list},
+    "robot": {"preset": str, "min_translation": float, "min_rotation_deg": float},
+}
+
+
+@dataclass
+class Config:
+    path: str | None = None
+    resolution: float = 0.1
+    bounds: tuple | None = None
+    preset: str | None = None
+    min_translation: float | None = None
+    min_rotation_deg: float = 10.0
+    sensors: list[Sensor] = field(default_factory=list)
+    methods: dict[str, dict] = field(default_factory=dict)
+    method_lines: dict = field(default_factory=dict)
+
+
+def config_beside(log_path: str) -> str | None:
+    """``corridor.toml`` next to ``corridor.csv`` (or ``run.toml`` beside ``run.mcap``)."""
+    if log_path == "-":
+        return None
+    base = log_path.rstrip("/\\")
+    stem, _ = os.path.splitext(base)
+    if stem.endswith((".log", ".tar")):
+        stem, _ = os.path.splitext(stem)
+    for candidate in (stem + ".toml", base + ".toml"):
+        if os.path.isfile(candidate):
+            return candidate
+    return None
+
+
+def _line_finder(text: str):
+    """line_of(table, key) -> "line N" of ``key`` inside ``[table]``."""
+    lines = text.splitlines()
+
+    def line_of(table: str, key: str | None = None) -> str:
+        current = ""
+        for n, raw in enumerate(lines, 1):
+            line = raw.split("#", 1)[0].strip()
+            m = re.match(r"^\[\s*([^\]]+?)\s*\]$", line)
+            if m:
+                current = m.group(1).replace('"', "").replace(" ", "")
+                if key is None and current == table:
+                    return f"line {n}"
+                continue
+            if key is not None and current == table and re.match(rf'^"?{re.escape(key)}"?\s*=', line):
+                return f"line {n}"
+        return "" if key is None else line_of(table)
+
+    return line_of
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _apply_set(data: dict, assignment: str) -> None:
+    key, sep, value = assignment.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise InputError("--set", f"{assignment!r} is not KEY=VALUE")
+    parts = key.split(".")
+    node = data
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise InputError("--set", f"{key}: '{part}' is not a table")
+    node[parts[-1]] = _parse_value(value.strip())
+
+
+def _typed(value, kind, where: str, key: str):
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(where, f"'{key}' must be a number, not {value!r}")
+        if not math.isfinite(value):
+            raise InputError(where, f"'{key}' must be finite")
+        return float(value)
+    if not isinstance(value, kind):
+        name = {str: "a string", bool: "true or false", list: "a list"}[kind]
+        raise InputError(where, f"'{key}' must be {name}, not {value!r}")
+    return value
+
+
+def _sensor(name: str, table: dict, at) -> Sensor:
+    if not isinstance(table, dict):
+        raise InputError(at("sensors"), f"'sensors.{name}' must be a table")
+    values = {}
+    for key, value in table.items():
+        where = at(f"sensors.{name}", key)
+        if key not in SENSOR_KEYS:
+            raise InputError(where, f"unknown key 'sensors.{name}.{key}' (known: {', '.join(SENSOR_KEYS)})")
+        values[key] = _typed(value, SENSOR_KEYS[key], where, f"sensors.{name}.{key}")
+    kind = values.get("kind")
+    if kind is not None and kind not in SENSOR_KINDS:
+        raise InputError(at(f"sensors.{name}", "kind"), f"'sensors.{name}.kind' = {kind!r} is not one of "
+                         f"{', '.join(SENSOR_KINDS)}")
+    half = values.get("half_angle_deg")
+    if half is not None and not 0 < half <= 90:
+        raise InputError(at(f"sensors.{name}", "half_angle_deg"),
+                         f"'sensors.{name}.half_angle_deg' = {half} must be above 0 and at most 90")
+    for key in ("min_range", "max_range"):
+        if key in values and values[key] < 0:
+            raise InputError(at(f"sensors.{name}", key), f"'sensors.{name}.{key}' must not be negative")
+    if "max_range" in values and values["max_range"] <= 0:
+        raise InputError(at(f"sensors.{name}", "max_range"), f"'sensors.{name}.max_range' must be positive")
+    nr = values.get("no_return")
+    if nr is not None and nr not in ("discard", "clear"):
+        raise InputError(at(f"sensors.{name}", "no_return"),
+                         f"'sensors.{name}.no_return' = {nr!r} is not one of discard, clear")
+    deg = {k: math.radians(values[k]) for k in ("yaw_deg", "half_angle_deg") if k in values}
+    fields = dict(kind=kind, x=values.get("x"), y=values.get("y"), yaw=deg.get("yaw_deg"),
+                  half_angle=deg.get("half_angle_deg"), min_range=values.get("min_range"),
+                  max_range=values.get("max_range"), topic=values.get("topic"),
+                  frame_id=values.get("frame_id"), model=values.get("model"),
+                  no_return=nr, gate=values.get("gate"))
+    return Sensor(name, **fields, source={k: "config" for k, v in fields.items() if v is not None})
+
+
+def load_config(path: str | None, sets: list[str] = (), robot: str | None = None) -> Config:
+    """Read, override and check a config; ``path=None`` gives the defaults."""
+    text = ""
+    if path is not None:
+        try:
+            with open(path, "rb") as f:
+                raw = f.read()
+        except OSError as err:
+            raise InputError(path, f"cannot read config ({err.strerror})") from None
+        try:
+            text = raw.decode("utf-8")
+            data = tomllib.loads(text)
+        except UnicodeDecodeError:
+            raise InputError(path, "config is not UTF-8 text") from None
+        except tomllib.TOMLDecodeError as err:
+            raise InputError(path, f"bad TOML: {err}") from None
+    else:
+        data = {}
+    for assignment in sets:
+        _apply_set(data, assignment)
+    line_of = _line_finder(text)
+    name = path or "config"
+
+    def at(table: str, key: str | None = None) -> str:
+        line = line_of(table, key) if text else ""
+        return f"{name} {line}".strip() if line else name
+
+    cfg = Config(path=path)
+    for table in data:
+        if table not in ("grid", "robot", "sensors", "method"):
+            raise InputError(at(table), f"unknown table '[{table}]' (known: grid, robot, sensors, method)")
+    for table, keys in TABLES.items():
+        section = data.get(table, {})
+        if not isinstance(section, dict):
+            raise InputError(at(table), f"'{table}' must be a table")
+        for key, value in section.items():
+            if key not in keys:
+                raise InputError(at(table, key), f"unknown key '{table}.{key}' (known: {', '.join(keys)})")
+            _typed(value, keys[key], at(table, key), f"{table}.{key}")
+    grid, rob = data.get("grid", {}), data.get("robot", {})
+    if "resolution" in grid:
+        cfg.resolution = float(grid["resolution"])
+        if cfg.resolution <= 0:
+            raise InputError(at("grid", "resolution"), "'grid.resolution' must be positive")
+    if "bounds" in grid:
+        b = grid["bounds"]
+        if len(b) != 4 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in b):
+            raise InputError(at("grid", "bounds"), "'grid.bounds' must be [xmin, ymin, xmax, ymax]")
+        if not (b[0] < b[2] and b[1] < b[3]):
+            raise InputError(at("grid", "bounds"), "'grid.bounds' must have xmin < xmax and ymin < ymax")
+        cfg.bounds = tuple(float(v) for v in b)
+    cfg.preset = robot or rob.get("preset")
+    if cfg.preset is not None and cfg.preset not in ROBOTS:
+        raise InputError(at("robot", "preset") if not robot else "--robot",
+                         f"unknown robot preset {cfg.preset!r} (known: {', '.join(ROBOTS)})")
+    for key in ("min_translation", "min_rotation_deg"):
+        if key in rob:
+            if rob[key] < 0:
+                raise InputError(at("robot", key), f"'robot.{key}' must not be negative")
+            setattr(cfg, key, float(rob[key]))
+    sensors = {s.name: s for s in (ROBOTS[cfg.preset]() if cfg.preset else [])}
+    tables = data.get("sensors", {})
+    if not isinstance(tables, dict):
+        raise InputError(at("sensors"), "'sensors' must be a table of [sensors.NAME] tables")
+    for sname, table in tables.items():
+        own = _sensor(sname, table, at)
+        base = sensors.get(sname)
+        sensors[sname] = own if base is None else Sensor(**{
+            **base.merged(**{k: getattr(own, k) for k in own.source}).__dict__,
+            "source": {**base.source, **own.source}})
+    cfg.sensors = list(sensors.values())
+    methods = data.get("method", {})
+    if not isinstance(methods, dict):
+        raise InputError(at("method"), "'method' must hold [method.NAME] tables")
+    for mname, table in methods.items():
+        if not isinstance(table, dict):
+            raise InputError(at(f"method.{mname}"), f"'method.{mname}' must be a table")
+        cfg.methods[mname] = dict(table)
+        cfg.method_lines[mname] = {k: at(f"method.{mname}", k) for k in table}
+    return cfg

@@ -1,0 +1,264 @@
+"""The ``certgrid`` command line: one click group, one command per verb."""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import resource
+import sys
+from importlib.metadata import PackageNotFoundError, version
+
+import click
+
+from certgrid.fusion import METHODS
+from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors
+from certgrid.fusion.types import resolve_params
+from certgrid.readers import ReadOptions, open_log
+from certgrid.readers.base import InputError
+from certgrid import writers
+
+from .config import config_beside, load_config
+from .presets import ROBOTS
+
+LOG_SUFFIXES = (".csv", ".mcap", ".bag", ".db3", ".log", ".txt", ".clf")
+
+
+def certgrid_version() -> str:
+    try:
+        return version("certgrid")
+    except PackageNotFoundError:  # pragma: no cover - running from a bare checkout
+        return "unknown"
+
+
+class Failure(click.ClickException):
+    """Bad input: one line on stderr, exit 1."""
+
+    def show(self, file=None):
+        click.echo(f"certgrid: {self.format_message()}", err=True)
+
+
+@contextlib.contextmanager
+def readable_errors():
+    try:
+        yield
+    except InputError as err:
+        raise Failure(str(err)) from None
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(certgrid_version(), "--version", prog_name="certgrid", message="%(prog)s %(version)s")
+def cli():
+    """Build certainty (occupancy) grid maps from robot logs.
+
+    \b
+      certgrid build sample_logs/corridor.csv --method bayes -o out/
+      certgrid methods
+    """
+
+
+def log_stem(path: str) -> str:
+    """``corridor`` for corridor.csv, ``intel`` for intel.log.gz, the folder name of a ROS 2 bag."""
+    name = os.path.basename(path.rstrip("/\\")) or "map"
+    if name.endswith(".gz"):
+        name = name[:-3]
+    root, ext = os.path.splitext(name)
+    return root if ext.lower() in LOG_SUFFIXES else name
+
+
+def output_stem(log: str, output: str | None, many: bool) -> str:
+    if output is None:
+        if log == "-":
+            raise click.UsageError("a log on standard input needs -o/--output")
+        output = "."
+    as_folder = output.endswith(("/", os.sep)) or os.path.isdir(output) or many
+    if as_folder:
+        return os.path.join(output, "stdin" if log == "-" else log_stem(log))
+    root, ext = os.path.splitext(output)
+    suffixes = {s for fmt in writers.FORMATS.values() for s in fmt}
+    return root if ext in suffixes else output
+
+
+def parse_bounds(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        b = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter("expected XMIN,YMIN,XMAX,YMAX in metres") from None
+    if len(b) != 4 or not (b[0] < b[2] and b[1] < b[3]):
+        raise click.BadParameter("expected XMIN,YMIN,XMAX,YMAX with XMIN < XMAX and YMIN < YMAX")
+    return b
+
+
+def parse_formats(ctx, param, value):
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    bad = [n for n in names if n not in writers.FORMATS]
+    if bad or not names:
+        raise click.BadParameter(f"{', '.join(bad) or value!r}: choose from {', '.join(writers.FORMATS)}")
+    return names
+
+
+def file_digest(path: str) -> dict:
+    """SHA-256 of a file, or of a folder's files in name order (a ROS 2 bag)."""
+    h = hashlib.sha256()
+    files = [path] if os.path.isfile(path) else sorted(
+        os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)
+    size = 0
+    for name in files:
+        with open(name, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+                size += len(block)
+    return {"sha256": h.hexdigest(), "bytes": size}
+
+
+def method_parameters(method: str, cfg, calculus) -> dict:
+    """The config's ``[method.NAME]`` values for ``method``, checked key by key."""
+    for name in cfg.methods:
+        if name not in METHODS:
+            raise InputError(cfg.path or "--set", f"unknown method table '[method.{name}]' "
+                             f"(methods: {', '.join(METHODS)})")
+    given = cfg.methods.get(method, {})
+    for key, value in given.items():
+        resolve_params(calculus.params, {key: value}, cfg.method_lines.get(method, {}).get(key) or "--set")
+    return given
+
+
+def peak_rss_bytes() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+@cli.command()
+@click.argument("logs", nargs=-1, required=True, type=click.Path(allow_dash=True))
+@click.option("-m", "--method", type=click.Choice(sorted(METHODS)), default="bayes", show_default=True,
+              help="Uncertainty calculus (see `certgrid methods`).")
+@click.option("-c", "--config", "config_path", type=click.Path(dir_okay=False),
+              help="TOML config; default: LOG's stem + .toml beside the log, if there is one.")
+@click.option("--robot", type=click.Choice(sorted(ROBOTS)), help="Built-in robot preset (sensor geometry).")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+              help="Override a config key, e.g. --set method.bayes.p_o=0.6 (repeatable).")
+@click.option("-r", "--resolution", type=click.FloatRange(min=0, min_open=True),
+              help="Cell size in metres [default: config, else 0.1].")
+@click.option("--bounds", callback=parse_bounds, metavar="XMIN,YMIN,XMAX,YMAX",
+              help="Map extent in metres [default: pose track grown by the largest max range].")
+@click.option("--max-range", type=click.FloatRange(min=0, min_open=True),
+              help="Override every sensor's max range (m).")
+@click.option("--topics", default="", metavar="T1,T2", help="Read only these topics (bag and MCAP logs).")
+@click.option("--pose-source", metavar="TOPIC", help="Pose topic when the log has several.")
+@click.option("--start", type=float, help="Skip readings before this many seconds from the log start.")
+@click.option("--end", type=float, help="Skip readings after this many seconds from the log start.")
+@click.option("-o", "--output", metavar="PATH", help="Output folder (ends in /, or exists) or path stem [default: .].")
+@click.option("-f", "--format", "formats", default="pgm,png,npz,json", show_default=True,
+              callback=parse_formats, help="Comma list of pgm (PGM + YAML), png, npz, json.")
+@click.option("--overwrite", is_flag=True, help="Replace output files that already exist.")
+@click.option("--pgm-mode", type=click.Choice(["trinary", "scale"]), default="trinary", show_default=True,
+              help="PGM pixels: 0/254/205 classes, or scaled occupancy.")
+@click.option("--occupied-thresh", type=click.FloatRange(0, 1), default=0.65, show_default=True,
+              help="Occupancy above this is occupied (nav2 default).")
+@click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
+              help="Occupancy below this is free (nav2 default).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
+def build(logs, method, config_path, robot, sets, resolution, bounds, max_range, topics, pose_source,
+          start, end, output, formats, overwrite, pgm_mode, occupied_thresh, free_thresh, quiet):
+    """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
+
+    \b
+      certgrid build sample_logs/corridor.csv --method bayes -o out/
+      certgrid build run.csv --robot pioneer3dx --set method.bayes.model=ribo-pinz -o maps/run
+    """
+    if free_thresh >= occupied_thresh:
+        raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
+    if logs.count("-") > 1:
+        raise click.UsageError("standard input ('-') can be given once")
+    many = len(logs) > 1
+    if many and output and not (output.endswith(("/", os.sep)) or os.path.isdir(output)):
+        raise click.UsageError("with several logs, -o/--output must be a folder (end it with /)")
+    thresholds = writers.Thresholds(occupied_thresh, free_thresh)
+    stems = [output_stem(log, output, many) for log in logs]
+    if len(set(stems)) < len(stems):
+        raise click.UsageError("two logs would write maps of the same name; give them separate folders")
+    with readable_errors():
+        for stem in stems:
+            folder = os.path.dirname(stem)
+            if folder and not os.path.isdir(folder) and output and output.endswith(("/", os.sep)):
+                os.makedirs(folder, exist_ok=True)
+            writers.check_outputs(writers.output_paths(stem, formats), overwrite)
+        options = ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source,
+                              start=start, end=end)
+        for log_path, stem in zip(logs, stems):
+            _build_one(log_path, stem, method, config_path, robot, list(sets), resolution, bounds,
+                       max_range, options, formats, overwrite, pgm_mode, thresholds, quiet)
+
+
+def _build_one(log_path, stem, method, config_path, robot, sets, resolution, bounds, max_range, options,
+               formats, overwrite, pgm_mode, thresholds, quiet):
+    cfg_path = config_path or config_beside(log_path)
+    cfg = load_config(cfg_path, sets, robot)
+    calculus = METHODS[method]
+    given = method_parameters(method, cfg, calculus)
+    log = open_log(log_path, options)
+    sensors = resolve_sensors(log.sensors, cfg.sensors, cfg_path or log.path, max_range)
+    grid = GridSpec(resolution or cfg.resolution, bounds or cfg.bounds)
+    gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg)
+    show = not quiet and sys.stderr.isatty() and log.reading_count
+    with click.progressbar(length=log.reading_count or 0, label=os.path.basename(log.path), file=sys.stderr,
+                           hidden=not show) as bar:
+        result = build_map(log, sensors, calculus, given, grid=grid, gate=gate, where=cfg_path or "config",
+                           progress=bar.update)
+    result.info.update({
+        "version": certgrid_version(),
+        "inputs": [{"path": log.path, "format": log.format,
+                    **(file_digest(log_path) if log_path != "-" else {})}],
+        "config": None if cfg_path is None else {"path": cfg_path, **file_digest(cfg_path)},
+        "robot_preset": cfg.preset,
+        "fusion": "reading",
+        "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in sensors],
+        "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None)},
+    })
+    files = writers.render(result, stem, formats, thresholds=thresholds, pgm_mode=pgm_mode)
+    writers.write_outputs(files, overwrite)
+    if not quiet:
+        r = result.info["readings"]
+        dropped = ", ".join(f"{n} {why}" for why, n in r["discarded"].items())
+        click.echo(f"{log.path}: {r['used']} of {r['total']} readings used"
+                   + (f" (dropped: {dropped})" if dropped else "")
+                   + f"; config {cfg_path or 'none'}; wrote {', '.join(files)}", err=True)
+
+
+@cli.command()
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+def methods(as_json):
+    """List each calculus: sensor models, parameters with defaults and seed references."""
+    doc = []
+    for name, calc in METHODS.items():
+        doc.append({
+            "name": name, "summary": calc.summary, "references": calc.references,
+            "order_dependent": calc.order_dependent, "models": list(calc.models),
+            "layers": calc.layers_doc,
+            "parameters": [{"name": p.name, "default": p.default if not isinstance(p.default, dict)
+                            else {k or "*": v for k, v in p.default.items()},
+                            "reference": p.reference, "doc": p.doc} for p in calc.params],
+        })
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+        return
+    for m in doc:
+        click.echo(f"{m['name']}: {m['summary']}")
+        click.echo(f"  references: {m['references']}")
+        click.echo(f"  order-dependent: {'yes' if m['order_dependent'] else 'no'}")
+        click.echo(f"  sensor models: {', '.join(m['models'])}")
+        click.echo(f"  layers: {', '.join(m['layers'])}")
+        click.echo("  parameters ([method.%s] in the config):" % m["name"])
+        for p in m["parameters"]:
+            d = p["default"]
+            d = ", ".join(f"{k}: {v}" for k, v in d.items()) if isinstance(d, dict) else d
+            click.echo(f"    {p['name']} = {d}  ({p['doc']}; {p['reference']})")
+
+
+def main():  # console script entry point
+    cli()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

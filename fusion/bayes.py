@@ -1,0 +1,147 @@
+"""Bayesian occupancy grid in log-odds (seed 002 §3.1, 003 §2.1, 001).
+
+Each cell holds L = log(p / (1 - p)), starting at logit(prior) (002 eq 5:
+prior 0.5).  Eq 6, p := P p / (P p + (1 - P)(1 - p)), is L := L + logit(P)
+with P = P(R | S = O) from the sensor model, so a chunk of readings is one
+scatter-add of logit(P) over every footprint cell, in any order.
+
+Sensor models (``model`` in ``[method.bayes]`` or per sensor):
+``quadratic`` (002 eq 7-10, the default), ``ribo-pinz`` (003 eq 4-6) and
+``murphy`` (001, regions I and II).  Laser and point sensors use a ray
+model as OctoMap does: the end cell is a hit, the cells before it misses,
+each cell updated once per scan (a hit wins), and the log-odds clamped to
+[logit(clamp_min), logit(clamp_max)] after each scan — the clamp makes
+laser updates order-dependent; sonar updates are never clamped.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from certgrid.readers.base import CONE_KINDS, Sensor
+
+from . import models
+from .geometry import Frame, cone_blocks, ray_cells
+from .types import Beams, MapResult, Param
+
+F32 = np.float32
+
+MODELS = ("quadratic", "ribo-pinz", "murphy")
+D002 = "002_ff6b5738dd6117c9.txt"
+D003 = "003_52846ff1b1236463.txt"
+D001 = "001_2163a588063012b5.txt"
+
+PARAMS = (
+    Param("model", "quadratic", f"{D002} §3.1; {D003} §2.1; {D001}",
+          "sonar/infrared sensor model for every sensor without its own `model`", str, MODELS),
+    Param("prior", 0.5, f"{D002} eq 5", "initial occupancy probability of every cell", low=1e-6, high=1 - 1e-6),
+    Param("p_e", 0.3, f"{D002} §3.1", "quadratic: lower bound of P(R|O) (empty)", low=0.0, high=0.5),
+    Param("p_o", {"quadratic": 0.7, "ribo-pinz": 0.6, None: 0.7}, f"{D002} §3.1; {D003} §3",
+          "upper bound of P(R|O) (occupied); ribo-pinz uses p_E = 1 - p_O", low=0.5, high=1.0),
+    Param("delta_r", {"quadratic": 0.1, "ribo-pinz": 0.15, None: 0.1}, f"{D002} §3.1; {D003} §3",
+          "half width (m) of the band around the range considered proximal", low=1e-6),
+    Param("rho_v", 1.2, f"{D002} §2 eq 2; {D003} §3", "visibility radius (m) of the radial modulation", low=0.0),
+    Param("tolerance", 0.5, f"{D001} example", "murphy: tolerance band epsilon (m) around the reading", low=1e-6),
+    Param("max_occupied", 0.98, f"{D001} example", "murphy: maximum certainty of an obstacle", low=0.5, high=1.0),
+    Param("p_hit", 0.7, "OctoMap default (prob_hit)", "laser/points: P(occupied) at the end of a ray", low=0.5, high=1.0),
+    Param("p_miss", 0.4, "OctoMap default (prob_miss)", "laser/points: P(occupied) along a ray", low=0.0, high=0.5),
+    Param("clamp_min", 0.12, "OctoMap default (clamping_thres_min)", "laser/points: lower clamp of the probability", low=0.0, high=0.5),
+    Param("clamp_max", 0.97, "OctoMap default (clamping_thres_max)", "laser/points: upper clamp of the probability", low=0.5, high=1.0),
+)
+
+
+def sensor_model(sensor: Sensor, params: dict) -> str:
+    return sensor.model or params["model"]
+
+
+def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
+    if model == "quadratic":
+        return models.p_quadratic(rho, theta, R, theta0=sensor.half_angle, p_e=p["p_e"], p_o=p["p_o"],
+                                  delta_r=p["delta_r"], rho_v=p["rho_v"], occupied=occupied)
+    if model == "ribo-pinz":
+        return models.p_ribo_pinz(rho, theta, R, p_o=p["p_o"], delta_r=p["delta_r"], rho_v=p["rho_v"],
+                                  occupied=occupied)
+    return models.p_murphy(rho, theta, R, max_range=sensor.max_range, beta=sensor.half_angle,
+                           tolerance=p["tolerance"], max_occupied=p["max_occupied"], occupied=occupied)
+
+
+class Bayes:
+    """Log-odds Bayesian grid; see the module docstring."""
+
+    name = "bayes"
+    summary = "Bayesian probabilities accumulated as log-odds"
+    references = f"{D002} §3.1 eq 5-10; {D003} §2.1 eq 4-7; {D001}"
+    layers_doc = {"log_odds": "float32 log(p/(1-p)) per cell"}
+    models = MODELS
+    params = PARAMS
+    order_dependent = False
+
+    def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
+        self.frame = frame
+        self.sensors = sensors
+        self.params = params_by_sensor
+        prior = params_by_sensor[0]["prior"] if params_by_sensor else 0.5
+        self.l0 = F32(models.logit(prior))
+        self.acc = np.full(frame.size, self.l0, F32)
+        self.cell_updates = 0
+
+    @staticmethod
+    def margin(sensor: Sensor, params: dict) -> float:
+        """How far beyond the measured range a reading updates cells (m)."""
+        model = sensor_model(sensor, params)
+        return params["tolerance"] if model == "murphy" else params["delta_r"]
+
+    def integrate(self, beams: Beams) -> None:
+        """Add a time-ordered chunk: cone readings in bulk, ray readings scan by scan."""
+        is_cone = np.array([s.kind in CONE_KINDS for s in self.sensors])[beams.sensor]
+        # runs of consecutive readings of one path keep the time order exact
+        cut = np.flatnonzero(np.diff(is_cone.astype(np.int8))) + 1
+        for a, b in zip(np.r_[0, cut], np.r_[cut, len(beams)]):
+            part = beams.take(slice(a, b))
+            if is_cone[a]:
+                self._cones(part)
+            else:
+                self._rays(part)
+
+    def _cones(self, beams: Beams) -> None:
+        for s in np.unique(beams.sensor):
+            pick = beams.sensor == s
+            sensor, p = self.sensors[s], self.params[s]
+            model = sensor_model(sensor, p)
+            R = beams.range[pick]
+            occupied = beams.occupied[pick]
+            reach = R.astype(np.float64) + self.margin(sensor, p)
+            for blk in cone_blocks(self.frame, beams.x[pick], beams.y[pick], beams.yaw[pick], reach,
+                                   sensor.half_angle):
+                P = _p_cone(model, p, sensor, blk.rho, blk.theta, R[blk.reading][:, None],
+                            occupied[blk.reading][:, None].astype(F32))
+                np.add.at(self.acc, blk.cell.ravel(), models.logit(P).ravel())
+                self.cell_updates += blk.cell.size
+
+    def _rays(self, beams: Beams) -> None:
+        new_scan = np.ones(len(beams), bool)
+        new_scan[1:] = (beams.time[1:] != beams.time[:-1]) | (beams.sensor[1:] != beams.sensor[:-1])
+        starts = np.flatnonzero(new_scan)
+        for a, b in zip(starts, np.r_[starts[1:], len(beams)]):
+            self._scan(beams.take(slice(a, b)))
+
+    def _scan(self, beams: Beams) -> None:
+        p = self.params[beams.sensor[0]]
+        g = self.frame.grid
+        ex = beams.x + beams.range * np.cos(beams.yaw)
+        ey = beams.y + beams.range * np.sin(beams.yaw)
+        ray, cell, last = ray_cells(g, beams.x, beams.y, ex, ey)
+        hit = last & beams.occupied[ray]
+        pad, wp = self.frame.pad, self.frame.shape[1]
+        padded = (cell // g.width + pad) * wp + (cell % g.width + pad)
+        occupied = np.unique(padded[hit])
+        free = np.setdiff1d(padded[~hit], occupied, assume_unique=False)
+        lo, hi = models.logit(p["clamp_min"]), models.logit(p["clamp_max"])
+        for cells, value in ((occupied, models.logit(p["p_hit"])), (free, models.logit(p["p_miss"]))):
+            self.acc[cells] = np.clip(self.acc[cells] + value, lo, hi)
+        self.cell_updates += len(occupied) + len(free)
+
+    def result(self) -> MapResult:
+        log_odds = np.ascontiguousarray(self.frame.crop(self.acc))
+        occupancy = (F32(1) / (F32(1) + np.exp(-log_odds))).astype(F32)
+        return MapResult(self.frame.grid, self.name, occupancy, log_odds != self.l0,
+                         {"log_odds": log_odds})

@@ -1,0 +1,244 @@
+"""From a Log to a MapResult: place readings in the map frame and feed a calculus.
+
+    readers -> Log -> [this module] -> calculus -> MapResult -> writers
+
+For each chunk of readings, in time order: the robot pose at the reading
+time (linear in x, y; shortest arc in yaw), readings outside the pose
+track's span dropped (never extrapolated), the sensor mount composed, range
+validity applied (below ``min_range`` dropped; at or beyond ``max_range`` or
+infinite: ``no_return = "discard"`` drops the reading, ``"clear"`` clears
+free space out to max range without marking), and the pose-change gate of
+seed 002 §3.1 / §4.1: a gated sensor's reading is integrated only once the
+robot has moved at least ``min_translation`` (default one cell diagonal) or
+turned at least ``min_rotation_deg`` (default 10) since that sensor's last
+integrated reading.  Every dropped reading is counted by reason.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from certgrid.readers.base import CONE_KINDS, InputError, Log, Sensor, wrap_angle
+
+from .geometry import Frame, Grid
+from .types import Beams, MapResult, resolve_params
+
+__all__ = ["GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "build_map"]
+
+DEFAULT_NO_RETURN = {"sonar": "discard", "infrared": "discard", "laser": "clear", "points": "clear"}
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    resolution: float = 0.1
+    bounds: tuple[float, float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class GateSpec:
+    min_translation: float | None = None  # None: one cell diagonal
+    min_rotation_deg: float = 10.0
+
+
+def _matches(configured: Sensor, found: Sensor) -> bool:
+    if configured.name == found.name:
+        return True
+    if configured.topic is not None or configured.frame_id is not None:
+        topic_ok = configured.topic is None or configured.topic == found.topic
+        frame_ok = configured.frame_id is None or configured.frame_id == found.frame_id
+        return topic_ok and frame_ok
+    return False
+
+
+def resolve_sensors(found: list[Sensor], configured: list[Sensor], where: str,
+                    max_range: float | None = None, require: bool = True) -> list[Sensor]:
+    """The log's sensors completed from the config, which wins where it says something.
+
+    With ``require`` a sensor the log names but neither the log nor the
+    config locates is an :class:`InputError` naming it; without it (for
+    ``certgrid info``) such sensors are returned incomplete.
+    """
+    out = []
+    for s in found:
+        conf = next((c for c in configured if _matches(c, s)), None)
+        merged = s
+        if conf is not None:
+            given = {k: getattr(conf, k) for k in ("kind", "x", "y", "yaw", "half_angle", "min_range",
+                                                    "max_range", "model", "no_return", "gate")}
+            merged = s.merged(**given)
+            source = dict(s.source)
+            source.update({k: conf.source.get(k, "config") for k, v in given.items() if v is not None})
+            merged = Sensor(**{**merged.__dict__, "source": source})
+        if max_range is not None:
+            merged = merged.merged(max_range=max_range)
+            merged.source["max_range"] = "--max-range"
+        kind = merged.kind
+        fill = {"min_range": 0.0, "no_return": DEFAULT_NO_RETURN.get(kind), "gate": kind == "sonar"}
+        if kind is not None and kind not in CONE_KINDS:
+            fill["half_angle"] = 0.0
+        merged = Sensor(**{**merged.__dict__, **{k: v for k, v in fill.items() if getattr(merged, k) is None}})
+        if require:
+            missing = [k for k in ("kind", "x", "y", "yaw", "max_range") if getattr(merged, k) is None]
+            if kind in CONE_KINDS and merged.half_angle is None:
+                missing.append("half_angle")
+            if missing:
+                names = ", ".join({"yaw": "yaw_deg", "half_angle": "half_angle_deg"}.get(k, k) for k in missing)
+                raise InputError(where, f"sensor '{s.name}' is not configured: the log does not give its "
+                                 f"{names}; add them in a [sensors.{s.name}] table of the config")
+        out.append(merged)
+    return out
+
+
+def plan_grid(log: Log, sensors: list[Sensor], spec: GridSpec) -> Grid:
+    """The user's bounds, or the pose track's bounding box grown by the
+    farthest a sensor can see (mount offset plus max range)."""
+    if spec.bounds is not None:
+        return Grid.covering(*spec.bounds, spec.resolution, snap=False)
+    reach = max((math.hypot(s.x, s.y) + s.max_range for s in sensors), default=0.0)
+    p = log.poses
+    return Grid.covering(float(p.x.min()) - reach, float(p.y.min()) - reach,
+                         float(p.x.max()) + reach, float(p.y.max()) + reach, spec.resolution)
+
+
+@dataclass
+class _Counts:
+    total: int = 0
+    used: int = 0
+    dropped: dict = field(default_factory=dict)
+    first: float = math.inf
+    last: float = -math.inf
+
+    def drop(self, reason: str, n: int) -> None:
+        if n:
+            self.dropped[reason] = self.dropped.get(reason, 0) + int(n)
+
+
+class _Gate:
+    """Seed 002's pose-change gate, per sensor, carried across chunks."""
+
+    def __init__(self, sensors: list[Sensor], spec: GateSpec, resolution: float):
+        self.on = np.array([bool(s.gate) for s in sensors])
+        self.dmin = resolution * math.sqrt(2) if spec.min_translation is None else spec.min_translation
+        self.amin = math.radians(spec.min_rotation_deg)
+        self.last: dict[int, tuple[float, float, float]] = {}
+
+    def __call__(self, sensor: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        keep = np.ones(len(sensor), bool)
+        gated = np.flatnonzero(self.on[sensor])
+        if not len(gated) or (self.dmin <= 0 and self.amin <= 0):
+            return keep
+        d2, amin, last = self.dmin * self.dmin, self.amin, self.last
+        for k, s, px, py, pa in zip(gated.tolist(), sensor[gated].tolist(), x[gated].tolist(),
+                                    y[gated].tolist(), yaw[gated].tolist()):
+            prev = last.get(s)
+            if prev is not None:
+                dx, dy = px - prev[0], py - prev[1]
+                turn = abs((pa - prev[2] + math.pi) % (2 * math.pi) - math.pi)
+                if dx * dx + dy * dy < d2 and turn < amin:
+                    keep[k] = False
+                    continue
+            last[s] = (px, py, pa)
+        return keep
+
+
+def _place(log: Log, sensors: list[Sensor], chunk, frame: Frame, gate: _Gate, counts: _Counts) -> Beams | None:
+    """One chunk of readings as map-frame beams, with the drops counted."""
+    n = len(chunk)
+    counts.total += n
+    if not n:
+        return None
+    counts.first = min(counts.first, float(chunk.time.min()))
+    counts.last = max(counts.last, float(chunk.time.max()))
+    rx, ry, ryaw, inside = log.poses.at(chunk.time)
+    counts.drop("outside pose span", n - int(inside.sum()))
+    mx = np.array([s.x for s in sensors])[chunk.sensor]
+    my = np.array([s.y for s in sensors])[chunk.sensor]
+    myaw = np.array([s.yaw for s in sensors])[chunk.sensor]
+    rmin = np.array([s.min_range for s in sensors], np.float32)[chunk.sensor]
+    rmax = np.array([s.max_range for s in sensors], np.float32)[chunk.sensor]
+    clear = np.array([s.no_return == "clear" for s in sensors])[chunk.sensor]
+    r = chunk.range
+    below = inside & (r < rmin)
+    counts.drop("below min range", int(below.sum()))
+    beyond = inside & ~below & (r >= rmax)
+    counts.drop("no return (at or beyond max range)", int((beyond & ~clear).sum()))
+    keep = inside & ~below & ~(beyond & ~clear)
+    c, s = np.cos(ryaw), np.sin(ryaw)
+    sx = rx + c * mx - s * my
+    sy = ry + s * mx + c * my
+    # sensors too far outside the grid to touch it
+    g = frame.grid
+    k = frame.reach_cells() * g.resolution
+    x0, y0, x1, y1 = g.bounds
+    near = (sx > x0 - k) & (sx < x1 + k) & (sy > y0 - k) & (sy < y1 + k)
+    counts.drop("sensor outside the grid", int((keep & ~near).sum()))
+    keep &= near
+    idx = np.flatnonzero(keep)
+    passed = gate(chunk.sensor[idx], rx[idx], ry[idx], ryaw[idx])
+    counts.drop("pose-change gate", int((~passed).sum()))
+    idx = idx[passed]
+    if not len(idx):
+        return None
+    counts.used += len(idx)
+    occupied = ~beyond[idx]
+    rng = np.where(occupied, r[idx], rmax[idx]).astype(np.float32)
+    yaw = wrap_angle(ryaw[idx] + myaw[idx] + chunk.bearing[idx].astype(np.float64))
+    return Beams(chunk.time[idx], chunk.sensor[idx], sx[idx], sy[idx], yaw, rng, occupied)
+
+
+def method_params(calculus, sensors: list[Sensor], given: dict, where: str) -> list[dict]:
+    """Resolved parameters for each sensor (defaults depend on its model)."""
+    base = resolve_params(calculus.params, given, where)
+    return [resolve_params(calculus.params, given, where, model=s.model or base.get("model"))
+            for s in sensors]
+
+
+def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
+              grid: GridSpec = GridSpec(), gate: GateSpec = GateSpec(), where: str = "config",
+              progress=None) -> MapResult:
+    """Integrate every reading of ``log`` with ``calculus`` (a class from METHODS)."""
+    t_start = time.perf_counter()
+    params = method_params(calculus, sensors, given_params, where)
+    g = plan_grid(log, sensors, grid)
+    cones = [(s, p) for s, p in zip(sensors, params) if s.kind in CONE_KINDS]
+    reach = max((s.max_range + calculus.margin(s, p) for s, p in cones), default=0.0)
+    frame = Frame.for_reach(g, reach)
+    calc = calculus(frame, sensors, params)
+    counts = _Counts()
+    gates = _Gate(sensors, gate, g.resolution)
+    t_read = t_integrate = 0.0
+    t0 = time.perf_counter()
+    for chunk in log.chunks():
+        t1 = time.perf_counter()
+        t_read += t1 - t0
+        beams = _place(log, sensors, chunk, frame, gates, counts)
+        if beams is not None:
+            calc.integrate(beams)
+        t0 = time.perf_counter()
+        t_integrate += t0 - t1
+        if progress is not None:
+            progress(len(chunk))
+    if counts.total == 0:
+        raise InputError(log.path, "the log holds no range readings")
+    if counts.dropped.get("outside pose span", 0) == counts.total:
+        p0, p1 = log.poses.span
+        raise InputError(log.path, f"no reading falls inside the pose track's time span "
+                         f"(poses {p0:.3f} to {p1:.3f} s, readings {counts.first:.3f} to {counts.last:.3f} s)")
+    if counts.used == 0:
+        why = ", ".join(f"{n} {k}" for k, n in counts.dropped.items())
+        raise InputError(log.path, f"no reading could be used ({why})")
+    result = calc.result()
+    result.info.update({
+        "parameters": params[0] if len(params) == 1 or all(p == params[0] for p in params) else
+        {s.name: p for s, p in zip(sensors, params)},
+        "readings": {"total": counts.total, "used": counts.used, "discarded": dict(counts.dropped)},
+        "cell_updates": int(calc.cell_updates),
+        "timings": {"read_s": t_read, "integrate_s": t_integrate,
+                    "build_s": time.perf_counter() - t_start},
+        "order_dependent": bool(calc.order_dependent),
+        "grid_bytes": int(sum(a.nbytes for a in calc.__dict__.values() if isinstance(a, np.ndarray))),
+    })
+    return result

@@ -1,0 +1,107 @@
+"""What flows between the pipeline, the calculi and the writers."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from certgrid.readers.base import InputError
+
+from .geometry import Grid
+
+__all__ = ["Beams", "MapResult", "Param", "resolve_params"]
+
+
+@dataclass(frozen=True)
+class Beams:
+    """Readings placed in the map frame, ready for a calculus (time order).
+
+    ``x, y`` is the sensor origin, ``yaw`` the beam axis (sensor heading
+    plus the reading's bearing), ``range`` the distance used, and
+    ``occupied`` False for a no-return reading that only clears free space
+    out to the sensor's max range.
+    """
+
+    time: np.ndarray  # float64
+    sensor: np.ndarray  # int32, index into the resolved sensors
+    x: np.ndarray  # float64
+    y: np.ndarray  # float64
+    yaw: np.ndarray  # float64
+    range: np.ndarray  # float32
+    occupied: np.ndarray  # bool
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    def take(self, keep) -> "Beams":
+        return Beams(self.time[keep], self.sensor[keep], self.x[keep], self.y[keep],
+                     self.yaw[keep], self.range[keep], self.occupied[keep])
+
+
+@dataclass
+class MapResult:
+    """A finished map: what every writer sees, and all it sees.
+
+    ``occupancy`` is float32 in [0, 1], indexed ``[row, col]`` with row 0 at
+    the lowest y; ``observed`` marks cells some reading updated; ``layers``
+    are the calculus's own arrays (same indexing); ``info`` carries the
+    report: inputs, parameters, counts, timings.
+    """
+
+    grid: Grid
+    method: str
+    occupancy: np.ndarray
+    observed: np.ndarray
+    layers: dict[str, np.ndarray] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Param:
+    """One calculus parameter: default (or defaults per sensor model),
+    the seed it comes from, and what it means."""
+
+    name: str
+    default: object
+    reference: str
+    doc: str
+    kind: type = float
+    choices: tuple = ()
+    low: float | None = None
+    high: float | None = None
+
+    def default_for(self, model: str | None):
+        if isinstance(self.default, dict):
+            return self.default.get(model, self.default.get(None))
+        return self.default
+
+
+def check_value(param: Param, value, where: str):
+    """``value`` converted to the parameter's type, or an InputError."""
+    if param.kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(where, f"'{param.name}' must be a number, not {value!r}")
+        value = float(value)
+        if not np.isfinite(value):
+            raise InputError(where, f"'{param.name}' must be finite")
+        if param.low is not None and value < param.low or param.high is not None and value > param.high:
+            raise InputError(where, f"'{param.name}' = {value} is outside [{param.low}, {param.high}]")
+    elif param.kind is str:
+        if not isinstance(value, str):
+            raise InputError(where, f"'{param.name}' must be a string, not {value!r}")
+        if param.choices and value not in param.choices:
+            raise InputError(where, f"'{param.name}' = {value!r} is not one of {', '.join(param.choices)}")
+    elif param.kind is bool:
+        if not isinstance(value, bool):
+            raise InputError(where, f"'{param.name}' must be true or false, not {value!r}")
+    return value
+
+
+def resolve_params(specs: tuple[Param, ...], given: dict, where: str, model: str | None = None) -> dict:
+    """Every parameter's value: the given one (checked) or its default for ``model``."""
+    names = {p.name: p for p in specs}
+    for key in given:
+        if key not in names:
+            raise InputError(where, f"unknown parameter '{key}' (known: {', '.join(names)})")
+    return {p.name: check_value(p, given[p.name], where) if p.name in given else p.default_for(model)
+            for p in specs}

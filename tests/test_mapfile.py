@@ -1,0 +1,227 @@
+"""map_server map loading: decoding rules, row order, geometry and refusals."""
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from certgrid.readers.base import InputError
+from certgrid.readers.mapfile import MapFile, load_map
+
+TRINARY = {"mode": "trinary", "resolution": 0.05, "origin": [0.0, 0.0, 0.0], "negate": 0,
+           "occupied_thresh": 0.65, "free_thresh": 0.196}
+
+
+def write_map(folder, pixels, *, image="m.pgm", fields=None, yaml_name="m.yaml", pil_mode=None):
+    """A YAML + image pair in ``folder``; ``pixels`` are in image order (top row first)."""
+    pixels = np.asarray(pixels, dtype=np.uint8)
+    Image.fromarray(pixels, mode=pil_mode).save(os.path.join(folder, image))
+    values = dict(TRINARY, image=image, **(fields or {}))
+    text = "".join(f"{k}: {v}\n" for k, v in values.items())
+    path = os.path.join(folder, yaml_name)
+    with open(path, "w") as f:
+        f.write(text)
+    return path
+
+
+def write_yaml(folder, text, name="m.yaml"):
+    path = os.path.join(folder, name)
+    with open(path, "w") as f:
+        f.write(text)
+    return path
+
+
+# --- decoding -----------------------------------------------------------------
+
+def test_trinary_values_and_thresholds(tmp_path):
+    # p = (255 - v) / 255: 0 -> 1.0, 89 -> 0.651, 90 -> 0.647, 205 -> 0.19608, 254 -> 0.0039
+    path = write_map(tmp_path, [[0, 89, 90, 205, 254, 255]])
+    m = load_map(path)
+    assert isinstance(m, MapFile)
+    assert m.occupancy.dtype == np.int8
+    assert m.occupancy.tolist() == [[100, 100, -1, -1, 0, 0]]
+
+
+def test_grey_205_is_free_under_nav2_saver_threshold(tmp_path):
+    # The slam_toolbox #587 trap: p(205) = 0.196 < 0.25, so unknown reloads as free.
+    path = write_map(tmp_path, [[205]], fields={"free_thresh": 0.25})
+    assert load_map(path).occupancy.tolist() == [[0]]
+
+
+def test_certgrid_trinary_pgm_round_trips(tmp_path):
+    # What certgrid writes (DESIGN.md §4): 0 occupied, 254 free, 205 unknown, free_thresh 0.196.
+    path = write_map(tmp_path, [[0, 254, 205]])
+    m = load_map(path)
+    assert m.occupancy.tolist() == [[100, 0, -1]]
+    assert (m.occupied.sum(), m.free.sum(), m.unknown.sum()) == (1, 1, 1)
+
+
+def test_negate_swaps_black_and_white(tmp_path):
+    # p = v / 255: 0 -> 0.0 free, 255 -> 1.0 occupied, 128 -> 0.502 unknown
+    path = write_map(tmp_path, [[0, 255, 128]], fields={"negate": 1})
+    assert load_map(path).occupancy.tolist() == [[0, 100, -1]]
+
+
+def test_scale_mode_gradient_and_transparency(tmp_path):
+    # free 0.25, occ 0.75.  v=128: p=0.50196, 99*(p-0.25)/0.5 = 49.89 -> 50;
+    # v=180: p=0.29412 -> 9.71 -> 10; v=10: p=0.961 -> 100; v=230: p=0.098 -> 0;
+    # any transparency -> -1, even on a black pixel.
+    rgba = np.array([[[128, 128, 128, 255], [180, 180, 180, 255], [10, 10, 10, 255],
+                      [230, 230, 230, 255], [0, 0, 0, 254]]], dtype=np.uint8)
+    path = write_map(tmp_path, rgba, image="m.png", pil_mode="RGBA",
+                     fields={"mode": "scale", "free_thresh": 0.25, "occupied_thresh": 0.75})
+    assert load_map(path).occupancy.tolist() == [[50, 10, 100, 0, -1]]
+
+
+def test_scale_mode_averages_rgb(tmp_path):
+    # mean(30, 60, 90) = 60: p = 0.7647 > 0.75 -> 100; mean(255, 255, 0) = 170: p = 0.333 -> 16
+    rgb = np.array([[[30, 60, 90], [255, 255, 0]]], dtype=np.uint8)
+    path = write_map(tmp_path, rgb, image="m.png", pil_mode="RGB",
+                     fields={"mode": "scale", "free_thresh": 0.25, "occupied_thresh": 0.75})
+    assert load_map(path).occupancy.tolist() == [[100, 16]]
+
+
+def test_trinary_averages_alpha_in(tmp_path):
+    # Both map_servers average alpha with the colours in trinary mode:
+    # (254*3 + 0)/4 = 190.5 -> p = 0.253 -> unknown; (254*3 + 255)/4 -> p = 0.003 -> free.
+    rgba = np.array([[[254, 254, 254, 0], [254, 254, 254, 255]]], dtype=np.uint8)
+    path = write_map(tmp_path, rgba, image="m.png", pil_mode="RGBA")
+    assert load_map(path).occupancy.tolist() == [[-1, 0]]
+
+
+def test_raw_mode_keeps_values(tmp_path):
+    path = write_map(tmp_path, [[0, 37, 100, 101, 255]], fields={"mode": "raw", "negate": 1})
+    assert load_map(path).occupancy.tolist() == [[0, 37, 100, -1, -1]]
+
+
+def test_plain_p2_pgm(tmp_path):
+    (tmp_path / "m.pgm").write_text("P2\n3 1\n255\n0 254 205\n")
+    path = write_yaml(tmp_path, "".join(f"{k}: {v}\n" for k, v in dict(TRINARY, image="m.pgm").items()))
+    assert load_map(path).occupancy.tolist() == [[100, 0, -1]]
+
+
+# --- geometry ------------------------------------------------------------------
+
+def test_top_left_pixel_is_highest_y_lowest_x(tmp_path):
+    pixels = np.full((3, 4), 254, dtype=np.uint8)
+    pixels[0, 0] = 0  # the image's top-left
+    m = load_map(write_map(tmp_path, pixels))
+    assert m.shape == (3, 4)
+    assert m.occupancy[-1, 0] == 100
+    assert m.occupied.sum() == 1
+    assert m.occupancy[0, 0] == 0
+
+
+def test_origin_and_resolution(tmp_path):
+    path = write_map(tmp_path, [[254]], fields={"origin": [-1.5, 2.25, 0.1], "resolution": 0.1})
+    m = load_map(path)
+    assert m.origin == (-1.5, 2.25, 0.1)
+    assert m.resolution == 0.1
+    assert m.path == path
+
+
+def test_occupancy_is_read_only(tmp_path):
+    m = load_map(write_map(tmp_path, [[0]]))
+    with pytest.raises(ValueError):
+        m.occupancy[0, 0] = 0
+
+
+def test_image_in_subfolder(tmp_path):
+    (tmp_path / "img").mkdir()
+    Image.fromarray(np.array([[0]], dtype=np.uint8)).save(tmp_path / "img" / "m.pgm")
+    path = write_yaml(tmp_path, "".join(f"{k}: {v}\n" for k, v in dict(TRINARY, image="img/m.pgm").items()))
+    assert load_map(path).occupancy.tolist() == [[100]]
+
+
+# --- refusals ------------------------------------------------------------------
+
+def _yaml(**fields):
+    return "".join(f"{k}: {v}\n" for k, v in dict(TRINARY, image="m.pgm", **fields).items())
+
+
+def _fails(path, match):
+    with pytest.raises(InputError, match=match) as info:
+        load_map(path)
+    assert "\n" not in str(info.value)
+    assert str(info.value).startswith(str(path))
+
+
+def test_missing_keys(tmp_path):
+    path = write_yaml(tmp_path, "image: m.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    _fails(path, "missing keys negate, occupied_thresh, free_thresh")
+
+
+def test_missing_image(tmp_path):
+    _fails(write_yaml(tmp_path, _yaml()), "image 'm.pgm' not found")
+
+
+def test_image_path_escaping_folder(tmp_path):
+    (tmp_path / "maps").mkdir()
+    Image.fromarray(np.array([[0]], dtype=np.uint8)).save(tmp_path / "secret.pgm")
+    path = write_yaml(tmp_path / "maps", _yaml(image="../secret.pgm"))
+    _fails(path, "outside the YAML's folder")
+
+
+def test_absolute_image_path(tmp_path):
+    target = tmp_path / "m.pgm"
+    Image.fromarray(np.array([[0]], dtype=np.uint8)).save(target)
+    _fails(write_yaml(tmp_path, _yaml(image=str(target))), "relative to the YAML's folder")
+
+
+def test_symlink_escaping_folder(tmp_path):
+    (tmp_path / "maps").mkdir()
+    Image.fromarray(np.array([[0]], dtype=np.uint8)).save(tmp_path / "secret.pgm")
+    os.symlink(tmp_path / "secret.pgm", tmp_path / "maps" / "m.pgm")
+    _fails(write_yaml(tmp_path / "maps", _yaml()), "outside the YAML's folder")
+
+
+def test_not_an_image(tmp_path):
+    (tmp_path / "m.pgm").write_text("this is not a picture\n")
+    _fails(write_yaml(tmp_path, _yaml()), "not an image")
+
+
+def _png_header(width, height):
+    """A PNG that declares width x height 1-bit pixels but holds almost no data."""
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    ihdr = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+            + chunk(b"IDAT", zlib.compress(b"")) + chunk(b"IEND", b""))
+
+
+def test_decompression_bomb_over_our_limit(tmp_path):
+    (tmp_path / "m.png").write_bytes(_png_header(8000, 8000))  # 64 Mpixel, under Pillow's own limit
+    _fails(write_yaml(tmp_path, _yaml(image="m.png")), "8000 x 8000 pixels, over the limit of 50 Mpixel")
+
+
+def test_decompression_bomb_caught_by_pillow(tmp_path):
+    (tmp_path / "m.png").write_bytes(_png_header(20000, 20000))  # 400 Mpixel: Pillow refuses to open
+    _fails(write_yaml(tmp_path, _yaml(image="m.png")), "decompression bomb")
+
+
+def test_truncated_image(tmp_path):
+    (tmp_path / "m.pgm").write_bytes(b"P5\n100 100\n255\n" + b"\0" * 10)
+    _fails(write_yaml(tmp_path, _yaml()), "cannot decode image")
+
+
+@pytest.mark.parametrize("text, match", [
+    ("image: [unclosed\n", "not valid YAML"),
+    ("- just\n- a list\n", "not a map_server YAML"),
+    (_yaml(mode="fancy"), "'mode' must be one of trinary, scale, raw"),
+    (_yaml(resolution=0), "'resolution' must be positive"),
+    (_yaml(origin="[0, 0]"), "'origin' must be \\[x, y, yaw\\]"),
+    (_yaml(negate=2), "'negate' must be 0 or 1"),
+    (_yaml(free_thresh=0.7), "thresholds must satisfy"),
+    (_yaml(resolution="fine"), "'resolution' must be a number"),
+])
+def test_bad_yaml_values(tmp_path, text, match):
+    Image.fromarray(np.array([[0]], dtype=np.uint8)).save(tmp_path / "m.pgm")
+    _fails(write_yaml(tmp_path, text), match)
+
+
+def test_missing_yaml(tmp_path):
+    _fails(str(tmp_path / "nope.yaml"), "cannot read")

@@ -1,0 +1,79 @@
+"""PGM + YAML maps that ROS map_server and nav2 map_server load unchanged.
+
+map_server reads a pixel v as occupancy p = (255 - v) / 255 (negate 0);
+p > occupied_thresh is occupied, p < free_thresh is free, anything else
+unknown.  In ``trinary`` mode certgrid writes 0 (occupied), 254 (free) and
+205 (unknown), so the YAML's thresholds only have to decode those three
+greys.  205 means p = 0.196: a ``free_thresh`` of 0.25 (nav2's saver
+default) would reload unknown cells as free (the trap of slam_toolbox
+#587), so the YAML gets ``free_thresh`` at or below 0.196, as ROS 1's
+map_saver writes.  In ``scale`` mode a cell is written as
+v = round(255 (1 - occupancy)); a PGM has no alpha channel, so unobserved
+cells there are written as 205 and reload as a low intermediate value, not
+as unknown: use ``trinary`` when unknown must survive the round trip.
+The top image row is the largest y.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from certgrid.fusion.types import MapResult
+
+__all__ = ["Thresholds", "classify", "render", "OCCUPIED", "FREE", "UNKNOWN"]
+
+OCCUPIED, FREE, UNKNOWN = 0, 254, 205
+#: (255 - 205) / 255 = 0.19608; ROS 1 map_saver writes 0.196.
+UNKNOWN_P = 0.196
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    occupied: float = 0.65
+    free: float = 0.25
+
+
+def classify(result: MapResult, thresholds: Thresholds) -> np.ndarray:
+    """int8 [row, col]: 100 occupied, 0 free, -1 unknown (nav_msgs/OccupancyGrid values).
+
+    As map_server decides: occupancy above the occupied threshold is
+    occupied, below the free threshold free; cells no reading touched are
+    unknown whatever their value.
+    """
+    occ = result.occupancy
+    cls = np.full(occ.shape, -1, np.int8)
+    cls[occ > thresholds.occupied] = 100
+    cls[occ < thresholds.free] = 0
+    cls[~result.observed] = -1
+    return cls
+
+
+def render(result: MapResult, image_name: str, thresholds: Thresholds, mode: str = "trinary"):
+    """(pgm bytes, yaml bytes)."""
+    if mode == "trinary":
+        cls = classify(result, thresholds)
+        pixels = np.full(cls.shape, UNKNOWN, np.uint8)
+        pixels[cls == 100] = OCCUPIED
+        pixels[cls == 0] = FREE
+    elif mode == "scale":
+        pixels = np.rint(255.0 * (1.0 - result.occupancy.astype(np.float64))).astype(np.uint8)
+        pixels[~result.observed] = UNKNOWN
+    else:
+        raise ValueError(f"unknown PGM mode {mode!r}")
+    pixels = np.ascontiguousarray(pixels[::-1])  # top row = largest y
+    h, w = pixels.shape
+    pgm = b"P5\n%d %d\n255\n" % (w, h) + pixels.tobytes()
+    g = result.grid
+    yaml = (f"image: {image_name}\n"
+            f"mode: {mode}\n"
+            f"resolution: {_num(g.resolution)}\n"
+            f"origin: [{_num(g.origin_x)}, {_num(g.origin_y)}, 0.0]\n"
+            f"negate: 0\n"
+            f"occupied_thresh: {_num(thresholds.occupied)}\n"
+            f"free_thresh: {_num(min(thresholds.free, UNKNOWN_P))}\n")
+    return pgm, yaml.encode()
+
+
+def _num(v: float) -> str:
+    return repr(float(v))

@@ -1,0 +1,46 @@
+"""NPZ grids for numpy: ``np.load(path)`` works with ``allow_pickle=False``.
+
+Arrays are ``[row, col]``, row 0 at the lowest y; cell (i, j) has its centre
+at ``origin[0] + (j + 0.5) * resolution, origin[1] + (i + 0.5) * resolution``.
+Keys: ``occupancy`` (float32 in [0, 1]), ``observed`` (bool), the
+calculus's own layers, ``resolution`` (float64), ``origin`` (float64
+[x, y, yaw]), ``method`` (str).  The archive is written with a fixed
+timestamp and key order, so the same map gives the same bytes (and
+SHA-256) on every run.
+"""
+from __future__ import annotations
+
+import io
+import zipfile
+
+import numpy as np
+
+from certgrid.fusion.types import MapResult
+
+_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def arrays(result: MapResult) -> dict[str, np.ndarray]:
+    g = result.grid
+    out = {"occupancy": result.occupancy.astype(np.float32), "observed": result.observed.astype(bool)}
+    out.update(result.layers)
+    out["resolution"] = np.array(g.resolution, np.float64)
+    out["origin"] = np.array([g.origin_x, g.origin_y, 0.0], np.float64)
+    out["method"] = np.array(result.method)
+    return out
+
+
+def npz_bytes(named: dict[str, np.ndarray]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, array in named.items():
+            info = zipfile.ZipInfo(name + ".npy", date_time=_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            data = io.BytesIO()
+            np.lib.format.write_array(data, np.ascontiguousarray(array), allow_pickle=False)
+            zf.writestr(info, data.getvalue())
+    return buf.getvalue()
+
+
+def render(result: MapResult) -> bytes:
+    return npz_bytes(arrays(result))
