@@ -67,22 +67,23 @@ def test_negate_swaps_black_and_white(tmp_path):
 
 
 def test_scale_mode_gradient_and_transparency(tmp_path):
-    # free 0.25, occ 0.75.  v=128: p=0.50196, 99*(p-0.25)/0.5 = 49.89 -> 50;
-    # v=180: p=0.29412 -> 9.71 -> 10; v=10: p=0.961 -> 100; v=230: p=0.098 -> 0;
+    # free 0.25, occ 0.75.  v=128: p=0.49804, 99*(p-0.25)/0.5 = 49.11 -> 49;
+    # v=180: p=0.29412 -> 8.74 -> 9; v=10: p=0.961 -> 100; v=230: p=0.098 -> 0;
     # any transparency -> -1, even on a black pixel.
     rgba = np.array([[[128, 128, 128, 255], [180, 180, 180, 255], [10, 10, 10, 255],
                       [230, 230, 230, 255], [0, 0, 0, 254]]], dtype=np.uint8)
     path = write_map(tmp_path, rgba, image="m.png", pil_mode="RGBA",
                      fields={"mode": "scale", "free_thresh": 0.25, "occupied_thresh": 0.75})
-    assert load_map(path).occupancy.tolist() == [[50, 10, 100, 0, -1]]
+    assert load_map(path).occupancy.tolist() == [[49, 9, 100, 0, -1]]
 
 
 def test_scale_mode_averages_rgb(tmp_path):
-    # mean(30, 60, 90) = 60: p = 0.7647 > 0.75 -> 100; mean(255, 255, 0) = 170: p = 0.333 -> 16
-    rgb = np.array([[[30, 60, 90], [255, 255, 0]]], dtype=np.uint8)
+    # mean(30, 60, 90) = 60: p = 0.7647 > 0.75 -> 100;
+    # mean(255, 200, 0) = 151.67: p = 0.40523, 99*(p-0.25)/0.5 = 30.74 -> 31
+    rgb = np.array([[[30, 60, 90], [255, 200, 0]]], dtype=np.uint8)
     path = write_map(tmp_path, rgb, image="m.png", pil_mode="RGB",
                      fields={"mode": "scale", "free_thresh": 0.25, "occupied_thresh": 0.75})
-    assert load_map(path).occupancy.tolist() == [[100, 16]]
+    assert load_map(path).occupancy.tolist() == [[100, 31]]
 
 
 def test_trinary_averages_alpha_in(tmp_path):
@@ -140,7 +141,7 @@ def test_image_in_subfolder(tmp_path):
 # --- refusals ------------------------------------------------------------------
 
 def _yaml(**fields):
-    return "".join(f"{k}: {v}\n" for k, v in dict(TRINARY, image="m.pgm", **fields).items())
+    return "".join(f"{k}: {v}\n" for k, v in dict(TRINARY, **{"image": "m.pgm", **fields}).items())
 
 
 def _fails(path, match):
