@@ -198,7 +198,7 @@ def _build_one(log_path, stem, method, config_path, robot, sets, resolution, bou
     calculus = METHODS[method]
     given = method_parameters(method, cfg, calculus)
     log = open_log(log_path, options)
-    sensors = resolve_sensors(log.sensors, cfg.sensors, cfg_path or log.path, max_range)
+    sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, max_range, config_name=cfg_path)
     grid = GridSpec(resolution or cfg.resolution, bounds or cfg.bounds)
     gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg)
     show = not quiet and sys.stderr.isatty() and log.reading_count

@@ -82,7 +82,8 @@ class Bayes:
         prior = params_by_sensor[0]["prior"] if params_by_sensor else 0.5
         self.l0 = F32(models.logit(prior))
         self.acc = np.full(frame.size, self.l0, F32)
-        self.cell_updates = 0
+        self.cell_updates = 0  # (cell, value) pairs scattered, zeros of the templates included
+        self.footprint_cells = 0  # pairs that changed a cell
 
     @staticmethod
     def margin(sensor: Sensor, params: dict) -> float:
@@ -102,20 +103,32 @@ class Bayes:
             else:
                 self._rays(part)
 
+    def _profile(self, s: int) -> tuple:
+        """Sensors with equal profiles share one footprint pass."""
+        sensor = self.sensors[s]
+        return (sensor_model(sensor, self.params[s]), sensor.half_angle, sensor.max_range,
+                tuple(sorted(self.params[s].items())))
+
     def _cones(self, beams: Beams) -> None:
-        for s in np.unique(beams.sensor):
-            pick = beams.sensor == s
-            sensor, p = self.sensors[s], self.params[s]
+        profiles = [self._profile(s) for s in range(len(self.sensors))]
+        groups: dict[tuple, list[int]] = {}
+        for s in np.unique(beams.sensor).tolist():
+            groups.setdefault(profiles[s], []).append(s)
+        for members in groups.values():
+            pick = np.isin(beams.sensor, members)
+            sensor, p = self.sensors[members[0]], self.params[members[0]]
             model = sensor_model(sensor, p)
             R = beams.range[pick]
-            occupied = beams.occupied[pick]
+            occupied = beams.occupied[pick].astype(F32)
             reach = R.astype(np.float64) + self.margin(sensor, p)
             for blk in cone_blocks(self.frame, beams.x[pick], beams.y[pick], beams.yaw[pick], reach,
                                    sensor.half_angle):
                 P = _p_cone(model, p, sensor, blk.rho, blk.theta, R[blk.reading][:, None],
-                            occupied[blk.reading][:, None].astype(F32))
-                np.add.at(self.acc, blk.cell.ravel(), models.logit(P).ravel())
+                            occupied[blk.reading][:, None])
+                L = models.logit(P)
+                np.add.at(self.acc, blk.cell.ravel(), L.ravel())
                 self.cell_updates += blk.cell.size
+                self.footprint_cells += np.count_nonzero(L)
 
     def _rays(self, beams: Beams) -> None:
         new_scan = np.ones(len(beams), bool)
@@ -139,9 +152,10 @@ class Bayes:
         for cells, value in ((occupied, models.logit(p["p_hit"])), (free, models.logit(p["p_miss"]))):
             self.acc[cells] = np.clip(self.acc[cells] + value, lo, hi)
         self.cell_updates += len(occupied) + len(free)
+        self.footprint_cells += len(occupied) + len(free)
 
     def result(self) -> MapResult:
         log_odds = np.ascontiguousarray(self.frame.crop(self.acc))
-        occupancy = (F32(1) / (F32(1) + np.exp(-log_odds))).astype(F32)
+        occupancy = (F32(0.5) + F32(0.5) * np.tanh(F32(0.5) * log_odds)).astype(F32)  # logistic
         return MapResult(self.frame.grid, self.name, occupancy, log_odds != self.l0,
                          {"log_odds": log_odds})

@@ -260,9 +260,10 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
         other = np.floor(a_other[ray] + s * (b_other[ray] - a_other[ray])).astype(np.int64)
         entered = np.where(forward, line, line - 1)
         col, row = (entered, other) if vertical else (other, entered)
-        parts_ray.append(ray)
-        parts_s.append(s)
-        parts_cell.append(row * grid.width + col)
+        on_grid = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)  # rounding at the edge
+        parts_ray.append(ray[on_grid])
+        parts_s.append(s[on_grid])
+        parts_cell.append((row * grid.width + col)[on_grid])
     ray = np.concatenate(parts_ray)
     cell = np.concatenate(parts_cell)
     order = np.lexsort((np.concatenate(parts_s), ray))

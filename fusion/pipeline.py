@@ -54,7 +54,8 @@ def _matches(configured: Sensor, found: Sensor) -> bool:
 
 
 def resolve_sensors(found: list[Sensor], configured: list[Sensor], where: str,
-                    max_range: float | None = None, require: bool = True) -> list[Sensor]:
+                    max_range: float | None = None, require: bool = True,
+                    config_name: str | None = None) -> list[Sensor]:
     """The log's sensors completed from the config, which wins where it says something.
 
     With ``require`` a sensor the log names but neither the log nor the
@@ -86,8 +87,10 @@ def resolve_sensors(found: list[Sensor], configured: list[Sensor], where: str,
                 missing.append("half_angle")
             if missing:
                 names = ", ".join({"yaw": "yaw_deg", "half_angle": "half_angle_deg"}.get(k, k) for k in missing)
-                raise InputError(where, f"sensor '{s.name}' is not configured: the log does not give its "
-                                 f"{names}; add them in a [sensors.{s.name}] table of the config")
+                seen = f" ({s.source['name']})" if "name" in s.source else ""
+                raise InputError(where, f"sensor '{s.name}'{seen} is not configured: neither the log nor "
+                                 f"{config_name or 'a config'} gives its {names} "
+                                 f"(add a [sensors.{s.name}] table or use --robot)")
         out.append(merged)
     return out
 
@@ -236,6 +239,7 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
         {s.name: p for s, p in zip(sensors, params)},
         "readings": {"total": counts.total, "used": counts.used, "discarded": dict(counts.dropped)},
         "cell_updates": int(calc.cell_updates),
+        "footprint_cells": int(calc.footprint_cells),
         "timings": {"read_s": t_read, "integrate_s": t_integrate,
                     "build_s": time.perf_counter() - t_start},
         "order_dependent": bool(calc.order_dependent),

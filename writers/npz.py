@@ -37,7 +37,7 @@ def npz_bytes(named: dict[str, np.ndarray]) -> bytes:
             info = zipfile.ZipInfo(name + ".npy", date_time=_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
             data = io.BytesIO()
-            np.lib.format.write_array(data, np.ascontiguousarray(array), allow_pickle=False)
+            np.lib.format.write_array(data, np.asarray(array), allow_pickle=False)
             zf.writestr(info, data.getvalue())
     return buf.getvalue()
 

@@ -1,0 +1,108 @@
+"""``certgrid bench``: speed measured as ratios within one run.
+
+The floor is the scatter (DESIGN.md §5): a bare ``np.bincount`` of as many
+(cell, value) pairs as the build scattered, into the same grid.  Timings on
+shared machines are noisy, so every number is printed beside the floor
+measured in the same process, and each measurement is the best of
+``--repeat`` runs.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import click
+import numpy as np
+
+from certgrid.fusion import METHODS
+from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map
+from certgrid.readers.base import Log, PoseTrack, Readings
+
+from .presets import pioneer3dx
+
+
+def synthetic_sonar_log(n_readings: int, seed: int = 0, chunk: int = 65536) -> tuple[Log, list]:
+    """A Pioneer 3-DX driving a 20 m x 20 m random loop, 16 sonars per step,
+    ranges uniform in [0.3, 3.2] m (some beyond the 3 m cut)."""
+    rng = np.random.default_rng(seed)
+    sensors = pioneer3dx()
+    steps = math.ceil(n_readings / len(sensors))
+    t = np.arange(steps, dtype=np.float64) * 0.1
+    a = np.linspace(0, 4 * math.pi, steps)
+    x, y = 10 + 8 * np.cos(a), 10 + 8 * np.sin(a)
+    yaw = a + math.pi / 2
+    poses = PoseTrack(t, x, y, (yaw + math.pi) % (2 * math.pi) - math.pi)
+    times = np.repeat(t, len(sensors))[:n_readings]
+    sensor = np.tile(np.arange(len(sensors), dtype=np.int32), steps)[:n_readings]
+    ranges = rng.uniform(0.3, 3.2, n_readings).astype(np.float32)
+
+    def chunks():
+        for a0 in range(0, n_readings, chunk):
+            sl = slice(a0, a0 + chunk)
+            yield Readings.of(times[sl], sensor[sl], ranges[sl])
+
+    return Log("synthetic", "synthetic", sensors, poses, chunks, reading_count=n_readings), sensors
+
+
+def _best(fn, repeat: int) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_sonar(n_readings: int, method: str, repeat: int) -> dict:
+    log, sensors = synthetic_sonar_log(n_readings)
+    calc = METHODS[method]
+    gate = GateSpec(0.0, 0.0)  # every reading integrated: measure the calculus, not the gate
+    results = []
+
+    def run():
+        results.append(build_map(log, sensors, calc, {}, grid=GridSpec(0.1), gate=gate))
+
+    run()  # warm-up (templates, caches)
+    results.clear()
+    integrate = math.inf
+    for _ in range(repeat):
+        run()
+        integrate = min(integrate, results[-1].info["timings"]["integrate_s"])
+    r = results[-1]
+    pairs = r.info["cell_updates"]
+    cells = r.grid.width * r.grid.height
+    rng = np.random.default_rng(1)
+    idx = rng.integers(0, cells, pairs)
+    val = rng.standard_normal(pairs).astype(np.float32)
+    floor = _best(lambda: np.bincount(idx, weights=val, minlength=cells), repeat)
+    used = r.info["readings"]["used"]
+    touched = r.info["footprint_cells"]
+    floor_touched = _best(lambda: np.bincount(idx[:touched], weights=val[:touched], minlength=cells), repeat)
+    return {"method": method, "readings": n_readings, "readings_used": used, "cell_updates": pairs,
+            "grid_cells": cells, "integrate_s": integrate, "bincount_s": floor,
+            "readings_per_s": used / integrate, "cell_updates_per_s": pairs / integrate,
+            "ratio_to_bincount": integrate / floor, "footprint_cells": touched,
+            "ratio_to_bincount_of_footprint": integrate / floor_touched}
+
+
+@click.command()
+@click.option("-n", "--readings", default=100_000, show_default=True, help="Sonar readings in the log.")
+@click.option("-m", "--method", "methods", default="bayes", show_default=True, help="Comma list of methods.")
+@click.option("--repeat", default=3, show_default=True, help="Best of this many runs.")
+@click.option("--json", "as_json", is_flag=True)
+def bench(readings, methods, repeat, as_json):
+    """Measure integration speed against the bincount floor, in one run."""
+    rows = [bench_sonar(readings, m.strip(), repeat) for m in methods.split(",")]
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    for r in rows:
+        click.echo(f"{r['method']}: {r['readings_used']} sonar readings, {r['cell_updates']} cell updates "
+                   f"on {r['grid_cells']} cells")
+        click.echo(f"  integrate {r['integrate_s']:.3f} s: {r['readings_per_s']:,.0f} readings/s, "
+                   f"{r['cell_updates_per_s']:,.0f} cell updates/s")
+        click.echo(f"  bare np.bincount of the same pairs {r['bincount_s']:.4f} s; "
+                   f"ratio {r['ratio_to_bincount']:.2f} (target <= 5)")
+        click.echo(f"  against a bincount of only the {r['footprint_cells']} pairs inside the lobes "
+                   f"(template cells outside get zero updates): ratio {r['ratio_to_bincount_of_footprint']:.2f}")
