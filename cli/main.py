@@ -18,7 +18,9 @@ from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import InputError
 from certgrid import writers
 
+from .bench import bench
 from .config import config_beside, load_config
+from .simulate import simulate
 from .presets import ROBOTS
 
 LOG_SUFFIXES = (".csv", ".mcap", ".bag", ".db3", ".log", ".txt", ".clf")
@@ -254,6 +256,10 @@ def methods(as_json):
             d = p["default"]
             d = ", ".join(f"{k}: {v}" for k, v in d.items()) if isinstance(d, dict) else d
             click.echo(f"    {p['name']} = {d}  ({p['doc']}; {p['reference']})")
+
+
+cli.add_command(simulate)
+cli.add_command(bench)
 
 
 def main():  # console script entry point
