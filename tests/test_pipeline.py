@@ -1,0 +1,75 @@
+"""Pose interpolation, range handling and the pose-change gate."""
+import math
+
+import numpy as np
+import pytest
+
+from certgrid.fusion import METHODS
+from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors
+from certgrid.readers.base import InputError, Log, PoseTrack, Readings, Sensor
+
+
+def test_pose_interpolation_linear_and_shortest_arc():
+    track = PoseTrack(np.array([0.0, 2.0]), np.array([0.0, 2.0]), np.array([1.0, 3.0]),
+                      np.array([math.radians(170), math.radians(-170)]))
+    x, y, yaw, inside = track.at(np.array([1.0, 0.5, 3.0]))
+    assert x[:2] == pytest.approx([1.0, 0.5]) and y[:2] == pytest.approx([2.0, 1.5])
+    assert abs(yaw[0]) == pytest.approx(math.pi)  # through 180, not through 0
+    assert math.degrees(yaw[1]) == pytest.approx(175.0)
+    assert inside.tolist() == [True, True, False]
+
+
+def sonar_log(times, ranges, pose_times=(0.0, 10.0), xs=(0.0, 10.0)):
+    poses = PoseTrack(np.array(pose_times), np.array(xs, float), np.zeros(len(xs)), np.zeros(len(xs)))
+    chunk = Readings.of(times, np.zeros(len(times)), ranges)
+    return Log("t.csv", "csv", [Sensor("s")], poses, lambda: iter([chunk]))
+
+
+SONAR = Sensor("s", kind="sonar", x=0.0, y=0.0, yaw=0.0, half_angle=math.radians(12.5), max_range=3.0,
+               min_range=0.2)
+
+
+def build(log, gate=GateSpec(0.0, 0.0), sensors=None):
+    sensors = resolve_sensors(log.sensors, sensors or [SONAR], "t.csv")
+    return build_map(log, sensors, METHODS["bayes"], {}, grid=GridSpec(0.1), gate=gate)
+
+
+def test_drops_are_counted_by_reason():
+    log = sonar_log([1, 2, 3, 4, 11], [1.0, 0.1, 3.0, np.inf, 1.0])
+    r = build(log).info["readings"]
+    assert r["used"] == 1
+    assert r["discarded"] == {"outside pose span": 1, "below min range": 1,
+                              "no return (at or beyond max range)": 2}
+
+
+def test_pose_change_gate_counts_robot_motion_per_sensor():
+    # robot moves 1 m/s; readings every 0.05 s; gate 0.14 m -> every third reading passes
+    times = np.arange(0, 1.0, 0.05)
+    log = sonar_log(times, np.full(len(times), 1.0))
+    r = build(log, gate=GateSpec(0.14, 10.0)).info["readings"]
+    passed = [0]
+    for k, t in enumerate(times):
+        if t - times[passed[-1]] >= 0.14 - 1e-9:
+            passed.append(k)
+    assert r["used"] == len(passed)
+    assert r["discarded"]["pose-change gate"] == len(times) - len(passed)
+
+
+def test_laser_no_return_clears_without_marking():
+    laser = Sensor("s", kind="laser", x=0.0, y=0.0, yaw=0.0, max_range=2.0)
+    log = sonar_log([1.0], [np.inf], pose_times=(0.0, 2.0), xs=(0.0, 0.0))
+    res = build(log, sensors=[laser])
+    occ, g = res.occupancy, res.grid
+    i, j = g.cell_of(1.0, 0.0)
+    assert occ[i, j] == pytest.approx(0.4, abs=1e-5)  # one miss: p_miss
+    assert occ.max() == pytest.approx(0.5)  # nothing marked occupied
+    log = sonar_log([1.0], [1.0], pose_times=(0.0, 2.0), xs=(0.0, 0.0))
+    res = build(log, sensors=[laser])
+    i, j = res.grid.cell_of(1.0, 0.0)
+    assert res.occupancy[i, j] == pytest.approx(0.7, abs=1e-5)  # the end cell: p_hit
+
+
+def test_reading_outside_pose_span_only_is_an_error():
+    log = sonar_log([20.0, 30.0], [1.0, 1.0])
+    with pytest.raises(InputError, match=r"t.csv: no reading falls inside the pose track's time span"):
+        build(log)
