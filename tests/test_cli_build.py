@@ -165,3 +165,21 @@ def test_methods_lists_parameters_with_seed_references(run):
     assert set(doc["bayes"]["models"]) == {"quadratic", "ribo-pinz", "murphy"}
     text = run("methods").output
     assert "max_occupied = 0.98" in text
+
+
+def test_grid_and_range_options(tmp_path, run):
+    from conftest import ROOT
+
+    log = ROOT / "sample_logs/corridor.csv"
+    r = run("build", log, "--robot", "pioneer3dx", "--config", ROOT / "sample_logs/corridor.toml",
+            "-r", "0.2", "--bounds", "0,0,27,6", "--max-range", "2.0", "--start", "10", "--end", "30",
+            "-o", tmp_path / "c", "-f", "json", "-q")
+    assert r.exit_code == 0, r.output
+    rep = json.loads((tmp_path / "c.json").read_text())
+    assert rep["grid"]["resolution"] == 0.2 and rep["grid"]["bounds"] == [0.0, 0.0, 27.0, 6.0]
+    assert rep["grid"]["width"] == 135 and rep["grid"]["height"] == 30
+    assert {s["max_range"] for s in rep["sensors"]} == {2.0}
+    # 16 sonars at 5 Hz over the 20 s window (both ends included)
+    assert rep["readings"]["total"] == 16 * 101
+    assert rep["readings"]["discarded"]["no return (at or beyond max range)"] > 0
+    assert rep["robot_preset"] == "pioneer3dx"
