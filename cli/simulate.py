@@ -32,11 +32,11 @@ import click
 import numpy as np
 
 from certgrid.cli.presets import ROBOTS
-from certgrid.readers.base import InputError, Sensor, wrap_angle
+from certgrid.readers.base import InputError, PoseTrack, Sensor, wrap_angle
 from certgrid.readers.mapfile import MapFile, load_map
 
 __all__ = [
-    "Trajectory", "Echoes", "load_waypoints", "check_path", "drive", "sensor_poses", "cast_lobes",
+    "Echoes", "load_waypoints", "check_path", "drive", "sensor_poses", "cast_lobes",
     "gaussian_noise", "simulate_log", "format_log", "write_atomic", "simulate",
 ]
 
@@ -52,19 +52,6 @@ LOBES_PER_BATCH = 256
 TURN_RATE = math.radians(60.0)
 #: Digits after the point in the CSV log (0.1 mm, 0.0001 s, 0.0001 rad).
 DIGITS = 4
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """Robot poses at the simulation steps (float64 arrays of one length)."""
-
-    time: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    yaw: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.time)
 
 
 @dataclass(frozen=True)
@@ -130,7 +117,7 @@ def load_waypoints(path: str) -> tuple[np.ndarray, list[int]]:
     return np.array(points, dtype=np.float64), lines
 
 
-def drive(points: np.ndarray, *, speed: float, rate: float, turn_rate: float = TURN_RATE) -> Trajectory:
+def drive(points: np.ndarray, *, speed: float, rate: float, turn_rate: float = TURN_RATE) -> PoseTrack:
     """Poses of a robot driving the polyline ``points``, sampled at ``rate`` Hz.
 
     The robot starts at the first waypoint facing the second, drives each
@@ -146,7 +133,7 @@ def drive(points: np.ndarray, *, speed: float, rate: float, turn_rate: float = T
 
     Returns
     -------
-    Trajectory
+    PoseTrack
     """
     legs = np.diff(points, axis=0)
     length = np.hypot(legs[:, 0], legs[:, 1])
@@ -163,7 +150,7 @@ def drive(points: np.ndarray, *, speed: float, rate: float, turn_rate: float = T
                 kx.append(kx[-1]), ky.append(ky[-1]), kyaw.append(kyaw[-1] + turn)
     steps = int(math.floor(kt[-1] * rate + 1e-9)) + 1
     t = np.arange(steps, dtype=np.float64) / rate
-    return Trajectory(time=t, x=np.interp(t, kt, kx), y=np.interp(t, kt, ky),
+    return PoseTrack(time=t, x=np.interp(t, kt, kx), y=np.interp(t, kt, ky),
                       yaw=wrap_angle(np.interp(t, kt, kyaw)))
 
 
@@ -191,7 +178,7 @@ def check_path(world: MapFile, points: np.ndarray, lines: Sequence[int], where: 
 
 # --- sensors and ray casting ------------------------------------------------
 
-def sensor_poses(traj: Trajectory, sensors: Sequence[Sensor]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sensor_poses(traj: PoseTrack, sensors: Sequence[Sensor]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World pose of every sensor at every step: mount composed with the robot pose.
 
     Returns
@@ -302,7 +289,7 @@ def gaussian_noise(echoes: Echoes, rng: np.random.Generator, *, sigma_rel: float
 
 # --- the whole run ----------------------------------------------------------
 
-def simulate_log(world: MapFile, traj: Trajectory, sensors: Sequence[Sensor], *, sensor_range: float,
+def simulate_log(world: MapFile, traj: PoseTrack, sensors: Sequence[Sensor], *, sensor_range: float,
                  effects: Sequence[Effect], rng: np.random.Generator) -> Echoes:
     """Ray-cast every sensor at every step, then apply ``effects`` in order.
 
@@ -332,7 +319,7 @@ def _fmt(values: np.ndarray) -> list[str]:
     return [zero if s == "-" + zero else s for s in out]
 
 
-def format_log(traj: Trajectory, names: Sequence[str], echoes: Echoes) -> str:
+def format_log(traj: PoseTrack, names: Sequence[str], echoes: Echoes) -> str:
     """The CSV log: header, then per step one pose row and one row per sensor.
 
     Columns ``time,x,y,yaw,sensor,range`` (DESIGN.md §4); a pose row leaves
