@@ -1,0 +1,533 @@
+"""CARMEN text logs, plain or gzip-compressed.
+
+One message per line, ``KEYWORD fields... ipc_timestamp hostname logger_timestamp``
+(CARMEN's ``writelog.c``).  Lines read:
+
+``FLASER`` / ``RLASER`` (old front / rear laser)
+    ``num_readings r1..rn x y theta odom_x odom_y odom_theta timestamp host logger_time``.
+``ROBOTLASER1``
+    ``laser_type start_angle fov angular_resolution max_range accuracy
+    remission_mode num_readings r1..rn num_remissions rem1..remm
+    laser_x laser_y laser_theta robot_x robot_y robot_theta
+    tv rv forward_safety side_safety turn_axis timestamp host logger_time``.
+    CARMEN writes ``laser_type`` first; a line without it (one field fewer
+    before ``num_readings``) is recognised too.
+``SONAR``
+    ``cone_angle num_sonars r1..rn (x y theta)*n timestamp host logger_time``:
+    one sensor per sonar, ``sonar0 .. sonar{n-1}`` (the names of the presets),
+    mounted at the line's offsets, ``half_angle = cone_angle / 2`` (CARMEN's
+    cone angle is the full opening).
+``ODOM``
+    ``x y theta tv rv accel timestamp host logger_time`` (raw odometry).
+``PARAM``
+    ``name value ...``: parsed, listed, not used.
+
+Comment lines (``#``) and unknown keywords (e.g. ``NEFF``, ``TRUEPOS``) are
+skipped and counted in ``Log.skipped``; a known line with too few fields, or a
+field that is not a number, is an :class:`InputError` naming file and line.
+
+Poses and mounts
+----------------
+The laser lines' ``x y theta`` (the *laser pose* fields) is the laser's pose in
+the world; corrected logs (e.g. Radish's ``intel-corrected.log``) carry the
+corrected pose there.  The pose track is taken from the laser pose fields of
+one laser line type -- ``FLASER``, else ``ROBOTLASER1``, else ``RLASER`` -- and
+that laser is the robot: its sensor is mounted at (0, 0, 0).  Without laser
+lines the track comes from ``ODOM``.  ``ReadOptions.pose_source`` picks
+``flaser``, ``robotlaser1``, ``rlaser`` or ``odom`` explicitly.  A
+``ROBOTLASER1`` that is not the pose source is mounted at
+``robot_pose^-1 ∘ laser_pose`` of its first line; another FLASER/RLASER has
+no known mount (give it in the config).  Sonar offsets are relative to the
+robot; when a laser is the pose source they are applied to the laser pose.
+
+Beam angles
+-----------
+ROBOTLASER1: ``start_angle + k * angular_resolution``.  FLASER/RLASER carry no
+angles; CARMEN's convention (its ``log_corrected_laser.c`` projects beam ``i``
+at ``-M_PI/2 + M_PI*i/180.0``) is 180 beams, one degree apart, the first at
+-90 degrees (right of the heading), counter-clockwise.  Checked on the real
+Intel log (``../shared/realdata/radish-intel``): the beam end points of all
+910 scans (ranges under 40 m), drawn at the laser poses, give the layout and
+orientation of ``intel-corrected.png``; they hit 26 488 distinct 5 cm cells
+with this convention, against 99 209 with the beam order reversed (a smeared
+mirror image), 28 041 with a half-degree shift and 28 735 with 180 beams
+spread over 179 steps (crisp walls hit fewest cells).  A FLASER with another
+beam count is spread evenly over 180 degrees, ends included.
+
+Times are the ``ipc_timestamp`` field (seconds).  Sensor names are the line
+type in lower case (``flaser``, ``rlaser``, ``robotlaser1``); ``topics`` in
+:class:`ReadOptions` selects line types (``FLASER``, ``SONAR``, ...).
+"""
+from __future__ import annotations
+
+import gzip
+import math
+import zlib
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from . import ReaderPlugin, ReadOptions, register
+from .base import InputError, Log, PoseTrack, Readings, Sensor, wrap_angle
+
+__all__ = ["accepts", "open_carmen", "parse_line", "flaser_bearings", "LaserLine", "SonarLine", "OdomLine"]
+
+GZIP_MAGIC = b"\x1f\x8b"
+LASERS = ("FLASER", "RLASER", "ROBOTLASER1")
+READING_LINES = LASERS + ("SONAR",)
+KNOWN = READING_LINES + ("ODOM", "PARAM")
+#: Keywords that mark a CARMEN log when sniffing (known ones plus common others).
+SNIFF_KEYWORDS = KNOWN + ("TRUEPOS", "SYNC", "RAWLASER1", "RAWLASER2", "ROBOTLASER2", "GLOBALPOS", "NEFF")
+#: Pose sources, in the default order of preference.
+POSE_SOURCES = ("FLASER", "ROBOTLASER1", "RLASER", "ODOM")
+
+
+# ----------------------------------------------------------------------------
+# Sniffing and opening
+
+def _text_head(head: bytes) -> str | None:
+    if head.startswith(GZIP_MAGIC):
+        try:
+            head = zlib.decompressobj(zlib.MAX_WBITS | 16).decompress(head)
+        except zlib.error:
+            return None
+    try:
+        return head.decode("ascii", errors="strict")
+    except UnicodeDecodeError:
+        return None
+
+
+def accepts(path: str, head: bytes) -> bool:
+    """A CARMEN log (plain or gzip) by its content: a known keyword starts a line."""
+    text = _text_head(head)
+    if not text:
+        return False
+    lines = text.splitlines()[:-1] or text.splitlines()  # the last line may be cut
+    for line in lines[:50]:
+        if line.startswith("# CARMEN") or line.startswith("# message formats defined"):
+            return True
+        tokens = line.split()
+        if tokens and not line.startswith("#"):
+            return tokens[0] in SNIFF_KEYWORDS and "," not in line
+    return False
+
+
+def _open_text(path: str):
+    try:
+        with open(path, "rb") as f:
+            gz = f.read(2) == GZIP_MAGIC
+        if gz:
+            return gzip.open(path, "rt", encoding="ascii", errors="replace")
+        return open(path, "rt", encoding="ascii", errors="replace")
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror})") from None
+
+
+def _lines(path: str) -> Iterator[tuple[int, str]]:
+    """``(line number, text)``; gzip and read errors become InputError."""
+    f = _open_text(path)
+    n = 0
+    try:
+        with f:
+            for n, line in enumerate(f, start=1):
+                yield n, line
+    except (OSError, EOFError, zlib.error) as err:  # gzip.BadGzipFile is an OSError
+        raise InputError(path, f"line {n + 1}: corrupt or truncated gzip data ({err})") from None
+
+
+# ----------------------------------------------------------------------------
+# Parsing one line
+
+@dataclass(frozen=True)
+class LaserLine:
+    """FLASER, RLASER or ROBOTLASER1."""
+
+    kind: str
+    time: float
+    ranges: np.ndarray  # float64
+    start: float
+    step: float
+    max_range: float | None
+    laser_pose: tuple[float, float, float]
+    robot_pose: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SonarLine:
+    time: float
+    cone: float
+    ranges: np.ndarray  # float64, one per sonar
+    offsets: np.ndarray  # (n, 3) x, y, theta
+
+
+@dataclass(frozen=True)
+class OdomLine:
+    time: float
+    pose: tuple[float, float, float]
+
+
+class _Fields:
+    """The tokens of one line, with checked access."""
+
+    def __init__(self, where: str, tokens: list[str]):
+        self.where = where
+        self.tokens = tokens
+        self.key = tokens[0]
+
+    def need(self, n: int, layout: str) -> None:
+        if len(self.tokens) < n:
+            raise InputError(self.where, f"{self.key} needs at least {n} fields ({layout}), "
+                             f"found {len(self.tokens)}")
+
+    def floats(self, a: int, b: int, what: str) -> np.ndarray:
+        try:
+            return np.array(self.tokens[a:b], dtype=np.float64)
+        except ValueError:
+            bad = next(t for t in self.tokens[a:b] if not _is_number(t))
+            raise InputError(self.where, f"{self.key} {what}: {bad!r} is not a number") from None
+
+    def number(self, i: int, what: str) -> float:
+        return float(self.floats(i, i + 1, what)[0])
+
+    def count(self, i: int, what: str) -> int:
+        text = self.tokens[i] if i < len(self.tokens) else ""
+        try:
+            n = int(text)
+        except ValueError:
+            raise InputError(self.where, f"{self.key} {what}: {text!r} is not a count") from None
+        if n < 0:
+            raise InputError(self.where, f"{self.key} {what}: {n} is negative")
+        return n
+
+    def pose(self, i: int, what: str) -> tuple[float, float, float]:
+        x, y, th = self.floats(i, i + 3, what)
+        return float(x), float(y), float(th)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def flaser_bearings(n: int) -> tuple[float, float]:
+    """``(start, step)`` of an old-style FLASER/RLASER line of ``n`` beams.
+
+    180 beams: -90 degrees, one degree apart (CARMEN's convention); other
+    counts evenly over 180 degrees, both ends included.
+    """
+    if n == 180 or n < 2:
+        return -math.pi / 2, math.pi / 180
+    return -math.pi / 2, math.pi / (n - 1)
+
+
+def _old_laser(f: _Fields) -> LaserLine:
+    layout = "num_readings, ranges, x y theta, odom x y theta, timestamp"
+    f.need(2, layout)
+    n = f.count(1, "num_readings")
+    f.need(2 + n + 7, layout)
+    start, step = flaser_bearings(n)
+    return LaserLine(f.key.lower(), f.number(2 + n + 6, "timestamp"), f.floats(2, 2 + n, "range"),
+                     start, step, None, f.pose(2 + n, "laser pose"), f.pose(5 + n, "odom pose"))
+
+
+def _robotlaser_offset(f: _Fields) -> int:
+    """1 if the line has CARMEN's ``laser_type`` field first, 0 if not."""
+    for offset in (1, 0):
+        i = 7 + offset
+        try:
+            n = int(f.tokens[i])
+            m = int(f.tokens[i + 1 + n])
+        except (IndexError, ValueError):
+            continue
+        if n >= 0 and m >= 0 and len(f.tokens) >= i + 1 + n + 1 + m + 12:
+            return offset
+    return 1
+
+
+def _robot_laser(f: _Fields) -> LaserLine:
+    layout = ("laser_type start_angle fov resolution max_range accuracy remission_mode num_readings ranges "
+              "num_remissions remissions laser pose robot pose tv rv forward side turn_axis timestamp")
+    f.need(9, layout)
+    o = _robotlaser_offset(f)
+    start, _fov, step, max_range = f.floats(o + 1, o + 5, "header")
+    i = o + 7
+    n = f.count(i, "num_readings")
+    f.need(i + 1 + n + 1, layout)
+    m = f.count(i + 1 + n, "num_remissions")
+    p = i + 1 + n + 1 + m
+    f.need(p + 12, layout)
+    return LaserLine("robotlaser1", f.number(p + 11, "timestamp"), f.floats(i + 1, i + 1 + n, "range"),
+                     float(start), float(step), float(max_range), f.pose(p, "laser pose"), f.pose(p + 3, "robot pose"))
+
+
+def _sonar(f: _Fields) -> SonarLine:
+    layout = "cone_angle num_sonars ranges (x y theta)*n timestamp"
+    f.need(3, layout)
+    n = f.count(2, "num_sonars")
+    f.need(3 + 4 * n + 1, layout)
+    return SonarLine(f.number(3 + 4 * n, "timestamp"), f.number(1, "cone_angle"),
+                     f.floats(3, 3 + n, "range"), f.floats(3 + n, 3 + 4 * n, "offset").reshape(n, 3))
+
+
+def _odom(f: _Fields) -> OdomLine:
+    f.need(8, "x y theta tv rv accel timestamp")
+    return OdomLine(f.number(7, "timestamp"), f.pose(1, "pose"))
+
+
+def parse_line(where: str, tokens: list[str]):
+    """A known CARMEN line as a LaserLine, SonarLine, OdomLine or ``("PARAM", name, value)``."""
+    f = _Fields(where, tokens)
+    if f.key in ("FLASER", "RLASER"):
+        return _old_laser(f)
+    if f.key == "ROBOTLASER1":
+        return _robot_laser(f)
+    if f.key == "SONAR":
+        return _sonar(f)
+    if f.key == "ODOM":
+        return _odom(f)
+    if f.key == "PARAM":
+        f.need(3, "name value")
+        return ("PARAM", tokens[1], tokens[2])
+    raise ValueError(f.key)
+
+
+def _parsed(path: str) -> Iterator[tuple[int, str, object]]:
+    """``(line number, keyword, parsed)``; parsed is None for skipped lines."""
+    for n, text in _lines(path):
+        tokens = text.split()
+        if not tokens:
+            continue
+        if tokens[0].startswith("#"):
+            yield n, "#", None
+        elif tokens[0] in KNOWN:
+            yield n, tokens[0], parse_line(f"{path}: line {n}", tokens)
+        else:
+            yield n, tokens[0], None
+
+
+# ----------------------------------------------------------------------------
+# The first pass
+
+def _compose(a, b):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], float(wrap_angle(a[2] + b[2]))
+
+
+def _inverse(a):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return -c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2]
+
+
+def _drop_mask(r: np.ndarray, skipped: dict) -> np.ndarray:
+    nan = np.isnan(r)
+    negative = r < 0
+    if nan.any():
+        skipped["NaN range"] = skipped.get("NaN range", 0) + int(nan.sum())
+    if negative.any():
+        skipped["negative range"] = skipped.get("negative range", 0) + int(negative.sum())
+    return ~(nan | negative)
+
+
+class _Scan:
+    """Counts, poses, sensor geometry and validation, before any reading is streamed."""
+
+    def __init__(self, path: str):
+        self.counts: dict[str, int] = {}
+        self.first_line: dict[str, int] = {}
+        self.first: dict[str, object] = {}
+        self.poses: dict[str, list] = {k: [] for k in POSE_SOURCES}
+        self.params: dict[str, str] = {}
+        self.reading_times: list[tuple[float, str, int]] = []  # (time, keyword, valid readings)
+        self.dropped: dict[str, int] = {}
+        for n, key, line in _parsed(path):
+            self.counts[key] = self.counts.get(key, 0) + 1
+            self.first_line.setdefault(key, n)
+            if line is None:
+                continue
+            self.first.setdefault(key, line)
+            if isinstance(line, LaserLine):
+                self.poses[key].append((line.time, *line.laser_pose))
+                valid = int(_drop_mask(line.ranges.astype(np.float32), self.dropped).sum())
+                self.reading_times.append((line.time, key, valid))
+            elif isinstance(line, SonarLine):
+                valid = int(_drop_mask(line.ranges.astype(np.float32), self.dropped).sum())
+                self.reading_times.append((line.time, key, valid))
+            elif isinstance(line, OdomLine):
+                self.poses["ODOM"].append((line.time, *line.pose))
+            else:
+                self.params[line[1]] = line[2]
+
+
+def _track(rows: list) -> PoseTrack:
+    a = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    a = a[np.argsort(a[:, 0], kind="stable")]
+    return PoseTrack(*(a[:, i].copy() for i in range(4)))
+
+
+def _choose_pose(path: str, scan: _Scan, wanted: str | None) -> str | None:
+    present = [k for k in POSE_SOURCES if scan.poses[k]]
+    if wanted is None:
+        return present[0] if present else None
+    key = wanted.upper()
+    if key not in POSE_SOURCES:
+        raise InputError(path, f"pose source {wanted!r}: a CARMEN log's pose sources are "
+                         f"{', '.join(k.lower() for k in POSE_SOURCES)}")
+    if key not in present:
+        raise InputError(path, f"pose source {wanted!r}: the log has no {key} lines "
+                         f"(present: {', '.join(k.lower() for k in present) or 'none'})")
+    return key
+
+
+def _laser_sensor(key: str, line: LaserLine, pose_key: str | None, first: int) -> Sensor:
+    where = f"log line {first} ({key})"
+    source = {"name": "line type", "kind": "line type", "half_angle": "line type (a ray)"}
+    fields = {}
+    if key == pose_key:
+        fields.update(x=0.0, y=0.0, yaw=0.0)
+        source.update(x="laser pose is the robot pose (CARMEN)", y="laser pose is the robot pose (CARMEN)",
+                      yaw="laser pose is the robot pose (CARMEN)")
+    elif key == "ROBOTLASER1":
+        x, y, yaw = _compose(_inverse(line.robot_pose), line.laser_pose)
+        fields.update(x=x, y=y, yaw=yaw)
+        source.update(x=f"{where}: robot pose^-1 * laser pose", y=f"{where}: robot pose^-1 * laser pose",
+                      yaw=f"{where}: robot pose^-1 * laser pose")
+    if line.max_range is not None:
+        fields["max_range"] = line.max_range
+        source["max_range"] = f"{where} max_range"
+    return Sensor(key.lower(), kind="laser", half_angle=0.0, topic=key, source=source, **fields)
+
+
+def _sonar_sensors(line: SonarLine, first: int) -> list[Sensor]:
+    where = f"log line {first} (SONAR)"
+    out = []
+    for i, (x, y, th) in enumerate(line.offsets):
+        src = {"name": "sonar index", "kind": "line type", "half_angle": f"{where} cone_angle / 2",
+               "x": f"{where} offsets", "y": f"{where} offsets", "yaw": f"{where} offsets"}
+        out.append(Sensor(f"sonar{i}", kind="sonar", x=float(x), y=float(y), yaw=float(th),
+                          half_angle=line.cone / 2, topic="SONAR", source=src))
+    return out
+
+
+def _select(path: str, scan: _Scan, topics) -> tuple[str, ...]:
+    present = [k for k in READING_LINES if scan.counts.get(k)]
+    if not topics:
+        return tuple(present)
+    wanted = tuple(t.upper() for t in topics)
+    for t, key in zip(topics, wanted):
+        if key not in scan.counts:
+            raise InputError(path, f"line type {t} is not in the log "
+                             f"(present: {', '.join(k for k in scan.counts if k != '#')})")
+        if key not in READING_LINES and key not in POSE_SOURCES:
+            raise InputError(path, f"line type {t} carries no readings or poses")
+    return tuple(k for k in present if k in wanted)
+
+
+def _topics(scan: _Scan, selected, pose_key) -> list[dict]:
+    out = []
+    for key, count in scan.counts.items():
+        entry = {"topic": key, "type": "comment" if key == "#" else f"CARMEN {key}", "count": count}
+        if key in READING_LINES:
+            if key in selected:
+                entry["used_as"] = "readings"
+                if key == pose_key:
+                    entry["why"] = "also the pose source (laser pose fields)"
+            elif key == pose_key:
+                entry["used_as"] = "poses"
+            else:
+                entry.update(used_as="skipped", why="not selected (--topics)")
+        elif key == pose_key:
+            entry["used_as"] = "poses"
+        elif key == "ODOM":
+            entry.update(used_as="skipped", why=f"raw odometry; pose source is {pose_key} laser pose")
+        elif key == "PARAM":
+            entry.update(used_as="skipped", why="parameters are not used")
+        elif key == "#":
+            entry.update(used_as="skipped", why="comment lines")
+        else:
+            entry.update(used_as="skipped", why="unknown line type")
+        out.append(entry)
+    return out
+
+
+def open_carmen(path: str, options: ReadOptions) -> Log:
+    """Open a CARMEN log (plain text or gzip)."""
+    scan = _Scan(path)
+    selected = _select(path, scan, options.topics)
+    pose_key = _choose_pose(path, scan, options.pose_source)
+    track = _track(scan.poses[pose_key]) if pose_key else _track([])
+
+    sensors: list[Sensor] = []
+    index: dict[str, int] = {}
+    for key in LASERS:
+        if key in selected:
+            index[key] = len(sensors)
+            sensors.append(_laser_sensor(key, scan.first[key], pose_key, scan.first_line[key]))
+    if "SONAR" in selected:
+        index["SONAR"] = len(sensors)
+        sensors.extend(_sonar_sensors(scan.first["SONAR"], scan.first_line["SONAR"]))
+
+    times = [t for t, _k, _n in scan.reading_times] + list(track.time[:1])
+    t0 = min(times) if times else 0.0
+    lo = -math.inf if options.start is None else t0 + float(options.start)
+    hi = math.inf if options.end is None else t0 + float(options.end)
+    count = outside = 0
+    for t, key, n in scan.reading_times:
+        if key in selected:
+            if lo <= t <= hi:
+                count += n
+            else:
+                outside += n
+    skipped = dict(scan.dropped)
+    for key, n in scan.counts.items():
+        if key == "#":
+            skipped["comment lines"] = n
+        elif key not in KNOWN:
+            skipped[f"unknown line type {key}"] = n
+    if outside:
+        skipped["outside the --start/--end window"] = outside
+    if options.start is not None or options.end is not None:
+        i = max(int(np.searchsorted(track.time, lo)) - 1, 0)
+        j = min(int(np.searchsorted(track.time, hi, side="right")) + 1, len(track))
+        track = PoseTrack(*(a[i:j].copy() for a in (track.time, track.x, track.y, track.yaw)))
+
+    chunk_size = max(1, int(options.chunk_size))
+
+    def chunks() -> Iterator[Readings]:
+        buf: list[tuple] = []
+        held = 0
+        for _n, key, line in _parsed(path):
+            if key not in index or not lo <= line.time <= hi:
+                continue
+            r = line.ranges.astype(np.float32)
+            if isinstance(line, LaserLine):
+                sensor = np.full(len(r), index[key], np.int32)
+                k = np.arange(len(r), dtype=np.float64)
+                bearing = (line.start + k * line.step).astype(np.float32)
+            else:
+                sensor = index[key] + np.arange(len(r), dtype=np.int32)
+                bearing = np.zeros(len(r), np.float32)
+            keep = _drop_mask(r, {})
+            buf.append((np.full(int(keep.sum()), line.time), sensor[keep], r[keep], bearing[keep]))
+            held += int(keep.sum())
+            if held >= chunk_size:
+                yield _merge(buf)
+                buf, held = [], 0
+        if held:
+            yield _merge(buf)
+
+    return Log(path=path, format="carmen", sensors=sensors, poses=track, chunks=chunks,
+               reading_count=count, topics=_topics(scan, selected, pose_key), skipped=skipped,
+               pose_source=f"{pose_key} {'pose' if pose_key == 'ODOM' else 'laser pose'} fields"
+               if pose_key else None)
+
+
+def _merge(buf: list[tuple]) -> Readings:
+    r = Readings(*(np.concatenate([b[i] for b in buf]) for i in range(4)))
+    return r.take(np.argsort(r.time, kind="stable"))
+
+
+register(ReaderPlugin("carmen", accepts, open_carmen, "CARMEN logs (FLASER, RLASER, ROBOTLASER1, SONAR, ODOM)"))

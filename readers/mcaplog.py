@@ -1,0 +1,196 @@
+"""Standalone MCAP files (``.mcap``), read with the ``mcap`` library.
+
+Chunked or unchunked, uncompressed, zstd or lz4.  A file with a summary
+section is read through its chunk indexes in log-time order; a file without
+one (a recording that was not finalised with a summary) is read by streaming
+its records, with memory bounded by one chunk.  Messages are read in file
+order (log-time order in practice; readings are sorted by time within each
+chunk), and merged by log time through the chunk index only when chunks
+overlap in time.
+
+ROS 2 channels (schema encoding ``ros2msg`` or ``ros2idl``, message encoding
+``cdr``) and ROS 1 channels (``ros1msg`` / ``ros1``) are read; the schema in
+the file defines the type (parsed by rosbags' typesys), so no ROS install is
+needed.  Range and LaserScan are decoded in bulk with numpy, other types by
+rosbags' deserializers; message semantics are in
+:mod:`certgrid.readers.rosmsgs`.  Channels of other encodings (JSON,
+protobuf, ...) are listed and skipped.
+
+Truncated or corrupt files are an :class:`InputError` naming the file.
+"""
+from __future__ import annotations
+
+import struct
+from typing import Iterator
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
+
+from . import ReaderPlugin, ReadOptions, register
+from .base import InputError, Log
+from .rosmsgs import Topic, build_log, normalize_type
+
+__all__ = ["MAGIC", "accepts", "open_mcap", "McapSource", "typestore_for_schema"]
+
+MAGIC = b"\x89MCAP0\r\n"
+ENCODINGS = {"cdr": "cdr", "ros1": "ros1"}
+SCHEMA_ENCODINGS = {"cdr": ("ros2msg", "ros2idl"), "ros1": ("ros1msg",)}
+
+try:  # the compressors raise their own error types on corrupt chunks
+    from zstandard import ZstdError as _ZstdError
+except ImportError:  # pragma: no cover - zstandard is a dependency of mcap's zstd support
+    _ZstdError = McapError
+
+_MCAP_ERRORS = (McapError, _ZstdError, struct.error, EOFError, ValueError, KeyError, IndexError,
+                RuntimeError, OSError, UnicodeDecodeError)
+
+
+def accepts(path: str, head: bytes) -> bool:
+    """An MCAP file, by its magic bytes."""
+    return head.startswith(MAGIC)
+
+
+def _message(err: BaseException) -> str:
+    text = str(err) or type(err).__name__
+    return text.splitlines()[0]
+
+
+def typestore_for_schema(schema: Schema):
+    """A rosbags typestore knowing ``schema``'s type, from the schema's own text.
+
+    Returns
+    -------
+    (typestore, None) or (None, problem)
+    """
+    try:
+        text = schema.data.decode("utf-8")
+        if schema.encoding in ("ros2msg", "ros1msg"):
+            types = get_types_from_msg(text, schema.name)
+        elif schema.encoding == "ros2idl":
+            types = {}
+            sep = "=" * 80 + "\n"
+            parts = text.split(sep)[1:] if text.startswith(sep + "IDL: ") else [text]
+            for part in parts:
+                types.update(get_types_from_idl(part.split("\n", 1)[1] if part.startswith("IDL: ") else part))
+        else:
+            return None, f"schema encoding {schema.encoding!r} is not read"
+        store = get_typestore(Stores.EMPTY)
+        store.register(types)
+    except (TypesysError, UnicodeDecodeError, ValueError, KeyError, IndexError) as err:
+        return None, f"cannot parse the {schema.encoding} schema of {schema.name} ({_message(err)})"
+    return store, None
+
+
+class McapSource:
+    """An MCAP file as a :class:`~certgrid.readers.rosmsgs.Source`."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.has_summary = False
+        self.overlapping = False
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+        schemas, channels, counts = self._catalogue()
+        self.topics = self._topics(schemas, channels, counts)
+
+    def _open(self):
+        try:
+            return open(self.path, "rb")
+        except OSError as err:
+            raise InputError(self.path, f"cannot read ({err.strerror})") from None
+
+    def _catalogue(self):
+        """Schemas, channels and per-channel message counts (None if unknown)."""
+        with self._open() as f:
+            try:
+                reader = make_reader(f, validate_crcs=True)
+                summary = reader.get_summary()
+            except _MCAP_ERRORS as err:
+                raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
+            if summary is not None:
+                self.has_summary = True
+                self.overlapping = _chunks_overlap(summary.chunk_indexes)
+                stats = summary.statistics
+                counts = dict(stats.channel_message_counts) if stats else None
+                if stats and stats.message_count:
+                    self.start_ns, self.end_ns = stats.message_start_time, stats.message_end_time
+                return summary.schemas, summary.channels, counts
+            return self._stream_catalogue(f)
+
+    def _stream_catalogue(self, f):
+        """Without a summary: one streaming pass over the records."""
+        f.seek(0)
+        schemas, channels, counts = {}, {}, {}
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Message):
+                    counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+        except _MCAP_ERRORS as err:
+            raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
+        return schemas, channels, counts
+
+    def _topics(self, schemas: dict, channels: dict, counts: dict | None) -> list[Topic]:
+        topics: dict[str, Topic] = {}
+        stores: dict[int, tuple] = {}
+        for cid, channel in sorted(channels.items()):
+            count = None if counts is None else counts.get(cid, 0)
+            known = topics.get(channel.topic)
+            if known is not None:
+                if known.count is not None and count is not None:
+                    known.count += count
+                continue
+            schema = schemas.get(channel.schema_id)
+            encoding = ENCODINGS.get(channel.message_encoding, channel.message_encoding)
+            msgtype = normalize_type(schema.name) if schema is not None else "(no schema)"
+            store, problem = None, None
+            if channel.message_encoding not in ENCODINGS:
+                problem = f"message encoding {channel.message_encoding!r} is not read"
+            elif schema is None:
+                problem = "channel has no schema"
+            elif schema.encoding not in SCHEMA_ENCODINGS[encoding]:
+                problem = f"schema encoding {schema.encoding!r} does not match message encoding {encoding!r}"
+            else:
+                if schema.id not in stores:
+                    stores[schema.id] = typestore_for_schema(schema)
+                store, problem = stores[schema.id]
+            topics[channel.topic] = Topic(channel.topic, msgtype, encoding, count, store, problem)
+        return list(topics.values())
+
+    def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
+        wanted = {t.name: t for t in topics}
+        with self._open() as f:
+            try:
+                reader = make_reader(f, validate_crcs=True)
+                # File order, which is log-time order unless chunks overlap in time: then
+                # mcap's log-time merge (a heap, ~4x slower).  Never without a summary:
+                # log-time order there would load the whole file into memory.
+                for _schema, channel, message in reader.iter_messages(
+                        topics=list(wanted), log_time_order=self.overlapping):
+                    yield wanted[channel.topic], message.log_time, message.data
+            except _MCAP_ERRORS as err:
+                raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
+
+
+def _chunks_overlap(indexes) -> bool:
+    """True if some chunk starts before an earlier chunk (in the file) ends."""
+    end = None
+    for ci in sorted(indexes, key=lambda c: c.chunk_start_offset):
+        if end is not None and ci.message_start_time < end:
+            return True
+        end = ci.message_end_time if end is None else max(end, ci.message_end_time)
+    return False
+
+
+def open_mcap(path: str, options: ReadOptions) -> Log:
+    """Open a standalone ``.mcap`` file."""
+    return build_log(McapSource(path), options, fmt="mcap")
+
+
+register(ReaderPlugin("mcap", accepts, open_mcap, "MCAP files with ROS 1 or ROS 2 messages"))

@@ -1,0 +1,153 @@
+"""ROS 1 ``.bag`` files and ROS 2 bag folders, through rosbags' ``AnyReader``.
+
+A ROS 2 bag is a folder holding ``metadata.yaml`` and its storage files
+(sqlite3 ``.db3`` or ``.mcap``); pass the folder (or one of its ``.db3``
+files, which stands for the folder).  No ROS installation is needed: message
+definitions come from the bag (ROS 1 connection headers, ROS 2 type
+descriptions), falling back to rosbags' built-in ROS 2 Humble types for bags
+that carry none.  Decoding and message semantics are shared with the MCAP
+reader, see :mod:`certgrid.readers.rosmsgs`.
+
+Errors from rosbags (``AnyReaderError``, ``ReaderError``, corrupt or truncated
+chunks, decompression errors) become one-line :class:`InputError` s naming the
+bag.
+"""
+from __future__ import annotations
+
+import os
+import sqlite3
+import struct
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Reader1Error
+from rosbags.rosbag2 import ReaderError as Reader2Error
+from rosbags.typesys import Stores, get_typestore
+
+from . import ReaderPlugin, ReadOptions, register
+from .base import InputError, Log
+from .rosmsgs import Topic, build_log, normalize_type
+
+__all__ = ["accepts", "open_bag", "BagSource"]
+
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+try:  # zstd-compressed ROS 2 bags raise zstandard's own error type
+    from zstandard import ZstdError as _ZstdError
+except ImportError:  # pragma: no cover
+    _ZstdError = AnyReaderError
+
+#: Errors a broken bag can raise from rosbags or the libraries under it
+#: (bz2 raises OSError, lz4 RuntimeError, sqlite3 its DatabaseError).
+_BAG_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, _ZstdError, sqlite3.DatabaseError, struct.error,
+               EOFError, ValueError, KeyError, IndexError, OSError, RuntimeError, UnicodeDecodeError)
+
+
+def _bag_folder(path: str) -> str | None:
+    """The ROS 2 bag folder ``path`` stands for, or None."""
+    p = Path(path)
+    if p.is_dir() and (p / "metadata.yaml").is_file():
+        return str(p)
+    if p.is_file() and p.suffix == ".db3" and (p.parent / "metadata.yaml").is_file():
+        return str(p.parent)
+    return None
+
+
+def accepts(path: str, head: bytes) -> bool:
+    """A ROS 1 bag by its magic, or a ROS 2 bag folder (or ``.db3`` inside one)."""
+    if path == "-":
+        return False
+    if head.startswith(ROS1_MAGIC):
+        return True
+    return _bag_folder(path) is not None
+
+
+def _message(err: BaseException) -> str:
+    text = " ".join(str(a) for a in err.args) if err.args else type(err).__name__
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+class BagSource:
+    """A bag as a :class:`~certgrid.readers.rosmsgs.Source`."""
+
+    def __init__(self, path: str):
+        self.path = path
+        folder = _bag_folder(path)
+        self.is2 = folder is not None
+        self._target = folder or path
+        self.topics: list[Topic] = []
+        self.duration: float | None = None
+        with self._open() as reader:
+            self.duration = reader.duration / 1e9 if reader.message_count else 0.0
+            self.topics = self._topics(reader)
+
+    @contextmanager
+    def _open(self) -> Iterator[AnyReader]:
+        with _as_bag_path(self._target, self.is2) as target:
+            try:
+                reader = AnyReader([target], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+                reader.open()
+            except FileNotFoundError as err:
+                raise InputError(self.path, f"cannot read ({err})") from None
+            except _BAG_ERRORS as err:
+                raise InputError(self.path, f"not a readable bag ({_message(err)})") from None
+            try:
+                yield reader
+            finally:
+                try:
+                    reader.close()
+                except _BAG_ERRORS:
+                    pass
+
+    def _topics(self, reader: AnyReader) -> list[Topic]:
+        encoding = "cdr" if reader.is2 else "ros1"
+        topics: dict[str, Topic] = {}
+        for c in reader.connections:
+            known = topics.get(c.topic)
+            if known is not None:
+                known.count = (known.count or 0) + c.msgcount
+                continue
+            msgtype = normalize_type(c.msgtype)
+            problem = None
+            if msgtype not in reader.typestore.fielddefs:
+                problem = f"no definition of {c.msgtype} in the bag"
+            topics[c.topic] = Topic(c.topic, msgtype, encoding, c.msgcount, reader.typestore, problem)
+        return list(topics.values())
+
+    def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
+        wanted = {t.name: t for t in topics}
+        with self._open() as reader:
+            connections = [c for c in reader.connections if c.topic in wanted]
+            if not connections:
+                return
+            try:
+                for c, t_ns, raw in reader.messages(connections=connections):
+                    yield wanted[c.topic], t_ns, raw
+            except _BAG_ERRORS as err:
+                raise InputError(self.path, f"corrupt bag data ({_message(err)})") from None
+
+
+@contextmanager
+def _as_bag_path(target: str, is2: bool) -> Iterator[Path]:
+    """``target`` as a path AnyReader reads: a ROS 1 bag must end in ``.bag``."""
+    path = Path(target)
+    if is2 or path.suffix == ".bag":
+        yield path
+        return
+    with tempfile.TemporaryDirectory(prefix="certgrid-bag-") as tmp:
+        link = Path(tmp) / "log.bag"
+        os.symlink(path.resolve(), link)
+        yield link
+
+
+def open_bag(path: str, options: ReadOptions) -> Log:
+    """Open a ROS 1 bag or a ROS 2 bag folder."""
+    source = BagSource(path)
+    return build_log(source, options, fmt="ros2 bag" if source.is2 else "ros1 bag")
+
+
+register(ReaderPlugin("rosbag", accepts, open_bag, "ROS 1 .bag files and ROS 2 bag folders (sqlite3, mcap)"))

@@ -1,0 +1,1074 @@
+"""ROS messages to certgrid sensors, poses and readings.
+
+Shared by the MCAP reader (:mod:`certgrid.readers.mcaplog`) and the bag reader
+(:mod:`certgrid.readers.rosbag`).  A container reader supplies a
+:class:`Source`: the topics it holds (:class:`Topic`: name, normalised message
+type, encoding ``cdr`` or ``ros1``, count, and a rosbags typestore that knows
+the type) and a ``messages(topics)`` iterator of ``(topic, log_time_ns, raw)``.
+:func:`build_log` turns that into a :class:`~certgrid.readers.base.Log`.
+
+Message semantics
+-----------------
+``sensor_msgs/Range``
+    One sensor per (topic, ``header.frame_id``), named after the frame id.
+    ``radiation_type`` ULTRASOUND (0) is kind ``sonar``, INFRARED (1) kind
+    ``infrared``.  ``field_of_view`` is the full cone angle, so
+    ``half_angle = field_of_view / 2``; ``min_range``/``max_range`` are taken
+    from the sensor's first message.  NaN ranges are dropped, ``-inf``
+    ("object too close", per the message definition) and other negative values
+    are dropped (the data model forbids negative ranges), each counted in
+    ``Log.skipped``; ``+inf`` (no return) and other out-of-band values are
+    passed through for the pipeline's own policy.
+``sensor_msgs/LaserScan``
+    One reading per beam at the scan's stamp, bearing
+    ``angle_min + k * angle_increment`` (computed in float64, stored float32),
+    kind ``laser``, half-angle 0, limits from ``range_min``/``range_max``.
+    NaN and negative beams dropped (counted), ``inf`` kept.  A scan with no
+    beams is an :class:`InputError`.
+``sensor_msgs/PointCloud2``
+    Float ``x, y, z`` fields; points with ``z_min <= z <= z_max`` (sensor frame;
+    ``ReadOptions.extra["z_min"]``/``["z_max"]``, default unbounded) become
+    readings ``range = hypot(x, y)``, ``bearing = atan2(y, x)``, kind
+    ``points``.  Points with a NaN coordinate, or outside the band, are counted.
+Poses
+    ``nav_msgs/Odometry``, ``geometry_msgs/PoseStamped``,
+    ``geometry_msgs/PoseWithCovarianceStamped`` (yaw from the quaternion) and
+    ``tf2_msgs/TFMessage`` on ``/tf``: the chain from the tree's root (e.g.
+    ``map -> odom -> base_footprint``) to the base frame (``base_footprint``,
+    else ``base_link``), composed in SE(2); upper links of the chain are
+    interpolated at the times of its densest moving link, and times outside a
+    moving link's span are dropped, never extrapolated.
+Pose source
+    ``ReadOptions.pose_source`` names one candidate (``/tf`` or a pose topic).
+    By default: the ``/tf`` chain if there is one, else odometry, else
+    ``PoseWithCovarianceStamped``, else ``PoseStamped`` (odometry before the
+    localisation topics because it is dense and continuous; a sparse
+    ``/amcl_pose`` is a poor track to interpolate), the most messages first
+    among topics of one type.
+Mounts
+    From ``/tf_static``: the static chain from the pose source's base frame to
+    the sensor frame.  Without it the mount is unknown (``None``) and comes from
+    the config.
+Times
+    ``header.stamp``, or the message's log time when the stamp is zero.
+``ReadOptions``
+    ``topics`` selects the reading topics; a selected pose topic restricts the
+    pose candidates to the selected ones (if none is selected, every pose topic
+    and ``/tf`` stay candidates); ``/tf_static`` is always read for mounts.
+    ``start``/``end`` are seconds from the earliest reading or pose time; they
+    select readings, and poses in the window plus one pose either side of it
+    (for interpolation at the edges).
+
+Speed
+-----
+Range and LaserScan messages of little-endian CDR or ROS 1 encoding whose
+definition has the standard field layout are decoded in bulk with numpy
+(DESIGN.md §5): a batch of messages is joined into one byte buffer and every
+field is gathered with vectorised offsets.  Other types (and unexpected
+layouts) go through rosbags' typestore deserializers, message by message.
+"""
+from __future__ import annotations
+
+import math
+from array import array
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Iterator, Protocol
+
+import numpy as np
+
+from .base import InputError, Log, PoseTrack, Readings, Sensor, wrap_angle
+
+__all__ = [
+    "RANGE", "SCAN", "CLOUD", "ODOMETRY", "POSE", "POSE_COV", "TF",
+    "READING_TYPES", "POSE_TYPES", "BASE_FRAMES",
+    "Topic", "Source", "Decoded", "normalize_type", "ns_to_seconds",
+    "yaw_from_quaternion", "compose", "decode_readings", "build_log",
+]
+
+RANGE = "sensor_msgs/msg/Range"
+SCAN = "sensor_msgs/msg/LaserScan"
+CLOUD = "sensor_msgs/msg/PointCloud2"
+ODOMETRY = "nav_msgs/msg/Odometry"
+POSE = "geometry_msgs/msg/PoseStamped"
+POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
+TF = "tf2_msgs/msg/TFMessage"
+READING_TYPES = (RANGE, SCAN, CLOUD)
+#: Pose message types, in the default order of preference (after /tf).
+POSE_TYPES = (ODOMETRY, POSE_COV, POSE)
+#: Robot base frames, in order of preference.
+BASE_FRAMES = ("base_footprint", "base_link")
+TF_STATIC_TOPICS = ("/tf_static", "tf_static")
+RADIATION_KINDS = {0: "sonar", 1: "infrared"}
+
+#: Messages decoded together (bulk decoding works on batches).
+BATCH_MESSAGES = 4096
+
+
+# ----------------------------------------------------------------------------
+# Topics and sources
+
+def normalize_type(name: str) -> str:
+    """``sensor_msgs/Range`` -> ``sensor_msgs/msg/Range`` (ROS 2 spelling)."""
+    parts = name.strip().split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name.strip()
+
+
+def ns_to_seconds(ns) -> np.ndarray:
+    """Integer nanoseconds to float64 seconds, without int->float rounding of the whole."""
+    ns = np.asarray(ns, dtype=np.int64)
+    return (ns // 1_000_000_000).astype(np.float64) + (ns % 1_000_000_000).astype(np.float64) / 1e9
+
+
+@dataclass(eq=False)
+class Topic:
+    """One topic of a log: its name, message type and how to decode it.
+
+    ``msgtype`` is normalised (``sensor_msgs/msg/Range``); ``encoding`` is
+    ``cdr`` (ROS 2) or ``ros1``; ``typestore`` is a rosbags ``Typestore``
+    that knows ``msgtype`` (``None`` if the log carries no definition);
+    ``problem`` says why the topic cannot be decoded, if it cannot.
+    """
+
+    name: str
+    msgtype: str
+    encoding: str
+    count: int | None = None
+    typestore: object | None = None
+    problem: str | None = None
+    _bulk: bool | None = field(default=None, repr=False)
+
+    def deserialize(self, raw) -> object:
+        """The message as a rosbags object (per-message fallback decoder)."""
+        if self.encoding == "cdr":
+            return self.typestore.deserialize_cdr(raw, self.msgtype)
+        return self.typestore.deserialize_ros1(raw, self.msgtype)
+
+    @property
+    def bulk(self) -> bool:
+        """True if the message layout is the one the numpy decoder expects."""
+        if self._bulk is None:
+            self._bulk = _layout_ok(self)
+        return self._bulk
+
+
+class Source(Protocol):
+    """What a container reader hands to :func:`build_log`."""
+
+    path: str
+    topics: list[Topic]
+
+    def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
+        """``(topic, log_time_ns, raw)`` of the given topics, in log order.
+
+        Opens the container afresh on every call; raises :class:`InputError`
+        for corrupt data.
+        """
+
+
+def _signature(typestore, typename: str) -> list[tuple[str, str]]:
+    """``[(field name, type)]`` of a message type, e.g. ``("ranges", "float32[]")``."""
+    out = []
+    for name, (node, desc) in typestore.fielddefs[typename][1]:
+        kind = getattr(node, "name", str(node))
+        if kind == "BASE":
+            out.append((name, desc[0]))
+        elif kind == "NAME":
+            out.append((name, desc))
+        elif kind == "SEQUENCE" and getattr(desc[0][0], "name", "") == "BASE":
+            out.append((name, desc[0][1][0] + "[]"))
+        else:
+            out.append((name, "?"))
+    return out
+
+
+_HEADER = [("stamp", "builtin_interfaces/msg/Time"), ("frame_id", "string")]
+_LAYOUTS = {
+    RANGE: [("header", "std_msgs/msg/Header"), ("radiation_type", "uint8"), ("field_of_view", "float32"),
+            ("min_range", "float32"), ("max_range", "float32"), ("range", "float32")],
+    SCAN: [("header", "std_msgs/msg/Header")] + [(n, "float32") for n in (
+        "angle_min", "angle_max", "angle_increment", "time_increment", "scan_time", "range_min", "range_max")]
+    + [("ranges", "float32[]")],
+}
+
+
+def _layout_ok(topic: Topic) -> bool:
+    want = _LAYOUTS.get(topic.msgtype)
+    if want is None or topic.typestore is None or topic.encoding not in ("cdr", "ros1"):
+        return False
+    try:
+        fields = _signature(topic.typestore, topic.msgtype)
+        header = _signature(topic.typestore, "std_msgs/msg/Header")
+        stamp = _signature(topic.typestore, "builtin_interfaces/msg/Time")
+    except (KeyError, TypeError, IndexError):
+        return False
+    want_header = ([("seq", "uint32")] if topic.encoding == "ros1" else []) + _HEADER
+    return (fields[:len(want)] == want and header == want_header
+            and [t for _n, t in stamp] in (["int32", "uint32"], ["uint32", "uint32"]))
+
+
+# ----------------------------------------------------------------------------
+# Bulk decoding with numpy
+
+class _Corrupt(Exception):
+    def __init__(self, index: int, what: str):
+        super().__init__(what)
+        self.index = index
+
+
+_AR4 = np.arange(4, dtype=np.int64)
+
+
+class _Packed:
+    """A batch of raw messages joined into one uint8 buffer with start/end offsets."""
+
+    def __init__(self, raws: list):
+        lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=len(raws))
+        self.ends = np.cumsum(lengths)
+        self.starts = self.ends - lengths
+        self.buf = np.frombuffer(b"".join(raws), dtype=np.uint8)
+
+    def need(self, pos: np.ndarray, nbytes, what: str) -> None:
+        short = pos + nbytes > self.ends
+        if short.any():
+            raise _Corrupt(int(np.argmax(short)), f"message too short for {what}")
+
+    def u8(self, pos: np.ndarray) -> np.ndarray:
+        return self.buf[pos]
+
+    def _four(self, pos: np.ndarray) -> np.ndarray:
+        return self.buf[pos[:, None] + _AR4]
+
+    def u32(self, pos: np.ndarray) -> np.ndarray:
+        return self._four(pos).view("<u4")[:, 0]
+
+    def i32(self, pos: np.ndarray) -> np.ndarray:
+        return self._four(pos).view("<i4")[:, 0]
+
+    def f32(self, pos: np.ndarray) -> np.ndarray:
+        return self._four(pos).view("<f4")[:, 0]
+
+
+def _strings(buf: np.ndarray, start: np.ndarray, length: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """Distinct strings at ``buf[start:start+length]`` and each message's index into them."""
+    m = int(length.max()) if len(length) else 0
+    if m == 0:
+        return [""], np.zeros(len(start), np.int32)
+    cols = np.arange(m, dtype=np.int64)
+    valid = cols < length[:, None]
+    chars = np.where(valid, buf[np.where(valid, start[:, None] + cols, 0)], 0).astype(np.uint8)
+    keys = np.ascontiguousarray(chars).view(f"S{m}")[:, 0]
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    return [u.decode("utf-8", "replace") for u in uniq], inverse.astype(np.int32).ravel()
+
+
+def _bulk_header(p: _Packed, encoding: str):
+    """Stamp (float64 s), frame index, frame names, offset after the header, alignment base."""
+    if encoding == "cdr":
+        p.need(p.starts, 4, "the CDR header")
+        little = (p.buf[p.starts] == 0) & (p.buf[p.starts + 1] == 1)
+        if not little.all():
+            return None  # big-endian or parameter-list CDR: per-message decoder
+        base = p.starts + 4
+        p.need(base, 12, "the header")
+        sec, nsec, n = p.i32(base), p.u32(base + 4), p.u32(base + 8).astype(np.int64)
+        text = base + 12
+        name_len = np.maximum(n - 1, 0)  # CDR strings count their NUL
+    else:
+        base = p.starts
+        p.need(base, 16, "the header")
+        sec, nsec, n = p.u32(base + 4), p.u32(base + 8), p.u32(base + 12).astype(np.int64)
+        text = base + 16
+        name_len = n
+    p.need(text, n, "header.frame_id")
+    frames, frame = _strings(p.buf, text, name_len)
+    stamp = sec.astype(np.float64) + nsec.astype(np.float64) / 1e9
+    return stamp, frame, frames, text + n, base
+
+
+def _align4(pos: np.ndarray, base: np.ndarray, encoding: str) -> np.ndarray:
+    if encoding != "cdr":
+        return pos  # ROS 1 serialisation is packed
+    return base + ((pos - base + 3) // 4) * 4
+
+
+@dataclass
+class _RangeCols:
+    stamp: np.ndarray
+    frame: np.ndarray
+    frames: list[str]
+    radiation: np.ndarray
+    fov: np.ndarray
+    min_range: np.ndarray
+    max_range: np.ndarray
+    range: np.ndarray
+
+
+@dataclass
+class _ScanCols:
+    stamp: np.ndarray
+    frame: np.ndarray
+    frames: list[str]
+    angle_min: np.ndarray
+    angle_increment: np.ndarray
+    range_min: np.ndarray
+    range_max: np.ndarray
+    count: np.ndarray  # int64 beams per message
+    ranges: np.ndarray  # float32, all beams of the batch
+
+
+def _bulk_range(raws: list, encoding: str) -> _RangeCols | None:
+    p = _Packed(raws)
+    head = _bulk_header(p, encoding)
+    if head is None:
+        return None
+    stamp, frame, frames, after, base = head
+    p.need(after, 1, "radiation_type")
+    radiation = p.u8(after)
+    f = _align4(after + 1, base, encoding)
+    p.need(f, 16, "the range fields")
+    return _RangeCols(stamp, frame, frames, radiation, p.f32(f), p.f32(f + 4), p.f32(f + 8), p.f32(f + 12))
+
+
+def _bulk_scan(raws: list, encoding: str) -> _ScanCols | None:
+    p = _Packed(raws)
+    head = _bulk_header(p, encoding)
+    if head is None:
+        return None
+    stamp, frame, frames, after, base = head
+    a = _align4(after, base, encoding)
+    p.need(a, 32, "the scan fields")
+    count = p.u32(a + 28).astype(np.int64)
+    p.need(a + 32, 4 * count, "the ranges")
+    msg = np.repeat(np.arange(len(raws)), count)
+    k = np.arange(int(count.sum()), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
+    ranges = p.f32((a + 32)[msg] + 4 * k)
+    return _ScanCols(stamp, frame, frames, p.f32(a), p.f32(a + 8), p.f32(a + 20), p.f32(a + 24), count, ranges)
+
+
+# ----------------------------------------------------------------------------
+# Per-message decoding (rosbags objects) into the same columns
+
+def _stamp_of(header) -> float:
+    return float(header.stamp.sec) + float(header.stamp.nanosec) / 1e9
+
+
+def _frame_index(names: Iterable[str]) -> tuple[list[str], np.ndarray]:
+    index: dict[str, int] = {}
+    idx = np.array([index.setdefault(n, len(index)) for n in names], dtype=np.int32)
+    return list(index), idx
+
+
+def _objs_range(msgs: list) -> _RangeCols:
+    frames, frame = _frame_index(m.header.frame_id for m in msgs)
+    return _RangeCols(
+        np.array([_stamp_of(m.header) for m in msgs], np.float64), frame, frames,
+        np.array([m.radiation_type for m in msgs], np.uint8),
+        np.array([m.field_of_view for m in msgs], np.float32),
+        np.array([m.min_range for m in msgs], np.float32),
+        np.array([m.max_range for m in msgs], np.float32),
+        np.array([m.range for m in msgs], np.float32))
+
+
+def _objs_scan(msgs: list) -> _ScanCols:
+    frames, frame = _frame_index(m.header.frame_id for m in msgs)
+    ranges = [np.asarray(m.ranges, np.float32).ravel() for m in msgs]
+    return _ScanCols(
+        np.array([_stamp_of(m.header) for m in msgs], np.float64), frame, frames,
+        np.array([m.angle_min for m in msgs], np.float32),
+        np.array([m.angle_increment for m in msgs], np.float32),
+        np.array([m.range_min for m in msgs], np.float32),
+        np.array([m.range_max for m in msgs], np.float32),
+        np.array([len(r) for r in ranges], np.int64),
+        np.concatenate(ranges) if ranges else np.zeros(0, np.float32))
+
+
+# ----------------------------------------------------------------------------
+# Columns to readings
+
+def _f32_value(v) -> float:
+    """A float32 field as the Python float of its shortest repr (0.02, not 0.0199999995)."""
+    return float(str(np.float32(v)))
+
+
+@dataclass
+class Decoded:
+    """Readings decoded from a batch of messages of one topic.
+
+    ``frame`` indexes ``frames`` per reading; ``first[i]`` holds the sensor
+    fields read from the first message of frame ``frames[i]``; ``dropped``
+    counts readings left out, by reason.
+    """
+
+    frames: list[str]
+    first: list[dict]
+    time: np.ndarray  # float64
+    frame: np.ndarray  # int32
+    range: np.ndarray  # float32
+    bearing: np.ndarray  # float32
+    dropped: dict = field(default_factory=dict)
+    stamp_zero: int = 0
+
+
+def _msg_times(stamp: np.ndarray, log_s: np.ndarray) -> tuple[np.ndarray, int]:
+    zero = stamp == 0
+    return np.where(zero, log_s, stamp), int(zero.sum())
+
+
+def _first_params(frame: np.ndarray, frames: list[str], params: Callable[[int], dict]) -> list[dict]:
+    uniq, first = np.unique(frame, return_index=True)
+    by_frame = dict(zip(uniq.tolist(), first.tolist()))
+    return [params(by_frame[i]) if i in by_frame else {} for i in range(len(frames))]
+
+
+def _count_drops(rng: np.ndarray) -> tuple[np.ndarray, dict]:
+    nan = np.isnan(rng)
+    close = rng == -np.inf
+    negative = (rng < 0) & ~close
+    dropped = {}
+    for reason, mask in (("NaN range", nan), ("range -inf (object too close)", close),
+                         ("negative range", negative)):
+        if mask.any():
+            dropped[reason] = int(mask.sum())
+    return ~(nan | close | negative), dropped
+
+
+def _range_decoded(c: _RangeCols, log_s: np.ndarray) -> Decoded:
+    time, zero = _msg_times(c.stamp, log_s)
+
+    def params(j: int) -> dict:
+        r = int(c.radiation[j])
+        return {"kind": RADIATION_KINDS.get(r), "radiation_type": r,
+                "half_angle": _f32_value(c.fov[j]) / 2,
+                "min_range": _f32_value(c.min_range[j]), "max_range": _f32_value(c.max_range[j])}
+
+    keep, dropped = _count_drops(c.range)
+    return Decoded(c.frames, _first_params(c.frame, c.frames, params), time[keep], c.frame[keep],
+                   c.range[keep], np.zeros(int(keep.sum()), np.float32), dropped, zero)
+
+
+def _scan_decoded(c: _ScanCols, log_s: np.ndarray, where: str) -> Decoded:
+    empty = c.count == 0
+    if empty.any():
+        t = float(log_s[int(np.argmax(empty))])
+        raise InputError(where, f"LaserScan at log time {t:.6f} s has zero beams (empty ranges)")
+    time, zero = _msg_times(c.stamp, log_s)
+    msg = np.repeat(np.arange(len(c.count)), c.count)
+    k = np.arange(len(msg), dtype=np.float64) - np.repeat(np.cumsum(c.count) - c.count, c.count)
+    bearing = (c.angle_min.astype(np.float64)[msg] + k * c.angle_increment.astype(np.float64)[msg])
+
+    def params(j: int) -> dict:
+        return {"kind": "laser", "half_angle": 0.0, "min_range": _f32_value(c.range_min[j]),
+                "max_range": _f32_value(c.range_max[j])}
+
+    keep, dropped = _count_drops(c.ranges)
+    return Decoded(c.frames, _first_params(c.frame, c.frames, params), time[msg][keep],
+                   c.frame[msg][keep], c.ranges[keep], bearing[keep].astype(np.float32), dropped, zero)
+
+
+_POINT_TYPES = {7: "f4", 8: "f8"}  # sensor_msgs/PointField FLOAT32, FLOAT64
+
+
+def _cloud_points(m) -> np.ndarray | None:
+    """(n, 3) float64 x, y, z of a PointCloud2, or None without float x, y, z fields."""
+    fields = {f.name: f for f in m.fields}
+    if not all(n in fields and fields[n].datatype in _POINT_TYPES for n in "xyz"):
+        return None
+    order = ">" if m.is_bigendian else "<"
+    n = int(m.width) * int(m.height)
+    step = int(m.point_step)
+    data = np.asarray(m.data, dtype=np.uint8)
+    if n == 0 or step == 0:
+        return np.zeros((0, 3))
+    if len(data) < n * step:
+        raise ValueError(f"PointCloud2 data holds {len(data)} bytes, needs {n * step}")
+    dtype = np.dtype({"names": list("xyz"), "formats": [order + _POINT_TYPES[fields[c].datatype] for c in "xyz"],
+                      "offsets": [int(fields[c].offset) for c in "xyz"], "itemsize": step})
+    pts = np.frombuffer(data.tobytes()[: n * step], dtype=dtype, count=n)
+    return np.stack([pts[c].astype(np.float64) for c in "xyz"], axis=1)
+
+
+def _cloud_decoded(msgs: list, log_s: np.ndarray, extra: dict) -> Decoded:
+    z_min = float(extra.get("z_min", -math.inf))
+    z_max = float(extra.get("z_max", math.inf))
+    frames, frame_of_msg = _frame_index(m.header.frame_id for m in msgs)
+    stamp = np.array([_stamp_of(m.header) for m in msgs], np.float64)
+    time_of_msg, zero = _msg_times(stamp, log_s)
+    times, frame, rng, bearing = [], [], [], []
+    dropped: dict[str, int] = {}
+    for j, m in enumerate(msgs):
+        pts = _cloud_points(m)
+        if pts is None:
+            dropped["PointCloud2 without float x, y, z fields"] = dropped.get(
+                "PointCloud2 without float x, y, z fields", 0) + 1
+            continue
+        nan = np.isnan(pts).any(axis=1)
+        band = (pts[:, 2] >= z_min) & (pts[:, 2] <= z_max) & ~nan
+        for reason, count in (("NaN point", int(nan.sum())), ("point outside z band", int((~band & ~nan).sum()))):
+            if count:
+                dropped[reason] = dropped.get(reason, 0) + count
+        p = pts[band]
+        times.append(np.full(len(p), time_of_msg[j]))
+        frame.append(np.full(len(p), frame_of_msg[j], np.int32))
+        rng.append(np.hypot(p[:, 0], p[:, 1]).astype(np.float32))
+        bearing.append(np.arctan2(p[:, 1], p[:, 0]).astype(np.float32))
+
+    def cat(parts, dtype):
+        return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
+
+    first = _first_params(frame_of_msg, frames, lambda j: {"kind": "points", "half_angle": 0.0})
+    return Decoded(frames, first, cat(times, np.float64), cat(frame, np.int32), cat(rng, np.float32),
+                   cat(bearing, np.float32), dropped, zero)
+
+
+def _where(path: str, topic: Topic) -> str:
+    return f"{path}: topic {topic.name}"
+
+
+def _deserialize_all(path: str, topic: Topic, raws: list, log_s: np.ndarray) -> list:
+    out = []
+    for raw, t in zip(raws, log_s):
+        try:
+            out.append(topic.deserialize(raw))
+        except Exception as err:  # rosbags SerdeError, struct errors, bad lengths: corrupt data
+            raise InputError(_where(path, topic),
+                             f"cannot decode {topic.msgtype} at log time {t:.6f} s ({err})") from None
+    return out
+
+
+def decode_readings(path: str, topic: Topic, raws: list, log_ns, *, extra: dict | None = None,
+                    bulk: bool = True) -> Decoded:
+    """Decode a batch of Range, LaserScan or PointCloud2 messages of one topic.
+
+    Parameters
+    ----------
+    path : str
+        The log, for error messages.
+    topic : Topic
+        The topic the messages come from.
+    raws : list of bytes
+        The serialised messages, in log order.
+    log_ns : array_like of int, shape (n,)
+        Their log times (ns), used where ``header.stamp`` is zero.
+    extra : dict, optional
+        ``ReadOptions.extra`` (``z_min``, ``z_max`` for point clouds).
+    bulk : bool
+        Use the numpy decoder where the layout allows (``False`` forces the
+        per-message rosbags decoder, for tests and benchmarks).
+
+    Returns
+    -------
+    Decoded
+    """
+    log_s = ns_to_seconds(log_ns)
+    where = _where(path, topic)
+    if topic.msgtype in (RANGE, SCAN):
+        cols = None
+        if bulk and topic.bulk:
+            try:
+                cols = (_bulk_range if topic.msgtype == RANGE else _bulk_scan)(raws, topic.encoding)
+            except _Corrupt as err:
+                raise InputError(where, f"corrupt {topic.msgtype} at log time "
+                                 f"{log_s[err.index]:.6f} s ({err})") from None
+        if cols is None:
+            msgs = _deserialize_all(path, topic, raws, log_s)
+            cols = (_objs_range if topic.msgtype == RANGE else _objs_scan)(msgs)
+        return _range_decoded(cols, log_s) if topic.msgtype == RANGE else _scan_decoded(cols, log_s, where)
+    if topic.msgtype == CLOUD:
+        msgs = _deserialize_all(path, topic, raws, log_s)
+        try:
+            return _cloud_decoded(msgs, log_s, extra or {})
+        except ValueError as err:
+            raise InputError(where, str(err)) from None
+    raise InputError(where, f"message type {topic.msgtype} carries no range readings")
+
+
+# ----------------------------------------------------------------------------
+# Poses and transforms
+
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Heading (rotation about z) of a unit quaternion, radians in [-pi, pi]."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def compose(a: tuple, b: tuple) -> tuple:
+    """SE(2) composition ``a ∘ b`` of ``(x, y, yaw)`` (scalars or arrays)."""
+    ax, ay, ath = a
+    bx, by, bth = b
+    c, s = np.cos(ath), np.sin(ath)
+    return ax + c * bx - s * by, ay + s * bx + c * by, wrap_angle(ath + bth)
+
+
+def _pose_of(msgtype: str, m) -> tuple[float, float, float]:
+    pose = m.pose.pose if msgtype in (ODOMETRY, POSE_COV) else m.pose
+    p, q = pose.position, pose.orientation
+    return float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w)
+
+
+def _frame(name: str) -> str:
+    return name.lstrip("/")
+
+
+class _Series:
+    """Growing float64 columns (time, x, y, yaw)."""
+
+    def __init__(self):
+        self.cols = tuple(array("d") for _ in range(4))
+
+    def add(self, t, x, y, yaw):
+        for col, v in zip(self.cols, (t, x, y, yaw)):
+            col.append(v)
+
+    def __len__(self):
+        return len(self.cols[0])
+
+    def track(self) -> PoseTrack:
+        a = [np.frombuffer(c, dtype=np.float64).copy() if len(c) else np.zeros(0) for c in self.cols]
+        order = np.argsort(a[0], kind="stable")
+        return PoseTrack(*(v[order] for v in a))
+
+
+def _empty_track() -> PoseTrack:
+    return PoseTrack(*(np.zeros(0, np.float64) for _ in range(4)))
+
+
+def _chain(parents: dict, base: str) -> list[tuple[str, str]]:
+    """Edges ``(parent, child)`` from ``base`` up to the root."""
+    edges, frame, seen = [], base, {base}
+    while frame in parents:
+        parent = parents[frame]
+        if parent in seen:
+            break  # a loop in a broken tree
+        edges.append((parent, frame))
+        seen.add(parent)
+        frame = parent
+    return edges
+
+
+def tf_track(dynamic: dict, static: dict) -> tuple[PoseTrack, list[str]] | None:
+    """Base-frame poses in the root frame from /tf (moving) and /tf_static links.
+
+    Parameters
+    ----------
+    dynamic : dict
+        ``{(parent, child): PoseTrack}`` of /tf links.
+    static : dict
+        ``{child: (parent, x, y, yaw)}`` of /tf_static links.
+
+    Returns
+    -------
+    (PoseTrack, frames) or None
+        The track and the chain's frames from root to base, or None if no base
+        frame hangs below a moving link.
+    """
+    parents = {child: parent for child, (parent, *_xyz) in static.items()}
+    parents.update({child: parent for parent, child in dynamic})
+    for base in BASE_FRAMES:
+        edges = _chain(parents, base)
+        moving = [e for e in edges if e in dynamic]
+        if not moving:
+            continue
+        times = dynamic[max(moving, key=lambda e: len(dynamic[e]))].time
+        keep = np.ones(len(times), bool)
+        pose = (np.zeros(len(times)), np.zeros(len(times)), np.zeros(len(times)))
+        for edge in reversed(edges):  # root first
+            if edge in dynamic:
+                track = dynamic[edge]
+                if len(track) == 1:
+                    link = (np.full(len(times), track.x[0]), np.full(len(times), track.y[0]),
+                            np.full(len(times), track.yaw[0]))
+                else:
+                    x, y, yaw, inside = track.at(times)
+                    keep &= inside
+                    link = (x, y, yaw)
+            else:
+                _parent, x, y, yaw = static[edge[1]]
+                link = (x, y, yaw)
+            pose = compose(pose, link)
+        frames = [edges[-1][0]] + [child for _parent, child in reversed(edges)]
+        x, y, yaw = (np.asarray(v, np.float64)[keep] for v in pose)
+        return PoseTrack(times[keep].copy(), x, y, yaw), frames
+    return None
+
+
+def static_mount(static: dict, frame: str, bases: tuple[str, ...]):
+    """Mount ``(x, y, yaw, base)`` of ``frame`` below one of ``bases`` via /tf_static, or None."""
+    if frame in bases:
+        return 0.0, 0.0, 0.0, frame
+    chain, f = [], frame
+    seen = {frame}
+    while f in static:
+        parent, x, y, yaw = static[f]
+        chain.append((x, y, yaw))
+        if parent in bases:
+            pose = (0.0, 0.0, 0.0)
+            for link in reversed(chain):
+                pose = compose(pose, link)
+            return float(pose[0]), float(pose[1]), float(pose[2]), parent
+        if parent in seen:
+            break
+        seen.add(parent)
+        f = parent
+    return None
+
+
+# ----------------------------------------------------------------------------
+# The first pass: topics, sensors, poses, counts
+
+def _role(topic: Topic) -> str:
+    if topic.msgtype in READING_TYPES:
+        return "readings"
+    if topic.msgtype in POSE_TYPES:
+        return "poses"
+    if topic.msgtype == TF:
+        return "mounts" if topic.name in TF_STATIC_TOPICS else "tf"
+    return "unused"
+
+
+def _type_name(msgtype: str) -> str:
+    return msgtype.replace("/msg/", "/")
+
+
+def _estimate(topic: Topic, raw) -> int:
+    """Rough number of readings in one message (for chunk sizes)."""
+    return 1 if topic.msgtype == RANGE else max(1, len(raw) // 8)
+
+
+def _batches(messages, chunk_size: int, estimate) -> Iterator[list[tuple[Topic, list, np.ndarray]]]:
+    """Group reading messages into per-topic batches of about ``chunk_size`` readings."""
+    pending: dict[str, tuple[Topic, list, list]] = {}
+    est = count = 0
+    for topic, log_ns, raw in messages:
+        entry = pending.get(topic.name)
+        if entry is None:
+            entry = pending[topic.name] = (topic, [], [])
+        entry[1].append(raw)
+        entry[2].append(log_ns)
+        est += estimate(topic, raw)
+        count += 1
+        if est >= chunk_size or count >= BATCH_MESSAGES:
+            yield [(t, raws, np.array(ns, np.int64)) for t, raws, ns in pending.values()]
+            pending.clear()
+            est = count = 0
+    if pending:
+        yield [(t, raws, np.array(ns, np.int64)) for t, raws, ns in pending.values()]
+
+
+def _add(counts: dict, more: dict) -> None:
+    for k, v in more.items():
+        counts[k] = counts.get(k, 0) + v
+
+
+class _Scan:
+    """First pass over the log: everything but the readings themselves."""
+
+    def __init__(self, source: Source, options, reading_topics: list[Topic], pose_topics: list[Topic],
+                 tf_topics: list[Topic], mount_topics: list[Topic]):
+        self.path = source.path
+        self.extra = dict(options.extra)
+        self.messages: dict[str, int] = {}
+        self.readings: dict[str, int] = {}
+        self.stamp_zero: dict[str, int] = {}
+        self.dropped: dict[str, int] = {}
+        self.params: dict[tuple[str, str], dict] = {}
+        self.time_counts: list[tuple[np.ndarray, np.ndarray]] = []  # (unique time, readings) per batch
+        self.pose_series: dict[str, _Series] = {}
+        self.pose_frame: dict[str, str] = {}
+        self.dynamic: dict[str, dict[tuple[str, str], _Series]] = {}
+        self.static: dict[str, tuple] = {}
+        by_role = {t.name: r for r, ts in (("readings", reading_topics), ("poses", pose_topics),
+                                           ("tf", tf_topics), ("mounts", mount_topics)) for t in ts}
+        wanted = reading_topics + pose_topics + tf_topics + mount_topics
+        if not wanted:
+            return
+        stream = self._dispatch(source.messages(wanted), by_role)
+        for batch in _batches(stream, options.chunk_size, _estimate):
+            for topic, raws, log_ns in batch:
+                self._readings(topic, raws, log_ns)
+
+    def _dispatch(self, messages, by_role):
+        """Handle pose and tf messages inline; pass reading messages on."""
+        for topic, log_ns, raw in messages:
+            self.messages[topic.name] = self.messages.get(topic.name, 0) + 1
+            role = by_role[topic.name]
+            if role == "readings":
+                yield topic, log_ns, raw
+                continue
+            log_s = float(ns_to_seconds(log_ns))
+            m = _deserialize_all(self.path, topic, [raw], np.array([log_s]))[0]
+            try:
+                if role == "poses":
+                    self._pose(topic, m, log_s)
+                else:
+                    self._transforms(topic, m, log_s, static=role == "mounts")
+            except (AttributeError, TypeError, ValueError) as err:
+                raise InputError(_where(self.path, topic),
+                                 f"unexpected {topic.msgtype} content at log time {log_s:.6f} s ({err})") from None
+
+    def _time(self, topic: Topic, header, log_s: float) -> float:
+        t = _stamp_of(header)
+        if t == 0:
+            self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + 1
+            return log_s
+        return t
+
+    def _pose(self, topic: Topic, m, log_s: float) -> None:
+        t = self._time(topic, m.header, log_s)
+        self.pose_series.setdefault(topic.name, _Series()).add(t, *_pose_of(topic.msgtype, m))
+        if topic.name not in self.pose_frame:
+            child = getattr(m, "child_frame_id", "") if topic.msgtype == ODOMETRY else ""
+            self.pose_frame[topic.name] = _frame(child)
+
+    def _transforms(self, topic: Topic, m, log_s: float, *, static: bool) -> None:
+        edges = self.dynamic.setdefault(topic.name, {})
+        for tr in m.transforms:
+            parent, child = _frame(tr.header.frame_id), _frame(tr.child_frame_id)
+            q, p = tr.transform.rotation, tr.transform.translation
+            pose = (float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w))
+            if static:
+                self.static[child] = (parent, *pose)
+            else:
+                edges.setdefault((parent, child), _Series()).add(self._time(topic, tr.header, log_s), *pose)
+
+    def _readings(self, topic: Topic, raws: list, log_ns: np.ndarray) -> None:
+        d = decode_readings(self.path, topic, raws, log_ns, extra=self.extra)
+        for i, frame in enumerate(d.frames):
+            if d.first[i]:
+                self.params.setdefault((topic.name, frame), d.first[i])
+        self.readings[topic.name] = self.readings.get(topic.name, 0) + len(d.time)
+        if d.stamp_zero:
+            self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + d.stamp_zero
+        _add(self.dropped, d.dropped)
+        if len(d.time):
+            self.time_counts.append(np.unique(d.time, return_counts=True))
+
+    def reading_times(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.time_counts:
+            return np.zeros(0), np.zeros(0, np.int64)
+        return (np.concatenate([t for t, _c in self.time_counts]),
+                np.concatenate([c for _t, c in self.time_counts]))
+
+
+# ----------------------------------------------------------------------------
+# Choosing topics, the pose source, the sensors
+
+def _select(source: Source, options) -> set[str]:
+    """Validate ``options.topics`` against the log; the selected names."""
+    names = {t.name for t in source.topics}
+    selected = set(options.topics)
+    for name in sorted(selected - names):
+        raise InputError(source.path, f"topic {name} is not in the log "
+                         f"(topics: {', '.join(sorted(names)) or 'none'})")
+    for t in source.topics:
+        if t.name not in selected:
+            continue
+        if _role(t) == "unused":
+            raise InputError(_where(source.path, t), f"message type {_type_name(t.msgtype)} is not a "
+                             "range, scan, point cloud or pose message certgrid reads")
+        if t.problem:
+            raise InputError(_where(source.path, t), t.problem)
+    return selected
+
+
+def _pose_candidates(scan: _Scan, pose_topics: list[Topic], tf_topics: list[Topic]):
+    """``{name: (PoseTrack, description, base frame, rank)}`` of every usable pose source."""
+    out, why_not = {}, {}
+    for t in tf_topics:
+        dynamic = {e: s.track() for e, s in scan.dynamic.get(t.name, {}).items()}
+        found = tf_track(dynamic, scan.static)
+        if found is None:
+            why_not[t.name] = f"no moving transform chain to {' or '.join(BASE_FRAMES)}"
+            continue
+        track, frames = found
+        out[t.name] = (track, f"{t.name} ({' -> '.join(frames)})", frames[-1], (0, -len(track)))
+    for t in pose_topics:
+        series = scan.pose_series.get(t.name)
+        if series is None or not len(series):
+            why_not[t.name] = "no messages"
+            continue
+        rank = (1 + POSE_TYPES.index(t.msgtype), -len(series))
+        out[t.name] = (series.track(), f"{t.name} ({_type_name(t.msgtype)})", scan.pose_frame.get(t.name, ""), rank)
+    return out, why_not
+
+
+def _choose_pose(path: str, candidates: dict, why_not: dict, wanted: str | None):
+    if wanted is not None:
+        if wanted in candidates:
+            return wanted
+        if wanted in why_not:
+            raise InputError(path, f"pose source {wanted}: {why_not[wanted]}")
+        raise InputError(path, f"pose source {wanted} is not a pose topic of the log "
+                         f"(candidates: {', '.join(sorted(candidates)) or 'none'})")
+    if not candidates:
+        return None
+    return min(candidates, key=lambda name: (candidates[name][3], name))
+
+
+def _sensor_names(keys: list[tuple[str, str]]) -> list[str]:
+    frames = [f for _t, f in keys]
+    names = []
+    for topic, frame in keys:
+        if not frame:
+            names.append(topic)
+        elif frames.count(frame) > 1:
+            names.append(f"{topic}:{frame}")
+        else:
+            names.append(frame)
+    return names
+
+
+def _make_sensors(scan: _Scan, pose_frame: str | None) -> tuple[list[Sensor], dict]:
+    keys = sorted(scan.params)
+    bases = (pose_frame,) if pose_frame else BASE_FRAMES
+    sensors = []
+    for (topic, frame), name in zip(keys, _sensor_names(keys)):
+        p = scan.params[(topic, frame)]
+        log = f"log {topic}"
+        source = {"name": f"{log} header.frame_id" if frame else log}
+        fields = {}
+        for key in ("kind", "half_angle", "min_range", "max_range"):
+            if p.get(key) is not None:
+                fields[key] = p[key]
+                source[key] = log
+        if "radiation_type" in p:
+            source["kind"] = f"{log} (radiation_type {p['radiation_type']})"
+            source["half_angle"] = f"{log} (field_of_view / 2)"
+        mount = static_mount(scan.static, frame, bases) if frame else None
+        if mount is not None:
+            x, y, yaw, base = mount
+            fields.update(x=x, y=y, yaw=yaw)
+            via = "the pose frame" if frame == base else f"tf_static {base} -> {frame}"
+            source.update(x=via, y=via, yaw=via)
+        sensors.append(Sensor(name, topic=topic, frame_id=frame or None, source=source, **fields))
+    return sensors, {key: i for i, key in enumerate(keys)}
+
+
+def _window(t0: float, options) -> tuple[float, float]:
+    lo = -math.inf if options.start is None else t0 + float(options.start)
+    hi = math.inf if options.end is None else t0 + float(options.end)
+    return lo, hi
+
+
+def _trim_poses(track: PoseTrack, lo: float, hi: float) -> PoseTrack:
+    """Poses in [lo, hi] and the nearest one outside on either side."""
+    if not len(track):
+        return track
+    i = max(int(np.searchsorted(track.time, lo, side="left")) - 1, 0)
+    j = min(int(np.searchsorted(track.time, hi, side="right")) + 1, len(track))
+    return PoseTrack(*(a[i:j].copy() for a in (track.time, track.x, track.y, track.yaw)))
+
+
+def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) -> Readings:
+    lookup = np.array([index.get((topic.name, f), -1) for f in d.frames], np.int32)
+    sensor = lookup[d.frame] if len(d.frame) else np.zeros(0, np.int32)
+    keep = (d.time >= lo) & (d.time <= hi) & (sensor >= 0)
+    return Readings(d.time[keep], sensor[keep], d.range[keep], d.bearing[keep])
+
+
+def _concat(parts: list[Readings]) -> Readings:
+    return Readings(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")))
+
+
+def build_log(source: Source, options, *, fmt: str) -> Log:
+    """Read a ROS log's topics into a :class:`Log` (first pass now, readings on demand).
+
+    Parameters
+    ----------
+    source : Source
+        The container (MCAP file, ROS 1 bag, ROS 2 bag folder).
+    options : ReadOptions
+        Topic selection, pose source, time window, chunk size, extras.
+    fmt : str
+        ``Log.format``, e.g. ``"mcap"``, ``"ros1 bag"``.
+    """
+    selected = _select(source, options)
+    usable = [t for t in source.topics if not t.problem]
+
+    def chosen(role):
+        return [t for t in usable if _role(t) == role]
+
+    readings = [t for t in chosen("readings") if not selected or t.name in selected]
+    poses_sel = [t for t in chosen("poses") + chosen("tf") if t.name in selected]
+    pose_topics = [t for t in chosen("poses") if not poses_sel or t in poses_sel]
+    tf_topics = [t for t in chosen("tf") if not poses_sel or t in poses_sel]
+    mounts = chosen("mounts")
+    scan = _Scan(source, options, readings, pose_topics, tf_topics, mounts)
+
+    candidates, why_not = _pose_candidates(scan, pose_topics, tf_topics)
+    pose_name = _choose_pose(source.path, candidates, why_not, options.pose_source)
+    track, pose_desc, pose_frame = ((candidates[pose_name][:3]) if pose_name else (_empty_track(), None, None))
+    sensors, index = _make_sensors(scan, pose_frame or None)
+
+    times, counts = scan.reading_times()
+    starts = [a.min() for a in (times, track.time) if len(a)]
+    t0 = float(min(starts)) if starts else 0.0
+    lo, hi = _window(t0, options)
+    inside = (times >= lo) & (times <= hi)
+    outside = int(counts[~inside].sum())
+    skipped = dict(scan.dropped)
+    if outside:
+        skipped["outside the --start/--end window"] = outside
+    track = _trim_poses(track, lo, hi) if (options.start is not None or options.end is not None) else track
+
+    topics = []
+    for t in source.topics:
+        entry = {"topic": t.name, "type": _type_name(t.msgtype),
+                 "count": scan.messages.get(t.name, t.count if t.count is not None else 0)}
+        role = _role(t)
+        if t.problem:
+            entry.update(used_as="skipped", why=t.problem)
+        elif role == "readings":
+            if t in readings:
+                entry.update(used_as="readings", readings=scan.readings.get(t.name, 0))
+            else:
+                entry.update(used_as="skipped", why="not selected (--topics)")
+        elif role in ("poses", "tf"):
+            if t.name == pose_name:
+                entry.update(used_as="poses")
+            elif t not in pose_topics and t not in tf_topics:
+                entry.update(used_as="skipped", why="not selected (--topics)")
+            else:
+                entry.update(used_as="skipped", why=why_not.get(t.name, f"pose source is {pose_name}"))
+        elif role == "mounts":
+            entry.update(used_as="mounts")
+        else:
+            entry.update(used_as="skipped", why=f"{_type_name(t.msgtype)} is not a message type certgrid reads")
+        if scan.stamp_zero.get(t.name):
+            entry["stamp_zero"] = scan.stamp_zero[t.name]
+        if entry["used_as"] == "skipped" and entry["count"] and (role == "unused" or t.problem):
+            _add(skipped, {"messages of unused or undecodable types": entry["count"]})
+        topics.append(entry)
+
+    chunk_size = max(1, int(options.chunk_size))
+    per_msg = {t.name: max(1, scan.readings.get(t.name, 0) // max(1, scan.messages.get(t.name, 1)))
+               for t in readings}
+    path, extra = source.path, dict(options.extra)
+
+    def chunks() -> Iterator[Readings]:
+        if not readings or not sensors:
+            return
+        carry: list[Readings] = []
+        held = 0
+        stream = source.messages(readings)
+        for batch in _batches(stream, chunk_size, lambda t, _raw: per_msg[t.name]):
+            for topic, raws, log_ns in batch:
+                r = _readings_of(decode_readings(path, topic, raws, log_ns, extra=extra), topic, index, lo, hi)
+                if len(r):
+                    carry.append(r)
+                    held += len(r)
+            if held >= chunk_size:
+                merged = _concat(carry)
+                merged = merged.take(np.argsort(merged.time, kind="stable"))
+                n_full = (len(merged) // chunk_size) * chunk_size
+                for k in range(0, n_full, chunk_size):
+                    yield merged.take(slice(k, k + chunk_size))
+                rest = merged.take(slice(n_full, len(merged)))
+                carry, held = ([rest], len(rest)) if len(rest) else ([], 0)
+        if held:
+            merged = _concat(carry)
+            yield merged.take(np.argsort(merged.time, kind="stable"))
+
+    return Log(path=source.path, format=fmt, sensors=sensors, poses=track, chunks=chunks,
+               reading_count=int(counts[inside].sum()), topics=topics, skipped=skipped,
+               pose_source=pose_desc)
