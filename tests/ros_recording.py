@@ -1,0 +1,247 @@
+"""One small recording, written in every log format certgrid reads.
+
+Used by the reader tests: the same robot run (odometry poses, a 5-beam laser
+scan at each pose, two sonars between the scans, static sonar mounts) written
+with the formats' own writers -- ``mcap.writer.Writer`` (ROS 2 CDR or ROS 1),
+``rosbags.rosbag1.Writer``, ``rosbags.rosbag2.Writer`` (sqlite3, mcap) -- and
+as a CARMEN text log (ROBOTLASER1, SONAR, ODOM lines).  Times are multiples of
+1/8 s and values float32-exact, so every format stores them exactly.
+"""
+from __future__ import annotations
+
+import gzip
+import math
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, IndexType, Writer as McapWriter
+from rosbags.rosbag1 import Writer as Bag1Writer
+from rosbags.rosbag2 import StoragePlugin, Writer as Bag2Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+ROS2 = get_typestore(Stores.ROS2_HUMBLE)
+ROS1 = get_typestore(Stores.ROS1_NOETIC)
+# Noetic's store has no tf2_msgs; its definition is one line.
+ROS1.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+
+T0 = 100.0
+N_SCANS = 6
+ANGLE_MIN = float(np.float32(-0.5))
+ANGLE_INC = float(np.float32(0.25))
+RANGE_MAX = 8.0
+SONAR_FOV = 0.5
+SONARS = {"sonar0": (0.125, 0.0625, 0.5), "sonar1": (0.125, -0.0625, -0.5)}
+
+
+def scan_time(k: int) -> float:
+    return T0 + 0.5 * k
+
+
+def sonar_time(k: int) -> float:
+    return T0 + 0.5 * k + 0.25
+
+
+def pose(k: int) -> tuple[float, float, float]:
+    return 0.25 * k, 0.125 * k, 0.125 * k
+
+
+def scan_ranges(k: int) -> list[float]:
+    r = [1.0 + 0.125 * k, 2.0, 2.5 + 0.25 * k, 3.0, 4.0]
+    if k == 2:
+        r[1] = math.nan  # dropped and counted
+    if k == 3:
+        r[4] = math.inf  # no return: kept
+    return r
+
+
+def sonar_range(k: int, i: int) -> float:
+    return 0.5 + 0.125 * k + 0.25 * i
+
+
+def expected() -> dict:
+    """Poses and readings (sensor order: laser, sonar0, sonar1) the readers must give."""
+    poses = np.array([(scan_time(k), *pose(k)) for k in range(N_SCANS)])
+    rows = []
+    for k in range(N_SCANS):
+        for b, r in enumerate(scan_ranges(k)):
+            if not math.isnan(r):
+                rows.append((scan_time(k), 0, r, ANGLE_MIN + b * ANGLE_INC))
+        for i in range(2):
+            rows.append((sonar_time(k), 1 + i, sonar_range(k, i), 0.0))
+    rows.sort(key=lambda row: row[0])
+    a = np.array(rows)
+    return {"poses": poses, "time": a[:, 0], "sensor": a[:, 1].astype(np.int32),
+            "range": a[:, 2].astype(np.float32), "bearing": a[:, 3].astype(np.float32)}
+
+
+# ---------------------------------------------------------------------------
+# ROS messages
+
+def _stamp(store, t: float):
+    sec = math.floor(t)
+    return store.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
+
+
+def _header(store, t: float, frame: str):
+    H = store.types["std_msgs/msg/Header"]
+    if store is ROS1:
+        return H(seq=0, stamp=_stamp(store, t), frame_id=frame)
+    return H(stamp=_stamp(store, t), frame_id=frame)
+
+
+def _quaternion(store, yaw: float):
+    return store.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+
+
+def _vector(store, name, x, y, z=0.0):
+    return store.types[name](x=float(x), y=float(y), z=float(z))
+
+
+def range_msg(store, t: float, frame: str, r: float, *, radiation=0, fov=SONAR_FOV, lo=0.02, hi=3.0):
+    return store.types["sensor_msgs/msg/Range"](
+        header=_header(store, t, frame), radiation_type=radiation, field_of_view=fov,
+        min_range=lo, max_range=hi, range=r)
+
+
+def scan_msg(store, t: float, frame: str, ranges, *, angle_min=ANGLE_MIN, angle_inc=ANGLE_INC):
+    n = len(ranges)
+    return store.types["sensor_msgs/msg/LaserScan"](
+        header=_header(store, t, frame), angle_min=angle_min, angle_max=angle_min + (n - 1) * angle_inc,
+        angle_increment=angle_inc, time_increment=0.0, scan_time=0.0, range_min=0.05, range_max=RANGE_MAX,
+        ranges=np.array(ranges, np.float32), intensities=np.zeros(0, np.float32))
+
+
+def odometry_msg(store, t: float, x: float, y: float, yaw: float):
+    T = store.types
+    p = T["geometry_msgs/msg/Pose"](position=_vector(store, "geometry_msgs/msg/Point", x, y),
+                                    orientation=_quaternion(store, yaw))
+    tw = T["geometry_msgs/msg/Twist"](linear=_vector(store, "geometry_msgs/msg/Vector3", 0, 0),
+                                      angular=_vector(store, "geometry_msgs/msg/Vector3", 0, 0))
+    return T["nav_msgs/msg/Odometry"](
+        header=_header(store, t, "odom"), child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=p, covariance=np.zeros(36)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=tw, covariance=np.zeros(36)))
+
+
+def transform(store, t: float, parent: str, child: str, x: float, y: float, yaw: float):
+    T = store.types
+    return T["geometry_msgs/msg/TransformStamped"](
+        header=_header(store, t, parent), child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=_vector(store, "geometry_msgs/msg/Vector3", x, y),
+            rotation=_quaternion(store, yaw)))
+
+
+def tf_msg(store, transforms):
+    return store.types["tf2_msgs/msg/TFMessage"](transforms=transforms)
+
+
+def recording(store) -> list[tuple[str, str, int, object]]:
+    """``(topic, msgtype, log_ns, message)`` of the run, in log order."""
+    out = [("/tf_static", "tf2_msgs/msg/TFMessage", int((T0 - 1) * 1e9),
+            tf_msg(store, [transform(store, T0 - 1, "base_link", f, *m) for f, m in SONARS.items()]))]
+    for k in range(N_SCANS):
+        t = scan_time(k)
+        out.append(("/odom", "nav_msgs/msg/Odometry", int(t * 1e9), odometry_msg(store, t, *pose(k))))
+        out.append(("/scan", "sensor_msgs/msg/LaserScan", int(t * 1e9) + 1000,
+                    scan_msg(store, t, "base_link", scan_ranges(k))))
+        ts = sonar_time(k)
+        for i, frame in enumerate(SONARS):
+            out.append(("/sonar", "sensor_msgs/msg/Range", int(ts * 1e9) + i,
+                        range_msg(store, ts, frame, sonar_range(k, i))))
+    return out
+
+
+def serialize(store, msg, msgtype: str) -> bytes:
+    if store is ROS1:
+        return bytes(store.serialize_ros1(msg, msgtype))
+    return bytes(store.serialize_cdr(msg, msgtype))
+
+
+# ---------------------------------------------------------------------------
+# Writers
+
+def write_mcap(path: Path, records=None, *, ros1: bool = False, compression: str = "zstd",
+               chunked: bool = True, summary: bool = True) -> Path:
+    """An MCAP file written with ``mcap.writer.Writer`` (ros2msg/cdr or ros1msg/ros1)."""
+    store = ROS1 if ros1 else ROS2
+    records = recording(store) if records is None else records
+    kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+    options = {} if summary else dict(repeat_channels=False, repeat_schemas=False, use_statistics=False,
+                                      use_summary_offsets=False, index_types=IndexType.NONE)
+    with open(path, "wb") as f:
+        w = McapWriter(f, compression=kinds[compression], use_chunking=chunked, **options)
+        w.start(profile="ros1" if ros1 else "ros2")
+        channels = {}
+        for topic, msgtype, log_ns, msg in records:
+            if topic not in channels:
+                name = msgtype.replace("/msg/", "/") if ros1 else msgtype
+                text, _md5 = store.generate_msgdef(msgtype, ros_version=1 if ros1 else 2)
+                sid = w.register_schema(name, "ros1msg" if ros1 else "ros2msg", text.encode())
+                channels[topic] = w.register_channel(topic, "ros1" if ros1 else "cdr", sid)
+            w.add_message(channels[topic], log_time=log_ns, publish_time=log_ns, data=serialize(store, msg, msgtype))
+        w.finish()
+    return path
+
+
+def write_bag1(path: Path, records=None, *, compression: str | None = None) -> Path:
+    """A ROS 1 bag written with ``rosbags.rosbag1.Writer`` (chunks optionally bz2 or lz4)."""
+    records = recording(ROS1) if records is None else records
+    w = Bag1Writer(path)
+    if compression:
+        w.set_compression(getattr(Bag1Writer.CompressionFormat, compression.upper()))
+    with w:
+        conns = {}
+        for topic, msgtype, log_ns, msg in records:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=ROS1)
+            w.write(conns[topic], log_ns, serialize(ROS1, msg, msgtype))
+    return path
+
+
+def write_bag2(path: Path, records=None, *, storage: str = "sqlite3") -> Path:
+    """A ROS 2 bag folder written with ``rosbags.rosbag2.Writer``."""
+    records = recording(ROS2) if records is None else records
+    plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+    with Bag2Writer(path, version=9, storage_plugin=plugin) as w:
+        conns = {}
+        for topic, msgtype, log_ns, msg in records:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=ROS2)
+            w.write(conns[topic], log_ns, serialize(ROS2, msg, msgtype))
+    return path
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def carmen_lines() -> list[str]:
+    """The run as CARMEN log lines (ROBOTLASER1 carries the poses, SONAR the sonars)."""
+    lines = ["# CARMEN Logfile", "# file format is one message per line",
+             "PARAM robot_frontlaser_offset 0.0 nohost 0"]
+    offsets = " ".join(f"{_num(x)} {_num(y)} {_num(th)}" for x, y, th in SONARS.values())
+    for k in range(N_SCANS):
+        t = scan_time(k)
+        x, y, th = pose(k)
+        r = scan_ranges(k)
+        fov = (len(r) - 1) * ANGLE_INC
+        lines.append(f"ODOM {_num(x)} {_num(y)} {_num(th)} 0 0 0 {_num(t)} host {_num(t)}")
+        lines.append(" ".join(["ROBOTLASER1", "0", _num(ANGLE_MIN), _num(fov), _num(ANGLE_INC), _num(RANGE_MAX),
+                               "0.01", "0", str(len(r)), *map(_num, r), "0",
+                               _num(x), _num(y), _num(th), _num(x), _num(y), _num(th),
+                               "0 0 0 0 0", _num(t), "host", _num(t)]))
+        ts = sonar_time(k)
+        sonar = " ".join(_num(sonar_range(k, i)) for i in range(2))
+        lines.append(f"SONAR {_num(SONAR_FOV)} 2 {sonar} {offsets} {_num(ts)} host {_num(ts)}")
+    return lines
+
+
+def write_carmen(path: Path, *, gz: bool = False, lines=None) -> Path:
+    text = "\n".join(carmen_lines() if lines is None else lines) + "\n"
+    if gz:
+        with gzip.open(path, "wt") as f:
+            f.write(text)
+    else:
+        path.write_text(text)
+    return path

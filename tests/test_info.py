@@ -1,0 +1,94 @@
+"""``certgrid info``: format, topics, sensors with where each value came from, what is skipped."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+import ros_recording as rr
+from certgrid.cli.info import info
+
+TIAGO = Path(__file__).parents[1] / ".." / "shared" / "realdata" / "tiago-ros1"
+
+
+def run(*args):
+    return CliRunner().invoke(info, [str(a) for a in args])
+
+
+def test_info_text_for_an_mcap(tmp_path):
+    res = run(rr.write_mcap(tmp_path / "run.mcap"))
+    assert res.exit_code == 0, res.output
+    out = res.output
+    assert "format: mcap (reader mcap" in out
+    assert "time span: 100.000 .. 102.750 s (duration 2.750 s)" in out
+    assert "/scan  sensor_msgs/LaserScan  6 messages -> readings (29 readings)" in out
+    assert "/tf_static  tf2_msgs/TFMessage  1 messages -> mounts" in out
+    assert "sonar0: sonar, 6 readings (topic /sonar, frame_id sonar0)" in out
+    assert "mount: x 0.125 m, y 0.0625 m, yaw 28.65 deg (0.5 rad)  [tf_static base_link -> sonar0]" in out
+    assert "lobe: half-angle 14.32 deg (0.25 rad)  [log /sonar (field_of_view / 2)]" in out
+    assert "pose source: /odom (nav_msgs/Odometry), 6 poses, 100.000 .. 102.500 s" in out
+    assert "1 NaN range" in out
+
+
+def test_info_json_lists_sensors_that_cannot_be_placed(tmp_path):
+    recs = [r for r in rr.recording(rr.ROS2) if r[0] == "/sonar"]  # no poses, no mounts
+    res = run(rr.write_mcap(tmp_path / "bare.mcap", recs), "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert doc["format"] == "mcap" and doc["reader"] == "mcap" and doc["reading_count"] == 12
+    assert [s["name"] for s in doc["sensors"]] == ["sonar0", "sonar1"]
+    assert doc["sensors"][0]["missing"] == ["x", "y", "yaw"]
+    assert doc["unplaced_sensors"] == {"sonar0": ["x", "y", "yaw"], "sonar1": ["x", "y", "yaw"]}
+    assert doc["pose_source"] is None and doc["poses"] == 0
+    assert doc["skipped"] == {"no pose track: a build has nothing to place readings with": 12}
+    assert doc["span"] == [100.25, 102.75] and doc["duration"] == 2.5
+
+
+def test_info_merges_the_config(tmp_path):
+    recs = [r for r in rr.recording(rr.ROS2) if r[0] in ("/sonar", "/odom")]
+    log = rr.write_mcap(tmp_path / "run.mcap", recs)
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text("[sensors.sonar0]\nx = 0.2\ny = 0.1\nyaw_deg = 90.0\n")
+    doc = json.loads(run(log, "--config", cfg, "--json").output)
+    s0, s1 = doc["sensors"]
+    assert (s0["x"], s0["y"]) == (0.2, 0.1) and s0["yaw"] == pytest.approx(1.5707963)
+    assert s0["source"]["x"] == "config" and s0["source"]["half_angle"] == "log /sonar (field_of_view / 2)"
+    assert s0["missing"] == [] and s1["missing"] == ["x", "y", "yaw"]
+    assert doc["config"] == str(cfg)
+    text = run(log, "--config", cfg).output
+    assert "sonar1: sonar" in text and "cannot be placed: missing x, y, yaw" in text
+
+
+def test_info_carmen_and_topic_selection(tmp_path):
+    path = rr.write_carmen(tmp_path / "run.log.gz", gz=True)
+    res = run(path, "--topics", "SONAR")
+    assert res.exit_code == 0, res.output
+    assert "format: carmen" in res.output
+    assert "ROBOTLASER1  CARMEN ROBOTLASER1  6 messages -> poses" in res.output
+    assert "sonar1: sonar, 6 readings" in res.output and "robotlaser1" not in res.output.split("sensors")[1]
+
+
+def test_info_bad_input_is_one_line_exit_1(tmp_path):
+    path = rr.write_mcap(tmp_path / "run.mcap")
+    res = run(path, "--topics", "/nope")
+    assert res.exit_code == 1
+    assert res.output.strip() == f"certgrid: {path}: topic /nope is not in the log " \
+                                 "(topics: /odom, /scan, /sonar, /tf_static)"
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(b"\x00\x01garbage")
+    res = run(junk)
+    assert res.exit_code == 1 and "not a log format certgrid reads" in res.output
+
+
+def test_info_real_sonar_bag():
+    bag = TIAGO / "sonar.bag"
+    if not bag.exists():
+        pytest.skip(f"real data {bag} not present")
+    doc = json.loads(run(bag, "--json").output)
+    assert doc["format"] == "ros1 bag" and doc["reading_count"] == 609
+    assert [s["readings"] for s in doc["sensors"]] == [203, 203, 203]
+    assert all(s["half_angle"] == 0.25 and s["max_range"] == 1.0 for s in doc["sensors"])
+    assert doc["topics"] == [{"topic": "/sonar_base", "type": "sensor_msgs/Range", "count": 609,
+                              "used_as": "readings", "readings": 609}]
