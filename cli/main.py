@@ -20,6 +20,7 @@ from certgrid import writers
 
 from .bench import bench
 from .config import config_beside, load_config
+from .info import info
 from .simulate import simulate
 from .presets import ROBOTS
 
@@ -259,6 +260,7 @@ def methods(as_json):
 
 
 cli.add_command(simulate)
+cli.add_command(info)
 cli.add_command(bench)
 
 
