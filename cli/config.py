@@ -224,9 +224,8 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
     for sname, table in tables.items():
         own = _sensor(sname, table, at)
         base = sensors.get(sname)
-        sensors[sname] = own if base is None else Sensor(**{
-            **base.merged(**{k: getattr(own, k) for k in own.source}).__dict__,
-            "source": {**base.source, **own.source}})
+        sensors[sname] = own if base is None else base.merged({k: getattr(own, k) for k in own.source},
+                                                              own.source)
     cfg.sensors = list(sensors.values())
     methods = data.get("method", {})
     if not isinstance(methods, dict):

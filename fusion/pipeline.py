@@ -28,6 +28,8 @@ from .types import Beams, MapResult, resolve_params
 
 __all__ = ["GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "build_map"]
 
+#: Sensor fields a config table may set, overriding what the log says.
+CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range", "model", "no_return", "gate")
 DEFAULT_NO_RETURN = {"sonar": "discard", "infrared": "discard", "laser": "clear", "points": "clear"}
 
 
@@ -67,20 +69,13 @@ def resolve_sensors(found: list[Sensor], configured: list[Sensor], where: str,
         conf = next((c for c in configured if _matches(c, s)), None)
         merged = s
         if conf is not None:
-            given = {k: getattr(conf, k) for k in ("kind", "x", "y", "yaw", "half_angle", "min_range",
-                                                    "max_range", "model", "no_return", "gate")}
-            merged = s.merged(**given)
-            source = dict(s.source)
-            source.update({k: conf.source.get(k, "config") for k, v in given.items() if v is not None})
-            merged = Sensor(**{**merged.__dict__, "source": source})
-        if max_range is not None:
-            merged = merged.merged(max_range=max_range)
-            merged.source["max_range"] = "--max-range"
+            merged = merged.merged({k: getattr(conf, k) for k in CONFIGURABLE}, conf.source)
+        merged = merged.merged({"max_range": max_range}, "--max-range")
         kind = merged.kind
         fill = {"min_range": 0.0, "no_return": DEFAULT_NO_RETURN.get(kind), "gate": kind == "sonar"}
         if kind is not None and kind not in CONE_KINDS:
             fill["half_angle"] = 0.0
-        merged = Sensor(**{**merged.__dict__, **{k: v for k, v in fill.items() if getattr(merged, k) is None}})
+        merged = merged.merged({k: v for k, v in fill.items() if getattr(merged, k) is None}, "default")
         if require:
             missing = [k for k in ("kind", "x", "y", "yaw", "max_range") if getattr(merged, k) is None]
             if kind in CONE_KINDS and merged.half_angle is None:

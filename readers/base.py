@@ -57,10 +57,16 @@ class Sensor:
     gate: bool | None = None
     source: dict = field(default_factory=dict, compare=False)
 
-    def merged(self, **known) -> "Sensor":
-        """A copy with the given fields set where they are not ``None``."""
+    def merged(self, known: dict, source) -> "Sensor":
+        """A copy with the fields of ``known`` that are not ``None`` set.
+
+        ``source`` says where they came from: one label for all of them, or a
+        dict of labels by field (a missing field gets ``"config"``).  The
+        original's ``source`` is never modified.
+        """
         values = {k: v for k, v in known.items() if v is not None}
-        return dataclasses.replace(self, **values)
+        label = (lambda k: source.get(k, "config")) if isinstance(source, dict) else (lambda k: source)
+        return dataclasses.replace(self, **values, source={**self.source, **{k: label(k) for k in values}})
 
 
 def wrap_angle(a):
