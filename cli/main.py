@@ -11,7 +11,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 import click
 
-from certgrid.fusion import METHODS
+from certgrid.fusion import METHODS, PRESETS
 from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors
 from certgrid.fusion.types import resolve_params
 from certgrid.readers import ReadOptions, open_log
@@ -116,8 +116,9 @@ def file_digest(path: str) -> dict:
     return {"sha256": h.hexdigest(), "bytes": size}
 
 
-def method_parameters(method: str, cfg, calculus) -> dict:
-    """The config's ``[method.NAME]`` values for ``method``, checked key by key."""
+def method_parameters(method: str, cfg, calculus, preset: str | None = None) -> dict:
+    """The config's ``[method.NAME]`` values for ``method``, checked key by key,
+    over the values of ``preset`` (if the calculus has that preset)."""
     for name in cfg.methods:
         if name not in METHODS:
             raise InputError(cfg.path or "--set", f"unknown method table '[method.{name}]' "
@@ -125,7 +126,7 @@ def method_parameters(method: str, cfg, calculus) -> dict:
     given = cfg.methods.get(method, {})
     for key, value in given.items():
         resolve_params(calculus.params, {key: value}, cfg.method_lines.get(method, {}).get(key) or "--set")
-    return given
+    return {**calculus.presets.get(preset, {}), **given}
 
 
 def peak_rss_bytes() -> int:
@@ -136,6 +137,8 @@ def peak_rss_bytes() -> int:
 @click.argument("logs", nargs=-1, required=True, type=click.Path(allow_dash=True))
 @click.option("-m", "--method", type=click.Choice(sorted(METHODS)), default="bayes", show_default=True,
               help="Uncertainty calculus (see `certgrid methods`).")
+@click.option("--preset", type=click.Choice(PRESETS),
+              help="Parameter values of another seed for the calculus (ribo-pinz: seed 003) [default: seed 002's].")
 @click.option("-c", "--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML config; default: LOG's stem + .toml beside the log, if there is one.")
 @click.option("--robot", type=click.Choice(sorted(ROBOTS)), help="Built-in robot preset (sensor geometry).")
@@ -157,18 +160,21 @@ def peak_rss_bytes() -> int:
 @click.option("--overwrite", is_flag=True, help="Replace output files that already exist.")
 @click.option("--pgm-mode", type=click.Choice(["trinary", "scale"]), default="trinary", show_default=True,
               help="PGM pixels: 0/254/205 classes, or scaled occupancy.")
+@click.option("--png-style", type=click.Choice(["gray", "layers"]), default="gray", show_default=True,
+              help="PNG of the occupancy only, or also one STEM.LAYER.png per layer of the calculus.")
 @click.option("--occupied-thresh", type=click.FloatRange(0, 1), default=0.65, show_default=True,
               help="Occupancy above this is occupied (nav2 default).")
 @click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
               help="Occupancy below this is free (nav2 default).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
-def build(logs, method, config_path, robot, sets, resolution, bounds, max_range, topics, pose_source,
-          start, end, output, formats, overwrite, pgm_mode, occupied_thresh, free_thresh, quiet):
+def build(logs, method, preset, config_path, robot, sets, resolution, bounds, max_range, topics, pose_source,
+          start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh, free_thresh, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
     \b
       certgrid build sample_logs/corridor.csv --method bayes -o out/
       certgrid build run.csv --robot pioneer3dx --set method.bayes.model=ribo-pinz -o maps/run
+      certgrid build run.mcap --method dempster --preset ribo-pinz --png-style layers -o maps/
     """
     if free_thresh >= occupied_thresh:
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
@@ -186,20 +192,21 @@ def build(logs, method, config_path, robot, sets, resolution, bounds, max_range,
             folder = os.path.dirname(stem)
             if folder and not os.path.isdir(folder) and output and output.endswith(("/", os.sep)):
                 os.makedirs(folder, exist_ok=True)
-            writers.check_outputs(writers.output_paths(stem, formats), overwrite)
+            layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
+            writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
         options = ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source,
                               start=start, end=end)
         for log_path, stem in zip(logs, stems):
-            _build_one(log_path, stem, method, config_path, robot, list(sets), resolution, bounds,
-                       max_range, options, formats, overwrite, pgm_mode, thresholds, quiet)
+            _build_one(log_path, stem, method, preset, config_path, robot, list(sets), resolution, bounds,
+                       max_range, options, formats, overwrite, pgm_mode, png_style, thresholds, quiet)
 
 
-def _build_one(log_path, stem, method, config_path, robot, sets, resolution, bounds, max_range, options,
-               formats, overwrite, pgm_mode, thresholds, quiet):
+def _build_one(log_path, stem, method, preset, config_path, robot, sets, resolution, bounds, max_range,
+               options, formats, overwrite, pgm_mode, png_style, thresholds, quiet):
     cfg_path = config_path or config_beside(log_path)
     cfg = load_config(cfg_path, sets, robot)
     calculus = METHODS[method]
-    given = method_parameters(method, cfg, calculus)
+    given = method_parameters(method, cfg, calculus, preset)
     log = open_log(log_path, options)
     sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, max_range, config_name=cfg_path)
     grid = GridSpec(resolution or cfg.resolution, bounds or cfg.bounds)
@@ -215,11 +222,12 @@ def _build_one(log_path, stem, method, config_path, robot, sets, resolution, bou
                     **(file_digest(log_path) if log_path != "-" else {})}],
         "config": None if cfg_path is None else {"path": cfg_path, **file_digest(cfg_path)},
         "robot_preset": cfg.preset,
+        "preset": preset,
         "fusion": "reading",
         "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in sensors],
         "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None)},
     })
-    files = writers.render(result, stem, formats, thresholds=thresholds, pgm_mode=pgm_mode)
+    files = writers.render(result, stem, formats, thresholds=thresholds, pgm_mode=pgm_mode, png_style=png_style)
     writers.write_outputs(files, overwrite)
     if not quiet:
         r = result.info["readings"]
@@ -238,6 +246,7 @@ def methods(as_json):
         doc.append({
             "name": name, "summary": calc.summary, "references": calc.references,
             "order_dependent": calc.order_dependent, "models": list(calc.models),
+            "presets": {name: values for name, values in calc.presets.items()},
             "layers": calc.layers_doc,
             "parameters": [{"name": p.name, "default": p.default if not isinstance(p.default, dict)
                             else {k or "*": v for k, v in p.default.items()},
@@ -250,9 +259,12 @@ def methods(as_json):
         click.echo(f"{m['name']}: {m['summary']}")
         click.echo(f"  references: {m['references']}")
         click.echo(f"  order-dependent: {'yes' if m['order_dependent'] else 'no'}")
-        click.echo(f"  sensor models: {', '.join(m['models'])}")
+        click.echo(f"  sensor models: {', '.join(m['models']) or 'beam axis only'}")
+        presets = "; ".join(f"{k}: " + ", ".join(f"{a}={b}" for a, b in v.items()) for k, v in m["presets"].items())
+        click.echo(f"  presets: {presets or 'none (--preset has no effect)'}")
         click.echo(f"  layers: {', '.join(m['layers'])}")
-        click.echo("  parameters ([method.%s] in the config):" % m["name"])
+        click.echo("  parameters ([method.%s] in the config):" % m["name"] if m["parameters"] else
+                   "  parameters: none (the seed's constants)")
         for p in m["parameters"]:
             d = p["default"]
             d = ", ".join(f"{k}: {v}" for k, v in d.items()) if isinstance(d, dict) else d

@@ -7,7 +7,13 @@ nothing of file formats.
 from __future__ import annotations
 
 from .bayes import Bayes
+from .borenstein import Borenstein
+from .dempster import Dempster
+from .fuzzy import Fuzzy
+from .moravec import Moravec
 
-__all__ = ["METHODS"]
+__all__ = ["METHODS", "PRESETS"]
 
-METHODS = {cls.name: cls for cls in (Bayes,)}
+METHODS = {cls.name: cls for cls in (Bayes, Dempster, Fuzzy, Borenstein, Moravec)}
+#: Parameter presets any calculus may define (``--preset``); absent: seed 002's values.
+PRESETS = ("ribo-pinz",)

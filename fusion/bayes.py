@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from certgrid.readers.base import CONE_KINDS, Sensor
+from certgrid.readers.base import Sensor
 
 from . import models
-from .geometry import Frame, cone_blocks, ray_cells
-from .types import Beams, MapResult, Param
+from .calculus import Calculus, lobe_model
+from .geometry import Frame
+from .types import MapResult, Param
 
 F32 = np.float32
 
@@ -49,10 +50,6 @@ PARAMS = (
 )
 
 
-def sensor_model(sensor: Sensor, params: dict) -> str:
-    return sensor.model or params["model"]
-
-
 def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
     if model == "quadratic":
         return models.p_quadratic(rho, theta, R, theta0=sensor.half_angle, p_e=p["p_e"], p_o=p["p_o"],
@@ -64,7 +61,7 @@ def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
                            tolerance=p["tolerance"], max_occupied=p["max_occupied"], occupied=occupied)
 
 
-class Bayes:
+class Bayes(Calculus):
     """Log-odds Bayesian grid; see the module docstring."""
 
     name = "bayes"
@@ -73,89 +70,37 @@ class Bayes:
     layers_doc = {"log_odds": "float32 log(p/(1-p)) per cell"}
     models = MODELS
     params = PARAMS
+    presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
-        self.frame = frame
-        self.sensors = sensors
-        self.params = params_by_sensor
+        super().__init__(frame, sensors, params_by_sensor)
         prior = params_by_sensor[0]["prior"] if params_by_sensor else 0.5
         self.l0 = F32(models.logit(prior))
         self.acc = np.full(frame.size, self.l0, F32)
-        self.cell_updates = 0  # (cell, value) pairs scattered, zeros of the templates included
-        self.footprint_cells = 0  # pairs that changed a cell
 
     @staticmethod
     def margin(sensor: Sensor, params: dict) -> float:
-        """How far beyond the measured range a reading updates cells (m)."""
-        model = sensor_model(sensor, params)
-        return params["tolerance"] if model == "murphy" else params["delta_r"]
+        return params["tolerance"] if lobe_model(sensor, params) == "murphy" else params["delta_r"]
 
-    def integrate(self, beams: Beams) -> None:
-        """Add a time-ordered chunk: cone readings in bulk, ray readings scan by scan."""
-        is_cone = np.array([s.kind in CONE_KINDS for s in self.sensors])[beams.sensor]
-        # runs of consecutive readings of one path keep the time order exact
-        cut = np.flatnonzero(np.diff(is_cone.astype(np.int8))) + 1
-        for a, b in zip(np.r_[0, cut], np.r_[cut, len(beams)]):
-            part = beams.take(slice(a, b))
-            if is_cone[a]:
-                self._cones(part)
-            else:
-                self._rays(part)
+    def add_cone(self, sensor, p, blk, R, occupied) -> None:
+        P = _p_cone(lobe_model(sensor, p), p, sensor, blk.rho, blk.theta, R, occupied)
+        L = models.logit(P)
+        np.add.at(self.acc, blk.cell.ravel(), L.ravel())
+        self.cell_updates += blk.cell.size
+        self.footprint_cells += np.count_nonzero(L)
 
-    def _profile(self, s: int) -> tuple:
-        """Sensors with equal profiles share one footprint pass."""
-        sensor = self.sensors[s]
-        return (sensor_model(sensor, self.params[s]), sensor.half_angle, sensor.max_range,
-                tuple(sorted(self.params[s].items())))
-
-    def _cones(self, beams: Beams) -> None:
-        profiles = [self._profile(s) for s in range(len(self.sensors))]
-        groups: dict[tuple, list[int]] = {}
-        for s in np.unique(beams.sensor).tolist():
-            groups.setdefault(profiles[s], []).append(s)
-        for members in groups.values():
-            pick = np.isin(beams.sensor, members)
-            sensor, p = self.sensors[members[0]], self.params[members[0]]
-            model = sensor_model(sensor, p)
-            R = beams.range[pick]
-            occupied = beams.occupied[pick].astype(F32)
-            reach = R.astype(np.float64) + self.margin(sensor, p)
-            for blk in cone_blocks(self.frame, beams.x[pick], beams.y[pick], beams.yaw[pick], reach,
-                                   sensor.half_angle):
-                P = _p_cone(model, p, sensor, blk.rho, blk.theta, R[blk.reading][:, None],
-                            occupied[blk.reading][:, None])
-                L = models.logit(P)
-                np.add.at(self.acc, blk.cell.ravel(), L.ravel())
-                self.cell_updates += blk.cell.size
-                self.footprint_cells += np.count_nonzero(L)
-
-    def _rays(self, beams: Beams) -> None:
-        new_scan = np.ones(len(beams), bool)
-        new_scan[1:] = (beams.time[1:] != beams.time[:-1]) | (beams.sensor[1:] != beams.sensor[:-1])
-        starts = np.flatnonzero(new_scan)
-        for a, b in zip(starts, np.r_[starts[1:], len(beams)]):
-            self._scan(beams.take(slice(a, b)))
-
-    def _scan(self, beams: Beams) -> None:
-        p = self.params[beams.sensor[0]]
-        g = self.frame.grid
-        ex = beams.x + beams.range * np.cos(beams.yaw)
-        ey = beams.y + beams.range * np.sin(beams.yaw)
-        ray, cell, last = ray_cells(g, beams.x, beams.y, ex, ey)
-        hit = last & beams.occupied[ray]
-        pad, wp = self.frame.pad, self.frame.shape[1]
-        padded = (cell // g.width + pad) * wp + (cell % g.width + pad)
-        occupied = np.unique(padded[hit])
-        free = np.setdiff1d(padded[~hit], occupied, assume_unique=False)
+    def add_scan(self, p, hit, free) -> None:
+        """OctoMap's update: logit(p_hit) / logit(p_miss), clamped after each scan."""
         lo, hi = models.logit(p["clamp_min"]), models.logit(p["clamp_max"])
-        for cells, value in ((occupied, models.logit(p["p_hit"])), (free, models.logit(p["p_miss"]))):
+        for cells, value in ((hit, models.logit(p["p_hit"])), (free, models.logit(p["p_miss"]))):
             self.acc[cells] = np.clip(self.acc[cells] + value, lo, hi)
-        self.cell_updates += len(occupied) + len(free)
-        self.footprint_cells += len(occupied) + len(free)
+        self.cell_updates += len(hit) + len(free)
+        self.footprint_cells += len(hit) + len(free)
 
     def result(self) -> MapResult:
         log_odds = np.ascontiguousarray(self.frame.crop(self.acc))
         occupancy = (F32(0.5) + F32(0.5) * np.tanh(F32(0.5) * log_odds)).astype(F32)  # logistic
+        shown = float(models.logit(0.99))  # pictures span p = 0.01 .. 0.99
         return MapResult(self.frame.grid, self.name, occupancy, log_odds != self.l0,
-                         {"log_odds": log_odds})
+                         {"log_odds": log_odds}, ranges={"log_odds": (-shown, shown)})

@@ -111,6 +111,11 @@ class Frame:
     def reach_cells(self) -> int:
         return (self.pad - 2) // 2
 
+    def padded(self, cell: np.ndarray) -> np.ndarray:
+        """Flat grid cell indices (row * width + col) as flat indices into the padded frame."""
+        w = self.grid.width
+        return (cell // w + self.pad) * self.shape[1] + (cell % w + self.pad)
+
 
 @dataclass(frozen=True)
 class ConeBlock:

@@ -110,3 +110,27 @@ def logit(p):
     """log(p / (1 - p)), float32, with p clipped to [P_EPS, 1 - P_EPS]."""
     p = np.clip(np.asarray(p, dtype=F32), F32(P_EPS), F32(1 - P_EPS))
     return np.log(p / (F32(1) - p))
+
+
+def lobe(theta, model: str, theta0: float):
+    """The angular modulation of a lobe model: alpha (002 eq 1) or Gamma (003 eq 2)."""
+    return angular_modulation_ribo(theta) if model == "ribo-pinz" else angular_modulation(theta, theta0)
+
+
+def evidence(rho, theta, R, *, model, theta0, k_o, k_e, delta_r, rho_v, occupied=1.0):
+    """(occupied, empty) evidence of one reading at each cell: alpha Delta f_O, alpha Delta f_E.
+
+    f_O = k_O [1 - ((R - rho)/dr)^2] within dr of R, else 0; f_E = k_E for
+    rho < R - dr, k_E ((R - rho)/dr)^2 up to R, 0 beyond.  Seed 002 uses it
+    for the Dempster-Shafer masses m(O), m(E) (eq 17-20) and the fuzzy
+    memberships mu_O, mu_E (§3.3, "the same equations"); seed 003 writes
+    the same functions with Gamma for alpha (eq 9-11, 13).  ``occupied`` 0
+    drops f_O (a no-return reading only clears).
+
+    References: 002_ff6b5738dd6117c9.txt eq 1, 2, 17-20; 003_52846ff1b1236463.txt eq 2, 3, 9-11, 13.
+    """
+    g = (rho - R) / F32(delta_r)
+    w = lobe(theta, model, theta0) * radial_modulation(rho, rho_v)
+    f_o = F32(k_o) * np.maximum(F32(0), F32(1) - g * g) * occupied
+    f_e = F32(k_e) * np.square(np.clip(-g, F32(0), F32(1)))
+    return w * f_o, w * f_e

@@ -189,6 +189,10 @@ def _place(log: Log, sensors: list[Sensor], chunk, frame: Frame, gate: _Gate, co
 
 def method_params(calculus, sensors: list[Sensor], given: dict, where: str) -> list[dict]:
     """Resolved parameters for each sensor (defaults depend on its model)."""
+    for s in sensors:
+        if s.model is not None and calculus.models and s.model not in calculus.models:
+            raise InputError(where, f"sensor '{s.name}' asks for model '{s.model}', which {calculus.name} "
+                             f"does not have (models: {', '.join(calculus.models)})")
     base = resolve_params(calculus.params, given, where)
     return [resolve_params(calculus.params, given, where, model=s.model or base.get("model"))
             for s in sensors]

@@ -44,7 +44,8 @@ class MapResult:
 
     ``occupancy`` is float32 in [0, 1], indexed ``[row, col]`` with row 0 at
     the lowest y; ``observed`` marks cells some reading updated; ``layers``
-    are the calculus's own arrays (same indexing); ``info`` carries the
+    are the calculus's own arrays (same indexing), ``ranges`` the display
+    range of a layer whose values are not in [0, 1]; ``info`` carries the
     report: inputs, parameters, counts, timings.
     """
 
@@ -54,6 +55,7 @@ class MapResult:
     observed: np.ndarray
     layers: dict[str, np.ndarray] = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ import hashlib
 import os
 import tempfile
 
-import numpy as np
 
 from certgrid.fusion.types import MapResult
 from certgrid.readers.base import InputError
@@ -27,8 +26,12 @@ classify = mapserver.classify
 FORMATS = {"pgm": (".pgm", ".yaml"), "png": (".png",), "npz": (".npz",), "json": (".json",)}
 
 
-def output_paths(stem: str, formats: list[str]) -> list[str]:
-    return [stem + suffix for f in formats for suffix in FORMATS[f]]
+def output_paths(stem: str, formats: list[str], layers: tuple[str, ...] = ()) -> list[str]:
+    """Every file a build writes; ``layers``: the extra ``STEM.LAYER.png`` pictures of ``--png-style layers``."""
+    paths = [stem + suffix for f in formats for suffix in FORMATS[f]]
+    if "png" in formats:
+        paths += [f"{stem}.{name}.png" for name in layers]
+    return paths
 
 
 def check_outputs(paths: list[str], overwrite: bool) -> None:
@@ -43,8 +46,11 @@ def check_outputs(paths: list[str], overwrite: bool) -> None:
 
 
 def render(result: MapResult, stem: str, formats: list[str], *, thresholds: Thresholds,
-           pgm_mode: str = "trinary") -> dict[str, bytes]:
-    """Every output's bytes, by path; the JSON report last, with the others' hashes."""
+           pgm_mode: str = "trinary", png_style: str = "gray") -> dict[str, bytes]:
+    """Every output's bytes, by path; the JSON report last, with the others' hashes.
+
+    ``png_style="layers"`` adds one picture per layer of the calculus.
+    """
     name = os.path.basename(stem)
     out: dict[str, bytes] = {}
     if "pgm" in formats:
@@ -52,11 +58,14 @@ def render(result: MapResult, stem: str, formats: list[str], *, thresholds: Thre
         out[stem + ".pgm"], out[stem + ".yaml"] = pgm, yaml
     if "png" in formats:
         out[stem + ".png"] = picture.render(result)
+        if png_style == "layers":
+            for name, data in picture.render_layers(result).items():
+                out[f"{stem}.{name}.png"] = data
     if "npz" in formats:
         out[stem + ".npz"] = npz.render(result)
     if "json" in formats:
         hashes = {p: {"sha256": hashlib.sha256(b).hexdigest(), "bytes": len(b)} for p, b in out.items()}
-        out[stem + ".json"] = report.render(result, hashes, thresholds, pgm_mode)
+        out[stem + ".json"] = report.render(result, hashes, thresholds, pgm_mode, png_style)
     return out
 
 

@@ -1,7 +1,11 @@
 """PNG pictures: white free, black occupied, grey in between, north up.
 
 Observed cells are drawn as 255 (1 - occupancy); cells no reading touched
-are mid-grey (128), the grey of occupancy 0.5.
+are mid-grey (128), the grey of occupancy 0.5.  ``render_layers`` draws
+each layer of the calculus the same way (as seed 004's Fig. 9 shows
+occupied / empty / don't-know maps), scaled from the layer's display
+range (``MapResult.ranges``, else [0, 1]): the low end white, the high end
+black.
 """
 from __future__ import annotations
 
@@ -29,3 +33,13 @@ def png_bytes(pixels: np.ndarray) -> bytes:
 
 def render(result: MapResult) -> bytes:
     return png_bytes(grey(result.occupancy, result.observed))
+
+
+def render_layers(result: MapResult) -> dict[str, bytes]:
+    """One PNG per layer, by layer name."""
+    out = {}
+    for name, layer in result.layers.items():
+        lo, hi = result.ranges.get(name, (0.0, 1.0))
+        scaled = (layer.astype(np.float64) - lo) / (hi - lo)
+        out[name] = png_bytes(grey(scaled, result.observed))
+    return out

@@ -30,7 +30,8 @@ def _plain(value):
     return value
 
 
-def render(result: MapResult, outputs: dict, thresholds: Thresholds, pgm_mode: str) -> bytes:
+def render(result: MapResult, outputs: dict, thresholds: Thresholds, pgm_mode: str,
+           png_style: str = "gray") -> bytes:
     g = result.grid
     cls = classify(result, thresholds)
     info = dict(result.info)
@@ -50,7 +51,8 @@ def render(result: MapResult, outputs: dict, thresholds: Thresholds, pgm_mode: s
         "memory": info.pop("memory", {}),
         "cells": {"occupied": int((cls == 100).sum()), "free": int((cls == 0).sum()),
                   "unknown": int((cls == -1).sum()), "observed": int(result.observed.sum())},
-        "thresholds": {"occupied": thresholds.occupied, "free": thresholds.free, "pgm_mode": pgm_mode},
+        "thresholds": {"occupied": thresholds.occupied, "free": thresholds.free, "pgm_mode": pgm_mode,
+                       "png_style": png_style},
         "outputs": [{"path": p, "file": os.path.basename(p), **h} for p, h in outputs.items()],
     }
     doc.update(info)

@@ -1,0 +1,75 @@
+"""Borenstein's histogramic grid (seed 002 §3.4, eq 28-29).
+
+Integer cells in [0, 15] start at 5 (eq 28).  A reading updates only the
+cells on its beam axis L, from the sensor to the range: the cell holding
+the point at the measured range on the axis (the cell nearest the midpoint
+of the range arc) gains 3, capped at 15; every other cell of L loses 1,
+floored at 0 (eq 29).  A no-return reading only lowers its axis out to
+max range.  Laser and point beams are their own axis.
+
+The clamps make the grid order-dependent, so readings are applied in time
+order — yet in bulk: each update is the map x -> clip(x + d, lo, hi), and
+such maps compose into one of the same form,
+
+    clip(clip(x + d1, l1, h1) + d2, l2, h2) = clip(x + d1 + d2, clip(l1 + d2, l2, h2), clip(h1 + d2, l2, h2)),
+
+so a chunk's updates of each cell, sorted by cell and kept in time order,
+are folded into one clamped add per cell (:mod:`certgrid.fusion.folds`):
+exactly the sequential result, with no Python loop over readings.  Storage is uint8 (plus the observed mask).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from certgrid.readers.base import Sensor
+
+from .calculus import Calculus
+from .folds import compose_clamped_add, fold_runs
+from .geometry import Frame, ray_cells
+from .types import Beams, MapResult
+
+D002 = "002_ff6b5738dd6117c9.txt"
+START, HIT, MISS, CAP = 5, 3, -1, 15  # 002 eq 28-29
+
+
+class Borenstein(Calculus):
+    """Integer histogram grid updated on the beam axis; see the module docstring."""
+
+    name = "borenstein"
+    summary = "integer certainty 0..15 on the beam axis: +3 at the range, -1 before it"
+    references = f"{D002} §3.4 eq 28-29"
+    layers_doc = {"certainty": "uint8 0..15 (start 5); occupancy = certainty / 15"}
+    models = ()
+    params = ()
+    order_dependent = True
+
+    def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
+        super().__init__(frame, sensors, params_by_sensor)
+        size = frame.grid.width * frame.grid.height
+        self.certainty = np.full(size, START, np.uint8)
+        self.touched = np.zeros(size, bool)
+
+    @staticmethod
+    def margin(sensor: Sensor, params: dict) -> float:
+        return 0.0
+
+    def integrate(self, beams: Beams) -> None:
+        ex = beams.x + beams.range * np.cos(beams.yaw)
+        ey = beams.y + beams.range * np.sin(beams.yaw)
+        ray, cell, last = ray_cells(self.frame.grid, beams.x, beams.y, ex, ey)
+        step = np.where(last & beams.occupied[ray], HIT, MISS)
+        order = np.argsort(cell, kind="stable")  # time order kept within a cell
+        n = len(cell)
+        cells, d, low, high = fold_runs(cell[order], (step[order].astype(np.int32), np.zeros(n, np.int32),
+                                                      np.full(n, CAP, np.int32)), compose_clamped_add)
+        self.certainty[cells] = np.clip(self.certainty[cells].astype(np.int32) + d, low, high).astype(np.uint8)
+        self.touched[cells] = True
+        self.cell_updates += len(cell)
+        self.footprint_cells += len(cell)
+
+    def result(self) -> MapResult:
+        shape = self.frame.grid.shape
+        certainty = self.certainty.reshape(shape).copy()
+        occupancy = (certainty.astype(np.float32) / np.float32(CAP)).astype(np.float32)
+        return MapResult(self.frame.grid, self.name, occupancy, self.touched.reshape(shape).copy(),
+                         {"certainty": certainty}, ranges={"certainty": (0, CAP)})

@@ -1,0 +1,145 @@
+"""What every calculus shares: the interface the pipeline calls and the
+two footprint paths.
+
+    pipeline -> Calculus.integrate(beams) -> add_cone / add_scan -> result()
+
+Cone readings (sonar, infrared) are grouped by lobe profile so that every
+group is one broadcast pass over :func:`~certgrid.fusion.geometry.cone_blocks`;
+a subclass only says what a block of (rho, theta) cells adds to its layers
+(``add_cone``).  Ray readings (laser, points) are split into scans and each
+scan is reduced, as OctoMap does, to the cells it hits and the cells it
+passes through, each once (a hit wins); a subclass says what those add
+(``add_scan``).  Runs of consecutive cone or ray readings keep time order.
+"""
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+from certgrid.readers.base import CONE_KINDS, Sensor
+
+from .geometry import ConeBlock, Frame, cone_blocks, ray_cells
+from .types import Beams, MapResult, Param
+
+__all__ = ["Calculus", "lobe_model"]
+
+F32 = np.float32
+
+
+def lobe_model(sensor: Sensor, params: dict) -> str | None:
+    """The sensor's own ``model`` if it names one, else the method's."""
+    return sensor.model or params.get("model")
+
+
+class Calculus:
+    """Base of the calculi; see the module docstring.
+
+    Class attributes describe the calculus for ``certgrid methods`` and the
+    report: ``name``, ``summary``, ``references`` (seed file and equations),
+    ``layers_doc`` (NPZ layer -> meaning), ``models`` (sensor models it
+    accepts in ``model``), ``params`` (its :class:`Param` list), ``presets``
+    (preset name -> parameter values) and ``order_dependent``.
+    """
+
+    name = ""
+    summary = ""
+    references = ""
+    layers_doc: dict[str, str] = {}
+    models: tuple[str, ...] = ()
+    params: tuple[Param, ...] = ()
+    presets: dict[str, dict] = {}
+    order_dependent = False
+
+    def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
+        self.frame = frame
+        self.sensors = sensors
+        self.params = params_by_sensor
+        self.cell_updates = 0  # (cell, value) pairs scattered, zeros of the templates included
+        self.footprint_cells = 0  # pairs that changed a cell
+
+    @staticmethod
+    def margin(sensor: Sensor, params: dict) -> float:
+        """How far beyond the measured range a reading updates cells (m)."""
+        return params.get("delta_r", 0.0)
+
+    # -- the pipeline's entry points -------------------------------------------------
+    def integrate(self, beams: Beams) -> None:
+        """Add a time-ordered chunk: cone readings in bulk, ray readings scan by scan."""
+        for is_cone, part in self.runs(beams):
+            if is_cone:
+                for sensor, p, blk, R, occupied in self.cone_footprints(part):
+                    self.add_cone(sensor, p, blk, R, occupied)
+            else:
+                for scan in self.scans(part):
+                    hit, free = self.scan_cells(scan)
+                    self.add_scan(self.params[scan.sensor[0]], hit, free)
+
+    def result(self) -> MapResult:  # pragma: no cover - every calculus defines it
+        raise NotImplementedError
+
+    def add_cone(self, sensor: Sensor, p: dict, blk: ConeBlock, R: np.ndarray, occupied: np.ndarray) -> None:
+        raise NotImplementedError  # pragma: no cover
+
+    def add_scan(self, p: dict, hit: np.ndarray, free: np.ndarray) -> None:
+        raise NotImplementedError  # pragma: no cover
+
+    # -- footprints ------------------------------------------------------------------
+    def runs(self, beams: Beams) -> Iterator[tuple[bool, Beams]]:
+        """Consecutive runs of cone readings and of ray readings, in time order."""
+        is_cone = np.array([s.kind in CONE_KINDS for s in self.sensors])[beams.sensor]
+        cut = np.flatnonzero(np.diff(is_cone.astype(np.int8))) + 1
+        for a, b in zip(np.r_[0, cut].tolist(), np.r_[cut, len(beams)].tolist()):
+            yield bool(is_cone[a]), beams.take(slice(a, b))
+
+    def _profile(self, s: int) -> tuple:
+        sensor = self.sensors[s]
+        return (lobe_model(sensor, self.params[s]), sensor.half_angle, sensor.max_range,
+                tuple(sorted(self.params[s].items())))
+
+    def cone_groups(self, beams: Beams) -> Iterator[tuple[Sensor, dict, np.ndarray]]:
+        """Indices of the readings of sensors with equal lobe profiles (model, lobe, range, parameters)."""
+        groups: dict[tuple, list[int]] = {}
+        for s in np.unique(beams.sensor).tolist():
+            groups.setdefault(self._profile(s), []).append(s)
+        for members in groups.values():
+            index = np.flatnonzero(np.isin(beams.sensor, members))
+            yield self.sensors[members[0]], self.params[members[0]], index
+
+    def cone_footprints(self, beams: Beams):
+        """``(sensor, params, block, R, occupied)`` per broadcast block of cone readings.
+
+        ``block.reading`` indexes ``beams``; ``R`` and ``occupied`` (float32
+        0/1) are ``(n, 1)`` columns for the block's readings, ready to
+        broadcast against its ``(n, m)`` cells.
+        """
+        for sensor, p, index in self.cone_groups(beams):
+            part = beams.take(index)
+            R = part.range
+            occupied = part.occupied.astype(F32)
+            reach = R.astype(np.float64) + self.margin(sensor, p)
+            for blk in cone_blocks(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
+                r = blk.reading
+                yield (sensor, p, ConeBlock(index[r], blk.cell, blk.rho, blk.theta),
+                       R[r][:, None], occupied[r][:, None])
+
+    @staticmethod
+    def scans(beams: Beams) -> Iterator[Beams]:
+        """Beams of one sensor at one time stamp (one laser scan, one point cloud)."""
+        new_scan = np.ones(len(beams), bool)
+        new_scan[1:] = (beams.time[1:] != beams.time[:-1]) | (beams.sensor[1:] != beams.sensor[:-1])
+        starts = np.flatnonzero(new_scan)
+        for a, b in zip(starts.tolist(), np.r_[starts[1:], len(beams)].tolist()):
+            yield beams.take(slice(a, b))
+
+    def scan_cells(self, beams: Beams) -> tuple[np.ndarray, np.ndarray]:
+        """Padded-frame cells a scan hits and passes through, each once; a hit wins."""
+        g = self.frame.grid
+        ex = beams.x + beams.range * np.cos(beams.yaw)
+        ey = beams.y + beams.range * np.sin(beams.yaw)
+        ray, cell, last = ray_cells(g, beams.x, beams.y, ex, ey)
+        hit = last & beams.occupied[ray]
+        padded = self.frame.padded(cell)
+        occupied = np.unique(padded[hit])
+        free = np.setdiff1d(padded[~hit], occupied)
+        return occupied, free

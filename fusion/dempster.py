@@ -1,0 +1,124 @@
+"""Dempster–Shafer evidence grid (seed 002 §3.2, 003 §2.2, 004 §4.2).
+
+Each cell holds masses on {O, E}: m(O), m(E) and the ignorance m(O,E),
+starting at total ignorance m(O,E) = 1 (002 eq 14).  A reading gives
+m_R(O) = alpha Delta f_O and m_R(E) = alpha Delta f_E (002 eq 17-20) and is
+combined by Dempster's rule (002 eq 15-16, 003 eq 12).
+
+Exact and order-free: on the frame {O, E} Dempster's rule multiplies the
+commonalities Q(O) = m(O) + m(O,E), Q(E) = m(E) + m(O,E), Q(O,E) = m(O,E)
+and normalising once at the end gives what normalising after every
+reading gives (expand the numerators of eq 15-16).  So each cell keeps the
+three log-commonalities — sums of log(1 - m_R(E)), log(1 - m_R(O)) and
+log(1 - m_R(O) - m_R(E)) — and a chunk of readings is one scatter-add per
+layer, in any order.  They are float64: the masses come back as
+differences of commonalities, and the map must match eq 15-16 applied
+reading by reading to 1e-9.
+
+Laser and point sensors: the end cell of a ray gets m(O) = k_O, the cells
+it passes through m(E) = k_E, each once per scan (a hit wins).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from certgrid.readers.base import Sensor
+
+from . import models
+from .calculus import Calculus, lobe_model
+from .geometry import Frame
+from .types import MapResult, Param
+
+D002 = "002_ff6b5738dd6117c9.txt"
+D003 = "003_52846ff1b1236463.txt"
+D004 = "004_71ede0f33019a172.txt"
+MODELS = ("quadratic", "ribo-pinz")
+
+#: Parameters shared by the evidence calculi (dempster, fuzzy, moravec):
+#: the lobe model of 002 eq 17-20 / 003 eq 9-11.
+LOBE_PARAMS = (
+    Param("model", "quadratic", f"{D002} eq 1, 17-20; {D003} eq 2, 9-11",
+          "lobe: quadratic (002: alpha(theta), eq 1) or ribo-pinz (003: Gamma(theta), eq 2)", str, MODELS),
+    Param("delta_r", {"ribo-pinz": 0.15, None: 0.1}, f"{D002} §3.1; {D003} §3",
+          "half width (m) of the band around the range considered proximal", low=1e-6),
+    Param("rho_v", 1.2, f"{D002} eq 2; {D003} §3", "visibility radius (m) of the radial modulation", low=0.0),
+)
+
+PARAMS = LOBE_PARAMS + (
+    Param("k_o", 0.45, f"{D002} §3.2; {D003} §3", "maximum evidence that a cell is occupied (f_O)",
+          low=0.0, high=1.0),
+    Param("k_e", 0.25, f"{D002} §3.2; {D003} §3", "maximum evidence that a cell is empty (f_E)",
+          low=0.0, high=1.0),
+)
+
+
+def cone_evidence(sensor: Sensor, p: dict, blk, R, occupied):
+    """(occupied, empty) evidence of a block of cone readings (002 eq 17-20)."""
+    return models.evidence(blk.rho, blk.theta, R, model=lobe_model(sensor, p), theta0=sensor.half_angle,
+                           k_o=p["k_o"], k_e=p["k_e"], delta_r=p["delta_r"], rho_v=p["rho_v"],
+                           occupied=occupied)
+
+
+def masses(q_o: np.ndarray, q_e: np.ndarray, q_oe: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normalised m(O), m(E), m(O,E) from log-commonalities (002 eq 15-16, normalised once).
+
+    m(O,E) : m(O) : m(E) = Q(O,E) : Q(O) - Q(O,E) : Q(E) - Q(O,E), scaled by
+    the largest of Q(O), Q(E) so nothing underflows.
+    """
+    top = np.maximum(q_o, q_e)
+    u = np.exp(q_oe - top)
+    o = np.exp(q_o - top) * (0.0 - np.expm1(q_oe - q_o))
+    e = np.exp(q_e - top) * (0.0 - np.expm1(q_oe - q_e))
+    k = o + e + u
+    return o / k, e / k, u / k
+
+
+class Dempster(Calculus):
+    """Dempster–Shafer grid in log-commonalities; see the module docstring."""
+
+    name = "dempster"
+    summary = "Dempster-Shafer masses on {O, E}, combined by Dempster's rule"
+    references = f"{D002} §3.2 eq 11-20; {D003} §2.2 eq 8-12; {D004} §4.2"
+    layers_doc = {
+        "m_occupied": "float64 m(O)", "m_empty": "float64 m(E)", "m_unknown": "float64 m(O,E); the three sum to 1",
+        "belief": "float64 Bel(O) = m(O)", "plausibility": "float64 Pl(O) = m(O) + m(O,E)",
+    }
+    models = MODELS
+    params = PARAMS
+    presets = {"ribo-pinz": {"model": "ribo-pinz"}}
+    order_dependent = False
+
+    def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
+        super().__init__(frame, sensors, params_by_sensor)
+        self.q_o = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(E))
+        self.q_e = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O))
+        self.q_oe = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O) - m_R(E))
+
+    def _add(self, cells: np.ndarray, m_o: np.ndarray, m_e: np.ndarray) -> None:
+        m_o = m_o.astype(np.float64).ravel()
+        m_e = m_e.astype(np.float64).ravel()
+        cells = cells.ravel()
+        np.add.at(self.q_o, cells, np.log1p(-m_e))
+        np.add.at(self.q_e, cells, np.log1p(-m_o))
+        np.add.at(self.q_oe, cells, np.log1p(-(m_o + m_e)))
+        self.cell_updates += cells.size
+        self.footprint_cells += np.count_nonzero(m_o + m_e)
+
+    def add_cone(self, sensor, p, blk, R, occupied) -> None:
+        m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
+        self._add(blk.cell, m_o, m_e)
+
+    def add_scan(self, p, hit, free) -> None:
+        cells = np.concatenate([hit, free])
+        m_o = np.r_[np.full(len(hit), p["k_o"]), np.zeros(len(free))]
+        m_e = np.r_[np.zeros(len(hit)), np.full(len(free), p["k_e"])]
+        self._add(cells, m_o, m_e)
+
+    def result(self) -> MapResult:
+        crop = self.frame.crop
+        m_o, m_e, m_u = masses(crop(self.q_o), crop(self.q_e), crop(self.q_oe))
+        pignistic = (m_o + 0.5 * m_u).astype(np.float32)  # BetP(O)
+        observed = crop(self.q_oe) != 0
+        return MapResult(self.frame.grid, self.name, pignistic, observed,
+                         {"m_occupied": m_o, "m_empty": m_e, "m_unknown": m_u,
+                          "belief": m_o, "plausibility": m_o + m_u})

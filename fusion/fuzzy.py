@@ -1,0 +1,104 @@
+"""Fuzzy occupancy grid (seed 002 §3.3, 003 §2.3).
+
+Each cell holds memberships mu_O and mu_E of the fuzzy sets Occupied and
+Empty, starting at 0 (002 eq 22), raised by each reading's sensor model
+(the evidence functions of 002 eq 17-20 with the fuzzy k_O, k_E) with the
+algebraic sum mu := mu + mu_R - mu mu_R (002 eq 23-24, 003 eq 14).  That
+sum is 1 - mu := (1 - mu)(1 - mu_R), so each cell keeps log(1 - mu) and a
+chunk is one scatter-add per set, in any order (float32 like Bayes).
+
+The map is the complement of the safe set S (002 §3.3):
+
+- ``conservative`` (002 eq 25-26 = 003 eq 15): S = E^2 ∩ ¬O ∩ ¬A ∩ ¬I with
+  A = E ∩ O (ambiguous) and I = ¬E ∩ ¬O (indeterminate), algebraic
+  products: mu_S = mu_E^2 (1 - mu_O) (1 - mu_E mu_O) (1 - (1 - mu_E)(1 - mu_O)).
+- ``less-conservative`` (002 eq 27): printed as mu_O + mu_E - mu_E mu_O,
+  the union O ∪ E, which is 1 for a certainly occupied cell: a wall would
+  be fully safe, the opposite of what the text asks of a safe set ("higher
+  values ... higher probability to be empty").  certgrid reads it as
+  mu_S = mu_E - mu_E mu_O = mu_E (1 - mu_O), i.e. E ∩ ¬O: the printed
+  formula without its first term, and the conservative set without the
+  squared E and the ambiguous/indeterminate discount, which is exactly
+  what the text says the less conservative approach drops.
+
+Laser and point sensors: the end cell of a ray gets mu_O = k_O, the cells
+it passes through mu_E = k_E, each once per scan (a hit wins).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from certgrid.readers.base import Sensor
+
+from .calculus import Calculus
+from .dempster import LOBE_PARAMS, MODELS, cone_evidence
+from .geometry import Frame
+from .types import MapResult, Param
+
+F32 = np.float32
+D002 = "002_ff6b5738dd6117c9.txt"
+D003 = "003_52846ff1b1236463.txt"
+SAFE_SETS = ("conservative", "less-conservative")
+
+PARAMS = LOBE_PARAMS + (
+    Param("k_o", {"ribo-pinz": 0.65, None: 0.55}, f"{D002} §3.3; {D003} §3",
+          "maximum membership to Occupied (f_O)", low=0.0, high=1.0),
+    Param("k_e", {"ribo-pinz": 0.45, None: 0.55}, f"{D002} §3.3; {D003} §3",
+          "maximum membership to Empty (f_E)", low=0.0, high=1.0),
+    Param("safe_set", "conservative", f"{D002} eq 25-27; {D003} eq 15",
+          "conservative (eq 25-26) or less-conservative (eq 27, read as E ∩ ¬O)", str, SAFE_SETS),
+)
+
+
+def safe_set(mu_o: np.ndarray, mu_e: np.ndarray, kind: str) -> np.ndarray:
+    """mu_S of the safe cells (002 eq 25-27; see the module docstring for eq 27)."""
+    if kind == "conservative":
+        mu_c = (1 - mu_e * mu_o) * (1 - (1 - mu_e) * (1 - mu_o))  # eq 26
+        return mu_e * mu_e * (1 - mu_o) * mu_c  # eq 25
+    return mu_e * (1 - mu_o)
+
+
+class Fuzzy(Calculus):
+    """Fuzzy grid in log(1 - mu); see the module docstring."""
+
+    name = "fuzzy"
+    summary = "fuzzy sets Occupied and Empty (algebraic sums), map = complement of the safe set"
+    references = f"{D002} §3.3 eq 21-27; {D003} §2.3 eq 13-15"
+    layers_doc = {"mu_occupied": "float32 mu_O", "mu_empty": "float32 mu_E",
+                  "safe": "float32 mu_S (occupancy = 1 - safe)"}
+    models = MODELS
+    params = PARAMS
+    presets = {"ribo-pinz": {"model": "ribo-pinz"}}
+    order_dependent = False
+
+    def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
+        super().__init__(frame, sensors, params_by_sensor)
+        self.kind = params_by_sensor[0]["safe_set"] if params_by_sensor else "conservative"
+        self.not_o = np.zeros(frame.size, F32)  # sum of log(1 - mu_R(O))
+        self.not_e = np.zeros(frame.size, F32)  # sum of log(1 - mu_R(E))
+
+    def _add(self, cells, mu_o, mu_e) -> None:
+        cells = cells.ravel()
+        np.add.at(self.not_o, cells, np.log1p(-mu_o.astype(F32).ravel()))
+        np.add.at(self.not_e, cells, np.log1p(-mu_e.astype(F32).ravel()))
+        self.cell_updates += cells.size
+        self.footprint_cells += np.count_nonzero(mu_o + mu_e)
+
+    def add_cone(self, sensor, p, blk, R, occupied) -> None:
+        mu_o, mu_e = cone_evidence(sensor, p, blk, R, occupied)
+        self._add(blk.cell, mu_o, mu_e)
+
+    def add_scan(self, p, hit, free) -> None:
+        cells = np.concatenate([hit, free])
+        mu_o = np.r_[np.full(len(hit), p["k_o"], F32), np.zeros(len(free), F32)]
+        mu_e = np.r_[np.zeros(len(hit), F32), np.full(len(free), p["k_e"], F32)]
+        self._add(cells, mu_o, mu_e)
+
+    def result(self) -> MapResult:
+        not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)
+        mu_o = F32(0) - np.expm1(not_o)
+        mu_e = F32(0) - np.expm1(not_e)
+        safe = safe_set(mu_o, mu_e, self.kind).astype(F32)
+        observed = (not_o != 0) | (not_e != 0)
+        return MapResult(self.frame.grid, self.name, (F32(1) - safe).astype(F32), observed,
+                         {"mu_occupied": mu_o.astype(F32), "mu_empty": mu_e.astype(F32), "safe": safe})
