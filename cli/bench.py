@@ -80,20 +80,38 @@ def bench_sonar(n_readings: int, method: str, repeat: int) -> dict:
     touched = r.info["footprint_cells"]
     floor_touched = _best(lambda: np.bincount(idx[:touched], weights=val[:touched], minlength=cells), repeat)
     return {"method": method, "readings": n_readings, "readings_used": used, "cell_updates": pairs,
+            "bytes_per_cell": r.info["bytes_per_cell"],
             "grid_cells": cells, "integrate_s": integrate, "bincount_s": floor,
             "readings_per_s": used / integrate, "cell_updates_per_s": pairs / integrate,
             "ratio_to_bincount": integrate / floor, "footprint_cells": touched,
             "ratio_to_bincount_of_footprint": integrate / floor_touched}
 
 
+#: Seed 002 Table 1, memory of each map of its 6 m x 27 m corridor at 10 cm (16,200 cells), kB.
+TABLE1_KB = {"bayes": 63.3, "dempster": 126.6, "fuzzy": 189.9, "borenstein": 63.3, "muriel": 24000, "tbf": 82.6}
+TABLE1_CELLS = 60 * 270
+
+
 @click.command()
 @click.option("-n", "--readings", default=100_000, show_default=True, help="Sonar readings in the log.")
-@click.option("-m", "--method", "methods", default="bayes", show_default=True, help="Comma list of methods.")
+@click.option("-m", "--method", "methods", default=",".join(METHODS), show_default=True,
+              help="Comma list of methods.")
 @click.option("--repeat", default=3, show_default=True, help="Best of this many runs.")
 @click.option("--json", "as_json", is_flag=True)
 def bench(readings, methods, repeat, as_json):
-    """Measure integration speed against the bincount floor, in one run."""
-    rows = [bench_sonar(readings, m.strip(), repeat) for m in methods.split(",")]
+    """Measure integration speed against the bincount floor and against bayes, in one run."""
+    names = [m.strip() for m in methods.split(",")]
+    bad = [m for m in names if m not in METHODS]
+    if bad:
+        raise click.BadParameter(f"{', '.join(bad)}: choose from {', '.join(METHODS)}", param_hint="--method")
+    if "bayes" not in names:
+        names.insert(0, "bayes")  # the reference of every ratio
+    rows = [bench_sonar(readings, m, repeat) for m in names]
+    bayes = next(r for r in rows if r["method"] == "bayes")
+    for r in rows:
+        r["ratio_to_bayes"] = r["integrate_s"] / bayes["integrate_s"]
+        r["table1_kb"] = TABLE1_KB.get(r["method"])
+        r["kb_for_table1_grid"] = r["bytes_per_cell"] * TABLE1_CELLS / 1024
     if as_json:
         click.echo(json.dumps(rows, indent=2))
         return
@@ -101,8 +119,19 @@ def bench(readings, methods, repeat, as_json):
         click.echo(f"{r['method']}: {r['readings_used']} sonar readings, {r['cell_updates']} cell updates "
                    f"on {r['grid_cells']} cells")
         click.echo(f"  integrate {r['integrate_s']:.3f} s: {r['readings_per_s']:,.0f} readings/s, "
-                   f"{r['cell_updates_per_s']:,.0f} cell updates/s")
+                   f"{r['cell_updates_per_s']:,.0f} cell updates/s; {r['ratio_to_bayes']:.2f} x bayes's time")
         click.echo(f"  bare np.bincount of the same pairs {r['bincount_s']:.4f} s; "
-                   f"ratio {r['ratio_to_bincount']:.2f} (target <= 5)")
-        click.echo(f"  against a bincount of only the {r['footprint_cells']} pairs inside the lobes "
-                   f"(template cells outside get zero updates): ratio {r['ratio_to_bincount_of_footprint']:.2f}")
+                   f"ratio {r['ratio_to_bincount']:.2f}"
+                   + (" (target <= 5)" if r["method"] == "bayes" else ""))
+        click.echo(f"  against a bincount of only the {r['footprint_cells']} pairs with a nonzero update: "
+                   f"ratio {r['ratio_to_bincount_of_footprint']:.2f}")
+        t1 = f"seed 002 Table 1: {r['table1_kb']} kB" if r["table1_kb"] else "not in seed 002 Table 1"
+        click.echo(f"  memory {r['bytes_per_cell']} B/cell = {r['kb_for_table1_grid']:.1f} kB for 002's "
+                   f"6 m x 27 m corridor at 10 cm ({t1})")
+    targets = {"dempster": ("<= 2", lambda x: x <= 2), "fuzzy": ("<= 2", lambda x: x <= 2),
+               "borenstein": ("< 1", lambda x: x < 1)}
+    for name, (text, ok) in targets.items():
+        r = next((r for r in rows if r["method"] == name), None)
+        if r is not None:
+            click.echo(f"{name} / bayes = {r['ratio_to_bayes']:.2f} (target {text}): "
+                       f"{'met' if ok(r['ratio_to_bayes']) else 'NOT met'}")

@@ -225,7 +225,8 @@ def _build_one(log_path, stem, method, preset, config_path, robot, sets, resolut
         "preset": preset,
         "fusion": "reading",
         "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in sensors],
-        "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None)},
+        "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None),
+                   "bytes_per_cell": result.info.pop("bytes_per_cell", None)},
     })
     files = writers.render(result, stem, formats, thresholds=thresholds, pgm_mode=pgm_mode, png_style=png_style)
     writers.write_outputs(files, overwrite)

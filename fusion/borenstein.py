@@ -15,7 +15,8 @@ such maps compose into one of the same form,
 
 so a chunk's updates of each cell, sorted by cell and kept in time order,
 are folded into one clamped add per cell (:mod:`certgrid.fusion.folds`):
-exactly the sequential result, with no Python loop over readings.  Storage is uint8 (plus the observed mask).
+exactly the sequential result, with no Python loop over readings.  Equal
+steps in a row fold first, in one pass: k misses are clip(x - k, 0, 15).  Storage is uint8 (plus the observed mask).
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import numpy as np
 from certgrid.readers.base import Sensor
 
 from .calculus import Calculus
-from .folds import compose_clamped_add, fold_runs
+from .folds import compose_clamped_add, fold_runs, stable_order
 from .geometry import Frame, ray_cells
 from .types import Beams, MapResult
 
@@ -57,11 +58,17 @@ class Borenstein(Calculus):
         ex = beams.x + beams.range * np.cos(beams.yaw)
         ey = beams.y + beams.range * np.sin(beams.yaw)
         ray, cell, last = ray_cells(self.frame.grid, beams.x, beams.y, ex, ey)
-        step = np.where(last & beams.occupied[ray], HIT, MISS)
-        order = np.argsort(cell, kind="stable")  # time order kept within a cell
-        n = len(cell)
-        cells, d, low, high = fold_runs(cell[order], (step[order].astype(np.int32), np.zeros(n, np.int32),
-                                                      np.full(n, CAP, np.int32)), compose_clamped_add)
+        order = stable_order(cell)  # by cell, time order kept within a cell
+        cell_sorted = cell[order]
+        step = np.where(last & beams.occupied[ray], HIT, MISS).astype(np.int32)[order]
+        # k equal steps in a row are one clamped add of k times the step
+        same = np.ones(len(step), bool)
+        same[1:] = (cell_sorted[1:] != cell_sorted[:-1]) | (step[1:] != step[:-1])
+        starts = np.flatnonzero(same)
+        d = np.add.reduceat(step, starts) if len(starts) else step
+        n = len(starts)
+        cells, d, low, high = fold_runs(cell_sorted[starts], (d, np.zeros(n, np.int32), np.full(n, CAP, np.int32)),
+                                        compose_clamped_add)
         self.certainty[cells] = np.clip(self.certainty[cells].astype(np.int32) + d, low, high).astype(np.uint8)
         self.touched[cells] = True
         self.cell_updates += len(cell)

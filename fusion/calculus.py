@@ -75,6 +75,10 @@ class Calculus:
                     hit, free = self.scan_cells(scan)
                     self.add_scan(self.params[scan.sensor[0]], hit, free)
 
+    def bytes_per_cell(self) -> int:
+        """Bytes the calculus keeps per grid cell (its state arrays' item sizes)."""
+        return sum(a.itemsize for a in vars(self).values() if isinstance(a, np.ndarray))
+
     def result(self) -> MapResult:  # pragma: no cover - every calculus defines it
         raise NotImplementedError
 

@@ -95,14 +95,15 @@ class Dempster(Calculus):
         self.q_oe = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O) - m_R(E))
 
     def _add(self, cells: np.ndarray, m_o: np.ndarray, m_e: np.ndarray) -> None:
-        m_o = m_o.astype(np.float64).ravel()
-        m_e = m_e.astype(np.float64).ravel()
-        cells = cells.ravel()
+        self.cell_updates += cells.size
+        some = (m_o + m_e).ravel() > 0  # template cells outside the lobe carry no evidence
+        cells = cells.ravel()[some]
+        m_o = m_o.ravel()[some].astype(np.float64)
+        m_e = m_e.ravel()[some].astype(np.float64)
         np.add.at(self.q_o, cells, np.log1p(-m_e))
         np.add.at(self.q_e, cells, np.log1p(-m_o))
         np.add.at(self.q_oe, cells, np.log1p(-(m_o + m_e)))
-        self.cell_updates += cells.size
-        self.footprint_cells += np.count_nonzero(m_o + m_e)
+        self.footprint_cells += len(cells)
 
     def add_cone(self, sensor, p, blk, R, occupied) -> None:
         m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)

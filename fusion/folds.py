@@ -14,7 +14,26 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["fold_runs", "compose_clamped_add", "compose_affine"]
+__all__ = ["stable_order", "fold_runs", "compose_clamped_add", "compose_affine"]
+
+
+def stable_order(key: np.ndarray) -> np.ndarray:
+    """``np.argsort(key, kind="stable")`` for non-negative integer keys, as LSD radix passes.
+
+    numpy's stable sort of 16-bit integers is a radix sort, several times
+    faster than its stable sort of 64-bit ones; a key is sorted 16 bits at
+    a time, low digits first, each pass stable.
+    """
+    key = np.asarray(key, np.int64)
+    order = np.arange(len(key))
+    top = int(key.max()) if len(key) else 0
+    shift = 0
+    while True:
+        digit = ((key[order] >> shift) & 0xFFFF).astype(np.uint16)
+        order = order[np.argsort(digit, kind="stable")]
+        shift += 16
+        if top >> shift == 0:
+            return order
 
 
 def fold_runs(cell: np.ndarray, maps: tuple[np.ndarray, ...], compose: Callable) -> tuple:
@@ -22,14 +41,25 @@ def fold_runs(cell: np.ndarray, maps: tuple[np.ndarray, ...], compose: Callable)
 
     ``maps`` are parallel arrays describing one map per entry; ``compose(first,
     second)`` returns the arrays of "first, then second".  Returns the unique
-    cells and their composed maps.
+    cells (in no particular order) and their composed maps.  A run folded
+    down to one entry leaves the working set, so the work is about twice
+    the number of entries however long the longest run.
     """
+    done: list[tuple[np.ndarray, ...]] = []
     maps = tuple(np.array(m) for m in maps)
-    while len(cell) > 1:
+    while len(cell):
         n = len(cell)
         start = np.ones(n, bool)
         start[1:] = cell[1:] != cell[:-1]
-        if start.all():
+        end = np.append(start[1:], True)
+        alone = start & end
+        if alone.any():
+            done.append((cell[alone],) + tuple(m[alone] for m in maps))
+            rest = ~alone
+            cell, start = cell[rest], start[rest]
+            maps = tuple(m[rest] for m in maps)
+            n = len(cell)
+        if not n:
             break
         first = np.maximum.accumulate(np.where(start, np.arange(n), 0))
         lead = (np.arange(n) - first) % 2 == 0  # even position within its cell's run
@@ -39,7 +69,9 @@ def fold_runs(cell: np.ndarray, maps: tuple[np.ndarray, ...], compose: Callable)
             m[pair] = c
         cell = cell[lead]
         maps = tuple(m[lead] for m in maps)
-    return (cell,) + maps
+    if not done:
+        return (cell,) + maps
+    return tuple(np.concatenate(parts) for parts in zip(*done))
 
 
 def compose_clamped_add(first, second):

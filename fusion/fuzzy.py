@@ -78,11 +78,12 @@ class Fuzzy(Calculus):
         self.not_e = np.zeros(frame.size, F32)  # sum of log(1 - mu_R(E))
 
     def _add(self, cells, mu_o, mu_e) -> None:
-        cells = cells.ravel()
-        np.add.at(self.not_o, cells, np.log1p(-mu_o.astype(F32).ravel()))
-        np.add.at(self.not_e, cells, np.log1p(-mu_e.astype(F32).ravel()))
         self.cell_updates += cells.size
-        self.footprint_cells += np.count_nonzero(mu_o + mu_e)
+        some = (mu_o + mu_e).ravel() > 0  # template cells outside the lobe carry no evidence
+        cells = cells.ravel()[some]
+        np.add.at(self.not_o, cells, np.log1p(-mu_o.astype(F32).ravel()[some]))
+        np.add.at(self.not_e, cells, np.log1p(-mu_e.astype(F32).ravel()[some]))
+        self.footprint_cells += len(cells)
 
     def add_cone(self, sensor, p, blk, R, occupied) -> None:
         mu_o, mu_e = cone_evidence(sensor, p, blk, R, occupied)

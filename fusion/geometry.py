@@ -224,14 +224,17 @@ def _clip_segments(x0, y0, x1, y1, xmin, ymin, xmax, ymax):
 
 
 def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray):
-    """Every cell each segment passes through, in grid-line-crossing order.
+    """Every cell each segment passes through, in order from its start.
 
     Returns ``(ray, cell, last)``: for each traversed cell, the index of its
     segment, the flat cell index (row * width + col) and whether it is the
     cell holding the segment's end point.  Segments are clipped to the grid;
     a segment whose end lies outside the grid has no ``last`` cell.  This is
     an exact traversal (the cells entered at each crossing of a grid line),
-    computed for all segments at once.
+    computed for all segments at once and without sorting: a 4-connected
+    walk enters its k-th cell k Manhattan steps from its first, so each
+    cell entered at a crossing goes straight to its place.  (A segment
+    through a grid corner steps diagonally; the empty place is dropped.)
     """
     res = grid.resolution
     eps = 1e-9
@@ -247,33 +250,36 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     ddx, ddy = gx1 - gx0, gy1 - gy0
     ax, ay = gx0 + t0 * ddx, gy0 + t0 * ddy
     bx, by = gx0 + t1 * ddx, gy0 + t1 * ddy
-    ca = np.floor(ax).astype(np.int64), np.floor(ay).astype(np.int64)
-    cb = np.floor(bx).astype(np.int64), np.floor(by).astype(np.int64)
-    idx = np.flatnonzero(ok)
-    parts_ray, parts_s, parts_cell = [idx], [np.zeros(len(idx))], [ca[1][idx] * grid.width + ca[0][idx]]
-    for a_main, b_main, a_other, b_other, c_main, count, vertical in (
-            (ax, bx, ay, by, ca[0], np.abs(cb[0] - ca[0]), True),
-            (ay, by, ax, bx, ca[1], np.abs(cb[1] - ca[1]), False)):
-        count = np.where(ok, count, 0)
+    col0, row0 = np.floor(ax).astype(np.int64), np.floor(ay).astype(np.int64)
+    steps_x = np.where(ok, np.abs(np.floor(bx).astype(np.int64) - col0), 0)
+    steps_y = np.where(ok, np.abs(np.floor(by).astype(np.int64) - row0), 0)
+    length = np.where(ok, steps_x + steps_y + 1, 0)
+    offset = np.cumsum(length) - length
+    out = np.full(int(length.sum()), -1, np.int64)
+    out[offset[ok]] = row0[ok] * grid.width + col0[ok]
+    for a_main, b_main, a_other, b_other, c_main, c_other, count, vertical in (
+            (ax, bx, ay, by, col0, row0, steps_x, True),
+            (ay, by, ax, bx, row0, col0, steps_y, False)):
         ray = np.repeat(np.arange(n), count)
         if not len(ray):
             continue
-        k = np.arange(len(ray)) - np.repeat(np.cumsum(count) - count, count)
-        forward = b_main[ray] > a_main[ray]
-        line = np.where(forward, c_main[ray] + 1 + k, c_main[ray] - k)  # grid line crossed
-        s = (line - a_main[ray]) / (b_main[ray] - a_main[ray])  # nonzero: a line is crossed
-        other = np.floor(a_other[ray] + s * (b_other[ray] - a_other[ray])).astype(np.int64)
-        entered = np.where(forward, line, line - 1)
+        k = np.arange(len(ray)) - np.repeat(np.cumsum(count) - count, count)  # k-th line crossed
+        span = b_main - a_main
+        step = np.where(span > 0, 1, -1)
+        slope = np.divide(b_other - a_other, span, out=np.zeros(n), where=count > 0)
+        d = step[ray]
+        entered = c_main[ray] + d * (k + 1)
+        line = entered + (d < 0)  # the grid line crossed into it
+        other = np.floor(a_other[ray] + (line - a_main[ray]) * slope[ray]).astype(np.int64)
+        place = k + 1 + np.abs(other - c_other[ray])
         col, row = (entered, other) if vertical else (other, entered)
-        on_grid = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)  # rounding at the edge
-        parts_ray.append(ray[on_grid])
-        parts_s.append(s[on_grid])
-        parts_cell.append((row * grid.width + col)[on_grid])
-    ray = np.concatenate(parts_ray)
-    cell = np.concatenate(parts_cell)
-    order = np.lexsort((np.concatenate(parts_s), ray))
-    ray, cell = ray[order], cell[order]
-    fresh = np.ones(len(ray), bool)  # a corner crossing enters one cell twice
+        fits = ((row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)  # rounding at the edge
+                & (place < length[ray]))
+        out[offset[ray[fits]] + place[fits]] = (row * grid.width + col)[fits]
+    ray = np.repeat(np.arange(n), length)
+    kept = out >= 0
+    ray, cell = ray[kept], out[kept]
+    fresh = np.ones(len(ray), bool)  # a corner crossing may place one cell twice
     fresh[1:] = (ray[1:] != ray[:-1]) | (cell[1:] != cell[:-1])
     ray, cell = ray[fresh], cell[fresh]
     last = np.zeros(len(ray), bool)

@@ -37,7 +37,7 @@ from certgrid.readers.base import CONE_KINDS, Sensor
 from . import models
 from .calculus import Calculus, lobe_model
 from .dempster import LOBE_PARAMS, MODELS
-from .folds import compose_affine, fold_runs
+from .folds import compose_affine, fold_runs, stable_order
 from .geometry import Frame, ray_cells
 from .types import Beams, MapResult, Param
 
@@ -139,7 +139,7 @@ class Moravec(Calculus):
         hit_sum = np.array([p["hit_sum"] for p in self.params])[beams.sensor]
         b = batch - batch[0]
         key = cell.astype(np.int64) * (int(b[-1]) + 1) + b[reading]
-        order = np.argsort(key)
+        order = stable_order(key)
         key, reading, empty, surface, direct = key[order], reading[order], empty[order], surface[order], direct[order]
         start = np.ones(len(key), bool)
         start[1:] = key[1:] != key[:-1]
@@ -150,7 +150,8 @@ class Moravec(Calculus):
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(total > 0, hit_sum / total, 0.0)
         P = np.where(surface > 0, condensed * scale[reading], direct)
-        not_hit = np.bincount(seg, np.log1p(-np.minimum(P, 1.0)))
+        with np.errstate(divide="ignore"):  # P = 1: a certain hit, C := 1
+            not_hit = np.bincount(seg, np.log1p(-np.minimum(P, 1.0)))
         a = np.exp(not_empty + not_hit)  # C := C (1 - E), then C := C + P - C P
         c = -np.expm1(not_hit)
         seg_cell = key[start] // (int(b[-1]) + 1)

@@ -242,6 +242,7 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
         "timings": {"read_s": t_read, "integrate_s": t_integrate,
                     "build_s": time.perf_counter() - t_start},
         "order_dependent": bool(calc.order_dependent),
-        "grid_bytes": int(sum(a.nbytes for a in calc.__dict__.values() if isinstance(a, np.ndarray))),
+        "grid_bytes": int(sum(a.nbytes for a in vars(calc).values() if isinstance(a, np.ndarray))),
+        "bytes_per_cell": calc.bytes_per_cell(),
     })
     return result

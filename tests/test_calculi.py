@@ -354,3 +354,11 @@ def test_methods_lists_every_calculus(run):
     assert "m_unknown" in doc["dempster"]["layers"]
     assert doc["fuzzy"]["presets"]["ribo-pinz"] == {"model": "ribo-pinz"}
     assert all("00" in m["references"] for m in doc.values())
+
+
+def test_stable_order_is_a_stable_argsort():
+    from certgrid.fusion.folds import stable_order
+    rng = np.random.default_rng(2)
+    for top in (10, 70_000, 5_000_000_000):
+        key = rng.integers(0, top, 5000)
+        np.testing.assert_array_equal(stable_order(key), np.argsort(key, kind="stable"))

@@ -66,6 +66,8 @@ def test_ray_cells_match_dense_sampling():
         got = cell[ray == k]
         assert set(got.tolist()) == sampled
         assert len(got) == len(set(got.tolist()))  # each cell once
+        rows, cols = got // 40, got % 40
+        assert (np.abs(np.diff(rows)) + np.abs(np.diff(cols)) == 1).all()  # in order along the ray
         ends = got[last[ray == k]]
         if inside[-1]:
             end_cell = int(np.floor(y1[k] / 0.25) * 40 + np.floor(x1[k] / 0.25))
