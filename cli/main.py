@@ -1,53 +1,29 @@
 """The ``certgrid`` command line: one click group, one command per verb."""
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import json
 import os
 import resource
 import sys
-from importlib.metadata import PackageNotFoundError, version
 
 import click
 
 from certgrid.fusion import METHODS, PRESETS
-from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors
+from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors, sensor_groups
 from certgrid.fusion.types import resolve_params
 from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import InputError
 from certgrid import writers
 
 from .bench import bench
+from .common import (certgrid_version, file_digest, output_stem, parse_bounds, parse_formats, parse_groups,
+                     readable_errors)
+from .compare import compare
 from .config import config_beside, load_config
+from .fuse import fuse
 from .info import info
 from .simulate import simulate
 from .presets import ROBOTS
-
-LOG_SUFFIXES = (".csv", ".mcap", ".bag", ".db3", ".log", ".txt", ".clf")
-
-
-def certgrid_version() -> str:
-    try:
-        return version("certgrid")
-    except PackageNotFoundError:  # pragma: no cover - running from a bare checkout
-        return "unknown"
-
-
-class Failure(click.ClickException):
-    """Bad input: one line on stderr, exit 1."""
-
-    def show(self, file=None):
-        click.echo(f"certgrid: {self.format_message()}", err=True)
-
-
-@contextlib.contextmanager
-def readable_errors():
-    try:
-        yield
-    except InputError as err:
-        raise Failure(str(err)) from None
-
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(certgrid_version(), "--version", prog_name="certgrid", message="%(prog)s %(version)s")
@@ -58,62 +34,6 @@ def cli():
       certgrid build sample_logs/corridor.csv --method bayes -o out/
       certgrid methods
     """
-
-
-def log_stem(path: str) -> str:
-    """``corridor`` for corridor.csv, ``intel`` for intel.log.gz, the folder name of a ROS 2 bag."""
-    name = os.path.basename(path.rstrip("/\\")) or "map"
-    if name.endswith(".gz"):
-        name = name[:-3]
-    root, ext = os.path.splitext(name)
-    return root if ext.lower() in LOG_SUFFIXES else name
-
-
-def output_stem(log: str, output: str | None, many: bool) -> str:
-    if output is None:
-        if log == "-":
-            raise click.UsageError("a log on standard input needs -o/--output")
-        output = "."
-    as_folder = output.endswith(("/", os.sep)) or os.path.isdir(output) or many
-    if as_folder:
-        return os.path.join(output, "stdin" if log == "-" else log_stem(log))
-    root, ext = os.path.splitext(output)
-    suffixes = {s for fmt in writers.FORMATS.values() for s in fmt}
-    return root if ext in suffixes else output
-
-
-def parse_bounds(ctx, param, value):
-    if value is None:
-        return None
-    try:
-        b = tuple(float(v) for v in value.split(","))
-    except ValueError:
-        raise click.BadParameter("expected XMIN,YMIN,XMAX,YMAX in metres") from None
-    if len(b) != 4 or not (b[0] < b[2] and b[1] < b[3]):
-        raise click.BadParameter("expected XMIN,YMIN,XMAX,YMAX with XMIN < XMAX and YMIN < YMAX")
-    return b
-
-
-def parse_formats(ctx, param, value):
-    names = [v.strip() for v in value.split(",") if v.strip()]
-    bad = [n for n in names if n not in writers.FORMATS]
-    if bad or not names:
-        raise click.BadParameter(f"{', '.join(bad) or value!r}: choose from {', '.join(writers.FORMATS)}")
-    return names
-
-
-def file_digest(path: str) -> dict:
-    """SHA-256 of a file, or of a folder's files in name order (a ROS 2 bag)."""
-    h = hashlib.sha256()
-    files = [path] if os.path.isfile(path) else sorted(
-        os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)
-    size = 0
-    for name in files:
-        with open(name, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-                size += len(block)
-    return {"sha256": h.hexdigest(), "bytes": size}
 
 
 def method_parameters(method: str, cfg, calculus, preset: str | None = None) -> dict:
@@ -139,6 +59,11 @@ def peak_rss_bytes() -> int:
               help="Uncertainty calculus (see `certgrid methods`).")
 @click.option("--preset", type=click.Choice(PRESETS),
               help="Parameter values of another seed for the calculus (ribo-pinz: seed 003) [default: seed 002's].")
+@click.option("--fusion", type=click.Choice(["reading", "sensor"]), default="reading", show_default=True,
+              help="Every reading into one grid, or one grid per sensor group combined by the calculus's rule.")
+@click.option("--group", "group_specs", multiple=True, callback=parse_groups, metavar="NAME=PATTERN[,PATTERN]",
+              help="A sensor group for --fusion sensor: shell patterns over sensor names and topics (repeatable) "
+                   "[default: one group per sensor kind].")
 @click.option("-c", "--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML config; default: LOG's stem + .toml beside the log, if there is one.")
 @click.option("--robot", type=click.Choice(sorted(ROBOTS)), help="Built-in robot preset (sensor geometry).")
@@ -167,7 +92,7 @@ def peak_rss_bytes() -> int:
 @click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
               help="Occupancy below this is free (nav2 default).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
-def build(logs, method, preset, config_path, robot, sets, resolution, bounds, max_range, topics, pose_source,
+def build(logs, method, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range, topics, pose_source,
           start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh, free_thresh, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
@@ -176,6 +101,8 @@ def build(logs, method, preset, config_path, robot, sets, resolution, bounds, ma
       certgrid build run.csv --robot pioneer3dx --set method.bayes.model=ribo-pinz -o maps/run
       certgrid build run.mcap --method dempster --preset ribo-pinz --png-style layers -o maps/
     """
+    if group_specs and fusion != "sensor":
+        raise click.UsageError("--group needs --fusion sensor")
     if free_thresh >= occupied_thresh:
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
     if logs.count("-") > 1:
@@ -197,12 +124,13 @@ def build(logs, method, preset, config_path, robot, sets, resolution, bounds, ma
         options = ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source,
                               start=start, end=end)
         for log_path, stem in zip(logs, stems):
-            _build_one(log_path, stem, method, preset, config_path, robot, list(sets), resolution, bounds,
-                       max_range, options, formats, overwrite, pgm_mode, png_style, thresholds, quiet)
+            _build_one(log_path, stem, method, preset, fusion, group_specs, config_path, robot, list(sets),
+                       resolution, bounds, max_range, options, formats, overwrite, pgm_mode, png_style, thresholds,
+                       quiet)
 
 
-def _build_one(log_path, stem, method, preset, config_path, robot, sets, resolution, bounds, max_range,
-               options, formats, overwrite, pgm_mode, png_style, thresholds, quiet):
+def _build_one(log_path, stem, method, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds,
+               max_range, options, formats, overwrite, pgm_mode, png_style, thresholds, quiet):
     cfg_path = config_path or config_beside(log_path)
     cfg = load_config(cfg_path, sets, robot)
     calculus = METHODS[method]
@@ -211,11 +139,12 @@ def _build_one(log_path, stem, method, preset, config_path, robot, sets, resolut
     sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, max_range, config_name=cfg_path)
     grid = GridSpec(resolution or cfg.resolution, bounds or cfg.bounds)
     gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg)
+    groups = sensor_groups(sensors, group_specs) if fusion == "sensor" else None
     show = not quiet and sys.stderr.isatty() and log.reading_count
     with click.progressbar(length=log.reading_count or 0, label=os.path.basename(log.path), file=sys.stderr,
                            hidden=not show) as bar:
         result = build_map(log, sensors, calculus, given, grid=grid, gate=gate, where=cfg_path or "config",
-                           progress=bar.update)
+                           groups=groups, progress=bar.update)
     result.info.update({
         "version": certgrid_version(),
         "inputs": [{"path": log.path, "format": log.format,
@@ -223,7 +152,6 @@ def _build_one(log_path, stem, method, preset, config_path, robot, sets, resolut
         "config": None if cfg_path is None else {"path": cfg_path, **file_digest(cfg_path)},
         "robot_preset": cfg.preset,
         "preset": preset,
-        "fusion": "reading",
         "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in sensors],
         "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None),
                    "bytes_per_cell": result.info.pop("bytes_per_cell", None)},
@@ -247,6 +175,7 @@ def methods(as_json):
         doc.append({
             "name": name, "summary": calc.summary, "references": calc.references,
             "order_dependent": calc.order_dependent, "models": list(calc.models),
+            "combining": calc.combining or f"none: {calc.no_combining}",
             "presets": {name: values for name, values in calc.presets.items()},
             "layers": calc.layers_doc,
             "parameters": [{"name": p.name, "default": p.default if not isinstance(p.default, dict)
@@ -264,6 +193,7 @@ def methods(as_json):
         presets = "; ".join(f"{k}: " + ", ".join(f"{a}={b}" for a, b in v.items()) for k, v in m["presets"].items())
         click.echo(f"  presets: {presets or 'none (--preset has no effect)'}")
         click.echo(f"  layers: {', '.join(m['layers'])}")
+        click.echo(f"  map combining: {m['combining']}")
         click.echo("  parameters ([method.%s] in the config):" % m["name"] if m["parameters"] else
                    "  parameters: none (the seed's constants)")
         for p in m["parameters"]:
@@ -275,6 +205,8 @@ def methods(as_json):
 cli.add_command(simulate)
 cli.add_command(info)
 cli.add_command(bench)
+cli.add_command(fuse)
+cli.add_command(compare)
 
 
 def main():  # console script entry point

@@ -12,6 +12,11 @@ model as OctoMap does: the end cell is a hit, the cells before it misses,
 each cell updated once per scan (a hit wins), and the log-odds clamped to
 [logit(clamp_min), logit(clamp_max)] after each scan — the clamp makes
 laser updates order-dependent; sonar updates are never clamped.
+
+The accumulator is float64 (8 bytes a cell, where seed 002's Table 1
+counts 4): the sum then does not depend on the order of its terms beyond
+1e-15, so building per sensor and fusing, or building parts of a log and
+merging them, gives the map of one build to 1e-9.
 """
 from __future__ import annotations
 
@@ -30,6 +35,8 @@ MODELS = ("quadratic", "ribo-pinz", "murphy")
 D002 = "002_ff6b5738dd6117c9.txt"
 D003 = "003_52846ff1b1236463.txt"
 D001 = "001_2163a588063012b5.txt"
+D000 = "000_e87ae8720668f4f9.txt"
+D004 = "004_71ede0f33019a172.txt"
 
 PARAMS = (
     Param("model", "quadratic", f"{D002} §3.1; {D003} §2.1; {D001}",
@@ -50,6 +57,15 @@ PARAMS = (
 )
 
 
+def prior_log_odds(prior: float) -> float:
+    return float(models.logit(prior))
+
+
+def logistic(log_odds: np.ndarray) -> np.ndarray:
+    """p = 1 / (1 + exp(-L)), as float32 occupancy."""
+    return (0.5 + 0.5 * np.tanh(0.5 * log_odds)).astype(F32)
+
+
 def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
     if model == "quadratic":
         return models.p_quadratic(rho, theta, R, theta0=sensor.half_angle, p_e=p["p_e"], p_o=p["p_o"],
@@ -67,17 +83,19 @@ class Bayes(Calculus):
     name = "bayes"
     summary = "Bayesian probabilities accumulated as log-odds"
     references = f"{D002} §3.1 eq 5-10; {D003} §2.1 eq 4-7; {D001}"
-    layers_doc = {"log_odds": "float32 log(p/(1-p)) per cell"}
+    layers_doc = {"log_odds": "float64 log(p/(1-p)) per cell"}
     models = MODELS
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
+    combining = (f"{D000} eq 15-17: L(o|A,B) = L(o|A) + L(o|B) - L(o), the prior P(o) stored in the maps; "
+                 f"or rule 'reinforce', {D004} §4.1.2 eq 8-9")
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
         super().__init__(frame, sensors, params_by_sensor)
         prior = params_by_sensor[0]["prior"] if params_by_sensor else 0.5
-        self.l0 = F32(models.logit(prior))
-        self.acc = np.full(frame.size, self.l0, F32)
+        self.l0 = prior_log_odds(prior)
+        self.acc = np.full(frame.size, self.l0, np.float64)
 
     @staticmethod
     def margin(sensor: Sensor, params: dict) -> float:
@@ -100,7 +118,39 @@ class Bayes(Calculus):
 
     def result(self) -> MapResult:
         log_odds = np.ascontiguousarray(self.frame.crop(self.acc))
-        occupancy = (F32(0.5) + F32(0.5) * np.tanh(F32(0.5) * log_odds)).astype(F32)  # logistic
+        occupancy = logistic(log_odds)
         shown = float(models.logit(0.99))  # pictures span p = 0.01 .. 0.99
         return MapResult(self.frame.grid, self.name, occupancy, log_odds != self.l0,
                          {"log_odds": log_odds}, ranges={"log_odds": (-shown, shown)})
+
+    @classmethod
+    def neutral(cls, params: dict) -> dict[str, float]:
+        return {"log_odds": prior_log_odds(params["prior"])}
+
+    @classmethod
+    def combine(cls, maps: list[MapResult], params: dict, rule: str = "independent",
+                threshold: float = 0.7, band: tuple[float, float] = (0.3, 0.7)) -> MapResult:
+        """Seed 000 eq 17 (log-odds form of eq 15-16): L = sum of L_i - (n - 1) L(o).
+
+        ``rule="reinforce"`` is seed 004 §4.1.2: each map's probabilities are
+        first set to 1 above ``threshold`` and to 0.5 inside ``band`` (eq 8;
+        the band's bounds are garbled in print, "[.3, .7]" is the reading
+        certgrid takes), then fused by eq 9, P = P1 P2 / (P1 P2 + (1 - P1)(1 - P2)),
+        i.e. eq 17 with a prior of 0.5; probabilities are kept inside
+        [1e-6, 1 - 1e-6] so a 1 stays finite, as everywhere in certgrid.
+        References: 000_e87ae8720668f4f9.txt eq 15-17; 004_71ede0f33019a172.txt eq 8-9.
+        """
+        l0 = prior_log_odds(params["prior"])
+        if rule == "reinforce":
+            total = np.zeros(maps[0].occupancy.shape)
+            for m in maps:
+                p = logistic(m.layers["log_odds"]).astype(np.float64)
+                p = np.where(p > threshold, 1.0, np.where((p >= band[0]) & (p <= band[1]), 0.5, p))
+                total += models.logit(p).astype(np.float64)
+            log_odds = np.where(np.logical_or.reduce([m.observed for m in maps]), total, l0)
+        else:
+            log_odds = sum(m.layers["log_odds"] for m in maps) - (len(maps) - 1) * l0
+        shown = float(models.logit(0.99))
+        return MapResult(maps[0].grid, cls.name, logistic(log_odds),
+                         np.logical_or.reduce([m.observed for m in maps]), {"log_odds": log_odds},
+                         ranges={"log_odds": (-shown, shown)})

@@ -43,6 +43,8 @@ class Borenstein(Calculus):
     models = ()
     params = ()
     order_dependent = True
+    combining = ("the histogram counts add: each map's change from the start value 5 summed, then clamped "
+                 "to [0, 15] (not in the seed; differs from reading order wherever a clamp was hit)")
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
         super().__init__(frame, sensors, params_by_sensor)
@@ -80,3 +82,21 @@ class Borenstein(Calculus):
         occupancy = (certainty.astype(np.float32) / np.float32(CAP)).astype(np.float32)
         return MapResult(self.frame.grid, self.name, occupancy, self.touched.reshape(shape).copy(),
                          {"certainty": certainty}, ranges={"certainty": (0, CAP)})
+
+    @classmethod
+    def neutral(cls, params: dict) -> dict[str, float]:
+        return {"certainty": START}
+
+    @classmethod
+    def combine(cls, maps: list[MapResult], params: dict, **rule) -> MapResult:
+        """certainty = clip(5 + sum of (g_i - 5), 0, 15): the counts of every map added.
+
+        Seed 002 gives no rule for Borenstein maps; this one is exact where no
+        map clamped a cell, and differs from time-order integration where one
+        did (a cell at 15 in one map has lost the hits beyond 15).
+        """
+        change = sum(m.layers["certainty"].astype(np.int32) - START for m in maps)
+        certainty = np.clip(START + change, 0, CAP).astype(np.uint8)
+        return MapResult(maps[0].grid, cls.name, (certainty / np.float32(CAP)).astype(np.float32),
+                         np.logical_or.reduce([m.observed for m in maps]), {"certainty": certainty},
+                         ranges={"certainty": (0, CAP)})

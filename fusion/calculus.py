@@ -50,6 +50,10 @@ class Calculus:
     params: tuple[Param, ...] = ()
     presets: dict[str, dict] = {}
     order_dependent = False
+    #: How two maps of this calculus combine (``--fusion sensor``, ``certgrid fuse``), or None.
+    combining = None
+    #: Why there is no combining rule, when there is none.
+    no_combining = "the seeds give no rule to combine its maps"
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
         self.frame = frame
@@ -86,6 +90,17 @@ class Calculus:
         raise NotImplementedError  # pragma: no cover
 
     def add_scan(self, p: dict, hit: np.ndarray, free: np.ndarray) -> None:
+        raise NotImplementedError  # pragma: no cover
+
+    # -- map-level fusion -------------------------------------------------------------
+    @classmethod
+    def neutral(cls, params: dict) -> dict[str, float]:
+        """The layers ``combine`` reads, each with its value where a map holds no information."""
+        raise NotImplementedError  # pragma: no cover
+
+    @classmethod
+    def combine(cls, maps: list[MapResult], params: dict, **rule) -> MapResult:
+        """One map from maps of the same grid (see ``combining``)."""
         raise NotImplementedError  # pragma: no cover
 
     # -- footprints ------------------------------------------------------------------

@@ -87,6 +87,7 @@ class Dempster(Calculus):
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
+    combining = f"Dempster's rule between maps ({D004} eq 14-17, = {D002} eq 15-16); conflict per cell"
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
         super().__init__(frame, sensors, params_by_sensor)
@@ -118,8 +119,35 @@ class Dempster(Calculus):
     def result(self) -> MapResult:
         crop = self.frame.crop
         m_o, m_e, m_u = masses(crop(self.q_o), crop(self.q_e), crop(self.q_oe))
-        pignistic = (m_o + 0.5 * m_u).astype(np.float32)  # BetP(O)
-        observed = crop(self.q_oe) != 0
-        return MapResult(self.frame.grid, self.name, pignistic, observed,
-                         {"m_occupied": m_o, "m_empty": m_e, "m_unknown": m_u,
-                          "belief": m_o, "plausibility": m_o + m_u})
+        return dempster_map(self.frame.grid, m_o, m_e, m_u, crop(self.q_oe) != 0)
+
+    @classmethod
+    def neutral(cls, params: dict) -> dict[str, float]:
+        return {"m_occupied": 0.0, "m_empty": 0.0, "m_unknown": 1.0, "conflict": 0.0}
+
+    @classmethod
+    def combine(cls, maps: list[MapResult], params: dict, **rule) -> MapResult:
+        """Dempster's rule between maps, cell by cell; ``conflict`` is the mass
+        the rule normalised away, 1 - prod(1 - K_i) over the combinations.
+
+        References: 004_71ede0f33019a172.txt eq 14-17; 002_ff6b5738dd6117c9.txt eq 15-16.
+        """
+        first = maps[0].layers
+        m_o, m_e, m_u = first["m_occupied"], first["m_empty"], first["m_unknown"]
+        kept = 1.0 - first.get("conflict", 0.0)
+        for m in maps[1:]:
+            b_o, b_e, b_u = m.layers["m_occupied"], m.layers["m_empty"], m.layers["m_unknown"]
+            k = 1.0 - m_o * b_e - m_e * b_o
+            m_o, m_e, m_u = ((m_o * b_o + m_o * b_u + m_u * b_o) / k, (m_e * b_e + m_e * b_u + m_u * b_e) / k,
+                             m_u * b_u / k)
+            kept = kept * k * (1.0 - m.layers.get("conflict", 0.0))
+        return dempster_map(maps[0].grid, m_o, m_e, m_u, np.logical_or.reduce([m.observed for m in maps]),
+                            conflict=1.0 - kept)
+
+
+def dempster_map(grid, m_o, m_e, m_u, observed, conflict=None) -> MapResult:
+    """The map of masses: pignistic occupancy m(O) + m(O,E)/2, Bel(O) and Pl(O) layers."""
+    layers = {"m_occupied": m_o, "m_empty": m_e, "m_unknown": m_u, "belief": m_o, "plausibility": m_o + m_u}
+    if conflict is not None:
+        layers["conflict"] = np.broadcast_to(conflict, m_o.shape).astype(np.float64)
+    return MapResult(grid, "dempster", (m_o + 0.5 * m_u).astype(np.float32), observed, layers)

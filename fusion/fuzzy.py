@@ -5,7 +5,8 @@ Empty, starting at 0 (002 eq 22), raised by each reading's sensor model
 (the evidence functions of 002 eq 17-20 with the fuzzy k_O, k_E) with the
 algebraic sum mu := mu + mu_R - mu mu_R (002 eq 23-24, 003 eq 14).  That
 sum is 1 - mu := (1 - mu)(1 - mu_R), so each cell keeps log(1 - mu) and a
-chunk is one scatter-add per set, in any order (float32 like Bayes).
+chunk is one scatter-add per set, in any order (float64, as Bayes, so maps
+built in parts merge to 1e-9).
 
 The map is the complement of the safe set S (002 §3.3):
 
@@ -64,25 +65,26 @@ class Fuzzy(Calculus):
     name = "fuzzy"
     summary = "fuzzy sets Occupied and Empty (algebraic sums), map = complement of the safe set"
     references = f"{D002} §3.3 eq 21-27; {D003} §2.3 eq 13-15"
-    layers_doc = {"mu_occupied": "float32 mu_O", "mu_empty": "float32 mu_E",
-                  "safe": "float32 mu_S (occupancy = 1 - safe)"}
+    layers_doc = {"mu_occupied": "float64 mu_O", "mu_empty": "float64 mu_E",
+                  "safe": "float64 mu_S (occupancy = 1 - safe)"}
     models = MODELS
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
+    combining = f"algebraic sum of the memberships ({D002} eq 23-24), safe set recomputed"
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
         super().__init__(frame, sensors, params_by_sensor)
         self.kind = params_by_sensor[0]["safe_set"] if params_by_sensor else "conservative"
-        self.not_o = np.zeros(frame.size, F32)  # sum of log(1 - mu_R(O))
-        self.not_e = np.zeros(frame.size, F32)  # sum of log(1 - mu_R(E))
+        self.not_o = np.zeros(frame.size, np.float64)  # sum of log(1 - mu_R(O))
+        self.not_e = np.zeros(frame.size, np.float64)  # sum of log(1 - mu_R(E))
 
     def _add(self, cells, mu_o, mu_e) -> None:
         self.cell_updates += cells.size
         some = (mu_o + mu_e).ravel() > 0  # template cells outside the lobe carry no evidence
         cells = cells.ravel()[some]
-        np.add.at(self.not_o, cells, np.log1p(-mu_o.astype(F32).ravel()[some]))
-        np.add.at(self.not_e, cells, np.log1p(-mu_e.astype(F32).ravel()[some]))
+        np.add.at(self.not_o, cells, np.log1p(-mu_o.astype(np.float64).ravel()[some]))
+        np.add.at(self.not_e, cells, np.log1p(-mu_e.astype(np.float64).ravel()[some]))
         self.footprint_cells += len(cells)
 
     def add_cone(self, sensor, p, blk, R, occupied) -> None:
@@ -97,9 +99,24 @@ class Fuzzy(Calculus):
 
     def result(self) -> MapResult:
         not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)
-        mu_o = F32(0) - np.expm1(not_o)
-        mu_e = F32(0) - np.expm1(not_e)
-        safe = safe_set(mu_o, mu_e, self.kind).astype(F32)
         observed = (not_o != 0) | (not_e != 0)
-        return MapResult(self.frame.grid, self.name, (F32(1) - safe).astype(F32), observed,
-                         {"mu_occupied": mu_o.astype(F32), "mu_empty": mu_e.astype(F32), "safe": safe})
+        return fuzzy_map(self.frame.grid, 0.0 - np.expm1(not_o), 0.0 - np.expm1(not_e), observed, self.kind)
+
+
+    @classmethod
+    def neutral(cls, params: dict) -> dict[str, float]:
+        return {"mu_occupied": 0.0, "mu_empty": 0.0}
+
+    @classmethod
+    def combine(cls, maps: list[MapResult], params: dict, **rule) -> MapResult:
+        """mu = 1 - prod(1 - mu_i) for O and for E (002 eq 23-24 between maps); S recomputed."""
+        not_o = np.prod([1.0 - m.layers["mu_occupied"] for m in maps], axis=0)
+        not_e = np.prod([1.0 - m.layers["mu_empty"] for m in maps], axis=0)
+        return fuzzy_map(maps[0].grid, 1.0 - not_o, 1.0 - not_e, np.logical_or.reduce([m.observed for m in maps]),
+                         params["safe_set"])
+
+
+def fuzzy_map(grid, mu_o: np.ndarray, mu_e: np.ndarray, observed: np.ndarray, kind: str) -> MapResult:
+    safe = safe_set(mu_o, mu_e, kind)
+    return MapResult(grid, "fuzzy", (1.0 - safe).astype(F32), observed,
+                     {"mu_occupied": mu_o, "mu_empty": mu_e, "safe": safe})

@@ -76,6 +76,8 @@ class Moravec(Calculus):
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = True
+    no_combining = ("seed 000 combines maps only in its Bayesian formulation (eq 15-17, method bayes); "
+                    "its hit / no-hit certainty grids have no combining rule")
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
         super().__init__(frame, sensors, params_by_sensor)

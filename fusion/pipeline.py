@@ -15,6 +15,7 @@ integrated reading.  Every dropped reading is counted by reason.
 """
 from __future__ import annotations
 
+import fnmatch
 import math
 import time
 from dataclasses import dataclass, field
@@ -26,7 +27,7 @@ from certgrid.readers.base import CONE_KINDS, InputError, Log, Sensor, wrap_angl
 from .geometry import Frame, Grid
 from .types import Beams, MapResult, resolve_params
 
-__all__ = ["GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "build_map"]
+__all__ = ["GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "sensor_groups", "build_map"]
 
 #: Sensor fields a config table may set, overriding what the log says.
 CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range", "model", "no_return", "gate")
@@ -198,17 +199,55 @@ def method_params(calculus, sensors: list[Sensor], given: dict, where: str) -> l
             for s in sensors]
 
 
+def sensor_groups(sensors: list[Sensor], patterns: dict[str, list[str]] | None = None) -> dict[str, list[int]]:
+    """Sensor indices of each group: by shell-style ``patterns`` over sensor names
+    and topics (``{"sonar": ["/sonar/*"]}``), or one group per sensor kind."""
+    if not patterns:
+        groups: dict[str, list[int]] = {}
+        for i, s in enumerate(sensors):
+            groups.setdefault(s.kind, []).append(i)
+        return groups
+    groups = {name: [] for name in patterns}
+    for i, s in enumerate(sensors):
+        names = [n for n, pats in patterns.items()
+                 if any(fnmatch.fnmatchcase(s.name, p) or (s.topic and fnmatch.fnmatchcase(s.topic, p)) for p in pats)]
+        if len(names) != 1:
+            where = "no --group" if not names else f"--group {' and '.join(names)}"
+            raise InputError("--group", f"sensor '{s.name}'{f' (topic {s.topic})' if s.topic else ''} is in {where}; "
+                             f"each sensor must be in exactly one group")
+        groups[names[0]].append(i)
+    empty = [n for n, members in groups.items() if not members]
+    if empty:
+        raise InputError("--group", f"group '{empty[0]}' matches no sensor of the log "
+                         f"(sensors: {', '.join(s.name for s in sensors)})")
+    return groups
+
+
 def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
               grid: GridSpec = GridSpec(), gate: GateSpec = GateSpec(), where: str = "config",
-              progress=None) -> MapResult:
-    """Integrate every reading of ``log`` with ``calculus`` (a class from METHODS)."""
+              groups: dict[str, list[int]] | None = None, progress=None) -> MapResult:
+    """Integrate every reading of ``log`` with ``calculus`` (a class from METHODS).
+
+    Without ``groups`` every reading goes into one grid, in time order
+    (fusion order ``reading``).  With ``groups`` (sensor indices by group
+    name) each group's readings build a grid of their own, in the same pass
+    over the log, and the grids are combined by the calculus's rule
+    (fusion order ``sensor``); the result keeps each group's map.
+    """
     t_start = time.perf_counter()
     params = method_params(calculus, sensors, given_params, where)
+    if groups is not None and calculus.combining is None:
+        raise InputError("--fusion sensor", f"{calculus.name} maps cannot be combined: {calculus.no_combining}")
     g = plan_grid(log, sensors, grid)
     cones = [(s, p) for s, p in zip(sensors, params) if s.kind in CONE_KINDS]
     reach = max((s.max_range + calculus.margin(s, p) for s, p in cones), default=0.0)
     frame = Frame.for_reach(g, reach)
-    calc = calculus(frame, sensors, params)
+    names = list(groups) if groups is not None else [None]
+    calcs = [calculus(frame, sensors, params) for _ in names]
+    route = np.zeros(len(sensors), np.int64)
+    for k, name in enumerate(names):
+        if name is not None:
+            route[groups[name]] = k
     counts = _Counts()
     gates = _Gate(sensors, gate, g.resolution)
     t_read = t_integrate = 0.0
@@ -217,8 +256,13 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
         t1 = time.perf_counter()
         t_read += t1 - t0
         beams = _place(log, sensors, chunk, frame, gates, counts)
-        if beams is not None:
-            calc.integrate(beams)
+        if beams is not None and len(calcs) == 1:
+            calcs[0].integrate(beams)
+        elif beams is not None:
+            group = route[beams.sensor]
+            for k, calc in enumerate(calcs):
+                if (group == k).any():
+                    calc.integrate(beams.take(group == k))
         t0 = time.perf_counter()
         t_integrate += t0 - t1
         if progress is not None:
@@ -232,17 +276,24 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     if counts.used == 0:
         why = ", ".join(f"{n} {k}" for k, n in counts.dropped.items())
         raise InputError(log.path, f"no reading could be used ({why})")
-    result = calc.result()
+    if groups is None:
+        result = calcs[0].result()
+    else:
+        parts = {name: calc.result() for name, calc in zip(names, calcs)}
+        result = calculus.combine(list(parts.values()), params[0])
+        result.groups = parts
     result.info.update({
         "parameters": params[0] if len(params) == 1 or all(p == params[0] for p in params) else
         {s.name: p for s, p in zip(sensors, params)},
         "readings": {"total": counts.total, "used": counts.used, "discarded": dict(counts.dropped)},
-        "cell_updates": int(calc.cell_updates),
-        "footprint_cells": int(calc.footprint_cells),
+        "cell_updates": int(sum(c.cell_updates for c in calcs)),
+        "footprint_cells": int(sum(c.footprint_cells for c in calcs)),
         "timings": {"read_s": t_read, "integrate_s": t_integrate,
                     "build_s": time.perf_counter() - t_start},
-        "order_dependent": bool(calc.order_dependent),
-        "grid_bytes": int(sum(a.nbytes for a in vars(calc).values() if isinstance(a, np.ndarray))),
-        "bytes_per_cell": calc.bytes_per_cell(),
+        "order_dependent": bool(calculus.order_dependent),
+        "fusion": "reading" if groups is None else "sensor",
+        "groups": None if groups is None else {n: [sensors[i].name for i in groups[n]] for n in names},
+        "grid_bytes": int(sum(a.nbytes for c in calcs for a in vars(c).values() if isinstance(a, np.ndarray))),
+        "bytes_per_cell": sum(c.bytes_per_cell() for c in calcs),
     })
     return result

@@ -46,7 +46,8 @@ class MapResult:
     the lowest y; ``observed`` marks cells some reading updated; ``layers``
     are the calculus's own arrays (same indexing), ``ranges`` the display
     range of a layer whose values are not in [0, 1]; ``info`` carries the
-    report: inputs, parameters, counts, timings.
+    report: inputs, parameters, counts, timings; ``groups`` the map of each
+    sensor group a ``--fusion sensor`` build combined.
     """
 
     grid: Grid
@@ -56,6 +57,7 @@ class MapResult:
     layers: dict[str, np.ndarray] = field(default_factory=dict)
     info: dict = field(default_factory=dict)
     ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
+    groups: dict[str, "MapResult"] = field(default_factory=dict)  # per sensor group, --fusion sensor
 
 
 @dataclass(frozen=True)

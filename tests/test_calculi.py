@@ -195,8 +195,8 @@ def test_commutative_calculi_do_not_depend_on_chunking_or_order(method):
     rev.integrate(beams.take(slice(None, None, -1)))
     c = rev.result()
     for name in a.layers:
-        np.testing.assert_allclose(a.layers[name], b.layers[name], atol=2e-5)
-        np.testing.assert_allclose(a.layers[name], c.layers[name], atol=2e-5)
+        np.testing.assert_allclose(a.layers[name], b.layers[name], atol=1e-9, rtol=0)
+        np.testing.assert_allclose(a.layers[name], c.layers[name], atol=1e-9, rtol=0)
 
 
 def sequential_borenstein(beams, grid):

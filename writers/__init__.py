@@ -61,6 +61,10 @@ def render(result: MapResult, stem: str, formats: list[str], *, thresholds: Thre
         if png_style == "layers":
             for name, data in picture.render_layers(result).items():
                 out[f"{stem}.{name}.png"] = data
+            for group, part in result.groups.items():  # --fusion sensor: each group's map too
+                out[f"{stem}.group-{group}.png"] = picture.render(part)
+                for name, data in picture.render_layers(part).items():
+                    out[f"{stem}.group-{group}.{name}.png"] = data
     if "npz" in formats:
         out[stem + ".npz"] = npz.render(result)
     if "json" in formats:

@@ -4,13 +4,17 @@ Arrays are ``[row, col]``, row 0 at the lowest y; cell (i, j) has its centre
 at ``origin[0] + (j + 0.5) * resolution, origin[1] + (i + 0.5) * resolution``.
 Keys: ``occupancy`` (float32 in [0, 1]), ``observed`` (bool), the
 calculus's own layers, ``resolution`` (float64), ``origin`` (float64
-[x, y, yaw]), ``method`` (str).  The archive is written with a fixed
+[x, y, yaw]), ``method`` (str), ``parameters`` (str: the resolved
+parameters as JSON, which ``certgrid fuse`` reads), and for a ``--fusion
+sensor`` build each group's map under ``group/NAME/`` (its occupancy,
+observed and layers).  The archive is written with a fixed
 timestamp and key order, so the same map gives the same bytes (and
 SHA-256) on every run.
 """
 from __future__ import annotations
 
 import io
+import json
 import zipfile
 
 import numpy as np
@@ -27,6 +31,11 @@ def arrays(result: MapResult) -> dict[str, np.ndarray]:
     out["resolution"] = np.array(g.resolution, np.float64)
     out["origin"] = np.array([g.origin_x, g.origin_y, 0.0], np.float64)
     out["method"] = np.array(result.method)
+    out["parameters"] = np.array(json.dumps(result.info.get("parameters", {}), sort_keys=True))
+    for name, part in result.groups.items():
+        out[f"group/{name}/occupancy"] = part.occupancy.astype(np.float32)
+        out[f"group/{name}/observed"] = part.observed.astype(bool)
+        out.update({f"group/{name}/{k}": v for k, v in part.layers.items()})
     return out
 
 
@@ -44,3 +53,49 @@ def npz_bytes(named: dict[str, np.ndarray]) -> bytes:
 
 def render(result: MapResult) -> bytes:
     return npz_bytes(arrays(result))
+
+
+#: Keys of every certgrid NPZ that are not layers.
+_FIXED = ("occupancy", "observed", "resolution", "origin", "method", "parameters")
+
+
+def load(path: str) -> tuple[MapResult, dict]:
+    """A certgrid NPZ as (MapResult, parameters); an InputError for anything else.
+
+    Never unpickles: an archive holding object arrays is refused.
+    """
+    from certgrid.fusion.geometry import Grid
+    from certgrid.readers.base import InputError
+
+    try:
+        with open(path, "rb") as f:
+            if f.read(4) != b"PK\x03\x04":
+                raise InputError(path, "is not a certgrid map (not a readable NPZ archive: no zip header)")
+        with np.load(path, allow_pickle=False) as z:
+            names = list(z.files)
+            missing = [k for k in _FIXED[:5] if k not in names]
+            if missing:
+                raise InputError(path, f"is not a certgrid map (no '{missing[0]}' array)")
+            data = {k: z[k] for k in names if not k.startswith("group/")}
+    except InputError:
+        raise
+    except ValueError as err:
+        if "allow_pickle" in str(err):
+            raise InputError(path, "holds pickled objects; certgrid never loads those") from None
+        raise InputError(path, f"is not a certgrid map ({err})") from None
+    except (OSError, zipfile.BadZipFile, EOFError) as err:
+        raise InputError(path, f"is not a certgrid map (not a readable NPZ archive: {err})") from None
+    occupancy, observed = data["occupancy"], data["observed"]
+    origin, resolution = data["origin"], data["resolution"]
+    if occupancy.ndim != 2 or observed.shape != occupancy.shape or origin.shape != (3,) or resolution.shape != ():
+        raise InputError(path, "is not a certgrid map (arrays of the wrong shape)")
+    try:
+        params = json.loads(str(data["parameters"])) if "parameters" in data else {}
+    except json.JSONDecodeError:
+        raise InputError(path, "is not a certgrid map (its 'parameters' are not JSON)") from None
+    h, w = occupancy.shape
+    grid = Grid(float(origin[0]), float(origin[1]), float(resolution), w, h)
+    layers = {k: v for k, v in data.items() if k not in _FIXED and v.shape == occupancy.shape}
+    result = MapResult(grid, str(data["method"]), occupancy.astype(np.float32), observed.astype(bool), layers,
+                       {"parameters": params})
+    return result, params

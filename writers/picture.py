@@ -39,6 +39,8 @@ def render_layers(result: MapResult) -> dict[str, bytes]:
     """One PNG per layer, by layer name."""
     out = {}
     for name, layer in result.layers.items():
+        if layer.shape != result.observed.shape:
+            continue  # a table, not a grid layer
         lo, hi = result.ranges.get(name, (0.0, 1.0))
         scaled = (layer.astype(np.float64) - lo) / (hi - lo)
         out[name] = png_bytes(grey(scaled, result.observed))

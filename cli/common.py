@@ -1,0 +1,109 @@
+"""What the commands share: readable errors, output paths, option parsing."""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+from importlib.metadata import PackageNotFoundError, version
+
+import click
+
+from certgrid import writers
+from certgrid.readers.base import InputError
+
+LOG_SUFFIXES = (".csv", ".mcap", ".bag", ".db3", ".log", ".txt", ".clf")
+
+
+def certgrid_version() -> str:
+    try:
+        return version("certgrid")
+    except PackageNotFoundError:  # pragma: no cover - running from a bare checkout
+        return "unknown"
+
+
+class Failure(click.ClickException):
+    """Bad input: one line on stderr, exit 1."""
+
+    def show(self, file=None):
+        click.echo(f"certgrid: {self.format_message()}", err=True)
+
+
+@contextlib.contextmanager
+def readable_errors():
+    try:
+        yield
+    except InputError as err:
+        raise Failure(str(err)) from None
+
+
+def log_stem(path: str) -> str:
+    """``corridor`` for corridor.csv, ``intel`` for intel.log.gz, the folder name of a ROS 2 bag."""
+    name = os.path.basename(path.rstrip("/\\")) or "map"
+    if name.endswith(".gz"):
+        name = name[:-3]
+    root, ext = os.path.splitext(name)
+    return root if ext.lower() in LOG_SUFFIXES else name
+
+
+def output_stem(log: str, output: str | None, many: bool) -> str:
+    if output is None:
+        if log == "-":
+            raise click.UsageError("a log on standard input needs -o/--output")
+        output = "."
+    as_folder = output.endswith(("/", os.sep)) or os.path.isdir(output) or many
+    if as_folder:
+        return os.path.join(output, "stdin" if log == "-" else log_stem(log))
+    root, ext = os.path.splitext(output)
+    suffixes = {s for fmt in writers.FORMATS.values() for s in fmt}
+    return root if ext in suffixes else output
+
+
+def parse_bounds(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        b = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter("expected XMIN,YMIN,XMAX,YMAX in metres") from None
+    if len(b) != 4 or not (b[0] < b[2] and b[1] < b[3]):
+        raise click.BadParameter("expected XMIN,YMIN,XMAX,YMAX with XMIN < XMAX and YMIN < YMAX")
+    return b
+
+
+def parse_formats(ctx, param, value):
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    bad = [n for n in names if n not in writers.FORMATS]
+    if bad or not names:
+        raise click.BadParameter(f"{', '.join(bad) or value!r}: choose from {', '.join(writers.FORMATS)}")
+    return names
+
+
+def file_digest(path: str) -> dict:
+    """SHA-256 of a file, or of a folder's files in name order (a ROS 2 bag)."""
+    h = hashlib.sha256()
+    files = [path] if os.path.isfile(path) else sorted(
+        os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)
+    size = 0
+    for name in files:
+        with open(name, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+                size += len(block)
+    return {"sha256": h.hexdigest(), "bytes": size}
+
+
+
+
+def parse_groups(ctx, param, value) -> dict[str, list[str]]:
+    """``("sonar=/sonar/*,s?", "vision=/stereo/points")`` -> ``{"sonar": ["/sonar/*", "s?"], ...}``."""
+    groups: dict[str, list[str]] = {}
+    for spec in value:
+        name, sep, patterns = spec.partition("=")
+        name = name.strip()
+        pats = [p.strip() for p in patterns.split(",") if p.strip()]
+        if not sep or not name or not pats:
+            raise click.BadParameter(f"{spec!r} is not NAME=PATTERN[,PATTERN...]")
+        if name in groups:
+            raise click.BadParameter(f"group '{name}' is given twice")
+        groups[name] = pats
+    return groups

@@ -1,0 +1,197 @@
+"""Fusion order (reading / sensor) and map-level fusion (`certgrid fuse`): seeds 000 eq 15-17, 004 §4.1.2 and §4.2."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from certgrid.writers.npz import npz_bytes
+
+from conftest import ROOT, files_in
+
+CORRIDOR = ROOT / "sample_logs" / "corridor.csv"
+FRONT, BACK = "front=sonar[0-7]", "back=sonar[89],sonar1?"
+GATE_OFF = ("--set", "robot.min_translation=0", "--set", "robot.min_rotation_deg=0")
+
+
+def build(run, out, method, *args):
+    res = run("build", CORRIDOR, "-m", method, "-o", f"{out}/", "-q", *args)
+    assert res.exit_code == 0, res.output
+    return np.load(out / "corridor.npz"), json.loads((out / "corridor.json").read_text())
+
+
+def grid_layers(d):
+    return {k: d[k] for k in d.files if not k.startswith("group/") and d[k].ndim == 2 and k != "conflict"}
+
+
+@pytest.mark.parametrize("method", ["bayes", "dempster", "fuzzy"])
+def test_sensor_order_equals_reading_order(tmp_path, run, method):
+    by_reading, _ = build(run, tmp_path / "r", method)
+    by_sensor, rep = build(run, tmp_path / "s", method, "--fusion", "sensor", "--group", FRONT, "--group", BACK)
+    assert rep["fusion"] == "sensor"
+    assert rep["groups"] == {"front": [f"sonar{i}" for i in range(8)], "back": [f"sonar{i}" for i in range(8, 16)]}
+    a, b = grid_layers(by_reading), grid_layers(by_sensor)
+    assert set(a) == set(b)
+    for name in a:
+        np.testing.assert_allclose(b[name], a[name], atol=1e-9, rtol=0, err_msg=name)
+    # each group's map is kept, and it is not the whole map
+    assert "group/front/occupancy" in by_sensor.files and "group/back/observed" in by_sensor.files
+    assert by_sensor["group/front/observed"].sum() < by_sensor["observed"].sum()
+
+
+def test_borenstein_sensor_order_differs_only_where_both_groups_count(tmp_path, run):
+    """Borenstein's counts add across maps, but its clamps make the sum depend on the order of the
+    steps: a cell both groups updated can differ from reading order; a cell one group alone saw
+    cannot (its map is that group's readings in time order)."""
+    r, _ = build(run, tmp_path / "r", "borenstein")
+    s, _ = build(run, tmp_path / "s", "borenstein", "--fusion", "sensor", "--group", FRONT, "--group", BACK)
+    differ = r["certainty"] != s["certainty"]
+    both = s["group/front/observed"] & s["group/back/observed"]
+    assert differ.any()
+    assert not (differ & ~both).any()
+
+
+def test_moravec_maps_do_not_combine(tmp_path, run):
+    res = run("build", CORRIDOR, "-m", "moravec", "--fusion", "sensor", "-o", f"{tmp_path}/")
+    assert res.exit_code == 1
+    assert "moravec maps cannot be combined" in res.stderr and "\n" not in res.stderr.strip()
+    assert files_in(tmp_path) == []
+
+
+def test_group_errors(tmp_path, run):
+    res = run("build", CORRIDOR, "--fusion", "sensor", "--group", FRONT, "-o", f"{tmp_path}/")
+    assert res.exit_code == 1 and "sensor 'sonar8' is in no --group" in res.stderr
+    res = run("build", CORRIDOR, "--group", FRONT, "-o", f"{tmp_path}/")
+    assert res.exit_code == 2 and "--group needs --fusion sensor" in res.stderr
+    res = run("build", CORRIDOR, "--fusion", "sensor", "--group", "x", "-o", f"{tmp_path}/")
+    assert res.exit_code == 2
+
+
+@pytest.mark.parametrize("method", ["bayes", "dempster", "fuzzy"])
+def test_parts_of_a_log_fuse_into_the_whole(tmp_path, run, method):
+    """The corridor log cut in three (between readings: they come every 0.2 s), built apart, fused."""
+    whole, _ = build(run, tmp_path / "whole", method, *GATE_OFF)
+    cuts = [(None, 20.1), (20.1, 40.1), (40.1, None)]
+    parts = []
+    for k, (a, b) in enumerate(cuts):
+        window = ([] if a is None else ["--start", a]) + ([] if b is None else ["--end", b])
+        build(run, tmp_path / f"p{k}", method, *GATE_OFF, *window)
+        parts.append(tmp_path / f"p{k}" / "corridor.npz")
+    res = run("fuse", *parts, "-o", tmp_path / "fused", "-q")
+    assert res.exit_code == 0, res.output
+    fused = np.load(tmp_path / "fused.npz")
+    assert fused["occupancy"].shape == whole["occupancy"].shape
+    np.testing.assert_allclose(fused["origin"], whole["origin"])
+    a, b = grid_layers(whole), grid_layers(fused)
+    for name in a:
+        np.testing.assert_allclose(b[name], a[name], atol=1e-9, rtol=0, err_msg=name)
+    np.testing.assert_array_equal(fused["observed"], whole["observed"])
+    assert json.loads((tmp_path / "fused.json").read_text())["fusion"] == "maps"
+
+
+def write_map(path, method, layers, observed, params, origin=(0.0, 0.0), resolution=0.1, occupancy=None):
+    shape = observed.shape
+    arrays = {"occupancy": np.full(shape, 0.5, np.float32) if occupancy is None else occupancy,
+              "observed": observed, **layers,
+              "resolution": np.array(resolution), "origin": np.array([*origin, 0.0]), "method": np.array(method),
+              "parameters": np.array(json.dumps(params))}
+    path.write_bytes(npz_bytes(arrays))
+    return path
+
+
+def logit(p):
+    return math.log(p / (1 - p))
+
+
+def test_seed000_eq17_by_hand(tmp_path, run):
+    """L(o|A,B) = L(o|A) + L(o|B) - L(o) with P(o) = 1/8: p = 0.6 and 0.3 fuse to 0.6 x 0.3 / ... by hand."""
+    prior = 0.125
+    pa, pb = 0.6, 0.3
+    obs = np.ones((1, 2), bool)
+    la = np.array([[logit(pa), logit(prior)]])
+    lb = np.array([[logit(pb), logit(0.9)]])
+    a = write_map(tmp_path / "a.npz", "bayes", {"log_odds": la}, obs, {"prior": prior})
+    b = write_map(tmp_path / "b.npz", "bayes", {"log_odds": lb}, obs, {"prior": prior})
+    res = run("fuse", a, b, "-o", tmp_path / "ab", "-q")
+    assert res.exit_code == 0, res.output
+    d = np.load(tmp_path / "ab.npz")
+    # odds(o|A,B) = odds(o|A) odds(o|B) / odds(o) = 1.5 * (3/7) / (1/7) = 4.5 -> p = 4.5 / 5.5
+    assert d["occupancy"][0, 0] == pytest.approx(4.5 / 5.5, abs=1e-6)
+    assert d["occupancy"][0, 1] == pytest.approx(0.9, abs=1e-6)  # A says only the prior
+    # --prior overrides what the maps store: odds 1.5 * (3/7) / 1 = 9/14
+    run("fuse", a, b, "--prior", "0.5", "-o", tmp_path / "half", "-q")
+    assert np.load(tmp_path / "half.npz")["occupancy"][0, 0] == pytest.approx((9 / 14) / (1 + 9 / 14), abs=1e-6)
+
+
+def test_seed004_reinforcement_by_hand(tmp_path, run):
+    """004 eq 8: above T -> 1, inside the band -> 0.5, else kept; then eq 9."""
+    obs = np.ones((1, 3), bool)
+    pa = np.array([[0.8, 0.5, 0.2]])
+    pb = np.array([[0.6, 0.1, 0.2]])
+    a = write_map(tmp_path / "a.npz", "bayes", {"log_odds": np.log(pa / (1 - pa))}, obs, {"prior": 0.5})
+    b = write_map(tmp_path / "b.npz", "bayes", {"log_odds": np.log(pb / (1 - pb))}, obs, {"prior": 0.5})
+    res = run("fuse", a, b, "--rule", "reinforce", "--threshold", "0.7", "-o", tmp_path / "r", "-q")
+    assert res.exit_code == 0, res.output
+    got = np.load(tmp_path / "r.npz")["occupancy"][0]
+    # cell 0: 0.8 -> 1 (kept inside [1e-6, 1 - 1e-6]), 0.6 -> 0.5: eq 9 gives 1 - 1e-6
+    assert got[0] == pytest.approx(1 - 1e-6, abs=1e-6)
+    # cell 1: 0.5 -> 0.5, 0.1 kept: 0.1
+    assert got[1] == pytest.approx(0.1, abs=1e-6)
+    # cell 2: 0.2 and 0.2 kept: 0.04 / (0.04 + 0.64)
+    assert got[2] == pytest.approx(0.04 / 0.68, abs=1e-6)
+
+
+def test_dempster_fuse_reports_conflict(tmp_path, run):
+    obs = np.ones((1, 1), bool)
+    a = write_map(tmp_path / "a.npz", "dempster", {"m_occupied": np.array([[0.6]]), "m_empty": np.array([[0.0]]),
+                                                    "m_unknown": np.array([[0.4]])}, obs, {})
+    b = write_map(tmp_path / "b.npz", "dempster", {"m_occupied": np.array([[0.0]]), "m_empty": np.array([[0.5]]),
+                                                    "m_unknown": np.array([[0.5]])}, obs, {})
+    assert run("fuse", a, b, "-o", tmp_path / "ab", "-q").exit_code == 0
+    d = np.load(tmp_path / "ab.npz")
+    k = 1 - 0.6 * 0.5  # 004 eq 14-17: conflict 0.3 normalised away
+    assert d["conflict"][0, 0] == pytest.approx(0.3, abs=1e-12)
+    assert d["m_occupied"][0, 0] == pytest.approx(0.6 * 0.5 / k, abs=1e-12)
+    assert d["m_empty"][0, 0] == pytest.approx(0.4 * 0.5 / k, abs=1e-12)
+    assert d["m_unknown"][0, 0] == pytest.approx(0.4 * 0.5 / k, abs=1e-12)
+
+
+def test_fuse_places_maps_with_different_extents(tmp_path, run):
+    """Two 1 x 2 maps two cells apart along x fuse onto a 1 x 4 grid; cells no map covers are unobserved."""
+    obs = np.ones((1, 1), bool)
+    mu = {"mu_occupied": np.array([[0.5]]), "mu_empty": np.array([[0.0]]), "safe": np.array([[0.0]])}
+    a = write_map(tmp_path / "a.npz", "fuzzy", mu, obs, {"safe_set": "conservative"}, origin=(0.0, 0.0))
+    b = write_map(tmp_path / "b.npz", "fuzzy", mu, obs, {"safe_set": "conservative"}, origin=(0.3, 0.0))
+    assert run("fuse", a, b, "-o", tmp_path / "ab", "-q").exit_code == 0
+    d = np.load(tmp_path / "ab.npz")
+    assert d["observed"].tolist() == [[True, False, False, True]]
+    assert d["mu_occupied"][0].tolist() == pytest.approx([0.5, 0.0, 0.0, 0.5])
+
+
+def test_fuse_errors(tmp_path, run):
+    obs = np.ones((2, 2), bool)
+    lo = {"log_odds": np.zeros((2, 2))}
+    a = write_map(tmp_path / "a.npz", "bayes", lo, obs, {"prior": 0.5})
+    coarse = write_map(tmp_path / "coarse.npz", "bayes", lo, obs, {"prior": 0.5}, resolution=0.2)
+    shifted = write_map(tmp_path / "shifted.npz", "bayes", lo, obs, {"prior": 0.5}, origin=(0.05, 0.0))
+    d = write_map(tmp_path / "d.npz", "dempster", {"m_occupied": np.zeros((2, 2)), "m_empty": np.zeros((2, 2)),
+                                                    "m_unknown": np.ones((2, 2))}, obs, {})
+    text = tmp_path / "notes.npz"
+    text.write_text("not a map")
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, occupancy=np.zeros((2, 2), np.float32), observed=obs, resolution=np.array(0.1),
+             origin=np.zeros(3), method=np.array(["bayes", None], dtype=object))
+    other = tmp_path / "other.npz"
+    np.savez(other, image=np.zeros((2, 2)))
+    cases = [((a, coarse), "resolution 0.2 m differs"), ((a, shifted), "not a whole number of cells"),
+             ((a, d), "is a dempster map, not bayes"), ((a, text), "not a readable NPZ archive"),
+             ((a, pickled), "holds pickled objects"), ((a, other), "is not a certgrid map (no 'occupancy' array)")]
+    (tmp_path / "out").mkdir()
+    for inputs, message in cases:
+        res = run("fuse", *inputs, "-o", tmp_path / "out" / "x")
+        assert res.exit_code == 1, (inputs, res.output)
+        assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert files_in(tmp_path / "out") == []
+    m = write_map(tmp_path / "m.npz", "moravec", {"certainty": np.zeros((2, 2))}, obs, {})
+    res = run("fuse", m, m, "-o", tmp_path / "out" / "x")
+    assert res.exit_code == 1 and "moravec maps cannot be combined" in res.stderr
