@@ -5,6 +5,8 @@ import json
 import os
 import resource
 import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 
 import click
 
@@ -36,6 +38,14 @@ def cli():
     """
 
 
+def parse_methods(ctx, param, value) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(v.strip() for v in value.split(",") if v.strip()))
+    bad = [n for n in names if n not in METHODS]
+    if bad or not names:
+        raise click.BadParameter(f"{', '.join(bad) or repr(value)}: choose from {', '.join(METHODS)}")
+    return names
+
+
 def method_parameters(method: str, cfg, calculus, preset: str | None = None) -> dict:
     """The config's ``[method.NAME]`` values for ``method``, checked key by key,
     over the values of ``preset`` (if the calculus has that preset)."""
@@ -55,8 +65,10 @@ def peak_rss_bytes() -> int:
 
 @cli.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path(allow_dash=True))
-@click.option("-m", "--method", type=click.Choice(sorted(METHODS)), default="bayes", show_default=True,
-              help="Uncertainty calculus (see `certgrid methods`).")
+@click.option("-m", "--method", "methods", default="bayes", show_default=True, callback=parse_methods,
+              metavar="NAME[,NAME...]",
+              help=f"Calculus: {', '.join(METHODS)} (see `certgrid methods`); a comma list builds one map per "
+                   f"calculus, in subfolders named after it.")
 @click.option("--preset", type=click.Choice(PRESETS),
               help="Parameter values of another seed for the calculus (ribo-pinz: seed 003) [default: seed 002's].")
 @click.option("--fusion", type=click.Choice(["reading", "sensor"]), default="reading", show_default=True,
@@ -91,15 +103,19 @@ def peak_rss_bytes() -> int:
               help="Occupancy above this is occupied (nav2 default).")
 @click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
               help="Occupancy below this is free (nav2 default).")
+@click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Build this many maps at once, in separate processes.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
-def build(logs, method, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range, topics, pose_source,
-          start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh, free_thresh, quiet):
+def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range,
+          topics, pose_source, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
+          free_thresh, jobs, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
     \b
       certgrid build sample_logs/corridor.csv --method bayes -o out/
       certgrid build run.csv --robot pioneer3dx --set method.bayes.model=ribo-pinz -o maps/run
       certgrid build run.mcap --method dempster --preset ribo-pinz --png-style layers -o maps/
+      certgrid build logs/*.bag --method bayes,dempster,fuzzy --jobs 2 -o maps/
     """
     if group_specs and fusion != "sensor":
         raise click.UsageError("--group needs --fusion sensor")
@@ -107,40 +123,93 @@ def build(logs, method, preset, fusion, group_specs, config_path, robot, sets, r
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
     if logs.count("-") > 1:
         raise click.UsageError("standard input ('-') can be given once")
-    many = len(logs) > 1
-    if many and output and not (output.endswith(("/", os.sep)) or os.path.isdir(output)):
+    if "-" in logs and jobs > 1:
+        raise click.UsageError("standard input ('-') cannot be read by parallel --jobs")
+    as_folder = bool(output) and (output.endswith(("/", os.sep)) or os.path.isdir(output))
+    if len(logs) > 1 and output and not as_folder:
         raise click.UsageError("with several logs, -o/--output must be a folder (end it with /)")
-    thresholds = writers.Thresholds(occupied_thresh, free_thresh)
-    stems = [output_stem(log, output, many) for log in logs]
+    if len(methods) > 1 and not (as_folder or output is None):
+        raise click.UsageError("with several methods, -o/--output must be a folder (end it with /): "
+                               "each method's maps go to a subfolder named after it")
+    settings = BuildSettings(
+        preset, fusion, group_specs, config_path, robot, tuple(sets), resolution, bounds, max_range,
+        ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source, start=start, end=end),
+        tuple(formats), overwrite, pgm_mode, png_style, writers.Thresholds(occupied_thresh, free_thresh),
+        quiet or jobs > 1)
+    todo = []
+    for method in methods:
+        base = output if len(methods) == 1 else os.path.join(output or ".", method) + os.sep
+        todo += [(log, output_stem(log, base, len(logs) > 1), method) for log in logs]
+    stems = [stem for _, stem, _ in todo]
     if len(set(stems)) < len(stems):
         raise click.UsageError("two logs would write maps of the same name; give them separate folders")
     with readable_errors():
-        for stem in stems:
+        for _, stem, method in todo:
             folder = os.path.dirname(stem)
-            if folder and not os.path.isdir(folder) and output and output.endswith(("/", os.sep)):
+            if folder and not os.path.isdir(folder) and (as_folder or len(methods) > 1):
                 os.makedirs(folder, exist_ok=True)
             layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
             writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
-        options = ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source,
-                              start=start, end=end)
-        for log_path, stem in zip(logs, stems):
-            _build_one(log_path, stem, method, preset, fusion, group_specs, config_path, robot, list(sets),
-                       resolution, bounds, max_range, options, formats, overwrite, pgm_mode, png_style, thresholds,
-                       quiet)
+    if jobs > 1 and len(todo) > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            outcomes = list(pool.map(_run_job, todo, [settings] * len(todo)))
+    else:
+        outcomes = [_run_job(job, settings) for job in todo]
+    failed = [message for ok, message in outcomes if not ok]
+    for ok, message in outcomes:
+        if ok and message and not quiet:
+            click.echo(message, err=True)
+        elif not ok:
+            click.echo(f"certgrid: {message}", err=True)
+    if failed:
+        if len(todo) > 1:
+            click.echo(f"certgrid: {len(failed)} of {len(todo)} maps failed", err=True)
+        raise SystemExit(1)
 
 
-def _build_one(log_path, stem, method, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds,
-               max_range, options, formats, overwrite, pgm_mode, png_style, thresholds, quiet):
-    cfg_path = config_path or config_beside(log_path)
-    cfg = load_config(cfg_path, sets, robot)
+@dataclass(frozen=True)
+class BuildSettings:
+    """What every map of one ``certgrid build`` shares (picklable for --jobs)."""
+
+    preset: str | None
+    fusion: str
+    group_specs: dict
+    config_path: str | None
+    robot: str | None
+    sets: tuple
+    resolution: float | None
+    bounds: tuple | None
+    max_range: float | None
+    options: ReadOptions
+    formats: tuple
+    overwrite: bool
+    pgm_mode: str
+    png_style: str
+    thresholds: writers.Thresholds
+    quiet: bool
+
+
+def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, str]:
+    """(True, summary line) or (False, the one-line error); one log's failure is not the others'."""
+    log_path, stem, method = job
+    try:
+        return True, _build_one(log_path, stem, method, settings)
+    except InputError as err:
+        return False, str(err)
+
+
+def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
+    """Build one map and write its outputs; the summary line."""
+    cfg_path = st.config_path or config_beside(log_path)
+    cfg = load_config(cfg_path, list(st.sets), st.robot)
     calculus = METHODS[method]
-    given = method_parameters(method, cfg, calculus, preset)
-    log = open_log(log_path, options)
-    sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, max_range, config_name=cfg_path)
-    grid = GridSpec(resolution or cfg.resolution, bounds or cfg.bounds)
+    given = method_parameters(method, cfg, calculus, st.preset)
+    log = open_log(log_path, st.options)
+    sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, st.max_range, config_name=cfg_path)
+    grid = GridSpec(st.resolution or cfg.resolution, st.bounds or cfg.bounds)
     gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg)
-    groups = sensor_groups(sensors, group_specs) if fusion == "sensor" else None
-    show = not quiet and sys.stderr.isatty() and log.reading_count
+    groups = sensor_groups(sensors, st.group_specs) if st.fusion == "sensor" else None
+    show = not st.quiet and sys.stderr.isatty() and log.reading_count
     with click.progressbar(length=log.reading_count or 0, label=os.path.basename(log.path), file=sys.stderr,
                            hidden=not show) as bar:
         result = build_map(log, sensors, calculus, given, grid=grid, gate=gate, where=cfg_path or "config",
@@ -151,19 +220,19 @@ def _build_one(log_path, stem, method, preset, fusion, group_specs, config_path,
                     **(file_digest(log_path) if log_path != "-" else {})}],
         "config": None if cfg_path is None else {"path": cfg_path, **file_digest(cfg_path)},
         "robot_preset": cfg.preset,
-        "preset": preset,
+        "preset": st.preset,
         "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in sensors],
         "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None),
                    "bytes_per_cell": result.info.pop("bytes_per_cell", None)},
     })
-    files = writers.render(result, stem, formats, thresholds=thresholds, pgm_mode=pgm_mode, png_style=png_style)
-    writers.write_outputs(files, overwrite)
-    if not quiet:
-        r = result.info["readings"]
-        dropped = ", ".join(f"{n} {why}" for why, n in r["discarded"].items())
-        click.echo(f"{log.path}: {r['used']} of {r['total']} readings used"
-                   + (f" (dropped: {dropped})" if dropped else "")
-                   + f"; config {cfg_path or 'none'}; wrote {', '.join(files)}", err=True)
+    files = writers.render(result, stem, list(st.formats), thresholds=st.thresholds, pgm_mode=st.pgm_mode,
+                           png_style=st.png_style)
+    writers.write_outputs(files, st.overwrite)
+    r = result.info["readings"]
+    dropped = ", ".join(f"{n} {why}" for why, n in r["discarded"].items())
+    return (f"{log.path}: {method}, {r['used']} of {r['total']} readings used"
+            + (f" (dropped: {dropped})" if dropped else "")
+            + f"; config {cfg_path or 'none'}; wrote {', '.join(files)}")
 
 
 @cli.command()
