@@ -103,7 +103,7 @@ class Bayes(Calculus):
 
     def add_cone(self, sensor, p, blk, R, occupied) -> None:
         P = _p_cone(lobe_model(sensor, p), p, sensor, blk.rho, blk.theta, R, occupied)
-        L = models.logit(P)
+        L = models.logit(P).astype(np.float64)  # same dtype as the grid: numpy's fast add.at path
         np.add.at(self.acc, blk.cell.ravel(), L.ravel())
         self.cell_updates += blk.cell.size
         self.footprint_cells += np.count_nonzero(L)
