@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import resource
+import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 import click
 
 from certgrid.fusion import METHODS, PRESETS
-from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors, sensor_groups
+from certgrid.fusion.pipeline import MAX_CELLS, GateSpec, GridSpec, build_map, resolve_sensors, sensor_groups
 from certgrid.fusion.types import resolve_params
 from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import InputError
@@ -103,12 +104,16 @@ def peak_rss_bytes() -> int:
               help="Occupancy above this is occupied (nav2 default).")
 @click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
               help="Occupancy below this is free (nav2 default).")
+@click.option("--max-pose-gap", type=click.FloatRange(min=0, min_open=True), metavar="S",
+              help="Drop readings between two poses more than S seconds apart instead of interpolating across.")
+@click.option("--max-cells", type=click.IntRange(min=1), default=MAX_CELLS, show_default=True,
+              help="Refuse, before allocating, a map of more cells than this.")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Build this many maps at once, in separate processes.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
 def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range,
           topics, pose_source, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
-          free_thresh, jobs, quiet):
+          free_thresh, max_pose_gap, max_cells, jobs, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
     \b
@@ -135,7 +140,7 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
         preset, fusion, group_specs, config_path, robot, tuple(sets), resolution, bounds, max_range,
         ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source, start=start, end=end),
         tuple(formats), overwrite, pgm_mode, png_style, writers.Thresholds(occupied_thresh, free_thresh),
-        quiet or jobs > 1)
+        quiet or jobs > 1, max_pose_gap, max_cells)
     todo = []
     for method in methods:
         base = output if len(methods) == 1 else os.path.join(output or ".", method) + os.sep
@@ -187,6 +192,8 @@ class BuildSettings:
     png_style: str
     thresholds: writers.Thresholds
     quiet: bool
+    max_pose_gap: float | None
+    max_cells: int
 
 
 def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, str]:
@@ -207,13 +214,13 @@ def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
     log = open_log(log_path, st.options)
     sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, st.max_range, config_name=cfg_path)
     grid = GridSpec(st.resolution or cfg.resolution, st.bounds or cfg.bounds)
-    gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg)
+    gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg, st.max_pose_gap)
     groups = sensor_groups(sensors, st.group_specs) if st.fusion == "sensor" else None
     show = not st.quiet and sys.stderr.isatty() and log.reading_count
     with click.progressbar(length=log.reading_count or 0, label=os.path.basename(log.path), file=sys.stderr,
                            hidden=not show) as bar:
         result = build_map(log, sensors, calculus, given, grid=grid, gate=gate, where=cfg_path or "config",
-                           groups=groups, progress=bar.update)
+                           groups=groups, max_cells=st.max_cells, progress=bar.update)
     result.info.update({
         "version": certgrid_version(),
         "inputs": [{"path": log.path, "format": log.format,
@@ -278,8 +285,28 @@ cli.add_command(fuse)
 cli.add_command(compare)
 
 
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM: unwinds like an exception (so staged outputs are removed), not caught by click."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interrupt(signum, frame):
+    raise Interrupted(signum)
+
+
 def main():  # console script entry point
-    cli()
+    """``certgrid``: Ctrl-C or SIGTERM leaves no partial output and exits 130 / 143."""
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        cli()
+    except Interrupted as sig:
+        name = signal.Signals(sig.signum).name
+        click.echo(f"certgrid: interrupted by {name}; maps not finished were not written", err=True)
+        sys.exit(128 + sig.signum)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -44,6 +44,11 @@ class GridSpec:
 class GateSpec:
     min_translation: float | None = None  # None: one cell diagonal
     min_rotation_deg: float = 10.0
+    max_pose_gap: float | None = None  # readings between poses further apart (s) are dropped
+
+
+#: Default --max-cells: 100 million cells (2.4 GB for dempster's three float64 layers).
+MAX_CELLS = 100_000_000
 
 
 def _matches(configured: Sensor, found: Sensor) -> bool:
@@ -143,7 +148,8 @@ class _Gate:
         return keep
 
 
-def _place(log: Log, sensors: list[Sensor], chunk, frame: Frame, gate: _Gate, counts: _Counts) -> Beams | None:
+def _place(log: Log, sensors: list[Sensor], chunk, frame: Frame, gate: _Gate, counts: _Counts,
+           max_pose_gap: float | None = None) -> Beams | None:
     """One chunk of readings as map-frame beams, with the drops counted."""
     n = len(chunk)
     counts.total += n
@@ -153,6 +159,10 @@ def _place(log: Log, sensors: list[Sensor], chunk, frame: Frame, gate: _Gate, co
     counts.last = max(counts.last, float(chunk.time.max()))
     rx, ry, ryaw, inside = log.poses.at(chunk.time)
     counts.drop("outside pose span", n - int(inside.sum()))
+    if max_pose_gap is not None:
+        across = inside & (log.poses.gap(chunk.time) > max_pose_gap)
+        counts.drop("pose gap over --max-pose-gap", int(across.sum()))
+        inside &= ~across
     mx = np.array([s.x for s in sensors])[chunk.sensor]
     my = np.array([s.y for s in sensors])[chunk.sensor]
     myaw = np.array([s.yaw for s in sensors])[chunk.sensor]
@@ -225,7 +235,8 @@ def sensor_groups(sensors: list[Sensor], patterns: dict[str, list[str]] | None =
 
 def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
               grid: GridSpec = GridSpec(), gate: GateSpec = GateSpec(), where: str = "config",
-              groups: dict[str, list[int]] | None = None, progress=None) -> MapResult:
+              groups: dict[str, list[int]] | None = None, max_cells: int = MAX_CELLS,
+              progress=None) -> MapResult:
     """Integrate every reading of ``log`` with ``calculus`` (a class from METHODS).
 
     Without ``groups`` every reading goes into one grid, in time order
@@ -239,6 +250,12 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     if groups is not None and calculus.combining is None:
         raise InputError("--fusion sensor", f"{calculus.name} maps cannot be combined: {calculus.no_combining}")
     g = plan_grid(log, sensors, grid)
+    if g.width * g.height > max_cells:
+        per_cell = calculus(Frame(Grid(0.0, 0.0, 1.0, 1, 1), 0), sensors, params).bytes_per_cell()
+        need = g.width * g.height * per_cell * (len(groups) if groups else 1)
+        raise InputError(log.path, f"the map would be {g.width} x {g.height} = {g.width * g.height:,} cells "
+                         f"(about {need / 1e9:.1f} GB), over --max-cells {max_cells:,}; bound it with --bounds "
+                         f"or a coarser --resolution")
     cones = [(s, p) for s, p in zip(sensors, params) if s.kind in CONE_KINDS]
     reach = max((s.max_range + calculus.margin(s, p) for s, p in cones), default=0.0)
     frame = Frame.for_reach(g, reach)
@@ -255,7 +272,7 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     for chunk in log.chunks():
         t1 = time.perf_counter()
         t_read += t1 - t0
-        beams = _place(log, sensors, chunk, frame, gates, counts)
+        beams = _place(log, sensors, chunk, frame, gates, counts, gate.max_pose_gap)
         if beams is not None and len(calcs) == 1:
             calcs[0].integrate(beams)
         elif beams is not None:

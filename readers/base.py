@@ -113,6 +113,16 @@ class PoseTrack:
         yaw = wrap_angle(self.yaw[k] + w * turn)
         return x, y, yaw, inside
 
+    def gap(self, t: np.ndarray) -> np.ndarray:
+        """Length (s) of the pose interval each time falls in; 0 at a pose's own time."""
+        t = np.asarray(t, dtype=np.float64)
+        if len(self.time) < 2:
+            return np.zeros(len(t))
+        hi = np.clip(np.searchsorted(self.time, t, side="left"), 1, len(self.time) - 1)
+        exact = self.time[hi] == t
+        exact |= self.time[hi - 1] == t
+        return np.where(exact, 0.0, self.time[hi] - self.time[hi - 1])
+
 
 @dataclass(frozen=True)
 class Readings:
