@@ -17,6 +17,7 @@ import math
 import shutil
 import sys
 import tempfile
+from array import array
 
 import numpy as np
 
@@ -105,7 +106,8 @@ class _Scan:
     """First pass: poses, sensor names (in order of appearance), validation."""
 
     def __init__(self, f, name: str):
-        pose_rows, sensors, first_line = [], {}, {}
+        pose_cols = tuple(array("d") for _ in range(4))  # time, x, y, yaw: 32 bytes a pose
+        sensors, first_line = {}, {}
         n_readings, last_time, sorted_ = 0, -math.inf, True
         cols = None
         for cols, line, cells in _rows(f, name):
@@ -120,7 +122,8 @@ class _Scan:
                 p = [_number(name, line, c, _cell(cells, cols, c)) for c in POSE_COLUMNS]
                 if not all(math.isfinite(v) for v in p):
                     raise InputError(name, f"line {line}: pose values must be finite numbers")
-                pose_rows.append((t, *p))
+                for col, v in zip(pose_cols, (t, *p)):
+                    col.append(v)
             if is_reading:
                 r = _cell(cells, cols, "range")
                 if r == "":
@@ -142,19 +145,19 @@ class _Scan:
                 raise InputError(name, f"line {line}: row holds neither a pose (x, y, yaw) nor a reading (sensor, range)")
         if cols is None:
             raise InputError(name, "no data rows after the header")
-        self.poses = pose_rows
+        self.poses = pose_cols
         self.sensors = sensors
         self.first_line = first_line
         self.n_readings = n_readings
         self.sorted = sorted_
 
 
-def _pose_track(name: str, rows) -> PoseTrack:
-    if not rows:
+def _pose_track(name: str, cols) -> PoseTrack:
+    if not len(cols[0]):
         raise InputError(name, "no pose rows (a pose row has time, x, y, yaw)")
-    a = np.array(rows, dtype=np.float64)
-    a = a[np.argsort(a[:, 0], kind="stable")]
-    return PoseTrack(a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy(), a[:, 3].copy())
+    time = np.frombuffer(cols[0], dtype=np.float64)
+    order = np.argsort(time, kind="stable")
+    return PoseTrack(*(np.frombuffer(c, dtype=np.float64)[order] for c in cols))
 
 
 def open_csv(path: str, options: ReadOptions) -> Log:
@@ -163,6 +166,7 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     f.seek(0)
     scan = _Scan(f, name)
     poses = _pose_track(name, scan.poses)
+    scan.poses = None  # the track holds them now
     sensors = [Sensor(s, source={"name": f"line {scan.first_line[s]}"}) for s in scan.sensors]
     index = scan.sensors
     chunk_size = options.chunk_size

@@ -5,8 +5,8 @@ section is read through its chunk indexes in log-time order; a file without
 one (a recording that was not finalised with a summary) is read by streaming
 its records, with memory bounded by one chunk.  Messages are read in file
 order (log-time order in practice; readings are sorted by time within each
-chunk), and merged by log time through the chunk index only when chunks
-overlap in time.
+chunk), one chunk in memory at a time, and merged by log time through the
+chunk index only when chunks overlap in time.
 
 ROS 2 channels (schema encoding ``ros2msg`` or ``ros2idl``, message encoding
 ``cdr``) and ROS 1 channels (``ros1msg`` / ``ros1``) are read; the schema in
@@ -25,8 +25,9 @@ from typing import Iterator
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 
 from . import ReaderPlugin, ReadOptions, register
@@ -168,14 +169,40 @@ class McapSource:
         with self._open() as f:
             try:
                 reader = make_reader(f, validate_crcs=True)
-                # File order, which is log-time order unless chunks overlap in time: then
-                # mcap's log-time merge (a heap, ~4x slower).  Never without a summary:
-                # log-time order there would load the whole file into memory.
-                for _schema, channel, message in reader.iter_messages(
-                        topics=list(wanted), log_time_order=self.overlapping):
+                summary = reader.get_summary() if self.has_summary else None
+                if summary is not None and summary.chunk_indexes and not self.overlapping:
+                    records = _chunks_in_file_order(f, summary, wanted)
+                else:
+                    # Overlapping chunks: mcap's log-time merge (a heap, ~4x slower, holding the
+                    # chunks that overlap).  No summary or no chunks: mcap streams the records;
+                    # never in log-time order there, which would load the whole file.
+                    records = ((c, m) for _s, c, m in reader.iter_messages(
+                        topics=list(wanted), log_time_order=self.overlapping))
+                for channel, message in records:
                     yield wanted[channel.topic], message.log_time, message.data
             except _MCAP_ERRORS as err:
                 raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
+
+
+def _chunks_in_file_order(f, summary, wanted: dict) -> Iterator[tuple[Channel, Message]]:
+    """Messages of the ``wanted`` topics, one chunk in memory at a time, in file order.
+
+    mcap's own file-order read (``iter_messages(log_time_order=False)``, mcap
+    1.6) queues every chunk index first and appends each chunk's messages
+    behind them, so it decompresses the whole file before yielding its first
+    message (about 0.5 GB per million Range messages).  This reads the chunks
+    the chunk index lists for the wanted channels, as the library does, but
+    yields each chunk's messages before reading the next.
+    """
+    channels = {cid: c for cid, c in summary.channels.items() if c.topic in wanted}
+    for index in sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset):
+        if index.message_index_offsets and not channels.keys() & index.message_index_offsets.keys():
+            continue  # the chunk holds none of the wanted channels
+        f.seek(index.chunk_start_offset + 1 + 8)  # opcode and record length
+        chunk = Chunk.read(ReadDataStream(f))
+        for record in breakup_chunk(chunk, validate_crc=True):
+            if isinstance(record, Message) and record.channel_id in channels:
+                yield channels[record.channel_id], record
 
 
 def _chunks_overlap(indexes) -> bool:

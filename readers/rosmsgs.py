@@ -23,6 +23,10 @@ Message semantics
     One reading per beam at the scan's stamp, bearing
     ``angle_min + k * angle_increment`` (computed in float64, stored float32),
     kind ``laser``, half-angle 0, limits from ``range_min``/``range_max``.
+    ``time_increment`` is not applied (beam ``k`` is really measured
+    ``k * time_increment`` after the stamp): the calculi tell one scan from
+    the next by its time, so per-beam times need a pose offset per reading
+    rather than a time (``tests/test_scan_time.py``).
     NaN and negative beams dropped (counted), ``inf`` kept.  A scan with no
     beams is an :class:`InputError`.
 ``sensor_msgs/PointCloud2``
@@ -772,7 +776,13 @@ class _Scan:
         self.stamp_zero: dict[str, int] = {}
         self.dropped: dict[str, int] = {}
         self.params: dict[tuple[str, str], dict] = {}
-        self.time_counts: list[tuple[np.ndarray, np.ndarray]] = []  # (unique time, readings) per batch
+        # Reading times are kept, as (unique time, readings) per batch, only for a --start/--end
+        # window, which needs them to count the readings inside it once the first time is known;
+        # without one, the earliest time and the total are enough, so memory stays flat.
+        self.window = options.start is not None or options.end is not None
+        self.time_counts: list[tuple[np.ndarray, np.ndarray]] = []
+        self.first_time = math.inf
+        self.total = 0
         self.pose_series: dict[str, _Series] = {}
         self.pose_frame: dict[str, str] = {}
         self.dynamic: dict[str, dict[tuple[str, str], _Series]] = {}
@@ -841,11 +851,17 @@ class _Scan:
             self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + d.stamp_zero
         _add(self.dropped, d.dropped)
         if len(d.time):
-            self.time_counts.append(np.unique(d.time, return_counts=True))
+            if self.window:
+                self.time_counts.append(np.unique(d.time, return_counts=True))
+            self.first_time = min(self.first_time, float(d.time.min()))
+            self.total += len(d.time)
 
     def reading_times(self) -> tuple[np.ndarray, np.ndarray]:
-        if not self.time_counts:
+        """Reading times and the readings at each; without a window, the earliest time and the total."""
+        if not self.total:
             return np.zeros(0), np.zeros(0, np.int64)
+        if not self.window:
+            return np.array([self.first_time]), np.array([self.total], np.int64)
         return (np.concatenate([t for t, _c in self.time_counts]),
                 np.concatenate([c for _t, c in self.time_counts]))
 

@@ -1,0 +1,245 @@
+"""Peak memory of ``certgrid build`` does not grow with the length of the log.
+
+Simulates one loop of a Pioneer 3-DX (16 sonars) driving down the sample
+corridor and back (``cli/simulate.py`` on ``sample_logs/corridor_world.yaml``,
+5 Hz, about 10,000 readings a loop), then writes a short log of ``--loops``
+loops and a log ``--factor`` times longer (the same loop driven again and
+again, so the robot stays in the same area and the grid has the same size),
+each as
+
+* CSV (``readers/csvlog.py``: one pose row and 16 reading rows per step), and
+* MCAP (``readers/mcaplog.py``: ROS 2 CDR, zstd chunks, one
+  ``sensor_msgs/Range`` message per reading on ``/sonar`` told apart by
+  ``header.frame_id``, stamped one after the other as a ring fires, so every
+  message has its own time; ``nav_msgs/Odometry`` poses on ``/odom``).
+
+Each log is built with ``certgrid build LOG --robot pioneer3dx -r 0.1 -f json``
+in a fresh Python subprocess; its peak RSS is the ``ru_maxrss`` that
+``os.wait4`` reports for that child alone (forked from a small launcher, see
+:data:`LAUNCHER`).  Prints both peaks, the ratio
+(target <= 1.25) and, for scale, what the long log's readings would take
+held in memory as certgrid arrays (20 bytes a reading).  Run from the
+repository root::
+
+    python benchmarks/bench_streaming.py [--loops 15] [--factor 10] [--formats csv,mcap]
+
+About 50 s on the 2-core development machine (mostly writing the long MCAP
+and parsing the long logs).  Exit status 1 if a ratio misses the target.
+The long log is long enough to tell: a reader holding its readings as
+certgrid arrays would add 29 MB (ratio about 1.3), one holding Python
+objects far more.
+
+What it found (20 loops, before the fixes in ``readers/``): MCAP 6.3 times
+the peak (1053 MB: mcap 1.6's file-order ``iter_messages`` decompresses every
+chunk before yielding a message; the reader now reads chunk by chunk), then
+1.63 with every Range stamped apart (the first pass kept each reading time;
+it now keeps them only for a ``--start``/``--end`` window); CSV 1.33 (the
+poses held as Python tuples, 190 bytes each; now float64 arrays).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from certgrid.cli.presets import pioneer3dx
+from certgrid.cli.simulate import drive, gaussian_noise, simulate_log
+from certgrid.readers.base import PoseTrack
+from certgrid.readers.mapfile import load_map
+
+ROOT = Path(__file__).resolve().parents[1]
+WORLD = ROOT / "sample_logs" / "corridor_world.yaml"
+RATE = 5.0  # Hz, every sonar at every step
+SENSOR_RANGE = 5.0
+FIRING = 1.0 / RATE / 16  # MCAP: sonar j of a step is stamped j * FIRING after the step's pose
+TARGET = 1.25
+BYTES_PER_READING = 8 + 4 + 4 + 4  # Readings: time float64, sensor int32, range float32, bearing float32
+
+
+def one_loop() -> tuple[PoseTrack, np.ndarray, float]:
+    """Poses, ranges (steps x 16) and the period of one loop down the corridor and back."""
+    points = np.array([(1.0, 3.0), (26.0, 3.0), (1.0, 3.0)])
+    traj = drive(points, speed=0.4, rate=RATE)
+    sensors = pioneer3dx()
+    echoes = simulate_log(load_map(str(WORLD)), traj, sensors, sensor_range=SENSOR_RANGE,
+                          effects=[lambda e, rng: gaussian_noise(e, rng, sigma_rel=0.01)],
+                          rng=np.random.default_rng(0))
+    return traj, echoes.range, float(traj.time[-1]) + 1.0 / RATE
+
+
+def tiled(loop, n: int) -> tuple[PoseTrack, np.ndarray]:
+    """``n`` loops driven one after the other."""
+    traj, ranges, period = loop
+    k = np.repeat(np.arange(n), len(traj))
+    track = PoseTrack(np.tile(traj.time, n) + k * period, np.tile(traj.x, n), np.tile(traj.y, n),
+                      np.tile(traj.yaw, n))
+    return track, np.tile(ranges, (n, 1))
+
+
+def write_csv(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
+    """The CSV layout ``certgrid simulate`` writes: per step one pose row, then one row per sonar."""
+    names = [s.name for s in pioneer3dx()]
+    with open(path, "w") as f:
+        f.write("time,x,y,yaw,sensor,range\n")
+        for t, x, y, yaw, row in zip(track.time.tolist(), track.x.tolist(), track.y.tolist(), track.yaw.tolist(),
+                                     ranges.tolist()):
+            f.write(f"{t:.4f},{x:.4f},{y:.4f},{yaw:.4f},,\n")
+            f.writelines(f"{t:.4f},,,,{name},{r:.4f}\n" for name, r in zip(names, row))
+
+
+def _template(store, msg, msgtype: str, markers: dict[str, float]) -> tuple[bytearray, dict[str, tuple]]:
+    """A serialised message and the byte offset and struct format of each marked field."""
+    raw = bytearray(store.serialize_cdr(msg, msgtype))
+    where = {}
+    for name, value in markers.items():
+        for fmt in ("<d", "<f"):
+            b = struct.pack(fmt, value)
+            if raw.count(b) == 1:
+                where[name] = (raw.index(b), fmt)
+                break
+        else:
+            raise RuntimeError(f"marker {name} not found once in {msgtype}")
+    return raw, where
+
+
+def write_mcap(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
+    """ROS 2 MCAP; messages serialised once with rosbags and patched per message (fast)."""
+    from mcap.writer import CompressionType, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    sensors = pioneer3dx()
+
+    def header(frame):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=frame)
+
+    sonar = {}
+    for s in sensors:
+        msg = T["sensor_msgs/msg/Range"](header=header(s.name), radiation_type=0,
+                                         field_of_view=2 * s.half_angle, min_range=0.0,
+                                         max_range=SENSOR_RANGE, range=1234.5)
+        sonar[s.name] = _template(store, msg, msg.__msgtype__, {"range": 1234.5})
+    V = T["geometry_msgs/msg/Vector3"]
+    odom_msg = T["nav_msgs/msg/Odometry"](
+        header=header("odom"), child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=1111.5, y=2222.5, z=0.0),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=3333.5, w=4444.5)),
+            covariance=np.zeros(36)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36)))
+    odom = _template(store, odom_msg, odom_msg.__msgtype__, {"x": 1111.5, "y": 2222.5, "qz": 3333.5, "qw": 4444.5})
+
+    def fill(template, t, **values):
+        raw, where = template
+        out = bytearray(raw)
+        sec = math.floor(t)
+        struct.pack_into("<iI", out, 4, sec, round((t - sec) * 1e9))
+        for name, v in values.items():
+            off, fmt = where[name]
+            struct.pack_into(fmt, out, off, v)
+        return bytes(out)
+
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="ros2")
+        ids = {}
+        for topic, msgtype in (("/odom", "nav_msgs/msg/Odometry"), ("/sonar", "sensor_msgs/msg/Range")):
+            text, _ = store.generate_msgdef(msgtype, ros_version=2)
+            ids[topic] = w.register_channel(topic, "cdr", w.register_schema(msgtype, "ros2msg", text.encode()))
+        names = [s.name for s in sensors]
+        times, xs, ys, yaws = (a.tolist() for a in (track.time, track.x, track.y, track.yaw))
+        for k, t in enumerate(times):
+            ns = round(t * 1e9)
+            w.add_message(ids["/odom"], log_time=ns, publish_time=ns,
+                          data=fill(odom, t, x=xs[k], y=ys[k], qz=math.sin(yaws[k] / 2), qw=math.cos(yaws[k] / 2)))
+            for j, r in enumerate(ranges[k].tolist()):
+                ts = t + j * FIRING  # the ring fires one sonar after the other
+                ns_j = round(ts * 1e9)
+                w.add_message(ids["/sonar"], log_time=ns_j, publish_time=ns_j,
+                              data=fill(sonar[names[j]], ts, range=r))
+        w.finish()
+
+
+#: Runs ``python ARGS`` in a forked child and prints the child's ``ru_maxrss`` (KiB) and exit code.
+#: The child is forked from this small launcher, not from the benchmark: on Linux a process's
+#: ``ru_maxrss`` keeps the peak of the address space it had before ``exec``, so a child forked
+#: straight from the benchmark (over 100 MB after simulating) would report at least that.
+LAUNCHER = """
+import os, sys
+pid = os.fork()
+if pid == 0:
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.execv(sys.executable, [sys.executable] + sys.argv[1:])
+_pid, status, usage = os.wait4(pid, 0)
+print(usage.ru_maxrss, os.waitstatus_to_exitcode(status))
+"""
+
+
+def build(log: Path, out: Path) -> tuple[float, float, dict]:
+    """Peak RSS (MiB) and wall time of ``certgrid build`` in a fresh subprocess, and its report."""
+    args = ["-m", "certgrid.cli.main", "build", str(log), "--robot", "pioneer3dx", "-r", "0.1",
+            "-f", "json", "-q", "--overwrite", "-o", str(out)]
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", LAUNCHER, *args], capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    maxrss_kib, code = map(int, proc.stdout.split())
+    if code != 0:
+        raise SystemExit(f"build failed ({code}): python {' '.join(args)}\n{proc.stderr}")
+    return maxrss_kib / 1024, wall, json.loads(out.with_suffix(".json").read_text())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--loops", type=int, default=15, help="loops in the short log (about 10,000 readings each)")
+    ap.add_argument("--factor", type=int, default=10, help="the long log is this many times longer")
+    ap.add_argument("--formats", default="csv,mcap")
+    args = ap.parse_args()
+    writers = {"csv": (".csv", write_csv), "mcap": (".mcap", write_mcap)}
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    loop = one_loop()
+    failed = False
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for fmt in formats:
+            suffix, write = writers[fmt]
+            rows = []
+            for label, n in (("short", args.loops), ("long", args.loops * args.factor)):
+                path = tmp / f"{label}{suffix}"
+                t = time.perf_counter()
+                write(path, *tiled(loop, n))
+                t_write = time.perf_counter() - t
+                rss, wall, report = build(path, tmp / f"{label}-{fmt}")
+                rows.append((label, report, rss, wall))
+                path.unlink()
+                print(f"{fmt:4s} {label:5s}: {report['readings']['total']:>9,} readings "
+                      f"({report['readings']['used']:,} used), {report['inputs'][0]['bytes'] / 1e6:6.1f} MB file, "
+                      f"reader {report['inputs'][0]['format']}, grid {report['grid']['width']} x "
+                      f"{report['grid']['height']}; written in {t_write:.1f} s, built in {wall:.1f} s, "
+                      f"peak RSS {rss:.1f} MB", flush=True)
+            (_, short, rss_short, _), (_, long_, rss_long, _) = rows
+            assert short["grid"] == long_["grid"], "the long log must cover the same area"
+            ratio = rss_long / rss_short
+            held = long_["readings"]["total"] * BYTES_PER_READING / 2**20
+            ok = ratio <= TARGET
+            failed |= not ok
+            print(f"{fmt:4s} peak RSS long / short = {rss_long:.1f} / {rss_short:.1f} MB = {ratio:.3f} "
+                  f"(target <= {TARGET}: {'ok' if ok else 'MISSED'}); a reader holding the long log's readings "
+                  f"as arrays would add {held:.0f} MB, a ratio of at least {(rss_short + held) / rss_short:.2f}")
+    sys.exit(1 if failed else 0)
+
+
+if __name__ == "__main__":
+    main()
