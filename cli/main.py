@@ -108,12 +108,16 @@ def peak_rss_bytes() -> int:
               help="Drop readings between two poses more than S seconds apart instead of interpolating across.")
 @click.option("--max-cells", type=click.IntRange(min=1), default=MAX_CELLS, show_default=True,
               help="Refuse, before allocating, a map of more cells than this.")
+@click.option("--decay", type=click.FloatRange(min=0), metavar="RATE",
+              help="Let evidence evaporate toward the prior as exp(-RATE * age in s) (bayes, dempster, fuzzy).")
+@click.option("--snapshot-every", type=click.FloatRange(min=0, min_open=True), metavar="S",
+              help="Also keep the map every S seconds: STEM.snapshots.npz (a time axis) and PNG frames.")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Build this many maps at once, in separate processes.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
 def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range,
           topics, pose_source, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
-          free_thresh, max_pose_gap, max_cells, jobs, quiet):
+          free_thresh, max_pose_gap, max_cells, decay, snapshot_every, jobs, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
     \b
@@ -140,7 +144,7 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
         preset, fusion, group_specs, config_path, robot, tuple(sets), resolution, bounds, max_range,
         ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source, start=start, end=end),
         tuple(formats), overwrite, pgm_mode, png_style, writers.Thresholds(occupied_thresh, free_thresh),
-        quiet or jobs > 1, max_pose_gap, max_cells)
+        quiet or jobs > 1, max_pose_gap, max_cells, decay, snapshot_every)
     todo = []
     for method in methods:
         base = output if len(methods) == 1 else os.path.join(output or ".", method) + os.sep
@@ -194,6 +198,8 @@ class BuildSettings:
     quiet: bool
     max_pose_gap: float | None
     max_cells: int
+    decay: float | None
+    snapshot_every: float | None
 
 
 def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, str]:
@@ -220,7 +226,8 @@ def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
     with click.progressbar(length=log.reading_count or 0, label=os.path.basename(log.path), file=sys.stderr,
                            hidden=not show) as bar:
         result = build_map(log, sensors, calculus, given, grid=grid, gate=gate, where=cfg_path or "config",
-                           groups=groups, max_cells=st.max_cells, progress=bar.update)
+                           groups=groups, max_cells=st.max_cells, decay=st.decay,
+                           snapshot_every=st.snapshot_every, progress=bar.update)
     result.info.update({
         "version": certgrid_version(),
         "inputs": [{"path": log.path, "format": log.format,
@@ -228,6 +235,8 @@ def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
         "config": None if cfg_path is None else {"path": cfg_path, **file_digest(cfg_path)},
         "robot_preset": cfg.preset,
         "preset": st.preset,
+        "decay": st.decay,
+        "snapshots": [t for t, _ in result.snapshots] or None,
         "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in sensors],
         "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None),
                    "bytes_per_cell": result.info.pop("bytes_per_cell", None)},

@@ -88,6 +88,7 @@ class Bayes(Calculus):
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
+    decays = True
     combining = (f"{D000} eq 15-17: L(o|A,B) = L(o|A) + L(o|B) - L(o), the prior P(o) stored in the maps; "
                  f"or rule 'reinforce', {D004} §4.1.2 eq 8-9")
 
@@ -97,22 +98,28 @@ class Bayes(Calculus):
         self.l0 = prior_log_odds(prior)
         self.acc = np.full(frame.size, self.l0, np.float64)
 
+    def evidence(self):
+        return [(self.acc, self.l0)]
+
     @staticmethod
     def margin(sensor: Sensor, params: dict) -> float:
         return params["tolerance"] if lobe_model(sensor, params) == "murphy" else params["delta_r"]
 
-    def add_cone(self, sensor, p, blk, R, occupied) -> None:
+    def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         P = _p_cone(lobe_model(sensor, p), p, sensor, blk.rho, blk.theta, R, occupied)
         L = models.logit(P).astype(np.float64)  # same dtype as the grid: numpy's fast add.at path
+        if weight is not None:
+            L *= weight
         np.add.at(self.acc, blk.cell.ravel(), L.ravel())
         self.cell_updates += blk.cell.size
         self.footprint_cells += np.count_nonzero(L)
 
-    def add_scan(self, p, hit, free) -> None:
+    def add_scan(self, p, hit, free, weight=None) -> None:
         """OctoMap's update: logit(p_hit) / logit(p_miss), clamped after each scan."""
         lo, hi = models.logit(p["clamp_min"]), models.logit(p["clamp_max"])
+        w = 1.0 if weight is None else weight
         for cells, value in ((hit, models.logit(p["p_hit"])), (free, models.logit(p["p_miss"]))):
-            self.acc[cells] = np.clip(self.acc[cells] + value, lo, hi)
+            self.acc[cells] = np.clip(self.acc[cells] + w * float(value), lo, hi)
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)
 

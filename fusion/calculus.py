@@ -69,15 +69,47 @@ class Calculus:
 
     # -- the pipeline's entry points -------------------------------------------------
     def integrate(self, beams: Beams) -> None:
-        """Add a time-ordered chunk: cone readings in bulk, ray readings scan by scan."""
-        for is_cone, part in self.runs(beams):
+        """Add a time-ordered chunk: cone readings in bulk, ray readings scan by scan.
+
+        With ``decay`` set, the grid's evidence first evaporates to the
+        chunk's last time and each reading's evidence is weighted by
+        exp(-decay (t_last - t)): at any time T the map holds every
+        reading's evidence times exp(-decay (T - t)), exactly, in bulk.
+        """
+        weight = None
+        if self.decay and len(beams):
+            t_last = float(beams.time[-1])
+            self.evaporate(t_last)
+            weight = np.exp(-self.decay * (t_last - beams.time))
+        for is_cone, part, w in self.runs(beams, weight):
             if is_cone:
                 for sensor, p, blk, R, occupied in self.cone_footprints(part):
-                    self.add_cone(sensor, p, blk, R, occupied)
+                    kw = {} if w is None else {"weight": w[blk.reading][:, None]}
+                    self.add_cone(sensor, p, blk, R, occupied, **kw)
             else:
-                for scan in self.scans(part):
+                for scan, ws in self.scans(part, w):
                     hit, free = self.scan_cells(scan)
-                    self.add_scan(self.params[scan.sensor[0]], hit, free)
+                    self.add_scan(self.params[scan.sensor[0]], hit, free, **({} if ws is None else {"weight": float(ws[0])}))
+
+    # -- decay (seed 000: maps "extended in the time dimension") ------------------------
+    #: Calculi whose evidence is a sum can let it evaporate toward "no information".
+    decays = False
+    decay = 0.0
+    t_decay: float | None = None
+
+    def evidence(self) -> list[tuple[np.ndarray, float]]:
+        """(accumulator, its no-information value) pairs that decay scales."""
+        raise NotImplementedError  # pragma: no cover
+
+    def evaporate(self, t: float) -> None:
+        """Let the evidence in the grid decay from the last reading's time to ``t``."""
+        if self.t_decay is not None and t > self.t_decay:
+            f = np.exp(-self.decay * (t - self.t_decay))
+            for acc, none in self.evidence():
+                acc -= none
+                acc *= f
+                acc += none
+        self.t_decay = t if self.t_decay is None else max(t, self.t_decay)
 
     def bytes_per_cell(self) -> int:
         """Bytes the calculus keeps per grid cell (its state arrays' item sizes)."""
@@ -86,10 +118,12 @@ class Calculus:
     def result(self) -> MapResult:  # pragma: no cover - every calculus defines it
         raise NotImplementedError
 
-    def add_cone(self, sensor: Sensor, p: dict, blk: ConeBlock, R: np.ndarray, occupied: np.ndarray) -> None:
+    def add_cone(self, sensor: Sensor, p: dict, blk: ConeBlock, R: np.ndarray, occupied: np.ndarray,
+                 weight: np.ndarray | None = None) -> None:
+        """Add a block's evidence; ``weight`` (n, 1) scales each reading's (decay)."""
         raise NotImplementedError  # pragma: no cover
 
-    def add_scan(self, p: dict, hit: np.ndarray, free: np.ndarray) -> None:
+    def add_scan(self, p: dict, hit: np.ndarray, free: np.ndarray, weight: float | None = None) -> None:
         raise NotImplementedError  # pragma: no cover
 
     # -- map-level fusion -------------------------------------------------------------
@@ -104,12 +138,12 @@ class Calculus:
         raise NotImplementedError  # pragma: no cover
 
     # -- footprints ------------------------------------------------------------------
-    def runs(self, beams: Beams) -> Iterator[tuple[bool, Beams]]:
-        """Consecutive runs of cone readings and of ray readings, in time order."""
+    def runs(self, beams: Beams, weight: np.ndarray | None = None):
+        """Consecutive runs of cone readings and of ray readings, in time order (with their weights)."""
         is_cone = np.array([s.kind in CONE_KINDS for s in self.sensors])[beams.sensor]
         cut = np.flatnonzero(np.diff(is_cone.astype(np.int8))) + 1
         for a, b in zip(np.r_[0, cut].tolist(), np.r_[cut, len(beams)].tolist()):
-            yield bool(is_cone[a]), beams.take(slice(a, b))
+            yield bool(is_cone[a]), beams.take(slice(a, b)), None if weight is None else weight[a:b]
 
     def _profile(self, s: int) -> tuple:
         sensor = self.sensors[s]
@@ -143,13 +177,13 @@ class Calculus:
                        R[r][:, None], occupied[r][:, None])
 
     @staticmethod
-    def scans(beams: Beams) -> Iterator[Beams]:
-        """Beams of one sensor at one time stamp (one laser scan, one point cloud)."""
+    def scans(beams: Beams, weight: np.ndarray | None = None):
+        """Beams of one sensor at one time stamp (one laser scan, one point cloud), with their weights."""
         new_scan = np.ones(len(beams), bool)
         new_scan[1:] = (beams.time[1:] != beams.time[:-1]) | (beams.sensor[1:] != beams.sensor[:-1])
         starts = np.flatnonzero(new_scan)
         for a, b in zip(starts.tolist(), np.r_[starts[1:], len(beams)].tolist()):
-            yield beams.take(slice(a, b))
+            yield beams.take(slice(a, b)), None if weight is None else weight[a:b]
 
     def scan_cells(self, beams: Beams) -> tuple[np.ndarray, np.ndarray]:
         """Padded-frame cells a scan hits and passes through, each once; a hit wins."""

@@ -87,6 +87,7 @@ class Dempster(Calculus):
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
+    decays = True
     combining = f"Dempster's rule between maps ({D004} eq 14-17, = {D002} eq 15-16); conflict per cell"
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
@@ -95,26 +96,31 @@ class Dempster(Calculus):
         self.q_e = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O))
         self.q_oe = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O) - m_R(E))
 
-    def _add(self, cells: np.ndarray, m_o: np.ndarray, m_e: np.ndarray) -> None:
+    def evidence(self):
+        return [(self.q_o, 0.0), (self.q_e, 0.0), (self.q_oe, 0.0)]
+
+    def _add(self, cells: np.ndarray, m_o: np.ndarray, m_e: np.ndarray, weight=None) -> None:
+        """Scatter one batch of masses; ``weight`` (broadcastable to them) scales the evidence (decay)."""
         self.cell_updates += cells.size
         some = (m_o + m_e).ravel() > 0  # template cells outside the lobe carry no evidence
+        w = 1.0 if weight is None else np.broadcast_to(weight, m_o.shape).ravel()[some]
         cells = cells.ravel()[some]
         m_o = m_o.ravel()[some].astype(np.float64)
         m_e = m_e.ravel()[some].astype(np.float64)
-        np.add.at(self.q_o, cells, np.log1p(-m_e))
-        np.add.at(self.q_e, cells, np.log1p(-m_o))
-        np.add.at(self.q_oe, cells, np.log1p(-(m_o + m_e)))
+        np.add.at(self.q_o, cells, w * np.log1p(-m_e))
+        np.add.at(self.q_e, cells, w * np.log1p(-m_o))
+        np.add.at(self.q_oe, cells, w * np.log1p(-(m_o + m_e)))
         self.footprint_cells += len(cells)
 
-    def add_cone(self, sensor, p, blk, R, occupied) -> None:
+    def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
-        self._add(blk.cell, m_o, m_e)
+        self._add(blk.cell, m_o, m_e, weight)
 
-    def add_scan(self, p, hit, free) -> None:
+    def add_scan(self, p, hit, free, weight=None) -> None:
         cells = np.concatenate([hit, free])
         m_o = np.r_[np.full(len(hit), p["k_o"]), np.zeros(len(free))]
         m_e = np.r_[np.zeros(len(hit)), np.full(len(free), p["k_e"])]
-        self._add(cells, m_o, m_e)
+        self._add(cells, m_o, m_e, weight)
 
     def result(self) -> MapResult:
         crop = self.frame.crop

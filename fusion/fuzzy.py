@@ -71,6 +71,7 @@ class Fuzzy(Calculus):
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
+    decays = True
     combining = f"algebraic sum of the memberships ({D002} eq 23-24), safe set recomputed"
 
     def __init__(self, frame: Frame, sensors: list[Sensor], params_by_sensor: list[dict]):
@@ -79,23 +80,28 @@ class Fuzzy(Calculus):
         self.not_o = np.zeros(frame.size, np.float64)  # sum of log(1 - mu_R(O))
         self.not_e = np.zeros(frame.size, np.float64)  # sum of log(1 - mu_R(E))
 
-    def _add(self, cells, mu_o, mu_e) -> None:
+    def evidence(self):
+        return [(self.not_o, 0.0), (self.not_e, 0.0)]
+
+    def _add(self, cells, mu_o, mu_e, weight=None) -> None:
+        """Scatter one batch of memberships; ``weight`` (broadcastable to them) scales the evidence (decay)."""
         self.cell_updates += cells.size
         some = (mu_o + mu_e).ravel() > 0  # template cells outside the lobe carry no evidence
+        w = 1.0 if weight is None else np.broadcast_to(weight, mu_o.shape).ravel()[some]
         cells = cells.ravel()[some]
-        np.add.at(self.not_o, cells, np.log1p(-mu_o.astype(np.float64).ravel()[some]))
-        np.add.at(self.not_e, cells, np.log1p(-mu_e.astype(np.float64).ravel()[some]))
+        np.add.at(self.not_o, cells, w * np.log1p(-mu_o.astype(np.float64).ravel()[some]))
+        np.add.at(self.not_e, cells, w * np.log1p(-mu_e.astype(np.float64).ravel()[some]))
         self.footprint_cells += len(cells)
 
-    def add_cone(self, sensor, p, blk, R, occupied) -> None:
+    def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         mu_o, mu_e = cone_evidence(sensor, p, blk, R, occupied)
-        self._add(blk.cell, mu_o, mu_e)
+        self._add(blk.cell, mu_o, mu_e, weight)
 
-    def add_scan(self, p, hit, free) -> None:
+    def add_scan(self, p, hit, free, weight=None) -> None:
         cells = np.concatenate([hit, free])
         mu_o = np.r_[np.full(len(hit), p["k_o"], F32), np.zeros(len(free), F32)]
         mu_e = np.r_[np.zeros(len(hit), F32), np.full(len(free), p["k_e"], F32)]
-        self._add(cells, mu_o, mu_e)
+        self._add(cells, mu_o, mu_e, weight)
 
     def result(self) -> MapResult:
         not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)

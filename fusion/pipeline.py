@@ -233,10 +233,37 @@ def sensor_groups(sensors: list[Sensor], patterns: dict[str, list[str]] | None =
     return groups
 
 
+def _feed(calcs, route: np.ndarray, beams: Beams) -> None:
+    """A time-ordered run of beams to the calculus of its group (one calculus: all of them)."""
+    if not len(beams):
+        return
+    if len(calcs) == 1:
+        calcs[0].integrate(beams)
+        return
+    group = route[beams.sensor]
+    for k, calc in enumerate(calcs):
+        if (group == k).any():
+            calc.integrate(beams.take(group == k))
+
+
+def _combined(calculus, calcs, names, params, at: float | None = None) -> MapResult:
+    """The map now (evidence decayed to ``at`` if given): one grid's, or the groups' combined."""
+    if at is not None:
+        for calc in calcs:
+            if calc.decay:
+                calc.evaporate(at)
+    if names == [None]:
+        return calcs[0].result()
+    parts = {name: calc.result() for name, calc in zip(names, calcs)}
+    result = calculus.combine(list(parts.values()), params[0])
+    result.groups = parts
+    return result
+
+
 def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
               grid: GridSpec = GridSpec(), gate: GateSpec = GateSpec(), where: str = "config",
               groups: dict[str, list[int]] | None = None, max_cells: int = MAX_CELLS,
-              progress=None) -> MapResult:
+              decay: float | None = None, snapshot_every: float | None = None, progress=None) -> MapResult:
     """Integrate every reading of ``log`` with ``calculus`` (a class from METHODS).
 
     Without ``groups`` every reading goes into one grid, in time order
@@ -244,9 +271,17 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     name) each group's readings build a grid of their own, in the same pass
     over the log, and the grids are combined by the calculus's rule
     (fusion order ``sensor``); the result keeps each group's map.
+
+    ``decay`` (1/s) lets evidence evaporate toward "no information" as
+    exp(-decay * age) (calculi whose evidence is a sum); ``snapshot_every``
+    (s) keeps the map as it stood every so many seconds after the first
+    reading, and at the last (seed 000: maps "extended in the time dimension").
     """
     t_start = time.perf_counter()
     params = method_params(calculus, sensors, given_params, where)
+    if decay and not calculus.decays:
+        raise InputError("--decay", f"{calculus.name} has no evidence sum to decay (decay works for "
+                         f"bayes, dempster and fuzzy)")
     if groups is not None and calculus.combining is None:
         raise InputError("--fusion sensor", f"{calculus.name} maps cannot be combined: {calculus.no_combining}")
     g = plan_grid(log, sensors, grid)
@@ -261,25 +296,35 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     frame = Frame.for_reach(g, reach)
     names = list(groups) if groups is not None else [None]
     calcs = [calculus(frame, sensors, params) for _ in names]
+    for calc in calcs:
+        calc.decay = float(decay or 0.0)
     route = np.zeros(len(sensors), np.int64)
     for k, name in enumerate(names):
         if name is not None:
             route[groups[name]] = k
     counts = _Counts()
     gates = _Gate(sensors, gate, g.resolution)
+    snapshots: list = []
+    next_snapshot = None
     t_read = t_integrate = 0.0
     t0 = time.perf_counter()
     for chunk in log.chunks():
         t1 = time.perf_counter()
         t_read += t1 - t0
         beams = _place(log, sensors, chunk, frame, gates, counts, gate.max_pose_gap)
-        if beams is not None and len(calcs) == 1:
-            calcs[0].integrate(beams)
-        elif beams is not None:
-            group = route[beams.sensor]
-            for k, calc in enumerate(calcs):
-                if (group == k).any():
-                    calc.integrate(beams.take(group == k))
+        while beams is not None and snapshot_every and len(beams):
+            if next_snapshot is None:
+                next_snapshot = float(beams.time[0]) + snapshot_every
+            cut = int(np.searchsorted(beams.time, next_snapshot, side="left"))
+            if cut == len(beams):
+                break
+            _feed(calcs, route, beams.take(slice(0, cut)))
+            now = _combined(calculus, calcs, names, params, next_snapshot)
+            snapshots.append((next_snapshot, MapResult(now.grid, now.method, now.occupancy, now.observed)))
+            beams = beams.take(slice(cut, None))
+            next_snapshot += snapshot_every
+        if beams is not None:
+            _feed(calcs, route, beams)
         t0 = time.perf_counter()
         t_integrate += t0 - t1
         if progress is not None:
@@ -293,12 +338,10 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     if counts.used == 0:
         why = ", ".join(f"{n} {k}" for k, n in counts.dropped.items())
         raise InputError(log.path, f"no reading could be used ({why})")
-    if groups is None:
-        result = calcs[0].result()
-    else:
-        parts = {name: calc.result() for name, calc in zip(names, calcs)}
-        result = calculus.combine(list(parts.values()), params[0])
-        result.groups = parts
+    result = _combined(calculus, calcs, names, params)
+    if snapshot_every:
+        snapshots.append((counts.last, MapResult(result.grid, result.method, result.occupancy, result.observed)))
+        result.snapshots = snapshots
     result.info.update({
         "parameters": params[0] if len(params) == 1 or all(p == params[0] for p in params) else
         {s.name: p for s, p in zip(sensors, params)},

@@ -58,6 +58,7 @@ class MapResult:
     info: dict = field(default_factory=dict)
     ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
     groups: dict[str, "MapResult"] = field(default_factory=dict)  # per sensor group, --fusion sensor
+    snapshots: list[tuple[float, "MapResult"]] = field(default_factory=list)  # (time, map), --snapshot-every
 
 
 @dataclass(frozen=True)

@@ -67,6 +67,11 @@ def render(result: MapResult, stem: str, formats: list[str], *, thresholds: Thre
                     out[f"{stem}.group-{group}.{name}.png"] = data
     if "npz" in formats:
         out[stem + ".npz"] = npz.render(result)
+        if result.snapshots:
+            out[stem + ".snapshots.npz"] = npz.render_snapshots(result)
+    if "png" in formats and result.snapshots:
+        for k, (_, snap) in enumerate(result.snapshots, 1):
+            out[f"{stem}.snapshot-{k:04d}.png"] = picture.render(snap)
     if "json" in formats:
         hashes = {p: {"sha256": hashlib.sha256(b).hexdigest(), "bytes": len(b)} for p, b in out.items()}
         out[stem + ".json"] = report.render(result, hashes, thresholds, pgm_mode, png_style)

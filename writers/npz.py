@@ -55,6 +55,20 @@ def render(result: MapResult) -> bytes:
     return npz_bytes(arrays(result))
 
 
+def render_snapshots(result: MapResult) -> bytes:
+    """The time series of a ``--snapshot-every`` build: ``time`` (k,) seconds, ``occupancy``
+    (k, rows, cols) float32 and ``observed`` (k, rows, cols) bool, with the map's geometry."""
+    g = result.grid
+    return npz_bytes({
+        "time": np.array([t for t, _ in result.snapshots], np.float64),
+        "occupancy": np.stack([m.occupancy for _, m in result.snapshots]).astype(np.float32),
+        "observed": np.stack([m.observed for _, m in result.snapshots]).astype(bool),
+        "resolution": np.array(g.resolution, np.float64),
+        "origin": np.array([g.origin_x, g.origin_y, 0.0], np.float64),
+        "method": np.array(result.method),
+    })
+
+
 #: Keys of every certgrid NPZ that are not layers.
 _FIXED = ("occupancy", "observed", "resolution", "origin", "method", "parameters")
 
