@@ -157,10 +157,11 @@ def _place(log: Log, sensors: list[Sensor], chunk, frame: Frame, gate: _Gate, co
         return None
     counts.first = min(counts.first, float(chunk.time.min()))
     counts.last = max(counts.last, float(chunk.time.max()))
-    rx, ry, ryaw, inside = log.poses.at(chunk.time)
+    measured = chunk.measured  # the pose at each reading's own time (a scan's beam k: stamp + k dt)
+    rx, ry, ryaw, inside = log.poses.at(measured)
     counts.drop("outside pose span", n - int(inside.sum()))
     if max_pose_gap is not None:
-        across = inside & (log.poses.gap(chunk.time) > max_pose_gap)
+        across = inside & (log.poses.gap(measured) > max_pose_gap)
         counts.drop("pose gap over --max-pose-gap", int(across.sum()))
         inside &= ~across
     mx = np.array([s.x for s in sensors])[chunk.sensor]

@@ -132,25 +132,36 @@ class Readings:
     relative to the sensor axis (0 for a sonar, the beam angle for one
     beam of a scanner or one point of a cloud).  ``range`` may be ``inf``
     (no return) but never NaN or negative: readers drop or reject those.
+    ``offset`` is how long after ``time`` the reading was measured (a
+    LaserScan's beam k: k * time_increment): the pose is looked up at
+    ``time + offset``, while ``time`` still tells one scan from the next.
     """
 
     time: np.ndarray  # float64 seconds
     sensor: np.ndarray  # int32
     range: np.ndarray  # float32 metres
     bearing: np.ndarray  # float32 radians
+    offset: np.ndarray | None = None  # float32 seconds after time; None: all 0
 
     def __len__(self) -> int:
         return len(self.time)
 
+    @property
+    def measured(self) -> np.ndarray:
+        """When each reading was measured: ``time + offset``."""
+        return self.time if self.offset is None else self.time + self.offset
+
     @staticmethod
-    def of(time, sensor, range_, bearing=None) -> "Readings":
+    def of(time, sensor, range_, bearing=None, offset=None) -> "Readings":
         time = np.asarray(time, dtype=np.float64)
         bearing = np.zeros(len(time), np.float32) if bearing is None else bearing
-        return Readings(time, np.asarray(sensor, dtype=np.int32),
-                        np.asarray(range_, dtype=np.float32), np.asarray(bearing, dtype=np.float32))
+        return Readings(time, np.asarray(sensor, dtype=np.int32), np.asarray(range_, dtype=np.float32),
+                        np.asarray(bearing, dtype=np.float32),
+                        None if offset is None else np.asarray(offset, dtype=np.float32))
 
     def take(self, keep: np.ndarray) -> "Readings":
-        return Readings(self.time[keep], self.sensor[keep], self.range[keep], self.bearing[keep])
+        return Readings(self.time[keep], self.sensor[keep], self.range[keep], self.bearing[keep],
+                        None if self.offset is None else self.offset[keep])
 
 
 @dataclass

@@ -23,10 +23,10 @@ Message semantics
     One reading per beam at the scan's stamp, bearing
     ``angle_min + k * angle_increment`` (computed in float64, stored float32),
     kind ``laser``, half-angle 0, limits from ``range_min``/``range_max``.
-    ``time_increment`` is not applied (beam ``k`` is really measured
-    ``k * time_increment`` after the stamp): the calculi tell one scan from
-    the next by its time, so per-beam times need a pose offset per reading
-    rather than a time (``tests/test_scan_time.py``).
+    Beam ``k`` is measured ``k * time_increment`` after the stamp: that is
+    its ``Readings.offset``, so the pipeline places it with the pose at its
+    own time while the scan keeps one time stamp (the calculi tell one scan
+    from the next by it).
     NaN and negative beams dropped (counted), ``inf`` kept.  A scan with no
     beams is an :class:`InputError`.
 ``sensor_msgs/PointCloud2``
@@ -320,6 +320,7 @@ class _ScanCols:
     range_max: np.ndarray
     count: np.ndarray  # int64 beams per message
     ranges: np.ndarray  # float32, all beams of the batch
+    time_increment: np.ndarray  # float32 seconds between beams
 
 
 def _bulk_range(raws: list, encoding: str) -> _RangeCols | None:
@@ -348,7 +349,8 @@ def _bulk_scan(raws: list, encoding: str) -> _ScanCols | None:
     msg = np.repeat(np.arange(len(raws)), count)
     k = np.arange(int(count.sum()), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
     ranges = p.f32((a + 32)[msg] + 4 * k)
-    return _ScanCols(stamp, frame, frames, p.f32(a), p.f32(a + 8), p.f32(a + 20), p.f32(a + 24), count, ranges)
+    return _ScanCols(stamp, frame, frames, p.f32(a), p.f32(a + 8), p.f32(a + 20), p.f32(a + 24), count, ranges,
+                     p.f32(a + 12))
 
 
 # ----------------------------------------------------------------------------
@@ -385,7 +387,8 @@ def _objs_scan(msgs: list) -> _ScanCols:
         np.array([m.range_min for m in msgs], np.float32),
         np.array([m.range_max for m in msgs], np.float32),
         np.array([len(r) for r in ranges], np.int64),
-        np.concatenate(ranges) if ranges else np.zeros(0, np.float32))
+        np.concatenate(ranges) if ranges else np.zeros(0, np.float32),
+        np.array([m.time_increment for m in msgs], np.float32))
 
 
 # ----------------------------------------------------------------------------
@@ -413,6 +416,7 @@ class Decoded:
     bearing: np.ndarray  # float32
     dropped: dict = field(default_factory=dict)
     stamp_zero: int = 0
+    offset: np.ndarray | None = None  # float32 seconds after time (LaserScan beams)
 
 
 def _msg_times(stamp: np.ndarray, log_s: np.ndarray) -> tuple[np.ndarray, int]:
@@ -467,8 +471,10 @@ def _scan_decoded(c: _ScanCols, log_s: np.ndarray, where: str) -> Decoded:
                 "max_range": _f32_value(c.range_max[j])}
 
     keep, dropped = _count_drops(c.ranges)
+    offset = (k * c.time_increment.astype(np.float64)[msg]).astype(np.float32)
     return Decoded(c.frames, _first_params(c.frame, c.frames, params), time[msg][keep],
-                   c.frame[msg][keep], c.ranges[keep], bearing[keep].astype(np.float32), dropped, zero)
+                   c.frame[msg][keep], c.ranges[keep], bearing[keep].astype(np.float32), dropped, zero,
+                   offset[keep])
 
 
 _POINT_TYPES = {7: "f4", 8: "f8"}  # sensor_msgs/PointField FLOAT32, FLOAT64
@@ -979,11 +985,16 @@ def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) ->
     lookup = np.array([index.get((topic.name, f), -1) for f in d.frames], np.int32)
     sensor = lookup[d.frame] if len(d.frame) else np.zeros(0, np.int32)
     keep = (d.time >= lo) & (d.time <= hi) & (sensor >= 0)
-    return Readings(d.time[keep], sensor[keep], d.range[keep], d.bearing[keep])
+    return Readings(d.time[keep], sensor[keep], d.range[keep], d.bearing[keep],
+                    None if d.offset is None else d.offset[keep])
 
 
 def _concat(parts: list[Readings]) -> Readings:
-    return Readings(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")))
+    offsets = None
+    if any(p.offset is not None for p in parts):
+        offsets = np.concatenate([np.zeros(len(p), np.float32) if p.offset is None else p.offset for p in parts])
+    return Readings(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
+                    offsets)
 
 
 def build_log(source: Source, options, *, fmt: str) -> Log:

@@ -3,19 +3,13 @@
 LaserScan beam times
 --------------------
 ROS's ``sensor_msgs/LaserScan`` stamps the first beam; beam ``i`` is measured
-``i * time_increment`` later.  certgrid's readers give every beam the scan's
-stamp (``readers/rosmsgs.py``), because the calculi tell one scan from the
-next by its time (``Calculus.scans`` in ``fusion/calculus.py``: "beams of one
-sensor at one time stamp"), and OctoMap's once-per-scan update needs the scan
-whole.  Giving each beam its own time in the reader alone was tried and
-measured: a 120 s ROS 2 bag of 720-beam scans
-(``benchmarks/bench_readers.py``) then built in 108 s instead of 2.5 s, every
-beam becoming a scan of its own, and 21 % fewer occupied cells, each beam
-clearing its neighbours' hits.  Per-beam times need the pose looked up at
-``stamp + i * time_increment`` while the scan is still grouped by its stamp
-(a per-reading time offset in ``Readings``, used by ``fusion/pipeline.py``).
-:func:`test_beams_take_the_pose_at_their_own_time` says what that must give;
-it is marked as an expected failure until then.
+``i * time_increment`` later.  The readers keep the scan's stamp as every
+beam's ``Readings.time`` (the calculi tell one scan from the next by it:
+``Calculus.scans``, and OctoMap's once-per-scan update needs the scan whole)
+and put ``i * time_increment`` in ``Readings.offset``; the pipeline looks the
+pose up at ``time + offset``.  (Giving each beam its own time instead was
+measured: a 120 s bag of 720-beam scans built in 108 s instead of 2.5 s and
+lost 21 % of its occupied cells, each beam a scan of its own.)
 
 Bounded memory
 --------------
@@ -29,7 +23,6 @@ import dataclasses
 import math
 
 import numpy as np
-import pytest
 from mcap.writer import CompressionType, Writer
 
 import ros_recording as rr
@@ -83,8 +76,6 @@ def test_every_beam_of_a_scan_has_the_scan_stamp(tmp_path):
         assert np.all(d.time == T0), bulk
 
 
-@pytest.mark.xfail(strict=True, reason="per-beam LaserScan times (stamp + i * time_increment) need the "
-                   "pipeline to look up poses per beam while grouping the scan by its stamp; see the module doc")
 def test_beams_take_the_pose_at_their_own_time(tmp_path, run):
     path = rr.write_mcap(tmp_path / "turn.mcap", turning_robot())
     out = tmp_path / "turn"
