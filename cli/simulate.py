@@ -1,22 +1,59 @@
-"""``certgrid simulate``: drive a robot through a map_server world, log its sonars.
+"""``certgrid simulate``: drive a robot through a map_server world, log its sensors.
 
 The world is a map_server map (:func:`certgrid.readers.mapfile.load_map`);
 its occupied cells (value 100) reflect, every other cell (free, unknown,
-in between) lets sound through, and so does everything outside the grid.
-The robot drives a polyline of waypoints at a constant speed, yaw along the
-direction of travel, turning in place at the corners.  At every step every
-sonar fires: its lobe is sampled by a fan of rays marched through the grid at
-a fraction of a cell, and the nearest hit is the first echo.  Sensor effects
-then act on the whole array of echoes; today there is one, Gaussian noise
-with sigma proportional to the distance (seed 002 §1: relative error about
-1 % of the distance).
+in between) lets sound and light through, and so does everything outside the
+grid.  The robot drives a polyline of waypoints at a constant speed, yaw
+along the direction of travel, turning in place at the corners.  At every
+step every sensor fires:
 
-The pieces are small pure functions over arrays, so that later effects
-(specular reflection, outliers, crosstalk, odometry drift) are one more
-function each:
+sonar, infrared
+    a cone: a fan of :data:`RAYS_PER_LOBE` rays across the lobe, marched
+    through the grid at a fraction of a cell; the nearest hit is the echo.
+    No echo within reach reads the reach.
+laser
+    ``--laser-beams`` rays across ``--laser-fov``, one reading per beam with
+    its bearing; no return is ``inf``.
+points (stereo)
+    ``--stereo-rays`` rays across ``--stereo-fov``; a ray gives a point (a
+    reading with its bearing) only where it hits a *textured* surface: world
+    points with ``floor(x / P) + floor(y / P)`` even, ``P`` the
+    ``--texture-period`` (a checkerboard in the world frame, so a straight
+    wall has alternating textured and blank segments of length P).
 
-    load_waypoints -> drive -> sensor_poses -> cast_lobes -> Echoes
-                   -> [effect(echoes, rng) ...] -> format_log -> write_atomic
+A sonar reaches ``--sensor-range``; other kinds reach their ``max_range``
+(else ``--sensor-range``).  Sensor effects, each switched on by name in
+``--effects`` with its own parameters:
+
+Gaussian noise (``--noise``, always on unless 0)
+    sigma proportional to the distance (seed 002 §1: about 1 % of it).
+``specular`` (sonars)
+    a ray meeting a wall at an incidence angle (from the surface normal)
+    beyond ``--specular-angle`` is mirrored and travels on; the echo comes
+    back from the first surface it meets within the critical angle, at the
+    total path length, or is lost (the sonar reads its reach) if the path
+    leaves the reach or bounces more than :data:`MAX_BOUNCES` times.
+``crosstalk`` (sonars)
+    at ``--crosstalk-rate`` a sonar reports its neighbour's echo (the
+    previous or the next sonar in the sensor order, ring-wise, equally often).
+``outliers``
+    at ``--outlier-rate`` a reading is replaced by a range drawn uniformly
+    between the sensor's ``min_range`` and its reach.
+``drift``
+    the log carries odometry integrated from the true motion with a scale
+    error, a heading drift per metre and a heading random walk; the true
+    path is written beside the log (``STEM.truth.csv``).
+
+The pieces are small pure functions over arrays:
+
+    load_waypoints -> drive -> sensor_poses -> cast_lobes / cast_rays -> Echoes
+                   -> [effect(echoes, rng) ...] -> recording -> CSV / MCAP / bag
+
+Every random draw comes from numpy's ``default_rng``: the noise of sonars and
+infrared sensors from ``default_rng(seed)`` (as it always has, so old logs
+regenerate), the noise of laser beams and stereo rays and every other effect
+from its own stream ``SeedSequence(seed, spawn_key=(k,))``, so switching an
+effect on, or adding a laser or a stereo camera, changes no other draws.
 """
 from __future__ import annotations
 
@@ -31,13 +68,18 @@ from typing import Callable, Sequence
 import click
 import numpy as np
 
+from certgrid.cli.config import load_config
 from certgrid.cli.presets import ROBOTS
-from certgrid.readers.base import InputError, PoseTrack, Sensor, wrap_angle
+from certgrid.cli.recording import Recording, write_bag1, write_bag2, write_mcap, write_outputs
+from certgrid.readers.base import CONE_KINDS, SENSOR_KINDS, InputError, PoseTrack, Sensor, wrap_angle
 from certgrid.readers.mapfile import MapFile, load_map
 
 __all__ = [
-    "Echoes", "load_waypoints", "check_path", "drive", "sensor_poses", "cast_lobes",
-    "gaussian_noise", "simulate_log", "format_log", "write_atomic", "simulate",
+    "Echoes", "Columns", "LaserSpec", "StereoSpec", "load_waypoints", "check_path", "drive",
+    "sensor_poses", "cast_lobes", "cast_rays", "cast_specular", "surface_normals", "sensor_columns",
+    "textured", "gaussian_noise", "range_noise", "outliers", "crosstalk", "sonar_neighbours", "drift_odometry",
+    "simulate_log", "make_recording", "format_log", "format_recording", "format_poses",
+    "write_atomic", "output_format", "truth_path", "EFFECTS", "FORMATS", "simulate",
 ]
 
 #: Rays across one sonar lobe (edge to edge, through the axis).
@@ -48,27 +90,79 @@ STEP_FRACTION = 0.25
 REFINE_STEPS = 12
 #: Lobes ray-cast at once (bounds memory: lobes x rays x samples).
 LOBES_PER_BATCH = 256
+#: Rays cast at once by :func:`cast_rays`.
+RAYS_PER_BATCH = LOBES_PER_BATCH * RAYS_PER_LOBE
 #: In-place turning rate at path corners, rad/s (a gentle Pioneer turn).
 TURN_RATE = math.radians(60.0)
 #: Digits after the point in the CSV log (0.1 mm, 0.0001 s, 0.0001 rad).
 DIGITS = 4
+#: Mirror bounces a specular sonar ray may take before its echo is lost.
+MAX_BOUNCES = 3
+#: Radius, in cells, of the disc whose wall cells give a surface normal.
+NORMAL_RADIUS = 2.5
+#: Sensor effects ``--effects`` switches on (Gaussian noise is ``--noise``).
+EFFECTS = ("specular", "outliers", "crosstalk", "drift")
+#: Random stream of each effect: ``SeedSequence(seed, spawn_key=(k,))``.
+EFFECT_STREAMS = {"outliers": 1, "crosstalk": 2, "drift": 3, "ray noise": 4}
+#: Output formats and the name suffix that selects each ("" : a folder).
+FORMATS = {"csv": ".csv", "mcap": ".mcap", "ros1": ".bag", "ros2": ""}
 
 
 @dataclass(frozen=True)
 class Echoes:
-    """What the sonars report, shape (steps, sensors).
+    """What the sensors report, shape (steps, columns).
 
+    A column is one sonar or infrared sensor, one laser beam or one stereo
+    ray (see :class:`Columns`); for a sonar ring the columns are the sensors.
     ``range`` is float64 metres (``max_range`` where no echo came back);
     ``echo`` is True where the range is an echo rather than the maximum.
+    ``max_range`` is the reach: one float, or one per column.
     """
 
     range: np.ndarray
     echo: np.ndarray
-    max_range: float
+    max_range: float | np.ndarray
 
 
 #: A sensor effect: echoes and a random generator in, new echoes out.
 Effect = Callable[[Echoes, np.random.Generator], Echoes]
+
+
+@dataclass(frozen=True)
+class LaserSpec:
+    """Every laser's scan: ``beams`` rays spread over ``fov`` radians, centred on its axis."""
+
+    beams: int = 181
+    fov: float = math.pi
+
+
+@dataclass(frozen=True)
+class StereoSpec:
+    """Every stereo (points) sensor: ``rays`` over ``fov``, texture period ``texture`` metres."""
+
+    rays: int = 31
+    fov: float = math.radians(60.0)
+    texture: float = 0.5
+
+
+@dataclass(frozen=True)
+class Columns:
+    """The reading columns of a sensor list.
+
+    ``sensor`` (int64) is each column's sensor index, ``bearing`` (float32,
+    radians from the sensor axis) its beam direction, ``kind`` its sensor's
+    kind, ``reach`` (float64) how far it sees, ``min_range`` its sensor's
+    minimum range (0 if not set).
+    """
+
+    sensor: np.ndarray
+    bearing: np.ndarray
+    kind: np.ndarray
+    reach: np.ndarray
+    min_range: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.sensor)
 
 
 # --- the path ---------------------------------------------------------------
@@ -270,6 +364,203 @@ def _refine(world, walls_flat, x0, y0, cx, cy, near, far):
     return far
 
 
+def _refine_both(world, walls_flat, x0, y0, cx, cy, near, far):
+    """As :func:`_refine`, and also the free side of the bracket."""
+    for _ in range(REFINE_STEPS):
+        mid = 0.5 * (near + far)
+        wall = _is_wall(world, walls_flat, x0 + cx * mid, y0 + cy * mid)
+        far = np.where(wall, mid, far)
+        near = np.where(wall, near, mid)
+    return near, far
+
+
+def _march(world: MapFile, walls_flat: np.ndarray, x0: np.ndarray, y0: np.ndarray, cx: np.ndarray,
+           cy: np.ndarray, reach: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """First wall hit of each ray (1-D arrays), by the arithmetic of :func:`cast_lobes`.
+
+    Returns the distance of the hit (wall side, ``inf`` if none within the
+    ray's own ``reach``) and of the free side of the hit (0 where none).
+    """
+    dist = np.full(len(x0), np.inf)
+    free = np.zeros(len(x0))
+    if not len(x0):
+        return dist, free
+    d = np.arange(0.0, float(np.max(reach)) + 0.5 * step, step, dtype=np.float64)
+    for lo in range(0, len(x0), RAYS_PER_BATCH):
+        sl = slice(lo, lo + RAYS_PER_BATCH)
+        bx, by, bcx, bcy = x0[sl, None], y0[sl, None], cx[sl, None], cy[sl, None]
+        hit = _is_wall(world, walls_flat, bx + bcx * d, by + bcy * d)
+        first = np.argmax(hit, axis=1)
+        found = hit.any(axis=1)
+        near = np.where(first > 0, d[np.maximum(first - 1, 0)], 0.0)
+        far = d[first]
+        near, far = _refine_both(world, walls_flat, bx[:, 0], by[:, 0], bcx[:, 0], bcy[:, 0], near, far)
+        found &= far <= reach[sl]
+        dist[sl] = np.where(found, far, np.inf)
+        free[sl] = np.where(found, near, 0.0)
+    return dist, free
+
+
+def cast_rays(world: MapFile, x: np.ndarray, y: np.ndarray, angle: np.ndarray, reach: float, *,
+              step_fraction: float = STEP_FRACTION) -> np.ndarray:
+    """Distance to the first wall along each ray, ``inf`` where none within ``reach``.
+
+    Parameters
+    ----------
+    x, y, angle : ndarray of float64, shape (n,)
+        Ray origins and directions in the world frame.
+    reach : float
+        Metres.
+    """
+    walls_flat = world.occupied.ravel()
+    dist, _free = _march(world, walls_flat, x, y, np.cos(angle), np.sin(angle),
+                         np.full(len(x), float(reach)), step_fraction * world.resolution)
+    return dist
+
+
+def _disc_offsets(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    k = int(math.floor(radius))
+    dr, dc = np.mgrid[-k:k + 1, -k:k + 1]
+    keep = (dr * dr + dc * dc <= radius * radius) & ((dr != 0) | (dc != 0))
+    return dr[keep].astype(np.int64), dc[keep].astype(np.int64)
+
+
+def surface_normals(world: MapFile, x: np.ndarray, y: np.ndarray, *,
+                    radius: float = NORMAL_RADIUS) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals, in the world frame, of the walls near free points ``(x, y)``.
+
+    The normal at a free cell points away from the centroid of the wall cells
+    within ``radius`` cells of it: exact for a straight wall along a grid
+    axis, the mean direction for a wall drawn as a staircase of cells.
+    ``(0, 0)`` where no wall is near, or walls surround the point evenly.
+    """
+    ox, oy, oyaw = world.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    dx, dy = x - ox, y - oy
+    col = np.floor((c * dx + s * dy) / world.resolution).astype(np.int64)
+    row = np.floor((-s * dx + c * dy) / world.resolution).astype(np.int64)
+    dr, dc = _disc_offsets(radius)
+    rr, cc = row[:, None] + dr, col[:, None] + dc
+    rows_n, cols_n = world.shape
+    valid = (rr >= 0) & (rr < rows_n) & (cc >= 0) & (cc < cols_n)
+    walls = world.occupied
+    w = valid & walls[np.clip(rr, 0, rows_n - 1), np.clip(cc, 0, cols_n - 1)]
+    vx, vy = (w * dc).sum(axis=1).astype(np.float64), (w * dr).sum(axis=1).astype(np.float64)
+    norm = np.hypot(vx, vy)
+    safe = np.where(norm > 0, norm, 1.0)
+    gx, gy = np.where(norm > 0, -vx / safe, 0.0), np.where(norm > 0, -vy / safe, 0.0)
+    return c * gx - s * gy, s * gx + c * gy
+
+
+def cast_specular(world: MapFile, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, half_angle: np.ndarray,
+                  max_range: float, critical: float, *, rays: int = RAYS_PER_LOBE,
+                  step_fraction: float = STEP_FRACTION, max_bounces: int = MAX_BOUNCES) -> np.ndarray:
+    """Like :func:`cast_lobes`, with mirror reflection beyond the ``critical`` angle.
+
+    Each ray of each lobe is marched to its first wall.  If it meets the wall
+    within ``critical`` radians of the surface normal (:func:`surface_normals`)
+    the echo returns, at the path length travelled so far; otherwise the ray
+    is mirrored about the normal and goes on from the hit with what is left
+    of ``max_range``, at most ``max_bounces`` times, after which (or past
+    ``max_range``) it is lost.  A bounced echo comes back the way it went, so
+    its range is the total one-way path length.  The lobe's echo is its
+    nearest ray echo, ``inf`` if every ray is lost.  Rays that return
+    directly get exactly the distances :func:`cast_lobes` gives.
+    """
+    walls_flat = world.occupied.ravel()
+    step = step_fraction * world.resolution
+    fan = np.linspace(-1.0, 1.0, rays, dtype=np.float64)
+    angle = (yaw[:, None] + half_angle[:, None] * fan).ravel()
+    ox, oy = np.repeat(x, rays), np.repeat(y, rays)
+    cx, cy = np.cos(angle), np.sin(angle)
+    travelled = np.zeros(len(angle))
+    result = np.full(len(angle), np.inf)
+    active = np.arange(len(angle))
+    cos_critical = math.cos(critical)
+    for bounce in range(max_bounces + 1):
+        if not len(active):
+            break
+        a = active
+        dist, free = _march(world, walls_flat, ox[a], oy[a], cx[a], cy[a], max_range - travelled[a], step)
+        found = np.isfinite(dist)
+        px, py = ox[a] + cx[a] * free, oy[a] + cy[a] * free
+        nx, ny = surface_normals(world, px, py)
+        dot = cx[a] * nx + cy[a] * ny  # -cos(incidence) for a normal facing the ray
+        flip = dot > 0  # a normal estimated from the wrong side: face it towards the ray
+        nx, ny, dot = np.where(flip, -nx, nx), np.where(flip, -ny, ny), np.where(flip, -dot, dot)
+        no_normal = (nx == 0) & (ny == 0)
+        direct = found & (no_normal | (-dot >= cos_critical))
+        result[a[direct]] = travelled[a[direct]] + dist[direct]
+        mirror = found & ~direct
+        if bounce == max_bounces:
+            break
+        b = a[mirror]
+        cx[b], cy[b] = cx[b] - 2 * dot[mirror] * nx[mirror], cy[b] - 2 * dot[mirror] * ny[mirror]
+        ox[b], oy[b] = px[mirror], py[mirror]
+        travelled[b] += free[mirror]
+        active = b
+    out = result.reshape(len(x), rays).min(axis=1)
+    out[out > max_range] = np.inf
+    return out
+
+
+# --- sensors and their reading columns ---------------------------------------
+
+def laser_bearings(laser: LaserSpec) -> tuple[float, float, np.ndarray]:
+    """``(angle_min, angle_increment, bearings)`` of a laser scan, as float32 values.
+
+    Beam ``k`` is at ``float32(angle_min + k * angle_increment)`` computed in
+    float64 from the float32 fields, as a LaserScan reader computes it.  The
+    beams span the field of view edge to edge; a full circle (360 degrees)
+    leaves out the last beam, which would repeat the first.
+    """
+    n = laser.beams
+    if n == 1:
+        return 0.0, 0.0, np.zeros(1, np.float32)
+    full = laser.fov >= 2 * math.pi - 1e-9
+    angle_min = float(np.float32(-laser.fov / 2))
+    inc = float(np.float32(laser.fov / (n if full else n - 1)))
+    return angle_min, inc, (angle_min + np.arange(n) * inc).astype(np.float32)
+
+
+def stereo_bearings(stereo: StereoSpec) -> np.ndarray:
+    return np.linspace(-stereo.fov / 2, stereo.fov / 2, stereo.rays).astype(np.float32)
+
+
+def sensor_reach(sensor: Sensor, sensor_range: float) -> float:
+    """How far a sensor sees: ``sensor_range`` for a sonar, else its ``max_range`` if set."""
+    if sensor.kind == "sonar" or sensor.max_range is None:
+        return float(sensor_range)
+    return float(sensor.max_range)
+
+
+def sensor_columns(sensors: Sequence[Sensor], sensor_range: float, laser: LaserSpec = LaserSpec(),
+                   stereo: StereoSpec = StereoSpec()) -> Columns:
+    """One column per sonar or infrared sensor, per laser beam, per stereo ray."""
+    sensor, bearing, kind, reach, low = [], [], [], [], []
+    for i, s in enumerate(sensors):
+        if s.kind in CONE_KINDS:
+            b = np.zeros(1, np.float32)
+        elif s.kind == "laser":
+            b = laser_bearings(laser)[2]
+        else:
+            b = stereo_bearings(stereo)
+        n = len(b)
+        sensor.append(np.full(n, i, np.int64))
+        bearing.append(b)
+        kind += [s.kind] * n
+        reach.append(np.full(n, sensor_reach(s, sensor_range)))
+        low.append(np.full(n, float(s.min_range or 0.0)))
+    cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))
+    return Columns(cat(sensor, np.int64), cat(bearing, np.float32), np.array(kind, dtype=object),
+                   cat(reach, np.float64), cat(low, np.float64))
+
+
+def textured(x: np.ndarray, y: np.ndarray, period: float) -> np.ndarray:
+    """The stereo texture rule: True where ``floor(x / period) + floor(y / period)`` is even."""
+    return (np.floor(x / period) + np.floor(y / period)) % 2 == 0
+
+
 # --- sensor effects ---------------------------------------------------------
 
 def gaussian_noise(echoes: Echoes, rng: np.random.Generator, *, sigma_rel: float) -> Echoes:
@@ -287,36 +578,217 @@ def gaussian_noise(echoes: Echoes, rng: np.random.Generator, *, sigma_rel: float
     return Echoes(np.where(echoes.echo, noisy, echoes.range), echoes.echo, echoes.max_range)
 
 
+def _columns(echoes: Echoes, cols: np.ndarray) -> Echoes:
+    mr = echoes.max_range if np.ndim(echoes.max_range) == 0 else np.asarray(echoes.max_range)[cols]
+    return Echoes(echoes.range[:, cols], echoes.echo[:, cols], mr)
+
+
+def range_noise(echoes: Echoes, rng: np.random.Generator, *, sigma_rel: float, rays: np.ndarray,
+                rays_rng: np.random.Generator) -> Echoes:
+    """:func:`gaussian_noise` on every column, drawn from two streams.
+
+    Cone columns (sonar, infrared) draw from ``rng``, ray columns (laser
+    beams, stereo rays: ``rays``, bool per column) from ``rays_rng``, so that
+    adding a laser or a stereo camera leaves the sonars' noise as it was.
+    """
+    rays = np.asarray(rays, bool)
+    if not rays.any():
+        return gaussian_noise(echoes, rng, sigma_rel=sigma_rel)
+    out_range, out_echo = echoes.range.copy(), echoes.echo.copy()
+    for cols, g in ((np.flatnonzero(~rays), rng), (np.flatnonzero(rays), rays_rng)):
+        if len(cols):
+            part = gaussian_noise(_columns(echoes, cols), g, sigma_rel=sigma_rel)
+            out_range[:, cols] = part.range
+    return Echoes(out_range, out_echo, echoes.max_range)
+
+
+def outliers(echoes: Echoes, rng: np.random.Generator, *, rate: float, low=0.0,
+             echo_only=None) -> Echoes:
+    """Replace readings, each with probability ``rate``, by uniform ranges in [low, max_range).
+
+    ``low`` is one float or one per column; ``echo_only`` (bool per column)
+    marks columns whose non-echo readings are not readings at all (stereo
+    rays without a point): they get no outlier.  Two uniform draws are taken
+    per reading whatever happens, so the stream does not depend on the world.
+    """
+    u = rng.random(echoes.range.shape)
+    v = rng.random(echoes.range.shape)
+    lo = np.broadcast_to(np.asarray(low, np.float64), echoes.range.shape[-1:])
+    hi = np.broadcast_to(np.asarray(echoes.max_range, np.float64), echoes.range.shape[-1:])
+    hit = u < rate
+    if echo_only is not None:
+        hit &= echoes.echo | ~np.asarray(echo_only, bool)
+    value = lo + v * (hi - lo)
+    return Echoes(np.where(hit, value, echoes.range), echoes.echo | hit, echoes.max_range)
+
+
+def sonar_neighbours(columns: Columns) -> np.ndarray:
+    """``(columns, 2)`` int64: the previous and next sonar column of each sonar column.
+
+    Sonars are neighbours in the sensor order (the preset's ring order, or
+    the order of the ``[sensors.*]`` tables), ring-wise: the last sonar's
+    next is the first.  ``-1`` for columns that are not sonars, and for every
+    column when there are fewer than two sonars.
+    """
+    out = np.full((len(columns), 2), -1, np.int64)
+    sonar = np.flatnonzero(columns.kind == "sonar")
+    if len(sonar) >= 2:
+        out[sonar, 0] = np.roll(sonar, 1)
+        out[sonar, 1] = np.roll(sonar, -1)
+    return out
+
+
+def crosstalk(echoes: Echoes, rng: np.random.Generator, *, rate: float, neighbours: np.ndarray) -> Echoes:
+    """A sonar hears its neighbour's ping: with probability ``rate`` its reading
+    becomes the reading (range and echo) of its previous or next neighbour
+    (:func:`sonar_neighbours`), each with probability 1/2, at the same step.
+
+    Draws two uniforms per reading whatever happens.
+    """
+    u = rng.random(echoes.range.shape)
+    side = rng.random(echoes.range.shape) < 0.5
+    nb = np.where(side, neighbours[:, 1], neighbours[:, 0])  # (steps, columns)
+    talk = (u < rate) & (nb >= 0)
+    src = np.maximum(nb, 0)
+    their_range = np.take_along_axis(echoes.range, src, axis=1)
+    their_echo = np.take_along_axis(echoes.echo, src, axis=1)
+    return Echoes(np.where(talk, their_range, echoes.range), np.where(talk, their_echo, echoes.echo),
+                  echoes.max_range)
+
+
+def seeded(effect: Callable[..., Echoes], rng: np.random.Generator, **params) -> Effect:
+    """An effect bound to its own random stream (the one it is handed is ignored)."""
+    def run(echoes: Echoes, _shared: np.random.Generator) -> Echoes:
+        return effect(echoes, rng, **params)
+    return run
+
+
+def effect_rng(seed: int, effect: str) -> np.random.Generator:
+    """The random stream of ``effect`` for ``seed`` (:data:`EFFECT_STREAMS`)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(EFFECT_STREAMS[effect],)))
+
+
+def drift_odometry(traj: PoseTrack, rng: np.random.Generator, *, scale: float, turn: float,
+                   noise: float) -> PoseTrack:
+    """Odometry integrated from the true motion with systematic and random errors.
+
+    Each step's true motion, in the robot frame at its start, is a
+    translation ``(dx, dy)`` of length ``d`` and a turn ``dth``.  The
+    odometry measures ``(1 + scale) (dx, dy)`` and
+    ``(1 + scale) dth + turn d + noise sqrt(d) z`` (z standard normal): wheels
+    that read ``scale`` too far, a heading drift of ``turn`` radians per
+    metre driven (unequal wheels) and a heading random walk of ``noise``
+    radians per square-root metre.  The odometry starts at the true pose and
+    composes the measured steps.  One normal draw per step.
+    """
+    x, y, yaw = traj.x, traj.y, traj.yaw
+    z = rng.standard_normal(max(len(traj) - 1, 0))
+    if len(traj) < 2:
+        return traj
+    dx, dy = np.diff(x), np.diff(y)
+    c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
+    bx, by = c * dx + s * dy, -s * dx + c * dy
+    d = np.hypot(bx, by)
+    dth = wrap_angle(np.diff(yaw))
+    mx, my = (1 + scale) * bx, (1 + scale) * by
+    mth = (1 + scale) * dth + turn * d + noise * np.sqrt(d) * z
+    oyaw = yaw[0] + np.concatenate([[0.0], np.cumsum(mth)])
+    c, s = np.cos(oyaw[:-1]), np.sin(oyaw[:-1])
+    ox = x[0] + np.concatenate([[0.0], np.cumsum(c * mx - s * my)])
+    oy = y[0] + np.concatenate([[0.0], np.cumsum(s * mx + c * my)])
+    return PoseTrack(traj.time.copy(), ox, oy, wrap_angle(oyaw))
+
+
 # --- the whole run ----------------------------------------------------------
 
+def check_sensors(sensors: Sequence[Sensor], where: str = "") -> None:
+    """Every sensor needs a kind and a mount; cones need a half-angle."""
+    if not sensors:
+        raise InputError(where, "no sensors to simulate (use --robot or [sensors.NAME] tables in --config)")
+    for s in sensors:
+        if s.kind is None:
+            raise InputError(where, f"sensor {s.name} has no kind ({', '.join(SENSOR_KINDS)})")
+        missing = [k for k in ("x", "y", "yaw") if getattr(s, k) is None]
+        if s.kind in CONE_KINDS and s.half_angle is None:
+            missing.append("half_angle")
+        if missing:
+            names = ", ".join({"yaw": "yaw_deg", "half_angle": "half_angle_deg"}.get(k, k) for k in missing)
+            raise InputError(where, f"sensor {s.name} has no mount pose or lobe half-angle ({names})")
+
+
 def simulate_log(world: MapFile, traj: PoseTrack, sensors: Sequence[Sensor], *, sensor_range: float,
-                 effects: Sequence[Effect], rng: np.random.Generator) -> Echoes:
+                 effects: Sequence[Effect], rng: np.random.Generator, specular_angle: float | None = None,
+                 laser: LaserSpec = LaserSpec(), stereo: StereoSpec = StereoSpec()) -> Echoes:
     """Ray-cast every sensor at every step, then apply ``effects`` in order.
+
+    ``specular_angle`` (radians), if given, makes sonars reflect specularly
+    (:func:`cast_specular`).  Stereo rays that hit no textured surface
+    (:func:`textured`) have no echo.
 
     Returns
     -------
     Echoes
-        Shape (steps, sensors).
+        Shape (steps, columns), the columns of :func:`sensor_columns`.
     """
-    missing = [s.name for s in sensors if None in (s.x, s.y, s.yaw, s.half_angle)]
-    if missing:
-        raise InputError("", f"sensor {missing[0]} has no mount pose or lobe half-angle")
+    check_sensors(sensors)
+    cols = sensor_columns(sensors, sensor_range, laser, stereo)
     sx, sy, syaw = sensor_poses(traj, sensors)
-    half = np.broadcast_to(np.array([s.half_angle for s in sensors], dtype=np.float64), sx.shape)
-    dist = cast_lobes(world, sx.ravel(), sy.ravel(), syaw.ravel(), half.ravel(), sensor_range)
-    dist = dist.reshape(sx.shape)
-    echo = np.isfinite(dist)
-    echoes = Echoes(np.where(echo, dist, sensor_range), echo, sensor_range)
+    steps = len(traj)
+    dist = np.empty((steps, len(cols)), np.float64)
+    ok = np.ones((steps, len(cols)), bool)
+    groups: dict[tuple, list[int]] = {}
+    for i, s in enumerate(sensors):
+        if s.kind in CONE_KINDS:
+            spec = specular_angle if s.kind == "sonar" else None
+            groups.setdefault((spec, sensor_reach(s, sensor_range)), []).append(i)
+    first_col = {int(i): int(np.argmax(cols.sensor == i)) for i in np.unique(cols.sensor)}
+    for (spec, reach), idx in groups.items():
+        half = np.broadcast_to(np.array([sensors[i].half_angle for i in idx], dtype=np.float64), (steps, len(idx)))
+        args = (sx[:, idx].ravel(), sy[:, idx].ravel(), syaw[:, idx].ravel(), half.ravel(), reach)
+        d = cast_lobes(world, *args) if spec is None else cast_specular(world, *args, spec)
+        dist[:, [first_col[i] for i in idx]] = d.reshape(steps, len(idx))
+    for i, s in enumerate(sensors):
+        if s.kind in CONE_KINDS:
+            continue
+        c = np.flatnonzero(cols.sensor == i)
+        angle = syaw[:, i, None] + cols.bearing[c].astype(np.float64)  # (steps, beams)
+        x0 = np.broadcast_to(sx[:, i, None], angle.shape).ravel()
+        y0 = np.broadcast_to(sy[:, i, None], angle.shape).ravel()
+        d = cast_rays(world, x0, y0, angle.ravel(), sensor_reach(s, sensor_range))
+        dist[:, c] = d.reshape(angle.shape)
+        if s.kind == "points":
+            hit = np.isfinite(d)
+            reach_d = np.where(hit, d, 0.0)
+            hx, hy = x0 + reach_d * np.cos(angle.ravel()), y0 + reach_d * np.sin(angle.ravel())
+            ok[:, c] = (hit & textured(hx, hy, stereo.texture)).reshape(angle.shape)
+    echo = np.isfinite(dist) & ok
+    reach = cols.reach
+    max_range = float(reach[0]) if len(reach) and np.all(reach == reach[0]) else reach
+    echoes = Echoes(np.where(echo, dist, reach), echo, max_range)
     for effect in effects:
         echoes = effect(echoes, rng)
     return echoes
 
+
+# --- the log ------------------------------------------------------------------
 
 def _fmt(values: np.ndarray) -> list[str]:
     """Fixed-point text of floats, with no ``-0.0000``."""
     out = [f"{v:.{DIGITS}f}" for v in values.tolist()]
     zero = f"{0:.{DIGITS}f}"
     return [zero if s == "-" + zero else s for s in out]
+
+
+def _quantize(values: np.ndarray) -> np.ndarray:
+    """The float64 values the CSV text of ``values`` reads back as."""
+    a = np.asarray(values, np.float64)
+    return np.array([float(s) for s in _fmt(a.ravel())], np.float64).reshape(a.shape)
+
+
+def _bearing_text(b: np.float32) -> str:
+    """Shortest text that reads back (via float64, as the CSV reader does) as the float32 ``b``."""
+    text = str(np.float32(b))
+    return text if np.float32(float(text)) == np.float32(b) else repr(float(b))
 
 
 def format_log(traj: PoseTrack, names: Sequence[str], echoes: Echoes) -> str:
@@ -333,6 +805,66 @@ def format_log(traj: PoseTrack, names: Sequence[str], echoes: Echoes) -> str:
         rows.append(f"{t[k]},{x[k]},{y[k]},{yaw[k]},,\n")
         rows.extend(f"{t[k]},,,,{names[j]},{r[k * n + j]}\n" for j in range(n))
     return "".join(rows)
+
+
+def make_recording(logged: PoseTrack, sensors: Sequence[Sensor], columns: Columns, echoes: Echoes, *,
+                   truth: PoseTrack | None = None, laser: LaserSpec = LaserSpec()) -> Recording:
+    """The run quantised as the CSV writes it (0.1 mm, 0.1 ms, 0.1 mrad).
+
+    Laser beams without an echo read ``inf``; stereo rays without an echo
+    are left out of the log.
+    """
+    laser_cols = columns.kind == "laser"
+    rng = np.where(laser_cols & ~echoes.echo, np.inf, echoes.range)
+    emit = np.where(columns.kind == "points", echoes.echo, True)
+    scans = {}
+    for i, s in enumerate(sensors):
+        if s.kind == "laser":
+            angle_min, inc, _b = laser_bearings(laser)
+            scans[i] = (angle_min, inc)
+
+    def poses(track):
+        return np.stack([_quantize(track.x), _quantize(track.y), _quantize(track.yaw)], axis=1)
+
+    return Recording(list(sensors), _quantize(logged.time), poses(logged), columns.sensor.copy(),
+                     columns.bearing.copy(), _quantize(rng), emit, None if truth is None else poses(truth),
+                     scans)
+
+
+def format_recording(rec: Recording) -> str:
+    """The CSV log of a recording: per step one pose row, then its readings in column order.
+
+    ``time,x,y,yaw,sensor,range``, plus a ``bearing`` column (radians from
+    the sensor axis, empty for sonar and infrared rows) when a laser or a
+    stereo sensor is in the log.  For a sonar ring this is :func:`format_log`.
+    """
+    kinds = {s.kind for s in rec.sensors}
+    with_bearing = bool(kinds & {"laser", "points"})
+    t = _fmt(rec.time)
+    x, y, yaw = (_fmt(rec.pose[:, j]) for j in range(3))
+    n = len(rec.column_sensor)
+    r = _fmt(rec.range.ravel())
+    names = [rec.sensors[i].name for i in rec.column_sensor.tolist()]
+    if with_bearing:
+        ray = [rec.sensors[i].kind not in CONE_KINDS for i in rec.column_sensor.tolist()]
+        tail = ["," + (_bearing_text(b) if is_ray else "") for b, is_ray in zip(rec.column_bearing, ray)]
+        header, pose_tail = "time,x,y,yaw,sensor,range,bearing\n", ",,,\n"
+    else:
+        tail, header, pose_tail = [""] * n, "time,x,y,yaw,sensor,range\n", ",,\n"
+    every = bool(rec.emit.all())
+    rows = [header]
+    for k in range(len(rec)):
+        rows.append(f"{t[k]},{x[k]},{y[k]},{yaw[k]}{pose_tail}")
+        cols = range(n) if every else np.flatnonzero(rec.emit[k]).tolist()
+        rows.extend(f"{t[k]},,,,{names[j]},{r[k * n + j]}{tail[j]}\n" for j in cols)
+    return "".join(rows)
+
+
+def format_poses(time: np.ndarray, pose: np.ndarray) -> str:
+    """``time,x,y,yaw`` rows (the true path written beside a drifting log)."""
+    t = _fmt(time)
+    x, y, yaw = (_fmt(pose[:, j]) for j in range(3))
+    return "time,x,y,yaw\n" + "".join(f"{a},{b},{c},{d}\n" for a, b, c, d in zip(t, x, y, yaw))
 
 
 def _umask() -> int:
@@ -371,57 +903,200 @@ def write_atomic(path: str, text: str, *, overwrite: bool) -> None:
         raise
 
 
+def _write_text(text: str):
+    def write(path: str) -> None:
+        with open(path, "x", encoding="utf-8", newline="") as f:
+            f.write(text)
+    return write
+
+
+def output_format(path: str, fmt: str | None) -> str:
+    """The output format: ``fmt`` if given, else from the name.
+
+    ``.csv`` CSV, ``.mcap`` MCAP, ``.bag`` ROS 1 bag; a name ending in ``/``
+    or without a suffix is a ROS 2 bag folder.
+    """
+    if fmt is not None:
+        return fmt
+    if path.endswith(("/", os.sep)):
+        return "ros2"
+    ext = os.path.splitext(path)[1].lower()
+    for name, suffix in FORMATS.items():
+        if ext == suffix:
+            return name
+    raise click.UsageError(f"cannot tell the format of {path} from its name (.csv, .mcap, .bag, or a folder "
+                           "name for a ROS 2 bag); use --format")
+
+
+def truth_path(output: str, fmt: str) -> str:
+    """``run.truth.csv`` beside ``run.csv``/``run.mcap``/``run.bag``, ``run.truth.csv`` beside folder ``run/``."""
+    base = output.rstrip("/" + os.sep) or output
+    if fmt != "ros2":
+        base = os.path.splitext(base)[0]
+    return base + ".truth.csv"
+
+
 # --- the command ------------------------------------------------------------
 
 _positive = click.FloatRange(min=0.0, min_open=True)
+_rate = click.FloatRange(min=0.0, max=1.0)
+#: Options that only mean something with an effect switched on.
+EFFECT_OPTIONS = {"specular_angle": "specular", "outlier_rate": "outliers", "crosstalk_rate": "crosstalk",
+                  "drift_scale": "drift", "drift_turn": "drift", "drift_noise": "drift"}
+
+
+def parse_effects(ctx, param, value):
+    names = [v.strip() for v in (value or "").split(",") if v.strip()]
+    bad = [n for n in names if n not in EFFECTS]
+    if bad:
+        raise click.BadParameter(f"{', '.join(bad)}: choose from {', '.join(EFFECTS)}")
+    return tuple(dict.fromkeys(names))
+
+
+def load_sensors(config: str | None, robot: str | None) -> list[Sensor]:
+    """The sensors to simulate: ``--config``'s (preset plus ``[sensors.NAME]``
+    tables), the ``--robot`` preset's, or the Pioneer 3-DX ring's."""
+    if config is None:
+        return ROBOTS[robot or "pioneer3dx"]()
+    return load_config(config, (), robot=robot).sensors
 
 
 @click.command("simulate")
 @click.argument("world", metavar="WORLD.yaml", type=click.Path(dir_okay=False))
-@click.option("--robot", type=click.Choice(sorted(ROBOTS)), default="pioneer3dx", show_default=True,
-              help="Robot preset: its sensors and their mounts.")
 @click.option("--path", "path_csv", metavar="PATH.csv", type=click.Path(dir_okay=False), required=True,
               help="CSV of waypoints with columns x, y (metres, world frame).")
+@click.option("-o", "--output", metavar="OUT", type=click.Path(), required=True,
+              help="The log to write: OUT.csv, OUT.mcap, OUT.bag, or a ROS 2 bag folder (OUT/ or a name "
+                   "without suffix).")
+@click.option("-f", "--format", "fmt", type=click.Choice(list(FORMATS)), default=None,
+              help="Output format (default: from the name of OUT).")
+@click.option("--storage", type=click.Choice(["sqlite3", "mcap"]), default="sqlite3", show_default=True,
+              help="Storage of a ROS 2 bag.")
+@click.option("--compress", is_flag=True,
+              help="Compress a bag: ROS 1 lz4 chunks; ROS 2 zstd (mcap storage: chunks, sqlite3: the file). "
+                   "MCAP files always have zstd chunks.")
+@click.option("--robot", type=click.Choice(sorted(ROBOTS)), default=None,
+              help="Robot preset: its sensors and their mounts (default: the config's [robot] preset, "
+                   "else pioneer3dx without --config).")
+@click.option("-c", "--config", type=click.Path(dir_okay=False), default=None,
+              help="TOML config whose [robot] preset and [sensors.NAME] tables give the sensors "
+                   "(the same file certgrid build reads).")
 @click.option("--speed", type=_positive, default=0.4, show_default=True, help="Driving speed, m/s.")
 @click.option("--rate", type=_positive, default=5.0, show_default=True,
               help="Steps per second; every sensor fires at every step.")
 @click.option("--noise", type=click.FloatRange(min=0.0), default=0.01, show_default=True,
               help="Range noise sigma as a fraction of the distance (seed 002: about 1 %).")
 @click.option("--sensor-range", type=_positive, default=5.0, show_default=True,
-              help="Maximum range, m; no echo within it reads as this value.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise generator.")
-@click.option("-o", "--output", metavar="OUT.csv", type=click.Path(dir_okay=False), required=True,
-              help="The CSV log to write.")
-@click.option("--overwrite", is_flag=True, help="Replace OUT.csv if it exists.")
-def simulate(world, robot, path_csv, speed, rate, noise, sensor_range, seed, output, overwrite):
-    """Simulate a robot's range sensors in a map_server world; write a CSV log.
+              help="Reach of the sonars, m (no echo within it reads as this value); other sensors reach "
+                   "their max_range, or this without one.")
+@click.option("--effects", callback=parse_effects, default="", metavar="LIST",
+              help=f"Comma list of sensor effects: {', '.join(EFFECTS)}.")
+@click.option("--specular-angle", type=click.FloatRange(min=0.0, max=90.0, min_open=True, max_open=True),
+              default=60.0, show_default=True,
+              help="specular: critical incidence angle, degrees from the surface normal.")
+@click.option("--outlier-rate", type=_rate, default=0.02, show_default=True,
+              help="outliers: fraction of readings replaced by a uniform random range.")
+@click.option("--crosstalk-rate", type=_rate, default=0.05, show_default=True,
+              help="crosstalk: fraction of sonar readings that are a neighbour's echo.")
+@click.option("--drift-scale", type=click.FloatRange(min=-0.5, max=0.5), default=0.01, show_default=True,
+              help="drift: odometry reads (1 + this) x the true distance and turn.")
+@click.option("--drift-turn", type=float, default=0.5, show_default=True,
+              help="drift: heading drift, degrees per metre driven.")
+@click.option("--drift-noise", type=click.FloatRange(min=0.0), default=0.2, show_default=True,
+              help="drift: heading random walk, degrees per square-root metre.")
+@click.option("--laser-beams", type=click.IntRange(min=1), default=181, show_default=True,
+              help="Beams of every laser sensor.")
+@click.option("--laser-fov", type=click.FloatRange(min=0.0, max=360.0, min_open=True), default=180.0,
+              show_default=True, help="Field of view of every laser, degrees.")
+@click.option("--stereo-rays", type=click.IntRange(min=1), default=31, show_default=True,
+              help="Rays of every stereo (points) sensor.")
+@click.option("--stereo-fov", type=click.FloatRange(min=0.0, max=180.0, min_open=True), default=60.0,
+              show_default=True, help="Field of view of every stereo sensor, degrees.")
+@click.option("--texture-period", type=_positive, default=0.5, show_default=True,
+              help="Stereo texture: checkerboard squares of this size, m, in the world frame.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the random generators.")
+@click.option("--overwrite", is_flag=True, help="Replace OUT (and its truth file) if they exist.")
+@click.pass_context
+def simulate(ctx, world, path_csv, output, fmt, storage, compress, robot, config, speed, rate, noise, sensor_range,
+             effects, specular_angle, outlier_rate, crosstalk_rate, drift_scale, drift_turn, drift_noise,
+             laser_beams, laser_fov, stereo_rays, stereo_fov, texture_period, seed, overwrite):
+    """Simulate a robot's range sensors in a map_server world; write a log.
 
     The robot drives the waypoints of PATH.csv at --speed, yaw along the
     direction of travel, turning in place at corners.  At every step (--rate
-    per second) every sensor fires; the log holds one pose row per step and
-    one reading row per sensor.  Output is identical for identical inputs and
-    --seed.
+    per second) every sensor fires; the log holds one pose per step and the
+    sensors' readings.  Sensors come from --robot or --config (sonar,
+    infrared, laser, points).  --effects adds specular reflection, outliers,
+    crosstalk and odometry drift (the true path then goes to OUT's stem +
+    .truth.csv).  The format follows OUT's name or --format: CSV, MCAP
+    (ROS 2), ROS 1 bag, ROS 2 bag.  Output is identical for identical inputs
+    and --seed.
 
     \b
     Example:
         certgrid simulate corridor_world.yaml --robot pioneer3dx \\
             --path corridor_path.csv --seed 0 -o corridor.csv
+        certgrid simulate corridor_world.yaml --path corridor_path.csv \\
+            --effects specular,outliers --outlier-rate 0.02 -o run.mcap
     """
-    if os.path.exists(output) and not overwrite:
-        raise click.ClickException(f"{output} already exists (use --overwrite to replace it)")
+    for name, effect in EFFECT_OPTIONS.items():
+        if effect not in effects and ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
+            raise click.UsageError(f"--{name.replace('_', '-')} needs {effect} in --effects")
+    fmt = output_format(output, fmt)
+    target = (output.rstrip("/" + os.sep) or output) if fmt == "ros2" else output
+    truth_file = truth_path(output, fmt) if "drift" in effects else None
+    for path in (target, truth_file):
+        if path is not None and os.path.lexists(path) and not overwrite:
+            raise click.ClickException(f"{path} already exists (use --overwrite to replace it)")
+    laser = LaserSpec(laser_beams, math.radians(laser_fov))
+    stereo = StereoSpec(stereo_rays, math.radians(stereo_fov), texture_period)
     try:
         world_map = load_map(world)
         points, lines = load_waypoints(path_csv)
         check_path(world_map, points, lines, path_csv)
         traj = drive(points, speed=speed, rate=rate)
-        sensors = ROBOTS[robot]()
-        effects = [functools.partial(gaussian_noise, sigma_rel=noise)]
-        echoes = simulate_log(world_map, traj, sensors, sensor_range=sensor_range, effects=effects,
-                              rng=np.random.default_rng(seed))
+        sensors = load_sensors(config, robot)
+        check_sensors(sensors, config or "")
+        columns = sensor_columns(sensors, sensor_range, laser, stereo)
+        rays = np.isin(columns.kind, ("laser", "points"))
+        chain: list[Effect] = [functools.partial(range_noise, sigma_rel=noise, rays=rays,
+                                                 rays_rng=effect_rng(seed, "ray noise"))]
+        if "crosstalk" in effects:
+            neighbours = sonar_neighbours(columns)
+            if not (neighbours >= 0).any():
+                raise InputError(config or "--effects", "crosstalk needs at least two sonars")
+            chain.append(seeded(crosstalk, effect_rng(seed, "crosstalk"), rate=crosstalk_rate,
+                                neighbours=neighbours))
+        if "outliers" in effects:
+            chain.append(seeded(outliers, effect_rng(seed, "outliers"), rate=outlier_rate,
+                                low=columns.min_range, echo_only=columns.kind == "points"))
+        echoes = simulate_log(world_map, traj, sensors, sensor_range=sensor_range, effects=chain,
+                              rng=np.random.default_rng(seed),
+                              specular_angle=math.radians(specular_angle) if "specular" in effects else None,
+                              laser=laser, stereo=stereo)
+        logged, truth = traj, None
+        if "drift" in effects:
+            logged = drift_odometry(traj, effect_rng(seed, "drift"), scale=drift_scale,
+                                    turn=math.radians(drift_turn), noise=math.radians(drift_noise))
+            truth = traj
     except InputError as err:
         raise click.ClickException(str(err)) from None
-    write_atomic(output, format_log(traj, [s.name for s in sensors], echoes), overwrite=overwrite)
+    rec = make_recording(logged, sensors, columns, echoes, truth=truth, laser=laser)
+    writers = {"csv": lambda p: _write_text(format_recording(rec))(p),
+               "mcap": lambda p: write_mcap(rec, p),
+               "ros1": lambda p: write_bag1(rec, p, compress=compress),
+               "ros2": lambda p: write_bag2(rec, p, storage, compress=compress)}
+    outputs = [(target, writers[fmt])]
+    if truth_file is not None:
+        outputs.append((truth_file, _write_text(format_poses(rec.time, rec.truth))))
+    try:
+        write_outputs(outputs, overwrite=overwrite)
+    except FileExistsError as err:
+        raise click.ClickException(f"{err} already exists (use --overwrite to replace it)") from None
+    except OSError as err:
+        raise click.ClickException(f"{target}: cannot write ({err.strerror or err})") from None
 
 
-if __name__ == "__main__":  # python -m certgrid.cli.simulate, until `certgrid simulate` is registered
+if __name__ == "__main__":  # python -m certgrid.cli.simulate
     simulate(prog_name="certgrid simulate")
