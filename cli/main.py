@@ -1,6 +1,7 @@
 """The ``certgrid`` command line: one click group, one command per verb."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import resource
@@ -61,6 +62,14 @@ def method_parameters(method: str, cfg, calculus, preset: str | None = None) -> 
 
 
 def peak_rss_bytes() -> int:
+    """This process's own peak RSS (VmHWM; ru_maxrss can report a large parent's after fork)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
@@ -90,6 +99,8 @@ def peak_rss_bytes() -> int:
               help="Override every sensor's max range (m).")
 @click.option("--topics", default="", metavar="T1,T2", help="Read only these topics (bag and MCAP logs).")
 @click.option("--pose-source", metavar="TOPIC", help="Pose topic when the log has several.")
+@click.option("--poses", "poses_from", type=click.Path(exists=False), metavar="LOG",
+              help="Take the robot poses from this log (any format) instead of the map's log.")
 @click.option("--start", type=float, help="Skip readings before this many seconds from the log start.")
 @click.option("--end", type=float, help="Skip readings after this many seconds from the log start.")
 @click.option("-o", "--output", metavar="PATH", help="Output folder (ends in /, or exists) or path stem [default: .].")
@@ -116,7 +127,7 @@ def peak_rss_bytes() -> int:
               help="Build this many maps at once, in separate processes.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
 def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range,
-          topics, pose_source, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
+          topics, pose_source, poses_from, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
           free_thresh, max_pose_gap, max_cells, decay, snapshot_every, jobs, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
@@ -144,7 +155,7 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
         preset, fusion, group_specs, config_path, robot, tuple(sets), resolution, bounds, max_range,
         ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source, start=start, end=end),
         tuple(formats), overwrite, pgm_mode, png_style, writers.Thresholds(occupied_thresh, free_thresh),
-        quiet or jobs > 1, max_pose_gap, max_cells, decay, snapshot_every)
+        quiet or jobs > 1, max_pose_gap, max_cells, decay, snapshot_every, poses_from)
     todo = []
     for method in methods:
         base = output if len(methods) == 1 else os.path.join(output or ".", method) + os.sep
@@ -200,6 +211,7 @@ class BuildSettings:
     max_cells: int
     decay: float | None
     snapshot_every: float | None
+    poses_from: str | None
 
 
 def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, str]:
@@ -218,6 +230,11 @@ def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
     calculus = METHODS[method]
     given = method_parameters(method, cfg, calculus, st.preset)
     log = open_log(log_path, st.options)
+    if st.poses_from:
+        track = open_log(st.poses_from, ReadOptions(pose_source=st.options.pose_source))
+        if not len(track.poses):
+            raise InputError(st.poses_from, "holds no poses to take with --poses")
+        log = dataclasses.replace(log, poses=track.poses, pose_source=f"{track.pose_source} of {st.poses_from}")
     sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, st.max_range, config_name=cfg_path)
     grid = GridSpec(st.resolution or cfg.resolution, st.bounds or cfg.bounds)
     gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg, st.max_pose_gap)

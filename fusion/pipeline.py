@@ -279,6 +279,9 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     reading, and at the last (seed 000: maps "extended in the time dimension").
     """
     t_start = time.perf_counter()
+    if not len(log.poses):
+        raise InputError(log.path, "holds no robot poses (a CSV pose row has time, x, y, yaw; a bag or MCAP "
+                         "needs a pose topic or /tf); take them from another log with --poses LOG")
     params = method_params(calculus, sensors, given_params, where)
     if decay and not calculus.decays:
         raise InputError("--decay", f"{calculus.name} has no evidence sum to decay (decay works for "

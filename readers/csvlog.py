@@ -108,7 +108,7 @@ class _Scan:
     def __init__(self, f, name: str):
         pose_cols = tuple(array("d") for _ in range(4))  # time, x, y, yaw: 32 bytes a pose
         sensors, first_line = {}, {}
-        n_readings, last_time, sorted_ = 0, -math.inf, True
+        n_readings, last_time, sorted_, first_time = 0, -math.inf, True, math.inf
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
@@ -139,6 +139,7 @@ class _Scan:
                     sensors[s] = len(sensors)
                     first_line[s] = line
                 n_readings += 1
+                first_time = min(first_time, t)
                 sorted_ &= t >= last_time
                 last_time = t
             if not is_pose and not is_reading:
@@ -150,11 +151,10 @@ class _Scan:
         self.first_line = first_line
         self.n_readings = n_readings
         self.sorted = sorted_
+        self.first_time = first_time
 
 
 def _pose_track(name: str, cols) -> PoseTrack:
-    if not len(cols[0]):
-        raise InputError(name, "no pose rows (a pose row has time, x, y, yaw)")
     time = np.frombuffer(cols[0], dtype=np.float64)
     order = np.argsort(time, kind="stable")
     return PoseTrack(*(np.frombuffer(c, dtype=np.float64)[order] for c in cols))
@@ -170,7 +170,7 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     sensors = [Sensor(s, source={"name": f"line {scan.first_line[s]}"}) for s in scan.sensors]
     index = scan.sensors
     chunk_size = options.chunk_size
-    t_first = poses.time[0]
+    t_first = poses.time[0] if len(poses) else scan.first_time  # --start/--end count from here
 
     def chunks():
         f.seek(0)

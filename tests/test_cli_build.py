@@ -97,7 +97,7 @@ BAD_LOGS = [
     ("time,x,y,yaw,sensor,range\n0,0,0,0,s0,abc\n", "line 2: column 'range': 'abc' is not a number"),
     ("time,x,y,yaw,sensor,range\n0,0,0,0,,\n1,0,0,0,s0,nan\n", "line 3: column 'range': nan is not a valid range"),
     ("time,x,y,yaw,sensor,range\n0,0,0,0,,\n1,0,0,0,s0,-1\n", "line 3: column 'range': -1.0 is not a valid range"),
-    ("time,sensor,range\n0,s0,1\n", "no pose rows"),
+    ("time,sensor,range\n0,s0,1\n", "holds no robot poses (a CSV pose row has time, x, y, yaw"),
     ("time,x,y,yaw,sensor,range\n0,0,0,0,,\n1,0,0,0,,\n5,,,,s0,1\n", "no reading falls inside the pose track's time span"),
     ("time,x,y,yaw,sensor,range\n0,0,0,0,s9,1\n", "sensor 's9' (line 2) is not configured"),
     ("time,x,y,yaw\n0,0,0,0\n", "the log holds no range readings"),
