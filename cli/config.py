@@ -3,7 +3,7 @@
     [grid]          resolution = 0.1, bounds = [xmin, ymin, xmax, ymax]
     [robot]         preset = "pioneer3dx", min_translation = 0.14, min_rotation_deg = 10
     [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
-                    topic, frame_id, model, no_return, gate
+                    topic, frame_id, model, no_return, gate, sigma
     [method.NAME]   the calculus's parameters (``certgrid methods`` lists them)
 
 ``--set KEY=VALUE`` overrides any dotted key (the value is read as TOML,
@@ -32,7 +32,7 @@ __all__ = ["Config", "load_config", "config_beside"]
 SENSOR_KEYS = {
     "kind": str, "x": float, "y": float, "yaw_deg": float, "half_angle_deg": float,
     "min_range": float, "max_range": float, "topic": str, "frame_id": str,
-    "model": str, "no_return": str, "gate": bool,
+    "model": str, "no_return": str, "gate": bool, "sigma": float,
 }
 TABLES = {
     "grid": {"resolution": float, "bounds": list},
@@ -144,6 +144,8 @@ def _sensor(name: str, table: dict, at) -> Sensor:
             raise InputError(at(f"sensors.{name}", key), f"'sensors.{name}.{key}' must not be negative")
     if "max_range" in values and values["max_range"] <= 0:
         raise InputError(at(f"sensors.{name}", "max_range"), f"'sensors.{name}.max_range' must be positive")
+    if "sigma" in values and values["sigma"] <= 0:
+        raise InputError(at(f"sensors.{name}", "sigma"), f"'sensors.{name}.sigma' must be positive")
     nr = values.get("no_return")
     if nr is not None and nr not in ("discard", "clear"):
         raise InputError(at(f"sensors.{name}", "no_return"),
@@ -153,7 +155,7 @@ def _sensor(name: str, table: dict, at) -> Sensor:
                   half_angle=deg.get("half_angle_deg"), min_range=values.get("min_range"),
                   max_range=values.get("max_range"), topic=values.get("topic"),
                   frame_id=values.get("frame_id"), model=values.get("model"),
-                  no_return=nr, gate=values.get("gate"))
+                  no_return=nr, gate=values.get("gate"), sigma=values.get("sigma"))
     return Sensor(name, **fields, source={k: "config" for k, v in fields.items() if v is not None})
 
 

@@ -114,12 +114,15 @@ class Bayes(Calculus):
         self.cell_updates += blk.cell.size
         self.footprint_cells += np.count_nonzero(L)
 
-    def add_scan(self, p, hit, free, weight=None) -> None:
-        """OctoMap's update: logit(p_hit) / logit(p_miss), clamped after each scan."""
+    def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
+        """OctoMap's update: logit(p_hit) / logit(p_miss), clamped after each scan; a point
+        sensor's hit is logit(0.5 + (p_hit - 0.5) strength) over its Gaussian."""
         lo, hi = models.logit(p["clamp_min"]), models.logit(p["clamp_max"])
         w = 1.0 if weight is None else weight
-        for cells, value in ((hit, models.logit(p["p_hit"])), (free, models.logit(p["p_miss"]))):
-            self.acc[cells] = np.clip(self.acc[cells] + w * float(value), lo, hi)
+        l_hit = (models.logit(p["p_hit"]) if strength is None else
+                 models.logit(0.5 + (p["p_hit"] - 0.5) * strength)).astype(np.float64)
+        for cells, value in ((hit, l_hit), (free, float(models.logit(p["p_miss"])))):
+            self.acc[cells] = np.clip(self.acc[cells] + w * value, lo, hi)
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)
 

@@ -88,8 +88,11 @@ class Calculus:
                     self.add_cone(sensor, p, blk, R, occupied, **kw)
             else:
                 for scan, ws in self.scans(part, w):
-                    hit, free = self.scan_cells(scan)
-                    self.add_scan(self.params[scan.sensor[0]], hit, free, **({} if ws is None else {"weight": float(ws[0])}))
+                    hit, free, strength = self.scan_cells(scan)
+                    kw = {} if ws is None else {"weight": float(ws[0])}
+                    if strength is not None:
+                        kw["strength"] = strength
+                    self.add_scan(self.params[scan.sensor[0]], hit, free, **kw)
 
     # -- decay (seed 000: maps "extended in the time dimension") ------------------------
     #: Calculi whose evidence is a sum can let it evaporate toward "no information".
@@ -123,7 +126,9 @@ class Calculus:
         """Add a block's evidence; ``weight`` (n, 1) scales each reading's (decay)."""
         raise NotImplementedError  # pragma: no cover
 
-    def add_scan(self, p: dict, hit: np.ndarray, free: np.ndarray, weight: float | None = None) -> None:
+    def add_scan(self, p: dict, hit: np.ndarray, free: np.ndarray, weight: float | None = None,
+                 strength: np.ndarray | None = None) -> None:
+        """Add a scan's evidence: ``hit`` cells at ``strength`` (1 if None) of the hit evidence."""
         raise NotImplementedError  # pragma: no cover
 
     # -- map-level fusion -------------------------------------------------------------
@@ -185,14 +190,47 @@ class Calculus:
         for a, b in zip(starts.tolist(), np.r_[starts[1:], len(beams)].tolist()):
             yield beams.take(slice(a, b)), None if weight is None else weight[a:b]
 
-    def scan_cells(self, beams: Beams) -> tuple[np.ndarray, np.ndarray]:
-        """Padded-frame cells a scan hits and passes through, each once; a hit wins."""
+    def scan_cells(self, beams: Beams) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Padded-frame cells a scan hits and passes through, each once; a hit wins.
+
+        Returns ``(hit, free, strength)``.  A laser's hit is its end cell
+        (``strength`` None); a point sensor's (stereo, depth) is spread as a
+        2-D Gaussian of the sensor's ``sigma`` around the point (seed 004
+        §3.3: the triangulation error as a normal distribution), ``strength``
+        = exp(-d^2 / 2 sigma^2) at each cell centre within 3 sigma (the
+        largest over the scan's points); the rays before it are free space
+        (000's stereo reasoning: the volume up to a seen surface is empty).
+        """
         g = self.frame.grid
         ex = beams.x + beams.range * np.cos(beams.yaw)
         ey = beams.y + beams.range * np.sin(beams.yaw)
         ray, cell, last = ray_cells(g, beams.x, beams.y, ex, ey)
         hit = last & beams.occupied[ray]
         padded = self.frame.padded(cell)
+        sensor = self.sensors[int(beams.sensor[0])]
+        if sensor.kind == "points" and sensor.sigma:
+            ends = np.unique(ray[hit])
+            occupied, strength = self.gaussian_cells(ex[ends], ey[ends], float(sensor.sigma))
+            free = np.setdiff1d(padded, occupied)
+            return occupied, free, strength
         occupied = np.unique(padded[hit])
         free = np.setdiff1d(padded[~hit], occupied)
-        return occupied, free
+        return occupied, free, None
+
+    def gaussian_cells(self, px: np.ndarray, py: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        """Unique padded cells within 3 sigma of the points, with the largest exp(-d^2 / 2 sigma^2)."""
+        g, f = self.frame.grid, self.frame
+        res = g.resolution
+        k = min(int(np.ceil(3 * sigma / res)), f.pad - 1)
+        off = np.arange(-k, k + 1)
+        di, dj = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
+        ci = np.floor((py - g.origin_y) / res).astype(np.int64)[:, None] + di
+        cj = np.floor((px - g.origin_x) / res).astype(np.int64)[:, None] + dj
+        d2 = ((g.origin_x + (cj + 0.5) * res - px[:, None]) ** 2 + (g.origin_y + (ci + 0.5) * res - py[:, None]) ** 2)
+        near = d2 <= (3 * sigma) ** 2
+        cells = ((ci + f.pad) * f.shape[1] + (cj + f.pad))[near]
+        strength = np.exp(-d2[near] / (2 * sigma * sigma))
+        unique, inverse = np.unique(cells, return_inverse=True)
+        best = np.zeros(len(unique))
+        np.maximum.at(best, inverse, strength)
+        return unique, best

@@ -116,9 +116,10 @@ class Dempster(Calculus):
         m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
         self._add(blk.cell, m_o, m_e, weight)
 
-    def add_scan(self, p, hit, free, weight=None) -> None:
+    def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         cells = np.concatenate([hit, free])
-        m_o = np.r_[np.full(len(hit), p["k_o"]), np.zeros(len(free))]
+        peak = np.full(len(hit), p["k_o"]) if strength is None else p["k_o"] * strength
+        m_o = np.r_[peak, np.zeros(len(free))]
         m_e = np.r_[np.zeros(len(hit)), np.full(len(free), p["k_e"])]
         self._add(cells, m_o, m_e, weight)
 

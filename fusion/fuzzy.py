@@ -97,10 +97,11 @@ class Fuzzy(Calculus):
         mu_o, mu_e = cone_evidence(sensor, p, blk, R, occupied)
         self._add(blk.cell, mu_o, mu_e, weight)
 
-    def add_scan(self, p, hit, free, weight=None) -> None:
+    def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         cells = np.concatenate([hit, free])
-        mu_o = np.r_[np.full(len(hit), p["k_o"], F32), np.zeros(len(free), F32)]
-        mu_e = np.r_[np.zeros(len(hit), F32), np.full(len(free), p["k_e"], F32)]
+        peak = np.full(len(hit), p["k_o"]) if strength is None else p["k_o"] * strength
+        mu_o = np.r_[peak, np.zeros(len(free))]
+        mu_e = np.r_[np.zeros(len(hit)), np.full(len(free), p["k_e"])]
         self._add(cells, mu_o, mu_e, weight)
 
     def result(self) -> MapResult:

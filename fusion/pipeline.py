@@ -30,7 +30,10 @@ from .types import Beams, MapResult, resolve_params
 __all__ = ["GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "sensor_groups", "build_map"]
 
 #: Sensor fields a config table may set, overriding what the log says.
-CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range", "model", "no_return", "gate")
+CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range", "model", "no_return", "gate",
+                "sigma")
+#: Default position uncertainty of a stereo / depth point (m): half a 10 cm cell.
+DEFAULT_POINT_SIGMA = 0.05
 DEFAULT_NO_RETURN = {"sonar": "discard", "infrared": "discard", "laser": "clear", "points": "clear"}
 
 
@@ -78,7 +81,8 @@ def resolve_sensors(found: list[Sensor], configured: list[Sensor], where: str,
             merged = merged.merged({k: getattr(conf, k) for k in CONFIGURABLE}, conf.source)
         merged = merged.merged({"max_range": max_range}, "--max-range")
         kind = merged.kind
-        fill = {"min_range": 0.0, "no_return": DEFAULT_NO_RETURN.get(kind), "gate": kind == "sonar"}
+        fill = {"min_range": 0.0, "no_return": DEFAULT_NO_RETURN.get(kind), "gate": kind == "sonar",
+                "sigma": DEFAULT_POINT_SIGMA if kind == "points" else None}
         if kind is not None and kind not in CONE_KINDS:
             fill["half_angle"] = 0.0
         merged = merged.merged({k: v for k, v in fill.items() if getattr(merged, k) is None}, "default")

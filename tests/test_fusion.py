@@ -7,7 +7,7 @@ import pytest
 
 from certgrid.writers.npz import npz_bytes
 
-from conftest import ROOT, files_in
+from conftest import ROOT, files_in, write
 
 CORRIDOR = ROOT / "sample_logs" / "corridor.csv"
 FRONT, BACK = "front=sonar[0-7]", "back=sonar[89],sonar1?"
@@ -195,3 +195,64 @@ def test_fuse_errors(tmp_path, run):
     m = write_map(tmp_path / "m.npz", "moravec", {"certainty": np.zeros((2, 2))}, obs, {})
     res = run("fuse", m, m, "-o", tmp_path / "out" / "x")
     assert res.exit_code == 1 and "moravec maps cannot be combined" in res.stderr
+
+
+POINTS_TOML = """\
+[grid]
+resolution = 0.1
+bounds = [-0.05, -0.55, 3.05, 0.55]
+[sensors.cam]
+kind = "points"
+x = 0.0
+y = 0.0
+yaw_deg = 0.0
+max_range = 3.0
+sigma = 0.1
+"""
+
+
+@pytest.mark.parametrize("method", ["bayes", "dempster"])
+def test_a_point_is_a_gaussian_with_free_space_before_it(tmp_path, run, method):
+    """004 §3.3: one stereo point at 1 m, sigma 0.1 m: hit evidence exp(-d^2 / 2 sigma^2) within 3 sigma,
+    the ray before it free."""
+    log = write(tmp_path / "p.csv", "time,x,y,yaw,sensor,range,bearing\n0,0,0,0,cam,1.0,0\n")
+    cfg = write(tmp_path / "p.toml", POINTS_TOML)
+    res = run("build", log, "-c", cfg, "-m", method, "-o", f"{tmp_path}/", "-q")
+    assert res.exit_code == 0, res.output
+    d = np.load(tmp_path / "p.npz")
+    row = 5  # y = 0; columns are x = 0.0, 0.1, ...
+    if method == "bayes":
+        lo = d["log_odds"][row]
+        for col, dist in ((10, 0.0), (11, 0.1), (8, 0.2), (13, 0.3)):
+            p = 0.5 + 0.2 * math.exp(-dist ** 2 / (2 * 0.01))
+            assert lo[col] == pytest.approx(logit(p), abs=1e-6)
+        assert lo[:7] == pytest.approx([logit(0.4)] * 7, abs=1e-6)  # free up to 3 sigma before the point
+        assert lo[14] == 0.0  # beyond 3 sigma: untouched
+        assert d["log_odds"][row + 1, 10] == pytest.approx(logit(0.5 + 0.2 * math.exp(-0.5)), abs=1e-6)
+    else:
+        m = d["m_occupied"][row]
+        assert m[10] == pytest.approx(0.45, abs=1e-9) and m[12] == pytest.approx(0.45 * math.exp(-2), abs=1e-9)
+        assert d["m_empty"][row, 3] == pytest.approx(0.25, abs=1e-9)
+
+
+def as_map(d, prefix, path):
+    """A group of a --fusion sensor NPZ written as a map of its own (for compare)."""
+    path.write_bytes(npz_bytes({"occupancy": d[prefix + "occupancy"], "observed": d[prefix + "observed"],
+                                "resolution": d["resolution"], "origin": d["origin"], "method": d["method"]}))
+    return path
+
+
+@pytest.mark.parametrize("method", ["bayes", "dempster"])
+def test_sonar_and_stereo_fused_beat_each_alone(tmp_path, run, method):
+    """Seed 004's finding: fusing the sonar grid with the stereo (SIFT) grid reinforces the empty and
+    the occupied areas: the fused map scores better against the truth than either sensor's map."""
+    stereo = ROOT / "sample_logs" / "corridor_stereo.csv"
+    assert run("build", stereo, "-m", method, "--fusion", "sensor", "-o", f"{tmp_path}/", "-q").exit_code == 0
+    d = np.load(tmp_path / "corridor_stereo.npz")
+    maps = [as_map(d, f"group/{g}/", tmp_path / f"{g}.npz") for g in ("sonar", "points")]
+    res = run("compare", *maps, tmp_path / "corridor_stereo.npz", "--truth",
+              ROOT / "sample_logs" / "corridor_world.yaml", "--truth-resample", "--json")
+    assert res.exit_code == 0, res.output
+    sonar, points, fused = json.loads(res.stdout)
+    for metric in ("f1", "accuracy", "free_coverage"):
+        assert fused[metric] > max(sonar[metric], points[metric]), metric
