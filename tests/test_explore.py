@@ -1,0 +1,143 @@
+"""certgrid explore: seed 000's sum (C_x - C_b)^2 over a weighted window, least known reachable regions."""
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from PIL import Image
+
+from certgrid.cli.explore import explore
+from certgrid.fusion.geometry import Grid
+from certgrid.fusion.types import MapResult
+from certgrid.writers import npz
+
+RES = 0.1
+
+
+def write_map(path, occupancy, observed, method="bayes", params=None):
+    occupancy = np.asarray(occupancy, np.float32)
+    h, w = occupancy.shape
+    result = MapResult(Grid(0.0, 0.0, RES, w, h), method, occupancy, np.asarray(observed, bool), {},
+                       {"parameters": {"prior": 0.5} if params is None else params})
+    path.write_bytes(npz.render(result))
+    return str(path)
+
+
+def corridor_and_room(free=0.05, wall=0.95, background=0.5):
+    """40 x 60 cells: unknown below (rows 0-9, sealed by the wall of row 10), a mapped corridor (rows 11-17),
+    its upper wall (row 18) with a door (cols 28-31), and an unexplored room above (rows 19-39)."""
+    occ = np.full((40, 60), background, np.float32)
+    observed = np.zeros(occ.shape, bool)
+    observed[10:19] = True
+    occ[10:19] = free
+    occ[10] = occ[18] = wall
+    occ[10:19, 0] = occ[10:19, 59] = wall
+    occ[18, 28:32] = free
+    return occ, observed
+
+
+def run(*args):
+    return CliRunner().invoke(explore, [str(a) for a in args])
+
+
+def brute_score(occ, observed, background, row, col, window):
+    """The operator written out: sum over the window of w_a w_b (C - C_b)^2, C = C_b off the map or unobserved."""
+    n = int(math.floor(window / RES))
+    sigma = window / RES / 2
+    g = np.exp(-0.5 * (np.arange(-n, n + 1) / sigma) ** 2)
+    g /= g.sum()
+    total = 0.0
+    for a in range(-n, n + 1):
+        for b in range(-n, n + 1):
+            i, j = row + a, col + b
+            if 0 <= i < occ.shape[0] and 0 <= j < occ.shape[1] and observed[i, j]:
+                total += g[a + n] * g[b + n] * (float(occ[i, j]) - background) ** 2
+    return total
+
+
+def test_the_unexplored_room_ranks_above_the_mapped_corridor(tmp_path):
+    occ, observed = corridor_and_room()
+    m = write_map(tmp_path / "map.npz", occ, observed)
+    r = run(m, "--top", "6", "--from", "1.0,1.45", "--window", "0.5", "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["background"] == 0.5 and doc["background_source"] == "parameters.prior"
+    regions = doc["regions"]
+    assert len(regions) == 6
+    in_room = [reg["row"] >= 19 for reg in regions]
+    # all room regions come first; the least known is deep in the room, nothing known in its window
+    assert in_room[0] and in_room == sorted(in_room, reverse=True)
+    assert regions[0]["score"] == 0.0 and regions[0]["unknown_share"] == pytest.approx(1.0)
+    assert all(reg["row"] >= 10 for reg in regions)  # the sealed unknown below the corridor is not reachable
+    scores = [reg["score"] for reg in regions]
+    assert scores == sorted(scores)
+    # spacing (default twice the window) between regions
+    pts = np.array([(reg["x"], reg["y"]) for reg in regions])
+    d = np.hypot(*(pts[:, None] - pts[None]).transpose(2, 0, 1))
+    assert d[np.triu_indices(len(pts), 1)].min() >= 1.0 - 1e-9
+    # the scores are the seed's operator, by hand
+    for reg in regions:
+        assert reg["score"] == pytest.approx(brute_score(occ, observed, 0.5, reg["row"], reg["col"], 0.5), abs=1e-12)
+    # ties (score 0) go to the nearest
+    zero = [reg for reg in regions if reg["score"] == 0.0]
+    assert [z["distance_m"] for z in zero] == sorted(z["distance_m"] for z in zero)
+
+
+def test_a_corridor_cell_scores_higher_than_a_room_cell(tmp_path):
+    occ, observed = corridor_and_room()
+    m = write_map(tmp_path / "map.npz", occ, observed)
+    # with many regions, spaced closely, the ranking reaches the corridor only after the room
+    r = run(m, "--top", "40", "--window", "0.5", "--spacing", "0.6", "--json", "--from", "3,1.4")
+    regions = json.loads(r.stdout)["regions"]
+    corridor = [reg for reg in regions if 11 <= reg["row"] <= 17]
+    room = [reg for reg in regions if reg["row"] >= 19]
+    assert corridor and room
+    assert max(reg["score"] for reg in room) < min(reg["score"] for reg in corridor)
+    assert min(reg["rank"] for reg in corridor) > max(reg["rank"] for reg in room if reg["score"] < 0.05)
+
+
+def test_background_comes_from_the_map(tmp_path):
+    occ, observed = corridor_and_room(free=0.02, wall=0.9, background=0.125)
+    m = write_map(tmp_path / "moravec.npz", occ, observed, method="moravec",
+                  params={"background": 0.125, "window": 0.2})
+    doc = json.loads(run(m, "--top", "3", "--from", "1.0,1.45", "--json", "--window", "0.5").stdout)
+    assert doc["background"] == 0.125 and doc["background_source"] == "parameters.background"
+    assert doc["regions"][0]["row"] >= 19 and doc["regions"][0]["score"] == 0.0
+    reg = doc["regions"][-1]
+    assert reg["score"] == pytest.approx(brute_score(occ, observed, 0.125, reg["row"], reg["col"], 0.5), abs=1e-12)
+    # --background overrides; a map with neither parameter gets 0.5
+    doc = json.loads(run(m, "--json", "--background", "0.3", "--top", "1").stdout)
+    assert doc["background"] == 0.3 and doc["background_source"] == "--background"
+    m2 = write_map(tmp_path / "dempster.npz", occ, observed, method="dempster", params={})
+    doc = json.loads(run(m2, "--json", "--top", "1").stdout)
+    assert doc["background"] == 0.5 and doc["background_source"] == "default"
+
+
+def test_without_from_every_cell_counts_and_the_table(tmp_path):
+    occ, observed = corridor_and_room()
+    m = write_map(tmp_path / "map.npz", occ, observed)
+    doc = json.loads(run(m, "--top", "2", "--window", "0.5", "--json").stdout)
+    assert doc["regions"][0]["row"] <= 9  # the sealed unknown space counts when nobody has to get there
+    r = run(m, "--top", "3", "--from", "1.0,1.45", "--picture", tmp_path / "x.png")
+    assert r.exit_code == 0
+    lines = r.stdout.strip().splitlines()
+    assert lines[1].split()[:3] == ["rank", "x", "y"] and len(lines) == 5
+    with Image.open(tmp_path / "x.png") as im:
+        assert im.mode == "RGB" and im.size == (60 * 16, 40 * 16)
+
+
+def test_errors(tmp_path):
+    occ, observed = corridor_and_room()
+    m = write_map(tmp_path / "map.npz", occ, observed)
+    for args, words in ([("--from", "9,9"), "outside the map"], [("--from", "1.0,1.05"), "obstacle"],
+                        [("--from", "1.0,1.45", "--robot-radius", "0.45"), "obstacle"]):
+        r = run(m, *args, "--picture", tmp_path / "x.png")
+        assert r.exit_code == 1 and words in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("certgrid: ")
+        assert not (tmp_path / "x.png").exists()
+    (tmp_path / "x.png").write_bytes(b"mine")
+    r = run(m, "--picture", tmp_path / "x.png")
+    assert r.exit_code == 1 and "already exists" in r.stderr and (tmp_path / "x.png").read_bytes() == b"mine"
+    r = run(tmp_path / "nothing.npz")
+    assert r.exit_code == 1 and r.stderr.count("\n") == 1

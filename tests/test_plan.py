@@ -1,0 +1,260 @@
+"""certgrid plan: A* optimal on hand-made grids, inflation, unknown handling, potential field (seed 004 §5)."""
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from certgrid.cli.plan import plan
+from certgrid.fusion.geometry import Grid
+from certgrid.fusion.types import MapResult
+from certgrid.writers import npz
+
+RES = 0.1
+SQRT2 = math.sqrt(2.0)
+
+
+def write_map(path, occupancy, observed=None, res=RES):
+    occupancy = np.asarray(occupancy, np.float32)
+    observed = np.ones(occupancy.shape, bool) if observed is None else np.asarray(observed, bool)
+    h, w = occupancy.shape
+    result = MapResult(Grid(0.0, 0.0, res, w, h), "bayes", occupancy, observed, {}, {"parameters": {"prior": 0.5}})
+    path.write_bytes(npz.render(result))
+    return str(path)
+
+
+def ascii_map(rows):
+    """'#' occupied, '.' free, '?' unknown, 'o' occupancy 0.5; the first string is the top row (largest y)."""
+    rows = rows[::-1]
+    occ = np.array([[{"#": 1.0, "o": 0.5}.get(ch, 0.0) for ch in r] for r in rows], np.float32)
+    observed = np.array([[ch != "?" for ch in r] for r in rows], bool)
+    return occ, observed
+
+
+def centre(row, col):
+    return f"{(col + 0.5) * RES:.4f},{(row + 0.5) * RES:.4f}"
+
+
+def run(*args):
+    return CliRunner().invoke(plan, [str(a) for a in args])
+
+
+def read_json(stem):
+    with open(f"{stem}.json") as f:
+        return json.load(f)
+
+
+def read_cells(stem):
+    with open(f"{stem}.csv") as f:
+        rows = list(csv.DictReader(f))
+    return [(round(float(r["y"]) / RES - 0.5), round(float(r["x"]) / RES - 0.5)) for r in rows]
+
+
+def one_line_failure(result, tmp_path, stem="p"):
+    assert result.exit_code == 1, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("certgrid: "), result.stderr
+    assert not list(tmp_path.glob(f"{stem}.*"))
+    return lines[0]
+
+
+def test_astar_wall_with_one_gap(tmp_path):
+    occ = np.zeros((11, 20), np.float32)
+    occ[:, 10] = 1.0
+    occ[8, 10] = 0.0  # the gap
+    m = write_map(tmp_path / "wall.npz", occ)
+    stem = tmp_path / "p"
+    r = run(m, "--start", centre(5, 2), "--goal", centre(5, 17), "-o", stem)
+    assert r.exit_code == 0, r.output
+    doc = read_json(stem)
+    # hand optimum: (5,2) -> (8,9) octile 4 + 3 sqrt2; through the gap orthogonally (no corner cutting) 2;
+    # (8,11) -> (5,17) octile 3 + 3 sqrt2
+    assert doc["length_m"] == pytest.approx((9 + 6 * SQRT2) * RES, abs=1e-9)
+    assert doc["cost"] == pytest.approx((9 + 6 * SQRT2) * RES, abs=1e-9)  # occupancy 0: cost = length
+    cells = read_cells(stem)
+    assert cells[0] == (5, 2) and cells[-1] == (5, 17)
+    assert (8, 10) in cells and all(occ[c] == 0 for c in cells)
+    assert doc["max_occupancy_crossed"] == 0.0 and doc["unknown_cells_crossed"] == 0
+    assert doc["planner"] == "astar" and doc["parameters"]["max_occupancy"] == 0.65
+    assert (tmp_path / "p.png").stat().st_size > 0
+
+
+MAZE = [
+    "###########",
+    "#S....#...#",
+    "#.###.#.#.#",
+    "#.#...#.#.#",
+    "#.#.###.#.#",
+    "#.#.....#G#",
+    "#.#######.#",
+    "#.........#",
+    "###########",
+]
+
+
+def test_astar_maze_takes_the_shorter_route(tmp_path):
+    occ, observed = ascii_map([r.replace("S", ".").replace("G", ".") for r in MAZE])
+    m = write_map(tmp_path / "maze.npz", occ, observed)
+    h = len(MAZE)
+    start, goal = (h - 1 - 1, 1), (h - 1 - 5, 9)  # S and G as drawn, row 0 at the bottom
+    stem = tmp_path / "p"
+    r = run(m, "--start", centre(*start), "--goal", centre(*goal), "-o", stem)
+    assert r.exit_code == 0, r.output
+    # by hand: down the left column (6), along the bottom (8), up to G (2), no corner can be cut: 16 cells;
+    # the route along the top, which heads for G first, is 24
+    assert read_json(stem)["length_m"] == pytest.approx(16 * RES, abs=1e-9)
+    cells = read_cells(stem)
+    assert len(cells) == 17 and (h - 1 - 7, 5) in cells
+
+
+def test_astar_cost_grows_with_occupancy(tmp_path):
+    # a short way through occupancy 0.5 (passable) and a longer free one around it
+    rows = ["...........",
+            ".#########.",
+            "Sooooooooo.",
+            ".#########G"]
+    occ, observed = ascii_map([r.replace("S", ".").replace("G", ".") for r in rows])
+    m = write_map(tmp_path / "hill.npz", occ, observed)
+    s, g = centre(1, 0), centre(0, 10)
+    r = run(m, "--start", s, "--goal", g, "-o", tmp_path / "flat", "--occupancy-weight", "0")
+    assert r.exit_code == 0
+    flat = read_json(tmp_path / "flat")
+    # through the hill: 10 steps along it, then up to G (the corner cannot be cut): 11 cells
+    assert flat["max_occupancy_crossed"] == 0.5 and flat["length_m"] == pytest.approx(11 * RES)
+    r = run(m, "--start", s, "--goal", g, "-o", tmp_path / "hills")
+    assert r.exit_code == 0
+    hills = read_json(tmp_path / "hills")  # W = 10: 0.5 costs 6x; the valley around is cheaper
+    assert hills["max_occupancy_crossed"] == 0.0
+    # round the top: 2 up, 10 across, 3 down, all free: 15 cells, cost = length
+    assert hills["length_m"] == pytest.approx(15 * RES) and hills["cost"] == pytest.approx(15 * RES)
+    r = run(m, "--start", s, "--goal", g, "-o", tmp_path / "low", "--max-occupancy", "0.4", "--occupancy-weight", "0")
+    low = read_json(tmp_path / "low")  # 0.5 above --max-occupancy 0.4: impassable
+    assert r.exit_code == 0 and low["max_occupancy_crossed"] == 0.0 and low["length_m"] == pytest.approx(15 * RES)
+
+
+def test_inflation_keeps_the_clearance(tmp_path):
+    occ = np.zeros((30, 50), np.float32)
+    occ[10:20, 20:30] = 1.0  # a block in the middle of a room
+    m = write_map(tmp_path / "block.npz", occ)
+    s, g = centre(15, 5), centre(15, 44)
+    r = run(m, "--start", s, "--goal", g, "-o", tmp_path / "bare")
+    assert r.exit_code == 0
+    assert read_json(tmp_path / "bare")["min_clearance_m"] == pytest.approx(0.1)  # hugs the block
+    for radius in (0.3, 0.5):
+        stem = tmp_path / f"r{radius}"
+        r = run(m, "--start", s, "--goal", g, "-o", stem, "--robot-radius", radius)
+        assert r.exit_code == 0, r.output
+        doc = read_json(stem)
+        assert doc["min_clearance_m"] > radius
+        assert doc["parameters"]["robot_radius"] == radius
+        rows, cols = np.array(read_cells(stem)).T
+        ys, xs = (rows + 0.5) * RES, (cols + 0.5) * RES
+        # every path cell's centre is farther than the radius from every block cell's centre
+        by, bx = np.mgrid[10:20, 20:30]
+        d = np.hypot(xs[:, None] - (bx.ravel() + 0.5) * RES, ys[:, None] - (by.ravel() + 0.5) * RES)
+        assert d.min() > radius
+    line = one_line_failure(run(m, "--start", centre(15, 17), "--goal", g, "-o", tmp_path / "p",
+                                "--robot-radius", 0.3), tmp_path)
+    assert "start" in line and "--robot-radius" in line
+
+
+def test_unknown_handling(tmp_path):
+    occ = np.zeros((12, 30), np.float32)
+    observed = np.ones(occ.shape, bool)
+    occ[:9, 12:18] = 1.0        # a wall from the bottom ...
+    observed[9:, 12:18] = False  # ... whose top is unknown; the known way round is off the map
+    occ[:, :] = np.where(observed, occ, 0.5)
+    m = write_map(tmp_path / "unknown.npz", occ, observed)
+    s, g = centre(10, 2), centre(10, 27)
+    r = run(m, "--start", s, "--goal", g, "-o", tmp_path / "cost", "--unknown-cost", "0")
+    assert r.exit_code == 0
+    doc = read_json(tmp_path / "cost")
+    assert doc["unknown_cells_crossed"] == 6 and doc["length_m"] == pytest.approx(25 * RES)
+    line = one_line_failure(run(m, "--start", s, "--goal", g, "-o", tmp_path / "p", "--unknown", "forbid"), tmp_path)
+    assert "unreachable" in line
+    line = one_line_failure(run(m, "--start", s, "--goal", g, "-o", tmp_path / "p", "--unknown-cost", "0.7"),
+                            tmp_path)
+    assert "unreachable" in line  # unknown counted as 0.7 > --max-occupancy: a wall
+    # a known detour exists once the wall is lower: forbid takes it, cost 0 goes straight
+    occ2 = occ.copy()
+    occ2[:4, 12:18] = 0.0
+    m2 = write_map(tmp_path / "detour.npz", occ2, observed)
+    r = run(m2, "--start", s, "--goal", g, "-o", tmp_path / "forbid", "--unknown", "forbid")
+    assert r.exit_code == 0
+    forbid = read_json(tmp_path / "forbid")
+    assert forbid["unknown_cells_crossed"] == 0 and forbid["length_m"] > 25 * RES
+    assert all(observed[c] for c in read_cells(tmp_path / "forbid"))
+    line = one_line_failure(run(m2, "--start", centre(10, 14), "--goal", g, "-o", tmp_path / "p",
+                                "--unknown", "forbid"), tmp_path)
+    assert "unknown space" in line
+
+
+def corridor():
+    occ = np.zeros((11, 80), np.float32)
+    occ[0, :] = occ[-1, :] = 1.0
+    occ[:, 0] = occ[:, -1] = 1.0
+    return occ
+
+
+def test_potential_field_reaches_the_goal_in_a_corridor(tmp_path):
+    m = write_map(tmp_path / "corridor.npz", corridor())
+    stem = tmp_path / "p"
+    r = run(m, "--planner", "potential", "--start", "0.55,0.52", "--goal", "7.4,0.55", "-o", stem)
+    assert r.exit_code == 0, r.output
+    doc = read_json(stem)
+    cells = read_cells(stem)
+    assert cells[0] == (5, 5) and cells[-1] == (5, 73)  # within one cell (the default tolerance) of the goal
+    assert all(r == 5 for r, _ in cells)  # straight down the middle, where the walls' repulsion is least
+    assert doc["planner"] == "potential" and doc["min_clearance_m"] == pytest.approx(0.5)
+    assert doc["length_m"] == pytest.approx(68 * RES, abs=1e-9)
+    assert set(doc["parameters"]) >= {"xi", "eta", "rho0", "goal_tolerance", "robot_radius"}
+    assert doc["potential_end"] < doc["potential_start"]
+
+
+def u_trap():
+    occ = np.zeros((40, 60), np.float32)
+    occ[10:30, 35] = 1.0   # the U's base, between start and goal
+    occ[10, 20:36] = 1.0   # its arms, open towards the start
+    occ[29, 20:36] = 1.0
+    return occ
+
+
+def test_potential_field_reports_the_trap_of_a_u(tmp_path):
+    m = write_map(tmp_path / "u.npz", u_trap())
+    s, g = centre(20, 5), centre(20, 50)
+    line = one_line_failure(run(m, "--planner", "potential", "--start", s, "--goal", g, "-o", tmp_path / "p"),
+                            tmp_path)
+    assert "local minimum" in line and "seed 004" in line
+    x, y = (float(v) for v in line.split("minimum at (")[1].split(")")[0].split(","))
+    assert 2.0 < x < 3.5 and 1.0 < y < 3.0  # inside the U, at its base
+    r = run(m, "--start", s, "--goal", g, "-o", tmp_path / "astar")
+    assert r.exit_code == 0 and read_json(tmp_path / "astar")["length_m"] > 4.5
+
+
+def test_errors_are_one_line_and_write_nothing(tmp_path):
+    m = write_map(tmp_path / "wall.npz", corridor())
+    p = tmp_path / "p"
+    assert "outside the map" in one_line_failure(run(m, "--start", "-1,0.5", "--goal", "1,0.5", "-o", p), tmp_path)
+    assert "goal" in one_line_failure(run(m, "--start", "1,0.5", "--goal", "1,0.05", "-o", p), tmp_path)
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a map")
+    assert "bad.npz" in one_line_failure(run(bad, "--start", "1,0.5", "--goal", "2,0.5", "-o", p), tmp_path)
+    (tmp_path / "p.json").write_text("{}")
+    r = run(m, "--start", "1,0.5", "--goal", "2,0.5", "-o", p)
+    assert r.exit_code == 1 and "already exists" in r.stderr
+    assert not (tmp_path / "p.csv").exists() and (tmp_path / "p.json").read_text() == "{}"
+    r = run(m, "--start", "1,0.5", "--goal", "2,0.5", "-o", p, "--overwrite", "-f", "csv,json")
+    assert r.exit_code == 0 and not (tmp_path / "p.png").exists()
+    assert read_json(p)["length_m"] == pytest.approx(1.0)
+
+
+def test_map_server_world(tmp_path):
+    world = "sample_logs/corridor_world.yaml"
+    from pathlib import Path
+    world = str(Path(__file__).resolve().parents[1] / world)
+    r = run(world, "--start", "1,3", "--goal", "26,3", "-o", tmp_path / "w", "--robot-radius", "0.3")
+    assert r.exit_code == 0, r.output
+    doc = read_json(tmp_path / "w")
+    assert doc["length_m"] == pytest.approx(25.0, abs=0.01) and doc["min_clearance_m"] > 0.3
