@@ -210,18 +210,23 @@ class Calculus:
         sensor = self.sensors[int(beams.sensor[0])]
         if sensor.kind == "points" and sensor.sigma:
             ends = np.unique(ray[hit])
-            occupied, strength = self.gaussian_cells(ex[ends], ey[ends], float(sensor.sigma))
+            sigma = np.full(len(ends), float(sensor.sigma))
+            if beams.sigma is not None:  # the points' own (a CSV sigma column)
+                own = beams.sigma[ends].astype(np.float64)
+                sigma = np.where(np.isnan(own), sigma, own)
+            occupied, strength = self.gaussian_cells(ex[ends], ey[ends], sigma)
             free = np.setdiff1d(padded, occupied)
             return occupied, free, strength
         occupied = np.unique(padded[hit])
         free = np.setdiff1d(padded[~hit], occupied)
         return occupied, free, None
 
-    def gaussian_cells(self, px: np.ndarray, py: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    def gaussian_cells(self, px: np.ndarray, py: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unique padded cells within 3 sigma of the points, with the largest exp(-d^2 / 2 sigma^2)."""
         g, f = self.frame.grid, self.frame
         res = g.resolution
-        k = min(int(np.ceil(3 * sigma / res)), f.pad - 1)
+        sigma = np.asarray(sigma, np.float64)[:, None]
+        k = min(int(np.ceil(3 * float(sigma.max(initial=0.0)) / res)), f.pad - 1)
         off = np.arange(-k, k + 1)
         di, dj = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
         ci = np.floor((py - g.origin_y) / res).astype(np.int64)[:, None] + di
@@ -229,7 +234,7 @@ class Calculus:
         d2 = ((g.origin_x + (cj + 0.5) * res - px[:, None]) ** 2 + (g.origin_y + (ci + 0.5) * res - py[:, None]) ** 2)
         near = d2 <= (3 * sigma) ** 2
         cells = ((ci + f.pad) * f.shape[1] + (cj + f.pad))[near]
-        strength = np.exp(-d2[near] / (2 * sigma * sigma))
+        strength = np.exp(-d2 / (2 * sigma * sigma))[near]
         unique, inverse = np.unique(cells, return_inverse=True)
         best = np.zeros(len(unique))
         np.maximum.at(best, inverse, strength)

@@ -61,8 +61,11 @@ PARAMS = LOBE_PARAMS + (
 def concat(a: Beams | None, b: Beams) -> Beams:
     if a is None or not len(a):
         return b
+    sigma = None
+    if a.sigma is not None or b.sigma is not None:
+        sigma = np.concatenate([np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma for c in (a, b)])
     return Beams(*(np.concatenate([getattr(a, f), getattr(b, f)])
-                   for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")))
+                   for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")), sigma)
 
 
 class Moravec(Calculus):

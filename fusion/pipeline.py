@@ -200,7 +200,8 @@ def _place(log: Log, sensors: list[Sensor], chunk, frame: Frame, gate: _Gate, co
     occupied = ~beyond[idx]
     rng = np.where(occupied, r[idx], rmax[idx]).astype(np.float32)
     yaw = wrap_angle(ryaw[idx] + myaw[idx] + chunk.bearing[idx].astype(np.float64))
-    return Beams(chunk.time[idx], chunk.sensor[idx], sx[idx], sy[idx], yaw, rng, occupied)
+    return Beams(chunk.time[idx], chunk.sensor[idx], sx[idx], sy[idx], yaw, rng, occupied,
+                 None if chunk.sigma is None else chunk.sigma[idx])
 
 
 def method_params(calculus, sensors: list[Sensor], given: dict, where: str) -> list[dict]:

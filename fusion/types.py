@@ -29,13 +29,15 @@ class Beams:
     yaw: np.ndarray  # float64
     range: np.ndarray  # float32
     occupied: np.ndarray  # bool
+    sigma: np.ndarray | None = None  # float32 a point's own position std. dev. (NaN: the sensor's)
 
     def __len__(self) -> int:
         return len(self.time)
 
     def take(self, keep) -> "Beams":
         return Beams(self.time[keep], self.sensor[keep], self.x[keep], self.y[keep],
-                     self.yaw[keep], self.range[keep], self.occupied[keep])
+                     self.yaw[keep], self.range[keep], self.occupied[keep],
+                     None if self.sigma is None else self.sigma[keep])
 
 
 @dataclass

@@ -13,7 +13,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-__all__ = ["InputError", "Sensor", "PoseTrack", "Readings", "Log", "SENSOR_KINDS", "CONE_KINDS", "wrap_angle"]
+__all__ = ["InputError", "one_line", "Sensor", "PoseTrack", "Readings", "Log", "SENSOR_KINDS", "CONE_KINDS", "wrap_angle"]
 
 SENSOR_KINDS = ("sonar", "infrared", "laser", "points")
 #: Kinds whose reading is a cone (a lobe with a half-angle) rather than a ray.
@@ -28,9 +28,22 @@ class InputError(Exception):
     """
 
     def __init__(self, where: str, problem: str):
+        where, problem = one_line(where), one_line(problem)
         super().__init__(f"{where}: {problem}" if where else problem)
         self.where = where
         self.problem = problem
+
+
+def one_line(text) -> str:
+    """``text`` with line breaks and other control characters escaped (``\\n``, ``\\x07``).
+
+    Errors quote what a file holds (frame ids, topic names, field text); a
+    corrupt file can put anything there, and the message must stay one line.
+    """
+    text = str(text)
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 @dataclass(frozen=True)
@@ -143,6 +156,7 @@ class Readings:
     range: np.ndarray  # float32 metres
     bearing: np.ndarray  # float32 radians
     offset: np.ndarray | None = None  # float32 seconds after time; None: all 0
+    sigma: np.ndarray | None = None  # float32 metres, a point's own position std. dev.; NaN or None: the sensor's
 
     def __len__(self) -> int:
         return len(self.time)
@@ -153,16 +167,18 @@ class Readings:
         return self.time if self.offset is None else self.time + self.offset
 
     @staticmethod
-    def of(time, sensor, range_, bearing=None, offset=None) -> "Readings":
+    def of(time, sensor, range_, bearing=None, offset=None, sigma=None) -> "Readings":
         time = np.asarray(time, dtype=np.float64)
         bearing = np.zeros(len(time), np.float32) if bearing is None else bearing
         return Readings(time, np.asarray(sensor, dtype=np.int32), np.asarray(range_, dtype=np.float32),
                         np.asarray(bearing, dtype=np.float32),
-                        None if offset is None else np.asarray(offset, dtype=np.float32))
+                        None if offset is None else np.asarray(offset, dtype=np.float32),
+                        None if sigma is None else np.asarray(sigma, dtype=np.float32))
 
     def take(self, keep: np.ndarray) -> "Readings":
         return Readings(self.time[keep], self.sensor[keep], self.range[keep], self.bearing[keep],
-                        None if self.offset is None else self.offset[keep])
+                        None if self.offset is None else self.offset[keep],
+                        None if self.sigma is None else self.sigma[keep])
 
 
 @dataclass

@@ -3,7 +3,8 @@
 Columns (DESIGN.md §4): ``time`` (seconds) always; pose columns ``x, y, yaw``
 (metres, radians, map frame) and/or reading columns ``sensor, range`` with an
 optional ``bearing`` (radians from the sensor axis, for one beam of a
-scanner).  A row may hold a pose, a reading or both; empty cells are absent
+scanner or one point of a stereo camera) and ``sigma`` (metres, a point's own
+position uncertainty).  A row may hold a pose, a reading or both; empty cells are absent
 values.  Other columns are ignored.  Sensor geometry comes from the config.
 
 The file is read twice: once for the poses, the sensor names and validation
@@ -134,6 +135,9 @@ class _Scan:
                 b = _cell(cells, cols, "bearing")
                 if b and not math.isfinite(_number(name, line, "bearing", b)):
                     raise InputError(name, f"line {line}: column 'bearing': {b} is not finite")
+                sg = _cell(cells, cols, "sigma")
+                if sg and not (math.isfinite(_number(name, line, "sigma", sg)) and float(sg) > 0):
+                    raise InputError(name, f"line {line}: column 'sigma': {sg} is not a positive number")
                 s = _cell(cells, cols, "sensor")
                 if s not in sensors:
                     sensors[s] = len(sensors)
@@ -175,16 +179,18 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     def chunks():
         f.seek(0)
         buf = []
+        has_sigma = False
 
         def flush():
-            a = np.array(buf, dtype=np.float64).reshape(-1, 4)
+            a = np.array(buf, dtype=np.float64).reshape(-1, 5)
             buf.clear()
-            return Readings.of(a[:, 0], a[:, 1], a[:, 2], a[:, 3])
+            return Readings.of(a[:, 0], a[:, 1], a[:, 2], a[:, 3], sigma=a[:, 4] if has_sigma else None)
 
         rows = _rows(f, name)
         if not scan.sorted:  # a clock that jumps back: stream in time order
             rows = sorted(rows, key=lambda r: float(_cell(r[2], r[0], "time")))
         for cols, _line, cells in rows:
+            has_sigma = "sigma" in cols.index
             s = _cell(cells, cols, "sensor") if cols.reading else ""
             if not s:
                 continue
@@ -194,7 +200,9 @@ def open_csv(path: str, options: ReadOptions) -> Log:
             if options.end is not None and t - t_first > options.end:
                 continue
             b = _cell(cells, cols, "bearing")
-            buf.append((t, index[s], float(_cell(cells, cols, "range")), float(b) if b else 0.0))
+            sg = _cell(cells, cols, "sigma")
+            buf.append((t, index[s], float(_cell(cells, cols, "range")), float(b) if b else 0.0,
+                        float(sg) if sg else math.nan))
             if len(buf) >= chunk_size:
                 yield flush()
         if buf:
@@ -206,4 +214,4 @@ def open_csv(path: str, options: ReadOptions) -> Log:
                        {"topic": "x, y, yaw columns", "type": "pose", "count": len(poses)}])
 
 
-register(ReaderPlugin("csv", accepts, open_csv, "CSV: time, x, y, yaw and/or sensor, range[, bearing]"))
+register(ReaderPlugin("csv", accepts, open_csv, "CSV: time, x, y, yaw and/or sensor, range[, bearing][, sigma]"))

@@ -256,3 +256,20 @@ def test_sonar_and_stereo_fused_beat_each_alone(tmp_path, run, method):
     sonar, points, fused = json.loads(res.stdout)
     for metric in ("f1", "accuracy", "free_coverage"):
         assert fused[metric] > max(sonar[metric], points[metric]), metric
+
+
+def test_a_points_own_sigma_from_the_csv(tmp_path, run):
+    """A `sigma` column gives each point its own uncertainty; empty cells fall back to the sensor's."""
+    log = write(tmp_path / "p.csv", "time,x,y,yaw,sensor,range,bearing,sigma\n0,0,0,0,,,,\n"
+                                    "0,,,,cam,1.0,0,0.05\n1,0,0,0,,,,\n1,,,,cam,2.0,0,\n")
+    cfg = write(tmp_path / "p.toml", POINTS_TOML + "[robot]\nmin_translation = 0.0\nmin_rotation_deg = 0.0\n")
+    assert run("build", log, "-c", cfg, "-o", f"{tmp_path}/", "-q").exit_code == 0
+    lo = np.load(tmp_path / "p.npz")["log_odds"][5]
+    # point at 1 m, sigma 0.05: 0.1 m away is 2 sigma; the cell at 1.2 m is beyond 3 sigma, crossed by the ray to 2 m
+    assert lo[11] == pytest.approx(logit(0.5 + 0.2 * math.exp(-2)) + logit(0.4), abs=1e-6)  # then crossed
+    assert lo[12] == pytest.approx(logit(0.4), abs=1e-6)  # 4 sigma from the first point: only crossed
+    # point at 2 m with the sensor's sigma 0.1: 0.1 m away is 1 sigma
+    assert lo[21] == pytest.approx(logit(0.5 + 0.2 * math.exp(-0.5)), abs=1e-6)
+    bad = write(tmp_path / "b.csv", "time,x,y,yaw,sensor,range,bearing,sigma\n0,0,0,0,cam,1.0,0,-1\n")
+    res = run("build", bad, "-c", cfg, "-o", f"{tmp_path}/bad/")
+    assert res.exit_code == 1 and "line 2: column 'sigma': -1 is not a positive number" in res.stderr
