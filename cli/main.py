@@ -24,8 +24,12 @@ from .common import (certgrid_version, file_digest, output_stem, parse_bounds, p
                      readable_errors)
 from .compare import compare
 from .config import config_beside, load_config
+from .diff import diff
+from .explore import explore
 from .fuse import fuse
 from .info import info
+from .match import match
+from .plan import plan
 from .simulate import simulate
 from .presets import ROBOTS
 
@@ -309,6 +313,8 @@ cli.add_command(info)
 cli.add_command(bench)
 cli.add_command(fuse)
 cli.add_command(compare)
+for command in (plan, explore, match, diff):
+    cli.add_command(command)
 
 
 class Interrupted(BaseException):
