@@ -14,6 +14,7 @@ A log on standard input (``-``) is first spooled to a temporary file.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import shutil
 import sys
@@ -35,21 +36,47 @@ def accepts(path: str, head: bytes) -> bool:
     if path.lower().endswith(".csv"):
         return True
     try:
-        first = head.decode("utf-8").splitlines()[0]
+        first = head.decode("utf-8-sig").splitlines()[0]
     except (UnicodeDecodeError, IndexError):
         return False
     return "time" in [c.strip() for c in first.split(",")]
 
 
+#: UTF-8, with or without the byte-order mark spreadsheets write first.
+ENCODING = "utf-8-sig"
+
+
 def _open_text(path: str):
     if path == "-":
-        spool = tempfile.TemporaryFile("w+", newline="", encoding="utf-8")
-        shutil.copyfileobj(sys.stdin, spool)
-        return spool
+        source = getattr(sys.stdin, "buffer", None)
+        if source is None:  # a text-only stdin (an embedding program): spool it as text
+            spool = tempfile.TemporaryFile("w+", newline="", encoding="utf-8")
+            shutil.copyfileobj(sys.stdin, spool)
+            return spool
+        spool = tempfile.TemporaryFile("w+b")
+        shutil.copyfileobj(source, spool)
+        spool.seek(0)
+        return io.TextIOWrapper(spool, encoding=ENCODING, newline="")
     try:
-        return open(path, newline="", encoding="utf-8")
+        return open(path, newline="", encoding=ENCODING)
     except OSError as err:
         raise InputError(path, f"cannot read ({err.strerror})") from None
+
+
+def _not_utf8(f, name: str) -> InputError:
+    """The error for a file that is not UTF-8 text, naming its first undecodable line."""
+    try:
+        raw_file = f.buffer
+        raw_file.seek(0)
+        for n, raw in enumerate(raw_file, start=1):
+            try:
+                raw.decode("utf-8")
+            except UnicodeDecodeError as err:
+                return InputError(name, f"line {n}: not UTF-8 text (byte 0x{raw[err.start]:02x} "
+                                  f"at column {err.start + 1})")
+    except (AttributeError, OSError, ValueError):
+        pass
+    return InputError(name, "not UTF-8 text")
 
 
 class _Columns:
@@ -89,6 +116,8 @@ def _rows(f, name: str):
         raise InputError(name, "file is empty") from None
     except csv.Error as err:
         raise InputError(name, f"line 1: {err}") from None
+    except UnicodeDecodeError:
+        raise _not_utf8(f, name) from None
     cols = _Columns(name, header)
     try:
         for cells in reader:
@@ -96,6 +125,8 @@ def _rows(f, name: str):
                 yield cols, reader.line_num, cells
     except csv.Error as err:
         raise InputError(name, f"line {reader.line_num}: {err}") from None
+    except UnicodeDecodeError:
+        raise _not_utf8(f, name) from None
 
 
 def _cell(cells, cols, column):

@@ -45,8 +45,10 @@ try:  # the compressors raise their own error types on corrupt chunks
 except ImportError:  # pragma: no cover - zstandard is a dependency of mcap's zstd support
     _ZstdError = McapError
 
+#: What mcap and the decompressors raise on a broken file (lz4: RuntimeError; a record length
+#: beyond any file: OverflowError from the read it asks for).
 _MCAP_ERRORS = (McapError, _ZstdError, struct.error, EOFError, ValueError, KeyError, IndexError,
-                RuntimeError, OSError, UnicodeDecodeError)
+                RuntimeError, OSError, UnicodeDecodeError, OverflowError, AssertionError)
 
 
 def accepts(path: str, head: bytes) -> bool:

@@ -14,6 +14,7 @@ bag.
 """
 from __future__ import annotations
 
+import importlib
 import os
 import sqlite3
 import struct
@@ -36,15 +37,23 @@ __all__ = ["accepts", "open_bag", "BagSource"]
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
-try:  # zstd-compressed ROS 2 bags raise zstandard's own error type
-    from zstandard import ZstdError as _ZstdError
-except ImportError:  # pragma: no cover
-    _ZstdError = AnyReaderError
+def _optional_error(module: str, name: str) -> type:
+    """An exception class of a library rosbags may use, or a stand-in that is never raised."""
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):  # pragma: no cover - not installed in this environment
+        return AnyReaderError
 
-#: Errors a broken bag can raise from rosbags or the libraries under it
-#: (bz2 raises OSError, lz4 RuntimeError, sqlite3 its DatabaseError).
-_BAG_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, _ZstdError, sqlite3.DatabaseError, struct.error,
-               EOFError, ValueError, KeyError, IndexError, OSError, RuntimeError, UnicodeDecodeError)
+
+#: Errors a broken bag can raise from rosbags or the libraries under it: bz2 raises OSError,
+#: lz4 RuntimeError, sqlite3 its DatabaseError, rosbags' sqlite3 storage apsw.Error (a
+#: malformed .db3 page), its zstd compression (compression.zstd on Python 3.14, else
+#: backports.zstd) ZstdError, and rosbags' ROS 1 reader an AssertionError when a chunk's
+#: index and its messages disagree.
+_BAG_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, sqlite3.DatabaseError, struct.error, EOFError,
+               ValueError, KeyError, IndexError, OSError, RuntimeError, UnicodeDecodeError, AssertionError,
+               OverflowError, _optional_error("zstandard", "ZstdError"), _optional_error("apsw", "Error"),
+               _optional_error("compression.zstd", "ZstdError"), _optional_error("backports.zstd", "ZstdError"))
 
 
 def _bag_folder(path: str) -> str | None:
@@ -67,8 +76,10 @@ def accepts(path: str, head: bytes) -> bool:
 
 
 def _message(err: BaseException) -> str:
+    if isinstance(err, AssertionError) and not err.args:
+        return "a chunk's index does not match its messages"
     text = " ".join(str(a) for a in err.args) if err.args else type(err).__name__
-    return text.splitlines()[0] if text else type(err).__name__
+    return text.splitlines()[0] if text.strip() else type(err).__name__
 
 
 class BagSource:

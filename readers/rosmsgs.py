@@ -583,7 +583,10 @@ def decode_readings(path: str, topic: Topic, raws: list, log_ns, *, extra: dict 
                                  f"{log_s[err.index]:.6f} s ({err})") from None
         if cols is None:
             msgs = _deserialize_all(path, topic, raws, log_s)
-            cols = (_objs_range if topic.msgtype == RANGE else _objs_scan)(msgs)
+            try:
+                cols = (_objs_range if topic.msgtype == RANGE else _objs_scan)(msgs)
+            except (AttributeError, TypeError, ValueError) as err:
+                raise InputError(where, _unexpected(topic, log_s, err)) from None
         return _range_decoded(cols, log_s) if topic.msgtype == RANGE else _scan_decoded(cols, log_s, where)
     if topic.msgtype == CLOUD:
         msgs = _deserialize_all(path, topic, raws, log_s)
@@ -591,7 +594,20 @@ def decode_readings(path: str, topic: Topic, raws: list, log_ns, *, extra: dict 
             return _cloud_decoded(msgs, log_s, extra or {})
         except ValueError as err:
             raise InputError(where, str(err)) from None
+        except (AttributeError, TypeError) as err:
+            raise InputError(where, _unexpected(topic, log_s, err)) from None
     raise InputError(where, f"message type {topic.msgtype} carries no range readings")
+
+
+def _unexpected(topic: Topic, log_s, err: Exception) -> str:
+    """Why a decoded message lacks what its type should hold: the log's own definition of
+    the type (its schema or connection header) is not ROS's."""
+    t = "" if not len(log_s) else (f" at log time {float(log_s[0]):.6f} s" if len(log_s) == 1
+                                   else f" (messages from log time {float(log_s[0]):.6f} s)")
+    if isinstance(err, AttributeError) and getattr(err, "name", None):
+        return (f"{topic.msgtype}{t} has no field '{err.name}' "
+                f"(the log's definition of the type differs from ROS's)")
+    return f"unexpected {topic.msgtype} content{t} ({err})"
 
 
 # ----------------------------------------------------------------------------
@@ -819,8 +835,7 @@ class _Scan:
                 else:
                     self._transforms(topic, m, log_s, static=role == "mounts")
             except (AttributeError, TypeError, ValueError) as err:
-                raise InputError(_where(self.path, topic),
-                                 f"unexpected {topic.msgtype} content at log time {log_s:.6f} s ({err})") from None
+                raise InputError(_where(self.path, topic), _unexpected(topic, np.array([log_s]), err)) from None
 
     def _time(self, topic: Topic, header, log_s: float) -> float:
         t = _stamp_of(header)
