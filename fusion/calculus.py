@@ -115,8 +115,8 @@ class Calculus:
         self.t_decay = t if self.t_decay is None else max(t, self.t_decay)
 
     def bytes_per_cell(self) -> int:
-        """Bytes the calculus keeps per grid cell (its state arrays' item sizes)."""
-        return sum(a.itemsize for a in vars(self).values() if isinstance(a, np.ndarray))
+        """Bytes the calculus keeps per grid cell (its state arrays' item sizes; scratch excluded)."""
+        return sum(a.itemsize for k, a in vars(self).items() if isinstance(a, np.ndarray) and not k.startswith("_"))
 
     def result(self) -> MapResult:  # pragma: no cover - every calculus defines it
         raise NotImplementedError
@@ -217,9 +217,25 @@ class Calculus:
             occupied, strength = self.gaussian_cells(ex[ends], ey[ends], sigma)
             free = np.setdiff1d(padded, occupied)
             return occupied, free, strength
-        occupied = np.unique(padded[hit])
-        free = np.setdiff1d(padded[~hit], occupied)
-        return occupied, free, None
+        return (*self.once_per_scan(padded, hit), None)
+
+    def once_per_scan(self, cells: np.ndarray, hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(hit cells, free cells) of one scan's traversed cells, each once, a hit winning.
+
+        No sort: each cell's last pair is found with ``np.maximum.at`` into a
+        frame-sized scratch array (reset after use), a hit flag likewise.
+        """
+        if not hasattr(self, "_owner"):
+            self._owner = np.full(self.frame.size, -1, np.int64)  # scratch, not map state
+            self._hit = np.zeros(self.frame.size, bool)
+        order = np.arange(len(cells))
+        np.maximum.at(self._owner, cells, order)
+        unique = cells[self._owner[cells] == order]
+        self._hit[cells[hit]] = True
+        is_hit = self._hit[unique]
+        self._owner[unique] = -1
+        self._hit[unique] = False
+        return unique[is_hit], unique[~is_hit]
 
     def gaussian_cells(self, px: np.ndarray, py: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unique padded cells within 3 sigma of the points, with the largest exp(-d^2 / 2 sigma^2)."""

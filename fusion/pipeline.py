@@ -362,7 +362,8 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
         "order_dependent": bool(calculus.order_dependent),
         "fusion": "reading" if groups is None else "sensor",
         "groups": None if groups is None else {n: [sensors[i].name for i in groups[n]] for n in names},
-        "grid_bytes": int(sum(a.nbytes for c in calcs for a in vars(c).values() if isinstance(a, np.ndarray))),
+        "grid_bytes": int(sum(a.nbytes for c in calcs for k, a in vars(c).items()
+                              if isinstance(a, np.ndarray) and not k.startswith("_"))),
         "bytes_per_cell": sum(c.bytes_per_cell() for c in calcs),
     })
     return result
