@@ -27,7 +27,8 @@ HEAD_BYTES = 4096
 class ReadOptions:
     """What to read: topic selection, pose source and a time window.
 
-    ``start`` and ``end`` are seconds from the start of the log.
+    ``start`` and ``end`` are seconds from the start of the log: readings with
+    ``start <= t < end`` are read, so consecutive windows split a log exactly.
     """
 
     topics: tuple[str, ...] = ()

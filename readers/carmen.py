@@ -477,7 +477,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
     count = outside = 0
     for t, key, n in scan.reading_times:
         if key in selected:
-            if lo <= t <= hi:
+            if lo <= t < hi:
                 count += n
             else:
                 outside += n
@@ -500,7 +500,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         buf: list[tuple] = []
         held = 0
         for _n, key, line in _parsed(path):
-            if key not in index or not lo <= line.time <= hi:
+            if key not in index or not lo <= line.time < hi:
                 continue
             r = line.ranges.astype(np.float32)
             if isinstance(line, LaserLine):

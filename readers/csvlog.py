@@ -228,7 +228,7 @@ def open_csv(path: str, options: ReadOptions) -> Log:
             t = float(_cell(cells, cols, "time"))
             if options.start is not None and t - t_first < options.start:
                 continue
-            if options.end is not None and t - t_first > options.end:
+            if options.end is not None and t - t_first >= options.end:
                 continue
             b = _cell(cells, cols, "bearing")
             sg = _cell(cells, cols, "sigma")

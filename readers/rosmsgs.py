@@ -999,7 +999,7 @@ def _trim_poses(track: PoseTrack, lo: float, hi: float) -> PoseTrack:
 def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) -> Readings:
     lookup = np.array([index.get((topic.name, f), -1) for f in d.frames], np.int32)
     sensor = lookup[d.frame] if len(d.frame) else np.zeros(0, np.int32)
-    keep = (d.time >= lo) & (d.time <= hi) & (sensor >= 0)
+    keep = (d.time >= lo) & (d.time < hi) & (sensor >= 0)
     return Readings(d.time[keep], sensor[keep], d.range[keep], d.bearing[keep],
                     None if d.offset is None else d.offset[keep])
 
@@ -1046,7 +1046,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     starts = [a.min() for a in (times, track.time) if len(a)]
     t0 = float(min(starts)) if starts else 0.0
     lo, hi = _window(t0, options)
-    inside = (times >= lo) & (times <= hi)
+    inside = (times >= lo) & (times < hi)
     outside = int(counts[~inside].sum())
     skipped = dict(scan.dropped)
     if outside:

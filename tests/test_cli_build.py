@@ -179,7 +179,7 @@ def test_grid_and_range_options(tmp_path, run):
     assert rep["grid"]["resolution"] == 0.2 and rep["grid"]["bounds"] == [0.0, 0.0, 27.0, 6.0]
     assert rep["grid"]["width"] == 135 and rep["grid"]["height"] == 30
     assert {s["max_range"] for s in rep["sensors"]} == {2.0}
-    # 16 sonars at 5 Hz over the 20 s window (both ends included)
-    assert rep["readings"]["total"] == 16 * 101
+    # 16 sonars at 5 Hz over the 20 s window [10 s, 30 s): its start included, its end not
+    assert rep["readings"]["total"] == 16 * 100
     assert rep["readings"]["discarded"]["no return (at or beyond max range)"] > 0
     assert rep["robot_preset"] == "pioneer3dx"

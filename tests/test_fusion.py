@@ -69,9 +69,10 @@ def test_group_errors(tmp_path, run):
 
 @pytest.mark.parametrize("method", ["bayes", "dempster", "fuzzy"])
 def test_parts_of_a_log_fuse_into_the_whole(tmp_path, run, method):
-    """The corridor log cut in three (between readings: they come every 0.2 s), built apart, fused."""
+    """The corridor log cut in three at reading times (readings come every 0.2 s; a window
+    [start, end) holds the readings at its start, not at its end), built apart, fused."""
     whole, _ = build(run, tmp_path / "whole", method, *GATE_OFF)
-    cuts = [(None, 20.1), (20.1, 40.1), (40.1, None)]
+    cuts = [(None, 20.0), (20.0, 40.0), (40.0, None)]
     parts = []
     for k, (a, b) in enumerate(cuts):
         window = ([] if a is None else ["--start", a]) + ([] if b is None else ["--end", b])
