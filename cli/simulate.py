@@ -270,6 +270,84 @@ def check_path(world: MapFile, points: np.ndarray, lines: Sequence[int], where: 
                                     f"at ({px[k]:.2f}, {py[k]:.2f})")
 
 
+def loop_waypoints(world: MapFile, clearance: float, spacing: float = 0.5) -> np.ndarray:
+    """A closed loop around the free space, ``clearance`` metres from anything not free.
+
+    The world's free cells are eroded by the clearance (8-neighbour steps), the
+    largest connected region kept, and its outer boundary traced (Moore
+    neighbours, clockwise) and thinned to a waypoint every ``spacing`` metres:
+    a path that circles the free space, e.g. up one side of a corridor and
+    back along the other.
+    """
+    keep = world.free.copy()
+    for _ in range(int(math.ceil(clearance / world.resolution))):
+        grown = ~keep
+        shrunk = keep.copy()
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                shrunk &= ~np.roll(np.roll(grown, di, axis=0), dj, axis=1)
+        shrunk[[0, -1], :] = False
+        shrunk[:, [0, -1]] = False
+        keep = shrunk
+    region = _largest_region(keep)
+    if region is None:
+        raise InputError(world.path, f"no free space is {clearance} m from the walls: nowhere to drive a --loop "
+                         f"(lower --clearance, or give --path)")
+    boundary = _trace(region)
+    step = max(1, int(round(spacing / world.resolution)))
+    cells = boundary[::step] + [boundary[0]]
+    ox, oy, oyaw = world.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    u = np.array([j + 0.5 for _, j in cells]) * world.resolution
+    v = np.array([i + 0.5 for i, _ in cells]) * world.resolution
+    return np.stack([ox + c * u - s * v, oy + s * u + c * v], axis=1)
+
+
+def _largest_region(mask: np.ndarray) -> np.ndarray | None:
+    """The largest 4-connected region of ``mask`` (bool), or None if it is empty."""
+    label = np.zeros(mask.shape, np.int32)
+    best, best_size, n = 0, 0, 0
+    rows, cols = mask.shape
+    for start in zip(*np.nonzero(mask)):
+        if label[start]:
+            continue
+        n += 1
+        label[start] = n
+        stack, size = [start], 0
+        while stack:
+            i, j = stack.pop()
+            size += 1
+            for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                if 0 <= a < rows and 0 <= b < cols and mask[a, b] and not label[a, b]:
+                    label[a, b] = n
+                    stack.append((a, b))
+        if size > best_size:
+            best, best_size = n, size
+    return None if not best_size else label == best
+
+
+def _trace(region: np.ndarray) -> list[tuple[int, int]]:
+    """The outer boundary cells of a connected region, in order (Moore-neighbour tracing)."""
+    around = [(0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1)]
+    rows, cols = region.shape
+    inside = (lambda i, j: 0 <= i < rows and 0 <= j < cols and region[i, j])  # noqa: E731
+    start = tuple(int(v) for v in np.argwhere(region)[0])  # lowest row, then leftmost: its left is outside
+    path, cell, back = [start], start, 4  # we "came from" the left neighbour
+    while True:
+        for k in range(8):
+            d = (back + 1 + k) % 8
+            nxt = (cell[0] + around[d][0], cell[1] + around[d][1])
+            if inside(*nxt):
+                back = (d + 4) % 8
+                cell = nxt
+                break
+        else:
+            return path  # a single cell
+        if cell == start:
+            return path
+        path.append(cell)
+
+
 # --- sensors and ray casting ------------------------------------------------
 
 def sensor_poses(traj: PoseTrack, sensors: Sequence[Sensor]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -963,8 +1041,11 @@ def load_sensors(config: str | None, robot: str | None) -> list[Sensor]:
 
 @click.command("simulate")
 @click.argument("world", metavar="WORLD.yaml", type=click.Path(dir_okay=False))
-@click.option("--path", "path_csv", metavar="PATH.csv", type=click.Path(dir_okay=False), required=True,
+@click.option("--path", "path_csv", metavar="PATH.csv", type=click.Path(dir_okay=False),
               help="CSV of waypoints with columns x, y (metres, world frame).")
+@click.option("--loop", is_flag=True, help="Instead of --path: drive once around the free space, --clearance from it.")
+@click.option("--clearance", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
+              help="--loop: distance (m) kept from anything that is not free.")
 @click.option("-o", "--output", metavar="OUT", type=click.Path(), required=True,
               help="The log to write: OUT.csv, OUT.mcap, OUT.bag, or a ROS 2 bag folder (OUT/ or a name "
                    "without suffix).")
@@ -1018,7 +1099,7 @@ def load_sensors(config: str | None, robot: str | None) -> list[Sensor]:
               help="Seed of the random generators.")
 @click.option("--overwrite", is_flag=True, help="Replace OUT (and its truth file) if they exist.")
 @click.pass_context
-def simulate(ctx, world, path_csv, output, fmt, storage, compress, robot, config, speed, rate, noise, sensor_range,
+def simulate(ctx, world, path_csv, loop, clearance, output, fmt, storage, compress, robot, config, speed, rate, noise, sensor_range,
              effects, specular_angle, outlier_rate, crosstalk_rate, drift_scale, drift_turn, drift_noise,
              laser_beams, laser_fov, stereo_rays, stereo_fov, texture_period, seed, overwrite):
     """Simulate a robot's range sensors in a map_server world; write a log.
@@ -1040,6 +1121,8 @@ def simulate(ctx, world, path_csv, output, fmt, storage, compress, robot, config
         certgrid simulate corridor_world.yaml --path corridor_path.csv \\
             --effects specular,outliers --outlier-rate 0.02 -o run.mcap
     """
+    if loop == bool(path_csv):
+        raise click.UsageError("give either --path PATH.csv or --loop")
     for name, effect in EFFECT_OPTIONS.items():
         if effect not in effects and ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
             raise click.UsageError(f"--{name.replace('_', '-')} needs {effect} in --effects")
@@ -1053,8 +1136,13 @@ def simulate(ctx, world, path_csv, output, fmt, storage, compress, robot, config
     stereo = StereoSpec(stereo_rays, math.radians(stereo_fov), texture_period)
     try:
         world_map = load_map(world)
-        points, lines = load_waypoints(path_csv)
-        check_path(world_map, points, lines, path_csv)
+        if loop:
+            points = loop_waypoints(world_map, clearance)
+            lines = list(range(1, len(points) + 1))
+            check_path(world_map, points, lines, f"{world} (--loop)")
+        else:
+            points, lines = load_waypoints(path_csv)
+            check_path(world_map, points, lines, path_csv)
         traj = drive(points, speed=speed, rate=rate)
         sensors = load_sensors(config, robot)
         check_sensors(sensors, config or "")

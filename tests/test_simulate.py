@@ -778,3 +778,27 @@ def test_refuses_to_overwrite_a_bag_folder(tmp_path):
     assert run([world, "--path", path, "-o", out, "--overwrite", "--storage", "mcap"]).exit_code == 0
     assert first == ["bag.db3", "metadata.yaml"] and sorted(os.listdir(out)) == ["bag.mcap", "metadata.yaml"]
     assert [n for n in os.listdir(tmp_path) if n.startswith(".")] == []  # no temporary folder left
+
+
+def test_loop_circles_the_free_space_at_the_clearance(tmp_path, run):
+    from certgrid.cli.simulate import loop_waypoints
+    from certgrid.readers.mapfile import load_map
+    world = load_map(str(SAMPLES / "corridor_world.yaml"))
+    pts = loop_waypoints(world, 0.5)
+    assert np.allclose(pts[0], pts[-1])  # closed
+    # every waypoint at least the clearance from any cell that is not free
+    not_free = np.argwhere(~world.free)
+    centres = (not_free[:, ::-1] + 0.5) * world.resolution + np.array(world.origin[:2])
+    nearest = np.sqrt(((pts[:, None, :] - centres[None, ::7, :]) ** 2).sum(-1)).min(axis=1)
+    assert nearest.min() >= 0.5 - world.resolution
+    # it goes round: both sides of the corridor (y 2..4 m) and its whole length
+    assert pts[:, 1].min() < 2.7 and pts[:, 1].max() > 3.3
+    assert pts[:, 0].min() < 1.5 and pts[:, 0].max() > 25.5
+    res = run("simulate", SAMPLES / "corridor_world.yaml", "--loop", "-o", tmp_path / "loop.csv")
+    assert res.exit_code == 0, res.output
+    assert run("build", tmp_path / "loop.csv", "--robot", "pioneer3dx", "-o", f"{tmp_path}/m/", "-q").exit_code == 0
+    res = run("simulate", SAMPLES / "corridor_world.yaml", "--loop", "--clearance", "2",
+              "-o", tmp_path / "wide.csv")
+    assert res.exit_code == 1 and "no free space is 2.0 m from the walls" in res.stderr
+    res = run("simulate", SAMPLES / "corridor_world.yaml", "-o", tmp_path / "none.csv")
+    assert res.exit_code == 2 and "either --path PATH.csv or --loop" in res.stderr
