@@ -48,6 +48,7 @@ import json
 import math
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass
 
 import click
@@ -55,6 +56,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from certgrid import writers
+from certgrid.writers import npz
 from certgrid.readers.base import InputError
 from certgrid.readers.mapfile import FREE, OCCUPIED, load_map
 
@@ -112,13 +114,28 @@ class Grid:
         return self.occupied | self.free
 
 
+#: What reading a damaged archive raises (zlib: corrupt deflate data; zipfile: an unknown
+#: compression method, an encrypted member).
+_ZIP_ERRORS = (OSError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, RuntimeError)
+
+
 def _npz_member(path: str, archive, key: str) -> np.ndarray:
     try:
-        return archive[key]
-    except ValueError as err:  # an object array: numpy refuses it before unpickling anything
-        raise InputError(path, f"refused: member {key!r} is a pickled object array ({err})") from None
-    except (OSError, zipfile.BadZipFile, EOFError) as err:
-        raise InputError(path, f"cannot read member {key!r} ({err})") from None
+        value = archive[key]
+    except ValueError as err:
+        if "allow_pickle" in str(err):  # an object array: numpy refuses it before unpickling anything
+            raise InputError(path, f"refused: member {key!r} is a pickled object array ({err})") from None
+        raise InputError(path, f"cannot read member {key!r} ({_first_line(err)})") from None
+    except _ZIP_ERRORS as err:
+        raise InputError(path, f"cannot read member {key!r} ({_first_line(err)})") from None
+    if not isinstance(value, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
+        raise InputError(path, f"cannot read member {key!r} (not a .npy array)")
+    return value
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip() or type(err).__name__
+    return text.splitlines()[0]
 
 
 def _npz_number(path: str, key: str, value: np.ndarray) -> float:
@@ -130,10 +147,11 @@ def _npz_number(path: str, key: str, value: np.ndarray) -> float:
 def load_npz(path: str, occupied_thresh: float, free_thresh: float) -> Grid:
     """A certgrid NPZ, checked key by key; every member is read with ``allow_pickle=False``."""
     try:
+        npz.check_members(path)  # before numpy allocates what a member's header claims
         with np.load(path, allow_pickle=False) as archive:
             members = {key: _npz_member(path, archive, key) for key in archive.files}
-    except (OSError, zipfile.BadZipFile, EOFError, ValueError) as err:
-        raise InputError(path, f"not a readable .npz archive ({err})") from None
+    except (ValueError, *_ZIP_ERRORS) as err:
+        raise InputError(path, f"not a readable .npz archive ({_first_line(err)})") from None
     missing = [k for k in ("occupancy", "observed", "resolution", "origin") if k not in members]
     if missing:
         raise InputError(path, f"not a certgrid map: missing key{'s' if len(missing) > 1 else ''} "

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import zlib
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import Callable
@@ -95,8 +96,20 @@ def sniff(path: str) -> ReaderPlugin:
     for plugin in plugins().values():
         if plugin.accepts(path, head):
             return plugin
-    raise InputError(path, "not a log format certgrid reads "
-                     f"(readers: {', '.join(plugins())})")
+    if head.startswith(b"\x1f\x8b") and not _gunzips(head):
+        raise InputError(path, "corrupt or truncated gzip data (not one byte of it decompresses)")
+    what = "gzip-compressed, but not a log format certgrid reads" if head.startswith(b"\x1f\x8b") \
+        else "not a log format certgrid reads"
+    raise InputError(path, f"{what} (readers: {', '.join(plugins())})")
+
+
+def _gunzips(head: bytes) -> bool:
+    """True if the first bytes of a gzip file decompress to some text."""
+    d = zlib.decompressobj(zlib.MAX_WBITS | 16)
+    try:
+        return any(d.decompress(head[i:i + 256]) for i in range(0, len(head), 256))
+    except zlib.error:
+        return False
 
 
 def open_log(path: str, options: ReadOptions | None = None) -> Log:

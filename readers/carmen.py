@@ -87,15 +87,18 @@ POSE_SOURCES = ("FLASER", "ROBOTLASER1", "RLASER", "ODOM")
 # Sniffing and opening
 
 def _text_head(head: bytes) -> str | None:
+    """The text the first bytes hold: as much as decompresses of a gzip head (a log corrupt
+    further on is still recognised, and its reader names the bad line), bytes that are not
+    ASCII replaced (garbage in a line is the reader's to report, not a reason to miss the log)."""
     if head.startswith(GZIP_MAGIC):
+        d, text = zlib.decompressobj(zlib.MAX_WBITS | 16), []
         try:
-            head = zlib.decompressobj(zlib.MAX_WBITS | 16).decompress(head)
+            for i in range(0, len(head), 256):
+                text.append(d.decompress(head[i:i + 256]))
         except zlib.error:
-            return None
-    try:
-        return head.decode("ascii", errors="strict")
-    except UnicodeDecodeError:
-        return None
+            pass
+        head = b"".join(text)
+    return head.decode("ascii", errors="replace")
 
 
 def accepts(path: str, head: bytes) -> bool:

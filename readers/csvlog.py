@@ -141,6 +141,7 @@ class _Scan:
         pose_cols = tuple(array("d") for _ in range(4))  # time, x, y, yaw: 32 bytes a pose
         sensors, first_line = {}, {}
         n_readings, last_time, sorted_, first_time = 0, -math.inf, True, math.inf
+        per_sensor: dict[str, int] = {}
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
@@ -174,6 +175,7 @@ class _Scan:
                     sensors[s] = len(sensors)
                     first_line[s] = line
                 n_readings += 1
+                per_sensor[s] = per_sensor.get(s, 0) + 1
                 first_time = min(first_time, t)
                 sorted_ &= t >= last_time
                 last_time = t
@@ -185,6 +187,7 @@ class _Scan:
         self.sensors = sensors
         self.first_line = first_line
         self.n_readings = n_readings
+        self.per_sensor = per_sensor
         self.sorted = sorted_
         self.first_time = first_time
 
@@ -195,6 +198,19 @@ def _pose_track(name: str, cols) -> PoseTrack:
     return PoseTrack(*(np.frombuffer(c, dtype=np.float64)[order] for c in cols))
 
 
+def _select(name: str, scan: _Scan, topics) -> tuple[dict[str, int], dict]:
+    """The sensors to read (``--topics`` names sensors in a CSV log) by index, and what is left out."""
+    if not topics:
+        return scan.sensors, {}
+    for t in topics:
+        if t not in scan.sensors:
+            raise InputError(name, f"--topics: sensor {t} is not in the log (a CSV log's topics are its "
+                             f"sensor names; sensors: {', '.join(scan.sensors) or 'none'})")
+    index = {s: i for i, s in enumerate(s for s in scan.sensors if s in topics)}
+    left = sum(n for s, n in scan.per_sensor.items() if s not in index)
+    return index, ({"not selected (--topics)": left} if left else {})
+
+
 def open_csv(path: str, options: ReadOptions) -> Log:
     name = "<stdin>" if path == "-" else path
     f = _open_text(path)
@@ -202,8 +218,9 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     scan = _Scan(f, name)
     poses = _pose_track(name, scan.poses)
     scan.poses = None  # the track holds them now
-    sensors = [Sensor(s, source={"name": f"line {scan.first_line[s]}"}) for s in scan.sensors]
-    index = scan.sensors
+    index, skipped = _select(name, scan, options.topics)
+    sensors = [Sensor(s, source={"name": f"line {scan.first_line[s]}"}) for s in index]
+    n_readings = sum(scan.per_sensor[s] for s in index)
     chunk_size = options.chunk_size
     t_first = poses.time[0] if len(poses) else scan.first_time  # --start/--end count from here
 
@@ -223,7 +240,7 @@ def open_csv(path: str, options: ReadOptions) -> Log:
         for cols, _line, cells in rows:
             has_sigma = "sigma" in cols.index
             s = _cell(cells, cols, "sensor") if cols.reading else ""
-            if not s:
+            if s not in index:  # no reading, or a sensor not selected
                 continue
             t = float(_cell(cells, cols, "time"))
             if options.start is not None and t - t_first < options.start:
@@ -240,8 +257,8 @@ def open_csv(path: str, options: ReadOptions) -> Log:
             yield flush()
 
     return Log(path=name, format="csv", sensors=sensors, poses=poses, chunks=chunks,
-               reading_count=scan.n_readings, pose_source="x, y, yaw columns",
-               topics=[{"topic": "sensor column", "type": "reading", "count": scan.n_readings},
+               reading_count=n_readings, pose_source="x, y, yaw columns", skipped=skipped,
+               topics=[{"topic": "sensor column", "type": "reading", "count": n_readings},
                        {"topic": "x, y, yaw columns", "type": "pose", "count": len(poses)}])
 
 

@@ -48,7 +48,8 @@ except ImportError:  # pragma: no cover - zstandard is a dependency of mcap's zs
 #: What mcap and the decompressors raise on a broken file (lz4: RuntimeError; a record length
 #: beyond any file: OverflowError from the read it asks for).
 _MCAP_ERRORS = (McapError, _ZstdError, struct.error, EOFError, ValueError, KeyError, IndexError,
-                RuntimeError, OSError, UnicodeDecodeError, OverflowError, AssertionError)
+                RuntimeError, OSError, UnicodeDecodeError, OverflowError, AssertionError,
+                MemoryError)
 
 
 def accepts(path: str, head: bytes) -> bool:
@@ -57,7 +58,9 @@ def accepts(path: str, head: bytes) -> bool:
 
 
 def _message(err: BaseException) -> str:
-    text = str(err) or type(err).__name__
+    if isinstance(err, MemoryError):
+        return "a record claims more bytes than memory holds: a corrupt length field"
+    text = str(err).strip() or type(err).__name__
     return text.splitlines()[0]
 
 
@@ -84,7 +87,29 @@ def typestore_for_schema(schema: Schema):
         store.register(types)
     except (TypesysError, UnicodeDecodeError, ValueError, KeyError, IndexError) as err:
         return None, f"cannot parse the {schema.encoding} schema of {schema.name} ({_message(err)})"
+    missing = _undefined(store, normalize_type(schema.name))
+    if missing:
+        return None, (f"cannot parse the {schema.encoding} schema of {schema.name} "
+                      f"(it uses type {missing} and does not define it)")
     return store, None
+
+
+def _undefined(store, name: str) -> str | None:
+    """The first type that ``name``'s definition in ``store`` uses and nobody defines, or None."""
+    seen, todo = set(), [name]
+    while todo:
+        typename = todo.pop()
+        if typename in seen:
+            continue
+        seen.add(typename)
+        if typename not in store.fielddefs:
+            return typename
+        for _field, (node, desc) in store.fielddefs[typename][1]:
+            while getattr(node, "name", "") in ("ARRAY", "SEQUENCE"):  # desc: ((node, desc), length)
+                node, desc = desc[0]
+            if getattr(node, "name", "") == "NAME":
+                todo.append(desc)
+    return None
 
 
 class McapSource:

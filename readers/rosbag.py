@@ -52,7 +52,7 @@ def _optional_error(module: str, name: str) -> type:
 #: index and its messages disagree.
 _BAG_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, sqlite3.DatabaseError, struct.error, EOFError,
                ValueError, KeyError, IndexError, OSError, RuntimeError, UnicodeDecodeError, AssertionError,
-               OverflowError, _optional_error("zstandard", "ZstdError"), _optional_error("apsw", "Error"),
+               OverflowError, MemoryError, _optional_error("zstandard", "ZstdError"), _optional_error("apsw", "Error"),
                _optional_error("compression.zstd", "ZstdError"), _optional_error("backports.zstd", "ZstdError"))
 
 
@@ -78,6 +78,8 @@ def accepts(path: str, head: bytes) -> bool:
 def _message(err: BaseException) -> str:
     if isinstance(err, AssertionError) and not err.args:
         return "a chunk's index does not match its messages"
+    if isinstance(err, MemoryError):
+        return "a record claims more bytes than memory holds: a corrupt length field"
     text = " ".join(str(a) for a in err.args) if err.args else type(err).__name__
     return text.splitlines()[0] if text.strip() else type(err).__name__
 
