@@ -127,12 +127,18 @@ def peak_rss_bytes() -> int:
               help="Let evidence evaporate toward the prior as exp(-RATE * age in s) (bayes, dempster, fuzzy).")
 @click.option("--snapshot-every", type=click.FloatRange(min=0, min_open=True), metavar="S",
               help="Also keep the map every S seconds: STEM.snapshots.npz (a time axis) and PNG frames.")
+@click.option("--parts", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Build each log as this many time windows (in parallel with --jobs or --engine dask), "
+                   "then merge them with `certgrid fuse` semantics.")
+@click.option("--engine", type=click.Choice(["local", "dask"]), default="local", show_default=True,
+              help="Where parts are built: local processes, or a Dask cluster (pip install certgrid[dask]).")
+@click.option("--scheduler", metavar="ADDRESS", help="--engine dask: the scheduler [default: a local cluster].")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Build this many maps at once, in separate processes.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
 def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range,
           topics, pose_source, poses_from, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
-          free_thresh, max_pose_gap, max_cells, decay, snapshot_every, jobs, quiet):
+          free_thresh, max_pose_gap, max_cells, decay, snapshot_every, parts, engine, scheduler, jobs, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
     \b
@@ -147,8 +153,13 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
     if logs.count("-") > 1:
         raise click.UsageError("standard input ('-') can be given once")
-    if "-" in logs and jobs > 1:
-        raise click.UsageError("standard input ('-') cannot be read by parallel --jobs")
+    if "-" in logs and (jobs > 1 or parts > 1 or engine == "dask"):
+        raise click.UsageError("standard input ('-') cannot be read in parallel or in parts")
+    if scheduler and engine != "dask":
+        raise click.UsageError("--scheduler needs --engine dask")
+    if (parts > 1 or engine == "dask") and (decay or snapshot_every or fusion == "sensor"):
+        raise click.UsageError("--parts and --engine dask build plain maps: not with --decay, --snapshot-every "
+                               "or --fusion sensor")
     as_folder = bool(output) and (output.endswith(("/", os.sep)) or os.path.isdir(output))
     if len(logs) > 1 and output and not as_folder:
         raise click.UsageError("with several logs, -o/--output must be a folder (end it with /)")
@@ -159,7 +170,8 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
         preset, fusion, group_specs, config_path, robot, tuple(sets), resolution, bounds, max_range,
         ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source, start=start, end=end),
         tuple(formats), overwrite, pgm_mode, png_style, writers.Thresholds(occupied_thresh, free_thresh),
-        quiet or jobs > 1, max_pose_gap, max_cells, decay, snapshot_every, poses_from)
+        quiet or jobs > 1, max_pose_gap, max_cells, decay, snapshot_every, poses_from, parts, engine, scheduler,
+        jobs)
     todo = []
     for method in methods:
         base = output if len(methods) == 1 else os.path.join(output or ".", method) + os.sep
@@ -174,7 +186,7 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
                 os.makedirs(folder, exist_ok=True)
             layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
             writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
-    if jobs > 1 and len(todo) > 1:
+    if jobs > 1 and len(todo) > 1 and parts == 1 and engine == "local":
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             outcomes = list(pool.map(_run_job, todo, [settings] * len(todo)))
     else:
@@ -216,6 +228,10 @@ class BuildSettings:
     decay: float | None
     snapshot_every: float | None
     poses_from: str | None
+    parts: int = 1
+    engine: str = "local"
+    scheduler: str | None = None
+    jobs: int = 1
 
 
 def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, str]:
@@ -229,6 +245,16 @@ def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, 
 
 def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
     """Build one map and write its outputs; the summary line."""
+    if st.parts > 1 or st.engine == "dask":
+        from .parts import build_in_parts
+        result, context = build_in_parts(log_path, method, st)
+    else:
+        result, context = make_map(log_path, method, st)
+    return write_map(result, context, stem, method, st)
+
+
+def make_map(log_path: str, method: str, st: BuildSettings) -> tuple:
+    """The map of one log (or of the window ``st.options`` asks for), and what the report needs."""
     cfg_path = st.config_path or config_beside(log_path)
     cfg = load_config(cfg_path, list(st.sets), st.robot)
     calculus = METHODS[method]
@@ -249,16 +275,24 @@ def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
         result = build_map(log, sensors, calculus, given, grid=grid, gate=gate, where=cfg_path or "config",
                            groups=groups, max_cells=st.max_cells, decay=st.decay,
                            snapshot_every=st.snapshot_every, progress=bar.update)
+    context = {"log_path": log_path, "path": log.path, "format": log.format, "cfg_path": cfg_path,
+               "robot_preset": cfg.preset, "sensors": sensors}
+    return result, context
+
+
+def write_map(result, context: dict, stem: str, method: str, st: BuildSettings) -> str:
+    """Complete the report, render and write every output; the summary line."""
+    log_path, cfg_path = context["log_path"], context["cfg_path"]
     result.info.update({
         "version": certgrid_version(),
-        "inputs": [{"path": log.path, "format": log.format,
+        "inputs": [{"path": context["path"], "format": context["format"],
                     **(file_digest(log_path) if log_path != "-" else {})}],
         "config": None if cfg_path is None else {"path": cfg_path, **file_digest(cfg_path)},
-        "robot_preset": cfg.preset,
+        "robot_preset": context["robot_preset"],
         "preset": st.preset,
         "decay": st.decay,
         "snapshots": [t for t, _ in result.snapshots] or None,
-        "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in sensors],
+        "sensors": [{k: v for k, v in s.__dict__.items() if v is not None} for s in context["sensors"]],
         "memory": {"peak_rss_bytes": peak_rss_bytes(), "grid_bytes": result.info.pop("grid_bytes", None),
                    "bytes_per_cell": result.info.pop("bytes_per_cell", None)},
     })
@@ -267,7 +301,7 @@ def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
     writers.write_outputs(files, st.overwrite)
     r = result.info["readings"]
     dropped = ", ".join(f"{n} {why}" for why, n in r["discarded"].items())
-    return (f"{log.path}: {method}, {r['used']} of {r['total']} readings used"
+    return (f"{context['path']}: {method}, {r['used']} of {r['total']} readings used"
             + (f" (dropped: {dropped})" if dropped else "")
             + f"; config {cfg_path or 'none'}; wrote {', '.join(files)}")
 

@@ -27,7 +27,7 @@ from certgrid.readers.base import CONE_KINDS, InputError, Log, Sensor, wrap_angl
 from .geometry import Frame, Grid
 from .types import Beams, MapResult, resolve_params
 
-__all__ = ["GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "sensor_groups", "build_map"]
+__all__ = ["NoReadings", "GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "sensor_groups", "build_map"]
 
 #: Sensor fields a config table may set, overriding what the log says.
 CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range", "model", "no_return", "gate",
@@ -35,6 +35,10 @@ CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range",
 #: Default position uncertainty of a stereo / depth point (m): half a 10 cm cell.
 DEFAULT_POINT_SIGMA = 0.05
 DEFAULT_NO_RETURN = {"sonar": "discard", "infrared": "discard", "laser": "clear", "points": "clear"}
+
+
+class NoReadings(InputError):
+    """The log (or the part of it asked for) gave no reading to integrate."""
 
 
 @dataclass(frozen=True)
@@ -339,14 +343,14 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
         if progress is not None:
             progress(len(chunk))
     if counts.total == 0:
-        raise InputError(log.path, "the log holds no range readings")
+        raise NoReadings(log.path, "the log holds no range readings")
     if counts.dropped.get("outside pose span", 0) == counts.total:
         p0, p1 = log.poses.span
-        raise InputError(log.path, f"no reading falls inside the pose track's time span "
+        raise NoReadings(log.path, f"no reading falls inside the pose track's time span "
                          f"(poses {p0:.3f} to {p1:.3f} s, readings {counts.first:.3f} to {counts.last:.3f} s)")
     if counts.used == 0:
         why = ", ".join(f"{n} {k}" for k, n in counts.dropped.items())
-        raise InputError(log.path, f"no reading could be used ({why})")
+        raise NoReadings(log.path, f"no reading could be used ({why})")
     result = _combined(calculus, calcs, names, params)
     if snapshot_every:
         snapshots.append((counts.last, MapResult(result.grid, result.method, result.occupancy, result.observed)))

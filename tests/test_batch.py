@@ -52,6 +52,6 @@ def test_batch_usage_errors(tmp_path, run):
     res = run("build", a, "-m", "bayes,fuzzy", "-o", tmp_path / "stem")
     assert res.exit_code == 2 and "with several methods, -o/--output must be a folder" in res.stderr
     res = run("build", "-", a, "--jobs", "2", "-o", f"{tmp_path}/")
-    assert res.exit_code == 2 and "cannot be read by parallel --jobs" in res.stderr
+    assert res.exit_code == 2 and "cannot be read in parallel or in parts" in res.stderr
     res = run("build", a, "-m", "bayes,nope", "-o", f"{tmp_path}/")
     assert res.exit_code == 2 and "nope: choose from" in res.stderr

@@ -1,0 +1,102 @@
+"""One log built as time windows in parallel, then merged: the unit of distribution.
+
+    log -> windows [t_k, t_k+1) -> make_map per window (processes or a Dask cluster)
+        -> fuse_maps (the calculus's map-combining rule) -> one map
+
+Each worker opens the log itself, so every worker must see the log's path
+(a shared filesystem on a cluster).  For bayes, dempster and fuzzy the
+merged map equals the one-process map to rounding, provided the
+pose-change gate is off or no cut falls where it would skip a reading (a
+part does not inherit the gate's last pose).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+from certgrid.fusion import METHODS
+from certgrid.fusion.mapfusion import fuse_maps
+from certgrid.fusion.pipeline import NoReadings
+from certgrid.readers import open_log
+from certgrid.readers.base import InputError
+
+
+def windows(span: float, parts: int, start: float | None, end: float | None) -> list[tuple]:
+    """``parts`` consecutive [start, end) windows covering the requested window; the outer ends stay open."""
+    lo = 0.0 if start is None else start
+    hi = (lo + span) if end is None else end
+    cuts = [lo + (hi - lo) * k / parts for k in range(1, parts)]
+    return list(zip([start] + cuts, cuts + [end]))
+
+
+def part_map(log_path: str, method: str, st, window: tuple):
+    """The map of one window, or None when the window holds no usable reading."""
+    from .main import make_map  # the worker's own import; main imports this module lazily
+
+    options = dataclasses.replace(st.options, start=window[0], end=window[1])
+    try:
+        return make_map(log_path, method, dataclasses.replace(st, options=options, quiet=True, parts=1))
+    except NoReadings:
+        return None
+
+
+def run(tasks: list[tuple], st) -> list:
+    """``part_map`` of every task, in order: on a Dask cluster, in processes, or here."""
+    if st.engine == "dask":
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise InputError("--engine dask", "needs Dask: pip install 'certgrid[dask]'") from None
+        if st.scheduler:
+            client = Client(st.scheduler)
+        else:
+            client = Client(LocalCluster(n_workers=max(1, st.jobs), threads_per_worker=1, processes=True,
+                                         dashboard_address=None))
+        with client:
+            futures = [client.submit(part_map, *task, pure=False) for task in tasks]
+            return client.gather(futures)
+    if st.jobs > 1:
+        with ProcessPoolExecutor(max_workers=st.jobs) as pool:
+            return list(pool.map(part_map, *zip(*tasks)))
+    return [part_map(*task) for task in tasks]
+
+
+def build_in_parts(log_path: str, method: str, st) -> tuple:
+    """The map of ``log_path`` built as ``st.parts`` windows and merged; (result, report context)."""
+    t0 = time.perf_counter()
+    calculus = METHODS[method]
+    if calculus.combining is None:
+        raise InputError(log_path, f"{method} maps cannot be built in parts: {calculus.no_combining}")
+    log = open_log(log_path, st.options)
+    span = float(log.poses.span[1] - log.poses.span[0]) if len(log.poses) else 1.0
+    parts = st.parts if st.parts > 1 else 2 * max(1, st.jobs)
+    tasks = [(log_path, method, st, w) for w in windows(max(span, 1e-9), parts, st.options.start, st.options.end)]
+    built = [b for b in run(tasks, st) if b is not None]
+    if not built:
+        raise NoReadings(log.path, "no part of the log gave a reading to integrate")
+    maps = [m for m, _ in built]
+    params = maps[0].info["parameters"]
+    result = fuse_maps(calculus, maps, params, [log_path] * len(maps))
+    result.info.update(_merged_info(maps, params, time.perf_counter() - t0))
+    result.info["engine"] = {"name": st.engine, "parts": len(tasks), "parts_with_readings": len(maps),
+                             "scheduler": st.scheduler, "windows": [list(w) for _, _, _, w in tasks]}
+    return result, built[0][1]
+
+
+def _merged_info(maps: list, params: dict, wall: float) -> dict:
+    readings = {"total": 0, "used": 0, "discarded": {}}
+    for m in maps:
+        r = m.info["readings"]
+        readings["total"] += r["total"]
+        readings["used"] += r["used"]
+        for why, n in r["discarded"].items():
+            readings["discarded"][why] = readings["discarded"].get(why, 0) + n
+    add = (lambda key: sum(m.info.get(key) or 0 for m in maps))  # noqa: E731
+    return {"parameters": params, "readings": readings, "cell_updates": add("cell_updates"),
+            "footprint_cells": add("footprint_cells"), "order_dependent": maps[0].info["order_dependent"],
+            "fusion": "reading", "groups": None, "grid_bytes": max(m.info.get("grid_bytes") or 0 for m in maps),
+            "bytes_per_cell": maps[0].info.get("bytes_per_cell"),
+            "timings": {"build_s": wall, "parts_integrate_s": math.fsum(m.info["timings"]["integrate_s"]
+                                                                        for m in maps)}}
