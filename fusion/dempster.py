@@ -24,39 +24,19 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from . import models
-from .calculus import Calculus, lobe_model
+from .evidence import LOBE_PARAMS, MODELS, Evidence
 from .geometry import Frame
 from .types import MapResult, Param
 
 D002 = "002_ff6b5738dd6117c9.txt"
 D003 = "003_52846ff1b1236463.txt"
 D004 = "004_71ede0f33019a172.txt"
-MODELS = ("quadratic", "ribo-pinz")
-
-#: Parameters shared by the evidence calculi (dempster, fuzzy, moravec):
-#: the lobe model of 002 eq 17-20 / 003 eq 9-11.
-LOBE_PARAMS = (
-    Param("model", "quadratic", f"{D002} eq 1, 17-20; {D003} eq 2, 9-11",
-          "lobe: quadratic (002: alpha(theta), eq 1) or ribo-pinz (003: Gamma(theta), eq 2)", str, MODELS),
-    Param("delta_r", {"ribo-pinz": 0.15, None: 0.1}, f"{D002} §3.1; {D003} §3",
-          "half width (m) of the band around the range considered proximal", low=1e-6),
-    Param("rho_v", 1.2, f"{D002} eq 2; {D003} §3", "visibility radius (m) of the radial modulation", low=0.0),
-)
-
 PARAMS = LOBE_PARAMS + (
     Param("k_o", 0.45, f"{D002} §3.2; {D003} §3", "maximum evidence that a cell is occupied (f_O)",
           low=0.0, high=1.0),
     Param("k_e", 0.25, f"{D002} §3.2; {D003} §3", "maximum evidence that a cell is empty (f_E)",
           low=0.0, high=1.0),
 )
-
-
-def cone_evidence(sensor: Sensor, p: dict, blk, R, occupied):
-    """(occupied, empty) evidence of a block of cone readings (002 eq 17-20)."""
-    return models.evidence(blk.rho, blk.theta, R, model=lobe_model(sensor, p), theta0=sensor.half_angle,
-                           k_o=p["k_o"], k_e=p["k_e"], delta_r=p["delta_r"], rho_v=p["rho_v"],
-                           occupied=occupied)
 
 
 def masses(q_o: np.ndarray, q_e: np.ndarray, q_oe: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -73,7 +53,7 @@ def masses(q_o: np.ndarray, q_e: np.ndarray, q_oe: np.ndarray) -> tuple[np.ndarr
     return o / k, e / k, u / k
 
 
-class Dempster(Calculus):
+class Dempster(Evidence):
     """Dempster–Shafer grid in log-commonalities; see the module docstring."""
 
     name = "dempster"
@@ -99,29 +79,11 @@ class Dempster(Calculus):
     def evidence(self):
         return [(self.q_o, 0.0), (self.q_e, 0.0), (self.q_oe, 0.0)]
 
-    def _add(self, cells: np.ndarray, m_o: np.ndarray, m_e: np.ndarray, weight=None) -> None:
-        """Scatter one batch of masses; ``weight`` (broadcastable to them) scales the evidence (decay)."""
-        self.cell_updates += cells.size
-        some = (m_o + m_e).ravel() > 0  # template cells outside the lobe carry no evidence
-        w = 1.0 if weight is None else np.broadcast_to(weight, m_o.shape).ravel()[some]
-        cells = cells.ravel()[some]
-        m_o = m_o.ravel()[some].astype(np.float64)
-        m_e = m_e.ravel()[some].astype(np.float64)
-        np.add.at(self.q_o, cells, w * np.log1p(-m_e))
-        np.add.at(self.q_e, cells, w * np.log1p(-m_o))
-        np.add.at(self.q_oe, cells, w * np.log1p(-(m_o + m_e)))
-        self.footprint_cells += len(cells)
-
-    def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
-        m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
-        self._add(blk.cell, m_o, m_e, weight)
-
-    def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
-        cells = np.concatenate([hit, free])
-        peak = np.full(len(hit), p["k_o"]) if strength is None else p["k_o"] * strength
-        m_o = np.r_[peak, np.zeros(len(free))]
-        m_e = np.r_[np.zeros(len(hit)), np.full(len(free), p["k_e"])]
-        self._add(cells, m_o, m_e, weight)
+    def accumulate(self, cells, m_o, m_e, weight) -> None:
+        """Commonalities multiply: each log-commonality sum gains w log(1 - mass)."""
+        np.add.at(self.q_o, cells, weight * np.log1p(-m_e))
+        np.add.at(self.q_e, cells, weight * np.log1p(-m_o))
+        np.add.at(self.q_oe, cells, weight * np.log1p(-(m_o + m_e)))
 
     def result(self) -> MapResult:
         crop = self.frame.crop

@@ -31,8 +31,7 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from .calculus import Calculus
-from .dempster import LOBE_PARAMS, MODELS, cone_evidence
+from .evidence import LOBE_PARAMS, MODELS, Evidence
 from .geometry import Frame
 from .types import MapResult, Param
 
@@ -59,7 +58,7 @@ def safe_set(mu_o: np.ndarray, mu_e: np.ndarray, kind: str) -> np.ndarray:
     return mu_e * (1 - mu_o)
 
 
-class Fuzzy(Calculus):
+class Fuzzy(Evidence):
     """Fuzzy grid in log(1 - mu); see the module docstring."""
 
     name = "fuzzy"
@@ -83,26 +82,10 @@ class Fuzzy(Calculus):
     def evidence(self):
         return [(self.not_o, 0.0), (self.not_e, 0.0)]
 
-    def _add(self, cells, mu_o, mu_e, weight=None) -> None:
-        """Scatter one batch of memberships; ``weight`` (broadcastable to them) scales the evidence (decay)."""
-        self.cell_updates += cells.size
-        some = (mu_o + mu_e).ravel() > 0  # template cells outside the lobe carry no evidence
-        w = 1.0 if weight is None else np.broadcast_to(weight, mu_o.shape).ravel()[some]
-        cells = cells.ravel()[some]
-        np.add.at(self.not_o, cells, w * np.log1p(-mu_o.astype(np.float64).ravel()[some]))
-        np.add.at(self.not_e, cells, w * np.log1p(-mu_e.astype(np.float64).ravel()[some]))
-        self.footprint_cells += len(cells)
-
-    def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
-        mu_o, mu_e = cone_evidence(sensor, p, blk, R, occupied)
-        self._add(blk.cell, mu_o, mu_e, weight)
-
-    def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
-        cells = np.concatenate([hit, free])
-        peak = np.full(len(hit), p["k_o"]) if strength is None else p["k_o"] * strength
-        mu_o = np.r_[peak, np.zeros(len(free))]
-        mu_e = np.r_[np.zeros(len(hit)), np.full(len(free), p["k_e"])]
-        self._add(cells, mu_o, mu_e, weight)
+    def accumulate(self, cells, mu_o, mu_e, weight) -> None:
+        """Algebraic sums: each log(1 - mu) sum gains w log(1 - mu_R)."""
+        np.add.at(self.not_o, cells, weight * np.log1p(-mu_o))
+        np.add.at(self.not_e, cells, weight * np.log1p(-mu_e))
 
     def result(self) -> MapResult:
         not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)

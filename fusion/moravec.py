@@ -36,7 +36,7 @@ from certgrid.readers.base import CONE_KINDS, Sensor
 
 from . import models
 from .calculus import Calculus, lobe_model
-from .dempster import LOBE_PARAMS, MODELS
+from .evidence import LOBE_PARAMS, MODELS
 from .folds import compose_affine, fold_runs, stable_order
 from .geometry import Frame, ray_cells
 from .types import Beams, MapResult, Param

@@ -167,7 +167,7 @@ def test_dempster_bulk_equals_rule_applied_reading_by_reading():
     m_e = np.zeros(ref.frame.size)
     for i in range(len(beams)):
         for sensor, p, blk, R, occ in ref.cone_footprints(beams.take(slice(i, i + 1))):
-            from certgrid.fusion.dempster import cone_evidence
+            from certgrid.fusion.evidence import cone_evidence
             r_o, r_e = (v.astype(np.float64).ravel() for v in cone_evidence(sensor, p, blk, R, occ))
             cells = blk.cell.ravel()
             g_o, g_e = m_o[cells], m_e[cells]

@@ -1,0 +1,64 @@
+"""What dempster and fuzzy share: a reading gives each cell an (occupied, empty) evidence pair.
+
+Seed 002 uses the same evidence functions for the Dempster–Shafer masses
+(eq 17-20) and the fuzzy memberships (§3.3, "the same equations are used"),
+seed 003 likewise (eq 9-11, 13); moravec takes their shapes too.  The
+:class:`Evidence` base computes the pairs for cone and ray readings; a
+subclass says how a batch of pairs accumulates (:meth:`Evidence.accumulate`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from certgrid.readers.base import Sensor
+
+from . import models
+from .calculus import Calculus, lobe_model
+from .types import Param
+
+D002 = "002_ff6b5738dd6117c9.txt"
+D003 = "003_52846ff1b1236463.txt"
+MODELS = ("quadratic", "ribo-pinz")
+
+#: Parameters shared by the evidence calculi (dempster, fuzzy, moravec):
+#: the lobe model of 002 eq 17-20 / 003 eq 9-11.
+LOBE_PARAMS = (
+    Param("model", "quadratic", f"{D002} eq 1, 17-20; {D003} eq 2, 9-11",
+          "lobe: quadratic (002: alpha(theta), eq 1) or ribo-pinz (003: Gamma(theta), eq 2)", str, MODELS),
+    Param("delta_r", {"ribo-pinz": 0.15, None: 0.1}, f"{D002} §3.1; {D003} §3",
+          "half width (m) of the band around the range considered proximal", low=1e-6),
+    Param("rho_v", 1.2, f"{D002} eq 2; {D003} §3", "visibility radius (m) of the radial modulation", low=0.0),
+)
+
+def cone_evidence(sensor: Sensor, p: dict, blk, R, occupied):
+    """(occupied, empty) evidence of a block of cone readings (002 eq 17-20)."""
+    return models.evidence(blk.rho, blk.theta, R, model=lobe_model(sensor, p), theta0=sensor.half_angle,
+                           k_o=p["k_o"], k_e=p["k_e"], delta_r=p["delta_r"], rho_v=p["rho_v"],
+                           occupied=occupied)
+
+
+
+class Evidence(Calculus):
+    """A calculus fed (occupied, empty) evidence pairs: cones by 002 eq 17-20, rays by k_O / k_E."""
+
+    def accumulate(self, cells: np.ndarray, occupied: np.ndarray, empty: np.ndarray, weight) -> None:
+        """Add one batch of float64 evidence pairs (no zero pairs) at ``cells``, scaled by ``weight``."""
+        raise NotImplementedError  # pragma: no cover
+
+    def _scatter(self, cells: np.ndarray, occupied: np.ndarray, empty: np.ndarray, weight=None) -> None:
+        self.cell_updates += cells.size
+        some = (occupied + empty).ravel() > 0  # template cells outside the lobe carry no evidence
+        w = 1.0 if weight is None else np.broadcast_to(weight, occupied.shape).ravel()[some]
+        cells = cells.ravel()[some]
+        self.accumulate(cells, occupied.ravel()[some].astype(np.float64), empty.ravel()[some].astype(np.float64), w)
+        self.footprint_cells += len(cells)
+
+    def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
+        self._scatter(blk.cell, *cone_evidence(sensor, p, blk, R, occupied), weight)
+
+    def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
+        """The end cell gets the peak k_O (times a point's Gaussian ``strength``), the cells crossed k_E."""
+        cells = np.concatenate([hit, free])
+        peak = np.full(len(hit), p["k_o"]) if strength is None else p["k_o"] * strength
+        self._scatter(cells, np.r_[peak, np.zeros(len(free))], np.r_[np.zeros(len(hit)), np.full(len(free), p["k_e"])],
+                      weight)
