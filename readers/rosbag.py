@@ -23,6 +23,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag1 import ReaderError as Reader1Error
 from rosbags.rosbag2 import ReaderError as Reader2Error
@@ -92,6 +93,8 @@ class BagSource:
         folder = _bag_folder(path)
         self.is2 = folder is not None
         self._target = folder or path
+        if folder is not None:
+            _check_storage_paths(path, Path(folder))
         self.topics: list[Topic] = []
         self.duration: float | None = None
         with self._open() as reader:
@@ -142,6 +145,30 @@ class BagSource:
                     yield wanted[c.topic], t_ns, raw
             except _BAG_ERRORS as err:
                 raise InputError(self.path, f"corrupt bag data ({_message(err)})") from None
+
+
+def _check_storage_paths(path: str, folder: Path) -> None:
+    """Refuse a ROS 2 bag whose metadata.yaml names storage files outside the bag's folder.
+
+    rosbags opens the ``relative_file_paths`` the metadata lists; a path there is the
+    file's to choose, so, as for a map_server YAML's image, it must stay in the folder.
+    Metadata that does not parse is left for rosbags to report.
+    """
+    try:
+        with open(folder / "metadata.yaml", "rb") as f:
+            doc = yaml.safe_load(f)
+        paths = doc["rosbag2_bagfile_information"]["relative_file_paths"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return
+    if not isinstance(paths, list):
+        return
+    root = os.path.realpath(folder)
+    for name in paths:
+        if not isinstance(name, str):
+            raise InputError(path, f"metadata.yaml: storage file {name!r} is not a file name")
+        target = os.path.realpath(os.path.join(root, name))
+        if os.path.isabs(name) or os.path.commonpath([root, target]) != root:
+            raise InputError(path, f"metadata.yaml: storage file {name!r} is outside the bag's folder")
 
 
 @contextmanager

@@ -509,28 +509,57 @@ def _(tmp, out):
     return Bad(build(log, out), log, ("topic /sonar: sensor_msgs/msg/Range", "has no field 'range'"))
 
 
-@case("bag2: --topics selects a type the bag has no definition of")
+@case("bag2: --topics selects a custom message type (no decoder for it)")
 def _(tmp, out):
-    from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     store.register(get_types_from_msg("float32 level", "my_msgs/msg/Battery"))
-    recs = rr.recording(rr.ROS2)
-    log = tmp / "run"
-    from rosbags.rosbag2 import Writer
+    log = rr.write_bag2(tmp / "run")
+    shutil.rmtree(log)
     with Writer(log, version=9) as w:
         conns = {}
-        for topic, msgtype, log_ns, msg in recs:
+        for topic, msgtype, log_ns, msg in rr.recording(rr.ROS2):
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, msgtype, typestore=rr.ROS2)
             w.write(conns[topic], log_ns, rr.serialize(rr.ROS2, msg, msgtype))
         c = w.add_connection("/battery", "my_msgs/msg/Battery", typestore=store)
         w.write(c, 10**11, bytes(store.serialize_cdr(store.types["my_msgs/msg/Battery"](level=0.5),
                                                      "my_msgs/msg/Battery")))
-    # rosbags keeps the definition in the metadata; a bag from an older rosbag2 has none
-    meta = (log / "metadata.yaml").read_text()
-    (log / "metadata.yaml").write_text(meta.replace("type_description_hash: RIHS01_", "type_description_hash: X"))
-    return Bad(build(log, out, "--topics", "/battery"), log, ("topic /battery:",))
+    return Bad(build(log, out, "--topics", "/battery"), log,
+               ("topic /battery: message type my_msgs/Battery is not a range, scan, point cloud or pose",))
+
+
+@case("bag2: metadata.yaml names a storage file outside the folder")
+def _(tmp, out):
+    log, db = write_log("bag2-sqlite3", tmp)
+    shutil.move(db, tmp / "elsewhere.db3")
+    meta = log / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("- run.db3", "- ../elsewhere.db3"))
+    return Bad(build(log, out), log, ("metadata.yaml: storage file '../elsewhere.db3' is outside the bag's folder",))
+
+
+@case("bag2: metadata.yaml names an absolute storage path")
+def _(tmp, out):
+    log, db = write_log("bag2-sqlite3", tmp)
+    meta = log / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("- run.db3", f"- {db}"))
+    return Bad(build(log, out), log, ("is outside the bag's folder",))
+
+
+@case("mcap: a schema with code in a field name")
+def _(tmp, out):
+    log = tmp / "run.mcap"
+    text = f"float32 __import__('pathlib').Path('{tmp / 'UNSAFE'}').touch()\n"
+    with open(log, "wb") as f:
+        w = McapWriter(f)
+        w.start(profile="ros2")
+        sid = w.register_schema("sensor_msgs/msg/Range", "ros2msg", text.encode())
+        cid = w.register_channel("/sonar", "cdr", sid)
+        w.add_message(cid, log_time=1, publish_time=1, data=b"\x00\x01\x00\x00" + b"\x00" * 4)
+        w.finish()
+    return Bad(build(log, out, "--topics", "/sonar"), log, ("topic /sonar: cannot parse the ros2msg schema",))
 
 
 # --- CSV --------------------------------------------------------------------------------------
@@ -553,7 +582,7 @@ CSV_BAD = {
                     "line 3: column 'bearing': nan is not finite"),
     "half a pose": (csv_rows()[:3] + ["1,0.5,,0,,"], "line 4: a pose needs all of x, y, yaw"),
     "empty range": (csv_rows()[:3] + ["1,,,,s0,"], "line 4: column 'range' is empty"),
-    "row with neither pose nor reading": (csv_rows()[:3] + ["1,,,,,"], None),
+    "row with neither pose nor reading": (csv_rows()[:3] + ["1,,,,,"], "line 4: row holds neither a pose"),
     "no data rows": ([HEADER], "no data rows after the header"),
     "no poses": ([HEADER, "0,,,,s0,1", "1,,,,s0,1"], "holds no robot poses"),
     "no readings": (["time,x,y,yaw", "0,0,0,0", "1,1,0,0"], "the log holds no range readings"),
@@ -563,7 +592,8 @@ CSV_BAD = {
                                             "no reading falls inside the pose track's time span"),
     "unconfigured sensor": (csv_rows()[:3] + ["1,,,,s9,1"], "sensor 's9' (line 4) is not configured"),
     "invalid UTF-8 in a row": (csv_rows()[:3] + ["1,,,,s\udcff0,1"], "line 4: not UTF-8 text"),
-    "every reading beyond max range": ([HEADER, "0,0,0,0,,", "0.5,,,,s0,7", "1,1,0,0,,"], "no reading"),
+    "every reading beyond max range": ([HEADER, "0,0,0,0,,", "0.5,,,,s0,7", "1,1,0,0,,"],
+                                       "no reading could be used (1 no return (at or beyond max range))"),
 }
 for _name, (_rows, _words) in CSV_BAD.items():
     @case(f"csv: {_name}")
@@ -571,7 +601,7 @@ for _name, (_rows, _words) in CSV_BAD.items():
         log = tmp / "run.csv"
         log.write_bytes(("\n".join(_rows) + "\n").encode("utf-8", "surrogateescape"))
         (tmp / "run.toml").write_text(SONAR_TOML)
-        return Bad(build(log, out), log, (_words,) if _words else ("line 4",))
+        return Bad(build(log, out), log, (_words,))
 
 
 @case("csv: bad rows on standard input")
@@ -893,13 +923,13 @@ def _encrypted_flag(path: Path) -> None:
 
 
 for _name, (_damage, _fuse_words, _compare_words) in NPZ_DAMAGE.items():
-    @case(f"fuse: NPZ with a {_name}")
+    @case(f"fuse: NPZ, {_name}")
     def _(tmp, out, _damage=_damage, _words=_fuse_words):
         bad = good_map(tmp, "bad")
         _damage(bad)
         return Bad(fuse(out, good_map(tmp), bad), bad, (_words,))
 
-    @case(f"compare: NPZ with a {_name}")
+    @case(f"compare: NPZ, {_name}")
     def _(tmp, out, _damage=_damage, _words=_compare_words):
         bad = good_map(tmp, "bad")
         _damage(bad)
@@ -934,7 +964,7 @@ def _(tmp, out):
 
 @case("fuse: no such file")
 def _(tmp, out):
-    return Bad(fuse(out, good_map(tmp), tmp / "absent.npz"), tmp / "absent.npz", ())
+    return Bad(fuse(out, good_map(tmp), tmp / "absent.npz"), tmp / "absent.npz", ("cannot read (No such file",))
 
 
 @case("compare: YAML whose image is outside its folder")
@@ -998,7 +1028,7 @@ def _(tmp, out):
 def _(tmp, out):
     (tmp / "m.pgm").write_text("P5 but not really\n")
     yml = map_yaml(tmp, "m.pgm")
-    return Bad(compare(out, yml, truth=good_map(tmp)), yml, ("m.pgm",))
+    return Bad(compare(out, yml, truth=good_map(tmp)), yml, ("cannot decode image 'm.pgm'",))
 
 
 @case("compare: YAML that is not YAML")
@@ -1040,6 +1070,53 @@ def _(tmp, out):
     return Bad(compare(out, tmp / "notes.txt", truth=good_map(tmp)), tmp / "notes.txt", ("not a map",))
 
 
+# --- certgrid info, and usage errors (exit 2) ---------------------------------------------------
+
+@case("info: truncated MCAP")
+def _(tmp, out):
+    log, _ = write_log("mcap-zstd", tmp)
+    cut(log, 0.5)
+    return Bad(["info", log], log, ("truncated or corrupt MCAP",))
+
+
+@case("info: text in a CSV range column")
+def _(tmp, out):
+    log = write_csv(tmp, csv_rows()[:3] + ["1,,,,s0,far"])
+    return Bad(["info", log, "--json"], log, ("line 4: column 'range': 'far' is not a number",))
+
+
+@case("info: bad config")
+def _(tmp, out):
+    log = write_csv(tmp, csv_rows())
+    (tmp / "run.toml").write_text("[sensors.s0]\nhalf_angle_deg = 120\n")
+    return Bad(["info", log], tmp / "run.toml", ("line 2: 'sensors.s0.half_angle_deg' = 120.0 must be above 0",))
+
+
+@case("info: corrupt ROS 1 bag chunk")
+def _(tmp, out):
+    log, _ = write_log("bag1-bz2", tmp)
+    spoil(log, 4096 + 500, 40, b"\x00")
+    return Bad(["info", log], log, ("corrupt bag data",))
+
+
+@case("usage: info on a log that does not exist")
+def _(tmp, out):
+    return Bad(["info", tmp / "absent.mcap"], tmp / "absent.mcap", ("does not exist",), code=2)
+
+
+@case("usage: build with a folder as the config")
+def _(tmp, out):
+    log = write_csv(tmp, csv_rows())
+    (tmp / "cfg").mkdir()
+    return Bad(build(log, out, "-c", tmp / "cfg"), tmp / "cfg", ("is a directory",), code=2)
+
+
+@case("usage: fuse of a folder")
+def _(tmp, out):
+    (tmp / "maps").mkdir()
+    return Bad(fuse(out, tmp / "maps"), tmp / "maps", ("is a directory",), code=2)
+
+
 # ---------------------------------------------------------------------------------------------
 # Running the corpus
 
@@ -1060,7 +1137,11 @@ def check(bad: Bad, result, out: Path) -> list[str]:
     if bad.code == 1:
         if len(lines) != 1 or not lines[0].startswith("certgrid: "):
             problems.append(f"stderr is not one 'certgrid: ' line: {result.stderr!r}")
-    message = "\n".join(lines)
+        message = "\n".join(lines)
+    else:  # click's usage error: the usage, a hint, then one "Error: " line
+        message = lines[-1] if lines else ""
+        if not message.startswith("Error: "):
+            problems.append(f"the last line of stderr is not click's 'Error: ' line: {result.stderr!r}")
     if str(bad.file) not in message:
         problems.append(f"the message does not name {bad.file}: {message!r}")
     for words in bad.expect:  # a tuple: one of these

@@ -138,8 +138,12 @@ def load(path: str) -> tuple[MapResult, dict]:
 
     try:
         with open(path, "rb") as f:
-            if f.read(4) != b"PK\x03\x04":
-                raise InputError(path, "is not a certgrid map (not a readable NPZ archive: no zip header)")
+            head = f.read(4)
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror})") from None
+    if head != b"PK\x03\x04":
+        raise InputError(path, "is not a certgrid map (not a readable NPZ archive: no zip header)")
+    try:
         check_members(path)
         with np.load(path, allow_pickle=False) as z:
             names = list(z.files)
