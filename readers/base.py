@@ -13,7 +13,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-__all__ = ["InputError", "one_line", "Sensor", "PoseTrack", "Readings", "Log", "SENSOR_KINDS", "CONE_KINDS", "wrap_angle"]
+__all__ = ["InputError", "one_line", "CLOCK_JUMPS", "JUMP_DROPPED", "clock_jump_mode", "after_jump", "sorted_chunks", "Sensor", "PoseTrack", "Readings", "Log", "SENSOR_KINDS", "CONE_KINDS", "wrap_angle"]
 
 SENSOR_KINDS = ("sonar", "infrared", "laser", "points")
 #: Kinds whose reading is a cone (a lobe with a half-angle) rather than a ray.
@@ -170,7 +170,9 @@ class Readings:
     def of(time, sensor, range_, bearing=None, offset=None, sigma=None) -> "Readings":
         time = np.asarray(time, dtype=np.float64)
         bearing = np.zeros(len(time), np.float32) if bearing is None else bearing
-        return Readings(time, np.asarray(sensor, dtype=np.int32), np.asarray(range_, dtype=np.float32),
+        with np.errstate(over="ignore"):  # a range beyond float32 is inf: no return
+            range_ = np.asarray(range_, dtype=np.float32)
+        return Readings(time, np.asarray(sensor, dtype=np.int32), range_,
                         np.asarray(bearing, dtype=np.float32),
                         None if offset is None else np.asarray(offset, dtype=np.float32),
                         None if sigma is None else np.asarray(sigma, dtype=np.float32))
@@ -187,7 +189,9 @@ class Log:
 
     ``chunks()`` can be called more than once; each call streams the
     readings again from the start.  ``skipped`` counts what the reader
-    left out, by reason (``{"unknown message type": 3}``).
+    left out, by reason (``{"unknown message type": 3}``); ``reordered`` the
+    readings it moved into time order after a clock jump back (see
+    :func:`clock_jump_mode`).
     """
 
     path: str
@@ -199,3 +203,56 @@ class Log:
     topics: list[dict] = field(default_factory=list)
     skipped: dict = field(default_factory=dict)
     pose_source: str | None = None
+    reordered: int = 0
+
+
+#: ``ReadOptions.extra["clock_jumps"]``: what a reader does with readings after a sensor's
+#: clock jumped back (a reading earlier than one of the same sensor before it in the log):
+#: ``sort`` them into time order (``Log.reordered`` counts them) or ``drop`` them (counted in
+#: ``Log.skipped`` under :data:`JUMP_DROPPED`).
+CLOCK_JUMPS = ("sort", "drop")
+JUMP_DROPPED = "clock jumped backwards (--clock-jumps drop)"
+
+
+def clock_jump_mode(options) -> str:
+    """``sort`` (the default) or ``drop``, from ``options.extra["clock_jumps"]``."""
+    mode = (getattr(options, "extra", None) or {}).get("clock_jumps", "sort")
+    if mode not in CLOCK_JUMPS:
+        raise InputError("--clock-jumps", f"{mode!r} is not one of {', '.join(CLOCK_JUMPS)}")
+    return mode
+
+
+def sorted_chunks(chunks: Iterator[Readings], chunk_size: int) -> Iterator[Readings]:
+    """``chunks`` merged and re-cut in time order (stable), for a log whose clock jumped back.
+
+    Holds every reading at once (24 bytes each, 32 with offsets); readers call it only when
+    their first pass found a jump.
+    """
+    parts = [c for c in chunks if len(c)]
+    if not parts:
+        return
+
+    def cat(name: str, fill: float):
+        got = [getattr(p, name) for p in parts]
+        if all(g is None for g in got):
+            return None
+        return np.concatenate([np.full(len(p), fill, np.float32) if g is None else g for p, g in zip(parts, got)])
+
+    whole = Readings(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
+                     cat("offset", 0.0), cat("sigma", np.nan))
+    whole = whole.take(np.argsort(whole.time, kind="stable"))
+    for k in range(0, len(whole), max(1, chunk_size)):
+        yield whole.take(slice(k, k + chunk_size))
+
+
+def after_jump(times: np.ndarray, latest: float = -np.inf) -> tuple[np.ndarray, float]:
+    """Which of ``times`` (in log order) come after a clock jump back: earlier than the latest
+    time before them, ``latest`` included (the stream's latest time so far).
+
+    Returns the mask and the new latest time, to carry over to the stream's next times.
+    """
+    times = np.asarray(times, dtype=np.float64)
+    if not len(times):
+        return np.zeros(0, bool), latest
+    before = np.maximum.accumulate(np.concatenate([[latest], times[:-1]]))
+    return times < before, max(latest, float(times.max()))

@@ -69,7 +69,8 @@ from typing import Iterator
 import numpy as np
 
 from . import ReaderPlugin, ReadOptions, register
-from .base import InputError, Log, PoseTrack, Readings, Sensor, wrap_angle
+from .base import (JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, clock_jump_mode, sorted_chunks,
+                   wrap_angle)
 
 __all__ = ["accepts", "open_carmen", "parse_line", "flaser_bearings", "LaserLine", "SonarLine", "OdomLine"]
 
@@ -183,12 +184,24 @@ class _Fields:
             raise InputError(self.where, f"{self.key} needs at least {n} fields ({layout}), "
                              f"found {len(self.tokens)}")
 
-    def floats(self, a: int, b: int, what: str) -> np.ndarray:
+    def floats(self, a: int, b: int, what: str, *, finite: bool = True) -> np.ndarray:
+        """Fields ``a:b`` as float64; ``finite`` (all but ranges) refuses NaN and infinities."""
         try:
-            return np.array(self.tokens[a:b], dtype=np.float64)
+            values = np.array(self.tokens[a:b], dtype=np.float64)
         except ValueError:
             bad = next(t for t in self.tokens[a:b] if not _is_number(t))
             raise InputError(self.where, f"{self.key} {what}: {bad!r} is not a number") from None
+        if finite and not np.isfinite(values).all():
+            bad = self.tokens[a + int(np.argmin(np.isfinite(values)))]
+            raise InputError(self.where, f"{self.key} {what}: {bad!r} is not a finite number")
+        return values
+
+    def positive(self, i: int, what: str, most: float = math.inf) -> float:
+        v = self.number(i, what)
+        if not 0 < v <= most:
+            limit = "positive" if most == math.inf else f"in (0, {most:.6g}]"
+            raise InputError(self.where, f"{self.key} {what}: {self.tokens[i]!r} must be {limit}")
+        return v
 
     def number(self, i: int, what: str) -> float:
         return float(self.floats(i, i + 1, what)[0])
@@ -233,7 +246,7 @@ def _old_laser(f: _Fields) -> LaserLine:
     n = f.count(1, "num_readings")
     f.need(2 + n + 7, layout)
     start, step = flaser_bearings(n)
-    return LaserLine(f.key.lower(), f.number(2 + n + 6, "timestamp"), f.floats(2, 2 + n, "range"),
+    return LaserLine(f.key.lower(), f.number(2 + n + 6, "timestamp"), f.floats(2, 2 + n, "range", finite=False),
                      start, step, None, f.pose(2 + n, "laser pose"), f.pose(5 + n, "odom pose"))
 
 
@@ -256,14 +269,18 @@ def _robot_laser(f: _Fields) -> LaserLine:
               "num_remissions remissions laser pose robot pose tv rv forward side turn_axis timestamp")
     f.need(9, layout)
     o = _robotlaser_offset(f)
-    start, _fov, step, max_range = f.floats(o + 1, o + 5, "header")
+    start, _fov, step = f.floats(o + 1, o + 4, "header")
+    for value, i, what in ((start, o + 1, "start_angle"), (step, o + 3, "angular_resolution")):
+        if abs(value) > 2 * math.pi:
+            raise InputError(f.where, f"ROBOTLASER1 {what}: {f.tokens[i]!r} is not an angle (radians, at most 2 pi)")
+    max_range = f.positive(o + 4, "max_range")
     i = o + 7
     n = f.count(i, "num_readings")
     f.need(i + 1 + n + 1, layout)
     m = f.count(i + 1 + n, "num_remissions")
     p = i + 1 + n + 1 + m
     f.need(p + 12, layout)
-    return LaserLine("robotlaser1", f.number(p + 11, "timestamp"), f.floats(i + 1, i + 1 + n, "range"),
+    return LaserLine("robotlaser1", f.number(p + 11, "timestamp"), f.floats(i + 1, i + 1 + n, "range", finite=False),
                      float(start), float(step), float(max_range), f.pose(p, "laser pose"), f.pose(p + 3, "robot pose"))
 
 
@@ -272,8 +289,8 @@ def _sonar(f: _Fields) -> SonarLine:
     f.need(3, layout)
     n = f.count(2, "num_sonars")
     f.need(3 + 4 * n + 1, layout)
-    return SonarLine(f.number(3 + 4 * n, "timestamp"), f.number(1, "cone_angle"),
-                     f.floats(3, 3 + n, "range"), f.floats(3 + n, 3 + 4 * n, "offset").reshape(n, 3))
+    return SonarLine(f.number(3 + 4 * n, "timestamp"), f.positive(1, "cone_angle", math.pi),
+                     f.floats(3, 3 + n, "range", finite=False), f.floats(3 + n, 3 + 4 * n, "offset").reshape(n, 3))
 
 
 def _odom(f: _Fields) -> OdomLine:
@@ -325,6 +342,17 @@ def _inverse(a):
     return -c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2]
 
 
+def _ranges32(line) -> np.ndarray:
+    """A line's ranges as float32; one beyond float32 is inf (no return)."""
+    with np.errstate(over="ignore"):
+        return line.ranges.astype(np.float32)
+
+
+def _angle32(a: np.ndarray) -> np.ndarray:
+    """Angles as float32, wrapped to [-pi, pi) first where they lie outside [-pi, pi]."""
+    return np.where(np.abs(a) > math.pi, wrap_angle(a), a).astype(np.float32)
+
+
 def _drop_mask(r: np.ndarray, skipped: dict) -> np.ndarray:
     nan = np.isnan(r)
     negative = r < 0
@@ -354,10 +382,10 @@ class _Scan:
             self.first.setdefault(key, line)
             if isinstance(line, LaserLine):
                 self.poses[key].append((line.time, *line.laser_pose))
-                valid = int(_drop_mask(line.ranges.astype(np.float32), self.dropped).sum())
+                valid = int(_drop_mask(_ranges32(line), self.dropped).sum())
                 self.reading_times.append((line.time, key, valid))
             elif isinstance(line, SonarLine):
-                valid = int(_drop_mask(line.ranges.astype(np.float32), self.dropped).sum())
+                valid = int(_drop_mask(_ranges32(line), self.dropped).sum())
                 self.reading_times.append((line.time, key, valid))
             elif isinstance(line, OdomLine):
                 self.poses["ODOM"].append((line.time, *line.pose))
@@ -477,14 +505,24 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
     t0 = min(times) if times else 0.0
     lo = -math.inf if options.start is None else t0 + float(options.start)
     hi = math.inf if options.end is None else t0 + float(options.end)
-    count = outside = 0
-    for t, key, n in scan.reading_times:
+    drop = clock_jump_mode(options) == "drop"
+    count = outside = jumped = 0
+    latest: dict[str, float] = {}
+    for t, key, n in scan.reading_times:  # in file order
         if key in selected:
-            if lo <= t < hi:
-                count += n
-            else:
+            back = t < latest.get(key, -math.inf)  # this line type's clock jumped back
+            if not back:
+                latest[key] = t
+            if not lo <= t < hi:
                 outside += n
+            elif back:
+                jumped += n
+                count += 0 if drop else n
+            else:
+                count += n
     skipped = dict(scan.dropped)
+    if drop and jumped:
+        skipped[JUMP_DROPPED] = jumped
     for key, n in scan.counts.items():
         if key == "#":
             skipped["comment lines"] = n
@@ -500,16 +538,31 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
     chunk_size = max(1, int(options.chunk_size))
 
     def chunks() -> Iterator[Readings]:
+        if jumped and not drop:
+            yield from sorted_chunks(file_order(), chunk_size)
+        else:
+            yield from file_order()
+
+    def file_order() -> Iterator[Readings]:
+        """Chunks in file order, each sorted by time; without the lines after a clock jump back
+        when those are dropped."""
         buf: list[tuple] = []
         held = 0
+        latest: dict[str, float] = {}
         for _n, key, line in _parsed(path):
-            if key not in index or not lo <= line.time < hi:
+            if key not in index:
                 continue
-            r = line.ranges.astype(np.float32)
+            if drop:
+                if line.time < latest.get(key, -math.inf):
+                    continue
+                latest[key] = line.time
+            if not lo <= line.time < hi:
+                continue
+            r = _ranges32(line)
             if isinstance(line, LaserLine):
                 sensor = np.full(len(r), index[key], np.int32)
                 k = np.arange(len(r), dtype=np.float64)
-                bearing = (line.start + k * line.step).astype(np.float32)
+                bearing = _angle32(line.start + k * line.step)
             else:
                 sensor = index[key] + np.arange(len(r), dtype=np.int32)
                 bearing = np.zeros(len(r), np.float32)
@@ -523,7 +576,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
             yield _merge(buf)
 
     return Log(path=path, format="carmen", sensors=sensors, poses=track, chunks=chunks,
-               reading_count=count, topics=_topics(scan, selected, pose_key), skipped=skipped,
+               reading_count=count, reordered=0 if drop else jumped, topics=_topics(scan, selected, pose_key), skipped=skipped,
                pose_source=f"{pose_key} {'pose' if pose_key == 'ODOM' else 'laser pose'} fields"
                if pose_key else None)
 

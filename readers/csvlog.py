@@ -24,9 +24,10 @@ from array import array
 import numpy as np
 
 from . import ReaderPlugin, ReadOptions, register
-from .base import InputError, Log, PoseTrack, Readings, Sensor
+from .base import JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, after_jump, clock_jump_mode, wrap_angle
 
 POSE_COLUMNS = ("x", "y", "yaw")
+F32_MAX = float(np.finfo(np.float32).max)
 READING_COLUMNS = ("sensor", "range")
 
 
@@ -142,6 +143,7 @@ class _Scan:
         sensors, first_line = {}, {}
         n_readings, last_time, sorted_, first_time = 0, -math.inf, True, math.inf
         per_sensor: dict[str, int] = {}
+        times, ids = array("d"), array("i")  # every reading's time and sensor, in file order
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
@@ -168,7 +170,7 @@ class _Scan:
                 if b and not math.isfinite(_number(name, line, "bearing", b)):
                     raise InputError(name, f"line {line}: column 'bearing': {b} is not finite")
                 sg = _cell(cells, cols, "sigma")
-                if sg and not (math.isfinite(_number(name, line, "sigma", sg)) and float(sg) > 0):
+                if sg and not 0 < _number(name, line, "sigma", sg) <= F32_MAX:
                     raise InputError(name, f"line {line}: column 'sigma': {sg} is not a positive number")
                 s = _cell(cells, cols, "sensor")
                 if s not in sensors:
@@ -176,6 +178,8 @@ class _Scan:
                     first_line[s] = line
                 n_readings += 1
                 per_sensor[s] = per_sensor.get(s, 0) + 1
+                times.append(t)
+                ids.append(sensors[s])
                 first_time = min(first_time, t)
                 sorted_ &= t >= last_time
                 last_time = t
@@ -188,6 +192,7 @@ class _Scan:
         self.first_line = first_line
         self.n_readings = n_readings
         self.per_sensor = per_sensor
+        self.times, self.ids = times, ids
         self.sorted = sorted_
         self.first_time = first_time
 
@@ -211,18 +216,51 @@ def _select(name: str, scan: _Scan, topics) -> tuple[dict[str, int], dict]:
     return index, ({"not selected (--topics)": left} if left else {})
 
 
+def _counts(scan: _Scan, index: dict, t_first: float, options: ReadOptions, drop: bool,
+            skipped: dict) -> tuple[int, int]:
+    """Readings the chunks will hold and readings after a clock jump back; the ones left out
+    (outside --start/--end, or dropped after a jump) added to ``skipped``."""
+    times = np.frombuffer(scan.times, dtype=np.float64)
+    ids = np.frombuffer(scan.ids, dtype=np.int32)
+    chosen = np.isin(ids, [scan.sensors[s] for s in index])
+    rel = times - t_first
+    window = np.ones(len(times), bool)
+    if options.start is not None:
+        window &= rel >= options.start
+    if options.end is not None:
+        window &= rel < options.end
+    back = np.zeros(len(times), bool)
+    for i in np.unique(ids[chosen]):
+        mine = ids == i
+        back[mine] = after_jump(times[mine])[0]
+    if outside := int((chosen & ~window).sum()):
+        skipped["outside the --start/--end window"] = outside
+    jumped = int((chosen & window & back).sum())
+    kept = int((chosen & window).sum())
+    if drop and jumped:
+        skipped[JUMP_DROPPED] = jumped
+        return kept - jumped, 0
+    return kept, jumped
+
+
 def open_csv(path: str, options: ReadOptions) -> Log:
     name = "<stdin>" if path == "-" else path
     f = _open_text(path)
     f.seek(0)
-    scan = _Scan(f, name)
+    try:
+        scan = _Scan(f, name)
+    except BaseException:
+        f.close()
+        raise
     poses = _pose_track(name, scan.poses)
     scan.poses = None  # the track holds them now
     index, skipped = _select(name, scan, options.topics)
     sensors = [Sensor(s, source={"name": f"line {scan.first_line[s]}"}) for s in index]
-    n_readings = sum(scan.per_sensor[s] for s in index)
     chunk_size = options.chunk_size
     t_first = poses.time[0] if len(poses) else scan.first_time  # --start/--end count from here
+    drop = clock_jump_mode(options) == "drop"
+    n_readings, reordered = _counts(scan, index, t_first, options, drop, skipped)
+    scan.times = scan.ids = None
 
     def chunks():
         f.seek(0)
@@ -232,21 +270,34 @@ def open_csv(path: str, options: ReadOptions) -> Log:
         def flush():
             a = np.array(buf, dtype=np.float64).reshape(-1, 5)
             buf.clear()
-            return Readings.of(a[:, 0], a[:, 1], a[:, 2], a[:, 3], sigma=a[:, 4] if has_sigma else None)
+            bearing = np.where(np.abs(a[:, 3]) > math.pi, wrap_angle(a[:, 3]), a[:, 3])  # fits float32
+            return Readings.of(a[:, 0], a[:, 1], a[:, 2], bearing, sigma=a[:, 4] if has_sigma else None)
 
-        rows = _rows(f, name)
-        if not scan.sorted:  # a clock that jumps back: stream in time order
-            rows = sorted(rows, key=lambda r: float(_cell(r[2], r[0], "time")))
-        for cols, _line, cells in rows:
+        def wanted():
+            """Reading rows of the selected sensors in the window, in file order; with
+            --clock-jumps drop, not those earlier than their sensor's latest reading before."""
+            latest: dict[str, float] = {}
+            for row in _rows(f, name):
+                cols, _line, cells = row
+                s = _cell(cells, cols, "sensor") if cols.reading else ""
+                if s not in index:  # no reading, or a sensor not selected
+                    continue
+                t = float(_cell(cells, cols, "time"))
+                if drop:
+                    if t < latest.get(s, -math.inf):
+                        continue
+                    latest[s] = t
+                if options.start is not None and t - t_first < options.start:
+                    continue
+                if options.end is not None and t - t_first >= options.end:
+                    continue
+                yield t, s, row
+
+        rows = wanted()
+        if not scan.sorted:  # a clock that jumps back, or sensors out of step: stream in time order
+            rows = sorted(rows, key=lambda r: r[0])
+        for t, s, (cols, _line, cells) in rows:
             has_sigma = "sigma" in cols.index
-            s = _cell(cells, cols, "sensor") if cols.reading else ""
-            if s not in index:  # no reading, or a sensor not selected
-                continue
-            t = float(_cell(cells, cols, "time"))
-            if options.start is not None and t - t_first < options.start:
-                continue
-            if options.end is not None and t - t_first >= options.end:
-                continue
             b = _cell(cells, cols, "bearing")
             sg = _cell(cells, cols, "sigma")
             buf.append((t, index[s], float(_cell(cells, cols, "range")), float(b) if b else 0.0,
@@ -257,7 +308,7 @@ def open_csv(path: str, options: ReadOptions) -> Log:
             yield flush()
 
     return Log(path=name, format="csv", sensors=sensors, poses=poses, chunks=chunks,
-               reading_count=n_readings, pose_source="x, y, yaw columns", skipped=skipped,
+               reading_count=n_readings, pose_source="x, y, yaw columns", skipped=skipped, reordered=reordered,
                topics=[{"topic": "sensor column", "type": "reading", "count": n_readings},
                        {"topic": "x, y, yaw columns", "type": "pose", "count": len(poses)}])
 

@@ -80,7 +80,8 @@ from typing import Callable, Iterable, Iterator, Protocol
 
 import numpy as np
 
-from .base import InputError, Log, PoseTrack, Readings, Sensor, wrap_angle
+from .base import (JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, after_jump, clock_jump_mode,
+                   sorted_chunks, wrap_angle)
 
 __all__ = [
     "RANGE", "SCAN", "CLOUD", "ODOMETRY", "POSE", "POSE_COV", "TF",
@@ -399,6 +400,21 @@ def _f32_value(v) -> float:
     return float(str(np.float32(v)))
 
 
+def _limit(v, low: float, high: float = math.inf, *, open_low: bool = False) -> float | None:
+    """A sensor field of the log, or None (unknown: the config must say) if it is NaN,
+    infinite or out of its range -- a corrupt or placeholder value is not geometry."""
+    x = _f32_value(v)
+    if not math.isfinite(x) or x > high or x < low or (open_low and x == low):
+        return None
+    return x
+
+
+def _angle32(a: np.ndarray) -> np.ndarray:
+    """float64 angles as float32, wrapped to [-pi, pi) first where they lie outside [-pi, pi]."""
+    with np.errstate(invalid="ignore"):
+        return np.where(np.abs(a) > math.pi, wrap_angle(a), a).astype(np.float32)
+
+
 @dataclass
 class Decoded:
     """Readings decoded from a batch of messages of one topic.
@@ -448,8 +464,8 @@ def _range_decoded(c: _RangeCols, log_s: np.ndarray) -> Decoded:
     def params(j: int) -> dict:
         r = int(c.radiation[j])
         return {"kind": RADIATION_KINDS.get(r), "radiation_type": r,
-                "half_angle": _f32_value(c.fov[j]) / 2,
-                "min_range": _f32_value(c.min_range[j]), "max_range": _f32_value(c.max_range[j])}
+                "half_angle": None if (fov := _limit(c.fov[j], 0.0, math.pi, open_low=True)) is None else fov / 2,
+                "min_range": _limit(c.min_range[j], 0.0), "max_range": _limit(c.max_range[j], 0.0, open_low=True)}
 
     keep, dropped = _count_drops(c.range)
     return Decoded(c.frames, _first_params(c.frame, c.frames, params), time[keep], c.frame[keep],
@@ -467,13 +483,18 @@ def _scan_decoded(c: _ScanCols, log_s: np.ndarray, where: str) -> Decoded:
     bearing = (c.angle_min.astype(np.float64)[msg] + k * c.angle_increment.astype(np.float64)[msg])
 
     def params(j: int) -> dict:
-        return {"kind": "laser", "half_angle": 0.0, "min_range": _f32_value(c.range_min[j]),
-                "max_range": _f32_value(c.range_max[j])}
+        return {"kind": "laser", "half_angle": 0.0, "min_range": _limit(c.range_min[j], 0.0),
+                "max_range": _limit(c.range_max[j], 0.0, open_low=True)}
 
     keep, dropped = _count_drops(c.ranges)
-    offset = (k * c.time_increment.astype(np.float64)[msg]).astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        offset = (k * c.time_increment.astype(np.float64)[msg]).astype(np.float32)
+    odd = keep & ~(np.isfinite(bearing) & np.isfinite(offset))  # corrupt angle_min/increment or time_increment
+    if odd.any():
+        dropped["beam angle or time not finite"] = int(odd.sum())
+        keep &= ~odd
     return Decoded(c.frames, _first_params(c.frame, c.frames, params), time[msg][keep],
-                   c.frame[msg][keep], c.ranges[keep], bearing[keep].astype(np.float32), dropped, zero,
+                   c.frame[msg][keep], c.ranges[keep], _angle32(bearing[keep]), dropped, zero,
                    offset[keep])
 
 
@@ -521,7 +542,8 @@ def _cloud_decoded(msgs: list, log_s: np.ndarray, extra: dict) -> Decoded:
         p = pts[band]
         times.append(np.full(len(p), time_of_msg[j]))
         frame.append(np.full(len(p), frame_of_msg[j], np.int32))
-        rng.append(np.hypot(p[:, 0], p[:, 1]).astype(np.float32))
+        with np.errstate(over="ignore"):  # beyond float32: inf, no return
+            rng.append(np.hypot(p[:, 0], p[:, 1]).astype(np.float32))
         bearing.append(np.arctan2(p[:, 1], p[:, 0]).astype(np.float32))
 
     def cat(parts, dtype):
@@ -805,6 +827,8 @@ class _Scan:
         self.time_counts: list[tuple[np.ndarray, np.ndarray]] = []
         self.first_time = math.inf
         self.total = 0
+        self.latest: dict[tuple[str, str], float] = {}  # each sensor's latest reading time so far
+        self.back_times = array("d")  # readings after a clock jump back
         self.pose_series: dict[str, _Series] = {}
         self.pose_frame: dict[str, str] = {}
         self.dynamic: dict[str, dict[tuple[str, str], _Series]] = {}
@@ -844,9 +868,18 @@ class _Scan:
             return log_s
         return t
 
+    def _finite(self, pose: tuple) -> bool:
+        """False (and counted) for a pose or transform with a NaN or infinite value."""
+        if all(math.isfinite(v) for v in pose):
+            return True
+        _add(self.dropped, {"poses or transforms with a NaN or infinite value": 1})
+        return False
+
     def _pose(self, topic: Topic, m, log_s: float) -> None:
         t = self._time(topic, m.header, log_s)
-        self.pose_series.setdefault(topic.name, _Series()).add(t, *_pose_of(topic.msgtype, m))
+        pose = _pose_of(topic.msgtype, m)
+        if self._finite(pose):
+            self.pose_series.setdefault(topic.name, _Series()).add(t, *pose)
         if topic.name not in self.pose_frame:
             child = getattr(m, "child_frame_id", "") if topic.msgtype == ODOMETRY else ""
             self.pose_frame[topic.name] = _frame(child)
@@ -857,6 +890,8 @@ class _Scan:
             parent, child = _frame(tr.header.frame_id), _frame(tr.child_frame_id)
             q, p = tr.transform.rotation, tr.transform.translation
             pose = (float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w))
+            if not self._finite(pose):
+                continue
             if static:
                 self.static[child] = (parent, *pose)
             else:
@@ -871,6 +906,9 @@ class _Scan:
         if d.stamp_zero:
             self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + d.stamp_zero
         _add(self.dropped, d.dropped)
+        back = _after_jump(d, topic, self.latest)
+        if back.any():
+            self.back_times.extend(d.time[back].tolist())
         if len(d.time):
             if self.window:
                 self.time_counts.append(np.unique(d.time, return_counts=True))
@@ -996,6 +1034,23 @@ def _trim_poses(track: PoseTrack, lo: float, hi: float) -> PoseTrack:
     return PoseTrack(*(a[i:j].copy() for a in (track.time, track.x, track.y, track.yaw)))
 
 
+def _after_jump(d: Decoded, topic: Topic, latest: dict) -> np.ndarray:
+    """Readings of ``d`` earlier than their sensor's (topic and frame) latest reading before
+    them in the log: a clock that jumped back.  ``latest`` carries over from batch to batch."""
+    back = np.zeros(len(d.time), bool)
+    for i, frame in enumerate(d.frames):
+        mine = d.frame == i
+        if mine.any():
+            key = (topic.name, frame)
+            back[mine], latest[key] = after_jump(d.time[mine], latest.get(key, -math.inf))
+    return back
+
+
+def _keep(d: Decoded, keep: np.ndarray) -> Decoded:
+    return Decoded(d.frames, d.first, d.time[keep], d.frame[keep], d.range[keep], d.bearing[keep], d.dropped,
+                   d.stamp_zero, None if d.offset is None else d.offset[keep])
+
+
 def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) -> Readings:
     lookup = np.array([index.get((topic.name, f), -1) for f in d.frames], np.int32)
     sensor = lookup[d.frame] if len(d.frame) else np.zeros(0, np.int32)
@@ -1025,6 +1080,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
         ``Log.format``, e.g. ``"mcap"``, ``"ros1 bag"``.
     """
     selected = _select(source, options)
+    drop = clock_jump_mode(options) == "drop"
     usable = [t for t in source.topics if not t.problem]
 
     def chosen(role):
@@ -1051,6 +1107,10 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     skipped = dict(scan.dropped)
     if outside:
         skipped["outside the --start/--end window"] = outside
+    back = np.frombuffer(scan.back_times, dtype=np.float64)
+    jumped = int(((back >= lo) & (back < hi)).sum())
+    if drop and jumped:
+        skipped[JUMP_DROPPED] = jumped
     track = _trim_poses(track, lo, hi) if (options.start is not None or options.end is not None) else track
 
     topics = []
@@ -1090,12 +1150,24 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     def chunks() -> Iterator[Readings]:
         if not readings or not sensors:
             return
+        if jumped and not drop:
+            yield from sorted_chunks(log_order(), chunk_size)
+        else:
+            yield from log_order()
+
+    def log_order() -> Iterator[Readings]:
+        """Chunks in log order, each sorted by time; after a clock jump back, the readings
+        earlier than their sensor's latest dropped if so asked."""
         carry: list[Readings] = []
         held = 0
+        latest: dict[tuple[str, str], float] = {}
         stream = source.messages(readings)
         for batch in _batches(stream, chunk_size, lambda t, _raw: per_msg[t.name]):
             for topic, raws, log_ns in batch:
-                r = _readings_of(decode_readings(path, topic, raws, log_ns, extra=extra), topic, index, lo, hi)
+                d = decode_readings(path, topic, raws, log_ns, extra=extra)
+                if drop:
+                    d = _keep(d, ~_after_jump(d, topic, latest))
+                r = _readings_of(d, topic, index, lo, hi)
                 if len(r):
                     carry.append(r)
                     held += len(r)
@@ -1112,5 +1184,6 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
             yield merged.take(np.argsort(merged.time, kind="stable"))
 
     return Log(path=source.path, format=fmt, sensors=sensors, poses=track, chunks=chunks,
-               reading_count=int(counts[inside].sum()), topics=topics, skipped=skipped,
+               reading_count=int(counts[inside].sum()) - (jumped if drop else 0), topics=topics, skipped=skipped,
+               reordered=0 if drop else jumped,
                pose_source=pose_desc)
