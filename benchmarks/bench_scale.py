@@ -1,0 +1,548 @@
+"""Fast and big: certgrid's speed and size measured as ratios in one run (issue 9, parts 1, 3, 4, 6).
+
+Parts (``--parts a,b,c,d,e``, all by default):
+
+a. **Linear in readings.**  Per-reading integration time of bayes, dempster and
+   fuzzy on the synthetic Pioneer 3-DX sonar log of ``certgrid bench``
+   (``certgrid.cli.bench.synthetic_sonar_log``: seed 002's 6 m x 27 m corridor
+   at 10 cm, gate off so every reading is integrated) at 1x (``--sonar``
+   readings) and 10x its length.  Target: 10x / 1x within 1.2.
+b. **Reading, not only integrating.**  An MCAP file of 1,000,000
+   ``sensor_msgs/Range`` readings (16 sonars fired one after the other, one
+   ``nav_msgs/Odometry`` per ring, ROS 2 CDR, zstd chunks; written with the
+   ``mcap`` writer, each message a ``rosbags`` CDR serialisation of its
+   sensor's Range with the stamp and range patched in) built end to end with
+   ``certgrid build run.mcap --robot pioneer3dx`` (in this process, every
+   output format), against only reading and decoding it
+   (``open_log`` and iterating ``Log.chunks()``).  Target: reading <= half
+   of the build.  Judged on the default build (the sonar pose-change gate
+   on, as a user runs it); ``--gate-off`` also builds it with the gate off.
+c. **A big grid.**  ``certgrid build sample_logs/corridor.csv --bounds
+   0,0,200,200 -r 0.05`` (4000 x 4000 cells at 5 cm) with the default
+   ``--max-cells``, for bayes and dempster (the largest cells), in a fresh
+   subprocess each; peak RSS is the child's ``ru_maxrss`` from ``os.wait4``
+   in a small launcher (a child forked from this process would inherit its
+   peak).  Target: it builds.
+d. **Two cores.**  ``certgrid build`` of 4 MCAP sonar logs with ``--jobs 2``
+   against ``--jobs 1`` (subprocesses, wall time).  2.0 is the ceiling on
+   2 cores; issue 9 asks that both cores be used, 1.6 is the bar here.  The
+   serial part (Python start-up and imports) is measured too, and the best
+   speed-up it allows on two idle cores printed beside the measured one.
+e. **Against the floor.**  On the 10x sonar log of (a) (1,000,000 readings):
+   each calculus's integration time against a bare ``np.bincount`` of as many
+   (cell, value) pairs as it scattered, into the same grid (target <= 3), and
+   borenstein's time against bayes's (target <= 3).  Likewise on a synthetic
+   laser log of ``--laser-scans`` 181-beam scans (a robot driving the same
+   corridor, ranges cast to its walls, 8 m max range, 10 cm cells).  Issue 9
+   asks for 100,000 scans; certgrid integrates laser scans one at a time
+   (each cell once per scan), 0.6-1.5 ms a scan here, so 100,000 scans
+   take one to two and a half minutes per calculus and the default is
+   2,000 (``--parts e --laser-scans 100000`` runs the full size, 5 to 10
+   minutes).
+
+Every time is the best of ``--repeat`` runs.  Run from the repository root::
+
+    python benchmarks/bench_scale.py [--parts a,b,c,d,e] [--repeat 2] [--sonar 100000]
+                                     [--laser-scans 2000] [--mcap-readings 1000000] [--jobs-readings 100000]
+                                     [--gate-off] [--profile]
+
+About 3 minutes on the 2-core development machine.  ``--profile`` adds a
+cProfile of the parts whose target is missed (top functions by own time).
+Exit status 1 if a target is missed.
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import math
+import os
+import pstats
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from certgrid.cli.bench import CORRIDOR_BOUNDS, synthetic_sonar_log
+from certgrid.cli.presets import pioneer3dx
+from certgrid.fusion import METHODS
+from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors
+from certgrid.readers import open_log
+from certgrid.readers.base import Log, PoseTrack, Readings, Sensor
+
+ROOT = Path(__file__).resolve().parents[1]
+SONAR_METHODS = ("bayes", "dempster", "fuzzy")
+FIRING = 0.1 / 16  # a ring of 16 sonars fires one sonar after the other within its 0.1 s step
+
+MISSED: list[str] = []
+PROFILE = False  # --profile: cProfile the missed targets of a part at the end of the part
+PENDING: list[tuple[str, object]] = []
+
+
+def verdict(ok: bool, what: str) -> str:
+    if not ok:
+        MISSED.append(what)
+    return "met" if ok else "NOT met"
+
+
+def best_of(fn, repeat: int):
+    """(best wall time, the last run's result)."""
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+# ---------------------------------------------------------------------------
+# Integration against the floor
+
+
+def integration(log, sensors, method: str, bounds, resolution: float, repeat: int, gate=GateSpec(0.0, 0.0)):
+    """Best integration time (build_map's ``integrate_s``: placing and integrating) and the report."""
+    best, info = math.inf, None
+    for _ in range(repeat):
+        r = build_map(log, sensors, METHODS[method], {}, grid=GridSpec(resolution, bounds), gate=gate)
+        if r.info["timings"]["integrate_s"] < best:
+            best, info = r.info["timings"]["integrate_s"], r.info
+        cells = r.grid.width * r.grid.height
+        del r
+    info["grid_cells"] = cells
+    return best, info
+
+
+def bincount_floor(pairs: int, cells: int, repeat: int, batch: int = 1 << 24) -> float:
+    """Best time of a bare np.bincount of ``pairs`` random (cell, float32 value) pairs into ``cells``,
+    in batches of ``batch`` pairs summed into the grid (the same pairs reused: memory stays small)."""
+    rng = np.random.default_rng(1)
+    n = min(pairs, batch)
+    idx = rng.integers(0, cells, n)
+    val = rng.standard_normal(n).astype(np.float32)
+    full, rest = divmod(pairs, n)
+
+    def run():
+        grid = np.zeros(cells)
+        for _ in range(full):
+            grid += np.bincount(idx, weights=val, minlength=cells)
+        if rest:
+            grid += np.bincount(idx[:rest], weights=val[:rest], minlength=cells)
+        return grid
+
+    return best_of(run, repeat)[0]
+
+
+def synthetic_laser_log(n_scans: int, beams: int = 181, max_range: float = 8.0, seed: int = 0,
+                        chunk: int = 65536) -> tuple[Log, list[Sensor]]:
+    """A laser (``beams`` beams over 180 degrees) on a robot driving seed 002's corridor up and down
+    (0.4 m/s, 10 scans a second, weaving 0.5 m about the centre line); ranges cast to the
+    corridor's walls (x 0..27 m, y 0..6 m) with 1 % noise, no return (inf) beyond ``max_range``."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_scans, dtype=np.float64) * 0.1
+    phase = (t * 0.4) % 50.0
+    forward = phase < 25.0
+    x = np.where(forward, 1.0 + phase, 51.0 - phase)
+    y = 3.0 + 0.5 * np.sin(t * 0.3)
+    yaw = np.where(forward, 0.0, math.pi) + rng.normal(0.0, 0.05, n_scans)
+    yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+    bearing = np.linspace(-math.pi / 2, math.pi / 2, beams).astype(np.float32)
+    found = [Sensor("laser", "laser", 0.0, 0.0, 0.0, 0.0, 0.05, max_range)]
+    sensors = resolve_sensors(found, [], "synthetic laser")  # defaults: no_return "clear", no gate
+    per = max(1, chunk // beams)
+    x0, y0, x1, y1 = CORRIDOR_BOUNDS
+
+    def chunks():
+        noise = np.random.default_rng(seed + 1)
+        for a in range(0, n_scans, per):
+            b = min(n_scans, a + per)
+            ang = yaw[a:b, None] + bearing[None, :].astype(np.float64)
+            c, s = np.cos(ang), np.sin(ang)
+            px, py = x[a:b, None], y[a:b, None]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tx = np.where(c > 0, (x1 - px) / c, np.where(c < 0, (x0 - px) / c, np.inf))
+                ty = np.where(s > 0, (y1 - py) / s, np.where(s < 0, (y0 - py) / s, np.inf))
+            r = np.minimum(tx, ty) * (1.0 + noise.normal(0.0, 0.01, tx.shape))
+            r = np.where(r >= max_range, np.inf, r).astype(np.float32)
+            yield Readings.of(np.repeat(t[a:b], beams), np.zeros((b - a) * beams, np.int32), r.ravel(),
+                              np.tile(bearing, b - a))
+
+    poses = PoseTrack(t, x, y, yaw)
+    return Log("synthetic-laser", "synthetic", found, poses, chunks, reading_count=n_scans * beams), sensors
+
+
+def part_a_e_sonar(args, parts: str) -> None:
+    n1, n10 = args.sonar, 10 * args.sonar
+    warm_log, warm_sensors = synthetic_sonar_log(20_000)
+    for m in SONAR_METHODS + ("borenstein",):  # templates and caches
+        build_map(warm_log, warm_sensors, METHODS[m], {}, grid=GridSpec(0.1, CORRIDOR_BOUNDS), gate=GateSpec(0, 0))
+    log1, sensors1 = synthetic_sonar_log(n1)
+    log10, sensors10 = synthetic_sonar_log(n10)
+    rows = {}
+    methods = SONAR_METHODS + (("borenstein",) if "e" in parts else ())
+    for m in methods:
+        t1, info1 = integration(log1, sensors1, m, CORRIDOR_BOUNDS, 0.1, max(args.repeat, 3)) if "a" in parts \
+            else (None, None)
+        t10, info10 = integration(log10, sensors10, m, CORRIDOR_BOUNDS, 0.1, args.repeat)
+        rows[m] = (t1, info1, t10, info10)
+    if "a" in parts:
+        print(f"\n(a) time against log length: synthetic Pioneer 3-DX sonar log (16 sonars, seed 002's 6 m x 27 m "
+              f"corridor at 10 cm, gate off), {n1:,} and {n10:,} readings; integration, best of "
+              f"{max(args.repeat, 3)} / {args.repeat}")
+        for m in SONAR_METHODS:
+            t1, info1, t10, info10 = rows[m]
+            u1 = t1 / info1["readings"]["used"] * 1e6
+            u10 = t10 / info10["readings"]["used"] * 1e6
+            ratio = u10 / u1
+            print(f"  {m:9s} 1x {t1:6.3f} s = {u1:.3f} us/reading; 10x {t10:6.3f} s = {u10:.3f} us/reading; "
+                  f"per-reading time 10x / 1x = {ratio:.3f} (target <= 1.2): {verdict(ratio <= 1.2, f'(a) {m}')}")
+        print("  (peak memory against log length: benchmarks/bench_streaming.py, a real reader and a "
+              "fresh process per build)")
+    if "e" in parts:
+        print(f"\n(e) against the floor, sonar: the {n10:,}-reading log of (a); a bare np.bincount of as many "
+              f"(cell, value) pairs into the same {rows['bayes'][3]['grid_cells']:,}-cell grid; best of "
+              f"{args.repeat}")
+        floors = {}
+        for m in methods:
+            _t1, _i1, t10, info = rows[m]
+            pairs = info["cell_updates"]
+            if pairs not in floors:
+                floors[pairs] = bincount_floor(pairs, info["grid_cells"], args.repeat)
+            floor = floors[pairs]
+            ratio = t10 / floor
+            line = (f"  {m:10s} integrate {t10:6.3f} s, {pairs:,} pairs ({pairs / info['readings']['used']:.0f} a "
+                    f"reading), bincount {floor:.3f} s: ratio {ratio:.2f}")
+            if m in SONAR_METHODS:
+                ok = verdict(ratio <= 3, f"(e) sonar {m} / bincount")
+                line += f" (target <= 3): {ok}"
+                if ok != "met":
+                    profile_missed((f"(e) sonar {m} integration, {n10:,} readings",
+                                    lambda m=m: build_map(log10, sensors10, METHODS[m], {},
+                                                          grid=GridSpec(0.1, CORRIDOR_BOUNDS), gate=GateSpec(0, 0))))
+            print(line)
+        ratio = rows["borenstein"][2] / rows["bayes"][2]
+        print(f"  borenstein / bayes integration time = {rows['borenstein'][2]:.3f} / {rows['bayes'][2]:.3f} s = "
+              f"{ratio:.2f} (target <= 3): {verdict(ratio <= 3, '(e) sonar borenstein / bayes')}")
+    flush_profiles()
+
+
+def part_e_laser(args) -> None:
+    n = args.laser_scans
+    log, sensors = synthetic_laser_log(n)
+    times, infos = {}, {}
+    for m in SONAR_METHODS + ("borenstein",):
+        times[m], infos[m] = integration(log, sensors, m, CORRIDOR_BOUNDS, 0.1, args.repeat, gate=GateSpec())
+    used = infos["bayes"]["readings"]["used"]
+    cells = infos["bayes"]["grid_cells"]
+    traversed = infos["borenstein"]["cell_updates"]  # every cell of every ray, as borenstein scatters them
+    per_scan = times["bayes"] / n
+    size = "the 100,000 scans issue 9 asks for" if n >= 100_000 else \
+        (f"not the 100,000 issue 9 asks for: at {per_scan * 1e3:.2f} ms a scan 100,000 would take "
+         f"{per_scan * 1e5:.0f} s per calculus; --laser-scans 100000 runs them")
+    print(f"\n(e) against the floor, laser: synthetic log of {n:,} scans x 181 beams ({size}), {used:,} beams "
+          f"used, the corridor at 10 cm ({cells:,} cells); best of {args.repeat}")
+    floors = {}
+    for m in SONAR_METHODS:
+        pairs = infos[m]["cell_updates"]
+        if pairs not in floors:
+            floors[pairs] = bincount_floor(pairs, cells, args.repeat)
+        ratio = times[m] / floors[pairs]
+        ok = verdict(ratio <= 3, f"(e) laser {m} / bincount")
+        print(f"  {m:9s} integrate {times[m]:6.3f} s ({times[m] / n * 1e3:.3f} ms a scan), {pairs:,} pairs "
+              f"(each cell once per scan), bincount {floors[pairs]:.3f} s: ratio {ratio:.1f} (target <= 3): {ok}")
+        if ok != "met":
+            profile_missed((f"(e) laser {m} integration, {n:,} scans",
+                                    lambda m=m: build_map(log, sensors, METHODS[m], {},
+                                                          grid=GridSpec(0.1, CORRIDOR_BOUNDS))))
+    floor_all = bincount_floor(traversed, cells, args.repeat)
+    print(f"  against a bincount of every traversed (ray, cell) pair ({traversed:,}, before the once-per-scan "
+          f"reduction), {floor_all:.3f} s: bayes {times['bayes'] / floor_all:.1f}, dempster "
+          f"{times['dempster'] / floor_all:.1f}, fuzzy {times['fuzzy'] / floor_all:.1f}")
+    ratio = times["borenstein"] / times["bayes"]
+    print(f"  borenstein / bayes integration time = {times['borenstein']:.3f} / {times['bayes']:.3f} s = {ratio:.2f} "
+          f"(target <= 3): {verdict(ratio <= 3, '(e) laser borenstein / bayes')}")
+    flush_profiles()
+
+
+# ---------------------------------------------------------------------------
+# MCAP logs of Range readings
+
+
+def write_sonar_mcap(path: Path, n_readings: int, seed: int = 0) -> int:
+    """A Pioneer 3-DX driving the corridor (as the synthetic sonar log), as ROS 2 MCAP: per 0.1 s
+    step one Odometry on /odom, then the 16 sonars' Range messages on /sonar (frame_id the
+    sonar's name, stamped FIRING apart).  Ranges uniform in [0.3, 3.2] m."""
+    from mcap.writer import CompressionType, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    sensors = pioneer3dx()
+    S = len(sensors)
+    steps = math.ceil(n_readings / S)
+    rng = np.random.default_rng(seed)
+    t = 1000.0 + np.arange(steps) * 0.1
+    phase = ((t - 1000.0) * 0.4) % 50.0
+    forward = phase < 25.0
+    x = np.where(forward, 1.0 + phase, 51.0 - phase)
+    y = np.full(steps, 3.0)
+    yaw = np.where(forward, 0.0, math.pi) + rng.normal(0.0, 0.05, steps)
+    ranges = rng.uniform(0.3, 3.2, (steps, S)).astype(np.float32)
+
+    def header(frame):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=frame)
+
+    def stamped(raw: bytes, times: np.ndarray) -> np.ndarray:
+        """One row of bytes per message: ``raw`` with header.stamp set (CDR: 4-byte encapsulation, then sec, nanosec)."""
+        a = np.tile(np.frombuffer(raw, np.uint8), (len(times), 1))
+        ns = np.round(times * 1e9).astype(np.int64)
+        a[:, 4:8] = (ns // 1_000_000_000).astype("<i4").view(np.uint8).reshape(-1, 4)
+        a[:, 8:12] = (ns % 1_000_000_000).astype("<u4").view(np.uint8).reshape(-1, 4)
+        return a
+
+    def patch(a: np.ndarray, raw: bytes, marker: float, fmt: str, values: np.ndarray) -> None:
+        b = struct.pack(fmt, marker)
+        assert raw.count(b) == 1, marker
+        off = raw.index(b)
+        a[:, off:off + len(b)] = values.astype(fmt[0] + fmt[1]).view(np.uint8).reshape(-1, len(b))
+
+    sonar = []
+    for j, s in enumerate(sensors):
+        msg = T["sensor_msgs/msg/Range"](header=header(s.name), radiation_type=0, field_of_view=2 * s.half_angle,
+                                         min_range=0.0, max_range=float(s.max_range), range=1234.5)
+        raw = bytes(store.serialize_cdr(msg, msg.__msgtype__))
+        a = stamped(raw, t + j * FIRING)
+        patch(a, raw, 1234.5, "<f", ranges[:, j])
+        sonar.append(a)
+    V = T["geometry_msgs/msg/Vector3"]
+    odom_msg = T["nav_msgs/msg/Odometry"](
+        header=header("odom"), child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=1111.5, y=2222.5, z=0.0),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=3333.5, w=4444.5)),
+            covariance=np.zeros(36)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36)))
+    raw = bytes(store.serialize_cdr(odom_msg, odom_msg.__msgtype__))
+    odom = stamped(raw, t)
+    for marker, values in ((1111.5, x), (2222.5, y), (3333.5, np.sin(yaw / 2)), (4444.5, np.cos(yaw / 2))):
+        patch(odom, raw, marker, "<d", values)
+    t_ns = np.round(t * 1e9).astype(np.int64).tolist()
+    firing = [round(j * FIRING * 1e9) for j in range(S)]
+    count = 0
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="certgrid benchmarks/bench_scale.py")
+        ids = {}
+        for topic, msgtype in (("/odom", "nav_msgs/msg/Odometry"), ("/sonar", "sensor_msgs/msg/Range")):
+            text, _ = store.generate_msgdef(msgtype, ros_version=2)
+            ids[topic] = w.register_channel(topic, "cdr", w.register_schema(msgtype, "ros2msg", text.encode()))
+        add, c_odom, c_sonar = w.add_message, ids["/odom"], ids["/sonar"]
+        for k, tk in enumerate(t_ns):
+            add(c_odom, log_time=tk, publish_time=tk, data=odom[k].tobytes())
+            for j in range(min(S, n_readings - count)):
+                tj = tk + firing[j]
+                add(c_sonar, log_time=tj, publish_time=tj, data=sonar[j][k].tobytes())
+            count += min(S, n_readings - count)
+        w.finish()
+    return count
+
+
+def read_only(path: Path) -> int:
+    log = open_log(str(path))
+    return sum(len(chunk) for chunk in log.chunks())
+
+
+def cli_build(args: list[str], out: Path) -> dict:
+    from certgrid.cli.main import cli
+
+    cli.main(["build", *args, "-o", str(out), "--overwrite", "-q"], standalone_mode=False)
+    return json.loads(out.with_suffix(".json").read_text())
+
+
+def part_b_mcap(tmp: Path, args) -> None:
+    path = tmp / "range.mcap"
+    t_write, n = best_of(lambda: write_sonar_mcap(path, args.mcap_readings), 1)
+    nogate = tmp / "nogate.toml"  # --gate-off
+    nogate.write_text('[robot]\npreset = "pioneer3dx"\nmin_translation = 0.0\nmin_rotation_deg = 0.0\n')
+    print(f"\n(b) reading against building: {path.name}, {n:,} sensor_msgs/Range + {math.ceil(n / 16):,} "
+          f"nav_msgs/Odometry messages, {path.stat().st_size / 1e6:.1f} MB (ROS 2 CDR, zstd chunks), "
+          f"written in {t_write:.1f} s; best of {args.repeat}")
+    t_read = t_build = t_nogate = math.inf
+    report = report_nogate = None
+    for _ in range(args.repeat):
+        t, count = best_of(lambda: read_only(path), 1)
+        t_read = min(t_read, t)
+        assert count == n, (count, n)
+        t, r = best_of(lambda: cli_build([str(path), "--robot", "pioneer3dx"], tmp / "range"), 1)
+        if t < t_build:
+            t_build, report = t, r
+    runs = [("certgrid build range.mcap --robot pioneer3dx (default: sonar gate on)", t_build, report)]
+    if args.gate_off:
+        t_nogate, report_nogate = best_of(lambda: cli_build([str(path), "-c", str(nogate)], tmp / "range-nogate"), 1)
+        runs.append(("the same with the gate off (-c nogate.toml: min_translation = 0, min_rotation_deg = 0; "
+                     "one run)", t_nogate, report_nogate))
+    for label, tb, r in runs:
+        tm = r["timings"]
+        print(f"  {label}: {tb:.2f} s end to end ({r['readings']['used']:,} of {r['readings']['total']:,} readings "
+              f"integrated; its report: reading chunks {tm['read_s']:.2f} s, placing and integrating "
+              f"{tm['integrate_s']:.2f} s)")
+    print(f"  only reading and decoding (open_log, its first pass included, + every Log.chunks()): {t_read:.2f} s")
+    share = t_read / t_build
+    ok = verdict(share <= 0.5, "(b) reading share of the MCAP build")
+    print(f"  reading / whole build = {t_read:.2f} / {t_build:.2f} = {share:.2f} (target <= 0.5): {ok}")
+    if args.gate_off:
+        print(f"  with the gate off: {t_read:.2f} / {t_nogate:.2f} = {t_read / t_nogate:.2f}")
+    if ok != "met":
+        profile_missed((f"(b) reading the {n:,}-Range MCAP (open_log + chunks)", lambda: read_only(path)))
+        profile_missed((f"(b) certgrid build of the {n:,}-Range MCAP",
+                                lambda: cli_build([str(path), "--robot", "pioneer3dx"], tmp / "range-profile")))
+    flush_profiles()
+    path.unlink()
+
+
+#: Runs ``python ARGS`` in a forked child and prints the child's ``ru_maxrss`` (KiB) and exit code.  The
+#: child is forked from this small launcher, not from the benchmark: ``ru_maxrss`` keeps the peak of the
+#: address space a process had before ``exec``, so a child forked from the benchmark would report its peak.
+LAUNCHER = """
+import os, sys
+pid = os.fork()
+if pid == 0:
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.execv(sys.executable, [sys.executable] + sys.argv[1:])
+_pid, status, usage = os.wait4(pid, 0)
+print(usage.ru_maxrss, os.waitstatus_to_exitcode(status))
+"""
+
+
+def launched(args: list[str]) -> tuple[float, float, str]:
+    """Wall time, peak RSS (MiB) and stderr of ``python ARGS`` in a fresh process."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", LAUNCHER, *args], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    maxrss, code = map(int, proc.stdout.split())
+    if code:
+        raise SystemExit(f"failed ({code}): python {' '.join(args)}\n{proc.stderr}")
+    return wall, maxrss / 1024, proc.stderr
+
+
+def part_c_big(tmp: Path, args) -> None:
+    log = ROOT / "sample_logs" / "corridor.csv"
+    print(f"\n(c) a 4000 x 4000 grid at 5 cm, default --max-cells (100,000,000): {log.relative_to(ROOT)}, "
+          f"every output format, a fresh process each (peak RSS: the child's ru_maxrss)")
+    for m in ("bayes", "dempster"):
+        out = tmp / f"big-{m}"
+        cmd = ["-m", "certgrid.cli.main", "build", str(log), "--bounds", "0,0,200,200", "-r", "0.05", "-m", m,
+               "-o", str(out), "--overwrite", "-q"]
+        wall, rss, _err = launched(cmd)
+        r = json.loads(out.with_suffix(".json").read_text())
+        g = r["grid"]
+        state = r.get("memory", {}).get("grid_bytes")
+        built = g["width"] == 4000 and g["height"] == 4000
+        print(f"  certgrid build corridor.csv --bounds 0,0,200,200 -r 0.05 -m {m}: {g['width']} x {g['height']} = "
+              f"{g['width'] * g['height']:,} cells in {wall:.1f} s, peak RSS {rss:,.0f} MB"
+              + (f" ({rss * 2**20 / state:.1f} x the {state / 2**20:,.0f} MB of map state its report counts)"
+                 if state else "")
+              + f"; builds within the default --max-cells (target): {verdict(built, f'(c) {m} 4000 x 4000')}")
+        for f in out.parent.glob(out.name + ".*"):
+            f.unlink()
+
+
+def part_d_jobs(tmp: Path, args) -> None:
+    n = args.jobs_readings
+    logs = []
+    for k in range(4):
+        p = tmp / f"run{k}.mcap"
+        write_sonar_mcap(p, n, seed=k)
+        logs.append(str(p))
+    print(f"\n(d) two cores: certgrid build of 4 MCAP sonar logs ({n:,} Range readings each), --jobs 2 against "
+          f"--jobs 1, subprocesses, best of {args.repeat}")
+    t = {1: math.inf, 2: math.inf}
+    for _ in range(args.repeat):
+        for jobs in (1, 2):
+            cmd = ["-m", "certgrid.cli.main", "build", *logs, "--robot", "pioneer3dx", "--jobs", str(jobs),
+                   "-o", str(tmp / f"jobs{jobs}") + "/", "--overwrite", "-q"]
+            wall, _rss, _err = launched(cmd)
+            t[jobs] = min(t[jobs], wall)
+    speedup = t[1] / t[2]
+    startup = min(launched(["-c", "import certgrid.cli.main"])[0] for _ in range(args.repeat))
+    amdahl = t[1] / (startup + (t[1] - startup) / 2)
+    print(f"  certgrid build run0.mcap run1.mcap run2.mcap run3.mcap --robot pioneer3dx --jobs N -o maps/: "
+          f"--jobs 1 {t[1]:.2f} s, --jobs 2 {t[2]:.2f} s")
+    print(f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; Python start-up and importing certgrid "
+          f"{startup:.2f} s (serial), so two idle cores could give at most {amdahl:.2f}")
+    print(f"  speed-up {speedup:.2f} (ceiling 2.0 on 2 cores; bar >= 1.6): {verdict(speedup >= 1.6, '(d) --jobs 2')}")
+    for p in logs:
+        Path(p).unlink()
+
+
+def profile_missed(target) -> None:
+    """With --profile, remember (label, fn) of a missed target for :func:`flush_profiles`."""
+    if PROFILE:
+        PENDING.append(target)
+
+
+def flush_profiles() -> None:
+    while PENDING:
+        profile(*PENDING.pop(0))
+
+
+def profile(label: str, fn, top: int = 12) -> None:
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    s = io.StringIO()
+    stats = pstats.Stats(prof, stream=s)
+    stats.sort_stats("tottime").print_stats(top)
+    lines = [ln for ln in s.getvalue().splitlines() if ln.strip()]
+    start = next(i for i, ln in enumerate(lines) if ln.lstrip().startswith("ncalls"))
+    total = next((ln for ln in lines if "function calls" in ln), "")
+    print(f"\nprofile: {label} ({total.strip()})")
+    for ln in lines[start:start + top + 1]:
+        print("  " + ln.replace(str(ROOT) + "/", "").replace(sys.prefix, "<python>"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", default="a,b,c,d,e")
+    ap.add_argument("--repeat", type=int, default=2, help="best of this many runs")
+    ap.add_argument("--sonar", type=int, default=100_000, help="readings of the 1x sonar log (10x: ten times)")
+    ap.add_argument("--laser-scans", type=int, default=2_000)
+    ap.add_argument("--mcap-readings", type=int, default=1_000_000)
+    ap.add_argument("--jobs-readings", type=int, default=100_000, help="Range readings in each of the 4 logs of (d)")
+    ap.add_argument("--gate-off", action="store_true", help="(b): also build the MCAP with the sonar gate off")
+    ap.add_argument("--profile", action="store_true", help="cProfile the parts whose target is missed")
+    args = ap.parse_args()
+    global PROFILE
+    PROFILE = args.profile
+    parts = {p.strip() for p in args.parts.split(",") if p.strip()}
+    t0 = time.perf_counter()
+    print(f"certgrid benchmarks/bench_scale.py: parts {','.join(sorted(parts))}, best of {args.repeat}; "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (other work on the machine slows "
+          f"every number, most of all --jobs 2's)")
+    if parts & {"a", "e"}:
+        part_a_e_sonar(args, "".join(sorted(parts)))
+    if "e" in parts:
+        part_e_laser(args)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if "b" in parts:
+            part_b_mcap(tmp, args)
+        if "c" in parts:
+            part_c_big(tmp, args)
+        if "d" in parts:
+            part_d_jobs(tmp, args)
+        print(f"\n{len(MISSED)} target(s) missed" + (f": {'; '.join(MISSED)}" if MISSED else "")
+              + f" (total {time.perf_counter() - t0:.0f} s, load average now {os.getloadavg()[0]:.2f})")
+    sys.exit(1 if MISSED else 0)
+
+
+if __name__ == "__main__":
+    main()
