@@ -95,7 +95,6 @@ from certgrid.readers.base import CONE_KINDS, Sensor
 from .calculus import Calculus
 from .folds import fold_runs, stable_order
 from .geometry import Frame, ray_cells
-from .moravec import concat
 from .types import Beams, MapResult, Param
 
 F32 = np.float32
@@ -119,6 +118,17 @@ PARAMS = (
     Param("ray_half_angle_deg", 0.5, "certgrid: laser/points beams as narrow lobes",
           "laser/points: lobe half-angle for eq 35 and the lobe test", low=1e-3, high=45.0),
 )
+
+
+def concat(a: Beams | None, b: Beams) -> Beams:
+    """``a`` then ``b`` (``a`` may be None: nothing pending)."""
+    if a is None or not len(a):
+        return b
+    sigma = None
+    if a.sigma is not None or b.sigma is not None:
+        sigma = np.concatenate([np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma for c in (a, b)])
+    return Beams(*(np.concatenate([getattr(a, f), getattr(b, f)])
+                   for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")), sigma)
 
 
 def compose_max_scale(first, second):
