@@ -147,7 +147,8 @@ def bench(readings, size, methods, repeat, as_json):
         click.echo(f"  memory {r['bytes_per_cell']} B/cell = {r['kb_for_table1_grid']:.1f} kB for 002's "
                    f"6 m x 27 m corridor at 10 cm ({t1})")
     targets = {"dempster": ("<= 2", lambda x: x <= 2), "fuzzy": ("<= 2", lambda x: x <= 2),
-               "borenstein": ("< 1", lambda x: x < 1)}
+               "borenstein": ("< 1", lambda x: x < 1), "muriel": ("<= 10", lambda x: x <= 10),
+               "tbf": ("<= 5", lambda x: x <= 5)}
     for name, (text, ok) in targets.items():
         r = next((r for r in rows if r["method"] == name), None)
         if r is not None:

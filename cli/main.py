@@ -329,7 +329,7 @@ def methods(as_json):
         click.echo(f"{m['name']}: {m['summary']}")
         click.echo(f"  references: {m['references']}")
         click.echo(f"  order-dependent: {'yes' if m['order_dependent'] else 'no'}")
-        click.echo(f"  sensor models: {', '.join(m['models']) or 'beam axis only'}")
+        click.echo(f"  sensor models: {', '.join(m['models']) or 'its seed’s own (see the references)'}")
         presets = "; ".join(f"{k}: " + ", ".join(f"{a}={b}" for a, b in v.items()) for k, v in m["presets"].items())
         click.echo(f"  presets: {presets or 'none (--preset has no effect)'}")
         click.echo(f"  layers: {', '.join(m['layers'])}")

@@ -11,9 +11,11 @@ from .borenstein import Borenstein
 from .dempster import Dempster
 from .fuzzy import Fuzzy
 from .moravec import Moravec
+from .muriel import Muriel
+from .tbf import TBF
 
 __all__ = ["METHODS", "PRESETS"]
 
-METHODS = {cls.name: cls for cls in (Bayes, Dempster, Fuzzy, Borenstein, Moravec)}
+METHODS = {cls.name: cls for cls in (Bayes, Dempster, Fuzzy, Borenstein, Moravec, Muriel, TBF)}
 #: Parameter presets any calculus may define (``--preset``); absent: seed 002's values.
 PRESETS = ("ribo-pinz",)
