@@ -42,7 +42,6 @@ Values that are undefined (no positive cell, a zero denominator, no wall) are
 """
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import math
@@ -60,6 +59,8 @@ from certgrid.writers import npz
 from certgrid.readers.base import InputError
 from certgrid.readers.mapfile import FREE, OCCUPIED, load_map
 
+from .common import readable_errors
+
 __all__ = ["compare", "Grid", "load_grid", "cell_offset", "coarsen_truth", "align", "roc_auc",
            "wall_distances", "mahalanobis_figures", "score", "format_table", "render_picture"]
 
@@ -69,21 +70,6 @@ CELL_TOL = 1e-4
 UNKNOWN_GREY = 128
 NPZ_MAGIC = b"PK\x03\x04"
 YAML_SUFFIXES = (".yaml", ".yml")
-
-
-class _Failure(click.ClickException):
-    """Bad input: one line on stderr (``certgrid: file: problem``), exit 1 (as cli/main.py's Failure)."""
-
-    def show(self, file=None):
-        click.echo(f"certgrid: {self.format_message()}", err=True)
-
-
-@contextlib.contextmanager
-def _readable_errors():
-    try:
-        yield
-    except InputError as err:
-        raise _Failure(str(err)) from None
 
 
 # --- loading ----------------------------------------------------------------------------------
@@ -570,7 +556,7 @@ def compare(maps, truth_path, truth_resample, occupied_thresh, free_thresh, as_j
     """
     if free_thresh >= occupied_thresh:
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
-    with _readable_errors():
+    with readable_errors():
         if picture:
             writers.check_outputs([picture], overwrite)
         truth, rows, panels = compare_maps(maps, truth_path, occupied_thresh, free_thresh, truth_resample)
