@@ -3,7 +3,8 @@
 Prints the detected format and reader, the time span, every topic (or CARMEN
 line type) with its type, count and use, the sensors after merging the config
 (kind, mount, lobe, range limits, and where each value came from), the pose
-source, and what would be skipped and why.  It reads the readings once (in
+source, what would be skipped and why, and how many readings came after a
+clock jump back (sorted into time order).  It reads the readings once (in
 chunks) to count them per sensor and to find those outside the pose track.
 
 ``info`` never fails on a readable log: a sensor that neither the log nor the
@@ -101,6 +102,7 @@ def describe(path: str, options: ReadOptions, config_path: str | None = None, se
         "pose_source": log.pose_source, "poses": len(log.poses),
         "pose_span": list(log.poses.span) if len(log.poses) else None,
         "skipped": would_drop, "skipped_topics": skipped_topics, "config": cfg_used,
+        "reordered": log.reordered,
     }
 
 
@@ -161,6 +163,8 @@ def _text(d: dict) -> list[str]:
             out.append(f"  topic {topic}: {why}")
     else:
         out.append("skipped: nothing")
+    if d.get("reordered"):
+        out.append(f"reordered: {d['reordered']} readings after a clock jump back, sorted into time order")
     return out
 
 

@@ -8,12 +8,13 @@ track (small, loaded first) and the range readings as a stream of
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
 import numpy as np
 
-__all__ = ["InputError", "one_line", "CLOCK_JUMPS", "JUMP_DROPPED", "clock_jump_mode", "after_jump", "sorted_chunks", "Sensor", "PoseTrack", "Readings", "Log", "SENSOR_KINDS", "CONE_KINDS", "wrap_angle"]
+__all__ = ["InputError", "one_line", "MAX_COORD", "MAX_TIME", "MIN_HALF_ANGLE", "coord_problem", "time_problem", "CLOCK_JUMPS", "JUMP_DROPPED", "clock_jump_mode", "after_jump", "sorted_chunks", "Sensor", "PoseTrack", "Readings", "Log", "SENSOR_KINDS", "CONE_KINDS", "wrap_angle"]
 
 SENSOR_KINDS = ("sonar", "infrared", "laser", "points")
 #: Kinds whose reading is a cone (a lobe with a half-angle) rather than a ray.
@@ -204,6 +205,33 @@ class Log:
     skipped: dict = field(default_factory=dict)
     pose_source: str | None = None
     reordered: int = 0
+
+
+#: Bounds on what a log may say, past which a number is corruption, not a measurement: float64
+#: cannot place a point to a millimetre beyond 1e12 m, 1e15 s is 30 million years (a log in
+#: nanoseconds, 1.7e18 for today, is in the wrong unit), and a cone narrower than a
+#: microradian is a ray (and its lobe arithmetic would overflow float32).
+MAX_COORD = 1e12
+MAX_TIME = 1e15
+MIN_HALF_ANGLE = 1e-6
+
+
+def coord_problem(value: float) -> str | None:
+    """Why ``value`` is not a usable coordinate or length in metres, or None."""
+    if not math.isfinite(value):
+        return "is not a finite number"
+    if abs(value) > MAX_COORD:
+        return f"is beyond {MAX_COORD:g} m (float64 cannot place a point to a millimetre there)"
+    return None
+
+
+def time_problem(value: float) -> str | None:
+    """Why ``value`` is not a usable time in seconds, or None."""
+    if not math.isfinite(value):
+        return "is not a finite time"
+    if abs(value) > MAX_TIME:
+        return f"is beyond {MAX_TIME:g} s (times are seconds; are these nanoseconds?)"
+    return None
 
 
 #: ``ReadOptions.extra["clock_jumps"]``: what a reader does with readings after a sensor's

@@ -69,8 +69,8 @@ from typing import Iterator
 import numpy as np
 
 from . import ReaderPlugin, ReadOptions, register
-from .base import (JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, clock_jump_mode, sorted_chunks,
-                   wrap_angle)
+from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, InputError, Log, PoseTrack, Readings, Sensor,
+                   clock_jump_mode, coord_problem, sorted_chunks, time_problem, wrap_angle)
 
 __all__ = ["accepts", "open_carmen", "parse_line", "flaser_bearings", "LaserLine", "SonarLine", "OdomLine"]
 
@@ -196,10 +196,10 @@ class _Fields:
             raise InputError(self.where, f"{self.key} {what}: {bad!r} is not a finite number")
         return values
 
-    def positive(self, i: int, what: str, most: float = math.inf) -> float:
+    def positive(self, i: int, what: str, most: float = MAX_COORD, least: float = 0.0) -> float:
         v = self.number(i, what)
-        if not 0 < v <= most:
-            limit = "positive" if most == math.inf else f"in (0, {most:.6g}]"
+        if not least < v <= most:
+            limit = f"in ({least:g}, {most:.6g}]"
             raise InputError(self.where, f"{self.key} {what}: {self.tokens[i]!r} must be {limit}")
         return v
 
@@ -218,7 +218,16 @@ class _Fields:
 
     def pose(self, i: int, what: str) -> tuple[float, float, float]:
         x, y, th = self.floats(i, i + 3, what)
+        for j, v in ((i, x), (i + 1, y)):
+            if why := coord_problem(float(v)):
+                raise InputError(self.where, f"{self.key} {what}: {self.tokens[j]!r} {why}")
         return float(x), float(y), float(th)
+
+    def time(self, i: int) -> float:
+        t = self.number(i, "timestamp")
+        if why := time_problem(t):
+            raise InputError(self.where, f"{self.key} timestamp: {self.tokens[i]!r} {why}")
+        return t
 
 
 def _is_number(text: str) -> bool:
@@ -246,7 +255,7 @@ def _old_laser(f: _Fields) -> LaserLine:
     n = f.count(1, "num_readings")
     f.need(2 + n + 7, layout)
     start, step = flaser_bearings(n)
-    return LaserLine(f.key.lower(), f.number(2 + n + 6, "timestamp"), f.floats(2, 2 + n, "range", finite=False),
+    return LaserLine(f.key.lower(), f.time(2 + n + 6), f.floats(2, 2 + n, "range", finite=False),
                      start, step, None, f.pose(2 + n, "laser pose"), f.pose(5 + n, "odom pose"))
 
 
@@ -280,7 +289,7 @@ def _robot_laser(f: _Fields) -> LaserLine:
     m = f.count(i + 1 + n, "num_remissions")
     p = i + 1 + n + 1 + m
     f.need(p + 12, layout)
-    return LaserLine("robotlaser1", f.number(p + 11, "timestamp"), f.floats(i + 1, i + 1 + n, "range", finite=False),
+    return LaserLine("robotlaser1", f.time(p + 11), f.floats(i + 1, i + 1 + n, "range", finite=False),
                      float(start), float(step), float(max_range), f.pose(p, "laser pose"), f.pose(p + 3, "robot pose"))
 
 
@@ -289,13 +298,16 @@ def _sonar(f: _Fields) -> SonarLine:
     f.need(3, layout)
     n = f.count(2, "num_sonars")
     f.need(3 + 4 * n + 1, layout)
-    return SonarLine(f.number(3 + 4 * n, "timestamp"), f.positive(1, "cone_angle", math.pi),
-                     f.floats(3, 3 + n, "range", finite=False), f.floats(3 + n, 3 + 4 * n, "offset").reshape(n, 3))
+    offsets = f.floats(3 + n, 3 + 4 * n, "offset").reshape(n, 3)
+    if n and np.abs(offsets[:, :2]).max() > MAX_COORD:
+        raise InputError(f.where, f"SONAR offset: {coord_problem(float(np.abs(offsets[:, :2]).max()))}")
+    return SonarLine(f.time(3 + 4 * n), f.positive(1, "cone_angle", math.pi, 2 * MIN_HALF_ANGLE),
+                     f.floats(3, 3 + n, "range", finite=False), offsets)
 
 
 def _odom(f: _Fields) -> OdomLine:
     f.need(8, "x y theta tv rv accel timestamp")
-    return OdomLine(f.number(7, "timestamp"), f.pose(1, "pose"))
+    return OdomLine(f.time(7), f.pose(1, "pose"))
 
 
 def parse_line(where: str, tokens: list[str]):

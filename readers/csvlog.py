@@ -24,7 +24,8 @@ from array import array
 import numpy as np
 
 from . import ReaderPlugin, ReadOptions, register
-from .base import JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, after_jump, clock_jump_mode, wrap_angle
+from .base import (JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, after_jump, clock_jump_mode,
+                   coord_problem, time_problem, wrap_angle)
 
 POSE_COLUMNS = ("x", "y", "yaw")
 F32_MAX = float(np.finfo(np.float32).max)
@@ -147,8 +148,8 @@ class _Scan:
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
-            if not math.isfinite(t):
-                raise InputError(name, f"line {line}: column 'time': {t} is not a finite time")
+            if why := time_problem(t):
+                raise InputError(name, f"line {line}: column 'time': {t} {why}")
             is_pose = cols.pose and all(_cell(cells, cols, c) for c in POSE_COLUMNS)
             is_reading = cols.reading and _cell(cells, cols, "sensor") != ""
             if cols.pose and not is_pose and any(_cell(cells, cols, c) for c in POSE_COLUMNS):
@@ -157,6 +158,9 @@ class _Scan:
                 p = [_number(name, line, c, _cell(cells, cols, c)) for c in POSE_COLUMNS]
                 if not all(math.isfinite(v) for v in p):
                     raise InputError(name, f"line {line}: pose values must be finite numbers")
+                for c, v in zip(POSE_COLUMNS[:2], p):
+                    if why := coord_problem(v):
+                        raise InputError(name, f"line {line}: column '{c}': {v} {why}")
                 for col, v in zip(pose_cols, (t, *p)):
                     col.append(v)
             if is_reading:

@@ -80,8 +80,8 @@ from typing import Callable, Iterable, Iterator, Protocol
 
 import numpy as np
 
-from .base import (JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, after_jump, clock_jump_mode,
-                   sorted_chunks, wrap_angle)
+from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, InputError, Log, PoseTrack, Readings, Sensor,
+                   after_jump, clock_jump_mode, coord_problem, sorted_chunks, wrap_angle)
 
 __all__ = [
     "RANGE", "SCAN", "CLOUD", "ODOMETRY", "POSE", "POSE_COV", "TF",
@@ -464,8 +464,9 @@ def _range_decoded(c: _RangeCols, log_s: np.ndarray) -> Decoded:
     def params(j: int) -> dict:
         r = int(c.radiation[j])
         return {"kind": RADIATION_KINDS.get(r), "radiation_type": r,
-                "half_angle": None if (fov := _limit(c.fov[j], 0.0, math.pi, open_low=True)) is None else fov / 2,
-                "min_range": _limit(c.min_range[j], 0.0), "max_range": _limit(c.max_range[j], 0.0, open_low=True)}
+                "half_angle": None if (fov := _limit(c.fov[j], 2 * MIN_HALF_ANGLE, math.pi)) is None else fov / 2,
+                "min_range": _limit(c.min_range[j], 0.0, MAX_COORD),
+                "max_range": _limit(c.max_range[j], 0.0, MAX_COORD, open_low=True)}
 
     keep, dropped = _count_drops(c.range)
     return Decoded(c.frames, _first_params(c.frame, c.frames, params), time[keep], c.frame[keep],
@@ -483,8 +484,8 @@ def _scan_decoded(c: _ScanCols, log_s: np.ndarray, where: str) -> Decoded:
     bearing = (c.angle_min.astype(np.float64)[msg] + k * c.angle_increment.astype(np.float64)[msg])
 
     def params(j: int) -> dict:
-        return {"kind": "laser", "half_angle": 0.0, "min_range": _limit(c.range_min[j], 0.0),
-                "max_range": _limit(c.range_max[j], 0.0, open_low=True)}
+        return {"kind": "laser", "half_angle": 0.0, "min_range": _limit(c.range_min[j], 0.0, MAX_COORD),
+                "max_range": _limit(c.range_max[j], 0.0, MAX_COORD, open_low=True)}
 
     keep, dropped = _count_drops(c.ranges)
     with np.errstate(over="ignore", invalid="ignore"):
@@ -869,10 +870,11 @@ class _Scan:
         return t
 
     def _finite(self, pose: tuple) -> bool:
-        """False (and counted) for a pose or transform with a NaN or infinite value."""
-        if all(math.isfinite(v) for v in pose):
+        """False (and counted) for a pose or transform with a NaN or infinite value, or a
+        position beyond :data:`~certgrid.readers.base.MAX_COORD`."""
+        if math.isfinite(pose[2]) and not coord_problem(pose[0]) and not coord_problem(pose[1]):
             return True
-        _add(self.dropped, {"poses or transforms with a NaN or infinite value": 1})
+        _add(self.dropped, {"poses or transforms with a NaN, infinite or far-off value": 1})
         return False
 
     def _pose(self, topic: Topic, m, log_s: float) -> None:

@@ -16,9 +16,11 @@ from __future__ import annotations
 import gzip
 import io
 import json
+import math
 import shutil
 import sqlite3
 import struct
+import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -509,6 +511,22 @@ def _(tmp, out):
     return Bad(build(log, out), log, ("topic /sonar: sensor_msgs/msg/Range", "has no field 'range'"))
 
 
+@case("mcap: Range field_of_view 0 and no config")
+def _(tmp, out):
+    recs = [r if r[0] != "/sonar" else (r[0], r[1], r[2], rr.range_msg(rr.ROS2, r[3].header.stamp.sec
+            + r[3].header.stamp.nanosec / 1e9, r[3].header.frame_id, r[3].range, fov=0.0)) for r in rr.recording(rr.ROS2)]
+    log = rr.write_mcap(tmp / "run.mcap", recs)
+    return Bad(build(log, out), log, ("sensor 'sonar0'", "gives its half_angle_deg"))
+
+
+@case("mcap: Range max_range NaN and no config")
+def _(tmp, out):
+    recs = [r if r[0] != "/sonar" else (r[0], r[1], r[2], rr.range_msg(rr.ROS2, r[3].header.stamp.sec
+            + r[3].header.stamp.nanosec / 1e9, r[3].header.frame_id, r[3].range, hi=math.nan)) for r in rr.recording(rr.ROS2)]
+    log = rr.write_mcap(tmp / "run.mcap", recs)
+    return Bad(build(log, out), log, ("sensor 'sonar0'", "gives its max_range"))
+
+
 @case("bag2: --topics selects a custom message type (no decoder for it)")
 def _(tmp, out):
     from rosbags.rosbag2 import Writer
@@ -592,6 +610,11 @@ CSV_BAD = {
                                             "no reading falls inside the pose track's time span"),
     "unconfigured sensor": (csv_rows()[:3] + ["1,,,,s9,1"], "sensor 's9' (line 4) is not configured"),
     "invalid UTF-8 in a row": (csv_rows()[:3] + ["1,,,,s\udcff0,1"], "line 4: not UTF-8 text"),
+    "times in nanoseconds": ([HEADER, "1700000000000000000,0,0,0,,", "1700000000250000000,,,,s0,1"],
+                             "line 2: column 'time': 1.7e+18 is beyond 1e+15 s (times are seconds; are these nanoseconds?)"),
+    "a pose 1e308 m away": (csv_rows()[:3] + ["1,1e308,0,0,,"], "line 4: column 'x': 1e+308 is beyond 1e+12 m"),
+    "sigma that is not positive": (["time,x,y,yaw,sensor,range,bearing,sigma", "0,0,0,0,,,,", "0,,,,s0,1,0,-0.1"],
+                                   "line 3: column 'sigma': -0.1 is not a positive number"),
     "every reading beyond max range": ([HEADER, "0,0,0,0,,", "0.5,,,,s0,7", "1,1,0,0,,"],
                                        "no reading could be used (1 no return (at or beyond max range))"),
 }
@@ -631,6 +654,18 @@ CARMEN_BAD = {
     "garbage bytes in a known line": ("ODOM 1.0 \u00e9\u00e8 0.0 0 0 0 100.0 host 100.0",
                                       "line 6: ODOM pose: '\ufffd\ufffd\ufffd\ufffd' is not a number"),
     "short PARAM line": ("PARAM robot_width", "line 6: PARAM needs at least 3 fields"),
+    "NaN in a pose": ("ODOM nan 0.0 0.0 0 0 0 100.0 host 100.0", "line 6: ODOM pose: 'nan' is not a finite number"),
+    "timestamp in nanoseconds": ("ODOM 0 0 0 0 0 0 1.7e18 host 100.0",
+                                 "line 6: ODOM timestamp: '1.7e18' is beyond 1e+15 s"),
+    "SONAR cone angle of 0": ("SONAR 0 1 1.0 0 0 0 100.3 host 100.3", "line 6: SONAR cone_angle: '0' must be in"),
+    "SONAR cone angle above pi": ("SONAR 4 1 1.0 0 0 0 100.3 host 100.3", "line 6: SONAR cone_angle: '4' must be in"),
+    "SONAR offset far away": ("SONAR 0.5 1 1.0 1e20 0 0 100.3 host 100.3", "line 6: SONAR offset:"),
+    "ROBOTLASER1 max_range of -1": (
+        "ROBOTLASER1 0 -0.5 1.0 0.25 -1 0.01 0 1 1.0 0 0 0 0 0 0 0 0 0 0 0 0 100.0 host 100.0",
+        "line 6: ROBOTLASER1 max_range: '-1' must be in (0,"),
+    "ROBOTLASER1 angular_resolution of 1e308": (
+        "ROBOTLASER1 0 -0.5 1.0 1e308 8 0.01 0 1 1.0 0 0 0 0 0 0 0 0 0 0 0 0 100.0 host 100.0",
+        "line 6: ROBOTLASER1 angular_resolution: '1e308' is not an angle"),
 }
 for _name, (_line, _words) in CARMEN_BAD.items():
     @case(f"carmen: {_name}")
@@ -1117,11 +1152,210 @@ def _(tmp, out):
     return Bad(fuse(out, tmp / "maps"), tmp / "maps", ("is a directory",), code=2)
 
 
+# --- cases that are not errors: what certgrid does, and that it says so -------------------------
+
+def built(tmp: Path, log, *extra) -> dict:
+    """``certgrid build`` of ``log`` (exit 0, no warning): its JSON report, and its map as ``report["npz"]``."""
+    out = tmp / "built"
+    result = invoke(build(log, out, "-q", *extra))
+    assert result.exit_code == 0 and not result.warnings, (result.output, result.warnings)
+    stem = out / Path(str(log)).name.split(".")[0]
+    report = json.loads(Path(f"{stem}.json").read_text())
+    report["npz"] = Path(f"{stem}.npz").read_bytes()
+    shutil.rmtree(out)
+    return report
+
+
+def described(log, *extra) -> dict:
+    """``certgrid info --json`` of ``log``."""
+    result = invoke(["info", log, "--json", *extra])
+    assert result.exit_code == 0 and not result.warnings, (result.output, result.warnings)
+    return json.loads(result.stdout)
+
+
+def _rows_with(*more, drop: int | None = None) -> list[str]:
+    rows = csv_rows()
+    if drop is not None:
+        del rows[drop]
+    return rows + list(more)
+
+
+def _sonar_jump_records():
+    """The ROS 2 recording with sonar0's fourth message stamped a second back."""
+    recs, n = rr.recording(rr.ROS2), 0
+    for i, (topic, msgtype, ns, msg) in enumerate(recs):
+        if topic == "/sonar" and msg.header.frame_id == "sonar0":
+            n += 1
+            if n == 4:
+                recs[i] = (topic, msgtype, ns, rr.range_msg(rr.ROS2, rr.sonar_time(3) - 1.0, "sonar0", 1.0))
+    return recs
+
+
+def fine_csv_duplicate_rows(tmp):
+    rows = csv_rows()
+    log = write_csv(tmp, rows + [rows[4]])  # a reading row twice: both integrated
+    r = built(tmp, log)["readings"]
+    assert r == {"total": 21, "used": 20, "discarded": {"outside pose span": 1}}
+
+
+def fine_csv_duplicate_pose_times(tmp):
+    log = write_csv(tmp, csv_rows() + ["2.00,0.50,0.10,0.000,,"])  # two poses at t = 2: a step
+    assert built(tmp, log)["readings"]["used"] == 19
+    assert described(log)["poses"] == 21
+
+
+def fine_csv_unsorted_times_are_sorted(tmp):
+    rows = csv_rows()
+    (tmp / "sorted").mkdir()
+    same = built(tmp, write_csv(tmp / "sorted", rows))["npz"]
+    rows[10:20] = rows[15:20] + rows[10:15]  # a clock that jumps back
+    log = write_csv(tmp, rows)
+    assert built(tmp, log)["npz"] == same  # the same map, byte for byte
+    assert described(log)["reordered"] == 3
+    assert "reordered: 3 readings after a clock jump back" in invoke(["info", log]).stdout
+
+
+def fine_csv_clock_jumps_dropped(tmp):
+    from certgrid.readers import ReadOptions, open_log
+
+    rows = csv_rows()
+    rows[10:20] = rows[15:20] + rows[10:15]
+    log = open_log(str(write_csv(tmp, rows)), ReadOptions(extra={"clock_jumps": "drop"}))
+    assert log.skipped == {"clock jumped backwards (--clock-jumps drop)": 3} and log.reordered == 0
+    assert log.reading_count == sum(len(c) for c in log.chunks()) == 17
+
+
+def fine_csv_infinite_range_is_no_return(tmp):
+    log = write_csv(tmp, _rows_with(drop=2) + ["0.25,,,,s0,inf"])
+    assert built(tmp, log)["readings"]["discarded"]["no return (at or beyond max range)"] == 1
+
+
+def fine_csv_range_beyond_max_range(tmp):
+    log = write_csv(tmp, _rows_with(drop=2) + ["0.25,,,,s0,1e300"])  # beyond float32 too: inf
+    assert built(tmp, log)["readings"]["discarded"]["no return (at or beyond max range)"] == 1
+
+
+def fine_csv_readings_outside_the_pose_span(tmp):
+    log = write_csv(tmp, csv_rows() + ["-5,,,,s0,1", "50,,,,s0,1"])
+    assert built(tmp, log)["readings"]["discarded"] == {"outside pose span": 3}
+
+
+def fine_csv_single_pose(tmp):
+    log = write_csv(tmp, [HEADER, "1,0,0,0,,", "1,,,,s0,1.5", "1,,,,s0,2.5"])
+    assert built(tmp, log)["readings"] == {"total": 2, "used": 2, "discarded": {}}
+
+
+def fine_csv_byte_order_mark_crlf_and_extra_columns(tmp):
+    (tmp / "plain").mkdir()
+    same = built(tmp, write_csv(tmp / "plain", csv_rows()))["npz"]
+    rows = ["time,x,y,yaw,sensor,range,comment"] + [r + ",hello" for r in csv_rows()[1:]]
+    text = "\ufeff" + "\r\n".join(rows) + "\r\n"  # Excel's CSV: a byte-order mark, CRLF
+    log = tmp / "run.csv"
+    log.write_bytes(text.encode())
+    (tmp / "run.toml").write_text(SONAR_TOML)
+    assert built(tmp, log)["npz"] == same
+
+
+def fine_csv_topics_and_window_are_counted(tmp):
+    log = write_csv(tmp, csv_rows() + ["3.1,,,,s1,1"])
+    doc = described(log, "--topics", "s0")
+    assert doc["skipped"]["not selected (--topics)"] == 1
+    from certgrid.readers import ReadOptions, open_log
+    opened = open_log(str(log), ReadOptions(start=2.0, end=4.0))
+    assert opened.skipped == {"outside the --start/--end window": 16} and opened.reading_count == 5
+
+
+def fine_carmen_unknown_keywords_and_garbage_lines(tmp):
+    lines = rr.carmen_lines()
+    lines[6:6] = ["NEFF 0.5 100.0 host 100.0", "TRUEPOS 0 0 0 100.0 host 100.0", "\x8f\x90 garbage"]
+    log = write_carmen(tmp, lines=lines)
+    assert built(tmp, log)["readings"]["used"] > 0
+    skipped = described(log)["skipped"]
+    assert skipped["unknown line type NEFF"] == 1 and skipped["unknown line type TRUEPOS"] == 1
+    assert sum(n for why, n in skipped.items() if why.startswith("unknown line type \ufffd")) == 1
+
+
+def fine_carmen_nan_ranges_are_dropped_and_counted(tmp):
+    log = write_carmen(tmp)  # the recording's scan 2 has a NaN beam
+    assert described(log)["skipped"]["NaN range"] == 1
+
+
+def fine_carmen_clock_jump_is_sorted(tmp):
+    lines = rr.carmen_lines()
+    sonar = [i for i, line in enumerate(lines) if line.startswith("SONAR")][3]
+    parts = lines[sonar].split()
+    parts[-3] = repr(float(parts[-3]) - 1.0)
+    lines[sonar] = " ".join(parts)
+    log = write_carmen(tmp, lines=lines)
+    assert described(log)["reordered"] == 2  # both sonars of the line
+    assert built(tmp, log)["readings"]["used"] > 0
+
+
+def fine_mcap_nan_range_is_dropped_and_counted(tmp):
+    log, _ = write_log("mcap-zstd", tmp)
+    assert described(log)["skipped"]["NaN range"] == 1
+    assert built(tmp, log)["readings"]["total"] == 41
+
+
+def fine_mcap_unselected_topics_certgrid_cannot_read(tmp):
+    log = rr.write_mcap(tmp / "run.mcap", _with_chatter(rr.ROS2))
+    doc = described(log)
+    chatter = next(t for t in doc["topics"] if t["topic"] == "/chatter")
+    assert chatter["used_as"] == "skipped" and "std_msgs/String" in chatter["why"]
+    assert doc["skipped"]["messages of unused or undecodable types"] == 1
+    assert built(tmp, log)["readings"]["total"] == 41
+
+
+def fine_mcap_sonar_clock_jump_is_sorted(tmp):
+    log = rr.write_mcap(tmp / "run.mcap", _sonar_jump_records())
+    assert described(log)["reordered"] == 1
+    assert built(tmp, log)["readings"]["total"] == 41
+
+
+def fine_mcap_pose_with_nan_is_dropped_and_counted(tmp):
+    recs = rr.recording(rr.ROS2)
+    i = next(i for i, r in enumerate(recs) if r[0] == "/odom")
+    topic, msgtype, ns, _ = recs[i]
+    recs[i] = (topic, msgtype, ns, rr.odometry_msg(rr.ROS2, rr.scan_time(0), math.nan, 0.0, 0.0))
+    log = rr.write_mcap(tmp / "run.mcap", recs)
+    doc = described(log)
+    assert doc["skipped"]["poses or transforms with a NaN, infinite or far-off value"] == 1 and doc["poses"] == 5
+    assert built(tmp, log)["readings"]["used"] > 0
+
+
+def fine_mcap_scan_with_nan_angle_increment(tmp):
+    recs = rr.recording(rr.ROS2)
+    i = next(i for i, r in enumerate(recs) if r[0] == "/scan")
+    topic, msgtype, ns, _ = recs[i]
+    recs[i] = (topic, msgtype, ns, rr.scan_msg(rr.ROS2, rr.scan_time(0), "base_link", rr.scan_ranges(0),
+                                               angle_inc=math.nan))
+    log = rr.write_mcap(tmp / "run.mcap", recs)
+    assert described(log)["skipped"]["beam angle or time not finite"] == 5  # 0 x NaN is NaN too
+    assert built(tmp, log)["readings"]["used"] > 0
+
+
+FINE: dict[str, Callable[[Path], None]] = {
+    name[len("fine_"):].replace("_", " "): fn for name, fn in dict(globals()).items() if name.startswith("fine_")}
+
+
 # ---------------------------------------------------------------------------------------------
 # Running the corpus
 
+def quiet_like_python() -> None:
+    """Warnings as the ``certgrid`` command shows them on stderr: every one, except the
+    categories Python hides by default (deprecations, imports, unclosed resources)."""
+    warnings.simplefilter("always")
+    for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
+        warnings.filterwarnings("ignore", category=category)
+
+
 def invoke(args, stdin=None):
-    return CliRunner().invoke(cli, [str(a) for a in args], input=stdin, catch_exceptions=True)
+    """Run the command line; the warnings it raised (which it would print on stderr) on the result."""
+    with warnings.catch_warnings(record=True) as caught:
+        quiet_like_python()
+        result = CliRunner().invoke(cli, [str(a) for a in args], input=stdin, catch_exceptions=True)
+    result.warnings = [f"{w.category.__name__}: {w.message}" for w in caught]
+    return result
 
 
 def check(bad: Bad, result, out: Path) -> list[str]:
@@ -1134,6 +1368,8 @@ def check(bad: Bad, result, out: Path) -> list[str]:
     lines = result.stderr.splitlines()
     if "Traceback" in result.output + result.stderr:
         problems.append("a traceback was printed")
+    if result.warnings:
+        problems.append(f"warnings printed on stderr: {result.warnings}")
     if bad.code == 1:
         if len(lines) != 1 or not lines[0].startswith("certgrid: "):
             problems.append(f"stderr is not one 'certgrid: ' line: {result.stderr!r}")
@@ -1164,6 +1400,25 @@ def test_corpus(tmp_path, name):
     bad, result, out = run_case(name, tmp_path)
     assert check(bad, result, out) == []
     assert not (tmp_path / "UNPICKLED").exists() and not (tmp_path / "UNSAFE").exists()
+
+
+def test_every_error_names_its_input_file(tmp_path):
+    """Issue 8: every error message names the input file.  All cases at once, so a failure lists
+    every message that does not."""
+    unnamed = []
+    for k, name in enumerate(CASES):
+        tmp = tmp_path / str(k)
+        tmp.mkdir()
+        bad, result, _out = run_case(name, tmp)
+        message = result.stderr.strip().splitlines()[-1:] or [""]
+        if str(bad.file) not in message[0]:
+            unnamed.append(f"{name}: {message[0]!r}")
+    assert unnamed == []
+
+
+@pytest.mark.parametrize("name", list(FINE))
+def test_not_an_error(tmp_path, name):
+    FINE[name](tmp_path)
 
 
 def test_corpus_size():
