@@ -921,6 +921,9 @@ NPZ_DAMAGE = {
         "member 'occupancy' is not a .npy array", "member 'occupancy' is not a .npy array"),
     "member that is not .npy data": (lambda p: rezip(p, lambda n, d: b"plain bytes" if n == "occupancy.npy" else d),
                                      "member 'occupancy' is not a .npy array", "member 'occupancy' is not a .npy array"),
+    "member whose .npy header does not parse": (
+        lambda p: rezip(p, lambda n, d: d.replace(b"(40, 48)", b"(40, 48 ") if n == "occupancy.npy" else d),
+        "member 'occupancy' is not a .npy array", "member 'occupancy' is not a .npy array"),
     "member whose header claims a huge array": (
         lambda p: rezip(p, lambda n, d: _claim(d, b"(4000, 4800)") if n == "occupancy.npy" else d),
         "member 'occupancy' claims shape (4000, 4800)", "member 'occupancy' claims shape (4000, 4800)"),
@@ -1423,4 +1426,4 @@ def test_not_an_error(tmp_path, name):
 
 def test_corpus_size():
     """The README quotes this number; a new case should raise it, never lower it."""
-    assert len(CASES) >= 150, len(CASES)
+    assert len(CASES) >= 219 and len(FINE) >= 18, (len(CASES), len(FINE))

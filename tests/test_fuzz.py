@@ -1,7 +1,8 @@
-"""Fuzzing (issue 8, part 6): hypothesis mutates valid CSV, CARMEN and MCAP logs and
-``certgrid build`` must end in one of two ways -- exit 0 with a valid map (the NPZ loads
-without pickle, occupancy within [0, 1], the JSON report consistent), or exit 1 with one
-``certgrid: FILE: problem`` line -- never a traceback, never a hang.
+"""Fuzzing (issue 8, part 6): hypothesis mutates valid CSV, CARMEN and MCAP logs (and ROS 1
+bags, and the NPZ / map_server maps ``fuse`` and ``compare`` read) and ``certgrid`` must end in
+one of two ways -- exit 0 with a valid map (the NPZ loads without pickle, occupancy within
+[0, 1], the JSON report consistent), or exit 1 with one ``certgrid: FILE: problem`` line --
+never a traceback, never a warning on stderr, never a hang.
 
 Bounded and reproducible: ``derandomize=True`` with no example database, so CI runs the same
 examples every time, a few seconds per test (``CERTGRID_FUZZ_EXAMPLES=2000
@@ -258,3 +259,75 @@ def mcap_seed(variant: str) -> bytes:
        st.lists(binary_mutation(), min_size=1, max_size=4))
 def test_fuzz_mcap(variant, mutations):
     build_and_judge("run.mcap", mutate(mcap_seed(variant), mutations), None)
+
+
+BAGS: dict[str, bytes] = {}
+
+
+def bag_seed(compression: str) -> bytes:
+    if compression not in BAGS:
+        with tempfile.TemporaryDirectory() as tmp:
+            BAGS[compression] = rr.write_bag1(Path(tmp) / "seed.bag",
+                                              compression=None if compression == "none" else compression).read_bytes()
+    return BAGS[compression]
+
+
+@FUZZ
+@given(st.sampled_from(["none", "bz2", "lz4"]), st.lists(binary_mutation(), min_size=1, max_size=4))
+def test_fuzz_ros1_bag(compression, mutations):
+    build_and_judge("run.bag", mutate(bag_seed(compression), mutations), None)
+
+
+# ---------------------------------------------------------------------------------------------
+# Map files: fuse and compare read NPZ archives and map_server YAML + PGM that others made
+
+MAPS: dict[str, bytes] = {}
+
+
+def map_seed() -> dict[str, bytes]:
+    """A real certgrid map of the CSV log: its NPZ, PGM and YAML."""
+    if not MAPS:
+        with tempfile.TemporaryDirectory() as tmp:
+            log = Path(tmp) / "run.csv"
+            log.write_bytes(CSV)
+            (Path(tmp) / "run.toml").write_text(SONAR_TOML)
+            res = CliRunner().invoke(cli, ["build", str(log), "-o", f"{tmp}/m", "-f", "npz,pgm", "-q"])
+            assert res.exit_code == 0, res.output
+            MAPS.update({ext: (Path(tmp) / f"m.{ext}").read_bytes() for ext in ("npz", "pgm", "yaml")})
+    return MAPS
+
+
+@FUZZ
+@given(st.sampled_from(["fuse", "compare npz", "compare truth", "compare pgm", "compare yaml"]),
+       st.lists(binary_mutation(), min_size=1, max_size=4))
+def test_fuzz_map_files(command, mutations):
+    seed = map_seed()
+    target = {"fuse": "npz", "compare npz": "npz", "compare truth": "npz", "compare pgm": "pgm",
+              "compare yaml": "yaml"}[command]
+    with tempfile.TemporaryDirectory(prefix="certgrid-fuzz-") as tmp:
+        tmp = Path(tmp)
+        for ext, data in seed.items():
+            (tmp / f"m.{ext}").write_bytes(mutate(data, mutations) if ext == target else data)
+        (tmp / "good.npz").write_bytes(seed["npz"])
+        out = tmp / "out"
+        out.mkdir()
+        bad = tmp / f"m.{'npz' if target == 'npz' else 'yaml'}"
+        args = {"fuse": ["fuse", tmp / "good.npz", bad, "-o", out / "f", "-q"],
+                "compare truth": ["compare", tmp / "good.npz", "--truth", bad, "--picture", out / "p.png"]
+                }.get(command, ["compare", bad, "--truth", tmp / "good.npz", "--picture", out / "p.png"])
+        with alarm(HANG_SECONDS), warnings.catch_warnings(record=True) as caught:
+            quiet_like_python()
+            result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+        if result.exception is not None and not isinstance(result.exception, SystemExit):
+            raise result.exception
+        assert [str(w.message) for w in caught] == [], "warnings would be printed on stderr"
+        assert "Traceback" not in result.output + result.stderr
+        if result.exit_code == 1:
+            lines = result.stderr.splitlines()
+            assert len(lines) == 1 and lines[0].startswith(f"certgrid: {bad}"), result.stderr
+            assert os.listdir(out) == []
+        else:
+            assert result.exit_code == 0, result.output
+            if command == "fuse":
+                with np.load(out / "f.npz", allow_pickle=False) as z:
+                    assert np.all(np.isfinite(z["occupancy"])) and 0 <= z["occupancy"].min() <= z["occupancy"].max() <= 1

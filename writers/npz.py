@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import tokenize
 import zipfile
 import zlib
 
@@ -103,7 +104,7 @@ def check_members(path: str) -> None:
                 try:
                     version = fmt.read_magic(f)
                     shape, _fortran, dtype = readers.get(version, fmt.read_array_header_2_0)(f)
-                except ValueError as err:
+                except (ValueError, SyntaxError, tokenize.TokenError) as err:  # a garbled header dict
                     raise InputError(path, f"member '{key}' is not a .npy array ({_first_line(err)})") from None
                 header = f.tell()
             if dtype.hasobject:
