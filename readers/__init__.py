@@ -30,6 +30,10 @@ class ReadOptions:
 
     ``start`` and ``end`` are seconds from the start of the log: readings with
     ``start <= t < end`` are read, so consecutive windows split a log exactly.
+    ``extra`` holds reader options: ``clock_jumps`` (``"sort"``, the default, or
+    ``"drop"``: readings earlier than their sensor's latest before them in the
+    log are sorted into time order, counted in ``Log.reordered``, or dropped,
+    counted in ``Log.skipped``), ``z_min`` / ``z_max`` (point clouds).
     """
 
     topics: tuple[str, ...] = ()
