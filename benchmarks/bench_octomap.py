@@ -42,9 +42,9 @@ leaf: unknown).  Two rules, each applied to both maps:
 
 Run from the repository root (``pip install ".[bench]"`` installs octomap-python)::
 
-    python benchmarks/bench_octomap.py [--log PATH] [--repeat 3]
+    python benchmarks/bench_octomap.py [--log PATH] [--repeat 3] [--profile]
 
-About 40 s on the 2-core development machine.
+About 30 s on the 2-core development machine.
 """
 from __future__ import annotations
 
@@ -161,6 +161,29 @@ def print_agreement(title: str, ag: dict) -> None:
           f"{b['free'] / max(1, e['free']):.3f}")
 
 
+def profile_build(build_args: list[str], top: int = 14) -> None:
+    """cProfile of ``certgrid build BUILD_ARGS`` run in this process (after one warm-up run)."""
+    import cProfile
+    import io
+    import pstats
+
+    from certgrid.cli.main import cli
+
+    with tempfile.TemporaryDirectory() as tmp:
+        args = [a if not a.endswith("/intel") else str(Path(tmp) / "intel") for a in build_args]
+        cli.main(["build", *args], standalone_mode=False)
+        prof = cProfile.Profile()
+        prof.enable()
+        cli.main(["build", *args], standalone_mode=False)
+        prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    print("\nprofile of the certgrid build command (own time):")
+    for line in out.getvalue().splitlines():
+        if line.strip() and not line.startswith(("   Ordered", "   List")):
+            print("  " + line.replace(str(ROOT) + "/", "").replace(sys.prefix, "<python>"))
+
+
 def _timed_run(cmd: list[str]) -> tuple[float, int]:
     t0 = time.perf_counter()
     code = subprocess.run(cmd, capture_output=True).returncode
@@ -173,6 +196,8 @@ def main() -> None:
     ap.add_argument("-r", "--resolution", type=float, default=0.05)
     ap.add_argument("--max-range", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
+    ap.add_argument("--profile", action="store_true",
+                    help="cProfile the certgrid build command (in this process) and print the top functions")
     args = ap.parse_args()
     try:
         import octomap
@@ -283,6 +308,8 @@ def main() -> None:
                     agreement(classify(result, Thresholds(0.5, 0.5)), rule05))
     print_agreement("nav2 thresholds for both (p > 0.65 occupied, p < 0.25 free, else unknown)",
                     agreement(classify(result, Thresholds(0.65, 0.25)), nav2))
+    if args.profile:
+        profile_build(cmd[4:])
 
 
 if __name__ == "__main__":

@@ -417,19 +417,27 @@ if pid == 0:
     os.dup2(null, 1)
     os.execv(sys.executable, [sys.executable] + sys.argv[1:])
 _pid, status, usage = os.wait4(pid, 0)
-print(usage.ru_maxrss, os.waitstatus_to_exitcode(status))
+print(usage.ru_maxrss, os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime)
 """
 
 
-def launched(args: list[str]) -> tuple[float, float, str]:
-    """Wall time, peak RSS (MiB) and stderr of ``python ARGS`` in a fresh process."""
-    t0 = time.perf_counter()
+def busy_seconds() -> float:
+    """CPU seconds all processes on the machine have used so far (/proc/stat: all but idle and iowait)."""
+    with open("/proc/stat") as f:
+        ticks = [int(v) for v in f.readline().split()[1:9]]
+    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def launched(args: list[str]) -> tuple[float, float, float, float]:
+    """Wall time, peak RSS (MiB), CPU seconds (the child's and its waited-for workers') of
+    ``python ARGS`` in a fresh process, and the CPU seconds other processes used meanwhile."""
+    b0, t0 = busy_seconds(), time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", LAUNCHER, *args], capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    maxrss, code = map(int, proc.stdout.split())
-    if code:
+    wall, busy = time.perf_counter() - t0, busy_seconds() - b0
+    maxrss, code, cpu = proc.stdout.split()
+    if int(code):
         raise SystemExit(f"failed ({code}): python {' '.join(args)}\n{proc.stderr}")
-    return wall, maxrss / 1024, proc.stderr
+    return wall, int(maxrss) / 1024, float(cpu), max(0.0, busy - float(cpu))
 
 
 def part_c_big(tmp: Path, args) -> None:
@@ -440,7 +448,7 @@ def part_c_big(tmp: Path, args) -> None:
         out = tmp / f"big-{m}"
         cmd = ["-m", "certgrid.cli.main", "build", str(log), "--bounds", "0,0,200,200", "-r", "0.05", "-m", m,
                "-o", str(out), "--overwrite", "-q"]
-        wall, rss, _err = launched(cmd)
+        wall, rss, _cpu, _others = launched(cmd)
         r = json.loads(out.with_suffix(".json").read_text())
         g = r["grid"]
         state = r.get("memory", {}).get("grid_bytes")
@@ -464,19 +472,24 @@ def part_d_jobs(tmp: Path, args) -> None:
     print(f"\n(d) two cores: certgrid build of 4 MCAP sonar logs ({n:,} Range readings each), --jobs 2 against "
           f"--jobs 1, subprocesses, best of {args.repeat}")
     t = {1: math.inf, 2: math.inf}
+    use = {}
     for _ in range(args.repeat):
         for jobs in (1, 2):
             cmd = ["-m", "certgrid.cli.main", "build", *logs, "--robot", "pioneer3dx", "--jobs", str(jobs),
                    "-o", str(tmp / f"jobs{jobs}") + "/", "--overwrite", "-q"]
-            wall, _rss, _err = launched(cmd)
-            t[jobs] = min(t[jobs], wall)
+            wall, _rss, cpu, others = launched(cmd)
+            if wall < t[jobs]:
+                t[jobs], use[jobs] = wall, (cpu / wall, others / wall)
     speedup = t[1] / t[2]
     startup = min(launched(["-c", "import certgrid.cli.main"])[0] for _ in range(args.repeat))
     amdahl = t[1] / (startup + (t[1] - startup) / 2)
     print(f"  certgrid build run0.mcap run1.mcap run2.mcap run3.mcap --robot pioneer3dx --jobs N -o maps/: "
           f"--jobs 1 {t[1]:.2f} s, --jobs 2 {t[2]:.2f} s")
-    print(f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; Python start-up and importing certgrid "
-          f"{startup:.2f} s (serial), so two idle cores could give at most {amdahl:.2f}")
+    for jobs in (1, 2):
+        print(f"  --jobs {jobs}: certgrid kept {use[jobs][0]:.2f} cores busy (its CPU time / wall time); other "
+              f"processes on the machine used {use[jobs][1]:.2f} cores meanwhile")
+    print(f"  Python start-up and importing certgrid {startup:.2f} s (serial), so two idle cores could give about "
+          f"{amdahl:.2f} (Amdahl)")
     print(f"  speed-up {speedup:.2f} (ceiling 2.0 on 2 cores; bar >= 1.6): {verdict(speedup >= 1.6, '(d) --jobs 2')}")
     for p in logs:
         Path(p).unlink()
