@@ -16,7 +16,7 @@ from certgrid.fusion import METHODS, PRESETS
 from certgrid.fusion.pipeline import MAX_CELLS, GateSpec, GridSpec, build_map, resolve_sensors, sensor_groups
 from certgrid.fusion.types import resolve_params
 from certgrid.readers import ReadOptions, open_log
-from certgrid.readers.base import InputError
+from certgrid.readers.base import CLOCK_JUMPS, InputError
 from certgrid import writers
 
 from .bench import bench
@@ -105,6 +105,8 @@ def peak_rss_bytes() -> int:
 @click.option("--pose-source", metavar="TOPIC", help="Pose topic when the log has several.")
 @click.option("--poses", "poses_from", type=click.Path(exists=False), metavar="LOG",
               help="Take the robot poses from this log (any format) instead of the map's log.")
+@click.option("--clock-jumps", type=click.Choice(CLOCK_JUMPS), default="sort", show_default=True,
+              help="Readings whose time runs backwards: sort them into time order, or drop them (counted).")
 @click.option("--start", type=float, help="Skip readings before this many seconds from the log start.")
 @click.option("--end", type=float, help="Skip readings after this many seconds from the log start.")
 @click.option("-o", "--output", metavar="PATH", help="Output folder (ends in /, or exists) or path stem [default: .].")
@@ -137,7 +139,7 @@ def peak_rss_bytes() -> int:
               help="Build this many maps at once, in separate processes.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
 def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, resolution, bounds, max_range,
-          topics, pose_source, poses_from, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
+          topics, pose_source, poses_from, clock_jumps, start, end, output, formats, overwrite, pgm_mode, png_style, occupied_thresh,
           free_thresh, max_pose_gap, max_cells, decay, snapshot_every, parts, engine, scheduler, jobs, quiet):
     """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
 
@@ -168,7 +170,8 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
                                "each method's maps go to a subfolder named after it")
     settings = BuildSettings(
         preset, fusion, group_specs, config_path, robot, tuple(sets), resolution, bounds, max_range,
-        ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source, start=start, end=end),
+        ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source, start=start, end=end,
+                    extra={"clock_jumps": clock_jumps}),
         tuple(formats), overwrite, pgm_mode, png_style, writers.Thresholds(occupied_thresh, free_thresh),
         quiet or jobs > 1, max_pose_gap, max_cells, decay, snapshot_every, poses_from, parts, engine, scheduler,
         jobs)
@@ -276,13 +279,15 @@ def make_map(log_path: str, method: str, st: BuildSettings) -> tuple:
                            groups=groups, max_cells=st.max_cells, decay=st.decay,
                            snapshot_every=st.snapshot_every, progress=bar.update)
     context = {"log_path": log_path, "path": log.path, "format": log.format, "cfg_path": cfg_path,
-               "robot_preset": cfg.preset, "sensors": sensors}
+               "robot_preset": cfg.preset, "sensors": sensors,
+               "reader": {"skipped": dict(log.skipped), "reordered": int(log.reordered)}}
     return result, context
 
 
 def write_map(result, context: dict, stem: str, method: str, st: BuildSettings) -> str:
     """Complete the report, render and write every output; the summary line."""
     log_path, cfg_path = context["log_path"], context["cfg_path"]
+    result.info["reader"] = context["reader"]  # what the reader left out, or put back in time order
     result.info.update({
         "version": certgrid_version(),
         "inputs": [{"path": context["path"], "format": context["format"],
@@ -300,9 +305,11 @@ def write_map(result, context: dict, stem: str, method: str, st: BuildSettings) 
                            png_style=st.png_style)
     writers.write_outputs(files, st.overwrite)
     r = result.info["readings"]
-    dropped = ", ".join(f"{n} {why}" for why, n in r["discarded"].items())
+    dropped = ", ".join(f"{n} {why}" for why, n in {**context["reader"]["skipped"], **r["discarded"]}.items())
+    reordered = context["reader"]["reordered"]
     return (f"{context['path']}: {method}, {r['used']} of {r['total']} readings used"
             + (f" (dropped: {dropped})" if dropped else "")
+            + (f"; {reordered} put back in time order after clock jumps" if reordered else "")
             + f"; config {cfg_path or 'none'}; wrote {', '.join(files)}")
 
 

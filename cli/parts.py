@@ -82,7 +82,13 @@ def build_in_parts(log_path: str, method: str, st) -> tuple:
     result.info.update(_merged_info(maps, params, time.perf_counter() - t0))
     result.info["engine"] = {"name": st.engine, "parts": len(tasks), "parts_with_readings": len(maps),
                              "scheduler": st.scheduler, "windows": [list(w) for _, _, _, w in tasks]}
-    return result, built[0][1]
+    context = dict(built[0][1])
+    skipped: dict = {}
+    for _, part in built:
+        for why, n in part["reader"]["skipped"].items():
+            skipped[why] = skipped.get(why, 0) + n
+    context["reader"] = {"skipped": skipped, "reordered": sum(part["reader"]["reordered"] for _, part in built)}
+    return result, context
 
 
 def _merged_info(maps: list, params: dict, wall: float) -> dict:

@@ -104,15 +104,31 @@ def resolve_sensors(found: list[Sensor], configured: list[Sensor], where: str,
     return out
 
 
-def plan_grid(log: Log, sensors: list[Sensor], spec: GridSpec) -> Grid:
+def plan_grid(log: Log, sensors: list[Sensor], spec: GridSpec, max_cells: int = MAX_CELLS,
+              bytes_per_cell: int = 8) -> Grid:
     """The user's bounds, or the pose track's bounding box grown by the
-    farthest a sensor can see (mount offset plus max range)."""
+    farthest a sensor can see (mount offset plus max range).
+
+    A grid of more than ``max_cells`` cells (however large, even infinite:
+    a sensor 1e308 m away) is an InputError before anything is allocated.
+    """
     if spec.bounds is not None:
-        return Grid.covering(*spec.bounds, spec.resolution, snap=False)
-    reach = max((math.hypot(s.x, s.y) + s.max_range for s in sensors), default=0.0)
-    p = log.poses
-    return Grid.covering(float(p.x.min()) - reach, float(p.y.min()) - reach,
-                         float(p.x.max()) + reach, float(p.y.max()) + reach, spec.resolution)
+        box = spec.bounds
+    else:
+        reach = max((math.hypot(s.x, s.y) + s.max_range for s in sensors), default=0.0)
+        p = log.poses
+        box = (float(p.x.min()) - reach, float(p.y.min()) - reach,
+               float(p.x.max()) + reach, float(p.y.max()) + reach)
+    with np.errstate(over="ignore", invalid="ignore"):
+        w = (box[2] - box[0]) / spec.resolution
+        h = (box[3] - box[1]) / spec.resolution
+        cells = w * h
+    if not (math.isfinite(cells) and cells <= max_cells):
+        size = (f"{math.ceil(w):,} x {math.ceil(h):,} = {math.ceil(w) * math.ceil(h):,} cells (about "
+                f"{cells * bytes_per_cell / 1e9:.3g} GB)" if math.isfinite(cells) else "unbounded")
+        raise InputError(log.path, f"the map would be {size}, over --max-cells {max_cells:,}; "
+                         f"bound it with --bounds or a coarser --resolution")
+    return Grid.covering(*box, spec.resolution, snap=spec.bounds is None)
 
 
 @dataclass
@@ -297,13 +313,8 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
                          f"bayes, dempster and fuzzy)")
     if groups is not None and calculus.combining is None:
         raise InputError("--fusion sensor", f"{calculus.name} maps cannot be combined: {calculus.no_combining}")
-    g = plan_grid(log, sensors, grid)
-    if g.width * g.height > max_cells:
-        per_cell = calculus(Frame(Grid(0.0, 0.0, 1.0, 1, 1), 0), sensors, params).bytes_per_cell()
-        need = g.width * g.height * per_cell * (len(groups) if groups else 1)
-        raise InputError(log.path, f"the map would be {g.width} x {g.height} = {g.width * g.height:,} cells "
-                         f"(about {need / 1e9:.1f} GB), over --max-cells {max_cells:,}; bound it with --bounds "
-                         f"or a coarser --resolution")
+    per_cell = calculus(Frame(Grid(0.0, 0.0, 1.0, 1, 1), 0), sensors, params).bytes_per_cell()
+    g = plan_grid(log, sensors, grid, max_cells, per_cell * (len(groups) if groups else 1))
     cones = [(s, p) for s, p in zip(sensors, params) if s.kind in CONE_KINDS]
     reach = max((s.max_range + calculus.margin(s, p) for s, p in cones), default=0.0)
     frame = Frame.for_reach(g, reach)

@@ -113,3 +113,31 @@ def test_readings_across_a_pose_gap_are_dropped_and_counted(tmp_path, run):
     assert readings["used"] == 3 and readings["discarded"] == {"pose gap over --max-pose-gap": 2}
     res = run("build", log, "-c", cfg, "-o", f"{tmp_path}/b/", "-q")
     assert json.loads((tmp_path / "b" / "gap.json").read_text())["readings"]["used"] == 5
+
+
+@pytest.mark.parametrize("mode", ["sort", "drop"])
+def test_clock_jumps_are_sorted_or_dropped_and_reported(tmp_path, run, mode):
+    log = write(tmp_path / "jump.csv", "time,x,y,yaw,sensor,range\n0,1,3,0,,\n5,2,3,0,,\n"
+                                       "1,,,,s0,1.0\n3,,,,s0,1.2\n2,,,,s0,1.1\n4,,,,s0,1.3\n")
+    write(tmp_path / "jump.toml", SONAR_TOML + "[robot]\nmin_translation = 0.0\nmin_rotation_deg = 0.0\n")
+    res = run("build", log, "--clock-jumps", mode, "-o", f"{tmp_path}/out/", "-f", "json")
+    assert res.exit_code == 0, res.output
+    report = json.loads((tmp_path / "out" / "jump.json").read_text())
+    if mode == "sort":
+        assert report["readings"]["used"] == 4 and report["reader"]["reordered"] == 1
+        assert "1 put back in time order after clock jumps" in res.stderr
+    else:
+        assert report["readings"]["used"] == 3
+        assert report["reader"]["skipped"] == {"clock jumped backwards (--clock-jumps drop)": 1}
+        assert "1 clock jumped backwards" in res.stderr
+
+
+def test_sizes_from_the_command_line_or_config_never_overflow(tmp_path, run):
+    for args in (["--bounds=-1e308,-1e308,1e308,1e308"], ["--set", "sensors.sonar0.max_range=1e308"],
+                 ["--set", "sensors.sonar0.x=1e308"]):
+        res = run("build", CORRIDOR, *args, "-o", f"{tmp_path}/out/")
+        assert res.exit_code == 1, (args, res.output)
+        assert res.stderr.strip().splitlines() == [f"certgrid: {CORRIDOR}: the map would be unbounded, over "
+                                                   f"--max-cells 100,000,000; bound it with --bounds or a "
+                                                   f"coarser --resolution"]
+    assert files_in(tmp_path / "out") == []
