@@ -362,3 +362,28 @@ def test_stable_order_is_a_stable_argsort():
     for top in (10, 70_000, 5_000_000_000):
         key = rng.integers(0, top, 5000)
         np.testing.assert_array_equal(stable_order(key), np.argsort(key, kind="stable"))
+
+
+SAMPLE_LOGS = ["corridor.csv", "corridor.mcap", "corridor.bag", "corridor_ros2", "corridor_effects.csv",
+               "corridor_stereo.csv"]
+
+
+@pytest.mark.parametrize("log", SAMPLE_LOGS)
+def test_every_calculus_on_every_sample_log(tmp_path, run, log):
+    """All seven calculi on each sample: a valid map of the corridor, whose occupied cells sit on its walls."""
+    methods = ",".join(sorted(METHODS))
+    res = run("build", ROOT / "sample_logs" / log, "-m", methods, "-o", f"{tmp_path}/", "-q", "-f", "npz")
+    assert res.exit_code == 0, res.output
+    stem = log.split(".")[0]
+    for method in sorted(METHODS):
+        d = np.load(tmp_path / method / f"{stem}.npz", allow_pickle=False)
+        occ, seen = d["occupancy"], d["observed"]
+        assert occ.dtype == np.float32 and 0 <= occ.min() and occ.max() <= 1, method
+        # tbf observes only what its triangulation points touch
+        assert (0.1 if method == "tbf" else 0.2) < seen.mean() < 1, method
+        walls = (occ > 0.65) & seen
+        if walls.any():  # moravec and borenstein may mark few cells above 0.65 on a short log
+            y = d["origin"][1] + (np.nonzero(walls)[0] + 0.5) * d["resolution"]
+            near = (np.abs(y - 2.0) < 0.5) | (np.abs(y - 4.0) < 0.5)  # the corridor's walls
+            # fuzzy's conservative map keeps the wedges of outlier readings beyond the walls occupied
+            assert near.mean() > (0.5 if method == "fuzzy" else 0.8), (method, near.mean())
