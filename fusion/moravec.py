@@ -58,16 +58,6 @@ PARAMS = LOBE_PARAMS + (
 )
 
 
-def concat(a: Beams | None, b: Beams) -> Beams:
-    if a is None or not len(a):
-        return b
-    sigma = None
-    if a.sigma is not None or b.sigma is not None:
-        sigma = np.concatenate([np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma for c in (a, b)])
-    return Beams(*(np.concatenate([getattr(a, f), getattr(b, f)])
-                   for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")), sigma)
-
-
 class Moravec(Calculus):
     """Single certainty grid with Moravec's hit / no-hit formulas; see the module docstring."""
 
@@ -102,7 +92,7 @@ class Moravec(Calculus):
         """Apply every complete batch; the last one waits for the next chunk."""
         if self.t0 is None and len(beams):
             self.t0 = float(beams.time[0])
-        beams = concat(self.pending, beams)
+        beams = Beams.joined(self.pending, beams)
         batch = self.batches(beams.time)
         done = batch < batch[-1]
         self.pending = beams.take(~done)

@@ -120,17 +120,6 @@ PARAMS = (
 )
 
 
-def concat(a: Beams | None, b: Beams) -> Beams:
-    """``a`` then ``b`` (``a`` may be None: nothing pending)."""
-    if a is None or not len(a):
-        return b
-    sigma = None
-    if a.sigma is not None or b.sigma is not None:
-        sigma = np.concatenate([np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma for c in (a, b)])
-    return Beams(*(np.concatenate([getattr(a, f), getattr(b, f)])
-                   for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")), sigma)
-
-
 def compose_max_scale(first, second):
     """x -> max(c x, m) twice is one: max(c1 c2 x, max(c2 m1, m2)) (c >= 0)."""
     (c1, m1), (c2, m2) = first, second
@@ -263,7 +252,7 @@ class TBF(Calculus):
     # -- readings into scans ---------------------------------------------------------
     def integrate(self, beams: Beams) -> None:
         """Complete scans are triangulated; the last scan of a chunk waits for the next chunk."""
-        beams = concat(self.state["pending"], beams)
+        beams = Beams.joined(self.state["pending"], beams)
         if not len(beams):
             return
         scan = scan_numbers(beams.time, beams.sensor)

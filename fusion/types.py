@@ -39,6 +39,18 @@ class Beams:
                      self.yaw[keep], self.range[keep], self.occupied[keep],
                      None if self.sigma is None else self.sigma[keep])
 
+    @staticmethod
+    def joined(a: "Beams | None", b: "Beams") -> "Beams":
+        """``a`` then ``b`` (``a`` may be None or empty: nothing pending)."""
+        if a is None or not len(a):
+            return b
+        sigma = None
+        if a.sigma is not None or b.sigma is not None:
+            sigma = np.concatenate([np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma
+                                    for c in (a, b)])
+        return Beams(*(np.concatenate([getattr(a, f), getattr(b, f)])
+                       for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")), sigma)
+
 
 @dataclass
 class MapResult:
