@@ -27,7 +27,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 
 from . import ReaderPlugin, ReadOptions, register
@@ -203,23 +203,24 @@ class McapSource:
                     # Overlapping chunks: mcap's log-time merge (a heap, ~4x slower, holding the
                     # chunks that overlap).  No summary or no chunks: mcap streams the records;
                     # never in log-time order there, which would load the whole file.
-                    records = ((c, m) for _s, c, m in reader.iter_messages(
+                    records = ((c, m.log_time, m.data) for _s, c, m in reader.iter_messages(
                         topics=list(wanted), log_time_order=self.overlapping))
-                for channel, message in records:
-                    yield wanted[channel.topic], message.log_time, message.data
+                for channel, log_time, data in records:
+                    yield wanted[channel.topic], log_time, data
             except _MCAP_ERRORS as err:
                 raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
 
 
-def _chunks_in_file_order(f, summary, wanted: dict) -> Iterator[tuple[Channel, Message]]:
-    """Messages of the ``wanted`` topics, one chunk in memory at a time, in file order.
+def _chunks_in_file_order(f, summary, wanted: dict) -> Iterator[tuple[Channel, int, bytes]]:
+    """``(channel, log_time, data)`` of the ``wanted`` topics, one chunk in memory at a time, in file order.
 
     mcap's own file-order read (``iter_messages(log_time_order=False)``, mcap
     1.6) queues every chunk index first and appends each chunk's messages
     behind them, so it decompresses the whole file before yielding its first
     message (about 0.5 GB per million Range messages).  This reads the chunks
     the chunk index lists for the wanted channels, as the library does, but
-    yields each chunk's messages before reading the next.
+    yields each chunk's messages before reading the next, walking the
+    decompressed records itself (:func:`_chunk_messages`).
     """
     channels = {cid: c for cid, c in summary.channels.items() if c.topic in wanted}
     for index in sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset):
@@ -227,9 +228,39 @@ def _chunks_in_file_order(f, summary, wanted: dict) -> Iterator[tuple[Channel, M
             continue  # the chunk holds none of the wanted channels
         f.seek(index.chunk_start_offset + 1 + 8)  # opcode and record length
         chunk = Chunk.read(ReadDataStream(f))
-        for record in breakup_chunk(chunk, validate_crc=True):
-            if isinstance(record, Message) and record.channel_id in channels:
-                yield channels[record.channel_id], record
+        yield from _chunk_messages(chunk, channels)
+
+
+#: MCAP record opcodes (mcap spec): a Message record is channel_id u16, sequence u32,
+#: log_time u64, publish_time u64, then its data.
+_MESSAGE = 0x05
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+
+
+def _chunk_messages(chunk: Chunk, channels: dict) -> Iterator[tuple[Channel, int, bytes]]:
+    """The messages of ``channels`` in one chunk: decompressed and CRC-checked as mcap does
+    (``get_chunk_data_stream``), then walked record by record with ``struct`` — about five
+    times faster than building mcap's record objects, which is most of reading a Range log."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)
+    pos, head, unpack = 0, _MESSAGE_HEAD.size, _MESSAGE_HEAD.unpack_from
+    while pos < size:
+        if pos + 9 > size:
+            raise EOFError(f"chunk record header cut at byte {pos} of {size}")
+        opcode = data[pos]
+        length = int.from_bytes(data[pos + 1:pos + 9], "little")
+        body = pos + 9
+        end = body + length
+        if end > size:
+            raise EOFError(f"chunk record of {length} bytes at byte {pos} runs past the chunk's {size}")
+        if opcode == _MESSAGE:
+            if length < head:
+                raise EOFError(f"message record of {length} bytes at byte {pos}")
+            channel_id, _seq, log_time, _publish = unpack(data, body)
+            channel = channels.get(channel_id)
+            if channel is not None:
+                yield channel, log_time, data[body + head:end]
+        pos = end
 
 
 def _chunks_overlap(indexes) -> bool:
