@@ -46,8 +46,6 @@ import io
 import json
 import math
 import os
-import zipfile
-import zlib
 from dataclasses import dataclass
 
 import click
@@ -55,10 +53,9 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from certgrid import writers
-from certgrid.writers import npz
 from certgrid.readers.base import InputError
-from certgrid.readers.mapfile import FREE, OCCUPIED, load_map
 
+from . import maps
 from .common import readable_errors
 
 __all__ = ["compare", "Grid", "load_grid", "cell_offset", "coarsen_truth", "align", "roc_auc",
@@ -100,94 +97,15 @@ class Grid:
         return self.occupied | self.free
 
 
-#: What reading a damaged archive raises (zlib: corrupt deflate data; zipfile: an unknown
-#: compression method, an encrypted member).
-_ZIP_ERRORS = (OSError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, RuntimeError)
-
-
-def _npz_member(path: str, archive, key: str) -> np.ndarray:
-    try:
-        value = archive[key]
-    except ValueError as err:
-        if "allow_pickle" in str(err):  # an object array: numpy refuses it before unpickling anything
-            raise InputError(path, f"refused: member {key!r} is a pickled object array ({err})") from None
-        raise InputError(path, f"cannot read member {key!r} ({_first_line(err)})") from None
-    except _ZIP_ERRORS as err:
-        raise InputError(path, f"cannot read member {key!r} ({_first_line(err)})") from None
-    if not isinstance(value, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
-        raise InputError(path, f"cannot read member {key!r} (not a .npy array)")
-    return value
-
-
-def _first_line(err: BaseException) -> str:
-    text = str(err).strip() or type(err).__name__
-    return text.splitlines()[0]
-
-
-def _npz_number(path: str, key: str, value: np.ndarray) -> float:
-    if value.shape != () or value.dtype.kind not in "iuf" or not math.isfinite(float(value)):
-        raise InputError(path, f"'{key}' must be one finite number, not {value.dtype} of shape {value.shape}")
-    return float(value)
-
-
-def load_npz(path: str, occupied_thresh: float, free_thresh: float) -> Grid:
-    """A certgrid NPZ, checked key by key; every member is read with ``allow_pickle=False``."""
-    try:
-        npz.check_members(path)  # before numpy allocates what a member's header claims
-        with np.load(path, allow_pickle=False) as archive:
-            members = {key: _npz_member(path, archive, key) for key in archive.files}
-    except (ValueError, *_ZIP_ERRORS) as err:
-        raise InputError(path, f"not a readable .npz archive ({_first_line(err)})") from None
-    missing = [k for k in ("occupancy", "observed", "resolution", "origin") if k not in members]
-    if missing:
-        raise InputError(path, f"not a certgrid map: missing key{'s' if len(missing) > 1 else ''} "
-                               f"{', '.join(missing)}")
-    occ, observed = members["occupancy"], members["observed"]
-    if occ.ndim != 2 or occ.dtype.kind != "f" or min(occ.shape) == 0:
-        raise InputError(path, f"'occupancy' must be a 2-D float grid, not {occ.dtype} of shape {occ.shape}")
-    if observed.shape != occ.shape or observed.dtype != np.bool_:
-        raise InputError(path, f"'observed' must be bool of shape {occ.shape}, "
-                               f"not {observed.dtype} of shape {observed.shape}")
-    resolution = _npz_number(path, "resolution", members["resolution"])
-    if resolution <= 0:
-        raise InputError(path, f"'resolution' must be positive, not {resolution}")
-    origin = members["origin"]
-    if origin.shape != (3,) or origin.dtype.kind not in "iuf" or not np.all(np.isfinite(origin)):
-        raise InputError(path, f"'origin' must be 3 finite numbers [x, y, yaw], not shape {origin.shape}")
-    score = occ.astype(np.float64)
-    seen = score[observed]
-    if not np.all((seen >= 0.0) & (seen <= 1.0)):
-        raise InputError(path, "'occupancy' of observed cells must lie in [0, 1]")
-    method = members.get("method")
-    method = str(method[()]) if method is not None and method.shape == () else "npz"
-    return Grid(path=path, method=method, score=score, observed=observed.copy(),
-                occupied=observed & (score > occupied_thresh), free=observed & (score < free_thresh),
-                resolution=resolution, origin=tuple(float(v) for v in origin))
-
-
-def load_mapserver(path: str) -> Grid:
-    """A map_server YAML + image: 100 occupied, 0 free, other values unknown; score ``value / 100``."""
-    m = load_map(path)
-    values = m.occupancy.astype(np.int16)
-    observed = values >= 0
-    score = np.where(observed, values / 100.0, 0.5).astype(np.float64)
-    return Grid(path=path, method="map_server", score=score, observed=observed,
-                occupied=values == OCCUPIED, free=values == FREE,
-                resolution=float(m.resolution), origin=tuple(float(v) for v in m.origin))
-
-
 def load_grid(path: str, occupied_thresh: float, free_thresh: float) -> Grid:
-    """A map or truth by its content: a zip archive is an NPZ, a ``.yaml``/``.yml`` a map_server map."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(4)
-    except OSError as err:
-        raise InputError(path, f"cannot read ({err.strerror})") from None
-    if head == NPZ_MAGIC:
-        return load_npz(path, occupied_thresh, free_thresh)
-    if path.lower().endswith(YAML_SUFFIXES):
-        return load_mapserver(path)
-    raise InputError(path, "not a map: expected a certgrid .npz or a map_server .yaml (beside its image)")
+    """A map or truth (a certgrid NPZ or a map_server YAML, by content; see :func:`certgrid.cli.maps.load`)
+    in three classes: an NPZ's observed cells above / below the thresholds, a map_server map's own."""
+    m = maps.load(path)
+    cls = maps.classes(m, occupied_thresh, free_thresh)
+    score = np.where(m.observed, m.occupancy, 0.5)
+    return Grid(path=path, method=m.method, score=score, observed=m.observed.copy(),
+                occupied=cls == maps.OCCUPIED_CLASS, free=cls == maps.FREE_CLASS,
+                resolution=m.resolution, origin=m.origin)
 
 
 # --- alignment --------------------------------------------------------------------------------

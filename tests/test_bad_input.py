@@ -788,19 +788,19 @@ def _(tmp, out):
 
 @case("compare: map NPZ holding a pickled object array")
 def _(tmp, out):
-    return Bad(compare(out, _pickled_map(tmp), truth=good_map(tmp)), tmp / "pickled.npz", ("pickled object array",))
+    return Bad(compare(out, _pickled_map(tmp), truth=good_map(tmp)), tmp / "pickled.npz", ("holds pickled objects; certgrid never loads those",))
 
 
 @case("compare: truth NPZ holding a pickled object array")
 def _(tmp, out):
-    return Bad(compare(out, good_map(tmp), truth=_pickled_map(tmp)), tmp / "pickled.npz", ("pickled object array",))
+    return Bad(compare(out, good_map(tmp), truth=_pickled_map(tmp)), tmp / "pickled.npz", ("holds pickled objects; certgrid never loads those",))
 
 
 @case("fuse: NPZ whose observed has another shape")
 def _(tmp, out):
     a = map_arrays(good_map(tmp))
     bad = npz_of(tmp / "bad.npz", **{**a, "observed": a["observed"][:-1]})
-    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("arrays of the wrong shape",))
+    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("'observed' must be bool of shape",))
 
 
 @case("fuse: NPZ whose layer has another shape")
@@ -821,7 +821,7 @@ def _(tmp, out):
 def _(tmp, out):
     a = map_arrays(good_map(tmp))
     bad = npz_of(tmp / "bad.npz", **{**a, "occupancy": a["occupancy"].ravel(), "observed": a["observed"].ravel()})
-    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("arrays of the wrong shape",))
+    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("'occupancy' must be a 2-D grid",))
 
 
 @case("compare: NPZ with occupancy outside [0, 1]")
@@ -891,7 +891,7 @@ def _(tmp, out):
 def _(tmp, out):
     bad = good_map(tmp, "bad")
     cut(bad, 0.9)
-    return Bad(compare(out, bad, truth=good_map(tmp)), bad, ("not a readable .npz archive",))
+    return Bad(compare(out, bad, truth=good_map(tmp)), bad, ("not a readable NPZ archive",))
 
 
 def rezip(path: Path, change: Callable[[str, bytes], bytes], compression=zipfile.ZIP_STORED) -> None:

@@ -290,7 +290,7 @@ def test_pickled_npz_is_refused_and_not_unpickled(tmp_path, truth):
     bad = tmp_path / "pickled.npz"
     np.savez(bad, occupancy=np.array([Payload()], dtype=object), observed=np.ones((1, 1), bool),
              resolution=np.float64(RES), origin=np.zeros(3), method=np.array("bayes"))
-    one_line_error(run(bad, "--truth", truth), str(bad), "pickled object array")
+    one_line_error(run(bad, "--truth", truth), str(bad), "holds pickled objects; certgrid never loads those")
     one_line_error(run(write_npz(tmp_path / "ok.npz", MAP), "--truth", bad), str(bad), "refused")
     assert not marker.exists()
 
@@ -301,7 +301,7 @@ def test_files_that_are_not_maps(tmp_path, truth):
     one_line_error(run(text, "--truth", truth), str(text), "not a map")
     keys = tmp_path / "other.npz"
     np.savez(keys, a=np.zeros(3))
-    one_line_error(run(keys, "--truth", truth), str(keys), "missing keys occupancy, observed")
+    one_line_error(run(keys, "--truth", truth), str(keys), "is not a certgrid map (no 'occupancy' array)")
     yml = tmp_path / "x.yaml"
     yml.write_text("- just a list\n")
     one_line_error(run(yml, "--truth", truth), str(yml), "not a map_server YAML")

@@ -162,8 +162,13 @@ def load(path: str) -> tuple[MapResult, dict]:
         raise InputError(path, f"is not a certgrid map (not a readable NPZ archive: {_first_line(err)})") from None
     occupancy, observed = data["occupancy"], data["observed"]
     origin, resolution = data["origin"], data["resolution"]
-    if occupancy.ndim != 2 or observed.shape != occupancy.shape or origin.shape != (3,) or resolution.shape != ():
-        raise bad("arrays of the wrong shape")
+    if occupancy.ndim != 2:
+        raise bad(f"'occupancy' must be a 2-D grid, not of shape {occupancy.shape}")
+    if observed.shape != occupancy.shape:
+        raise bad(f"'observed' must be bool of shape {occupancy.shape}, not of shape {observed.shape}")
+    if origin.shape != (3,) or resolution.shape != ():
+        raise bad(f"'origin' must be [x, y, yaw] and 'resolution' one number, not of shapes "
+                  f"{origin.shape} and {resolution.shape}")
     if occupancy.dtype.kind != "f" or observed.dtype != np.bool_ or min(occupancy.shape) == 0:
         raise bad(f"'occupancy' must be a non-empty float grid and 'observed' bool, not "
                   f"{occupancy.dtype} and {observed.dtype}")
@@ -184,10 +189,8 @@ def load(path: str) -> tuple[MapResult, dict]:
         raise bad(f"its 'parameters' must be a JSON object, not {type(params).__name__}")
     layers = {}
     for k, v in data.items():
-        if k in _FIXED or v.ndim != 2:
-            continue
-        if v.shape != occupancy.shape:
-            raise bad(f"layer '{k}' has shape {v.shape}, not the occupancy's {occupancy.shape}")
+        if k in _FIXED or v.shape != occupancy.shape:
+            continue  # not a grid layer: a table (tbf's points) or a group's map, kept in the file only
         if v.dtype.kind not in "biuf" or (v.dtype.kind == "f" and np.isnan(v).any()):
             raise bad(f"layer '{k}' must hold numbers, not NaN or {v.dtype}")
         layers[k] = v
