@@ -75,6 +75,8 @@ from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sens
 from certgrid.readers import open_log
 from certgrid.readers.base import Log, PoseTrack, Readings, Sensor
 
+from bench_streaming import LAUNCHER  # beside this script: a fresh child's own peak RSS
+
 ROOT = Path(__file__).resolve().parents[1]
 SONAR_METHODS = ("bayes", "dempster", "fuzzy")
 FIRING = 0.1 / 16  # a ring of 16 sonars fires one sonar after the other within its 0.1 s step
@@ -406,19 +408,7 @@ def part_b_mcap(tmp: Path, args) -> None:
     path.unlink()
 
 
-#: Runs ``python ARGS`` in a forked child and prints the child's ``ru_maxrss`` (KiB) and exit code.  The
-#: child is forked from this small launcher, not from the benchmark: ``ru_maxrss`` keeps the peak of the
-#: address space a process had before ``exec``, so a child forked from the benchmark would report its peak.
-LAUNCHER = """
-import os, sys
-pid = os.fork()
-if pid == 0:
-    null = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(null, 1)
-    os.execv(sys.executable, [sys.executable] + sys.argv[1:])
-_pid, status, usage = os.wait4(pid, 0)
-print(usage.ru_maxrss, os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime)
-"""
+
 
 
 def busy_seconds() -> float:

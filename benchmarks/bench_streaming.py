@@ -41,7 +41,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import struct
 import subprocess
 import sys
@@ -172,7 +171,8 @@ def write_mcap(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
         w.finish()
 
 
-#: Runs ``python ARGS`` in a forked child and prints the child's ``ru_maxrss`` (KiB) and exit code.
+#: Runs ``python ARGS`` in a forked child and prints the child's ``ru_maxrss`` (KiB), exit code and
+#: CPU seconds (``bench_scale.py`` uses it too).
 #: The child is forked from this small launcher, not from the benchmark: on Linux a process's
 #: ``ru_maxrss`` keeps the peak of the address space it had before ``exec``, so a child forked
 #: straight from the benchmark (over 100 MB after simulating) would report at least that.
@@ -184,7 +184,7 @@ if pid == 0:
     os.dup2(null, 1)
     os.execv(sys.executable, [sys.executable] + sys.argv[1:])
 _pid, status, usage = os.wait4(pid, 0)
-print(usage.ru_maxrss, os.waitstatus_to_exitcode(status))
+print(usage.ru_maxrss, os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime)
 """
 
 
@@ -195,7 +195,8 @@ def build(log: Path, out: Path) -> tuple[float, float, dict]:
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", LAUNCHER, *args], capture_output=True, text=True)
     wall = time.perf_counter() - t
-    maxrss_kib, code = map(int, proc.stdout.split())
+    maxrss, code, _cpu = proc.stdout.split()
+    maxrss_kib, code = int(maxrss), int(code)
     if code != 0:
         raise SystemExit(f"build failed ({code}): python {' '.join(args)}\n{proc.stderr}")
     return maxrss_kib / 1024, wall, json.loads(out.with_suffix(".json").read_text())

@@ -21,20 +21,14 @@ import click
 import numpy as np
 
 from certgrid.readers import ReadOptions, sniff
-from certgrid.readers.base import CONE_KINDS, InputError, Log, Sensor
+from certgrid.readers.base import CONE_KINDS, Log, Sensor
 
+from .common import readable_errors
 from .presets import ROBOTS
 
 __all__ = ["info", "describe", "missing_fields"]
 
 GEOMETRY = ("kind", "x", "y", "yaw", "max_range")
-
-
-class _Failure(click.ClickException):
-    """Bad input: one line on stderr (``certgrid: file: problem``), exit 1."""
-
-    def show(self, file=None):
-        click.echo(f"certgrid: {self.format_message()}", err=True)
 
 
 def missing_fields(s: Sensor) -> list[str]:
@@ -186,10 +180,8 @@ def info(log, as_json, config_path, robot, sets, topics, pose_source):
       certgrid info intel.log.gz --topics FLASER
     """
     options = ReadOptions(topics=tuple(t for t in topics.split(",") if t), pose_source=pose_source)
-    try:
+    with readable_errors():
         doc = describe(log, options, config_path, sets, robot)
-    except InputError as err:
-        raise _Failure(str(err)) from None
     if as_json:
         click.echo(json.dumps(doc, indent=2, default=float))
     else:

@@ -119,8 +119,6 @@ class McapSource:
         self.path = path
         self.has_summary = False
         self.overlapping = False
-        self.start_ns: int | None = None
-        self.end_ns: int | None = None
         schemas, channels, counts = self._catalogue()
         self.topics = self._topics(schemas, channels, counts)
 
@@ -143,8 +141,6 @@ class McapSource:
                 self.overlapping = _chunks_overlap(summary.chunk_indexes)
                 stats = summary.statistics
                 counts = dict(stats.channel_message_counts) if stats else None
-                if stats and stats.message_count:
-                    self.start_ns, self.end_ns = stats.message_start_time, stats.message_end_time
                 return summary.schemas, summary.channels, counts
             return self._stream_catalogue(f)
 

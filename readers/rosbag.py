@@ -36,7 +36,6 @@ from .rosmsgs import Topic, build_log, normalize_type
 __all__ = ["accepts", "open_bag", "BagSource"]
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
-SQLITE_MAGIC = b"SQLite format 3\x00"
 
 def _optional_error(module: str, name: str) -> type:
     """An exception class of a library rosbags may use, or a stand-in that is never raised."""
