@@ -69,7 +69,7 @@ from typing import Iterator
 import numpy as np
 
 from . import ReaderPlugin, ReadOptions, register
-from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, InputError, Log, PoseTrack, Readings, Sensor,
+from .base import (JUMP_DROPPED, MAX_COORD, MAX_TIME, MIN_HALF_ANGLE, InputError, Log, PoseTrack, Readings, Sensor,
                    clock_jump_mode, coord_problem, sorted_chunks, time_problem, wrap_angle)
 
 __all__ = ["accepts", "open_carmen", "parse_line", "flaser_bearings", "LaserLine", "SonarLine", "OdomLine"]
@@ -204,7 +204,18 @@ class _Fields:
         return v
 
     def number(self, i: int, what: str) -> float:
-        return float(self.floats(i, i + 1, what)[0])
+        v = self._quick(i, i + 1)
+        return v[0] if v else float(self.floats(i, i + 1, what)[0])
+
+    def _quick(self, a: int, b: int) -> list[float] | None:
+        """Fields ``a:b`` as Python floats if all are finite numbers, else None (then the checked
+        :meth:`floats` names the problem).  ``float()`` parses text exactly as numpy does, and a
+        few fields convert faster one by one than through an array."""
+        try:
+            values = [float(t) for t in self.tokens[a:b]]
+        except ValueError:
+            return None
+        return values if all(map(math.isfinite, values)) else None
 
     def count(self, i: int, what: str) -> int:
         text = self.tokens[i] if i < len(self.tokens) else ""
@@ -217,9 +228,10 @@ class _Fields:
         return n
 
     def pose(self, i: int, what: str) -> tuple[float, float, float]:
-        x, y, th = self.floats(i, i + 3, what)
-        for j, v in ((i, x), (i + 1, y)):
-            if why := coord_problem(float(v)):
+        v = self._quick(i, i + 3)
+        x, y, th = v if v else self.floats(i, i + 3, what)
+        for j, c in ((i, x), (i + 1, y)):
+            if why := coord_problem(float(c)):
                 raise InputError(self.where, f"{self.key} {what}: {self.tokens[j]!r} {why}")
         return float(x), float(y), float(th)
 
@@ -310,6 +322,18 @@ def _odom(f: _Fields) -> OdomLine:
     return OdomLine(f.time(7), f.pose(1, "pose"))
 
 
+def _quick_odom(tokens: list[str]) -> OdomLine | None:
+    """A well-formed ODOM line without the checks' overhead (a log holds many), or None: then
+    :func:`_odom` names the problem."""
+    try:
+        x, y, th, t = float(tokens[1]), float(tokens[2]), float(tokens[3]), float(tokens[7])
+    except (IndexError, ValueError):
+        return None
+    if abs(x) <= MAX_COORD and abs(y) <= MAX_COORD and math.isfinite(th) and abs(t) <= MAX_TIME:  # NaN fails
+        return OdomLine(t, (x, y, th))
+    return None
+
+
 def parse_line(where: str, tokens: list[str]):
     """A known CARMEN line as a LaserLine, SonarLine, OdomLine or ``("PARAM", name, value)``."""
     f = _Fields(where, tokens)
@@ -327,18 +351,22 @@ def parse_line(where: str, tokens: list[str]):
     raise ValueError(f.key)
 
 
-def _parsed(path: str) -> Iterator[tuple[int, str, object]]:
-    """``(line number, keyword, parsed)``; parsed is None for skipped lines."""
+def _parsed(path: str, keys: tuple[str, ...] = KNOWN) -> Iterator[tuple[int, str, object]]:
+    """``(line number, keyword, parsed)``; parsed is None for skipped lines and for known
+    lines whose keyword is not in ``keys`` (not parsed: the first pass checked them)."""
     for n, text in _lines(path):
         tokens = text.split()
         if not tokens:
             continue
-        if tokens[0].startswith("#"):
+        key = tokens[0]
+        if key.startswith("#"):
             yield n, "#", None
-        elif tokens[0] in KNOWN:
-            yield n, tokens[0], parse_line(f"{path}: line {n}", tokens)
+        elif key not in keys:
+            yield n, key, None
+        elif key == "ODOM" and (odom := _quick_odom(tokens)):
+            yield n, key, odom
         else:
-            yield n, tokens[0], None
+            yield n, key, parse_line(f"{path}: line {n}", tokens)
 
 
 # ----------------------------------------------------------------------------
@@ -561,7 +589,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         buf: list[tuple] = []
         held = 0
         latest: dict[str, float] = {}
-        for _n, key, line in _parsed(path):
+        for _n, key, line in _parsed(path, tuple(index)):
             if key not in index:
                 continue
             if drop:
