@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import os
 import resource
 import signal
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import click
@@ -19,21 +19,41 @@ from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import CLOCK_JUMPS, InputError
 from certgrid import writers
 
-from .bench import bench
 from .common import (certgrid_version, file_digest, output_stem, parse_bounds, parse_formats, parse_groups,
                      readable_errors)
-from .compare import compare
 from .config import config_beside, load_config
-from .diff import diff
-from .explore import explore
-from .fuse import fuse
-from .info import info
-from .match import match
-from .plan import plan
-from .simulate import simulate
 from .presets import ROBOTS
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+#: The commands defined in modules of their own, imported when used: ``certgrid build`` does not
+#: import the drawing, simulation and map-analysis code of the others.
+LAZY_COMMANDS = {name: f".{name}" for name in
+                 ("bench", "compare", "diff", "explore", "fuse", "info", "match", "plan", "simulate")}
+
+
+class LazyGroup(click.Group):
+    """A click group that imports a command's module (``lazy``: command name -> module, whose
+    attribute of that name is the command) the first time the command is looked up."""
+
+    def __init__(self, *args, lazy: dict[str, str], **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lazy = lazy
+
+    def list_commands(self, ctx) -> list[str]:
+        return sorted({*self.commands, *self.lazy})
+
+    def get_command(self, ctx, name: str):
+        if name not in self.commands and name in self.lazy:
+            self.add_command(getattr(importlib.import_module(self.lazy[name], __package__), name))
+        return self.commands.get(name)
+
+    def resolve_command(self, ctx, args):
+        if args and args[0] not in self.commands and args[0] not in self.lazy:
+            for name in self.lazy:  # an unknown name: click suggests close ones from self.commands
+                self.get_command(ctx, name)
+        return super().resolve_command(ctx, args)
+
+
+@click.group(cls=LazyGroup, lazy=LAZY_COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(certgrid_version(), "--version", prog_name="certgrid", message="%(prog)s %(version)s")
 def cli():
     """Build certainty (occupancy) grid maps from robot logs.
@@ -190,6 +210,7 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
             layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
             writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
     if jobs > 1 and len(todo) > 1 and parts == 1 and engine == "local":
+        from concurrent.futures import ProcessPoolExecutor
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             outcomes = list(pool.map(_run_job, todo, [settings] * len(todo)))
     else:
@@ -347,15 +368,6 @@ def methods(as_json):
             d = p["default"]
             d = ", ".join(f"{k}: {v}" for k, v in d.items()) if isinstance(d, dict) else d
             click.echo(f"    {p['name']} = {d}  ({p['doc']}; {p['reference']})")
-
-
-cli.add_command(simulate)
-cli.add_command(info)
-cli.add_command(bench)
-cli.add_command(fuse)
-cli.add_command(compare)
-for command in (plan, explore, match, diff):
-    cli.add_command(command)
 
 
 class Interrupted(BaseException):
