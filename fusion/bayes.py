@@ -107,12 +107,13 @@ class Bayes(Calculus):
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         P = _p_cone(lobe_model(sensor, p), p, sensor, blk.rho, blk.theta, R, occupied)
-        L = models.logit(P).astype(np.float64)  # same dtype as the grid: numpy's fast add.at path
+        L32 = models.logit(P)
+        self.footprint_cells += np.count_nonzero(L32 != 0)  # a bool count: 4x faster
+        L = L32.astype(np.float64)  # same dtype as the grid: numpy's fast add.at path
         if weight is not None:
             L *= weight
         np.add.at(self.acc, blk.cell.ravel(), L.ravel())
         self.cell_updates += blk.cell.size
-        self.footprint_cells += np.count_nonzero(L)
 
     def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         """OctoMap's update: logit(p_hit) / logit(p_miss), clamped after each scan; a point

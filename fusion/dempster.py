@@ -24,7 +24,7 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from .evidence import LOBE_PARAMS, MODELS, Evidence
+from .evidence import LOBE_PARAMS, MODELS, Evidence, weighted_log1m
 from .geometry import Frame
 from .types import MapResult, Param
 
@@ -81,9 +81,8 @@ class Dempster(Evidence):
 
     def accumulate(self, cells, m_o, m_e, weight) -> None:
         """Commonalities multiply: each log-commonality sum gains w log(1 - mass)."""
-        np.add.at(self.q_o, cells, weight * np.log1p(-m_e))
-        np.add.at(self.q_e, cells, weight * np.log1p(-m_o))
-        np.add.at(self.q_oe, cells, weight * np.log1p(-(m_o + m_e)))
+        for acc, mass in ((self.q_o, m_e), (self.q_e, m_o), (self.q_oe, m_o + m_e)):
+            np.add.at(acc, cells, weighted_log1m(mass, weight))
 
     def result(self) -> MapResult:
         crop = self.frame.crop

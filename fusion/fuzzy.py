@@ -31,7 +31,7 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from .evidence import LOBE_PARAMS, MODELS, Evidence
+from .evidence import LOBE_PARAMS, MODELS, Evidence, weighted_log1m
 from .geometry import Frame
 from .types import MapResult, Param
 
@@ -84,8 +84,8 @@ class Fuzzy(Evidence):
 
     def accumulate(self, cells, mu_o, mu_e, weight) -> None:
         """Algebraic sums: each log(1 - mu) sum gains w log(1 - mu_R)."""
-        np.add.at(self.not_o, cells, weight * np.log1p(-mu_o))
-        np.add.at(self.not_e, cells, weight * np.log1p(-mu_e))
+        np.add.at(self.not_o, cells, weighted_log1m(mu_o, weight))
+        np.add.at(self.not_e, cells, weighted_log1m(mu_e, weight))
 
     def result(self) -> MapResult:
         not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)

@@ -31,7 +31,7 @@ HEADING_CLASSES = 32
 #: Footprint radii are rounded up to a multiple of this many cells.
 RADIUS_STEP = 4
 #: Broadcast blocks are cut to about this many (reading, cell) pairs.
-BLOCK_PAIRS = 1 << 18
+BLOCK_PAIRS = 1 << 16
 _HALF_DIAGONAL = math.sqrt(0.5)
 
 
@@ -169,6 +169,14 @@ def cone_blocks(frame: Frame, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray,
 
     Readings whose sensor is too far outside the grid to touch it must have
     been dropped by the caller (see :meth:`Frame.reach_cells`).
+
+    A template's cell offsets are stored rotated into its heading class's
+    centre direction, so a block costs two subtractions, one ``arctan2``
+    and one ``sqrt`` per (reading, cell) pair: the angle from the sensor
+    axis is the angle in the class frame minus the reading's heading
+    within its class.  It is therefore unwrapped: ``theta`` lies in
+    (-pi - w/2, pi + w/2] for a class width w, past +-pi only behind the
+    sensor, where no lobe reaches.
     """
     g = frame.grid
     res = g.resolution
@@ -177,34 +185,47 @@ def cone_blocks(frame: Frame, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray,
     gy = (sy - g.origin_y) / res
     ci = np.floor(gy)
     cj = np.floor(gx)
-    fx = (gx - cj).astype(np.float32)
-    fy = (gy - ci).astype(np.float32)
+    fx = (gx - cj) * res  # sensor position inside its cell (m)
+    fy = (gy - ci) * res
     base = (ci.astype(np.int64) + frame.pad) * wp + (cj.astype(np.int64) + frame.pad)
     radius = np.ceil(reach / res).astype(np.int64)
     radius = -(-radius // RADIUS_STEP) * RADIUS_STEP
-    heading = np.floor((yaw + math.pi) / (2 * math.pi) * HEADING_CLASSES).astype(np.int64) % HEADING_CLASSES
-    cos = np.cos(yaw).astype(np.float32)
-    sin = np.sin(yaw).astype(np.float32)
+    width = 2 * math.pi / HEADING_CLASSES
+    heading = np.floor((yaw + math.pi) / width).astype(np.int64) % HEADING_CLASSES
+    centre = (heading + 0.5) * width - math.pi
+    within = ((yaw - centre + math.pi) % (2 * math.pi) - math.pi).astype(np.float32)  # heading in its class
+    cos, sin = np.cos(centre), np.sin(centre)
+    px = (fx * cos + fy * sin).astype(np.float32)  # sensor offset in the class frame
+    py = (fy * cos - fx * sin).astype(np.float32)
     key = radius * HEADING_CLASSES + heading
     order = np.argsort(key, kind="stable")
     keys, starts = np.unique(key[order], return_index=True)
     ends = np.append(starts[1:], len(order))
-    resf = np.float32(res)
     for k, a, b in zip(keys.tolist(), starts.tolist(), ends.tolist()):
-        di, dj = _template(float(half_angle), k // HEADING_CLASSES, k % HEADING_CLASSES)
-        offset = di * wp + dj
-        ox = (dj.astype(np.float32) + np.float32(0.5)) * resf
-        oy = (di.astype(np.float32) + np.float32(0.5)) * resf
-        rows = max(1, BLOCK_PAIRS // max(1, len(di)))
+        offset, ox, oy = _class_offsets(float(half_angle), k // HEADING_CLASSES, k % HEADING_CLASSES, wp, res)
+        rows = max(1, BLOCK_PAIRS // max(1, len(offset)))
         for lo in range(a, b, rows):
             r = order[lo:min(b, lo + rows)]
-            dx = ox[None, :] - (fx[r] * resf)[:, None]
-            dy = oy[None, :] - (fy[r] * resf)[:, None]
-            c = cos[r][:, None]
-            s = sin[r][:, None]
-            u = dx * c + dy * s
-            v = dy * c - dx * s
-            yield ConeBlock(r, base[r][:, None] + offset[None, :], np.sqrt(u * u + v * v), np.arctan2(v, u))
+            dx = np.subtract(ox[None, :], px[r][:, None])
+            dy = np.subtract(oy[None, :], py[r][:, None])
+            theta = np.arctan2(dy, dx)
+            theta -= within[r][:, None]
+            rho = np.multiply(dx, dx, out=dx)
+            rho += np.multiply(dy, dy, out=dy)
+            yield ConeBlock(r, base[r][:, None] + offset[None, :], np.sqrt(rho, out=rho), theta)
+
+
+@lru_cache(maxsize=512)
+def _class_offsets(half_angle: float, radius: int, heading_class: int, wp: int,
+                   res: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A template's flat offsets in a padded frame ``wp`` cells wide, and the centres of its
+    cells (m, seen from the corner of the sensor's cell) in the heading class's frame."""
+    di, dj = _template(half_angle, radius, heading_class)
+    centre = (heading_class + 0.5) * 2 * math.pi / HEADING_CLASSES - math.pi
+    x, y = (dj + 0.5) * res, (di + 0.5) * res
+    ox = (x * math.cos(centre) + y * math.sin(centre)).astype(np.float32)
+    oy = (y * math.cos(centre) - x * math.sin(centre)).astype(np.float32)
+    return di * wp + dj, ox, oy
 
 
 def _clip_segments(x0, y0, x1, y1, xmin, ymin, xmax, ymax):

@@ -14,13 +14,25 @@ import numpy as np
 F32 = np.float32
 
 
+def _fresh(x) -> np.ndarray:
+    """``x``, a value this module just computed, as an array its next steps may overwrite
+    (a 0-d array for a scalar), so each step is one array pass and no new allocation."""
+    return np.asarray(x)
+
+
+def _hump(t):
+    """max(0, 1 - t^2) for the fresh array ``t``, in place (t^2 >= 0, so a clip to [0, 1])."""
+    np.multiply(t, t, out=t)
+    np.subtract(F32(1), t, out=t)
+    return np.clip(t, F32(0), F32(1), out=t)
+
+
 def angular_modulation(theta, theta0):
     """alpha(theta) = 1 - (theta/theta0)^2 inside the lobe, 0 outside.
 
     References: 002_ff6b5738dd6117c9.txt eq 1.
     """
-    t = theta / F32(theta0)
-    return np.maximum(F32(0), F32(1) - t * t)
+    return _hump(_fresh(theta * F32(1 / theta0)))
 
 
 def angular_modulation_ribo(theta):
@@ -29,7 +41,16 @@ def angular_modulation_ribo(theta):
     With theta in radians this is 1 - 21 theta^2; it reaches 0 at 12.5 deg.
     References: 003_52846ff1b1236463.txt eq 2.
     """
-    return np.maximum(F32(0), F32(1) - F32(21) * theta * theta)
+    return _hump(_fresh(theta * F32(np.sqrt(21.0))))
+
+
+def _twice_radial(rho, rho_v):
+    """2 Delta(rho) = 1 - tanh(2 (rho - rho_v)) (seed 002 eq 2 without its factor 1/2, which
+    callers fold into their coefficients)."""
+    r = _fresh(rho * F32(2))
+    r -= F32(2 * rho_v)
+    np.tanh(r, out=r)
+    return np.subtract(F32(1), r, out=r)
 
 
 def radial_modulation(rho, rho_v):
@@ -37,7 +58,16 @@ def radial_modulation(rho, rho_v):
 
     References: 002_ff6b5738dd6117c9.txt eq 2; 003_52846ff1b1236463.txt eq 3.
     """
-    return F32(0.5) - F32(0.5) * np.tanh(F32(2) * (rho - F32(rho_v)))
+    r = _twice_radial(rho, rho_v)
+    r *= F32(0.5)
+    return r
+
+
+def _band(rho, R, delta_r):
+    """g = (rho - R) / dr: where a cell lies against the reading's range, in band widths."""
+    g = _fresh(rho - R)
+    g *= F32(1 / delta_r)
+    return g
 
 
 def p_quadratic(rho, theta, R, *, theta0, p_e, p_o, delta_r, rho_v, occupied=1.0):
@@ -50,13 +80,27 @@ def p_quadratic(rho, theta, R, *, theta0, p_e, p_o, delta_r, rho_v, occupied=1.0
     reading) scales the occupied part: 0 for a no-return reading that only
     clears free space.
 
+    Written as one pass per array operation: with c = clip(g + 2, 0, 1),
+    P = 0.5 + alpha 2 Delta [a (1 - c^2) + b max(0, 1 - g^2)], a = (p_E - 0.5)/2,
+    b = (p_O - 0.5)/2 times ``occupied``.
+
     References: 002_ff6b5738dd6117c9.txt eq 1, 2, 7, 8, 9, 10.
     """
-    g = (rho - R) / F32(delta_r)
-    free = F32(1) - np.square(np.clip(g + F32(2), F32(0), F32(1)))
-    occ = np.maximum(F32(0), F32(1) - g * g) * occupied
-    w = angular_modulation(theta, theta0) * radial_modulation(rho, rho_v)
-    return F32(0.5) + w * (F32(p_e - 0.5) * free + F32(p_o - 0.5) * occ)
+    a = F32((p_e - 0.5) / 2)
+    g = _band(rho, R, delta_r)
+    free = _fresh(g + F32(2))
+    np.clip(free, F32(0), F32(1), out=free)
+    np.multiply(free, free, out=free)
+    free *= -a
+    free += a
+    occ = _hump(g)
+    occ *= F32((p_o - 0.5) / 2) * occupied
+    free += occ
+    w = angular_modulation(theta, theta0)
+    w *= _twice_radial(rho, rho_v)
+    free *= w
+    free += F32(0.5)
+    return free
 
 
 def p_ribo_pinz(rho, theta, R, *, p_o, delta_r, rho_v, occupied=1.0):
@@ -72,12 +116,21 @@ def p_ribo_pinz(rho, theta, R, *, p_o, delta_r, rho_v, occupied=1.0):
     its Fig. 2 require.
     References: 003_52846ff1b1236463.txt eq 2-6, §3 parameters.
     """
-    g = (rho - R) / F32(delta_r)
-    free = np.square(np.clip(-(g + F32(1)), F32(0), F32(1)))
-    occ = np.maximum(F32(0), F32(1) - g * g) * occupied
-    lam = angular_modulation_ribo(theta) * radial_modulation(rho, rho_v)
     p_e = 1.0 - p_o
-    return F32(0.5) + lam * (F32(p_e - 0.5) * free + F32(p_o - 0.5) * occ)
+    g = _band(rho, R, delta_r)
+    free = _fresh(g + F32(1))
+    np.negative(free, out=free)
+    np.clip(free, F32(0), F32(1), out=free)
+    np.multiply(free, free, out=free)
+    free *= F32((p_e - 0.5) / 2)
+    occ = _hump(g)
+    occ *= F32((p_o - 0.5) / 2) * occupied
+    free += occ
+    lam = angular_modulation_ribo(theta)
+    lam *= _twice_radial(rho, rho_v)
+    free *= lam
+    free += F32(0.5)
+    return free
 
 
 def p_murphy(rho, theta, s, *, max_range, beta, tolerance, max_occupied, occupied=1.0):
@@ -109,7 +162,9 @@ P_EPS = 1e-6
 def logit(p):
     """log(p / (1 - p)), float32, with p clipped to [P_EPS, 1 - P_EPS]."""
     p = np.clip(np.asarray(p, dtype=F32), F32(P_EPS), F32(1 - P_EPS))
-    return np.log(p / (F32(1) - p))
+    odds = _fresh(F32(1) - p)
+    np.divide(p, odds, out=odds)
+    return np.log(odds, out=odds)
 
 
 def lobe(theta, model: str, theta0: float):
@@ -127,10 +182,20 @@ def evidence(rho, theta, R, *, model, theta0, k_o, k_e, delta_r, rho_v, occupied
     the same functions with Gamma for alpha (eq 9-11, 13).  ``occupied`` 0
     drops f_O (a no-return reading only clears).
 
+    One pass per array operation: k_E/2 clip(-g, 0, 1)^2 is computed as
+    clip(-g s, 0, s)^2 with s = sqrt(k_E/2), and 2 Delta carries the 1/2.
+
     References: 002_ff6b5738dd6117c9.txt eq 1, 2, 17-20; 003_52846ff1b1236463.txt eq 2, 3, 9-11, 13.
     """
-    g = (rho - R) / F32(delta_r)
-    w = lobe(theta, model, theta0) * radial_modulation(rho, rho_v)
-    f_o = F32(k_o) * np.maximum(F32(0), F32(1) - g * g) * occupied
-    f_e = F32(k_e) * np.square(np.clip(-g, F32(0), F32(1)))
-    return w * f_o, w * f_e
+    s = F32(np.sqrt(k_e / 2))
+    g = _band(rho, R, delta_r)
+    f_e = _fresh(g * -s)
+    np.clip(f_e, F32(0), s, out=f_e)
+    np.multiply(f_e, f_e, out=f_e)
+    f_o = _hump(g)
+    f_o *= F32(k_o / 2) * occupied
+    w = lobe(theta, model, theta0)
+    w *= _twice_radial(rho, rho_v)
+    f_o *= w
+    f_e *= w
+    return f_o, f_e
