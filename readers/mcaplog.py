@@ -8,6 +8,15 @@ order (log-time order in practice; readings are sorted by time within each
 chunk), one chunk in memory at a time, and merged by log time through the
 chunk index only when chunks overlap in time.
 
+The messages of each chunk are handed on as blocks, one per topic
+(:class:`~certgrid.readers.rosmsgs.Block`), over the decompressed chunk: one
+tight Python loop finds where each record starts from the record lengths
+(:func:`_record_spans`), then numpy gathers every record's opcode, channel id
+and log time and checks their bounds at once (:func:`_chunk_blocks`); no
+message is copied or looked at one by one.  Messages outside chunks (an
+unchunked file) and mcap's log-time merge of overlapping chunks come one by
+one and are grouped into blocks (:func:`~certgrid.readers.rosmsgs.blocks_of`).
+
 ROS 2 channels (schema encoding ``ros2msg`` or ``ros2idl``, message encoding
 ``cdr``) and ROS 1 channels (``ros1msg`` / ``ros1``) are read; the schema in
 the file defines the type (parsed by rosbags' typesys), so no ROS install is
@@ -21,7 +30,10 @@ Truncated or corrupt files are an :class:`InputError` naming the file.
 from __future__ import annotations
 
 import struct
+from array import array
 from typing import Iterator
+
+import numpy as np
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -32,7 +44,7 @@ from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_
 
 from . import ReaderPlugin, ReadOptions, register
 from .base import InputError, Log
-from .rosmsgs import Topic, build_log, normalize_type
+from .rosmsgs import Block, Packed, Topic, blocks_of, build_log, messages_of, normalize_type
 
 __all__ = ["MAGIC", "accepts", "open_mcap", "McapSource", "typestore_for_schema"]
 
@@ -119,8 +131,8 @@ class McapSource:
         self.path = path
         self.has_summary = False
         self.overlapping = False
-        schemas, channels, counts = self._catalogue()
-        self.topics = self._topics(schemas, channels, counts)
+        schemas, self.channels, counts = self._catalogue()
+        self.topics = self._topics(schemas, self.channels, counts)
 
     def _open(self):
         try:
@@ -187,76 +199,127 @@ class McapSource:
             topics[channel.topic] = Topic(channel.topic, msgtype, encoding, count, store, problem)
         return list(topics.values())
 
-    def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
+    def blocks(self, topics: list[Topic]) -> Iterator[list[Block]]:
         wanted = {t.name: t for t in topics}
+        by_channel = {cid: wanted[c.topic] for cid, c in self.channels.items() if c.topic in wanted}
         with self._open() as f:
             try:
                 reader = make_reader(f, validate_crcs=True)
                 summary = reader.get_summary() if self.has_summary else None
-                if summary is not None and summary.chunk_indexes and not self.overlapping:
-                    records = _chunks_in_file_order(f, summary, wanted)
+                if summary is not None and summary.chunk_indexes and self.overlapping:
+                    # mcap's log-time merge (a heap, ~4x slower, holding the chunks that overlap).
+                    yield from blocks_of((wanted[c.topic], m.log_time, m.data) for _s, c, m in
+                                         reader.iter_messages(topics=list(wanted), log_time_order=True))
+                elif summary is not None and summary.chunk_indexes:
+                    yield from _indexed_blocks(f, summary, by_channel)
                 else:
-                    # Overlapping chunks: mcap's log-time merge (a heap, ~4x slower, holding the
-                    # chunks that overlap).  No summary or no chunks: mcap streams the records;
-                    # never in log-time order there, which would load the whole file.
-                    records = ((c, m.log_time, m.data) for _s, c, m in reader.iter_messages(
-                        topics=list(wanted), log_time_order=self.overlapping))
-                for channel, log_time, data in records:
-                    yield wanted[channel.topic], log_time, data
+                    # No summary or no chunk index: stream the records, never in log-time order
+                    # (which would load the whole file).
+                    f.seek(0)
+                    yield from blocks_of(_streamed(f, by_channel))
             except _MCAP_ERRORS as err:
                 raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
 
+    def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
+        """``(topic, log_time_ns, raw)`` one by one (tests and small tools; readers use :meth:`blocks`)."""
+        return messages_of(self.blocks(topics))
 
-def _chunks_in_file_order(f, summary, wanted: dict) -> Iterator[tuple[Channel, int, bytes]]:
-    """``(channel, log_time, data)`` of the ``wanted`` topics, one chunk in memory at a time, in file order.
+
+def _indexed_blocks(f, summary, by_channel: dict) -> Iterator[list[Block]]:
+    """The blocks of the wanted channels (``by_channel``: channel id -> topic), one chunk in memory
+    at a time, in file order.
 
     mcap's own file-order read (``iter_messages(log_time_order=False)``, mcap
     1.6) queues every chunk index first and appends each chunk's messages
     behind them, so it decompresses the whole file before yielding its first
     message (about 0.5 GB per million Range messages).  This reads the chunks
     the chunk index lists for the wanted channels, as the library does, but
-    yields each chunk's messages before reading the next, walking the
-    decompressed records itself (:func:`_chunk_messages`).
+    hands over each chunk's blocks (:func:`_chunk_blocks`) before reading the
+    next.
     """
-    channels = {cid: c for cid, c in summary.channels.items() if c.topic in wanted}
     for index in sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset):
-        if index.message_index_offsets and not channels.keys() & index.message_index_offsets.keys():
+        if index.message_index_offsets and not by_channel.keys() & index.message_index_offsets.keys():
             continue  # the chunk holds none of the wanted channels
         f.seek(index.chunk_start_offset + 1 + 8)  # opcode and record length
-        chunk = Chunk.read(ReadDataStream(f))
-        yield from _chunk_messages(chunk, channels)
+        yield _chunk_blocks(Chunk.read(ReadDataStream(f)), by_channel)
 
 
-#: MCAP record opcodes (mcap spec): a Message record is channel_id u16, sequence u32,
-#: log_time u64, publish_time u64, then its data.
+def _streamed(f, by_channel: dict) -> Iterator:
+    """Each chunk's blocks (a list) and the wanted messages outside chunks, streaming the file's records."""
+    for record in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
+        if isinstance(record, Chunk):
+            yield _chunk_blocks(record, by_channel)
+        elif isinstance(record, Message):
+            topic = by_channel.get(record.channel_id)
+            if topic is not None:
+                yield topic, record.log_time, record.data
+
+
+#: MCAP records (mcap spec): opcode u8, body length u64, body.  A Message body is channel_id u16,
+#: sequence u32, log_time u64, publish_time u64, then its data.
 _MESSAGE = 0x05
-_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_LENGTH = struct.Struct("<Q")
+_MESSAGE_HEAD = 2 + 4 + 8 + 8
+_INT64_MAX = np.iinfo(np.int64).max
 
 
-def _chunk_messages(chunk: Chunk, channels: dict) -> Iterator[tuple[Channel, int, bytes]]:
-    """The messages of ``channels`` in one chunk: decompressed and CRC-checked as mcap does
-    (``get_chunk_data_stream``), then walked record by record with ``struct`` — about five
-    times faster than building mcap's record objects, which is most of reading a Range log."""
+def _record_spans(data: bytes, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (int64 byte offsets) of every record in a decompressed chunk.
+
+    The only per-record Python: one length read and one append (~0.2 us a record).
+    """
+    starts = array("q")
+    append, length = starts.append, _LENGTH.unpack_from
+    pos = 0
+    try:
+        while pos < size:
+            append(pos)
+            pos += 9 + length(data, pos + 1)[0]
+    except struct.error:
+        raise EOFError(f"chunk record header cut at byte {pos} of {size}") from None
+    at = np.frombuffer(starts, dtype=np.int64)
+    if pos > size:
+        raise EOFError(f"chunk record of {pos - int(at[-1]) - 9} bytes at byte {int(at[-1])} "
+                       f"runs past the chunk's {size}")
+    return at, np.append(at[1:], np.int64(pos))
+
+
+def _little(buf: np.ndarray, pos: np.ndarray, n: int) -> np.ndarray:
+    """Little-endian unsigned integers of ``n`` bytes at ``pos`` (uint16 for 2, uint64 for 8)."""
+    return buf[pos[:, None] + np.arange(n, dtype=np.int64)].view(f"<u{n}")[:, 0]
+
+
+def _chunk_blocks(chunk: Chunk, by_channel: dict) -> list[Block]:
+    """One chunk's messages of the wanted channels, one block per topic over the chunk's buffer.
+
+    Decompressed and CRC-checked as mcap does (``get_chunk_data_stream``); the
+    record offsets come from :func:`_record_spans`, then opcodes, channel ids
+    and log times are gathered with numpy, and no message is copied.
+    """
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     data = stream.read(size)
-    pos, head, unpack = 0, _MESSAGE_HEAD.size, _MESSAGE_HEAD.unpack_from
-    while pos < size:
-        if pos + 9 > size:
-            raise EOFError(f"chunk record header cut at byte {pos} of {size}")
-        opcode = data[pos]
-        length = int.from_bytes(data[pos + 1:pos + 9], "little")
-        body = pos + 9
-        end = body + length
-        if end > size:
-            raise EOFError(f"chunk record of {length} bytes at byte {pos} runs past the chunk's {size}")
-        if opcode == _MESSAGE:
-            if length < head:
-                raise EOFError(f"message record of {length} bytes at byte {pos}")
-            channel_id, _seq, log_time, _publish = unpack(data, body)
-            channel = channels.get(channel_id)
-            if channel is not None:
-                yield channel, log_time, data[body + head:end]
-        pos = end
+    buf = np.frombuffer(data, dtype=np.uint8)
+    at, end = _record_spans(data, size)
+    message = buf[at] == _MESSAGE
+    at, end = at[message], end[message]
+    short = end - at - 9 < _MESSAGE_HEAD
+    if short.any():
+        k = int(np.argmax(short))
+        raise EOFError(f"message record of {int(end[k] - at[k] - 9)} bytes at byte {int(at[k])}")
+    channel = _little(buf, at + 9, 2)
+    topics: dict[str, tuple[object, list[int]]] = {}
+    for cid, topic in by_channel.items():
+        topics.setdefault(topic.name, (topic, []))[1].append(cid)
+    blocks = []
+    for topic, cids in topics.values():
+        mine = channel == cids[0] if len(cids) == 1 else np.isin(channel, np.array(cids, np.uint16))
+        if not mine.any():
+            continue
+        log_ns = _little(buf, at[mine] + 9 + 6, 8)
+        if log_ns.max() > _INT64_MAX:
+            raise ValueError(f"a message log time of {int(log_ns.max())} ns is beyond 2**63")
+        blocks.append(Block(topic, Packed(buf, at[mine] + 9 + _MESSAGE_HEAD, end[mine]), log_ns.astype(np.int64)))
+    return blocks
 
 
 def _chunks_overlap(indexes) -> bool:

@@ -31,7 +31,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from . import ReaderPlugin, ReadOptions, register
 from .base import InputError, Log
-from .rosmsgs import Topic, build_log, normalize_type
+from .rosmsgs import Block, Topic, blocks_of, build_log, normalize_type
 
 __all__ = ["accepts", "open_bag", "BagSource"]
 
@@ -132,6 +132,10 @@ class BagSource:
                 problem = f"no definition of {c.msgtype} in the bag"
             topics[c.topic] = Topic(c.topic, msgtype, encoding, c.msgcount, reader.typestore, problem)
         return list(topics.values())
+
+    def blocks(self, topics: list[Topic]) -> Iterator[list[Block]]:
+        """rosbags reads message by message: its stream grouped into blocks."""
+        return blocks_of(self.messages(topics))
 
     def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
         wanted = {t.name: t for t in topics}

@@ -4,8 +4,11 @@ Shared by the MCAP reader (:mod:`certgrid.readers.mcaplog`) and the bag reader
 (:mod:`certgrid.readers.rosbag`).  A container reader supplies a
 :class:`Source`: the topics it holds (:class:`Topic`: name, normalised message
 type, encoding ``cdr`` or ``ros1``, count, and a rosbags typestore that knows
-the type) and a ``messages(topics)`` iterator of ``(topic, log_time_ns, raw)``.
-:func:`build_log` turns that into a :class:`~certgrid.readers.base.Log`.
+the type) and a ``blocks(topics)`` iterator of lists of :class:`Block` s, one
+list a stretch of the log (an MCAP chunk): the messages of one topic there in
+one buffer (:class:`Packed`: a uint8 array and each message's start and end)
+with their log times.  :func:`build_log` turns that into a
+:class:`~certgrid.readers.base.Log`.
 
 Message semantics
 -----------------
@@ -65,11 +68,17 @@ Times
 
 Speed
 -----
+Messages travel from the container to the decoders in blocks, not one by
+one: the MCAP reader hands over each chunk's messages as blocks over the
+decompressed chunk (:mod:`certgrid.readers.mcaplog`), and readers that get
+messages one by one (rosbags) group them with :func:`blocks_of`.  Blocks are
+joined into batches of about ``chunk_size`` readings, ending only between
+stretches of the log, so one stretch's readings are sorted together.
 Range and LaserScan messages of little-endian CDR or ROS 1 encoding whose
 definition has the standard field layout are decoded in bulk with numpy
-(DESIGN.md §5): a batch of messages is joined into one byte buffer and every
-field is gathered with vectorised offsets.  Other types (and unexpected
-layouts) go through rosbags' typestore deserializers, message by message.
+(DESIGN.md §5): every field is gathered from a batch's buffer with vectorised
+offsets.  Other types (and unexpected layouts) go through rosbags' typestore
+deserializers, message by message.
 """
 from __future__ import annotations
 
@@ -86,7 +95,8 @@ from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, InputError, Log, Pos
 __all__ = [
     "RANGE", "SCAN", "CLOUD", "ODOMETRY", "POSE", "POSE_COV", "TF",
     "READING_TYPES", "POSE_TYPES", "BASE_FRAMES",
-    "Topic", "Source", "Decoded", "normalize_type", "ns_to_seconds",
+    "Topic", "Block", "Packed", "Source", "blocks_of", "messages_of", "Decoded", "normalize_type",
+    "ns_to_seconds",
     "yaw_from_quaternion", "compose", "decode_readings", "build_log",
 ]
 
@@ -107,6 +117,8 @@ RADIATION_KINDS = {0: "sonar", 1: "infrared"}
 
 #: Messages decoded together (bulk decoding works on batches).
 BATCH_MESSAGES = 4096
+#: :func:`blocks_of` closes a block of separate messages at this many bytes (about an MCAP chunk).
+BLOCK_BYTES = 1 << 20
 
 
 # ----------------------------------------------------------------------------
@@ -158,18 +170,78 @@ class Topic:
         return self._bulk
 
 
+@dataclass(eq=False)
+class Block:
+    """Messages of one topic, in log order, lying in one buffer (``packed``) with their log times."""
+
+    topic: Topic
+    packed: "Packed"
+    log_ns: np.ndarray  # int64
+
+    def __len__(self) -> int:
+        return len(self.log_ns)
+
+
 class Source(Protocol):
     """What a container reader hands to :func:`build_log`."""
 
     path: str
     topics: list[Topic]
 
-    def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
-        """``(topic, log_time_ns, raw)`` of the given topics, in log order.
+    def blocks(self, topics: list[Topic]) -> Iterator[list[Block]]:
+        """The messages of the given topics as lists of :class:`Block` s, one list a stretch of
+        the log (an MCAP chunk), at most one block of a topic in it; in log order.
 
         Opens the container afresh on every call; raises :class:`InputError`
-        for corrupt data.
+        for corrupt data.  A container read message by message makes its
+        blocks with :func:`blocks_of`.
         """
+
+
+def blocks_of(items: Iterable) -> Iterator[list[Block]]:
+    """Lists of blocks from a stream of single messages ``(topic, log_time_ns, raw)`` and of
+    lists of blocks.
+
+    Messages are grouped per topic, up to :data:`BATCH_MESSAGES` messages or
+    :data:`BLOCK_BYTES` bytes pending; a list of blocks in the stream is passed
+    on after the messages before it, so each topic keeps its log order.
+    """
+    pending: dict[str, tuple[Topic, list, list]] = {}
+    count = size = 0
+
+    def flush() -> list[Block]:
+        out = [Block(topic, Packed.of(raws), np.array(ns, np.int64)) for topic, raws, ns in pending.values()]
+        pending.clear()
+        return out
+
+    for item in items:
+        if isinstance(item, list):
+            if pending:
+                yield flush()
+            count = size = 0
+            yield item
+            continue
+        topic, log_ns, raw = item
+        entry = pending.get(topic.name)
+        if entry is None:
+            entry = pending[topic.name] = (topic, [], [])
+        entry[1].append(raw)
+        entry[2].append(log_ns)
+        count += 1
+        size += len(raw)
+        if count >= BATCH_MESSAGES or size >= BLOCK_BYTES:
+            yield flush()
+            count = size = 0
+    if pending:
+        yield flush()
+
+
+def messages_of(groups: Iterable[list[Block]]) -> Iterator[tuple[Topic, int, bytes]]:
+    """``(topic, log_time_ns, raw)`` of every message of ``groups`` (tests, small tools)."""
+    for group in groups:
+        for b in group:
+            for i, ns in enumerate(b.log_ns.tolist()):
+                yield b.topic, ns, b.packed.raw(i)
 
 
 def _signature(typestore, typename: str) -> list[tuple[str, str]]:
@@ -225,14 +297,49 @@ class _Corrupt(Exception):
 _AR4 = np.arange(4, dtype=np.int64)
 
 
-class _Packed:
-    """A batch of raw messages joined into one uint8 buffer with start/end offsets."""
+class Packed:
+    """Raw messages in one uint8 buffer: message ``i`` is ``buf[starts[i]:ends[i]]``.
 
-    def __init__(self, raws: list):
+    The buffer may hold more than the messages (an MCAP chunk's other records
+    lie between them); the bulk decoders read only inside ``[starts, ends)``.
+    """
+
+    def __init__(self, buf: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+        self.buf = buf  # uint8
+        self.starts = starts  # int64
+        self.ends = ends  # int64
+
+    @staticmethod
+    def of(raws: list) -> "Packed":
+        """Separate messages (bytes-like) joined into one buffer."""
         lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=len(raws))
-        self.ends = np.cumsum(lengths)
-        self.starts = self.ends - lengths
-        self.buf = np.frombuffer(b"".join(raws), dtype=np.uint8)
+        ends = np.cumsum(lengths)
+        return Packed(np.frombuffer(b"".join(raws), dtype=np.uint8), ends - lengths, ends)
+
+    @staticmethod
+    def joined(parts: list["Packed"]) -> "Packed":
+        """The messages of ``parts`` in order, in one buffer (each part's span of its buffer copied)."""
+        if len(parts) == 1:
+            return parts[0]
+        bufs, starts, ends, at = [], [], [], 0
+        for p in parts:
+            if not len(p):
+                continue
+            lo, hi = int(p.starts.min()), int(p.ends.max())
+            bufs.append(p.buf[lo:hi])
+            starts.append(p.starts + (at - lo))
+            ends.append(p.ends + (at - lo))
+            at += hi - lo
+        if not bufs:
+            return Packed(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        return Packed(np.concatenate(bufs), np.concatenate(starts), np.concatenate(ends))
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def raw(self, i: int) -> bytes:
+        """Message ``i``'s bytes (for the per-message decoders)."""
+        return self.buf[self.starts[i]:self.ends[i]].tobytes()
 
     def need(self, pos: np.ndarray, nbytes, what: str) -> None:
         short = pos + nbytes > self.ends
@@ -268,7 +375,7 @@ def _strings(buf: np.ndarray, start: np.ndarray, length: np.ndarray) -> tuple[li
     return [u.decode("utf-8", "replace") for u in uniq], inverse.astype(np.int32).ravel()
 
 
-def _bulk_header(p: _Packed, encoding: str):
+def _bulk_header(p: Packed, encoding: str):
     """Stamp (float64 s), frame index, frame names, offset after the header, alignment base."""
     if encoding == "cdr":
         p.need(p.starts, 4, "the CDR header")
@@ -324,8 +431,7 @@ class _ScanCols:
     time_increment: np.ndarray  # float32 seconds between beams
 
 
-def _bulk_range(raws: list, encoding: str) -> _RangeCols | None:
-    p = _Packed(raws)
+def _bulk_range(p: Packed, encoding: str) -> _RangeCols | None:
     head = _bulk_header(p, encoding)
     if head is None:
         return None
@@ -337,8 +443,7 @@ def _bulk_range(raws: list, encoding: str) -> _RangeCols | None:
     return _RangeCols(stamp, frame, frames, radiation, p.f32(f), p.f32(f + 4), p.f32(f + 8), p.f32(f + 12))
 
 
-def _bulk_scan(raws: list, encoding: str) -> _ScanCols | None:
-    p = _Packed(raws)
+def _bulk_scan(p: Packed, encoding: str) -> _ScanCols | None:
     head = _bulk_header(p, encoding)
     if head is None:
         return None
@@ -347,7 +452,7 @@ def _bulk_scan(raws: list, encoding: str) -> _ScanCols | None:
     p.need(a, 32, "the scan fields")
     count = p.u32(a + 28).astype(np.int64)
     p.need(a + 32, 4 * count, "the ranges")
-    msg = np.repeat(np.arange(len(raws)), count)
+    msg = np.repeat(np.arange(len(p)), count)
     k = np.arange(int(count.sum()), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
     ranges = p.f32((a + 32)[msg] + 4 * k)
     return _ScanCols(stamp, frame, frames, p.f32(a), p.f32(a + 8), p.f32(a + 20), p.f32(a + 24), count, ranges,
@@ -559,18 +664,18 @@ def _where(path: str, topic: Topic) -> str:
     return f"{path}: topic {topic.name}"
 
 
-def _deserialize_all(path: str, topic: Topic, raws: list, log_s: np.ndarray) -> list:
+def _deserialize_all(path: str, topic: Topic, packed: Packed, log_s: np.ndarray) -> list:
     out = []
-    for raw, t in zip(raws, log_s):
+    for i, t in enumerate(log_s):
         try:
-            out.append(topic.deserialize(raw))
+            out.append(topic.deserialize(packed.raw(i)))
         except Exception as err:  # rosbags SerdeError, struct errors, bad lengths: corrupt data
             raise InputError(_where(path, topic),
                              f"cannot decode {topic.msgtype} at log time {t:.6f} s ({err})") from None
     return out
 
 
-def decode_readings(path: str, topic: Topic, raws: list, log_ns, *, extra: dict | None = None,
+def decode_readings(path: str, topic: Topic, raws, log_ns, *, extra: dict | None = None,
                     bulk: bool = True) -> Decoded:
     """Decode a batch of Range, LaserScan or PointCloud2 messages of one topic.
 
@@ -580,7 +685,7 @@ def decode_readings(path: str, topic: Topic, raws: list, log_ns, *, extra: dict 
         The log, for error messages.
     topic : Topic
         The topic the messages come from.
-    raws : list of bytes
+    raws : list of bytes, or Packed
         The serialised messages, in log order.
     log_ns : array_like of int, shape (n,)
         Their log times (ns), used where ``header.stamp`` is zero.
@@ -594,25 +699,26 @@ def decode_readings(path: str, topic: Topic, raws: list, log_ns, *, extra: dict 
     -------
     Decoded
     """
+    packed = raws if isinstance(raws, Packed) else Packed.of(raws)
     log_s = ns_to_seconds(log_ns)
     where = _where(path, topic)
     if topic.msgtype in (RANGE, SCAN):
         cols = None
         if bulk and topic.bulk:
             try:
-                cols = (_bulk_range if topic.msgtype == RANGE else _bulk_scan)(raws, topic.encoding)
+                cols = (_bulk_range if topic.msgtype == RANGE else _bulk_scan)(packed, topic.encoding)
             except _Corrupt as err:
                 raise InputError(where, f"corrupt {topic.msgtype} at log time "
                                  f"{log_s[err.index]:.6f} s ({err})") from None
         if cols is None:
-            msgs = _deserialize_all(path, topic, raws, log_s)
+            msgs = _deserialize_all(path, topic, packed, log_s)
             try:
                 cols = (_objs_range if topic.msgtype == RANGE else _objs_scan)(msgs)
             except (AttributeError, TypeError, ValueError) as err:
                 raise InputError(where, _unexpected(topic, log_s, err)) from None
         return _range_decoded(cols, log_s) if topic.msgtype == RANGE else _scan_decoded(cols, log_s, where)
     if topic.msgtype == CLOUD:
-        msgs = _deserialize_all(path, topic, raws, log_s)
+        msgs = _deserialize_all(path, topic, packed, log_s)
         try:
             return _cloud_decoded(msgs, log_s, extra or {})
         except ValueError as err:
@@ -779,29 +885,44 @@ def _type_name(msgtype: str) -> str:
     return msgtype.replace("/msg/", "/")
 
 
-def _estimate(topic: Topic, raw) -> int:
-    """Rough number of readings in one message (for chunk sizes)."""
-    return 1 if topic.msgtype == RANGE else max(1, len(raw) // 8)
+def _estimate(block: Block) -> int:
+    """Rough number of readings in a block (for chunk sizes): a Range is one, a message of
+    another type about one per 8 bytes."""
+    if block.topic.msgtype == RANGE:
+        return len(block)
+    p = block.packed
+    return int(np.maximum(1, (p.ends - p.starts) // 8).sum())
 
 
-def _batches(messages, chunk_size: int, estimate) -> Iterator[list[tuple[Topic, list, np.ndarray]]]:
-    """Group reading messages into per-topic batches of about ``chunk_size`` readings."""
-    pending: dict[str, tuple[Topic, list, list]] = {}
+def _batches(groups: Iterable[list[Block]], chunk_size: int, estimate) -> Iterator[list[tuple[Topic, Packed, np.ndarray]]]:
+    """Join reading blocks into per-topic batches ``(topic, packed, log_ns)`` of about
+    ``chunk_size`` readings (or :data:`BATCH_MESSAGES` messages).  A batch ends only between
+    two groups, so the readings of one stretch of the log are sorted together."""
+    pending: dict[str, tuple[Topic, list[Block]]] = {}
     est = count = 0
-    for topic, log_ns, raw in messages:
-        entry = pending.get(topic.name)
-        if entry is None:
-            entry = pending[topic.name] = (topic, [], [])
-        entry[1].append(raw)
-        entry[2].append(log_ns)
-        est += estimate(topic, raw)
-        count += 1
+
+    def joined():
+        out = [(t, Packed.joined([b.packed for b in bs]),
+                bs[0].log_ns if len(bs) == 1 else np.concatenate([b.log_ns for b in bs]))
+               for t, bs in pending.values()]
+        pending.clear()
+        return out
+
+    for group in groups:
+        for block in group:
+            if not len(block):
+                continue
+            entry = pending.get(block.topic.name)
+            if entry is None:
+                entry = pending[block.topic.name] = (block.topic, [])
+            entry[1].append(block)
+            est += estimate(block)
+            count += len(block)
         if est >= chunk_size or count >= BATCH_MESSAGES:
-            yield [(t, raws, np.array(ns, np.int64)) for t, raws, ns in pending.values()]
-            pending.clear()
+            yield joined()
             est = count = 0
     if pending:
-        yield [(t, raws, np.array(ns, np.int64)) for t, raws, ns in pending.values()]
+        yield joined()
 
 
 def _add(counts: dict, more: dict) -> None:
@@ -839,28 +960,39 @@ class _Scan:
         wanted = reading_topics + pose_topics + tf_topics + mount_topics
         if not wanted:
             return
-        stream = self._dispatch(source.messages(wanted), by_role)
+        stream = self._dispatch(source.blocks(wanted), by_role)
         for batch in _batches(stream, options.chunk_size, _estimate):
-            for topic, raws, log_ns in batch:
-                self._readings(topic, raws, log_ns)
+            for topic, packed, log_ns in batch:
+                self._readings(topic, packed, log_ns)
 
-    def _dispatch(self, messages, by_role):
-        """Handle pose and tf messages inline; pass reading messages on."""
-        for topic, log_ns, raw in messages:
-            self.messages[topic.name] = self.messages.get(topic.name, 0) + 1
-            role = by_role[topic.name]
-            if role == "readings":
-                yield topic, log_ns, raw
-                continue
-            log_s = float(ns_to_seconds(log_ns))
-            m = _deserialize_all(self.path, topic, [raw], np.array([log_s]))[0]
+    def _dispatch(self, groups: Iterable[list[Block]], by_role: dict) -> Iterator[list[Block]]:
+        """Count every block's messages; handle pose and tf blocks here, pass reading blocks on."""
+        for group in groups:
+            readings = []
+            for block in group:
+                topic = block.topic
+                self.messages[topic.name] = self.messages.get(topic.name, 0) + len(block)
+                role = by_role[topic.name]
+                if role == "readings":
+                    readings.append(block)
+                else:
+                    self._poses(block, role)
+            if readings:
+                yield readings
+
+    def _poses(self, block: Block, role: str) -> None:
+        """A block of pose or transform messages, message by message."""
+        topic = block.topic
+        log_s = ns_to_seconds(block.log_ns)
+        msgs = _deserialize_all(self.path, topic, block.packed, log_s)
+        for m, t in zip(msgs, log_s.tolist()):
             try:
                 if role == "poses":
-                    self._pose(topic, m, log_s)
+                    self._pose(topic, m, t)
                 else:
-                    self._transforms(topic, m, log_s, static=role == "mounts")
+                    self._transforms(topic, m, t, static=role == "mounts")
             except (AttributeError, TypeError, ValueError) as err:
-                raise InputError(_where(self.path, topic), _unexpected(topic, np.array([log_s]), err)) from None
+                raise InputError(_where(self.path, topic), _unexpected(topic, np.array([t]), err)) from None
 
     def _time(self, topic: Topic, header, log_s: float) -> float:
         t = _stamp_of(header)
@@ -899,8 +1031,8 @@ class _Scan:
             else:
                 edges.setdefault((parent, child), _Series()).add(self._time(topic, tr.header, log_s), *pose)
 
-    def _readings(self, topic: Topic, raws: list, log_ns: np.ndarray) -> None:
-        d = decode_readings(self.path, topic, raws, log_ns, extra=self.extra)
+    def _readings(self, topic: Topic, packed: Packed, log_ns: np.ndarray) -> None:
+        d = decode_readings(self.path, topic, packed, log_ns, extra=self.extra)
         for i, frame in enumerate(d.frames):
             if d.first[i]:
                 self.params.setdefault((topic.name, frame), d.first[i])
@@ -1163,10 +1295,10 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
         carry: list[Readings] = []
         held = 0
         latest: dict[tuple[str, str], float] = {}
-        stream = source.messages(readings)
-        for batch in _batches(stream, chunk_size, lambda t, _raw: per_msg[t.name]):
-            for topic, raws, log_ns in batch:
-                d = decode_readings(path, topic, raws, log_ns, extra=extra)
+        stream = source.blocks(readings)
+        for batch in _batches(stream, chunk_size, lambda b: per_msg[b.topic.name] * len(b)):
+            for topic, packed, log_ns in batch:
+                d = decode_readings(path, topic, packed, log_ns, extra=extra)
                 if drop:
                     d = _keep(d, ~_after_jump(d, topic, latest))
                 r = _readings_of(d, topic, index, lo, hi)
