@@ -13,7 +13,11 @@ three log-commonalities — sums of log(1 - m_R(E)), log(1 - m_R(O)) and
 log(1 - m_R(O) - m_R(E)) — and a chunk of readings is one scatter-add per
 layer, in any order.  They are float64: the masses come back as
 differences of commonalities, and the map must match eq 15-16 applied
-reading by reading to 1e-9.
+reading by reading to 1e-9.  The third is kept as its excess over the
+first two, log(1 - m_R(O) - m_R(E)) - log(1 - m_R(O)) - log(1 - m_R(E)) =
+log(1 - m_R(O) m_R(E) / ((1 - m_R(O)) (1 - m_R(E)))), which is zero unless a
+reading gives a cell both masses (the band just short of its range): each
+sum then only visits the pairs that change it.
 
 Laser and point sensors: the end cell of a ray gets m(O) = k_O, the cells
 it passes through m(E) = k_E, each once per scan (a hit wins).
@@ -24,7 +28,7 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from .evidence import LOBE_PARAMS, MODELS, Evidence, weighted_log1m
+from .evidence import LOBE_PARAMS, MODELS, Evidence, picked, weighted_log1m
 from .geometry import Frame
 from .types import MapResult, Param
 
@@ -74,20 +78,31 @@ class Dempster(Evidence):
         super().__init__(frame, sensors, params_by_sensor)
         self.q_o = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(E))
         self.q_e = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O))
-        self.q_oe = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O) - m_R(E))
+        self.q_both = np.zeros(frame.size, np.float64)  # log(1 - m_R(O) - m_R(E)) less the two above, summed
 
     def evidence(self):
-        return [(self.q_o, 0.0), (self.q_e, 0.0), (self.q_oe, 0.0)]
+        return [(self.q_o, 0.0), (self.q_e, 0.0), (self.q_both, 0.0)]
+
+    def q_oe(self) -> np.ndarray:
+        """The sum of log(1 - m_R(O) - m_R(E)) (log Q(O,E))."""
+        return self.q_o + self.q_e + self.q_both
 
     def accumulate(self, cells, m_o, m_e, weight) -> None:
         """Commonalities multiply: each log-commonality sum gains w log(1 - mass)."""
-        for acc, mass in ((self.q_o, m_e), (self.q_e, m_o), (self.q_oe, m_o + m_e)):
-            np.add.at(acc, cells, weighted_log1m(mass, weight))
+        has_o, has_e = m_o > 0, m_e > 0
+        for acc, mass, where in ((self.q_o, m_e, has_e), (self.q_e, m_o, has_o)):
+            c, w, m = picked(where, cells, weight, mass)
+            np.add.at(acc, c, weighted_log1m(m, w))
+        c, w, o, e = picked(has_o & has_e, cells, weight, m_o, m_e)
+        if len(c):
+            o, e = o.astype(np.float64), e.astype(np.float64)
+            np.add.at(self.q_both, c, weighted_log1m(o * e / ((1.0 - o) * (1.0 - e)), w))
 
     def result(self) -> MapResult:
         crop = self.frame.crop
-        m_o, m_e, m_u = masses(crop(self.q_o), crop(self.q_e), crop(self.q_oe))
-        return dempster_map(self.frame.grid, m_o, m_e, m_u, crop(self.q_oe) != 0)
+        q_oe = crop(self.q_oe())
+        m_o, m_e, m_u = masses(crop(self.q_o), crop(self.q_e), q_oe)
+        return dempster_map(self.frame.grid, m_o, m_e, m_u, q_oe != 0)
 
     @classmethod
     def neutral(cls, params: dict) -> dict[str, float]:

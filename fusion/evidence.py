@@ -40,28 +40,34 @@ def cone_evidence(sensor: Sensor, p: dict, blk, R, occupied):
 
 def weighted_log1m(mass: np.ndarray, weight) -> np.ndarray:
     """weight * log(1 - mass) as a new float64 array, in place after its first pass (weight 1: no pass)."""
-    out = np.negative(mass)
+    out = np.negative(mass, dtype=np.float64)
     np.log1p(out, out=out)
     if not (np.isscalar(weight) and weight == 1.0):
         out *= weight
     return out
 
 
+def picked(where: np.ndarray, cells: np.ndarray, weight, *values: np.ndarray):
+    """``cells``, ``weight`` (a scalar stays one) and ``values`` of the pairs ``where`` is set:
+    a bool mask's indices, then one ``take`` per array (far faster than boolean indexing)."""
+    i = np.flatnonzero(where)
+    return (cells.take(i), weight if np.isscalar(weight) else weight.take(i), *(v.take(i) for v in values))
+
+
 class Evidence(Calculus):
     """A calculus fed (occupied, empty) evidence pairs: cones by 002 eq 17-20, rays by k_O / k_E."""
 
     def accumulate(self, cells: np.ndarray, occupied: np.ndarray, empty: np.ndarray, weight) -> None:
-        """Add one batch of float64 evidence pairs (no zero pairs) at ``cells``, scaled by ``weight``."""
+        """Add a block's evidence pairs (flat; zero pairs included: each layer picks the pairs that
+        change it, see :func:`picked`) at ``cells``, scaled by ``weight`` (1.0 or one per pair)."""
         raise NotImplementedError  # pragma: no cover
 
     def _scatter(self, cells: np.ndarray, occupied: np.ndarray, empty: np.ndarray, weight=None) -> None:
         self.cell_updates += cells.size
         occupied, empty = occupied.ravel(), empty.ravel()
-        some = np.flatnonzero((occupied + empty) > 0)  # outside the lobe: no evidence (a bool mask: 10x faster)
-        w = 1.0 if weight is None else np.broadcast_to(weight, cells.shape).ravel().take(some)
-        self.accumulate(cells.ravel().take(some), occupied.take(some).astype(np.float64),
-                        empty.take(some).astype(np.float64), w)
-        self.footprint_cells += len(some)
+        self.footprint_cells += np.count_nonzero((occupied + empty) > 0)  # outside the lobe: no evidence
+        w = 1.0 if weight is None else np.broadcast_to(weight, cells.shape).ravel()
+        self.accumulate(cells.ravel(), occupied, empty, w)
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         self._scatter(blk.cell, *cone_evidence(sensor, p, blk, R, occupied), weight)

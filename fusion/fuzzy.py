@@ -31,7 +31,7 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from .evidence import LOBE_PARAMS, MODELS, Evidence, weighted_log1m
+from .evidence import LOBE_PARAMS, MODELS, Evidence, picked, weighted_log1m
 from .geometry import Frame
 from .types import MapResult, Param
 
@@ -84,8 +84,9 @@ class Fuzzy(Evidence):
 
     def accumulate(self, cells, mu_o, mu_e, weight) -> None:
         """Algebraic sums: each log(1 - mu) sum gains w log(1 - mu_R)."""
-        np.add.at(self.not_o, cells, weighted_log1m(mu_o, weight))
-        np.add.at(self.not_e, cells, weighted_log1m(mu_e, weight))
+        for acc, mu in ((self.not_o, mu_o), (self.not_e, mu_e)):
+            c, w, m = picked(mu > 0, cells, weight, mu)
+            np.add.at(acc, c, weighted_log1m(m, w))
 
     def result(self) -> MapResult:
         not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)
