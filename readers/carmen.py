@@ -57,6 +57,15 @@ beam count is spread evenly over 180 degrees, ends included.
 Times are the ``ipc_timestamp`` field (seconds).  Sensor names are the line
 type in lower case (``flaser``, ``rlaser``, ``robotlaser1``); ``topics`` in
 :class:`ReadOptions` selects line types (``FLASER``, ``SONAR``, ...).
+
+Passes
+------
+Opening reads the whole log once and checks every known line (counts, poses,
+sensors, the reading count); the chunks then come from the reading lines that
+pass kept (float32 ranges, while under :data:`KEEP_BYTES`), or, for a longer
+log, from a second read that parses only the line types it streams.  Well-formed
+ODOM lines and pose fields take a quick path (``float()``, which parses text as
+numpy does); a field it refuses goes through the checked path, which names it.
 """
 from __future__ import annotations
 
@@ -393,6 +402,25 @@ def _angle32(a: np.ndarray) -> np.ndarray:
     return np.where(np.abs(a) > math.pi, wrap_angle(a), a).astype(np.float32)
 
 
+def _reading(key: str, line) -> tuple:
+    """What the chunks take from a reading line: ``(keyword, time, float32 ranges, start, step)``;
+    ``start`` and ``step`` of a laser's beams, None for a SONAR line (one sonar per range)."""
+    if isinstance(line, LaserLine):
+        return key, line.time, _ranges32(line), line.start, line.step
+    return key, line.time, _ranges32(line), None, None
+
+
+def _bearings(n: int, start: float, step: float) -> np.ndarray:
+    return _angle32(start + np.arange(n, dtype=np.float64) * step)
+
+
+#: The first pass keeps the reading lines (float32 ranges) while they take at most this many
+#: bytes, counting :data:`LINE_BYTES` per line for the Python objects: a log that small is read
+#: once (the Intel log: 0.9 MB), a longer one again, chunk by chunk, so memory stays bounded.
+KEEP_BYTES = 8 << 20
+LINE_BYTES = 300
+
+
 def _drop_mask(r: np.ndarray, skipped: dict) -> np.ndarray:
     nan = np.isnan(r)
     negative = r < 0
@@ -414,19 +442,25 @@ class _Scan:
         self.params: dict[str, str] = {}
         self.reading_times: list[tuple[float, str, int]] = []  # (time, keyword, valid readings)
         self.dropped: dict[str, int] = {}
+        self.kept: list[tuple] | None = []  # the reading lines (_reading), while under KEEP_BYTES
+        kept_bytes = 0
         for n, key, line in _parsed(path):
             self.counts[key] = self.counts.get(key, 0) + 1
             self.first_line.setdefault(key, n)
             if line is None:
                 continue
             self.first.setdefault(key, line)
-            if isinstance(line, LaserLine):
-                self.poses[key].append((line.time, *line.laser_pose))
-                valid = int(_drop_mask(_ranges32(line), self.dropped).sum())
+            if isinstance(line, (LaserLine, SonarLine)):
+                if isinstance(line, LaserLine):
+                    self.poses[key].append((line.time, *line.laser_pose))
+                reading = _reading(key, line)
+                valid = int(_drop_mask(reading[2], self.dropped).sum())
                 self.reading_times.append((line.time, key, valid))
-            elif isinstance(line, SonarLine):
-                valid = int(_drop_mask(_ranges32(line), self.dropped).sum())
-                self.reading_times.append((line.time, key, valid))
+                if self.kept is not None:
+                    kept_bytes += reading[2].nbytes + LINE_BYTES
+                    self.kept.append(reading)
+                    if kept_bytes > KEEP_BYTES:
+                        self.kept = None
             elif isinstance(line, OdomLine):
                 self.poses["ODOM"].append((line.time, *line.pose))
             else:
@@ -576,6 +610,13 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         track = PoseTrack(*(a[i:j].copy() for a in (track.time, track.x, track.y, track.yaw)))
 
     chunk_size = max(1, int(options.chunk_size))
+    kept = scan.kept
+
+    def reading_lines() -> Iterator[tuple]:
+        """The reading lines (:func:`_reading`) in file order: kept by the first pass, else read again."""
+        if kept is not None:
+            return iter(kept)
+        return (_reading(key, line) for _n, key, line in _parsed(path, tuple(index)) if key in index)
 
     def chunks() -> Iterator[Readings]:
         if jumped and not drop:
@@ -589,25 +630,26 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         buf: list[tuple] = []
         held = 0
         latest: dict[str, float] = {}
-        for _n, key, line in _parsed(path, tuple(index)):
+        beams, bearings = None, None  # the last laser layout (n, start, step) and its bearings
+        for key, t, r, start, step in reading_lines():
             if key not in index:
                 continue
             if drop:
-                if line.time < latest.get(key, -math.inf):
+                if t < latest.get(key, -math.inf):
                     continue
-                latest[key] = line.time
-            if not lo <= line.time < hi:
+                latest[key] = t
+            if not lo <= t < hi:
                 continue
-            r = _ranges32(line)
-            if isinstance(line, LaserLine):
+            if start is not None:
                 sensor = np.full(len(r), index[key], np.int32)
-                k = np.arange(len(r), dtype=np.float64)
-                bearing = _angle32(line.start + k * line.step)
+                if beams != (len(r), start, step):
+                    beams, bearings = (len(r), start, step), _bearings(len(r), start, step)
+                bearing = bearings
             else:
                 sensor = index[key] + np.arange(len(r), dtype=np.int32)
                 bearing = np.zeros(len(r), np.float32)
             keep = _drop_mask(r, {})
-            buf.append((np.full(int(keep.sum()), line.time), sensor[keep], r[keep], bearing[keep]))
+            buf.append((np.full(int(keep.sum()), t, np.float64), sensor[keep], r[keep], bearing[keep]))
             held += int(keep.sum())
             if held >= chunk_size:
                 yield _merge(buf)
