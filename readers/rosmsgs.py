@@ -77,8 +77,10 @@ stretches of the log, so one stretch's readings are sorted together.
 Range and LaserScan messages of little-endian CDR or ROS 1 encoding whose
 definition has the standard field layout are decoded in bulk with numpy
 (DESIGN.md §5): every field is gathered from a batch's buffer with vectorised
-offsets.  Other types (and unexpected layouts) go through rosbags' typestore
-deserializers, message by message.
+offsets.  So are Odometry, PoseWithCovarianceStamped and PoseStamped poses
+of the standard layout (the message size is checked against it).  Other types (and unexpected layouts, or a message the bulk
+decoder cannot place) go through rosbags' typestore deserializers, message
+by message.
 """
 from __future__ import annotations
 
@@ -255,6 +257,8 @@ def _signature(typestore, typename: str) -> list[tuple[str, str]]:
             out.append((name, desc))
         elif kind == "SEQUENCE" and getattr(desc[0][0], "name", "") == "BASE":
             out.append((name, desc[0][1][0] + "[]"))
+        elif kind == "ARRAY" and getattr(desc[0][0], "name", "") == "BASE":
+            out.append((name, f"{desc[0][1][0]}[{desc[1]}]"))
         else:
             out.append((name, "?"))
     return out
@@ -270,18 +274,49 @@ _LAYOUTS = {
 }
 
 
+_XYZ = [(n, "float64") for n in "xyz"]
+#: The geometry types a pose message uses, field by field (all float64: no padding inside).
+_GEOMETRY = {
+    "geometry_msgs/msg/Point": _XYZ,
+    "geometry_msgs/msg/Quaternion": _XYZ + [("w", "float64")],
+    "geometry_msgs/msg/Pose": [("position", "geometry_msgs/msg/Point"),
+                               ("orientation", "geometry_msgs/msg/Quaternion")],
+    "geometry_msgs/msg/PoseWithCovariance": [("pose", "geometry_msgs/msg/Pose"), ("covariance", "float64[36]")],
+    "geometry_msgs/msg/Vector3": _XYZ,
+    "geometry_msgs/msg/Twist": [("linear", "geometry_msgs/msg/Vector3"), ("angular", "geometry_msgs/msg/Vector3")],
+    "geometry_msgs/msg/TwistWithCovariance": [("twist", "geometry_msgs/msg/Twist"),
+                                              ("covariance", "float64[36]")],
+}
+#: Pose messages read in bulk: every field (the message's size is checked), the geometry types
+#: they use, and the bytes from the pose's position to the message's end.
+_POSE_LAYOUTS = {
+    ODOMETRY: ([("header", "std_msgs/msg/Header"), ("child_frame_id", "string"),
+                ("pose", "geometry_msgs/msg/PoseWithCovariance"), ("twist", "geometry_msgs/msg/TwistWithCovariance")],
+               list(_GEOMETRY), 8 * (7 + 36 + 6 + 36)),
+    POSE_COV: ([("header", "std_msgs/msg/Header"), ("pose", "geometry_msgs/msg/PoseWithCovariance")],
+               list(_GEOMETRY)[:4], 8 * (7 + 36)),
+    POSE: ([("header", "std_msgs/msg/Header"), ("pose", "geometry_msgs/msg/Pose")], list(_GEOMETRY)[:3], 8 * 7),
+}
+
+
 def _layout_ok(topic: Topic) -> bool:
-    want = _LAYOUTS.get(topic.msgtype)
-    if want is None or topic.typestore is None or topic.encoding not in ("cdr", "ros1"):
+    if topic.typestore is None or topic.encoding not in ("cdr", "ros1"):
+        return False
+    pose = _POSE_LAYOUTS.get(topic.msgtype)
+    want = _LAYOUTS.get(topic.msgtype) if pose is None else pose[0]
+    if want is None:
         return False
     try:
         fields = _signature(topic.typestore, topic.msgtype)
         header = _signature(topic.typestore, "std_msgs/msg/Header")
         stamp = _signature(topic.typestore, "builtin_interfaces/msg/Time")
+        if pose is not None:
+            fields = fields if all(_signature(topic.typestore, g) == _GEOMETRY[g] for g in pose[1]) else []
     except (KeyError, TypeError, IndexError):
         return False
     want_header = ([("seq", "uint32")] if topic.encoding == "ros1" else []) + _HEADER
-    return (fields[:len(want)] == want and header == want_header
+    exact = pose is None or len(fields) == len(want)
+    return (fields[:len(want)] == want and exact and header == want_header
             and [t for _n, t in stamp] in (["int32", "uint32"], ["uint32", "uint32"]))
 
 
@@ -295,6 +330,7 @@ class _Corrupt(Exception):
 
 
 _AR4 = np.arange(4, dtype=np.int64)
+_AR8 = np.arange(8, dtype=np.int64)
 
 
 class Packed:
@@ -361,6 +397,9 @@ class Packed:
     def f32(self, pos: np.ndarray) -> np.ndarray:
         return self._four(pos).view("<f4")[:, 0]
 
+    def f64(self, pos: np.ndarray) -> np.ndarray:
+        return self.buf[pos[:, None] + _AR8].view("<f8")[:, 0]
+
 
 def _strings(buf: np.ndarray, start: np.ndarray, length: np.ndarray) -> tuple[list[str], np.ndarray]:
     """Distinct strings at ``buf[start:start+length]`` and each message's index into them."""
@@ -399,10 +438,11 @@ def _bulk_header(p: Packed, encoding: str):
     return stamp, frame, frames, text + n, base
 
 
-def _align4(pos: np.ndarray, base: np.ndarray, encoding: str) -> np.ndarray:
+def _align4(pos: np.ndarray, base: np.ndarray, encoding: str, size: int = 4) -> np.ndarray:
+    """``pos`` aligned for a field of ``size`` bytes (CDR aligns to the field size from ``base``)."""
     if encoding != "cdr":
         return pos  # ROS 1 serialisation is packed
-    return base + ((pos - base + 3) // 4) * 4
+    return base + ((pos - base + size - 1) // size) * size
 
 
 @dataclass
@@ -457,6 +497,42 @@ def _bulk_scan(p: Packed, encoding: str) -> _ScanCols | None:
     ranges = p.f32((a + 32)[msg] + 4 * k)
     return _ScanCols(stamp, frame, frames, p.f32(a), p.f32(a + 8), p.f32(a + 20), p.f32(a + 24), count, ranges,
                      p.f32(a + 12))
+
+
+def _bulk_pose(p: Packed, msgtype: str, encoding: str):
+    """Stamp, x, y, yaw (float64) of Odometry, PoseWithCovarianceStamped or PoseStamped
+    messages and the first one's ``child_frame_id`` (Odometry; else ``""``).
+
+    None where the per-message decoder must read them: big-endian CDR, a message
+    whose size is not its layout's, or a child frame id that is not UTF-8 (the
+    per-message decoder reports those as it always has).
+    """
+    try:
+        head = _bulk_header(p, encoding)
+        if head is None:
+            return None
+        stamp, _frame, _frames, pos, base = head
+        child = ""
+        if msgtype == ODOMETRY:
+            pos = _align4(pos, base, encoding)
+            p.need(pos, 4, "child_frame_id")
+            n = p.u32(pos).astype(np.int64)
+            p.need(pos + 4, n, "child_frame_id")
+            if len(p):
+                first = int(pos[0]) + 4
+                child = p.buf[first:first + int(n[0]) - (encoding == "cdr")].tobytes().decode("utf-8")
+            pos = pos + 4 + n
+    except (_Corrupt, UnicodeDecodeError):
+        return None
+    pos = _align4(pos, base, encoding, 8)
+    trailing = p.ends - (pos + _POSE_LAYOUTS[msgtype][2])
+    if ((trailing < 0) | (trailing > (3 if encoding == "cdr" else 0))).any():
+        return None  # rosbags allows CDR's up to 3 padding bytes at the end, ROS 1 none
+    x, y = p.f64(pos), p.f64(pos + 8)
+    qx, qy, qz, qw = (p.f64(pos + k) for k in (24, 32, 40, 48))
+    with np.errstate(over="ignore", invalid="ignore"):  # a corrupt quaternion: a NaN yaw, dropped later
+        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))  # yaw_from_quaternion
+    return stamp, x, y, yaw, child
 
 
 # ----------------------------------------------------------------------------
@@ -775,6 +851,11 @@ class _Series:
         for col, v in zip(self.cols, (t, x, y, yaw)):
             col.append(v)
 
+    def extend(self, t, x, y, yaw):
+        """Append arrays."""
+        for col, v in zip(self.cols, (t, x, y, yaw)):
+            col.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
+
     def __len__(self):
         return len(self.cols[0])
 
@@ -981,9 +1062,15 @@ class _Scan:
                 yield readings
 
     def _poses(self, block: Block, role: str) -> None:
-        """A block of pose or transform messages, message by message."""
+        """A block of pose messages in bulk where the layout allows, else (and transforms)
+        message by message."""
         topic = block.topic
         log_s = ns_to_seconds(block.log_ns)
+        if role == "poses" and topic.bulk:
+            got = _bulk_pose(block.packed, topic.msgtype, topic.encoding)
+            if got is not None:
+                self._pose_columns(topic, log_s, *got)
+                return
         msgs = _deserialize_all(self.path, topic, block.packed, log_s)
         for m, t in zip(msgs, log_s.tolist()):
             try:
@@ -1008,6 +1095,22 @@ class _Scan:
             return True
         _add(self.dropped, {"poses or transforms with a NaN, infinite or far-off value": 1})
         return False
+
+    def _pose_columns(self, topic: Topic, log_s: np.ndarray, stamp: np.ndarray, x: np.ndarray, y: np.ndarray,
+                      yaw: np.ndarray, child: str) -> None:
+        """:meth:`_pose` for a block's columns."""
+        zero = stamp == 0
+        if zero.any():
+            self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + int(zero.sum())
+        t = np.where(zero, log_s, stamp)
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(yaw) & (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD)  # False for NaN
+        if not ok.all():
+            _add(self.dropped, {"poses or transforms with a NaN, infinite or far-off value": int((~ok).sum())})
+        if ok.any():
+            self.pose_series.setdefault(topic.name, _Series()).extend(t[ok], x[ok], y[ok], yaw[ok])
+        if topic.name not in self.pose_frame and len(t):
+            self.pose_frame[topic.name] = _frame(child)
 
     def _pose(self, topic: Topic, m, log_s: float) -> None:
         t = self._time(topic, m.header, log_s)
