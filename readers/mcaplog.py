@@ -278,6 +278,8 @@ def _record_spans(data: bytes, size: int) -> tuple[np.ndarray, np.ndarray]:
     except struct.error:
         raise EOFError(f"chunk record header cut at byte {pos} of {size}") from None
     at = np.frombuffer(starts, dtype=np.int64)
+    if not len(at):
+        return at, at
     if pos > size:
         raise EOFError(f"chunk record of {pos - int(at[-1]) - 9} bytes at byte {int(at[-1])} "
                        f"runs past the chunk's {size}")

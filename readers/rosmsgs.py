@@ -531,7 +531,9 @@ def _bulk_pose(p: Packed, msgtype: str, encoding: str):
     x, y = p.f64(pos), p.f64(pos + 8)
     qx, qy, qz, qw = (p.f64(pos + k) for k in (24, 32, 40, 48))
     with np.errstate(over="ignore", invalid="ignore"):  # a corrupt quaternion: a NaN yaw, dropped later
-        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))  # yaw_from_quaternion
+        num, den = 2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)  # yaw_from_quaternion's
+    # math.atan2, not np.arctan2: numpy's SIMD arctan2 can differ by an ulp from the per-message decoder
+    yaw = np.fromiter(map(math.atan2, num.tolist(), den.tolist()), dtype=np.float64, count=len(num))
     return stamp, x, y, yaw, child
 
 
