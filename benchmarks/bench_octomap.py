@@ -44,7 +44,7 @@ Run from the repository root (``pip install ".[bench]"`` installs octomap-python
 
     python benchmarks/bench_octomap.py [--log PATH] [--repeat 3] [--profile]
 
-About 30 s on the 2-core development machine.
+About a minute on the 2-core development machine (``--repeat 3``).
 """
 from __future__ import annotations
 

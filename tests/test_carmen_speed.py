@@ -159,7 +159,7 @@ def test_the_second_read_skips_unstreamed_lines_but_the_first_checks_them(tmp_pa
 # --- the CLI's lazy commands ------------------------------------------------------------------
 
 def test_importing_the_cli_does_not_import_the_other_commands():
-    code = "import sys, certgrid.cli.main; print(' '.join(sorted(m for m in sys.modules if m.startswith('certgrid.cli.'))))"
+    code = "import sys, certgrid.cli.main; print(' '.join(m for m in sys.modules if m.startswith('certgrid.cli.')))"
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert not {f"certgrid.cli.{name}" for name in LAZY_COMMANDS} & set(loaded)
     assert "certgrid.cli.main" in loaded
