@@ -9,13 +9,18 @@ chunk), one chunk in memory at a time, and merged by log time through the
 chunk index only when chunks overlap in time.
 
 The messages of each chunk are handed on as blocks, one per topic
-(:class:`~certgrid.readers.rosmsgs.Block`), over the decompressed chunk: one
-tight Python loop finds where each record starts from the record lengths
-(:func:`_record_spans`), then numpy gathers every record's opcode, channel id
-and log time and checks their bounds at once (:func:`_chunk_blocks`); no
-message is copied or looked at one by one.  Messages outside chunks (an
-unchunked file) and mcap's log-time merge of overlapping chunks come one by
-one and are grouped into blocks (:func:`~certgrid.readers.rosmsgs.blocks_of`).
+(:class:`~certgrid.readers.rosmsgs.Block`), over the decompressed chunk; no
+message is copied or looked at one by one.  Where each message record starts
+comes from the chunk's message index records, read as numpy arrays and
+checked against the chunk in bulk: a message record at every listed offset,
+and no message among the few records between them (schemas, channels), which
+are walked (:func:`_listed_spans`).  A chunk without message indexes, or whose
+indexes disagree with it, is walked whole: one tight Python loop over the
+record lengths (:func:`_record_spans`, ~0.2 us a record).  Then numpy gathers
+every message's channel id and log time (:func:`_chunk_blocks`).  Messages
+outside chunks (an unchunked file) and mcap's log-time merge of overlapping
+chunks come one by one and are grouped into blocks
+(:func:`~certgrid.readers.rosmsgs.blocks_of`).
 
 ROS 2 channels (schema encoding ``ros2msg`` or ``ros2idl``, message encoding
 ``cdr``) and ROS 1 channels (``ros1msg`` / ``ros1``) are read; the schema in
@@ -29,6 +34,7 @@ Truncated or corrupt files are an :class:`InputError` naming the file.
 """
 from __future__ import annotations
 
+import os
 import struct
 from array import array
 from typing import Iterator
@@ -235,13 +241,41 @@ def _indexed_blocks(f, summary, by_channel: dict) -> Iterator[list[Block]]:
     message (about 0.5 GB per million Range messages).  This reads the chunks
     the chunk index lists for the wanted channels, as the library does, but
     hands over each chunk's blocks (:func:`_chunk_blocks`) before reading the
-    next.
+    next, finding its messages through the chunk's message indexes
+    (:func:`_listed_offsets`) where they are there.
     """
+    file_size = os.fstat(f.fileno()).st_size
     for index in sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset):
         if index.message_index_offsets and not by_channel.keys() & index.message_index_offsets.keys():
             continue  # the chunk holds none of the wanted channels
+        listed = _listed_offsets(f, index, file_size)
         f.seek(index.chunk_start_offset + 1 + 8)  # opcode and record length
-        yield _chunk_blocks(Chunk.read(ReadDataStream(f)), by_channel)
+        yield _chunk_blocks(Chunk.read(ReadDataStream(f)), by_channel, listed)
+
+
+def _listed_offsets(f, index, file_size: int) -> np.ndarray | None:
+    """Where the chunk's messages start in the decompressed chunk (uint64), from its message
+    index records (mcap spec: channel_id u16, then u32 bytes of (log_time u64, offset u64)
+    pairs); None if the chunk has none or they do not parse."""
+    if not index.message_index_offsets:
+        return None
+    start = min(index.message_index_offsets.values())
+    if not 0 < start <= file_size - index.message_index_length:
+        return None
+    f.seek(start)
+    blob = f.read(index.message_index_length)
+    parts, pos = [], 0
+    while pos + 15 <= len(blob):
+        opcode, length, _channel, size = _INDEX_HEAD.unpack_from(blob, pos)
+        end = pos + 9 + length
+        if end > len(blob):
+            return None
+        if opcode == _MESSAGE_INDEX:
+            if size % 16 or 6 + size > length:
+                return None
+            parts.append(np.frombuffer(blob, dtype="<u8", count=size // 8, offset=pos + 15)[1::2])
+        pos = end
+    return np.concatenate(parts) if parts else None
 
 
 def _streamed(f, by_channel: dict) -> Iterator:
@@ -258,25 +292,35 @@ def _streamed(f, by_channel: dict) -> Iterator:
 #: MCAP records (mcap spec): opcode u8, body length u64, body.  A Message body is channel_id u16,
 #: sequence u32, log_time u64, publish_time u64, then its data.
 _MESSAGE = 0x05
+_MESSAGE_INDEX = 0x07
 _LENGTH = struct.Struct("<Q")
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, then a MessageIndex's channel_id and records' bytes
 _MESSAGE_HEAD = 2 + 4 + 8 + 8
 _INT64_MAX = np.iinfo(np.int64).max
 
 
-def _record_spans(data: bytes, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end (int64 byte offsets) of every record in a decompressed chunk.
+def _walk(data: bytes, pos: int, stop: int) -> tuple[array, int, bool]:
+    """Start offsets of the records from ``pos`` on that start before ``stop``, where the last
+    one ends, and whether the walk met a record header cut off by the end of ``data``.
 
     The only per-record Python: one length read and one append (~0.2 us a record).
     """
     starts = array("q")
     append, length = starts.append, _LENGTH.unpack_from
-    pos = 0
     try:
-        while pos < size:
+        while pos < stop:
             append(pos)
             pos += 9 + length(data, pos + 1)[0]
     except struct.error:
-        raise EOFError(f"chunk record header cut at byte {pos} of {size}") from None
+        return starts, pos, True
+    return starts, pos, False
+
+
+def _record_spans(data: bytes, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (int64 byte offsets) of every record in a decompressed chunk, walking it."""
+    starts, pos, cut = _walk(data, 0, size)
+    if cut:
+        raise EOFError(f"chunk record header cut at byte {pos} of {size}")
     at = np.frombuffer(starts, dtype=np.int64)
     if not len(at):
         return at, at
@@ -286,22 +330,50 @@ def _record_spans(data: bytes, size: int) -> tuple[np.ndarray, np.ndarray]:
     return at, np.append(at[1:], np.int64(pos))
 
 
+def _listed_spans(data: bytes, buf: np.ndarray, listed: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Start and end (int64) of every message record of a chunk, from the message indexes'
+    offsets (``listed``), checked to be what walking the chunk finds: each listed offset holds a
+    message record, and the records between them (walked) are none.  None if not."""
+    size = len(buf)
+    if size < 9 + _MESSAGE_HEAD or (listed > size - 9 - _MESSAGE_HEAD).any():
+        return None
+    at = np.sort(listed.astype(np.int64))
+    if len(at) and (buf[at] != _MESSAGE).any():
+        return None
+    length = _little(buf, at + 1, 8)
+    if ((length < _MESSAGE_HEAD) | (length > size)).any():
+        return None
+    end = at + 9 + length.astype(np.int64)
+    gap_start = np.concatenate([np.zeros(1, np.int64), end])
+    gap_end = np.concatenate([at, np.full(1, size, np.int64)])
+    if (gap_start > gap_end).any():
+        return None  # overlapping records, or an offset listed twice
+    for k in np.flatnonzero(gap_start < gap_end).tolist():  # schemas and channels, in practice
+        starts, pos, cut = _walk(data, int(gap_start[k]), int(gap_end[k]))
+        if cut or pos != gap_end[k] or any(data[p] == _MESSAGE for p in starts):
+            return None
+    return at, end
+
+
 def _little(buf: np.ndarray, pos: np.ndarray, n: int) -> np.ndarray:
     """Little-endian unsigned integers of ``n`` bytes at ``pos`` (uint16 for 2, uint64 for 8)."""
     return buf[pos[:, None] + np.arange(n, dtype=np.int64)].view(f"<u{n}")[:, 0]
 
 
-def _chunk_blocks(chunk: Chunk, by_channel: dict) -> list[Block]:
+def _chunk_blocks(chunk: Chunk, by_channel: dict, listed: np.ndarray | None = None) -> list[Block]:
     """One chunk's messages of the wanted channels, one block per topic over the chunk's buffer.
 
     Decompressed and CRC-checked as mcap does (``get_chunk_data_stream``); the
-    record offsets come from :func:`_record_spans`, then opcodes, channel ids
-    and log times are gathered with numpy, and no message is copied.
+    record offsets come from the message indexes (``listed``, checked by
+    :func:`_listed_spans`) or else from walking the chunk (:func:`_record_spans`),
+    then opcodes, channel ids and log times are gathered with numpy, and no
+    message is copied.
     """
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     data = stream.read(size)
     buf = np.frombuffer(data, dtype=np.uint8)
-    at, end = _record_spans(data, size)
+    spans = None if listed is None else _listed_spans(data, buf, listed)
+    at, end = _record_spans(data, size) if spans is None else spans
     message = buf[at] == _MESSAGE
     at, end = at[message], end[message]
     short = end - at - 9 < _MESSAGE_HEAD

@@ -406,3 +406,83 @@ def test_a_pose_layout_other_than_ros_is_not_bulk(tmp_path):
     assert not topic.bulk
     standard = rosmsgs.Topic("/p", rosmsgs.POSE, "cdr", typestore=ROS2)
     assert standard.bulk
+
+
+# ---------------------------------------------------------------------------
+# Message indexes: a chunk's message offsets without walking it, checked against the chunk
+
+def _message_indexes(path):
+    """``[(file offset of the pairs, number of pairs)]`` of the first chunk's message index records."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    index = min(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    data = path.read_bytes()
+    out = []
+    for _channel, at in sorted(index.message_index_offsets.items(), key=lambda kv: kv[1]):
+        assert data[at] == 0x07
+        size = struct.unpack_from("<I", data, at + 11)[0]
+        out.append((at + 15, size // 16))
+    return out
+
+
+def _spying(monkeypatch) -> dict:
+    seen = {"listed": 0, "walked": 0}
+    real = mcaplog._listed_spans
+
+    def spy(*a):
+        got = real(*a)
+        seen["listed" if got is not None else "walked"] += 1
+        return got
+
+    monkeypatch.setattr(mcaplog, "_listed_spans", spy)
+    return seen
+
+
+def test_message_indexes_are_used_when_they_match(tmp_path, monkeypatch):
+    path = write(tmp_path / "m.mcap", mixed_records(), chunk_size=1500)
+    seen = _spying(monkeypatch)
+    source = McapSource(str(path))
+    assert by_topic(source.messages(source.topics)) == reference(path)
+    assert seen["listed"] > 3 and seen["walked"] == 0
+
+
+def _spoil_index(path, how: str):
+    data = bytearray(path.read_bytes())
+    (first, n1), (second, _n2) = _message_indexes(path)[:2]
+    offset = lambda at, k: at + 16 * k + 8  # noqa: E731 - the k-th pair's offset field
+    if how == "offset to a schema record":
+        struct.pack_into("<Q", data, offset(first, 0), 0)
+    elif how == "an offset listed twice":
+        struct.pack_into("<Q", data, offset(first, 1), struct.unpack_from("<Q", data, offset(first, 0))[0])
+    elif how == "a channel left out":
+        struct.pack_into("<I", data, second - 4, 0)
+    elif how == "offset past the chunk":
+        struct.pack_into("<Q", data, offset(first, n1 - 1), 2**40)
+    elif how == "offset inside a message":
+        struct.pack_into("<Q", data, offset(first, 0), struct.unpack_from("<Q", data, offset(first, 0))[0] + 3)
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("how", ["offset to a schema record", "an offset listed twice", "a channel left out",
+                                 "offset past the chunk", "offset inside a message"])
+def test_message_indexes_that_disagree_with_the_chunk_are_not_trusted(tmp_path, monkeypatch, how):
+    """A message index that lies (the file is not checked by a CRC there) changes nothing: the chunk is walked."""
+    path = write(tmp_path / "m.mcap", mixed_records(), chunk_size=1 << 20, compression="none")
+    want = reference(path)
+    _spoil_index(path, how)
+    seen = _spying(monkeypatch)
+    source = McapSource(str(path))
+    assert by_topic(source.messages(source.topics)) == want
+    assert seen == {"listed": 0, "walked": 1}
+
+
+def test_listed_spans_need_every_message_listed():
+    head = (7).to_bytes(2, "little") + bytes(20)
+    msg = bytes([5]) + (22 + 2).to_bytes(8, "little") + head + b"hi"
+    schema = bytes([3]) + (4).to_bytes(8, "little") + b"abcd"
+    data = schema + msg + schema + msg
+    buf = np.frombuffer(data, np.uint8)
+    at, end = mcaplog._listed_spans(data, buf, np.array([13, 13 + 33 + 13], np.uint64))
+    assert at.tolist() == [13, 59] and end.tolist() == [46, 92]
+    assert mcaplog._listed_spans(data, buf, np.array([13], np.uint64)) is None  # the second is in a gap
+    assert mcaplog._listed_spans(data, buf, np.array([0, 13, 59], np.uint64)) is None  # a schema is no message
