@@ -20,6 +20,8 @@ merging them, gives the map of one build to 1e-9.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from certgrid.readers.base import Sensor
@@ -77,6 +79,12 @@ def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
                            tolerance=p["tolerance"], max_occupied=p["max_occupied"], occupied=occupied)
 
 
+@lru_cache(maxsize=64)
+def scan_log_odds(p_hit: float, p_miss: float, clamp_min: float, clamp_max: float) -> tuple[float, ...]:
+    """OctoMap's hit and miss log-odds and its clamping bounds, as float64 (float32 logit, as for cones)."""
+    return tuple(float(models.logit(v)) for v in (p_hit, p_miss, clamp_min, clamp_max))
+
+
 class Bayes(Calculus):
     """Log-odds Bayesian grid; see the module docstring."""
 
@@ -118,11 +126,11 @@ class Bayes(Calculus):
     def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         """OctoMap's update: logit(p_hit) / logit(p_miss), clamped after each scan; a point
         sensor's hit is logit(0.5 + (p_hit - 0.5) strength) over its Gaussian."""
-        lo, hi = models.logit(p["clamp_min"]), models.logit(p["clamp_max"])
+        l_hit, l_miss, lo, hi = scan_log_odds(p["p_hit"], p["p_miss"], p["clamp_min"], p["clamp_max"])
         w = 1.0 if weight is None else weight
-        l_hit = (models.logit(p["p_hit"]) if strength is None else
-                 models.logit(0.5 + (p["p_hit"] - 0.5) * strength)).astype(np.float64)
-        for cells, value in ((hit, l_hit), (free, float(models.logit(p["p_miss"])))):
+        if strength is not None:
+            l_hit = models.logit(0.5 + (p["p_hit"] - 0.5) * strength).astype(np.float64)
+        for cells, value in ((hit, l_hit), (free, l_miss)):
             self.acc[cells] = np.clip(self.acc[cells] + w * value, lo, hi)
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)

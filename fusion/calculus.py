@@ -87,12 +87,11 @@ class Calculus:
                     kw = {} if w is None else {"weight": w[blk.reading][:, None]}
                     self.add_cone(sensor, p, blk, R, occupied, **kw)
             else:
-                for scan, ws in self.scans(part, w):
-                    hit, free, strength = self.scan_cells(scan)
-                    kw = {} if ws is None else {"weight": float(ws[0])}
+                for sensor, hit, free, strength, ws in self.scan_updates(part, w):
+                    kw = {} if ws is None else {"weight": ws}
                     if strength is not None:
                         kw["strength"] = strength
-                    self.add_scan(self.params[scan.sensor[0]], hit, free, **kw)
+                    self.add_scan(self.params[sensor], hit, free, **kw)
 
     # -- decay (seed 000: maps "extended in the time dimension") ------------------------
     #: Calculi whose evidence is a sum can let it evaporate toward "no information".
@@ -181,61 +180,79 @@ class Calculus:
                 yield (sensor, p, ConeBlock(index[r], blk.cell, blk.rho, blk.theta),
                        R[r][:, None], occupied[r][:, None])
 
-    @staticmethod
-    def scans(beams: Beams, weight: np.ndarray | None = None):
-        """Beams of one sensor at one time stamp (one laser scan, one point cloud), with their weights."""
+    #: Consecutive scans are traversed together, in batches of about this many (beam, cell)
+    #: pairs: numpy's per-call cost is shared by the batch, and its arrays stay in cache.
+    RAY_PAIRS = 1 << 16
+
+    def scan_updates(self, beams: Beams, weight: np.ndarray | None = None):
+        """``(sensor, hit, free, strength, weight)`` per scan (the beams of one sensor at one time
+        stamp: a laser scan, a point cloud), in time order; a laser hits its end cell, a point
+        sensor spreads its hit (:meth:`point_cells`).
+
+        The rays of consecutive scans are traversed in one :func:`ray_cells` call per batch
+        (:data:`RAY_PAIRS`), then each scan is reduced on its own (:meth:`once_per_scan`).
+        """
         new_scan = np.ones(len(beams), bool)
         new_scan[1:] = (beams.time[1:] != beams.time[:-1]) | (beams.sensor[1:] != beams.sensor[:-1])
         starts = np.flatnonzero(new_scan)
-        for a, b in zip(starts.tolist(), np.r_[starts[1:], len(beams)].tolist()):
-            yield beams.take(slice(a, b)), None if weight is None else weight[a:b]
-
-    def scan_cells(self, beams: Beams) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Padded-frame cells a scan hits and passes through, each once; a hit wins.
-
-        Returns ``(hit, free, strength)``.  A laser's hit is its end cell
-        (``strength`` None); a point sensor's (stereo, depth) is spread as a
-        2-D Gaussian of the sensor's ``sigma`` around the point (seed 004
-        §3.3: the triangulation error as a normal distribution), ``strength``
-        = exp(-d^2 / 2 sigma^2) at each cell centre within 3 sigma (the
-        largest over the scan's points); the rays before it are free space
-        (000's stereo reasoning: the volume up to a seen surface is empty).
-        """
-        g = self.frame.grid
+        ends = np.r_[starts[1:], len(beams)]
         ex = beams.x + beams.range * np.cos(beams.yaw)
         ey = beams.y + beams.range * np.sin(beams.yaw)
-        ray, cell, last = ray_cells(g, beams.x, beams.y, ex, ey)
-        hit = last & beams.occupied[ray]
-        padded = self.frame.padded(cell)
-        sensor = self.sensors[int(beams.sensor[0])]
-        if sensor.kind == "points" and sensor.sigma:
-            ends = np.unique(ray[hit])
-            sigma = np.full(len(ends), float(sensor.sigma))
-            if beams.sigma is not None:  # the points' own (a CSV sigma column)
-                own = beams.sigma[ends].astype(np.float64)
-                sigma = np.where(np.isnan(own), sigma, own)
-            occupied, strength = self.gaussian_cells(ex[ends], ey[ends], sigma)
-            free = np.setdiff1d(padded, occupied)
-            return occupied, free, strength
-        return (*self.once_per_scan(padded, hit), None)
+        cells = (np.abs(ex - beams.x) + np.abs(ey - beams.y)) / self.frame.grid.resolution + 2
+        load = np.cumsum(np.add.reduceat(cells, starts)) if len(starts) else np.zeros(0)
+        batch = (load // self.RAY_PAIRS).astype(np.int64)
+        cuts = np.flatnonzero(np.diff(batch)) + 1
+        for s0, s1 in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(starts)].tolist()):
+            a, b = int(starts[s0]), int(ends[s1 - 1])
+            ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
+            hit = last & beams.occupied[a:b][ray]
+            bounds = np.searchsorted(ray, np.r_[starts[s0:s1], b] - a).tolist()
+            for k, s in enumerate(range(s0, s1)):
+                lo, hi = bounds[k], bounds[k + 1]
+                first = int(starts[s])
+                sensor = int(beams.sensor[first])
+                w = None if weight is None else float(weight[first])
+                if self.sensors[sensor].kind == "points" and self.sensors[sensor].sigma:
+                    scan = beams.take(slice(first, int(ends[s])))
+                    yield (sensor, *self.point_cells(scan, ex[first:int(ends[s])], ey[first:int(ends[s])],
+                                                     ray[lo:hi] - (first - a), cell[lo:hi], hit[lo:hi]), w)
+                else:
+                    yield (sensor, *self.once_per_scan(cell[lo:hi], hit[lo:hi]), None, w)
+
+    def point_cells(self, beams: Beams, ex: np.ndarray, ey: np.ndarray, ray: np.ndarray, cells: np.ndarray,
+                    hit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(hit, free, strength) of a point sensor's scan (stereo, depth) from its traversed ``cells``.
+
+        A laser's hit is its end cell; a point's is spread as a 2-D Gaussian
+        of the sensor's ``sigma`` around the point (seed 004 §3.3: the
+        triangulation error as a normal distribution), ``strength`` =
+        exp(-d^2 / 2 sigma^2) at each cell centre within 3 sigma (the largest
+        over the scan's points); the rays before it are free space (000's
+        stereo reasoning: the volume up to a seen surface is empty).
+        """
+        ends = np.unique(ray[hit])
+        sigma = np.full(len(ends), float(self.sensors[int(beams.sensor[0])].sigma))
+        if beams.sigma is not None:  # the points' own (a CSV sigma column)
+            own = beams.sigma[ends].astype(np.float64)
+            sigma = np.where(np.isnan(own), sigma, own)
+        occupied, strength = self.gaussian_cells(ex[ends], ey[ends], sigma)
+        return occupied, np.setdiff1d(cells, occupied), strength
 
     def once_per_scan(self, cells: np.ndarray, hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(hit cells, free cells) of one scan's traversed cells, each once, a hit winning.
 
-        No sort: each cell's last pair is found with ``np.maximum.at`` into a
-        frame-sized scratch array (reset after use), a hit flag likewise.
+        No sort of the traversed cells: every pair writes its position into a
+        frame-sized scratch array at its cell, the hit cells then write -1,
+        and a pair whose own position is there afterwards is the one free
+        entry of its cell (whichever pair won the write).
         """
         if not hasattr(self, "_owner"):
-            self._owner = np.full(self.frame.size, -1, np.int64)  # scratch, not map state
-            self._hit = np.zeros(self.frame.size, bool)
-        order = np.arange(len(cells))
-        np.maximum.at(self._owner, cells, order)
-        unique = cells[self._owner[cells] == order]
-        self._hit[cells[hit]] = True
-        is_hit = self._hit[unique]
-        self._owner[unique] = -1
-        self._hit[unique] = False
-        return unique[is_hit], unique[~is_hit]
+            self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
+        hits = np.unique(cells[hit])  # at most one a beam
+        order = np.arange(len(cells), dtype=np.int32)
+        self._owner[cells] = order
+        self._owner[hits] = -1
+        return hits, cells.take(np.flatnonzero(self._owner.take(cells) == order))
 
     def gaussian_cells(self, px: np.ndarray, py: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unique padded cells within 3 sigma of the points, with the largest exp(-d^2 / 2 sigma^2)."""

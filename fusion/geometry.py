@@ -244,18 +244,26 @@ def _clip_segments(x0, y0, x1, y1, xmin, ymin, xmax, ymax):
     return t0, t1
 
 
-def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray):
+def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray,
+              frame: Frame | None = None):
     """Every cell each segment passes through, in order from its start.
 
     Returns ``(ray, cell, last)``: for each traversed cell, the index of its
-    segment, the flat cell index (row * width + col) and whether it is the
-    cell holding the segment's end point.  Segments are clipped to the grid;
-    a segment whose end lies outside the grid has no ``last`` cell.  This is
-    an exact traversal (the cells entered at each crossing of a grid line),
-    computed for all segments at once and without sorting: a 4-connected
-    walk enters its k-th cell k Manhattan steps from its first, so each
-    cell entered at a crossing goes straight to its place.  (A segment
-    through a grid corner steps diagonally; the empty place is dropped.)
+    segment, the flat cell index (row * width + col; with ``frame``, the
+    index into that padded frame) and whether it is the cell holding the
+    segment's end point.  Segments are clipped to the grid; a segment whose
+    end lies outside the grid has no ``last`` cell.  This is an exact
+    traversal (the cells entered at each crossing of a grid line), computed
+    for all segments at once and without sorting: a 4-connected walk enters
+    its k-th cell k Manhattan steps from its first, so each cell entered at
+    a crossing goes straight to its place.  (A segment through a grid corner
+    steps diagonally; the empty place is dropped.)
+
+    Speed: per segment, the crossings of one axis are an affine function of
+    k = 1, 2, ... (an intercept and a slope), so each crossing costs a few
+    contiguous passes (``np.repeat`` of per-segment values, no gathers).  A
+    crossing whose computed place falls past its segment's end (rounding)
+    goes to a spare slot after the segment, dropped with the empty places.
     """
     res = grid.resolution
     eps = 1e-9
@@ -275,34 +283,45 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     steps_x = np.where(ok, np.abs(np.floor(bx).astype(np.int64) - col0), 0)
     steps_y = np.where(ok, np.abs(np.floor(by).astype(np.int64) - row0), 0)
     length = np.where(ok, steps_x + steps_y + 1, 0)
-    offset = np.cumsum(length) - length
-    out = np.full(int(length.sum()), -1, np.int64)
-    out[offset[ok]] = row0[ok] * grid.width + col0[ok]
-    for a_main, b_main, a_other, b_other, c_main, c_other, count, vertical in (
-            (ax, bx, ay, by, col0, row0, steps_x, True),
-            (ay, by, ax, bx, row0, col0, steps_y, False)):
-        ray = np.repeat(np.arange(n), count)
-        if not len(ray):
+    width, pad = (grid.width, 0) if frame is None else (frame.shape[1], frame.pad)
+    slots = np.where(ok, length + 1, 0)  # a segment's cells, then its spare slot
+    offset = np.cumsum(slots) - slots
+    out = np.full(int(slots.sum()), -1, np.int64)
+    start = (row0 + pad) * width + (col0 + pad)
+    out[offset[ok]] = start[ok]
+    for a_main, b_main, a_other, b_other, c_main, c_other, count, main_stride, other_stride, limit in (
+            (ax, bx, ay, by, col0, row0, steps_x, 1, width, grid.height),
+            (ay, by, ax, bx, row0, col0, steps_y, width, 1, grid.width)):
+        crossings = int(count.sum())
+        if not crossings:
             continue
-        k = np.arange(len(ray)) - np.repeat(np.cumsum(count) - count, count)  # k-th line crossed
         span = b_main - a_main
-        step = np.where(span > 0, 1, -1)
+        d = np.where(span > 0, 1, -1)
         slope = np.divide(b_other - a_other, span, out=np.zeros(n), where=count > 0)
-        d = step[ray]
-        entered = c_main[ray] + d * (k + 1)
-        line = entered + (d < 0)  # the grid line crossed into it
-        other = np.floor(a_other[ray] + (line - a_main[ray]) * slope[ray]).astype(np.int64)
-        place = k + 1 + np.abs(other - c_other[ray])
-        col, row = (entered, other) if vertical else (other, entered)
-        fits = ((row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)  # rounding at the edge
-                & (place < length[ray]))
-        out[offset[ray[fits]] + place[fits]] = (row * grid.width + col)[fits]
-    ray = np.repeat(np.arange(n), length)
-    kept = out >= 0
-    ray, cell = ray[kept], out[kept]
-    fresh = np.ones(len(ray), bool)  # a corner crossing may place one cell twice
-    fresh[1:] = (ray[1:] != ray[:-1]) | (cell[1:] != cell[:-1])
-    ray, cell = ray[fresh], cell[fresh]
+        # The k-th crossing (k = 1..count) enters c_main + d k across the grid line
+        # c_main + d k + (d < 0), where the other coordinate is intercept + k d slope.
+        intercept = a_other + (c_main + (d < 0) - a_main) * slope
+        k = np.arange(1, crossings + 1) - np.repeat(np.cumsum(count) - count, count)
+        other = np.floor(np.repeat(intercept, count) + k * np.repeat(d * slope, count)).astype(np.int64)
+        np.clip(other, 0, limit - 1, out=other)  # rounding at the grid's edge
+        other -= np.repeat(c_other, count)  # lines crossed on the other axis before this one
+        cell = other * other_stride
+        cell += k * np.repeat(d * main_stride, count)
+        cell += np.repeat(start, count)
+        place = np.abs(other)
+        place += k
+        np.minimum(place, np.repeat(length, count), out=place)  # past the end: the spare slot
+        place += np.repeat(offset, count)
+        out[place] = cell
+    out[(offset + length)[ok]] = -1  # the spare slots
+    kept = np.flatnonzero(out >= 0)
+    cell = out.take(kept)
+    ray = np.repeat(np.arange(n), slots).take(kept)
+    if len(ray):
+        fresh = np.ones(len(ray), bool)  # a corner crossing may place one cell twice
+        fresh[1:] = (ray[1:] != ray[:-1]) | (cell[1:] != cell[:-1])
+        if not fresh.all():
+            ray, cell = ray[fresh], cell[fresh]
     last = np.zeros(len(ray), bool)
     if len(ray):
         is_end = np.append(ray[1:] != ray[:-1], True)
