@@ -50,7 +50,7 @@ from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_
 
 from . import ReaderPlugin, ReadOptions, register
 from .base import InputError, Log
-from .rosmsgs import Block, Packed, Topic, blocks_of, build_log, messages_of, normalize_type
+from .rosmsgs import PAD, Block, Packed, Topic, blocks_of, build_log, gather, messages_of, normalize_type
 
 __all__ = ["MAGIC", "accepts", "open_mcap", "McapSource", "typestore_for_schema"]
 
@@ -334,13 +334,13 @@ def _listed_spans(data: bytes, buf: np.ndarray, listed: np.ndarray) -> tuple[np.
     """Start and end (int64) of every message record of a chunk, from the message indexes'
     offsets (``listed``), checked to be what walking the chunk finds: each listed offset holds a
     message record, and the records between them (walked) are none.  None if not."""
-    size = len(buf)
+    size = len(data)
     if size < 9 + _MESSAGE_HEAD or (listed > size - 9 - _MESSAGE_HEAD).any():
         return None
-    at = np.sort(listed.astype(np.int64))
+    at = np.sort(listed.astype(np.int64), kind="stable")  # per-channel runs, each sorted: a merge
     if len(at) and (buf[at] != _MESSAGE).any():
         return None
-    length = _little(buf, at + 1, 8)
+    length = gather(buf, at + 1, "<u8")
     if ((length < _MESSAGE_HEAD) | (length > size)).any():
         return None
     end = at + 9 + length.astype(np.int64)
@@ -355,11 +355,6 @@ def _listed_spans(data: bytes, buf: np.ndarray, listed: np.ndarray) -> tuple[np.
     return at, end
 
 
-def _little(buf: np.ndarray, pos: np.ndarray, n: int) -> np.ndarray:
-    """Little-endian unsigned integers of ``n`` bytes at ``pos`` (uint16 for 2, uint64 for 8)."""
-    return buf[pos[:, None] + np.arange(n, dtype=np.int64)].view(f"<u{n}")[:, 0]
-
-
 def _chunk_blocks(chunk: Chunk, by_channel: dict, listed: np.ndarray | None = None) -> list[Block]:
     """One chunk's messages of the wanted channels, one block per topic over the chunk's buffer.
 
@@ -371,7 +366,8 @@ def _chunk_blocks(chunk: Chunk, by_channel: dict, listed: np.ndarray | None = No
     """
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     data = stream.read(size)
-    buf = np.frombuffer(data, dtype=np.uint8)
+    buf = np.zeros(size + PAD, np.uint8)  # the chunk and the spare bytes gather needs
+    buf[:size] = np.frombuffer(data, dtype=np.uint8)
     spans = None if listed is None else _listed_spans(data, buf, listed)
     at, end = _record_spans(data, size) if spans is None else spans
     message = buf[at] == _MESSAGE
@@ -380,7 +376,7 @@ def _chunk_blocks(chunk: Chunk, by_channel: dict, listed: np.ndarray | None = No
     if short.any():
         k = int(np.argmax(short))
         raise EOFError(f"message record of {int(end[k] - at[k] - 9)} bytes at byte {int(at[k])}")
-    channel = _little(buf, at + 9, 2)
+    channel = gather(buf, at + 9, "<u2")
     topics: dict[str, tuple[object, list[int]]] = {}
     for cid, topic in by_channel.items():
         topics.setdefault(topic.name, (topic, []))[1].append(cid)
@@ -389,7 +385,7 @@ def _chunk_blocks(chunk: Chunk, by_channel: dict, listed: np.ndarray | None = No
         mine = channel == cids[0] if len(cids) == 1 else np.isin(channel, np.array(cids, np.uint16))
         if not mine.any():
             continue
-        log_ns = _little(buf, at[mine] + 9 + 6, 8)
+        log_ns = gather(buf, at[mine] + 9 + 6, "<u8")
         if log_ns.max() > _INT64_MAX:
             raise ValueError(f"a message log time of {int(log_ns.max())} ns is beyond 2**63")
         blocks.append(Block(topic, Packed(buf, at[mine] + 9 + _MESSAGE_HEAD, end[mine]), log_ns.astype(np.int64)))

@@ -97,7 +97,7 @@ from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, InputError, Log, Pos
 __all__ = [
     "RANGE", "SCAN", "CLOUD", "ODOMETRY", "POSE", "POSE_COV", "TF",
     "READING_TYPES", "POSE_TYPES", "BASE_FRAMES",
-    "Topic", "Block", "Packed", "Source", "blocks_of", "messages_of", "Decoded", "normalize_type",
+    "Topic", "Block", "Packed", "PAD", "gather", "Source", "blocks_of", "messages_of", "Decoded", "normalize_type",
     "ns_to_seconds",
     "yaw_from_quaternion", "compose", "decode_readings", "build_log",
 ]
@@ -329,18 +329,46 @@ class _Corrupt(Exception):
         self.index = index
 
 
-_AR4 = np.arange(4, dtype=np.int64)
-_AR8 = np.arange(8, dtype=np.int64)
+#: Spare bytes a buffer holds past the last message: :func:`gather`'s strided view ends up to 7
+#: bytes before the buffer does, and a string's last 8-byte word reaches up to 7 bytes past it.
+PAD = 16
+
+
+def gather(buf: np.ndarray, pos: np.ndarray, dtype: str) -> np.ndarray:
+    """The ``dtype`` values (1, 2, 4 or 8 bytes) at byte offsets ``pos`` (int64) of ``buf`` (uint8).
+
+    ``buf`` seen as a (k, n) strided array of k-byte values, element ``[r, q]``
+    starting at byte ``k * q + r``: one fancy index reads every value, with no
+    (len(pos), k) byte indexes to build.  A value may start at any byte; the
+    view covers the values that end at least k - 1 bytes before ``buf`` does
+    (:data:`PAD`); a position beyond it is an ``IndexError``, never a read
+    outside ``buf``.
+    """
+    dt = np.dtype(dtype)
+    k = dt.itemsize
+    if k == 1:
+        return buf[pos].view(dt)
+    n = (len(buf) - k + 1) // k
+    view = np.lib.stride_tricks.as_strided(np.frombuffer(buf, dtype=dt, count=n), shape=(k, n),
+                                           strides=(1, k), writeable=False)
+    return view[pos & (k - 1), pos >> (k.bit_length() - 1)]  # [pos % k, pos // k]
 
 
 class Packed:
     """Raw messages in one uint8 buffer: message ``i`` is ``buf[starts[i]:ends[i]]``.
 
     The buffer may hold more than the messages (an MCAP chunk's other records
-    lie between them); the bulk decoders read only inside ``[starts, ends)``.
+    lie between them); the bulk decoders read only inside ``[starts, ends)``
+    (checked by :meth:`need`).  It holds :data:`PAD` spare bytes past the last
+    message (copied into a larger buffer here if it does not).
     """
 
     def __init__(self, buf: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+        top = int(ends.max()) if len(ends) else 0
+        if len(buf) < top + PAD:
+            padded = np.zeros(top + PAD, np.uint8)
+            padded[:top] = buf[:top]
+            buf = padded
         self.buf = buf  # uint8
         self.starts = starts  # int64
         self.ends = ends  # int64
@@ -350,7 +378,7 @@ class Packed:
         """Separate messages (bytes-like) joined into one buffer."""
         lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=len(raws))
         ends = np.cumsum(lengths)
-        return Packed(np.frombuffer(b"".join(raws), dtype=np.uint8), ends - lengths, ends)
+        return Packed(np.frombuffer(b"".join([*raws, bytes(PAD)]), dtype=np.uint8), ends - lengths, ends)
 
     @staticmethod
     def joined(parts: list["Packed"]) -> "Packed":
@@ -367,8 +395,8 @@ class Packed:
             ends.append(p.ends + (at - lo))
             at += hi - lo
         if not bufs:
-            return Packed(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        return Packed(np.concatenate(bufs), np.concatenate(starts), np.concatenate(ends))
+            return Packed(np.zeros(PAD, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        return Packed(np.concatenate([*bufs, np.zeros(PAD, np.uint8)]), np.concatenate(starts), np.concatenate(ends))
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -385,27 +413,56 @@ class Packed:
     def u8(self, pos: np.ndarray) -> np.ndarray:
         return self.buf[pos]
 
-    def _four(self, pos: np.ndarray) -> np.ndarray:
-        return self.buf[pos[:, None] + _AR4]
-
     def u32(self, pos: np.ndarray) -> np.ndarray:
-        return self._four(pos).view("<u4")[:, 0]
+        return gather(self.buf, pos, "<u4")
 
     def i32(self, pos: np.ndarray) -> np.ndarray:
-        return self._four(pos).view("<i4")[:, 0]
+        return gather(self.buf, pos, "<i4")
 
     def f32(self, pos: np.ndarray) -> np.ndarray:
-        return self._four(pos).view("<f4")[:, 0]
+        return gather(self.buf, pos, "<f4")
 
     def f64(self, pos: np.ndarray) -> np.ndarray:
-        return self.buf[pos[:, None] + _AR8].view("<f8")[:, 0]
+        return gather(self.buf, pos, "<f8")
+
+
+_MIX = np.uint64(0x9E3779B97F4A7C15)  # an odd 64-bit multiplier, to hash strings of several words
 
 
 def _strings(buf: np.ndarray, start: np.ndarray, length: np.ndarray) -> tuple[list[str], np.ndarray]:
-    """Distinct strings at ``buf[start:start+length]`` and each message's index into them."""
+    """Distinct strings at ``buf[start:start+length]`` (sorted by their bytes) and each message's
+    index into them.
+
+    Each string is read as 8-byte words (:func:`gather`; the bytes past its end
+    masked to 0), hashed into one uint64 key when it is longer than 8 bytes;
+    keys that hash different strings alike are caught and the strings compared
+    byte by byte instead.
+    """
     m = int(length.max()) if len(length) else 0
     if m == 0:
         return [""], np.zeros(len(start), np.int32)
+    words = []
+    for j in range(0, m, 8):
+        left = np.clip(length - j, 0, 8).astype(np.uint64)  # bytes of the string in this word
+        mask = np.where(left == 8, ~np.uint64(0), (np.uint64(1) << (np.uint64(8) * left)) - np.uint64(1))
+        words.append(gather(buf, np.where(left > 0, start + j, 0), "<u8") & mask)
+    key = words[0]
+    for w in words[1:]:
+        key = key * _MIX + w  # wraps modulo 2**64
+    _keys, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    if len(words) > 1 and not all(np.array_equal(w, w[first][inverse]) for w in words):
+        return _strings_bytewise(buf, start, length)
+    raw = [b"".join(int(w[i]).to_bytes(8, "little") for w in words).rstrip(b"\0") for i in first.tolist()]
+    order = sorted(range(len(raw)), key=raw.__getitem__)
+    rank = np.empty(len(raw), np.int32)
+    rank[order] = np.arange(len(raw), dtype=np.int32)
+    return [raw[i].decode("utf-8", "replace") for i in order], rank[inverse]
+
+
+def _strings_bytewise(buf: np.ndarray, start: np.ndarray, length: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """:func:`_strings` by comparing the strings' bytes (numpy ``S`` keys)."""
+    m = int(length.max())
     cols = np.arange(m, dtype=np.int64)
     valid = cols < length[:, None]
     chars = np.where(valid, buf[np.where(valid, start[:, None] + cols, 0)], 0).astype(np.uint8)

@@ -290,7 +290,7 @@ def test_packed_joined_and_raw():
     joined = Packed.joined([one, empty, wide])
     assert [joined.raw(i) for i in range(len(joined))] == raws + [b"HELLO", b"WORLD"]
     assert joined.buf.dtype == np.uint8 and joined.starts.dtype == np.int64
-    assert len(joined.buf) == 9 + 12  # only each part's span is copied
+    assert len(joined.buf) == 9 + 12 + rosmsgs.PAD  # only each part's span is copied, and the spare bytes
 
 
 def test_blocks_of_keeps_each_topics_order_and_bounds_blocks(monkeypatch):
@@ -481,8 +481,50 @@ def test_listed_spans_need_every_message_listed():
     msg = bytes([5]) + (22 + 2).to_bytes(8, "little") + head + b"hi"
     schema = bytes([3]) + (4).to_bytes(8, "little") + b"abcd"
     data = schema + msg + schema + msg
-    buf = np.frombuffer(data, np.uint8)
+    buf = np.frombuffer(data + bytes(rosmsgs.PAD), np.uint8)
     at, end = mcaplog._listed_spans(data, buf, np.array([13, 13 + 33 + 13], np.uint64))
     assert at.tolist() == [13, 59] and end.tolist() == [46, 92]
     assert mcaplog._listed_spans(data, buf, np.array([13], np.uint64)) is None  # the second is in a gap
     assert mcaplog._listed_spans(data, buf, np.array([0, 13, 59], np.uint64)) is None  # a schema is no message
+
+
+# ---------------------------------------------------------------------------
+# Strided gathers and strings
+
+@pytest.mark.parametrize("dtype", ["<u2", "<u4", "<i4", "<f4", "<u8", "<f8", "u1"])
+def test_gather_reads_any_offset_up_to_the_spare_bytes(dtype):
+    rng = np.random.default_rng(5)
+    k = np.dtype(dtype).itemsize
+    for size in (0, 1, 7, 8, 9, 31, 64, 1000):
+        buf = np.concatenate([rng.integers(0, 256, size, dtype=np.uint8), np.zeros(rosmsgs.PAD, np.uint8)])
+        pos = np.arange(0, max(size - k + 1, 0), dtype=np.int64)  # every value that ends inside the data
+        want = np.array([buf[p:p + k].view(dtype)[0] for p in pos], dtype=dtype)
+        got = rosmsgs.gather(buf, pos, dtype)
+        assert got.dtype == np.dtype(dtype)
+        np.testing.assert_array_equal(got.view(np.uint8), want.view(np.uint8))
+    with pytest.raises(IndexError):  # past the view: an error, never a read outside the buffer
+        rosmsgs.gather(np.zeros(20, np.uint8), np.array([19], np.int64), "<u8")
+
+
+def _packed_strings(names: list[bytes]):
+    parts = [b"%" + n + b"\0" * 3 for n in names]  # a byte before and after each string
+    p = Packed.of(parts)
+    return p.buf, p.starts + 1, np.array([len(n) for n in names], np.int64)
+
+
+@pytest.mark.parametrize("names", [
+    [b"sonar0", b"sonar12", b"sonar0", b"laser", b"", b"sonar12"],
+    [b"a", b"a", b"a"],
+    [b"base_link_front_left_sonar", b"base_link_front_right_sonar", b"x" * 40, b"base_link_front_left_sonar"],
+    [b"\xff\xfe", b"ok", b"\xff\xfe", b"ab\0", b"ab"],
+    [b"12345678", b"123456789", b"1234567", b"12345678"],
+])
+def test_strings_equal_the_bytewise_strings(names, monkeypatch):
+    buf, start, length = _packed_strings(names)
+    want = rosmsgs._strings_bytewise(buf, start, length)
+    got = rosmsgs._strings(buf, start, length)
+    assert got[0] == want[0] and got[1].tolist() == want[1].tolist() and got[1].dtype == np.int32
+    assert [got[0][i] for i in got[1]] == [n.rstrip(b"\0").decode("utf-8", "replace") for n in names]
+    monkeypatch.setattr(rosmsgs, "_MIX", np.uint64(0))  # every long string's key is its last word alone
+    collided = rosmsgs._strings(buf, start, length)
+    assert collided[0] == want[0] and collided[1].tolist() == want[1].tolist()
