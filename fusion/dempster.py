@@ -89,14 +89,13 @@ class Dempster(Evidence):
 
     def accumulate(self, cells, m_o, m_e, weight) -> None:
         """Commonalities multiply: each log-commonality sum gains w log(1 - mass)."""
-        has_o, has_e = m_o > 0, m_e > 0
-        for acc, mass, where in ((self.q_o, m_e, has_e), (self.q_e, m_o, has_o)):
-            c, w, m = picked(where, cells, weight, mass)
-            np.add.at(acc, c, weighted_log1m(m, w))
-        c, w, o, e = picked(has_o & has_e, cells, weight, m_o, m_e)
-        if len(c):
+        np.add.at(self.q_o, cells, weighted_log1m(m_e, weight))  # where m_e = 0 it adds log 1 = 0
+        cells, weight, m_o, m_e = picked(m_o > 0, cells, weight, m_o, m_e)
+        np.add.at(self.q_e, cells, weighted_log1m(m_o, weight))
+        cells, weight, o, e = picked(m_e > 0, cells, weight, m_o, m_e)  # both masses: the band
+        if len(cells):
             o, e = o.astype(np.float64), e.astype(np.float64)
-            np.add.at(self.q_both, c, weighted_log1m(o * e / ((1.0 - o) * (1.0 - e)), w))
+            np.add.at(self.q_both, cells, weighted_log1m(o * e / ((1.0 - o) * (1.0 - e)), weight))
 
     def result(self) -> MapResult:
         crop = self.frame.crop

@@ -58,16 +58,17 @@ class Evidence(Calculus):
     """A calculus fed (occupied, empty) evidence pairs: cones by 002 eq 17-20, rays by k_O / k_E."""
 
     def accumulate(self, cells: np.ndarray, occupied: np.ndarray, empty: np.ndarray, weight) -> None:
-        """Add a block's evidence pairs (flat; zero pairs included: each layer picks the pairs that
-        change it, see :func:`picked`) at ``cells``, scaled by ``weight`` (1.0 or one per pair)."""
+        """Add a block's evidence pairs at ``cells`` (float32 or float64, no pair with both zero), scaled
+        by ``weight`` (1.0 or one per pair); a layer may pick the pairs that change it (:func:`picked`)."""
         raise NotImplementedError  # pragma: no cover
 
     def _scatter(self, cells: np.ndarray, occupied: np.ndarray, empty: np.ndarray, weight=None) -> None:
         self.cell_updates += cells.size
-        occupied, empty = occupied.ravel(), empty.ravel()
-        self.footprint_cells += np.count_nonzero((occupied + empty) > 0)  # outside the lobe: no evidence
         w = 1.0 if weight is None else np.broadcast_to(weight, cells.shape).ravel()
-        self.accumulate(cells.ravel(), occupied, empty, w)
+        occupied, empty = occupied.ravel(), empty.ravel()
+        cells, w, occupied, empty = picked((occupied + empty) > 0, cells.ravel(), w, occupied, empty)
+        self.footprint_cells += len(cells)  # template cells outside the lobe carry no evidence
+        self.accumulate(cells, occupied, empty, w)
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         self._scatter(blk.cell, *cone_evidence(sensor, p, blk, R, occupied), weight)

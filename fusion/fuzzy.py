@@ -84,9 +84,9 @@ class Fuzzy(Evidence):
 
     def accumulate(self, cells, mu_o, mu_e, weight) -> None:
         """Algebraic sums: each log(1 - mu) sum gains w log(1 - mu_R)."""
-        for acc, mu in ((self.not_o, mu_o), (self.not_e, mu_e)):
-            c, w, m = picked(mu > 0, cells, weight, mu)
-            np.add.at(acc, c, weighted_log1m(m, w))
+        np.add.at(self.not_e, cells, weighted_log1m(mu_e, weight))  # where mu_e = 0 it adds log 1 = 0
+        c, w, m = picked(mu_o > 0, cells, weight, mu_o)  # mu_O is nonzero near the range only
+        np.add.at(self.not_o, c, weighted_log1m(m, w))
 
     def result(self) -> MapResult:
         not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)
