@@ -366,8 +366,9 @@ def _chunk_blocks(chunk: Chunk, by_channel: dict, listed: np.ndarray | None = No
     """
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     data = stream.read(size)
-    buf = np.zeros(size + PAD, np.uint8)  # the chunk and the spare bytes gather needs
+    buf = np.empty(size + PAD, np.uint8)  # the chunk and the spare bytes gather needs
     buf[:size] = np.frombuffer(data, dtype=np.uint8)
+    buf[size:] = 0
     spans = None if listed is None else _listed_spans(data, buf, listed)
     at, end = _record_spans(data, size) if spans is None else spans
     message = buf[at] == _MESSAGE

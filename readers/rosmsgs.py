@@ -425,6 +425,12 @@ class Packed:
     def f64(self, pos: np.ndarray) -> np.ndarray:
         return gather(self.buf, pos, "<f8")
 
+    def row(self, pos: np.ndarray, count: int) -> np.ndarray:
+        """``count`` (even) consecutive 4-byte fields at ``pos``, shape (n, count) uint32, read
+        8 bytes at a time (half the gathers); ``.view("<f4")``/``("<i4")`` for other types."""
+        words = [gather(self.buf, pos + 8 * j, "<u8") for j in range(count // 2)]
+        return np.stack(words, axis=1).view("<u4")
+
 
 _MIX = np.uint64(0x9E3779B97F4A7C15)  # an odd 64-bit multiplier, to hash strings of several words
 
@@ -475,18 +481,19 @@ def _bulk_header(p: Packed, encoding: str):
     """Stamp (float64 s), frame index, frame names, offset after the header, alignment base."""
     if encoding == "cdr":
         p.need(p.starts, 4, "the CDR header")
-        little = (p.buf[p.starts] == 0) & (p.buf[p.starts + 1] == 1)
-        if not little.all():
+        if (gather(p.buf, p.starts, "<u2") != 0x0100).any():  # bytes 0, 1: CDR little-endian
             return None  # big-endian or parameter-list CDR: per-message decoder
         base = p.starts + 4
         p.need(base, 12, "the header")
-        sec, nsec, n = p.i32(base), p.u32(base + 4), p.u32(base + 8).astype(np.int64)
+        time = p.row(base, 2)
+        sec, nsec, n = time[:, 0].view("<i4"), time[:, 1], p.u32(base + 8).astype(np.int64)
         text = base + 12
         name_len = np.maximum(n - 1, 0)  # CDR strings count their NUL
     else:
         base = p.starts
         p.need(base, 16, "the header")
-        sec, nsec, n = p.u32(base + 4), p.u32(base + 8), p.u32(base + 12).astype(np.int64)
+        time = p.row(base + 4, 2)  # after seq
+        sec, nsec, n = time[:, 0], time[:, 1], p.u32(base + 12).astype(np.int64)
         text = base + 16
         name_len = n
     p.need(text, n, "header.frame_id")
@@ -537,7 +544,8 @@ def _bulk_range(p: Packed, encoding: str) -> _RangeCols | None:
     radiation = p.u8(after)
     f = _align4(after + 1, base, encoding)
     p.need(f, 16, "the range fields")
-    return _RangeCols(stamp, frame, frames, radiation, p.f32(f), p.f32(f + 4), p.f32(f + 8), p.f32(f + 12))
+    fov, min_range, max_range, range_ = p.row(f, 4).view("<f4").T
+    return _RangeCols(stamp, frame, frames, radiation, fov, min_range, max_range, range_)
 
 
 def _bulk_scan(p: Packed, encoding: str) -> _ScanCols | None:
@@ -552,8 +560,9 @@ def _bulk_scan(p: Packed, encoding: str) -> _ScanCols | None:
     msg = np.repeat(np.arange(len(p)), count)
     k = np.arange(int(count.sum()), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
     ranges = p.f32((a + 32)[msg] + 4 * k)
-    return _ScanCols(stamp, frame, frames, p.f32(a), p.f32(a + 8), p.f32(a + 20), p.f32(a + 24), count, ranges,
-                     p.f32(a + 12))
+    # angle_min, angle_max, angle_increment, time_increment, scan_time, range_min, range_max
+    f = p.row(a, 8).view("<f4")
+    return _ScanCols(stamp, frame, frames, f[:, 0], f[:, 2], f[:, 5], f[:, 6], count, ranges, f[:, 3])
 
 
 def _bulk_pose(p: Packed, msgtype: str, encoding: str):
