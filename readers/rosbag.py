@@ -6,7 +6,9 @@ files, which stands for the folder).  No ROS installation is needed: message
 definitions come from the bag (ROS 1 connection headers, ROS 2 type
 descriptions), falling back to rosbags' built-in ROS 2 Humble types for bags
 that carry none.  Decoding and message semantics are shared with the MCAP
-reader, see :mod:`certgrid.readers.rosmsgs`.
+reader, see :mod:`certgrid.readers.rosmsgs`; rosbags hands over one message
+at a time, and :func:`~certgrid.readers.rosmsgs.blocks_of` groups its stream
+into the blocks the bulk decoders read.
 
 Errors from rosbags (``AnyReaderError``, ``ReaderError``, corrupt or truncated
 chunks, decompression errors) become one-line :class:`InputError` s naming the

@@ -1372,6 +1372,13 @@ def _concat(parts: list[Readings]) -> Readings:
                     offsets)
 
 
+def _time_sorted(r: Readings) -> Readings:
+    """``r`` sorted by time (stable); as it is if it already is (a log in time order: no copy)."""
+    if np.all(r.time[1:] >= r.time[:-1]):
+        return r
+    return r.take(np.argsort(r.time, kind="stable"))
+
+
 def build_log(source: Source, options, *, fmt: str) -> Log:
     """Read a ROS log's topics into a :class:`Log` (first pass now, readings on demand).
 
@@ -1477,16 +1484,14 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
                     carry.append(r)
                     held += len(r)
             if held >= chunk_size:
-                merged = _concat(carry)
-                merged = merged.take(np.argsort(merged.time, kind="stable"))
+                merged = _time_sorted(_concat(carry))
                 n_full = (len(merged) // chunk_size) * chunk_size
                 for k in range(0, n_full, chunk_size):
                     yield merged.take(slice(k, k + chunk_size))
                 rest = merged.take(slice(n_full, len(merged)))
                 carry, held = ([rest], len(rest)) if len(rest) else ([], 0)
         if held:
-            merged = _concat(carry)
-            yield merged.take(np.argsort(merged.time, kind="stable"))
+            yield _time_sorted(_concat(carry))
 
     return Log(path=source.path, format=fmt, sensors=sensors, poses=track, chunks=chunks,
                reading_count=int(counts[inside].sum()) - (jumped if drop else 0), topics=topics, skipped=skipped,
