@@ -137,14 +137,23 @@ def _cell(cells, cols, column):
 
 
 class _Scan:
-    """First pass: poses, sensor names (in order of appearance), validation."""
+    """First pass: poses, sensor names (in order of appearance), validation.
 
-    def __init__(self, f, name: str):
+    Each sensor's readings are counted, and those after a clock jump back
+    (earlier than the sensor's latest reading before them).  Every
+    reading's time and sensor are kept only with ``window`` (--start/--end,
+    counted from the first time, known at the end of the pass); without
+    one, memory stays flat with log length.
+    """
+
+    def __init__(self, f, name: str, window: bool = False):
         pose_cols = tuple(array("d") for _ in range(4))  # time, x, y, yaw: 32 bytes a pose
         sensors, first_line = {}, {}
         n_readings, last_time, sorted_, first_time = 0, -math.inf, True, math.inf
         per_sensor: dict[str, int] = {}
-        times, ids = array("d"), array("i")  # every reading's time and sensor, in file order
+        latest: dict[str, float] = {}  # each sensor's latest reading time so far
+        back: dict[str, int] = {}  # readings after a clock jump back, per sensor
+        times, ids = array("d"), array("i")  # with a window: every reading's time and sensor, in file order
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
@@ -182,8 +191,13 @@ class _Scan:
                     first_line[s] = line
                 n_readings += 1
                 per_sensor[s] = per_sensor.get(s, 0) + 1
-                times.append(t)
-                ids.append(sensors[s])
+                if t < latest.get(s, -math.inf):
+                    back[s] = back.get(s, 0) + 1
+                else:
+                    latest[s] = t
+                if window:
+                    times.append(t)
+                    ids.append(sensors[s])
                 first_time = min(first_time, t)
                 sorted_ &= t >= last_time
                 last_time = t
@@ -196,6 +210,8 @@ class _Scan:
         self.first_line = first_line
         self.n_readings = n_readings
         self.per_sensor = per_sensor
+        self.back = back
+        self.window = window
         self.times, self.ids = times, ids
         self.sorted = sorted_
         self.first_time = first_time
@@ -224,6 +240,13 @@ def _counts(scan: _Scan, index: dict, t_first: float, options: ReadOptions, drop
             skipped: dict) -> tuple[int, int]:
     """Readings the chunks will hold and readings after a clock jump back; the ones left out
     (outside --start/--end, or dropped after a jump) added to ``skipped``."""
+    if not scan.window:
+        kept = sum(scan.per_sensor[s] for s in index)
+        jumped = sum(scan.back.get(s, 0) for s in index)
+        if drop and jumped:
+            skipped[JUMP_DROPPED] = jumped
+            return kept - jumped, 0
+        return kept, jumped
     times = np.frombuffer(scan.times, dtype=np.float64)
     ids = np.frombuffer(scan.ids, dtype=np.int32)
     chosen = np.isin(ids, [scan.sensors[s] for s in index])
@@ -252,7 +275,7 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     f = _open_text(path)
     f.seek(0)
     try:
-        scan = _Scan(f, name)
+        scan = _Scan(f, name, window=options.start is not None or options.end is not None)
     except BaseException:
         f.close()
         raise

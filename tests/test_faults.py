@@ -141,3 +141,37 @@ def test_sizes_from_the_command_line_or_config_never_overflow(tmp_path, run):
                                                    f"--max-cells 100,000,000; bound it with --bounds or a "
                                                    f"coarser --resolution"]
     assert files_in(tmp_path / "out") == []
+
+
+@pytest.mark.parametrize("mode", ["sort", "drop"])
+def test_csv_first_pass_counts_jumps_without_keeping_reading_times(tmp_path, mode):
+    """Without --start/--end the CSV first pass counts each sensor's readings after a jump back as
+    it goes, keeping no per-reading arrays (memory flat with log length); a window covering the
+    whole log, which does keep them, counts the same."""
+    from certgrid.readers import ReadOptions, open_log
+    from certgrid.readers import csvlog
+
+    rows = "time,x,y,yaw,sensor,range\n0,1,3,0,,\n9,2,3,0,,\n"
+    rows += "".join(f"{t},,,,{s},1.0\n" for t, s in
+                    [(1, "a"), (3, "a"), (2, "a"), (1.5, "b"), (2.5, "a"), (1.2, "b"), (4, "a"), (3.9, "a")])
+    log = write(tmp_path / "jumps.csv", rows)
+    extra = {"clock_jumps": mode}
+    kept = []
+    real_scan = csvlog._Scan
+
+    def spy(*args, **kw):
+        scan = real_scan(*args, **kw)
+        kept.append(len(scan.times))  # before open_csv lets go of them
+        return scan
+
+    csvlog._Scan = spy
+    try:
+        plain = open_log(str(log), ReadOptions(extra=extra))
+        windowed = open_log(str(log), ReadOptions(start=0.0, end=100.0, extra=extra))
+    finally:
+        csvlog._Scan = real_scan
+    assert kept == [0, 8]
+    for opened in (plain, windowed):
+        assert opened.reading_count == (8 if mode == "sort" else 4)
+        assert opened.reordered == (4 if mode == "sort" else 0)
+        assert opened.skipped == ({} if mode == "sort" else {"clock jumped backwards (--clock-jumps drop)": 4})
