@@ -120,8 +120,9 @@ class Bayes(Calculus):
         L = L32.astype(np.float64)  # same dtype as the grid: numpy's fast add.at path
         if weight is not None:
             L *= weight
-        np.add.at(self.acc, blk.cell.ravel(), L.ravel())
-        self.cell_updates += blk.cell.size
+        cells = blk.cell  # after the model (see ConeBlock)
+        np.add.at(self.acc, cells.ravel(), L.ravel())
+        self.cell_updates += cells.size
 
     def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         """OctoMap's update: logit(p_hit) / logit(p_miss), clamped after each scan; a point

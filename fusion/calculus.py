@@ -13,6 +13,7 @@ passes through, each once (a hit wins); a subclass says what those add
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Iterator
 
 import numpy as np
@@ -177,7 +178,7 @@ class Calculus:
             reach = R.astype(np.float64) + self.margin(sensor, p)
             for blk in cone_blocks(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
                 r = blk.reading
-                yield (sensor, p, ConeBlock(index[r], blk.cell, blk.rho, blk.theta),
+                yield (sensor, p, replace(blk, reading=index[r]),
                        R[r][:, None], occupied[r][:, None])
 
     #: Consecutive scans are traversed together, in batches of about this many (beam, cell)

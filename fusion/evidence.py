@@ -71,7 +71,8 @@ class Evidence(Calculus):
         self.accumulate(cells, occupied, empty, w)
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
-        self._scatter(blk.cell, *cone_evidence(sensor, p, blk, R, occupied), weight)
+        m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
+        self._scatter(blk.cell, m_o, m_e, weight)  # the cells after the model (see ConeBlock)
 
     def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         """The end cell gets the peak k_O (times a point's Gaussian ``strength``), the cells crossed k_E."""

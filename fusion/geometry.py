@@ -126,12 +126,21 @@ class ConeBlock:
     is the distance in metres and ``theta`` (n, m) the angle in radians
     from the sensor axis, of each cell centre.  Cells outside the lobe or
     beyond the reading's reach are included: models give them no update.
+
+    ``cell`` is computed when asked for (each reading's cell ``base`` plus
+    the template's ``offset``): read it once, after the sensor model, so its
+    int64 array is not in the cache while the model runs.
     """
 
     reading: np.ndarray
-    cell: np.ndarray
+    base: np.ndarray
+    offset: np.ndarray
     rho: np.ndarray
     theta: np.ndarray
+
+    @property
+    def cell(self) -> np.ndarray:
+        return self.base[:, None] + self.offset[None, :]
 
 
 @lru_cache(maxsize=512)
@@ -212,7 +221,7 @@ def cone_blocks(frame: Frame, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray,
             theta -= within[r][:, None]
             rho = np.multiply(dx, dx, out=dx)
             rho += np.multiply(dy, dy, out=dy)
-            yield ConeBlock(r, base[r][:, None] + offset[None, :], np.sqrt(rho, out=rho), theta)
+            yield ConeBlock(r, base[r], offset, np.sqrt(rho, out=rho), theta)
 
 
 @lru_cache(maxsize=512)

@@ -359,7 +359,7 @@ class Muriel(Calculus):
         if len(c_idx):
             sub = beams.take(c_idx)
             for sensor, p, blk, R, occupied in self.cone_footprints(sub):
-                self.cell_updates += blk.cell.size
+                self.cell_updates += blk.rho.size
                 half = F32(self.sensor_consts["half"][sub.sensor[blk.reading[0]]])
                 rho, theta = blk.rho, blk.theta
                 inside = (np.abs(theta) <= half) & (rho < F32(ALPHA_REACH))
