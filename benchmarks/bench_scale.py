@@ -28,6 +28,9 @@ d. **Two cores.**  ``certgrid build`` of 4 MCAP sonar logs with ``--jobs 2``
    2 cores; issue 9 asks that both cores be used, 1.6 is the bar here.  The
    serial part (Python start-up and imports) is measured too, and the best
    speed-up it allows on two idle cores printed beside the measured one.
+   Each log holds ``--jobs-readings`` (400,000) readings: with 100,000 a
+   log builds in about 0.3 s, so start-up alone would cap the speed-up
+   near 1.7.
 e. **Against the floor.**  On the 10x sonar log of (a) (1,000,000 readings):
    each calculus's integration time against a bare ``np.bincount`` of as many
    (cell, value) pairs as it scattered, into the same grid (target <= 3), and
@@ -43,7 +46,7 @@ e. **Against the floor.**  On the 10x sonar log of (a) (1,000,000 readings):
 Every time is the best of ``--repeat`` runs.  Run from the repository root::
 
     python benchmarks/bench_scale.py [--parts a,b,c,d,e] [--repeat 2] [--sonar 100000]
-                                     [--laser-scans 2000] [--mcap-readings 1000000] [--jobs-readings 100000]
+                                     [--laser-scans 2000] [--mcap-readings 1000000] [--jobs-readings 400000]
                                      [--gate-off] [--profile]
 
 About 3 minutes on the 2-core development machine.  ``--profile`` adds a
@@ -519,7 +522,7 @@ def main() -> None:
     ap.add_argument("--sonar", type=int, default=100_000, help="readings of the 1x sonar log (10x: ten times)")
     ap.add_argument("--laser-scans", type=int, default=2_000)
     ap.add_argument("--mcap-readings", type=int, default=1_000_000)
-    ap.add_argument("--jobs-readings", type=int, default=100_000, help="Range readings in each of the 4 logs of (d)")
+    ap.add_argument("--jobs-readings", type=int, default=400_000, help="Range readings in each of the 4 logs of (d)")
     ap.add_argument("--gate-off", action="store_true", help="(b): also build the MCAP with the sonar gate off")
     ap.add_argument("--profile", action="store_true", help="cProfile the parts whose target is missed")
     args = ap.parse_args()
