@@ -199,6 +199,8 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true",
                     help="cProfile the certgrid build command (in this process) and print the top functions")
     args = ap.parse_args()
+    from certgrid.cli.common import keep_freed_memory
+    keep_freed_memory()  # as the certgrid command does: the in-process times measure what it runs
     try:
         import octomap
     except ImportError:

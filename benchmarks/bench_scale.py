@@ -72,6 +72,7 @@ from pathlib import Path
 import numpy as np
 
 from certgrid.cli.bench import CORRIDOR_BOUNDS, synthetic_sonar_log
+from certgrid.cli.common import keep_freed_memory
 from certgrid.cli.presets import pioneer3dx
 from certgrid.fusion import METHODS
 from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors
@@ -529,6 +530,7 @@ def main() -> None:
     global PROFILE
     PROFILE = args.profile
     parts = {p.strip() for p in args.parts.split(",") if p.strip()}
+    keep_freed_memory()  # as the certgrid command does: its in-process parts measure what it runs
     t0 = time.perf_counter()
     print(f"certgrid benchmarks/bench_scale.py: parts {','.join(sorted(parts))}, best of {args.repeat}; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (other work on the machine slows "

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import hashlib
 import os
 from importlib.metadata import PackageNotFoundError, version
@@ -107,3 +108,24 @@ def parse_groups(ctx, param, value) -> dict[str, list[str]]:
             raise click.BadParameter(f"group '{name}' is given twice")
         groups[name] = pats
     return groups
+
+
+#: mallopt parameters (glibc's malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc's malloc reuse freed memory for numpy's temporaries instead of mapping fresh pages.
+
+    By default glibc gives blocks over 128 kB (raised on the fly, up to 32 MB) to ``mmap`` and
+    trims freed heap beyond twice that, so the 0.25-8 MB temporaries of a build keep coming
+    back as new pages, each one faulted and zeroed again: a third of a sonar build went there.
+    Blocks up to 32 MB now come from the heap and up to 64 MB of freed heap is kept for reuse
+    (peak memory unchanged: it is the freed memory that stays).  Elsewhere than glibc there is
+    no ``mallopt`` and nothing to do.  Returns True if set.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt  # the C library this interpreter runs on
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, 32 << 20)) and bool(mallopt(_M_TRIM_THRESHOLD, 64 << 20))

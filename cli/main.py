@@ -19,8 +19,8 @@ from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import CLOCK_JUMPS, InputError
 from certgrid import writers
 
-from .common import (certgrid_version, file_digest, output_stem, parse_bounds, parse_formats, parse_groups,
-                     readable_errors)
+from .common import (certgrid_version, file_digest, keep_freed_memory, output_stem, parse_bounds, parse_formats,
+                     parse_groups, readable_errors)
 from .config import config_beside, load_config
 from .presets import ROBOTS
 
@@ -384,6 +384,7 @@ def _interrupt(signum, frame):
 
 def main():  # console script entry point
     """``certgrid``: Ctrl-C or SIGTERM leaves no partial output and exits 130 / 143."""
+    keep_freed_memory()
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     try:
