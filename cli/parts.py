@@ -33,8 +33,10 @@ def windows(span: float, parts: int, start: float | None, end: float | None) -> 
 
 def part_map(log_path: str, method: str, st, window: tuple):
     """The map of one window, or None when the window holds no usable reading."""
+    from .common import keep_freed_memory
     from .main import make_map  # the worker's own import; main imports this module lazily
 
+    keep_freed_memory()  # a Dask worker is not started by certgrid's main
     options = dataclasses.replace(st.options, start=window[0], end=window[1])
     try:
         return make_map(log_path, method, dataclasses.replace(st, options=options, quiet=True, parts=1))
