@@ -209,13 +209,12 @@ class Calculus:
             hit = last & beams.occupied[a:b][ray]
             bounds = np.searchsorted(ray, np.r_[starts[s0:s1], b] - a).tolist()
             for k, s in enumerate(range(s0, s1)):
-                lo, hi = bounds[k], bounds[k + 1]
-                first = int(starts[s])
+                lo, hi = bounds[k], bounds[k + 1]  # the scan's pairs
+                first, end = int(starts[s]), int(ends[s])  # its beams
                 sensor = int(beams.sensor[first])
                 w = None if weight is None else float(weight[first])
                 if self.sensors[sensor].kind == "points" and self.sensors[sensor].sigma:
-                    scan = beams.take(slice(first, int(ends[s])))
-                    yield (sensor, *self.point_cells(scan, ex[first:int(ends[s])], ey[first:int(ends[s])],
+                    yield (sensor, *self.point_cells(beams.take(slice(first, end)), ex[first:end], ey[first:end],
                                                      ray[lo:hi] - (first - a), cell[lo:hi], hit[lo:hi]), w)
                 else:
                     yield (sensor, *self.once_per_scan(cell[lo:hi], hit[lo:hi]), None, w)
@@ -224,7 +223,7 @@ class Calculus:
                     hit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(hit, free, strength) of a point sensor's scan (stereo, depth) from its traversed ``cells``.
 
-        A laser's hit is its end cell; a point's is spread as a 2-D Gaussian
+        Where a laser's hit is its end cell, a point's is spread as a 2-D Gaussian
         of the sensor's ``sigma`` around the point (seed 004 §3.3: the
         triangulation error as a normal distribution), ``strength`` =
         exp(-d^2 / 2 sigma^2) at each cell centre within 3 sigma (the largest
