@@ -62,7 +62,6 @@ import json
 import math
 import os
 import pstats
-import struct
 import subprocess
 import sys
 import tempfile
@@ -79,7 +78,7 @@ from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sens
 from certgrid.readers import open_log
 from certgrid.readers.base import Log, PoseTrack, Readings, Sensor
 
-from bench_streaming import LAUNCHER  # beside this script: a fresh child's own peak RSS
+from bench_streaming import LAUNCHER, write_range_mcap  # beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 SONAR_METHODS = ("bayes", "dempster", "fuzzy")
@@ -281,82 +280,18 @@ def part_e_laser(args) -> None:
 def write_sonar_mcap(path: Path, n_readings: int, seed: int = 0) -> int:
     """A Pioneer 3-DX driving the corridor (as the synthetic sonar log), as ROS 2 MCAP: per 0.1 s
     step one Odometry on /odom, then the 16 sonars' Range messages on /sonar (frame_id the
-    sonar's name, stamped FIRING apart).  Ranges uniform in [0.3, 3.2] m."""
-    from mcap.writer import CompressionType, Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    T = store.types
-    sensors = pioneer3dx()
-    S = len(sensors)
+    sonar's name, stamped FIRING apart; bench_streaming's writer).  Ranges uniform in [0.3, 3.2] m."""
+    S = len(pioneer3dx())
     steps = math.ceil(n_readings / S)
     rng = np.random.default_rng(seed)
     t = 1000.0 + np.arange(steps) * 0.1
     phase = ((t - 1000.0) * 0.4) % 50.0
     forward = phase < 25.0
     x = np.where(forward, 1.0 + phase, 51.0 - phase)
-    y = np.full(steps, 3.0)
     yaw = np.where(forward, 0.0, math.pi) + rng.normal(0.0, 0.05, steps)
     ranges = rng.uniform(0.3, 3.2, (steps, S)).astype(np.float32)
-
-    def header(frame):
-        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=frame)
-
-    def stamped(raw: bytes, times: np.ndarray) -> np.ndarray:
-        """One row of bytes per message: ``raw`` with header.stamp set (CDR: 4-byte encapsulation, then sec, nanosec)."""
-        a = np.tile(np.frombuffer(raw, np.uint8), (len(times), 1))
-        ns = np.round(times * 1e9).astype(np.int64)
-        a[:, 4:8] = (ns // 1_000_000_000).astype("<i4").view(np.uint8).reshape(-1, 4)
-        a[:, 8:12] = (ns % 1_000_000_000).astype("<u4").view(np.uint8).reshape(-1, 4)
-        return a
-
-    def patch(a: np.ndarray, raw: bytes, marker: float, fmt: str, values: np.ndarray) -> None:
-        b = struct.pack(fmt, marker)
-        assert raw.count(b) == 1, marker
-        off = raw.index(b)
-        a[:, off:off + len(b)] = values.astype(fmt[0] + fmt[1]).view(np.uint8).reshape(-1, len(b))
-
-    sonar = []
-    for j, s in enumerate(sensors):
-        msg = T["sensor_msgs/msg/Range"](header=header(s.name), radiation_type=0, field_of_view=2 * s.half_angle,
-                                         min_range=0.0, max_range=float(s.max_range), range=1234.5)
-        raw = bytes(store.serialize_cdr(msg, msg.__msgtype__))
-        a = stamped(raw, t + j * FIRING)
-        patch(a, raw, 1234.5, "<f", ranges[:, j])
-        sonar.append(a)
-    V = T["geometry_msgs/msg/Vector3"]
-    odom_msg = T["nav_msgs/msg/Odometry"](
-        header=header("odom"), child_frame_id="base_link",
-        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](
-            position=T["geometry_msgs/msg/Point"](x=1111.5, y=2222.5, z=0.0),
-            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=3333.5, w=4444.5)),
-            covariance=np.zeros(36)),
-        twist=T["geometry_msgs/msg/TwistWithCovariance"](
-            twist=T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)),
-            covariance=np.zeros(36)))
-    raw = bytes(store.serialize_cdr(odom_msg, odom_msg.__msgtype__))
-    odom = stamped(raw, t)
-    for marker, values in ((1111.5, x), (2222.5, y), (3333.5, np.sin(yaw / 2)), (4444.5, np.cos(yaw / 2))):
-        patch(odom, raw, marker, "<d", values)
-    t_ns = np.round(t * 1e9).astype(np.int64).tolist()
-    firing = [round(j * FIRING * 1e9) for j in range(S)]
-    count = 0
-    with open(path, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="ros2", library="certgrid benchmarks/bench_scale.py")
-        ids = {}
-        for topic, msgtype in (("/odom", "nav_msgs/msg/Odometry"), ("/sonar", "sensor_msgs/msg/Range")):
-            text, _ = store.generate_msgdef(msgtype, ros_version=2)
-            ids[topic] = w.register_channel(topic, "cdr", w.register_schema(msgtype, "ros2msg", text.encode()))
-        add, c_odom, c_sonar = w.add_message, ids["/odom"], ids["/sonar"]
-        for k, tk in enumerate(t_ns):
-            add(c_odom, log_time=tk, publish_time=tk, data=odom[k].tobytes())
-            for j in range(min(S, n_readings - count)):
-                tj = tk + firing[j]
-                add(c_sonar, log_time=tj, publish_time=tj, data=sonar[j][k].tobytes())
-            count += min(S, n_readings - count)
-        w.finish()
-    return count
+    return write_range_mcap(path, PoseTrack(t, x, np.full(steps, 3.0), yaw), ranges, FIRING, count=n_readings,
+                            library="certgrid benchmarks/bench_scale.py")
 
 
 def read_only(path: Path) -> int:

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import struct
 import subprocess
 import sys
@@ -95,39 +94,49 @@ def write_csv(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
             f.writelines(f"{t:.4f},,,,{name},{r:.4f}\n" for name, r in zip(names, row))
 
 
-def _template(store, msg, msgtype: str, markers: dict[str, float]) -> tuple[bytearray, dict[str, tuple]]:
-    """A serialised message and the byte offset and struct format of each marked field."""
-    raw = bytearray(store.serialize_cdr(msg, msgtype))
-    where = {}
-    for name, value in markers.items():
-        for fmt in ("<d", "<f"):
-            b = struct.pack(fmt, value)
-            if raw.count(b) == 1:
-                where[name] = (raw.index(b), fmt)
-                break
-        else:
-            raise RuntimeError(f"marker {name} not found once in {msgtype}")
-    return raw, where
+def write_range_mcap(path: Path, track: PoseTrack, ranges: np.ndarray, firing: float,
+                     max_range: float | None = None, count: int | None = None, library: str = "") -> int:
+    """A Pioneer 3-DX ring as ROS 2 MCAP (zstd chunks): per pose of ``track`` one Odometry on
+    /odom, then its row of ``ranges`` (steps x 16) as Range messages on /sonar (frame_id the sonar's
+    name), sonar j stamped ``j * firing`` after the pose; at most ``count`` Range messages.
 
-
-def write_mcap(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
-    """ROS 2 MCAP; messages serialised once with rosbags and patched per message (fast)."""
+    Each message type is serialised once with rosbags and copied per message with the stamp and
+    the marked fields patched in, in bulk (``bench_scale.py`` writes its logs with this too).
+    ``max_range`` None: each sonar's own.  Returns the Range messages written."""
     from mcap.writer import CompressionType, Writer
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     T = store.types
     sensors = pioneer3dx()
+    t = track.time
 
     def header(frame):
         return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=frame)
 
-    sonar = {}
-    for s in sensors:
-        msg = T["sensor_msgs/msg/Range"](header=header(s.name), radiation_type=0,
-                                         field_of_view=2 * s.half_angle, min_range=0.0,
-                                         max_range=SENSOR_RANGE, range=1234.5)
-        sonar[s.name] = _template(store, msg, msg.__msgtype__, {"range": 1234.5})
+    def stamped(raw: bytes, times: np.ndarray) -> np.ndarray:
+        """One row of bytes per message: ``raw`` with header.stamp set (CDR: 4-byte encapsulation, then sec, nanosec)."""
+        a = np.tile(np.frombuffer(raw, np.uint8), (len(times), 1))
+        ns = np.round(times * 1e9).astype(np.int64)
+        a[:, 4:8] = (ns // 1_000_000_000).astype("<i4").view(np.uint8).reshape(-1, 4)
+        a[:, 8:12] = (ns % 1_000_000_000).astype("<u4").view(np.uint8).reshape(-1, 4)
+        return a
+
+    def patch(a: np.ndarray, raw: bytes, marker: float, fmt: str, values: np.ndarray) -> None:
+        b = struct.pack(fmt, marker)
+        assert raw.count(b) == 1, marker
+        off = raw.index(b)
+        a[:, off:off + len(b)] = values.astype(fmt[0] + fmt[1]).view(np.uint8).reshape(-1, len(b))
+
+    sonar = []
+    for j, s in enumerate(sensors):
+        msg = T["sensor_msgs/msg/Range"](header=header(s.name), radiation_type=0, field_of_view=2 * s.half_angle,
+                                         min_range=0.0, max_range=float(s.max_range if max_range is None else max_range),
+                                         range=1234.5)
+        raw = bytes(store.serialize_cdr(msg, msg.__msgtype__))
+        a = stamped(raw, t + j * firing)
+        patch(a, raw, 1234.5, "<f", ranges[:, j])
+        sonar.append(a)
     V = T["geometry_msgs/msg/Vector3"]
     odom_msg = T["nav_msgs/msg/Odometry"](
         header=header("odom"), child_frame_id="base_link",
@@ -138,37 +147,36 @@ def write_mcap(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
         twist=T["geometry_msgs/msg/TwistWithCovariance"](
             twist=T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)),
             covariance=np.zeros(36)))
-    odom = _template(store, odom_msg, odom_msg.__msgtype__, {"x": 1111.5, "y": 2222.5, "qz": 3333.5, "qw": 4444.5})
-
-    def fill(template, t, **values):
-        raw, where = template
-        out = bytearray(raw)
-        sec = math.floor(t)
-        struct.pack_into("<iI", out, 4, sec, round((t - sec) * 1e9))
-        for name, v in values.items():
-            off, fmt = where[name]
-            struct.pack_into(fmt, out, off, v)
-        return bytes(out)
-
+    raw = bytes(store.serialize_cdr(odom_msg, odom_msg.__msgtype__))
+    odom = stamped(raw, t)
+    for marker, values in ((1111.5, track.x), (2222.5, track.y), (3333.5, np.sin(track.yaw / 2)),
+                           (4444.5, np.cos(track.yaw / 2))):
+        patch(odom, raw, marker, "<d", values)
+    S = len(sensors)
+    left = S * len(t) if count is None else count
+    t_ns = np.round(t * 1e9).astype(np.int64).tolist()
+    offsets = [round(j * firing * 1e9) for j in range(S)]
+    written = 0
     with open(path, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="ros2")
+        w.start(profile="ros2", library=library)
         ids = {}
         for topic, msgtype in (("/odom", "nav_msgs/msg/Odometry"), ("/sonar", "sensor_msgs/msg/Range")):
             text, _ = store.generate_msgdef(msgtype, ros_version=2)
             ids[topic] = w.register_channel(topic, "cdr", w.register_schema(msgtype, "ros2msg", text.encode()))
-        names = [s.name for s in sensors]
-        times, xs, ys, yaws = (a.tolist() for a in (track.time, track.x, track.y, track.yaw))
-        for k, t in enumerate(times):
-            ns = round(t * 1e9)
-            w.add_message(ids["/odom"], log_time=ns, publish_time=ns,
-                          data=fill(odom, t, x=xs[k], y=ys[k], qz=math.sin(yaws[k] / 2), qw=math.cos(yaws[k] / 2)))
-            for j, r in enumerate(ranges[k].tolist()):
-                ts = t + j * FIRING  # the ring fires one sonar after the other
-                ns_j = round(ts * 1e9)
-                w.add_message(ids["/sonar"], log_time=ns_j, publish_time=ns_j,
-                              data=fill(sonar[names[j]], ts, range=r))
+        add, c_odom, c_sonar = w.add_message, ids["/odom"], ids["/sonar"]
+        for k, tk in enumerate(t_ns):
+            add(c_odom, log_time=tk, publish_time=tk, data=odom[k].tobytes())
+            for j in range(min(S, left - written)):
+                tj = tk + offsets[j]  # the ring fires one sonar after the other
+                add(c_sonar, log_time=tj, publish_time=tj, data=sonar[j][k].tobytes())
+            written += min(S, left - written)
         w.finish()
+    return written
+
+
+def write_mcap(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
+    write_range_mcap(path, track, ranges, FIRING, SENSOR_RANGE, library="certgrid benchmarks/bench_streaming.py")
 
 
 #: Runs ``python ARGS`` in a forked child and prints the child's ``ru_maxrss`` (KiB), exit code and
