@@ -79,6 +79,19 @@ def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
                            tolerance=p["tolerance"], max_occupied=p["max_occupied"], occupied=occupied)
 
 
+def _inside(model: str, p: dict) -> bool:
+    """Whether the model's P stays inside [P_EPS, 1 - P_EPS] with room for float32 rounding:
+    the quadratic and ribo-pinz P lie between p_E and p_O (002 eq 7-10, 003 eq 4-6); Murphy's
+    region II reaches 1 at the sensor."""
+    if model == "quadratic":
+        lo, hi = min(p["p_e"], 0.5), max(p["p_o"], 0.5)
+    elif model == "ribo-pinz":
+        lo, hi = min(p["p_o"], 1.0 - p["p_o"]), max(p["p_o"], 1.0 - p["p_o"])
+    else:
+        return False
+    return lo >= 2 * models.P_EPS and hi <= 1.0 - 2 * models.P_EPS
+
+
 @lru_cache(maxsize=64)
 def scan_log_odds(p_hit: float, p_miss: float, clamp_min: float, clamp_max: float) -> tuple[float, ...]:
     """OctoMap's hit and miss log-odds and its clamping bounds, as float64 (float32 logit, as for cones)."""
@@ -114,8 +127,9 @@ class Bayes(Calculus):
         return params["tolerance"] if lobe_model(sensor, params) == "murphy" else params["delta_r"]
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
-        P = _p_cone(lobe_model(sensor, p), p, sensor, blk.rho, blk.theta, R, occupied)
-        L32 = models.logit(P)
+        model = lobe_model(sensor, p)
+        P = _p_cone(model, p, sensor, blk.rho, blk.theta, R, occupied)
+        L32 = models.logit(P, clip=not _inside(model, p))
         self.footprint_cells += np.count_nonzero(L32 != 0)  # a bool count: 4x faster
         L = L32.astype(np.float64)  # same dtype as the grid: numpy's fast add.at path
         if weight is not None:

@@ -13,7 +13,6 @@ passes through, each once (a hit wins); a subclass says what those add
 """
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Iterator
 
 import numpy as np
@@ -169,7 +168,9 @@ class Calculus:
 
         ``block.reading`` indexes ``beams``; ``R`` and ``occupied`` (float32
         0/1) are ``(n, 1)`` columns for the block's readings, ready to
-        broadcast against its ``(n, m)`` cells.
+        broadcast against its ``(n, m)`` cells; ``occupied`` is the scalar 1
+        when every reading of the block has a return (a scalar factor is one
+        cheap pass, a column a broadcast).
         """
         for sensor, p, index in self.cone_groups(beams):
             part = beams.take(index)
@@ -178,8 +179,9 @@ class Calculus:
             reach = R.astype(np.float64) + self.margin(sensor, p)
             for blk in cone_blocks(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
                 r = blk.reading
-                yield (sensor, p, replace(blk, reading=index[r]),
-                       R[r][:, None], occupied[r][:, None])
+                occ = occupied[r]
+                yield (sensor, p, ConeBlock(index[r], blk.base, blk.offset, blk.rho, blk.theta),
+                       R[r][:, None], F32(1) if occ.all() else occ[:, None])
 
     #: Consecutive scans are traversed together, in batches of about this many (beam, cell)
     #: pairs: numpy's per-call cost is shared by the batch, and its arrays stay in cache.

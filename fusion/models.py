@@ -159,9 +159,12 @@ def p_murphy(rho, theta, s, *, max_range, beta, tolerance, max_occupied, occupie
 P_EPS = 1e-6
 
 
-def logit(p):
-    """log(p / (1 - p)), float32, with p clipped to [P_EPS, 1 - P_EPS]."""
-    p = np.clip(np.asarray(p, dtype=F32), F32(P_EPS), F32(1 - P_EPS))
+def logit(p, clip: bool = True):
+    """log(p / (1 - p)), float32, with p clipped to [P_EPS, 1 - P_EPS] (``clip=False``: the
+    caller knows ``p`` lies inside, a float32 array this function may overwrite)."""
+    p = np.asarray(p, dtype=F32)
+    if clip:
+        p = np.clip(p, F32(P_EPS), F32(1 - P_EPS))
     odds = _fresh(F32(1) - p)
     np.divide(p, odds, out=odds)
     return np.log(odds, out=odds)
