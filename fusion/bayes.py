@@ -89,7 +89,7 @@ def _inside(model: str, p: dict) -> bool:
         lo, hi = min(p["p_o"], 1.0 - p["p_o"]), max(p["p_o"], 1.0 - p["p_o"])
     else:
         return False
-    return lo >= 2 * models.P_EPS and hi <= 1.0 - 2 * models.P_EPS
+    return lo >= 2 * models.P_EPS and hi <= 1.0 - 2 * models.P_EPS  # float32 rounding: ~6e-8
 
 
 @lru_cache(maxsize=64)

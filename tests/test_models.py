@@ -87,3 +87,33 @@ def test_log_odds_sum_equals_repeated_eq6():
         p = q * p / (q * p + (1 - q) * (1 - p))
     L = float(np.sum(models.logit(P.astype(np.float32)), dtype=np.float64))
     assert 1 / (1 + math.exp(-L)) == pytest.approx(p, rel=1e-5)
+
+
+@pytest.mark.parametrize("p_e,p_o", [(0.3, 0.7), (3e-6, 1 - 3e-6), (0.5, 0.5)])
+def test_quadratic_stays_between_p_e_and_p_o_so_logit_needs_no_clip(p_e, p_o):
+    """Bayes skips logit's clip where P cannot leave [P_EPS, 1 - P_EPS] (fusion/bayes.py _inside):
+    P of 002 eq 7-10 lies between p_E and p_O, and ribo-pinz's (003 eq 4-6) between 1 - p_O and p_O."""
+    from certgrid.fusion.bayes import _inside
+    rng = np.random.default_rng(3)
+    rho = rng.uniform(0.0, 4.0, 200_000).astype(np.float32)
+    theta = rng.uniform(-0.5, 0.5, rho.size).astype(np.float32)
+    R = rng.uniform(0.1, 3.0, rho.size).astype(np.float32)
+    # rho_v far out: Delta is 1 to float32 precision, so P reaches p_E and p_O
+    q = models.p_quadratic(rho, theta, R, theta0=T0, p_e=p_e, p_o=p_o, delta_r=0.1, rho_v=20.0)
+    r = models.p_ribo_pinz(rho, theta, R, p_o=p_o, delta_r=0.15, rho_v=20.0)
+    for P, lo, hi in ((q, p_e, p_o), (r, 1 - p_o, p_o)):
+        # between the bounds up to float32 rounding of 0.5 + x (ulp(0.5) = 6e-8), so inside the clip
+        assert P.min() >= lo - 1e-7 and P.max() <= hi + 1e-7
+        assert P.min() >= models.P_EPS and P.max() <= 1 - models.P_EPS
+        assert P.min() - lo <= 1e-3 * (0.5 - lo) and hi - P.max() <= 1e-3 * (hi - 0.5)  # and reached
+        np.testing.assert_array_equal(models.logit(P.copy(), clip=False), models.logit(P))
+    assert _inside("quadratic", {"p_e": p_e, "p_o": p_o}) and _inside("ribo-pinz", {"p_o": p_o})
+
+
+def test_logit_clip_is_kept_where_p_can_reach_0_or_1():
+    from certgrid.fusion.bayes import _inside
+    assert not _inside("quadratic", {"p_e": 0.0, "p_o": 0.7})
+    assert not _inside("quadratic", {"p_e": 0.3, "p_o": 1.0})
+    assert not _inside("ribo-pinz", {"p_o": 1.0})
+    assert not _inside("murphy", {})  # region II is 1 at the sensor
+    assert np.isfinite(models.logit(np.float32([0.0, 1.0]))).all()
