@@ -250,11 +250,13 @@ class Calculus:
         """
         if not hasattr(self, "_owner"):
             self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
-        hits = np.unique(cells[hit])  # at most one a beam
+        owner = self._owner
         order = np.arange(len(cells), dtype=np.int32)
-        self._owner[cells] = order
-        self._owner[hits] = -1
-        return hits, cells.take(np.flatnonzero(self._owner.take(cells) == order))
+        hit_cells = cells[hit]  # at most one a beam
+        owner[cells] = order
+        owner[hit_cells] = -1 - order[:len(hit_cells)]  # a hit's mark: negative, so no free pair matches
+        hits = hit_cells[owner.take(hit_cells) == -1 - order[:len(hit_cells)]]  # each hit cell once
+        return hits, cells.take(np.flatnonzero(owner.take(cells) == order))
 
     def gaussian_cells(self, px: np.ndarray, py: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unique padded cells within 3 sigma of the points, with the largest exp(-d^2 / 2 sigma^2)."""

@@ -239,17 +239,13 @@ def _class_offsets(half_angle: float, radius: int, heading_class: int, wp: int,
 
 def _clip_segments(x0, y0, x1, y1, xmin, ymin, xmax, ymax):
     """Liang–Barsky clip of segments to a box: (t0, t1) per segment, t0 > t1 if outside."""
-    dx = x1 - x0
-    dy = y1 - y0
-    t0 = np.zeros_like(x0)
-    t1 = np.ones_like(x0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        for p, q in ((-dx, x0 - xmin), (dx, xmax - x0), (-dy, y0 - ymin), (dy, ymax - y0)):
-            parallel = p == 0
-            t = q / p
-            t0 = np.where(~parallel & (p < 0), np.maximum(t0, t), t0)
-            t1 = np.where(~parallel & (p > 0), np.minimum(t1, t), t1)
-            t1 = np.where(parallel & (q < 0), -1.0, t1)
+        dx, dy = x1 - x0, y1 - y0
+        xa, xb = (xmin - x0) / dx, (xmax - x0) / dx  # +-inf where parallel: inside or not
+        ya, yb = (ymin - y0) / dy, (ymax - y0) / dy  # NaN where parallel on the box's edge
+        # np.minimum / maximum keep a NaN, which fmax / fmin then skip: no bound from that axis
+        t0 = np.fmax(np.fmax(np.minimum(xa, xb), np.minimum(ya, yb)), 0.0)
+        t1 = np.fmin(np.fmin(np.maximum(xa, xb), np.maximum(ya, yb)), 1.0)
     return t0, t1
 
 
@@ -262,77 +258,76 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     index into that padded frame) and whether it is the cell holding the
     segment's end point.  Segments are clipped to the grid; a segment whose
     end lies outside the grid has no ``last`` cell.  This is an exact
-    traversal (the cells entered at each crossing of a grid line), computed
-    for all segments at once and without sorting: a 4-connected walk enters
-    its k-th cell k Manhattan steps from its first, so each cell entered at
-    a crossing goes straight to its place.  (A segment through a grid corner
-    steps diagonally; the empty place is dropped.)
+    traversal, a 4-connected walk (a segment through a grid corner takes one
+    of the two cells beside it, as a DDA does), computed for all segments at
+    once and without sorting.
 
-    Speed: per segment, the crossings of one axis are an affine function of
-    k = 1, 2, ... (an intercept and a slope), so each crossing costs a few
-    contiguous passes (``np.repeat`` of per-segment values, no gathers).  A
-    crossing whose computed place falls past its segment's end (rounding)
-    goes to a spare slot after the segment, dropped with the empty places.
+    Each segment is walked along its main axis, the one it moves further
+    along, one main-axis cell ("column") at a time: it enters a column in the
+    row where it crossed the column's first grid line and, since it moves at
+    most one row per column, leaves it in that row or the next, which is the
+    row where it enters the next column.  So per column there is one affine
+    function of the column number (the row at the grid line, with numpy's
+    ``np.repeat`` of per-segment values, no gathers) and two slots in the
+    walk, the entry cell and the cell of the row change, left empty if the
+    row does not change; the empty slots are dropped at the end.
     """
     res = grid.resolution
     eps = 1e-9
-    xmin, ymin, xmax, ymax = 0.0, 0.0, grid.width - eps, grid.height - eps
+    W, H = grid.width, grid.height
     gx0 = (np.asarray(x0, np.float64) - grid.origin_x) / res
     gy0 = (np.asarray(y0, np.float64) - grid.origin_y) / res
     gx1 = (np.asarray(x1, np.float64) - grid.origin_x) / res
     gy1 = (np.asarray(y1, np.float64) - grid.origin_y) / res
-    end_inside = (gx1 >= xmin) & (gx1 <= xmax) & (gy1 >= ymin) & (gy1 <= ymax)
-    t0, t1 = _clip_segments(gx0, gy0, gx1, gy1, xmin, ymin, xmax, ymax)
+    end_inside = (gx1 >= 0.0) & (gx1 <= W - eps) & (gy1 >= 0.0) & (gy1 <= H - eps)
+    t0, t1 = _clip_segments(gx0, gy0, gx1, gy1, 0.0, 0.0, W - eps, H - eps)
     ok = t1 >= t0
+    t0, t1 = np.where(ok, t0, 0.0), np.where(ok, t1, 0.0)  # finite where outside too (no slots there)
     n = len(gx0)
     ddx, ddy = gx1 - gx0, gy1 - gy0
     ax, ay = gx0 + t0 * ddx, gy0 + t0 * ddy
     bx, by = gx0 + t1 * ddx, gy0 + t1 * ddy
-    col0, row0 = np.floor(ax).astype(np.int64), np.floor(ay).astype(np.int64)
-    steps_x = np.where(ok, np.abs(np.floor(bx).astype(np.int64) - col0), 0)
-    steps_y = np.where(ok, np.abs(np.floor(by).astype(np.int64) - row0), 0)
-    length = np.where(ok, steps_x + steps_y + 1, 0)
-    width, pad = (grid.width, 0) if frame is None else (frame.shape[1], frame.pad)
-    slots = np.where(ok, length + 1, 0)  # a segment's cells, then its spare slot
-    offset = np.cumsum(slots) - slots
-    out = np.full(int(slots.sum()), -1, np.int64)
-    start = (row0 + pad) * width + (col0 + pad)
-    out[offset[ok]] = start[ok]
-    for a_main, b_main, a_other, b_other, c_main, c_other, count, main_stride, other_stride, limit in (
-            (ax, bx, ay, by, col0, row0, steps_x, 1, width, grid.height),
-            (ay, by, ax, bx, row0, col0, steps_y, width, 1, grid.width)):
-        crossings = int(count.sum())
-        if not crossings:
-            continue
-        span = b_main - a_main
-        d = np.where(span > 0, 1, -1)
-        slope = np.divide(b_other - a_other, span, out=np.zeros(n), where=count > 0)
-        # The k-th crossing (k = 1..count) enters c_main + d k across the grid line
-        # c_main + d k + (d < 0), where the other coordinate is intercept + k d slope.
-        intercept = a_other + (c_main + (d < 0) - a_main) * slope
-        k = np.arange(1, crossings + 1) - np.repeat(np.cumsum(count) - count, count)
-        other = np.floor(np.repeat(intercept, count) + k * np.repeat(d * slope, count)).astype(np.int64)
-        np.clip(other, 0, limit - 1, out=other)  # rounding at the grid's edge
-        other -= np.repeat(c_other, count)  # lines crossed on the other axis before this one
-        cell = other * other_stride
-        cell += k * np.repeat(d * main_stride, count)
-        cell += np.repeat(start, count)
-        place = np.abs(other)
-        place += k
-        np.minimum(place, np.repeat(length, count), out=place)  # past the end: the spare slot
-        place += np.repeat(offset, count)
-        out[place] = cell
-    out[(offset + length)[ok]] = -1  # the spare slots
-    kept = np.flatnonzero(out >= 0)
-    cell = out.take(kept)
-    ray = np.repeat(np.arange(n), slots).take(kept)
-    if len(ray):
-        fresh = np.ones(len(ray), bool)  # a corner crossing may place one cell twice
-        fresh[1:] = (ray[1:] != ray[:-1]) | (cell[1:] != cell[:-1])
-        if not fresh.all():
-            ray, cell = ray[fresh], cell[fresh]
+    width, pad = (W, 0) if frame is None else (frame.shape[1], frame.pad)
+    x_main = np.abs(bx - ax) >= np.abs(by - ay)
+    a_main, b_main = np.where(x_main, ax, ay), np.where(x_main, bx, by)
+    a_other, b_other = np.where(x_main, ay, ax), np.where(x_main, by, bx)
+    c_main = np.floor(a_main).astype(np.int64)
+    steps = np.where(ok, np.abs(np.floor(b_main).astype(np.int64) - c_main), -2)  # -2: no slots at all
+    span = b_main - a_main
+    d = np.where(span >= 0, 1, -1)
+    slope = np.divide(b_other - a_other, span, out=np.zeros(n), where=steps > 0)  # |slope| <= 1
+    # the other coordinate where the segment crosses its k-th main-axis grid line, c_main + d k + (d < 0)
+    intercept = a_other + (c_main + (d < 0) - a_main) * slope
+    main_stride, other_stride = np.where(x_main, 1, width), np.where(x_main, width, 1)
+    base = (c_main + pad) * main_stride + pad * other_stride
+    # per segment: its steps + 1 columns, then one place for the row its end lies in
+    places = steps + 2
+    offset = np.cumsum(places) - places
+    total = int(places.sum())
+    k = np.arange(total) - np.repeat(offset, places)
+    # the rows (other coordinates) are >= 0 inside the clipped segment, so truncation is floor
+    other = (np.repeat(intercept, places) + k * np.repeat(d * slope, places)).astype(np.int64)
+    first, end = offset[ok], (offset + places - 1)[ok]
+    other[first] = np.floor(a_other[ok]).astype(np.int64)  # the start cell's row
+    other[end] = np.floor(b_other[ok]).astype(np.int64)  # the end cell's row
+    step = np.repeat(d * main_stride, places)  # from a column to the next
+    entry = other * np.repeat(other_stride, places)
+    entry += k * step
+    entry += np.repeat(base, places)
+    change = entry[1:] - step[:-1]  # a column's cell in the row it leaves by: the next column's entry, one back
+    out = np.empty(2 * total, np.int64)
+    out[0::2] = entry
+    out[1:-1:2] = np.where(change != entry[:-1], change, -1)
+    out[-1:] = -1
+    out[2 * end] = -1  # a segment's end row is no column
+    out[2 * end + 1] = -1
+    keep = out >= 0
+    cell = out.take(np.flatnonzero(keep))
+    count = np.zeros(n, np.int64)
+    if total:
+        count[ok] = np.add.reduceat(keep, 2 * first, dtype=np.int64)
+    ray = np.repeat(np.arange(n), count)
     last = np.zeros(len(ray), bool)
-    if len(ray):
-        is_end = np.append(ray[1:] != ray[:-1], True)
-        last = is_end & end_inside[ray]
+    walked = count > 0
+    last[(np.cumsum(count) - 1)[walked]] = end_inside[walked]
     return ray, cell, last

@@ -76,6 +76,35 @@ def test_ray_cells_match_dense_sampling():
             assert len(ends) == 0
 
 
+def test_ray_through_grid_corners_is_a_4_connected_walk():
+    """At a grid corner the walk takes one of the two cells beside it (as a DDA does), so
+    consecutive cells always share an edge, and every cell the ray crosses inside is there."""
+    grid = Grid(0.0, 0.0, 1.0, 10, 10)
+    x0 = np.array([0.5, 2.0, 9.5, 1.0])  # from a centre at 45 degrees, from a corner, backwards, steep
+    y0 = np.array([0.5, 2.0, 9.5, 0.5])
+    x1 = np.array([6.5, 7.0, 3.5, 3.0])
+    y1 = np.array([6.5, 7.0, 3.5, 4.5])
+    ray, cell, last = ray_cells(grid, x0, y0, x1, y1)
+    for k in range(len(x0)):
+        got = cell[ray == k]
+        rows, cols = got // 10, got % 10
+        assert (np.abs(np.diff(rows)) + np.abs(np.diff(cols)) == 1).all()
+        t = np.linspace(0, 1, 100001)[1:-1]
+        px, py = x0[k] + t * (x1[k] - x0[k]), y0[k] + t * (y1[k] - y0[k])
+        interior = (px % 1 != 0) & (py % 1 != 0)  # samples off every grid line
+        crossed = set((np.floor(py[interior]) * 10 + np.floor(px[interior])).astype(int).tolist())
+        assert crossed <= set(got.tolist())
+        dx, dy = x1[k] - x0[k], y1[k] - y0[k]
+        for extra in set(got.tolist()) - crossed - {got[-1]}:  # the end cell, or touched at a corner only
+            r, c = divmod(extra, 10)
+            on = [abs((cx - x0[k]) * dy - (cy - y0[k]) * dx) < 1e-9 and
+                  0 <= ((cx - x0[k]) * dx + (cy - y0[k]) * dy) / (dx * dx + dy * dy) <= 1
+                  for cx in (c, c + 1) for cy in (r, r + 1)]
+            assert any(on), extra
+        assert got[0] == int(y0[k]) * 10 + int(x0[k]) and got[-1] == int(y1[k]) * 10 + int(x1[k])
+        assert last[ray == k].tolist() == [False] * (len(got) - 1) + [True]
+
+
 def test_grid_covering_snaps_to_resolution():
     g = Grid.covering(-1.23, 0.41, 2.0, 1.0, 0.1)
     assert g.origin_x == pytest.approx(-1.3) and g.origin_y == pytest.approx(0.4)
