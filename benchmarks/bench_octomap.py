@@ -14,8 +14,7 @@ the grid from ``plan_grid``), so both libraries get the same origins and end
 points.  OctoMap gets each scan as one ``insertPointCloud`` call: points at
 z = 0 from the scan's origin at z = 0.  Both use OctoMap's default sensor
 model (hit 0.7, miss 0.4, clamping 0.1192 / 0.971, read from a fresh
-``OcTree``; certgrid's own defaults round these to 0.12 / 0.97, so they are
-passed to certgrid explicitly).
+``OcTree`` and passed to certgrid explicitly, though its defaults are the same).
 
 Timed, best of ``--repeat`` (the runs interleaved, since the machine is shared):
 

@@ -54,8 +54,8 @@ PARAMS = (
     Param("max_occupied", 0.98, f"{D001} example", "murphy: maximum certainty of an obstacle", low=0.5, high=1.0),
     Param("p_hit", 0.7, "OctoMap default (prob_hit)", "laser/points: P(occupied) at the end of a ray", low=0.5, high=1.0),
     Param("p_miss", 0.4, "OctoMap default (prob_miss)", "laser/points: P(occupied) along a ray", low=0.0, high=0.5),
-    Param("clamp_min", 0.12, "OctoMap default (clamping_thres_min)", "laser/points: lower clamp of the probability", low=0.0, high=0.5),
-    Param("clamp_max", 0.97, "OctoMap default (clamping_thres_max)", "laser/points: upper clamp of the probability", low=0.5, high=1.0),
+    Param("clamp_min", 0.1192, "OctoMap default (clamping_thres_min)", "laser/points: lower clamp of the probability", low=0.0, high=0.5),
+    Param("clamp_max", 0.971, "OctoMap default (clamping_thres_max)", "laser/points: upper clamp of the probability", low=0.5, high=1.0),
 )
 
 
@@ -74,7 +74,7 @@ def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
                                   delta_r=p["delta_r"], rho_v=p["rho_v"], occupied=occupied)
     if model == "ribo-pinz":
         return models.p_ribo_pinz(rho, theta, R, p_o=p["p_o"], delta_r=p["delta_r"], rho_v=p["rho_v"],
-                                  occupied=occupied)
+                                  occupied=occupied, theta0=sensor.half_angle)
     return models.p_murphy(rho, theta, R, max_range=sensor.max_range, beta=sensor.half_angle,
                            tolerance=p["tolerance"], max_occupied=p["max_occupied"], occupied=occupied)
 

@@ -35,13 +35,23 @@ def angular_modulation(theta, theta0):
     return _hump(_fresh(theta * F32(1 / theta0)))
 
 
-def angular_modulation_ribo(theta):
+#: Where seed 003's Gamma ends (eq 2: 0 for |theta| > 12.5 deg), radians.
+RIBO_EDGE = float(np.radians(12.5))
+
+
+def angular_modulation_ribo(theta, theta0=None):
     """Gamma(theta) = 1 - 21 (theta pi / 180)^2 for |theta| <= 12.5 deg (theta in degrees), else 0.
 
-    With theta in radians this is 1 - 21 theta^2; it reaches 0 at 12.5 deg.
+    With theta in radians this is 1 - 21 theta^2, which is 4.7e-4 at 12.5 deg (0 at 12.504
+    deg), so the lobe is cut at 12.5 deg as eq 2 says, or at the sensor's own half-angle
+    ``theta0`` where that is narrower (Gamma is the Polaroid's beam pattern; a narrower
+    sensor's cone still ends at its edge).
     References: 003_52846ff1b1236463.txt eq 2.
     """
-    return _hump(_fresh(theta * F32(np.sqrt(21.0))))
+    w = _hump(_fresh(theta * F32(np.sqrt(21.0))))
+    edge = RIBO_EDGE if theta0 is None else min(RIBO_EDGE, theta0)
+    w *= np.abs(theta) <= F32(edge)
+    return w
 
 
 def _twice_radial(rho, rho_v):
@@ -103,7 +113,7 @@ def p_quadratic(rho, theta, R, *, theta0, p_e, p_o, delta_r, rho_v, occupied=1.0
     return free
 
 
-def p_ribo_pinz(rho, theta, R, *, p_o, delta_r, rho_v, occupied=1.0):
+def p_ribo_pinz(rho, theta, R, *, p_o, delta_r, rho_v, occupied=1.0, theta0=None):
     """p[r | s(C_ij) = O] of Ribo and Pinz, seed 003 eq 4-6, with p_E = 1 - p_O.
 
     0.5 - lambda (0.5 - p_E) for rho < r - 2 dr; 0.5 - lambda (0.5 - p_E)
@@ -126,7 +136,7 @@ def p_ribo_pinz(rho, theta, R, *, p_o, delta_r, rho_v, occupied=1.0):
     occ = _hump(g)
     occ *= F32((p_o - 0.5) / 2) * occupied
     free += occ
-    lam = angular_modulation_ribo(theta)
+    lam = angular_modulation_ribo(theta, theta0)
     lam *= _twice_radial(rho, rho_v)
     free *= lam
     free += F32(0.5)
@@ -172,7 +182,7 @@ def logit(p, clip: bool = True):
 
 def lobe(theta, model: str, theta0: float):
     """The angular modulation of a lobe model: alpha (002 eq 1) or Gamma (003 eq 2)."""
-    return angular_modulation_ribo(theta) if model == "ribo-pinz" else angular_modulation(theta, theta0)
+    return angular_modulation_ribo(theta, theta0) if model == "ribo-pinz" else angular_modulation(theta, theta0)
 
 
 def evidence(rho, theta, R, *, model, theta0, k_o, k_e, delta_r, rho_v, occupied=1.0):

@@ -39,9 +39,12 @@ The five steps of §3.5, and where they happen:
 
    with eq 30 as p: the Gaussian part integrates to q = alpha(rho)
    Phi((R - rho) / delta(rho)) (Phi the normal distribution function), the
-   F part to the same f for Q = C_i and Q = not C_i.  The echo sources are
-   independent, so P(no echo | C_i) = (1 - q)(1 - f) (eq 31's 1 - q - f is
-   its first order), P(no echo | not C_i) = 1 - f, and the term is
+   F part to the same f for Q = C_i and Q = not C_i.  F is a rate (echoes
+   per metre and radian; f = 4.4 over a 1 m lobe with the default F), so
+   the chance of no spurious echo is exp(-f), a Poisson process, not 1 - f.
+   The echo sources are independent, so P(no echo | C_i) = (1 - q) exp(-f)
+   (eq 31's 1 - q - f is its first order), P(no echo | not C_i) = exp(-f),
+   and the term is
    ln(1 - q): F cancels.  In ``result`` each freespace reading's share of
    the sum is discounted by (1 - s(psi)) of its bucket.
 5. **Final odds** (``result``): log_odds = (1 - specular_shadow)
@@ -92,7 +95,7 @@ Choices the seed leaves open, and certgrid's:
 - **Specularity function**: s(psi) = 1 / (1 + exp(-(psi - 25 deg) / 5 deg))
   (``specular_angle_deg``, ``specular_width_deg``), psi the incidence angle
   from the surface normal folded to [0, 90] degrees (a wall has two
-  faces).  Within the 12.5 degree half-lobe an echo is diffuse (s = 0.07
+  faces).  Within the 12.5 degree half-lobe an echo is diffuse (s = 0.08
   at 12.5 degrees); the normal is known only to an angle class (11.25
   degrees), so the rise is centred one class beyond the half-lobe; at 40
   degrees and more a beam glances off (s > 0.95).  s is scaled by the
@@ -421,7 +424,7 @@ class Muriel(Calculus):
         # step 2: ln((p_gauss + F) / F) = ln(1 + p_gauss / F), eq 30
         sv = surface
         lam[sv] = np.log1p(v[sv] * np.exp(-theta[sv] * theta[sv] * k["inv_2sigma2"][s[sv]]) * k["k_surface"][s[sv]])
-        # step 4: ln((1 - q)(1 - f) / (1 - f)) = ln(1 - q), eq 31 with independent echo sources
+        # step 4: ln((1 - q) exp(-f) / exp(-f)) = ln(1 - q), eq 31 with independent echo sources
         fv = ~sv
         lam[fv] = np.log1p(v[fv])
         np.add.at(self.surface_llr, cell[sv], lam[sv])

@@ -117,3 +117,20 @@ def test_logit_clip_is_kept_where_p_can_reach_0_or_1():
     assert not _inside("ribo-pinz", {"p_o": 1.0})
     assert not _inside("murphy", {})  # region II is 1 at the sensor
     assert np.isfinite(models.logit(np.float32([0.0, 1.0]))).all()
+
+
+def test_ribo_pinz_lobe_ends_at_12_5_degrees_or_the_sensors_narrower_edge():
+    """003 eq 2: Gamma = 0 for |theta| > 12.5 deg (the polynomial alone is 4.7e-4 there and
+    reaches 0 only at 12.504 deg); a sensor narrower than that has no lobe past its own edge."""
+    at = np.radians(np.float32([12.49, 12.501, 12.503]))
+    g = models.angular_modulation_ribo(at.astype(np.float32))
+    assert g[0] == pytest.approx(1 - 21 * float(at[0]) ** 2, abs=1e-6) and g[0] > 0
+    assert g[1] == 0 and g[2] == 0
+    narrow = math.radians(5.0)
+    th = np.radians(np.float32([4.9, 5.1, -5.1])).astype(np.float32)
+    g = models.angular_modulation_ribo(th, narrow)
+    assert g[0] == pytest.approx(1 - 21 * math.radians(4.9) ** 2, abs=1e-6) and g[1] == 0 and g[2] == 0
+    for model in ("ribo-pinz", "quadratic"):  # every lobe model stops at the sensor's half-angle
+        assert models.lobe(th[1:], model, narrow).max() == 0
+    p = models.p_ribo_pinz(np.float32(1.0), th[1], np.float32(1.0), p_o=0.6, delta_r=0.15, rho_v=1.2, theta0=narrow)
+    assert p == pytest.approx(0.5, abs=1e-7)  # no information outside the sensor's cone
