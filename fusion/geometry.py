@@ -285,8 +285,9 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     t0, t1 = np.where(ok, t0, 0.0), np.where(ok, t1, 0.0)  # finite where outside too (no slots there)
     n = len(gx0)
     ddx, ddy = gx1 - gx0, gy1 - gy0
-    ax, ay = gx0 + t0 * ddx, gy0 + t0 * ddy
-    bx, by = gx0 + t1 * ddx, gy0 + t1 * ddy
+    # the clipped ends, kept inside the grid against rounding (a start at -1e-15 is in row 0)
+    ax, bx = (np.clip(gx0 + t * ddx, 0.0, W - eps) for t in (t0, t1))
+    ay, by = (np.clip(gy0 + t * ddy, 0.0, H - eps) for t in (t0, t1))
     width, pad = (W, 0) if frame is None else (frame.shape[1], frame.pad)
     x_main = np.abs(bx - ax) >= np.abs(by - ay)
     a_main, b_main = np.where(x_main, ax, ay), np.where(x_main, bx, by)
@@ -315,17 +316,18 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     entry += k * step
     entry += np.repeat(base, places)
     change = entry[1:] - step[:-1]  # a column's cell in the row it leaves by: the next column's entry, one back
-    out = np.empty(2 * total, np.int64)
-    out[0::2] = entry
-    out[1:-1:2] = np.where(change != entry[:-1], change, -1)
-    out[-1:] = -1
-    out[2 * end] = -1  # a segment's end row is no column
-    out[2 * end + 1] = -1
-    keep = out >= 0
-    cell = out.take(np.flatnonzero(keep))
+    walk = np.empty(2 * total, np.int64)  # per column: its entry cell, then its row change
+    walk[0::2] = entry
+    walk[1:-1:2] = change
+    keep = np.ones(2 * total, bool)
+    keep[1:-1:2] = change != entry[:-1]  # no row change in the column: an empty slot
+    keep[-1:] = False
+    keep[2 * end] = False  # a segment's end row is no column
+    keep[2 * end + 1] = False
+    kept = np.flatnonzero(keep)
+    cell = walk.take(kept)
     count = np.zeros(n, np.int64)
-    if total:
-        count[ok] = np.add.reduceat(keep, 2 * first, dtype=np.int64)
+    count[ok] = np.diff(np.searchsorted(kept, np.append(2 * first, 2 * total)))  # kept slots a segment
     ray = np.repeat(np.arange(n), count)
     last = np.zeros(len(ray), bool)
     walked = count > 0

@@ -105,6 +105,17 @@ def test_ray_through_grid_corners_is_a_4_connected_walk():
         assert last[ray == k].tolist() == [False] * (len(got) - 1) + [True]
 
 
+def test_ray_leaving_through_the_grid_edge_stays_in_the_grid():
+    """The clipped ends are kept inside the grid: a rounding just past the edge once gave a
+    column of -1, which in a flat index is the last column of the row below."""
+    grid = Grid(-1.0, -2.0, 0.1, 270, 60)
+    x0, y0 = np.array([-0.8213237859970524]), np.array([1.968330894616666])
+    x1, y1 = np.array([-1.9222776685397611]), y0
+    ray, cell, last = ray_cells(grid, x0, y0, x1, y1)
+    row = int((y0[0] + 2.0) / 0.1)
+    assert cell.tolist() == [row * 270 + 1, row * 270 + 0] and not last.any()
+
+
 def test_grid_covering_snaps_to_resolution():
     g = Grid.covering(-1.23, 0.41, 2.0, 1.0, 0.1)
     assert g.origin_x == pytest.approx(-1.3) and g.origin_y == pytest.approx(0.4)
