@@ -19,6 +19,7 @@ from certgrid.fusion import METHODS
 from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map
 from certgrid.readers.base import Log, PoseTrack, Readings
 
+from .common import Finite
 from .presets import pioneer3dx
 
 
@@ -104,7 +105,7 @@ TABLE1_CELLS = 60 * 270
 
 @click.command()
 @click.option("-n", "--readings", default=100_000, show_default=True, help="Sonar readings in the log.")
-@click.option("--size", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+@click.option("--size", type=Finite(min=0, min_open=True), default=1.0, show_default=True,
               help="Scale the log: this many times --readings.")
 @click.option("-m", "--method", "methods", default=",".join(METHODS), show_default=True,
               help="Comma list of methods.")

@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import hashlib
+import math
 import os
 from importlib.metadata import PackageNotFoundError, version
 
@@ -20,6 +21,19 @@ def certgrid_version() -> str:
         return version("certgrid")
     except PackageNotFoundError:  # pragma: no cover - running from a bare checkout
         return "unknown"
+
+
+class Finite(click.FloatRange):
+    """A float option that must be a finite number in its range (click's FloatRange lets
+    ``nan`` through every bound and ``inf`` through open ones): a usage error, exit 2."""
+
+    name = "number"
+
+    def convert(self, value, param, ctx):
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
 
 
 class Failure(click.ClickException):

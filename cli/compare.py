@@ -56,7 +56,7 @@ from certgrid import writers
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import readable_errors
+from .common import Finite, readable_errors
 
 __all__ = ["compare", "Grid", "load_grid", "cell_offset", "coarsen_truth", "align", "roc_auc",
            "wall_distances", "mahalanobis_figures", "score", "format_table", "render_picture"]
@@ -458,9 +458,9 @@ def compare_maps(map_paths, truth_path, occupied_thresh, free_thresh, resample):
 @click.option("--truth-resample", is_flag=True,
               help="Coarsen a truth whose cells are a whole factor finer than a map's (occupied if any "
                    "fine cell is, free if none is occupied and one is free).")
-@click.option("--occupied-thresh", type=click.FloatRange(0, 1), default=0.65, show_default=True,
+@click.option("--occupied-thresh", type=Finite(0, 1), default=0.65, show_default=True,
               help="NPZ occupancy above this is occupied.")
-@click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
+@click.option("--free-thresh", type=Finite(0, 1), default=0.25, show_default=True,
               help="NPZ occupancy below this is free.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list, one object per map.")
 @click.option("--picture", type=click.Path(dir_okay=False), help="Write a PNG: truth and maps side by side.")

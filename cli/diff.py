@@ -29,7 +29,7 @@ from certgrid import writers
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import certgrid_version, readable_errors
+from .common import Finite, certgrid_version, readable_errors
 
 __all__ = ["diff", "lattice_offset", "on_union", "transitions", "render_picture"]
 
@@ -102,9 +102,9 @@ def render_picture(ua: np.ndarray, ub: np.ndarray) -> bytes:
 @click.command()
 @click.argument("map_a", metavar="A", type=click.Path(dir_okay=False))
 @click.argument("map_b", metavar="B", type=click.Path(dir_okay=False))
-@click.option("--occupied-thresh", type=click.FloatRange(0, 1), default=0.65, show_default=True,
+@click.option("--occupied-thresh", type=Finite(0, 1), default=0.65, show_default=True,
               help="An NPZ's observed cells above this are occupied.")
-@click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
+@click.option("--free-thresh", type=Finite(0, 1), default=0.25, show_default=True,
               help="An NPZ's observed cells below this are free.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @click.option("--picture", type=click.Path(dir_okay=False), metavar="OUT.png",

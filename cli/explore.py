@@ -38,7 +38,7 @@ from certgrid import writers
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import certgrid_version, readable_errors
+from .common import Finite, certgrid_version, readable_errors
 
 __all__ = ["explore", "knowledge", "pick_regions"]
 
@@ -98,15 +98,15 @@ def render_picture(m: maps.Map, regions: list[dict], window_cells: float, start_
 @click.option("-n", "--top", type=click.IntRange(1), default=5, show_default=True, help="How many regions.")
 @click.option("--from", "origin", callback=maps.parse_point, metavar="X,Y",
               help="The robot's position: only regions it can reach from there.")
-@click.option("--window", type=click.FloatRange(0, min_open=True), default=1.0, show_default=True,
+@click.option("--window", type=Finite(0, min_open=True), default=1.0, show_default=True,
               help="Radius of the weighted window, metres (Gaussian, sigma = radius / 2).")
-@click.option("--spacing", type=click.FloatRange(0), default=None,
+@click.option("--spacing", type=Finite(0), default=None,
               help="Least distance between two regions, metres [default: twice --window].")
-@click.option("--background", type=click.FloatRange(0, 1), default=None,
+@click.option("--background", type=Finite(0, 1), default=None,
               help="C_b [default: the map's background or prior parameter, else 0.5].")
-@click.option("--max-occupancy", type=click.FloatRange(0, 1), default=0.65, show_default=True,
+@click.option("--max-occupancy", type=Finite(0, 1), default=0.65, show_default=True,
               help="Cells above this occupancy are obstacles.")
-@click.option("--robot-radius", type=click.FloatRange(0), default=0.0, show_default=True,
+@click.option("--robot-radius", type=Finite(0), default=0.0, show_default=True,
               help="Metres; cells within it of an obstacle are not candidates and block the way.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of the table.")
 @click.option("--picture", type=click.Path(dir_okay=False), help="Write a PNG: the map with the regions circled.")

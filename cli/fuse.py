@@ -16,7 +16,7 @@ from certgrid.fusion.mapfusion import fuse_maps
 from certgrid.readers.base import InputError
 from certgrid.writers import npz
 
-from .common import certgrid_version, file_digest, parse_formats, readable_errors
+from .common import Finite, certgrid_version, file_digest, parse_formats, readable_errors
 
 
 def parse_band(ctx, param, value):
@@ -32,11 +32,11 @@ def parse_band(ctx, param, value):
 @click.command()
 @click.argument("maps", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("-m", "--method", type=click.Choice(sorted(METHODS)), help="Calculus the maps must be of [default: theirs].")
-@click.option("--prior", type=click.FloatRange(0, 1, min_open=True, max_open=True),
+@click.option("--prior", type=Finite(0, 1, min_open=True, max_open=True),
               help="bayes: the prior P(o) of eq 17 [default: the one stored in the maps].")
 @click.option("--rule", type=click.Choice(["independent", "reinforce"]), default="independent", show_default=True,
               help="bayes: 000 eq 17, or 004 §4.1.2's threshold reinforcement then eq 9.")
-@click.option("--threshold", type=click.FloatRange(0, 1), default=0.7, show_default=True,
+@click.option("--threshold", type=Finite(0, 1), default=0.7, show_default=True,
               help="reinforce: probabilities above this become 1 (004 eq 8).")
 @click.option("--band", default="0.3,0.7", show_default=True, callback=parse_band, metavar="LOW,HIGH",
               help="reinforce: probabilities inside become 0.5 (004 eq 8).")
@@ -46,8 +46,8 @@ def parse_band(ctx, param, value):
 @click.option("--overwrite", is_flag=True, help="Replace output files that already exist.")
 @click.option("--pgm-mode", type=click.Choice(["trinary", "scale"]), default="trinary", show_default=True)
 @click.option("--png-style", type=click.Choice(["gray", "layers"]), default="gray", show_default=True)
-@click.option("--occupied-thresh", type=click.FloatRange(0, 1), default=0.65, show_default=True)
-@click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True)
+@click.option("--occupied-thresh", type=Finite(0, 1), default=0.65, show_default=True)
+@click.option("--free-thresh", type=Finite(0, 1), default=0.25, show_default=True)
 @click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
 def fuse(maps, method, prior, rule, threshold, band, output, formats, overwrite, pgm_mode, png_style,
          occupied_thresh, free_thresh, quiet):

@@ -19,7 +19,7 @@ from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import CLOCK_JUMPS, InputError
 from certgrid import writers
 
-from .common import (certgrid_version, file_digest, keep_freed_memory, output_stem, parse_bounds, parse_formats,
+from .common import (Finite, certgrid_version, file_digest, keep_freed_memory, output_stem, parse_bounds, parse_formats,
                      parse_groups, readable_errors)
 from .config import config_beside, load_config
 from .presets import ROBOTS
@@ -115,11 +115,11 @@ def peak_rss_bytes() -> int:
 @click.option("--robot", type=click.Choice(sorted(ROBOTS)), help="Built-in robot preset (sensor geometry).")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
               help="Override a config key, e.g. --set method.bayes.p_o=0.6 (repeatable).")
-@click.option("-r", "--resolution", type=click.FloatRange(min=0, min_open=True),
+@click.option("-r", "--resolution", type=Finite(min=0, min_open=True),
               help="Cell size in metres [default: config, else 0.1].")
 @click.option("--bounds", callback=parse_bounds, metavar="XMIN,YMIN,XMAX,YMAX",
               help="Map extent in metres [default: pose track grown by the largest max range].")
-@click.option("--max-range", type=click.FloatRange(min=0, min_open=True),
+@click.option("--max-range", type=Finite(min=0, min_open=True),
               help="Override every sensor's max range (m).")
 @click.option("--topics", default="", metavar="T1,T2", help="Read only these topics (bag and MCAP logs).")
 @click.option("--pose-source", metavar="TOPIC", help="Pose topic when the log has several.")
@@ -127,8 +127,8 @@ def peak_rss_bytes() -> int:
               help="Take the robot poses from this log (any format) instead of the map's log.")
 @click.option("--clock-jumps", type=click.Choice(CLOCK_JUMPS), default="sort", show_default=True,
               help="Readings whose time runs backwards: sort them into time order, or drop them (counted).")
-@click.option("--start", type=float, help="Skip readings before this many seconds from the log start.")
-@click.option("--end", type=float, help="Skip readings after this many seconds from the log start.")
+@click.option("--start", type=Finite(), help="Skip readings before this many seconds from the log start.")
+@click.option("--end", type=Finite(), help="Skip readings after this many seconds from the log start.")
 @click.option("-o", "--output", metavar="PATH", help="Output folder (ends in /, or exists) or path stem [default: .].")
 @click.option("-f", "--format", "formats", default="pgm,png,npz,json", show_default=True,
               callback=parse_formats, help="Comma list of pgm (PGM + YAML), png, npz, json.")
@@ -137,17 +137,17 @@ def peak_rss_bytes() -> int:
               help="PGM pixels: 0/254/205 classes, or scaled occupancy.")
 @click.option("--png-style", type=click.Choice(["gray", "layers"]), default="gray", show_default=True,
               help="PNG of the occupancy only, or also one STEM.LAYER.png per layer of the calculus.")
-@click.option("--occupied-thresh", type=click.FloatRange(0, 1), default=0.65, show_default=True,
+@click.option("--occupied-thresh", type=Finite(0, 1), default=0.65, show_default=True,
               help="Occupancy above this is occupied (nav2 default).")
-@click.option("--free-thresh", type=click.FloatRange(0, 1), default=0.25, show_default=True,
+@click.option("--free-thresh", type=Finite(0, 1), default=0.25, show_default=True,
               help="Occupancy below this is free (nav2 default).")
-@click.option("--max-pose-gap", type=click.FloatRange(min=0, min_open=True), metavar="S",
+@click.option("--max-pose-gap", type=Finite(min=0, min_open=True), metavar="S",
               help="Drop readings between two poses more than S seconds apart instead of interpolating across.")
 @click.option("--max-cells", type=click.IntRange(min=1), default=MAX_CELLS, show_default=True,
               help="Refuse, before allocating, a map of more cells than this.")
-@click.option("--decay", type=click.FloatRange(min=0), metavar="RATE",
+@click.option("--decay", type=Finite(min=0), metavar="RATE",
               help="Let evidence evaporate toward the prior as exp(-RATE * age in s) (bayes, dempster, fuzzy).")
-@click.option("--snapshot-every", type=click.FloatRange(min=0, min_open=True), metavar="S",
+@click.option("--snapshot-every", type=Finite(min=0, min_open=True), metavar="S",
               help="Also keep the map every S seconds: STEM.snapshots.npz (a time axis) and PNG frames.")
 @click.option("--parts", type=click.IntRange(min=1), default=1, show_default=True,
               help="Build each log as this many time windows (in parallel with --jobs or --engine dask), "

@@ -63,7 +63,7 @@ from certgrid.readers.base import InputError
 from certgrid.writers import npz
 
 from . import maps
-from .common import certgrid_version, readable_errors
+from .common import Finite, certgrid_version, readable_errors
 
 __all__ = ["match", "signal", "Matcher", "quadratic_peak"]
 
@@ -233,11 +233,11 @@ def resample(a: maps.Map, b: maps.Map, matcher: Matcher, theta: float, dx: float
 @click.command()
 @click.argument("map_a", metavar="MAP_A", type=click.Path(dir_okay=False))
 @click.argument("map_b", metavar="MAP_B", type=click.Path(dir_okay=False))
-@click.option("--max-angle", type=click.FloatRange(0, 180), default=20.0, show_default=True,
+@click.option("--max-angle", type=Finite(0, 180), default=20.0, show_default=True,
               help="Search rotations from -this to +this, degrees.")
-@click.option("--angle-step", type=click.FloatRange(0, 90, min_open=True), default=1.0, show_default=True,
+@click.option("--angle-step", type=Finite(0, 90, min_open=True), default=1.0, show_default=True,
               help="Coarse angle step, degrees (also the fine stage's lattice step).")
-@click.option("--blur", type=click.FloatRange(0), default=None,
+@click.option("--blur", type=Finite(0), default=None,
               help="Gaussian sigma both maps are smoothed by, metres [default: one cell of MAP_A].")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @click.option("--apply", "apply_path", type=click.Path(dir_okay=False), metavar="OUT.npz",

@@ -53,7 +53,7 @@ from certgrid import writers
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import certgrid_version, readable_errors
+from .common import Finite, certgrid_version, readable_errors
 
 __all__ = ["plan", "Terrain", "terrain", "astar", "potential_field", "descend", "PlanFailure"]
 
@@ -267,23 +267,23 @@ def parse_plan_formats(ctx, param, value):
 @click.option("-o", "--output", required=True, metavar="STEM", help="Path stem: STEM.csv, STEM.png, STEM.json.")
 @click.option("-f", "--format", "formats", default="csv,png,json", show_default=True, callback=parse_plan_formats,
               help="Comma list of csv, png, json.")
-@click.option("--robot-radius", type=click.FloatRange(0), default=0.0, show_default=True,
+@click.option("--robot-radius", type=Finite(0), default=0.0, show_default=True,
               help="Metres; cells within it of an obstacle are never entered.")
-@click.option("--max-occupancy", type=click.FloatRange(0, 1), default=0.65, show_default=True,
+@click.option("--max-occupancy", type=Finite(0, 1), default=0.65, show_default=True,
               help="Cells above this occupancy are obstacles.")
 @click.option("--unknown", type=click.Choice(["cost", "forbid"]), default="cost", show_default=True,
               help="Unknown (unobserved) cells: cross them at --unknown-cost, or never enter them.")
-@click.option("--unknown-cost", type=click.FloatRange(0, 1), default=0.5, show_default=True,
+@click.option("--unknown-cost", type=Finite(0, 1), default=0.5, show_default=True,
               help="The occupancy an unknown cell counts as.")
-@click.option("--occupancy-weight", type=click.FloatRange(0), default=10.0, show_default=True,
+@click.option("--occupancy-weight", type=Finite(0), default=10.0, show_default=True,
               help="astar: a cell of occupancy p costs (1 + W p) per metre.")
-@click.option("--xi", type=click.FloatRange(0, min_open=True), default=1.0, show_default=True,
+@click.option("--xi", type=Finite(0, min_open=True), default=1.0, show_default=True,
               help="potential: attractive gain (eq 21).")
-@click.option("--eta", type=click.FloatRange(0), default=0.01, show_default=True,
+@click.option("--eta", type=Finite(0), default=0.01, show_default=True,
               help="potential: repulsive gain (eq 22).")
-@click.option("--rho0", type=click.FloatRange(0, min_open=True), default=0.5, show_default=True,
+@click.option("--rho0", type=Finite(0, min_open=True), default=0.5, show_default=True,
               help="potential: obstacles' range of influence, metres (eq 22).")
-@click.option("--goal-tolerance", type=click.FloatRange(0), default=None,
+@click.option("--goal-tolerance", type=Finite(0), default=None,
               help="potential: the goal is reached within this many metres [default: one cell].")
 @click.option("--overwrite", is_flag=True, help="Replace output files that already exist.")
 @click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")

@@ -74,6 +74,8 @@ from certgrid.cli.recording import Recording, write_bag1, write_bag2, write_mcap
 from certgrid.readers.base import CONE_KINDS, SENSOR_KINDS, InputError, PoseTrack, Sensor, wrap_angle
 from certgrid.readers.mapfile import MapFile, load_map
 
+from .common import Finite
+
 __all__ = [
     "Echoes", "Columns", "LaserSpec", "StereoSpec", "load_waypoints", "check_path", "drive",
     "sensor_poses", "cast_lobes", "cast_rays", "cast_specular", "surface_normals", "sensor_columns",
@@ -1016,8 +1018,8 @@ def truth_path(output: str, fmt: str) -> str:
 
 # --- the command ------------------------------------------------------------
 
-_positive = click.FloatRange(min=0.0, min_open=True)
-_rate = click.FloatRange(min=0.0, max=1.0)
+_positive = Finite(min=0.0, min_open=True)
+_rate = Finite(min=0.0, max=1.0)
 #: Options that only mean something with an effect switched on.
 EFFECT_OPTIONS = {"specular_angle": "specular", "outlier_rate": "outliers", "crosstalk_rate": "crosstalk",
                   "drift_scale": "drift", "drift_turn": "drift", "drift_noise": "drift"}
@@ -1044,7 +1046,7 @@ def load_sensors(config: str | None, robot: str | None) -> list[Sensor]:
 @click.option("--path", "path_csv", metavar="PATH.csv", type=click.Path(dir_okay=False),
               help="CSV of waypoints with columns x, y (metres, world frame).")
 @click.option("--loop", is_flag=True, help="Instead of --path: drive once around the free space, --clearance from it.")
-@click.option("--clearance", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
+@click.option("--clearance", type=Finite(min=0, min_open=True), default=0.5, show_default=True,
               help="--loop: distance (m) kept from anything that is not free.")
 @click.option("-o", "--output", metavar="OUT", type=click.Path(), required=True,
               help="The log to write: OUT.csv, OUT.mcap, OUT.bag, or a ROS 2 bag folder (OUT/ or a name "
@@ -1065,33 +1067,33 @@ def load_sensors(config: str | None, robot: str | None) -> list[Sensor]:
 @click.option("--speed", type=_positive, default=0.4, show_default=True, help="Driving speed, m/s.")
 @click.option("--rate", type=_positive, default=5.0, show_default=True,
               help="Steps per second; every sensor fires at every step.")
-@click.option("--noise", type=click.FloatRange(min=0.0), default=0.01, show_default=True,
+@click.option("--noise", type=Finite(min=0.0), default=0.01, show_default=True,
               help="Range noise sigma as a fraction of the distance (seed 002: about 1 %).")
 @click.option("--sensor-range", type=_positive, default=5.0, show_default=True,
               help="Reach of the sonars, m (no echo within it reads as this value); other sensors reach "
                    "their max_range, or this without one.")
 @click.option("--effects", callback=parse_effects, default="", metavar="LIST",
               help=f"Comma list of sensor effects: {', '.join(EFFECTS)}.")
-@click.option("--specular-angle", type=click.FloatRange(min=0.0, max=90.0, min_open=True, max_open=True),
+@click.option("--specular-angle", type=Finite(min=0.0, max=90.0, min_open=True, max_open=True),
               default=60.0, show_default=True,
               help="specular: critical incidence angle, degrees from the surface normal.")
 @click.option("--outlier-rate", type=_rate, default=0.02, show_default=True,
               help="outliers: fraction of readings replaced by a uniform random range.")
 @click.option("--crosstalk-rate", type=_rate, default=0.05, show_default=True,
               help="crosstalk: fraction of sonar readings that are a neighbour's echo.")
-@click.option("--drift-scale", type=click.FloatRange(min=-0.5, max=0.5), default=0.01, show_default=True,
+@click.option("--drift-scale", type=Finite(min=-0.5, max=0.5), default=0.01, show_default=True,
               help="drift: odometry reads (1 + this) x the true distance and turn.")
-@click.option("--drift-turn", type=float, default=0.5, show_default=True,
+@click.option("--drift-turn", type=Finite(), default=0.5, show_default=True,
               help="drift: heading drift, degrees per metre driven.")
-@click.option("--drift-noise", type=click.FloatRange(min=0.0), default=0.2, show_default=True,
+@click.option("--drift-noise", type=Finite(min=0.0), default=0.2, show_default=True,
               help="drift: heading random walk, degrees per square-root metre.")
 @click.option("--laser-beams", type=click.IntRange(min=1), default=181, show_default=True,
               help="Beams of every laser sensor.")
-@click.option("--laser-fov", type=click.FloatRange(min=0.0, max=360.0, min_open=True), default=180.0,
+@click.option("--laser-fov", type=Finite(min=0.0, max=360.0, min_open=True), default=180.0,
               show_default=True, help="Field of view of every laser, degrees.")
 @click.option("--stereo-rays", type=click.IntRange(min=1), default=31, show_default=True,
               help="Rays of every stereo (points) sensor.")
-@click.option("--stereo-fov", type=click.FloatRange(min=0.0, max=180.0, min_open=True), default=60.0,
+@click.option("--stereo-fov", type=Finite(min=0.0, max=180.0, min_open=True), default=60.0,
               show_default=True, help="Field of view of every stereo sensor, degrees.")
 @click.option("--texture-period", type=_positive, default=0.5, show_default=True,
               help="Stereo texture: checkerboard squares of this size, m, in the world frame.")
