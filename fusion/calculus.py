@@ -238,7 +238,8 @@ class Calculus:
             own = beams.sigma[ends].astype(np.float64)
             sigma = np.where(np.isnan(own), sigma, own)
         occupied, strength = self.gaussian_cells(ex[ends], ey[ends], sigma)
-        return occupied, np.setdiff1d(cells, occupied), strength
+        # a point's own cell is never free space, even when its centre lies beyond 3 sigma
+        return occupied, np.setdiff1d(cells, np.union1d(occupied, cells[hit])), strength
 
     def once_per_scan(self, cells: np.ndarray, hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(hit cells, free cells) of one scan's traversed cells, each once, a hit winning.
@@ -271,7 +272,8 @@ class Calculus:
         d2 = ((g.origin_x + (cj + 0.5) * res - px[:, None]) ** 2 + (g.origin_y + (ci + 0.5) * res - py[:, None]) ** 2)
         near = d2 <= (3 * sigma) ** 2
         cells = ((ci + f.pad) * f.shape[1] + (cj + f.pad))[near]
-        strength = np.exp(-d2 / (2 * sigma * sigma))[near]
+        with np.errstate(over="ignore"):  # a sigma so small that sigma^2 underflows: 0, or 1 at d = 0
+            strength = np.exp(-(d2 / sigma) / (2 * sigma))[near]
         unique, inverse = np.unique(cells, return_inverse=True)
         best = np.zeros(len(unique))
         np.maximum.at(best, inverse, strength)

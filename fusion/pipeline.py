@@ -104,14 +104,23 @@ def resolve_sensors(found: list[Sensor], configured: list[Sensor], where: str,
     return out
 
 
+#: The widest cell a map may have (m).
+MAX_RESOLUTION = 1e6
+
+
 def plan_grid(log: Log, sensors: list[Sensor], spec: GridSpec, max_cells: int = MAX_CELLS,
               bytes_per_cell: int = 8) -> Grid:
     """The user's bounds, or the pose track's bounding box grown by the
     farthest a sensor can see (mount offset plus max range).
 
     A grid of more than ``max_cells`` cells (however large, even infinite:
-    a sensor 1e308 m away) is an InputError before anything is allocated.
+    a sensor 1e308 m away) is an InputError before anything is allocated;
+    so is a cell wider than :data:`MAX_RESOLUTION` (footprint offsets are
+    float32 metres).
     """
+    if spec.resolution > MAX_RESOLUTION:
+        raise InputError("--resolution", f"{spec.resolution:g} m cells are wider than {MAX_RESOLUTION:g} m "
+                         f"(footprint offsets are float32 metres)")
     if spec.bounds is not None:
         box = spec.bounds
     else:

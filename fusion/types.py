@@ -104,7 +104,9 @@ def check_value(param: Param, value, where: str):
         if not np.isfinite(value):
             raise InputError(where, f"'{param.name}' must be finite")
         if param.low is not None and value < param.low or param.high is not None and value > param.high:
-            raise InputError(where, f"'{param.name}' = {value} is outside [{param.low}, {param.high}]")
+            bound = (f"at least {param.low:g}" if param.high is None else f"at most {param.high:g}"
+                     if param.low is None else f"between {param.low:g} and {param.high:g}")
+            raise InputError(where, f"'{param.name}' = {value:g} must be {bound}")
     elif param.kind is str:
         if not isinstance(value, str):
             raise InputError(where, f"'{param.name}' must be a string, not {value!r}")

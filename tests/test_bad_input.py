@@ -721,7 +721,7 @@ CONFIG_BAD = {
     "unknown no_return": ('[sensors.s0]\nno_return = "maybe"\n', "line 2: 'sensors.s0.no_return' = 'maybe'"),
     "negative min_rotation_deg": ("[robot]\nmin_rotation_deg = -5\n", "line 2: 'robot.min_rotation_deg' must not"),
     "unknown robot preset": ("[robot]\npreset = 'roomba'\n", "line 2: unknown robot preset 'roomba'"),
-    "method parameter out of range": ("[method.bayes]\np_o = 2.0\n", "line 2: 'p_o' = 2.0 is outside"),
+    "method parameter out of range": ("[method.bayes]\np_o = 2.0\n", "line 2: 'p_o' = 2 must be between 0.5 and 1"),
     "unknown method parameter": ("[method.bayes]\nfoo = 1\n", "line 2: unknown parameter 'foo'"),
     "unknown method table": ("[method.magic]\nfoo = 1\n", "unknown method table '[method.magic]'"),
     "method table a value": ("[method]\nbayes = 3\n", "'method.bayes' must be a table"),

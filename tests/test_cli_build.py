@@ -125,7 +125,7 @@ BAD_CONFIGS = [
     ('[sensors.s0]\nkind = "sonar"\nhalf_angle_deg = 0.0\n', "line 3: 'sensors.s0.half_angle_deg' = 0.0 must be above 0"),
     ('[sensors.s0]\nkind = "sonar"\nhalf_angle_deg = 95.0\n', "must be above 0 and at most 90"),
     ('[sensors.s0]\nkind = "radar"\n', "line 2: 'sensors.s0.kind' = 'radar' is not one of"),
-    ("[method.bayes]\np_o = 2.0\n", "line 2: 'p_o' = 2.0 is outside"),
+    ("[method.bayes]\np_o = 2.0\n", "line 2: 'p_o' = 2 must be between 0.5 and 1"),
     ("[method.bayes]\nfoo = 1\n", "line 2: unknown parameter 'foo'"),
     ("[method.magic]\nfoo = 1\n", "unknown method table '[method.magic]'"),
     ("[robot]\npreset = 'roomba'\n", "line 2: unknown robot preset 'roomba'"),

@@ -1,0 +1,49 @@
+"""Extreme but legal values: what the map then says, and the errors for the illegal ones."""
+import math
+
+import numpy as np
+
+from conftest import ROOT, files_in, write
+
+POINTS_TOML = """\
+[grid]
+resolution = 0.1
+bounds = [-0.05, -0.55, 3.05, 0.55]
+[sensors.cam]
+kind = "points"
+x = 0.0
+y = 0.0
+yaw_deg = 0.0
+max_range = 3.0
+sigma = {sigma}
+"""
+
+
+def test_a_point_sharper_than_a_cell_never_clears_its_own_cell(tmp_path, run):
+    """With sigma well under a cell (and one that underflows when squared) no cell centre is
+    within 3 sigma of the point, so it adds no hit; the ray's last cell, where the point lies,
+    must not be called free either. The point sits 0.03 m off its cell's centre."""
+    log = write(tmp_path / "p.csv", "time,x,y,yaw,sensor,range,bearing\n0,0,0,0,cam,1.03,0\n")
+    for sigma in (0.005, 1e-300):
+        cfg = write(tmp_path / "p.toml", POINTS_TOML.format(sigma=sigma))
+        res = run("build", log, "-c", cfg, "-o", f"{tmp_path}/", "-q", "--overwrite")
+        assert res.exit_code == 0 and res.stderr == "", res.output
+        lo = np.load(tmp_path / "p.npz")["log_odds"][5]
+        assert lo[10] == 0.0  # the point's cell: neither hit nor free
+        assert abs(lo[9] - math.log(0.4 / 0.6)) < 1e-6  # the cell before it: free
+
+
+def test_resolution_too_coarse_for_float32_footprints_is_refused(tmp_path, run):
+    res = run("build", ROOT / "sample_logs" / "corridor.csv", "-r", "1e300", "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1 and res.stderr.count("\n") == 1
+    assert "--resolution" in res.stderr and "wider than" in res.stderr and "Warning" not in res.stderr
+    assert files_in(tmp_path / "out") == []
+
+
+def test_a_parameter_out_of_range_says_its_bound(tmp_path, run):
+    cfg = write(tmp_path / "c.toml", "[method.dempster]\ndelta_r = -1.0\n[method.bayes]\np_e = 0.7\n")
+    log = ROOT / "sample_logs" / "corridor.csv"
+    res = run("build", log, "-c", cfg, "-m", "dempster", "-o", f"{tmp_path}/")
+    assert res.exit_code == 1 and "'delta_r' = -1 must be at least 1e-06" in res.stderr
+    res = run("build", log, "-c", cfg, "-o", f"{tmp_path}/")
+    assert res.exit_code == 1 and "'p_e' = 0.7 must be between 0 and 0.5" in res.stderr
