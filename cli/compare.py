@@ -56,7 +56,8 @@ from certgrid import writers
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import Finite, readable_errors
+from .common import Finite
+from .maps import map_errors
 
 __all__ = ["compare", "Grid", "load_grid", "cell_offset", "coarsen_truth", "align", "roc_auc",
            "wall_distances", "mahalanobis_figures", "score", "format_table", "render_picture"]
@@ -474,7 +475,7 @@ def compare(maps, truth_path, truth_resample, occupied_thresh, free_thresh, as_j
     """
     if free_thresh >= occupied_thresh:
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
-    with readable_errors():
+    with map_errors(truth_path):
         if picture:
             writers.check_outputs([picture], overwrite)
         truth, rows, panels = compare_maps(maps, truth_path, occupied_thresh, free_thresh, truth_resample)

@@ -26,12 +26,13 @@ import numpy as np
 from PIL import Image
 
 from certgrid import writers
+from certgrid.fusion.pipeline import MAX_CELLS
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import Finite, certgrid_version, readable_errors
+from .common import Finite, certgrid_version
 
-__all__ = ["diff", "lattice_offset", "on_union", "transitions", "render_picture"]
+__all__ = ["diff", "lattice_offset", "union_extent", "on_union", "transitions", "render_picture"]
 
 CLASS_NAMES = {maps.OCCUPIED_CLASS: "occupied", maps.FREE_CLASS: "free", maps.UNKNOWN_CLASS: "unknown"}
 #: Colours of changed cells, by their class in B.
@@ -61,12 +62,19 @@ def lattice_offset(a: maps.Map, b: maps.Map) -> tuple[int, int]:
     return out[0], out[1]
 
 
+def union_extent(shape_a, shape_b, offset: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(top, left, rows, cols) of the grid covering both maps, top and left in A's cells."""
+    (ha, wa), (hb, wb) = shape_a, shape_b
+    r0, c0 = offset
+    top, left = min(0, r0), min(0, c0)
+    return top, left, max(ha, r0 + hb) - top, max(wa, c0 + wb) - left
+
+
 def on_union(ca: np.ndarray, cb: np.ndarray, offset: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """Both class grids on the grid covering both (unknown outside a map), and A's (row, col) there."""
     (ha, wa), (hb, wb) = ca.shape, cb.shape
     r0, c0 = offset
-    top, left = min(0, r0), min(0, c0)
-    h, w = max(ha, r0 + hb) - top, max(wa, c0 + wb) - left
+    top, left, h, w = union_extent(ca.shape, cb.shape, offset)
     ua = np.full((h, w), maps.UNKNOWN_CLASS, np.int8)
     ub = np.full((h, w), maps.UNKNOWN_CLASS, np.int8)
     ua[-top:-top + ha, -left:-left + wa] = ca
@@ -110,7 +118,9 @@ def render_picture(ua: np.ndarray, ub: np.ndarray) -> bytes:
 @click.option("--picture", type=click.Path(dir_okay=False), metavar="OUT.png",
               help="Write a PNG of B with the changed cells coloured.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --picture file.")
-def diff(map_a, map_b, occupied_thresh, free_thresh, as_json, picture, overwrite):
+@click.option("--max-cells", type=click.IntRange(min=1), default=MAX_CELLS, show_default=True,
+              help="Refuse maps whose covering grid would have more cells than this.")
+def diff(map_a, map_b, occupied_thresh, free_thresh, as_json, picture, overwrite, max_cells):
     """Count (and show) the cells whose class (occupied / free / unknown) differs between maps A and B.
 
     \b
@@ -119,11 +129,16 @@ def diff(map_a, map_b, occupied_thresh, free_thresh, as_json, picture, overwrite
     """
     if free_thresh >= occupied_thresh:
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
-    with readable_errors():
+    with maps.map_errors(map_b):
         if picture:
             writers.check_outputs([picture], overwrite)
         a, b = maps.load(map_a), maps.load(map_b)
         offset = lattice_offset(a, b)
+        _, _, h, w = union_extent(a.shape, b.shape, offset)
+        if h * w > max_cells:
+            raise InputError(map_b, f"lies {offset[0]:,} rows and {offset[1]:,} columns from {map_a}: the grid "
+                                    f"covering both would be {w:,} x {h:,} = {h * w:,} cells, over --max-cells "
+                                    f"{max_cells:,}")
         ua, ub, a_at = on_union(maps.classes(a, occupied_thresh, free_thresh),
                                 maps.classes(b, occupied_thresh, free_thresh), offset)
         counts = transitions(ua, ub)

@@ -38,7 +38,7 @@ from certgrid import writers
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import Finite, certgrid_version, readable_errors
+from .common import Finite, certgrid_version
 
 __all__ = ["explore", "knowledge", "pick_regions"]
 
@@ -119,10 +119,13 @@ def explore(map_path, top, origin, window, spacing, background, max_occupancy, r
       certgrid explore maps/run.npz --top 5 --from 1.0,1.2
       certgrid explore maps/run.npz --top 3 --window 0.5 --json --picture explore.png
     """
-    with readable_errors():
+    with maps.map_errors(map_path):
         if picture:
             writers.check_outputs([picture], overwrite)
         m = maps.load(map_path)
+        across = max(m.shape) * m.resolution
+        if window > across:
+            raise InputError(map_path, f"--window {window:g} m is wider than the map ({across:g} m across)")
         if background is not None:
             source = "--background"
         elif isinstance(m.params.get("background"), (int, float)):

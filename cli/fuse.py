@@ -9,14 +9,17 @@ from __future__ import annotations
 import os
 
 import click
+import numpy as np
 
 from certgrid import writers
 from certgrid.fusion import METHODS
-from certgrid.fusion.mapfusion import fuse_maps
+from certgrid.fusion.mapfusion import fuse_maps, union_grid
+from certgrid.fusion.pipeline import MAX_CELLS
 from certgrid.readers.base import InputError
-from certgrid.writers import npz
 
-from .common import Finite, certgrid_version, file_digest, parse_formats, readable_errors
+from . import maps as mapfiles
+from .common import Finite, certgrid_version, file_digest, parse_formats
+
 
 
 def parse_band(ctx, param, value):
@@ -27,6 +30,22 @@ def parse_band(ctx, param, value):
     if not 0 <= lo <= hi <= 1:
         raise click.BadParameter("expected 0 <= LOW <= HIGH <= 1")
     return lo, hi
+
+
+def check_layers(calculus, params: dict, loaded, paths) -> None:
+    """An InputError naming the map whose file holds a layer the fusion needs in a shape other than
+    its occupancy's (the NPZ reader keeps only grid-shaped layers, so it would seem missing)."""
+    if calculus.combining is None:
+        return  # fuse_maps says why such maps cannot be combined
+    for path, (result, _, _) in zip(paths, loaded):
+        missing = [k for k in calculus.neutral(params) if k not in result.layers]
+        if not missing:
+            continue
+        with np.load(path, allow_pickle=False) as z:
+            odd = [(k, z[k].shape) for k in missing if k in z.files]
+        if odd:
+            key, shape = odd[0]
+            raise InputError(path, f"layer '{key}' has shape {shape}, not the map's {result.occupancy.shape}")
 
 
 @click.command()
@@ -48,9 +67,12 @@ def parse_band(ctx, param, value):
 @click.option("--png-style", type=click.Choice(["gray", "layers"]), default="gray", show_default=True)
 @click.option("--occupied-thresh", type=Finite(0, 1), default=0.65, show_default=True)
 @click.option("--free-thresh", type=Finite(0, 1), default=0.25, show_default=True)
+@click.option("--max-cells", type=click.IntRange(min=1), default=MAX_CELLS, show_default=True,
+              help="Refuse maps whose covering grid would have more cells than this.")
 @click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
-def fuse(maps, method, prior, rule, threshold, band, output, formats, overwrite, pgm_mode, png_style,
-         occupied_thresh, free_thresh, quiet):
+@click.pass_context
+def fuse(ctx, maps, method, prior, rule, threshold, band, output, formats, overwrite, pgm_mode, png_style,
+         occupied_thresh, free_thresh, max_cells, quiet):
     """Combine certgrid NPZ maps of one calculus (sensors apart, or parts of one log) into one map.
 
     \b
@@ -60,24 +82,43 @@ def fuse(maps, method, prior, rule, threshold, band, output, formats, overwrite,
     if free_thresh >= occupied_thresh:
         raise click.BadParameter("must be below --occupied-thresh", param_hint="--free-thresh")
     stem = output[:-4] if output.endswith(".npz") else output
-    with readable_errors():
+    if output.endswith(("/", os.sep)) or os.path.isdir(output) or not os.path.basename(stem):
+        raise click.BadParameter("is a path stem (-o maps/fused writes maps/fused.pgm ...), not a folder",
+                                 param_hint="-o/--output")
+    given = [name for name in ("prior", "rule", "threshold", "band")
+             if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT]
+    reinforce_only = [name for name in given if name in ("threshold", "band")]
+    if reinforce_only and rule != "reinforce":
+        raise click.UsageError(f"--{reinforce_only[0]} needs --rule reinforce")
+    with mapfiles.map_errors(maps[0]):
         folder = os.path.dirname(stem)
         if folder and not os.path.isdir(folder):
             raise InputError(stem, f"output folder {folder} does not exist")
-        loaded = [npz.load(path) for path in maps]
-        kinds = {r.method for r, _ in loaded}
-        unknown = [p for p, (r, _) in zip(maps, loaded) if r.method not in METHODS]
+        loaded = [mapfiles.load_npz(path) for path in maps]
+        kinds = {r.method for r, _, _ in loaded}
+        unknown = [p for p, (r, _, _) in zip(maps, loaded) if r.method not in METHODS]
         if unknown:
             raise InputError(unknown[0], f"is a map of an unknown method '{loaded[maps.index(unknown[0])][0].method}'")
         name = method or loaded[0][0].method
-        odd = [p for p, (r, _) in zip(maps, loaded) if r.method != name]
+        odd = [p for p, (r, _, _) in zip(maps, loaded) if r.method != name]
         if odd:
             raise InputError(odd[0], f"is a {loaded[maps.index(odd[0])][0].method} map, not {name} "
                              f"(maps: {', '.join(sorted(kinds))})")
+        if name != "bayes" and given:
+            raise click.UsageError(f"--{given[0]} only applies to bayes maps; the maps are {name} maps")
+        for path, (_, _, yaw) in zip(maps, loaded):
+            if abs(yaw) > 1e-12:
+                raise InputError(path, f"origin yaw {yaw:g} is not 0: fused maps are written unrotated "
+                                       f"(certgrid match A B --apply puts a map on another's cells)")
+        grid = union_grid([r.grid for r, _, _ in loaded], list(maps))
+        if grid.width * grid.height > max_cells:
+            raise InputError(maps[0], f"the grid covering {', '.join(maps)} would be {grid.width:,} x "
+                                      f"{grid.height:,} = {grid.width * grid.height:,} cells, over --max-cells "
+                                      f"{max_cells:,} (are they maps of one place?)")
         calculus = METHODS[name]
         params = dict(loaded[0][1])
         if name == "bayes":
-            priors = {p.get("prior", 0.5) for _, p in loaded}
+            priors = {p.get("prior", 0.5) for _, p, _ in loaded}
             if prior is not None:
                 params["prior"] = prior
             elif len(priors) > 1:
@@ -88,7 +129,8 @@ def fuse(maps, method, prior, rule, threshold, band, output, formats, overwrite,
         if name == "fuzzy":
             params.setdefault("safe_set", "conservative")
         rules = {"rule": rule, "threshold": threshold, "band": band} if name == "bayes" else {}
-        result = fuse_maps(calculus, [r for r, _ in loaded], params, list(maps), **rules)
+        check_layers(calculus, params, loaded, maps)
+        result = fuse_maps(calculus, [r for r, _, _ in loaded], params, list(maps), **rules)
         result.info.update({
             "version": certgrid_version(),
             "inputs": [{"path": p, "format": "certgrid npz", **file_digest(p)} for p in maps],

@@ -13,6 +13,7 @@ unobserved cells hold.
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import os
@@ -22,13 +23,16 @@ import click
 import numpy as np
 from PIL import Image, ImageDraw
 
-from certgrid.readers.base import InputError
+from certgrid.fusion.types import MapResult
+from certgrid.readers.base import MAX_COORD, InputError, coord_problem
 from certgrid.readers.mapfile import FREE, OCCUPIED, load_map
 from certgrid.writers import npz
 
-__all__ = ["Map", "load", "background_of", "parse_point", "classes", "gaussian_window", "window_sum",
-           "distance_to", "distance_at", "within", "reachable", "bilinear", "base_picture", "pixel_of", "png_bytes",
-           "output_stem",
+from .common import readable_errors
+
+__all__ = ["Map", "load", "load_npz", "check_geometry", "map_errors", "background_of", "parse_point", "classes",
+           "gaussian_window", "window_sum", "distance_to", "distance_at", "within", "reachable", "bilinear",
+           "base_picture", "pixel_of", "png_bytes", "output_stem",
            "OCCUPIED_CLASS", "FREE_CLASS", "UNKNOWN_CLASS", "NEIGHBOURS", "STEPS"]
 
 NPZ_MAGIC = b"PK\x03\x04"
@@ -104,6 +108,38 @@ def background_of(method: str, params: dict) -> float:
     return 0.5
 
 
+#: The finest cell a map may have (m): with coordinates within MAX_COORD, cell offsets between
+#: maps then fit in int64.
+MIN_RESOLUTION = 1e-6
+
+
+def check_geometry(path: str, origin, resolution: float, shape: tuple[int, int]) -> None:
+    """An InputError unless the map lies within :data:`MAX_COORD` of the world's origin (its origin
+    and its far corner: float64 cannot place a cell out there) with cells of at least
+    :data:`MIN_RESOLUTION` (cell offsets between maps would overflow)."""
+    if resolution < MIN_RESOLUTION:
+        raise InputError(path, f"resolution {resolution:g} m is below {MIN_RESOLUTION:g} m")
+    for value, axis in zip(origin[:2], "xy"):
+        problem = coord_problem(float(value))
+        if problem:
+            raise InputError(path, f"origin {axis} {float(value):g} {problem}")
+    size = max(shape) * resolution
+    if size > MAX_COORD:
+        raise InputError(path, f"spans {size:g} m ({max(shape)} cells of {resolution:g} m), beyond "
+                               f"{MAX_COORD:g} m")
+
+
+def load_npz(path: str) -> tuple[MapResult, dict, float]:
+    """A certgrid NPZ (:func:`certgrid.writers.npz.load`), its parameters and its origin yaw (radians),
+    which the MapResult's grid cannot hold; an InputError for a map beyond :data:`MAX_COORD`."""
+    result, params = npz.load(path)
+    with np.load(path, allow_pickle=False) as z:  # checked by npz.load: 3 finite numbers
+        yaw = float(z["origin"][2])
+    g = result.grid
+    check_geometry(path, (g.origin_x, g.origin_y), g.resolution, g.shape)
+    return result, params, yaw
+
+
 def load(path: str) -> Map:
     """Any certgrid NPZ or map_server YAML as a :class:`Map`; an InputError for anything else."""
     try:
@@ -112,7 +148,7 @@ def load(path: str) -> Map:
     except OSError as err:
         raise InputError(path, f"cannot read ({err.strerror})") from None
     if head == NPZ_MAGIC:
-        result, params = npz.load(path)
+        result, params, yaw = load_npz(path)
         occ = result.occupancy.astype(np.float64)
         observed = result.observed.astype(bool)
         if not np.all(np.isfinite(occ[observed])):
@@ -123,15 +159,26 @@ def load(path: str) -> Map:
         if min(occ.shape) == 0:
             raise InputError(path, "is an empty map (no cells)")
         return Map(path, "npz", result.method, occ, observed, float(g.resolution),
-                   (float(g.origin_x), float(g.origin_y), 0.0), params, bg)
+                   (float(g.origin_x), float(g.origin_y), yaw), params, bg)
     if path.lower().endswith(YAML_SUFFIXES):
         m = load_map(path)
+        check_geometry(path, m.origin, m.resolution, m.shape)
         values = np.asarray(m.occupancy, np.int8)
         observed = values >= 0
         occ = np.where(observed, values.astype(np.float64) / 100.0, 0.5)
         return Map(path, "map_server", "map_server", occ, observed, float(m.resolution),
                    tuple(float(v) for v in m.origin), {}, 0.5, values)
     raise InputError(path, "is not a map: expected a certgrid .npz or a map_server .yaml (beside its image)")
+
+
+@contextlib.contextmanager
+def map_errors(where: str):
+    """:func:`readable_errors`, and running out of memory as one line naming ``where``."""
+    with readable_errors():
+        try:
+            yield
+        except MemoryError as err:
+            raise InputError(where, f"out of memory ({str(err) or 'MemoryError'})") from None
 
 
 def classes(m: Map, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> np.ndarray:
@@ -211,7 +258,7 @@ def distance_to(mask: np.ndarray, limit_cells: float) -> np.ndarray:
     if not mask.any():
         return np.full((h, w), np.inf)
     g2 = column_distance(mask) ** 2
-    big = int(min(math.ceil(limit_cells), w - 1))
+    big = math.ceil(min(limit_cells, w - 1))  # a farther column is beyond the map (limit may be inf)
     padded = np.pad(g2, ((0, 0), (big, big)), constant_values=np.inf)
     d2 = np.full((h, w), np.inf)
     for k in range(-big, big + 1):

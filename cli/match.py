@@ -58,12 +58,13 @@ import numpy as np
 
 from certgrid import writers
 from certgrid.fusion.geometry import Grid
+from certgrid.fusion.pipeline import MAX_CELLS
 from certgrid.fusion.types import MapResult
 from certgrid.readers.base import InputError
 from certgrid.writers import npz
 
 from . import maps
-from .common import Finite, certgrid_version, readable_errors
+from .common import Finite, certgrid_version
 
 __all__ = ["match", "signal", "Matcher", "quadratic_peak"]
 
@@ -159,11 +160,15 @@ class Matcher:
         if angles.max() - angles.min() >= math.pi / 2:
             ext_w = ext_h = math.hypot(half_w, half_h)
         wc, hc = int(math.ceil(2 * ext_w / ra)) + 3, int(math.ceil(2 * ext_h / ra)) + 3
+        size = (ha + hc, wa + wc)
+        if size[0] * size[1] > MAX_CELLS:
+            raise InputError(b.path, f"turned on {a.path}'s {ra:g} m cells, it would need a correlation grid of "
+                                     f"{size[1]:,} x {size[0]:,} cells, over {MAX_CELLS:,}: its cells are far "
+                                     f"coarser than MAP_A's, or the maps far larger than each other")
         cr, ccol = a.local(*self.centre)
         n0, m0 = int(math.floor(cr - hc / 2.0)), int(math.floor(ccol - wc / 2.0))
         rows, cols = np.meshgrid(np.arange(hc) + n0, np.arange(wc) + m0, indexing="ij")
         xs, ys = a.centres(rows, cols)
-        size = (ha + hc, wa + wc)
         fa = np.fft.rfft2(self.sa, s=size)
         best, second_pool = (-np.inf, None), []
         for theta in angles:
@@ -230,6 +235,22 @@ def resample(a: maps.Map, b: maps.Map, matcher: Matcher, theta: float, dx: float
     return MapResult(grid, b.method, occupancy, observed, {}, {"parameters": b.params})
 
 
+def check_search(a: maps.Map, b: maps.Map, blur_m: float, angle_step: float) -> None:
+    """An InputError for a --blur wider than a map (it would smooth the map flat) or an --angle-step
+    that turns MAP_B's farthest cell by less than a hundredth of MAP_A's cell (the search would
+    only repeat itself, at length)."""
+    for m in (a, b):
+        across = max(m.shape) * m.resolution
+        if blur_m > across:
+            raise InputError(m.path, f"--blur {blur_m:g} m is wider than the map ({across:g} m across): it "
+                                     f"would smooth it flat")
+    radius = math.hypot(*b.shape) * b.resolution / 2.0
+    finest = math.degrees(0.01 * a.resolution / radius)
+    if angle_step < finest:
+        raise InputError(b.path, f"--angle-step {angle_step:g} deg turns its farthest cell by less than a "
+                                 f"hundredth of {a.path}'s cell; use at least {finest:.3g} deg")
+
+
 @click.command()
 @click.argument("map_a", metavar="MAP_A", type=click.Path(dir_okay=False))
 @click.argument("map_b", metavar="MAP_B", type=click.Path(dir_okay=False))
@@ -250,7 +271,7 @@ def match(map_a, map_b, max_angle, angle_step, blur, as_json, apply_path, overwr
       certgrid match old.npz new.yaml --json
       certgrid match old.npz new.npz --max-angle 45 --apply new_in_old.npz
     """
-    with readable_errors():
+    with maps.map_errors(map_b):
         if apply_path:
             if not apply_path.endswith(".npz"):
                 apply_path += ".npz"
@@ -259,6 +280,7 @@ def match(map_a, map_b, max_angle, angle_step, blur, as_json, apply_path, overwr
         if apply_path and abs(a.origin[2]) > 1e-12:
             raise InputError(map_a, f"origin yaw {a.origin[2]:g} is not 0: a certgrid NPZ (--apply) cannot hold it")
         blur_m = a.resolution if blur is None else blur
+        check_search(a, b, blur_m, angle_step)
         matcher = Matcher(a, b, blur_m)
         if not matcher.va.size or not np.any(matcher.sb):
             empty = map_a if not matcher.va.size else map_b

@@ -53,7 +53,7 @@ from certgrid import writers
 from certgrid.readers.base import InputError
 
 from . import maps
-from .common import Finite, certgrid_version, readable_errors
+from .common import Finite, certgrid_version
 
 __all__ = ["plan", "Terrain", "terrain", "astar", "potential_field", "descend", "PlanFailure"]
 
@@ -181,10 +181,13 @@ def potential_field(m: maps.Map, t: Terrain, goal: tuple[float, float], *, xi: f
     h, w = m.shape
     rows, cols = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
     xs, ys = m.centres(rows, cols)
-    u = 0.5 * xi * ((xs - goal[0]) ** 2 + (ys - goal[1]) ** 2)  # eq 21
-    rho = t.distance - robot_radius  # distance to the obstacle region of configuration space
-    near = (rho <= rho0) & (rho > 0)
-    u[near] += 0.5 * eta * (1.0 / rho[near] - 1.0 / rho0) ** 2  # eq 22
+    with np.errstate(over="ignore"):
+        u = 0.5 * xi * ((xs - goal[0]) ** 2 + (ys - goal[1]) ** 2)  # eq 21
+        rho = t.distance - robot_radius  # distance to the obstacle region of configuration space
+        near = (rho <= rho0) & (rho > 0)
+        u[near] += 0.5 * eta * (1.0 / rho[near] - 1.0 / rho0) ** 2  # eq 22
+    if not np.isfinite(u[~t.blocked]).all():
+        raise PlanFailure(f"the potential overflows float64 with --xi {xi:g} and --eta {eta:g}: lower them")
     u[t.blocked] = np.inf
     return u
 
@@ -300,7 +303,7 @@ def plan(map_path, start, goal, planner, output, formats, robot_radius, max_occu
                                  param_hint="-o/--output")
     stem = maps.output_stem(output, tuple(FORMATS.values()))
     paths = {f: stem + FORMATS[f] for f in formats}
-    with readable_errors():
+    with maps.map_errors(map_path):
         writers.check_outputs(list(paths.values()), overwrite)
         m = maps.load(map_path)
         limit = rho0 + robot_radius if planner == "potential" else 0.0

@@ -40,7 +40,7 @@ import numpy as np
 import yaml
 from PIL import Image, UnidentifiedImageError
 
-from .base import InputError
+from .base import InputError, coord_problem
 
 __all__ = ["MapFile", "load_map", "decode_pixels", "MAX_PIXELS", "OCCUPIED", "FREE", "UNKNOWN"]
 
@@ -137,6 +137,10 @@ def _parse_header(path: str, doc: dict) -> dict:
     if not isinstance(origin, (list, tuple)) or len(origin) != 3:
         raise InputError(path, f"'origin' must be [x, y, yaw], not {origin!r}")
     origin = tuple(_number(path, "origin", v) for v in origin)
+    for value, axis in zip(origin[:2], "xy"):
+        problem = coord_problem(value)
+        if problem:
+            raise InputError(path, f"'origin' {axis} {value:g} {problem}")
     negate = doc["negate"]
     if negate not in (0, 1) or isinstance(negate, float):  # 0, 1, true, false
         raise InputError(path, f"'negate' must be 0 or 1, not {negate!r}")
