@@ -43,11 +43,11 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from certgrid.readers.base import Sensor
+from certgrid.readers.base import InputError, Sensor
 
 __all__ = ["Recording", "TOPICS", "ODOM_TOPIC", "TF_STATIC_TOPIC", "BASE_FRAME", "ODOM_FRAME",
            "frame_of", "topic_of", "to_ns", "ros_records", "write_mcap", "write_bag1", "write_bag2",
-           "write_outputs"]
+           "BAG_FILES", "is_bag_folder", "check_output", "write_outputs"]
 
 #: Default topic of each sensor kind.
 TOPICS = {"sonar": "/sonar", "infrared": "/infrared", "laser": "/scan", "points": "/points"}
@@ -317,38 +317,116 @@ def _umask() -> int:
     return mask
 
 
+#: The files of a ROS 2 bag folder certgrid writes: its metadata, and its storage files
+#: (sqlite3 or mcap; ``.zstd`` when compressed as a whole file).
+BAG_FILES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")
+
+
+def is_bag_folder(path: str) -> bool:
+    """True if ``path`` is a folder (not a link to one) holding ``metadata.yaml`` and
+    otherwise only storage files (:data:`BAG_FILES`): a ROS 2 bag certgrid could have written."""
+    if os.path.islink(path) or not os.path.isdir(path):
+        return False
+    try:
+        names = os.listdir(path)
+    except OSError:
+        return False
+    return "metadata.yaml" in names and all(
+        (n == "metadata.yaml" or n.endswith(BAG_FILES)) and os.path.isfile(os.path.join(path, n))
+        and not os.path.islink(os.path.join(path, n)) for n in names)
+
+
+def check_output(path: str, *, folder: bool, overwrite: bool) -> None:
+    """Refuse, before any work, an output ``path`` that cannot or may not be written.
+
+    Its folder must exist; an existing ``path`` needs ``overwrite``, and is only ever
+    replaced by the same kind of output: a file by a file (never a folder), a folder
+    (``folder``: a ROS 2 bag) only if it is a bag certgrid could have written
+    (:func:`is_bag_folder`), so that nothing else is ever deleted.
+
+    Raises
+    ------
+    InputError
+    """
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise InputError(path, f"output folder {parent} does not exist")
+    if not os.path.lexists(path):
+        return
+    if not overwrite:
+        raise InputError(path, "already exists (use --overwrite to replace it)")
+    real_folder = os.path.isdir(path) and not os.path.islink(path)
+    if folder and not is_bag_folder(path):
+        what = "not a ROS 2 bag" if real_folder else "a file, not a ROS 2 bag folder"
+        raise InputError(path, f"exists and is {what} (metadata.yaml and .db3/.mcap files only): "
+                               "--overwrite replaces only a bag; remove it or choose another name")
+    if not folder and real_folder:
+        raise InputError(path, "exists and is a folder: --overwrite replaces only a file; "
+                               "remove it or choose another name")
+
+
+def _write_errors() -> tuple:
+    """What a writer raises when it cannot write (a full disk, a vanished folder)."""
+    import sqlite3
+
+    from rosbags.rosbag1 import WriterError as Bag1Error
+    from rosbags.rosbag2 import WriterError as Bag2Error
+
+    return OSError, sqlite3.Error, Bag1Error, Bag2Error
+
+
+def _reason(err: BaseException) -> str:
+    text = (err.strerror if isinstance(err, OSError) else None) or str(err).strip() or type(err).__name__
+    return text.splitlines()[0]
+
+
 def write_outputs(outputs: Sequence[tuple[str, object]], *, overwrite: bool) -> None:
     """Write several files or folders, then move them into place together.
 
     Each output is ``(path, writer)``; ``writer(tmp_path)`` creates
     ``tmp_path`` (a file or a folder) inside a temporary folder beside
     ``path``.  Only when every writer has succeeded are the results renamed
-    into place; on any error nothing is left behind.
+    into place; on any error nothing is left behind and what was there stays.
+    An existing output is replaced only as :func:`check_output` allows (an
+    existing folder is swapped out by two renames, put back if the second fails,
+    and then removed).
 
     Raises
     ------
-    FileExistsError
-        A path exists and ``overwrite`` is False (checked before writing).
+    InputError
+        A path exists and ``overwrite`` is False (checked before writing), may
+        not be replaced, or cannot be written.
     """
-    if not overwrite:
-        for path, _writer in outputs:
-            if os.path.lexists(path):
-                raise FileExistsError(path)
+    for path, _writer in outputs:
+        if os.path.lexists(path) and not overwrite:
+            raise InputError(path, "already exists (use --overwrite to replace it)")
     staged = []
+    path = outputs[0][0] if outputs else ""
     try:
         for path, writer in outputs:
-            folder = os.path.dirname(os.path.abspath(path))
-            tmpdir = tempfile.mkdtemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-            staged.append((path, tmpdir))
-            target = os.path.join(tmpdir, os.path.basename(path))
+            real = os.path.abspath(path)  # "..", "." or "run/" name the folder itself
+            tmpdir = tempfile.mkdtemp(dir=os.path.dirname(real), prefix="." + os.path.basename(real) + ".",
+                                      suffix=".tmp")
+            target = os.path.join(tmpdir, os.path.basename(real))
+            staged.append((path, real, tmpdir, target))
             writer(target)
             mode = 0o777 if os.path.isdir(target) else 0o666
             os.chmod(target, mode & ~_umask())
-        for path, tmpdir in staged:
-            target = os.path.join(tmpdir, os.path.basename(path))
-            if os.path.lexists(path) and (os.path.isdir(path) or os.path.isdir(target)):
-                os.rename(path, os.path.join(tmpdir, ".old"))  # a folder is not replaced by one rename
-            os.replace(target, path)
+        for path, real, _tmpdir, target in staged:
+            check_output(path, folder=os.path.isdir(target), overwrite=overwrite)
+        for path, real, tmpdir, target in staged:
+            if os.path.isdir(target) and os.path.lexists(real):
+                old = os.path.join(tmpdir, ".old")  # a folder is not replaced by one rename
+                os.rename(real, old)
+                try:
+                    os.rename(target, real)
+                except OSError:
+                    os.rename(old, real)
+                    raise
+            else:
+                os.replace(target, real)
+    except _write_errors() as err:
+        raise InputError(path, f"cannot write ({_reason(err)})") from None
     finally:
-        for _path, tmpdir in staged:
+        for _path, _real, tmpdir, _target in staged:
             shutil.rmtree(tmpdir, ignore_errors=True)

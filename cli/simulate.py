@@ -70,17 +70,19 @@ import numpy as np
 
 from certgrid.cli.config import load_config
 from certgrid.cli.presets import ROBOTS
-from certgrid.cli.recording import Recording, write_bag1, write_bag2, write_mcap, write_outputs
-from certgrid.readers.base import CONE_KINDS, SENSOR_KINDS, InputError, PoseTrack, Sensor, wrap_angle
+from certgrid.cli.recording import Recording, check_output, write_bag1, write_bag2, write_mcap, write_outputs
+from certgrid.readers.base import (CONE_KINDS, MAX_COORD, SENSOR_KINDS, InputError, PoseTrack, Sensor, coord_problem,
+                                   wrap_angle)
 from certgrid.readers.mapfile import MapFile, load_map
 
-from .common import Finite
+from .common import Failure, Finite, readable_errors
 
 __all__ = [
     "Echoes", "Columns", "LaserSpec", "StereoSpec", "load_waypoints", "check_path", "drive",
     "sensor_poses", "cast_lobes", "cast_rays", "cast_specular", "surface_normals", "sensor_columns",
     "textured", "gaussian_noise", "range_noise", "outliers", "crosstalk", "sonar_neighbours", "drift_odometry",
-    "simulate_log", "make_recording", "format_log", "format_recording", "format_poses",
+    "simulate_log", "check_mounts", "check_run", "path_duration", "MAX_READINGS", "make_recording", "format_log",
+    "format_recording", "format_poses",
     "write_atomic", "output_format", "truth_path", "EFFECTS", "FORMATS", "simulate",
 ]
 
@@ -94,6 +96,11 @@ REFINE_STEPS = 12
 LOBES_PER_BATCH = 256
 #: Rays cast at once by :func:`cast_rays`.
 RAYS_PER_BATCH = LOBES_PER_BATCH * RAYS_PER_LOBE
+#: Ray samples held at once (fewer lobes or rays per batch when rays are long).
+SAMPLES_PER_BATCH = RAYS_PER_BATCH * 512
+#: Most readings (steps x reading columns) a run may log; more is refused before any work
+#: (ten million readings take about 3 GB and ten minutes).
+MAX_READINGS = 10_000_000
 #: In-place turning rate at path corners, rad/s (a gentle Pioneer turn).
 TURN_RATE = math.radians(60.0)
 #: Digits after the point in the CSV log (0.1 mm, 0.0001 s, 0.0001 rad).
@@ -199,8 +206,9 @@ def load_waypoints(path: str) -> tuple[np.ndarray, list[int]]:
                     p = (float(cells[ix]), float(cells[iy]))
                 except (ValueError, IndexError):
                     raise InputError(path, f"line {line}: x and y must be numbers") from None
-                if not all(math.isfinite(v) for v in p):
-                    raise InputError(path, f"line {line}: x and y must be finite")
+                for name, v in zip("xy", p):
+                    if why := coord_problem(v):
+                        raise InputError(path, f"line {line}: {name} {v:g} {why}")
                 if not points or p != points[-1]:
                     points.append(p)
                     lines.append(line)
@@ -231,10 +239,18 @@ def drive(points: np.ndarray, *, speed: float, rate: float, turn_rate: float = T
     -------
     PoseTrack
     """
+    kt, kx, ky, kyaw = _knots(points, speed, turn_rate)
+    steps = int(math.floor(kt[-1] * rate + 1e-9)) + 1
+    t = np.arange(steps, dtype=np.float64) / rate
+    return PoseTrack(time=t, x=np.interp(t, kt, kx), y=np.interp(t, kt, ky),
+                      yaw=wrap_angle(np.interp(t, kt, kyaw)))
+
+
+def _knots(points: np.ndarray, speed: float, turn_rate: float) -> tuple[list, list, list, list]:
+    """Knots (time, x, y, unwrapped yaw) of the piecewise-linear motion :func:`drive` samples."""
     legs = np.diff(points, axis=0)
     length = np.hypot(legs[:, 0], legs[:, 1])
     heading = np.arctan2(legs[:, 1], legs[:, 0])
-    # Knots of a piecewise-linear (time -> x, y, unwrapped yaw) function.
     kt, kx, ky, kyaw = [0.0], [points[0, 0]], [points[0, 1]], [heading[0]]
     for i in range(len(legs)):
         kt.append(kt[-1] + length[i] / speed)
@@ -244,10 +260,12 @@ def drive(points: np.ndarray, *, speed: float, rate: float, turn_rate: float = T
             if turn != 0.0:
                 kt.append(kt[-1] + abs(turn) / turn_rate)
                 kx.append(kx[-1]), ky.append(ky[-1]), kyaw.append(kyaw[-1] + turn)
-    steps = int(math.floor(kt[-1] * rate + 1e-9)) + 1
-    t = np.arange(steps, dtype=np.float64) / rate
-    return PoseTrack(time=t, x=np.interp(t, kt, kx), y=np.interp(t, kt, ky),
-                      yaw=wrap_angle(np.interp(t, kt, kyaw)))
+    return kt, kx, ky, kyaw
+
+
+def path_duration(points: np.ndarray, *, speed: float, turn_rate: float = TURN_RATE) -> float:
+    """Seconds :func:`drive` takes over ``points`` (may be ``inf`` for an absurdly slow robot)."""
+    return float(_knots(points, speed, turn_rate)[0][-1])
 
 
 def check_path(world: MapFile, points: np.ndarray, lines: Sequence[int], where: str) -> None:
@@ -257,10 +275,15 @@ def check_path(world: MapFile, points: np.ndarray, lines: Sequence[int], where: 
     cells that are inside the grid and not occupied.
     """
     walls = world.occupied
+    # A leg longer than the grid's diagonal leaves it within that distance (or starts outside):
+    # sampling that much of it finds where, so a far waypoint costs no more than a near one.
+    diagonal = world.resolution * math.hypot(*world.shape)
     for i in range(len(points) - 1):
         a, b = points[i], points[i + 1]
-        n = int(math.ceil(np.hypot(*(b - a)) / (0.5 * world.resolution))) + 1
-        s = np.linspace(0.0, 1.0, n)
+        length = float(np.hypot(*(b - a)))
+        span = min(length, diagonal + world.resolution)
+        n = int(math.ceil(span / (0.5 * world.resolution))) + 1
+        s = np.linspace(0.0, span / length, n)
         px, py = a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])
         rows, cols, inside = _cells(world, px, py)
         bad = ~inside
@@ -283,6 +306,8 @@ def loop_waypoints(world: MapFile, clearance: float, spacing: float = 0.5) -> np
     """
     keep = world.free.copy()
     for _ in range(int(math.ceil(clearance / world.resolution))):
+        if not keep.any():
+            break
         grown = ~keep
         shrunk = keep.copy()
         for di in (-1, 0, 1):
@@ -414,11 +439,12 @@ def cast_lobes(world: MapFile, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, ha
     """
     walls_flat = world.occupied.ravel()
     step = step_fraction * world.resolution
-    d = np.arange(0.0, max_range + 0.5 * step, step, dtype=np.float64)  # (m,)
+    d = np.arange(0.0, _within_world(world, x, y, max_range, step) + 0.5 * step, step, dtype=np.float64)  # (m,)
     fan = np.linspace(-1.0, 1.0, rays, dtype=np.float64)
     out = np.empty(len(x), dtype=np.float64)
-    for lo in range(0, len(x), LOBES_PER_BATCH):
-        sl = slice(lo, lo + LOBES_PER_BATCH)
+    batch = max(1, min(LOBES_PER_BATCH, SAMPLES_PER_BATCH // (rays * len(d))))
+    for lo in range(0, len(x), batch):
+        sl = slice(lo, lo + batch)
         angle = yaw[sl, None] + half_angle[sl, None] * fan  # (b, rays)
         cx, cy = np.cos(angle)[..., None], np.sin(angle)[..., None]
         x0, y0 = x[sl, None, None], y[sl, None, None]
@@ -432,6 +458,22 @@ def cast_lobes(world: MapFile, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, ha
         out[sl] = ray_range.min(axis=1)
     out[out > max_range] = np.inf
     return out
+
+
+def _within_world(world: MapFile, x: np.ndarray, y: np.ndarray, reach: float, step: float) -> float:
+    """How far rays from ``(x, y)`` need marching to see every wall within ``reach``: the
+    reach, or just past the grid's farthest corner if that is nearer (outside the grid nothing
+    reflects), so a long reach costs no more than the world's size."""
+    if not len(x):
+        return float(reach)
+    ox, oy, oyaw = world.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    rows, cols = world.shape
+    far = 0.0
+    for u, v in ((0, 0), (cols, 0), (0, rows), (cols, rows)):
+        u, v = u * world.resolution, v * world.resolution
+        far = max(far, float(np.max(np.hypot(ox + c * u - s * v - x, oy + s * u + c * v - y))))
+    return min(float(reach), far + step)
 
 
 def _refine(world, walls_flat, x0, y0, cx, cy, near, far):
@@ -465,9 +507,11 @@ def _march(world: MapFile, walls_flat: np.ndarray, x0: np.ndarray, y0: np.ndarra
     free = np.zeros(len(x0))
     if not len(x0):
         return dist, free
-    d = np.arange(0.0, float(np.max(reach)) + 0.5 * step, step, dtype=np.float64)
-    for lo in range(0, len(x0), RAYS_PER_BATCH):
-        sl = slice(lo, lo + RAYS_PER_BATCH)
+    d = np.arange(0.0, _within_world(world, x0, y0, float(np.max(reach)), step) + 0.5 * step, step,
+                  dtype=np.float64)
+    batch = max(1, min(RAYS_PER_BATCH, SAMPLES_PER_BATCH // len(d)))
+    for lo in range(0, len(x0), batch):
+        sl = slice(lo, lo + batch)
         bx, by, bcx, bcy = x0[sl, None], y0[sl, None], cx[sl, None], cy[sl, None]
         hit = _is_wall(world, walls_flat, bx + bcx * d, by + bcy * d)
         first = np.argmax(hit, axis=1)
@@ -794,6 +838,34 @@ def check_sensors(sensors: Sequence[Sensor], where: str = "") -> None:
         if missing:
             names = ", ".join({"yaw": "yaw_deg", "half_angle": "half_angle_deg"}.get(k, k) for k in missing)
             raise InputError(where, f"sensor {s.name} has no mount pose or lobe half-angle ({names})")
+        for key in ("x", "y", "min_range", "max_range"):
+            value = getattr(s, key)
+            if value is not None and (why := coord_problem(value)):
+                raise InputError(where, f"sensor {s.name} {key} {value:g} {why}")
+
+
+def check_mounts(world: MapFile, sensors: Sequence[Sensor], where: str = "") -> None:
+    """Refuse a sensor mounted farther from the robot than the world is wide: its rays would
+    be marched all the way back to the world."""
+    diagonal = world.resolution * math.hypot(*world.shape)
+    for sen in sensors:
+        if math.hypot(sen.x, sen.y) > diagonal:
+            raise InputError(where, f"sensor {sen.name} is mounted {math.hypot(sen.x, sen.y):g} m from the robot, "
+                                    f"farther than the world reaches ({diagonal:g} m corner to corner)")
+
+
+def check_run(points: np.ndarray, sensors: Sequence[Sensor], *, speed: float, rate: float,
+              laser: LaserSpec, stereo: StereoSpec, where: str) -> None:
+    """Refuse, before anything is allocated, a run of more than :data:`MAX_READINGS`
+    readings (steps x reading columns)."""
+    columns = sum(1 if sen.kind in CONE_KINDS else laser.beams if sen.kind == "laser" else stereo.rays
+                  for sen in sensors)
+    total = path_duration(points, speed=speed) * rate  # seconds x steps per second
+    steps = math.floor(total + 1e-9) + 1 if math.isfinite(total) else math.inf
+    if steps * columns > MAX_READINGS:
+        raise InputError(where, f"the run would log {steps * columns:.3g} readings ({steps:.3g} steps of "
+                                f"{columns} readings), more than {MAX_READINGS:,}: raise --speed, lower --rate, "
+                                "shorten the path, or give fewer --laser-beams / --stereo-rays")
 
 
 def simulate_log(world: MapFile, traj: PoseTrack, sensors: Sequence[Sensor], *, sensor_range: float,
@@ -958,16 +1030,16 @@ def write_atomic(path: str, text: str, *, overwrite: bool) -> None:
 
     Raises
     ------
-    click.ClickException
+    Failure
         ``path`` exists and ``overwrite`` is False, or the folder cannot be written.
     """
     if os.path.exists(path) and not overwrite:
-        raise click.ClickException(f"{path} already exists (use --overwrite to replace it)")
+        raise Failure(f"{path}: already exists (use --overwrite to replace it)")
     folder = os.path.dirname(os.path.abspath(path))
     try:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
     except OSError as err:
-        raise click.ClickException(f"{path}: cannot write ({err.strerror})") from None
+        raise Failure(f"{path}: cannot write ({err.strerror})") from None
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
             f.write(text)
@@ -979,7 +1051,7 @@ def write_atomic(path: str, text: str, *, overwrite: bool) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         if isinstance(err, OSError):
-            raise click.ClickException(f"{path}: cannot write ({err.strerror})") from None
+            raise Failure(f"{path}: cannot write ({err.strerror})") from None
         raise
 
 
@@ -1069,7 +1141,8 @@ def load_sensors(config: str | None, robot: str | None) -> list[Sensor]:
               help="Steps per second; every sensor fires at every step.")
 @click.option("--noise", type=Finite(min=0.0), default=0.01, show_default=True,
               help="Range noise sigma as a fraction of the distance (seed 002: about 1 %).")
-@click.option("--sensor-range", type=_positive, default=5.0, show_default=True,
+@click.option("--sensor-range", type=Finite(min=0.0, max=MAX_COORD, min_open=True), default=5.0,
+              show_default=True,
               help="Reach of the sonars, m (no echo within it reads as this value); other sensors reach "
                    "their max_range, or this without one.")
 @click.option("--effects", callback=parse_effects, default="", metavar="LIST",
@@ -1131,23 +1204,26 @@ def simulate(ctx, world, path_csv, loop, clearance, output, fmt, storage, compre
     fmt = output_format(output, fmt)
     target = (output.rstrip("/" + os.sep) or output) if fmt == "ros2" else output
     truth_file = truth_path(output, fmt) if "drift" in effects else None
-    for path in (target, truth_file):
-        if path is not None and os.path.lexists(path) and not overwrite:
-            raise click.ClickException(f"{path} already exists (use --overwrite to replace it)")
     laser = LaserSpec(laser_beams, math.radians(laser_fov))
     stereo = StereoSpec(stereo_rays, math.radians(stereo_fov), texture_period)
-    try:
+    with readable_errors():
+        check_output(target, folder=fmt == "ros2", overwrite=overwrite)
+        if truth_file is not None:
+            check_output(truth_file, folder=False, overwrite=overwrite)
         world_map = load_map(world)
         if loop:
+            where = f"{world} (--loop)"
             points = loop_waypoints(world_map, clearance)
             lines = list(range(1, len(points) + 1))
-            check_path(world_map, points, lines, f"{world} (--loop)")
         else:
+            where = path_csv
             points, lines = load_waypoints(path_csv)
-            check_path(world_map, points, lines, path_csv)
-        traj = drive(points, speed=speed, rate=rate)
+        check_path(world_map, points, lines, where)
         sensors = load_sensors(config, robot)
         check_sensors(sensors, config or "")
+        check_mounts(world_map, sensors, config or "")
+        check_run(points, sensors, speed=speed, rate=rate, laser=laser, stereo=stereo, where=where)
+        traj = drive(points, speed=speed, rate=rate)
         columns = sensor_columns(sensors, sensor_range, laser, stereo)
         rays = np.isin(columns.kind, ("laser", "points"))
         chain: list[Effect] = [functools.partial(range_noise, sigma_rel=noise, rays=rays,
@@ -1170,22 +1246,15 @@ def simulate(ctx, world, path_csv, loop, clearance, output, fmt, storage, compre
             logged = drift_odometry(traj, effect_rng(seed, "drift"), scale=drift_scale,
                                     turn=math.radians(drift_turn), noise=math.radians(drift_noise))
             truth = traj
-    except InputError as err:
-        raise click.ClickException(str(err)) from None
-    rec = make_recording(logged, sensors, columns, echoes, truth=truth, laser=laser)
-    writers = {"csv": lambda p: _write_text(format_recording(rec))(p),
-               "mcap": lambda p: write_mcap(rec, p),
-               "ros1": lambda p: write_bag1(rec, p, compress=compress),
-               "ros2": lambda p: write_bag2(rec, p, storage, compress=compress)}
-    outputs = [(target, writers[fmt])]
-    if truth_file is not None:
-        outputs.append((truth_file, _write_text(format_poses(rec.time, rec.truth))))
-    try:
+        rec = make_recording(logged, sensors, columns, echoes, truth=truth, laser=laser)
+        writers = {"csv": lambda p: _write_text(format_recording(rec))(p),
+                   "mcap": lambda p: write_mcap(rec, p),
+                   "ros1": lambda p: write_bag1(rec, p, compress=compress),
+                   "ros2": lambda p: write_bag2(rec, p, storage, compress=compress)}
+        outputs = [(target, writers[fmt])]
+        if truth_file is not None:
+            outputs.append((truth_file, _write_text(format_poses(rec.time, rec.truth))))
         write_outputs(outputs, overwrite=overwrite)
-    except FileExistsError as err:
-        raise click.ClickException(f"{err} already exists (use --overwrite to replace it)") from None
-    except OSError as err:
-        raise click.ClickException(f"{target}: cannot write ({err.strerror or err})") from None
 
 
 if __name__ == "__main__":  # python -m certgrid.cli.simulate

@@ -275,6 +275,10 @@ def _old_laser(f: _Fields) -> LaserLine:
     f.need(2, layout)
     n = f.count(1, "num_readings")
     f.need(2 + n + 7, layout)
+    if len(f.tokens) > 2 + n + 9:  # the count must match the fields: at most 9 follow the ranges
+        raise InputError(f.where, f"{f.key} num_readings {n} does not match the line: {len(f.tokens) - 2 - n} "
+                         f"fields follow its {n} ranges, where at most 9 belong "
+                         "(x y theta, odom x y theta, timestamp, host, logger_time)")
     start, step = flaser_bearings(n)
     return LaserLine(f.key.lower(), f.time(2 + n + 6), f.floats(2, 2 + n, "range", finite=False),
                      start, step, None, f.pose(2 + n, "laser pose"), f.pose(5 + n, "odom pose"))

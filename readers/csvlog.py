@@ -32,9 +32,16 @@ F32_MAX = float(np.finfo(np.float32).max)
 READING_COLUMNS = ("sensor", "range")
 
 
+#: First bytes of the binary formats certgrid reads or knows (MCAP, ROS 1 bag, gzip, SQLite):
+#: a file starting with one is not CSV whatever its name says, and goes to the reader of its format.
+BINARY_MAGIC = (b"\x89MCAP", b"#ROSBAG", b"\x1f\x8b", b"SQLite format 3\x00")
+
+
 def accepts(path: str, head: bytes) -> bool:
     if path == "-":
         return True
+    if head.startswith(BINARY_MAGIC):
+        return False
     if path.lower().endswith(".csv"):
         return True
     try:

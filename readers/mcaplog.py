@@ -41,9 +41,10 @@ from typing import Iterator
 
 import numpy as np
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
 from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
@@ -78,6 +79,8 @@ def accepts(path: str, head: bytes) -> bool:
 def _message(err: BaseException) -> str:
     if isinstance(err, MemoryError):
         return "a record claims more bytes than memory holds: a corrupt length field"
+    if isinstance(err, EndOfFile):
+        return "a record runs past the end of the file"
     text = str(err).strip() or type(err).__name__
     return text.splitlines()[0]
 
@@ -136,6 +139,7 @@ class McapSource:
     def __init__(self, path: str):
         self.path = path
         self.has_summary = False
+        self.unfinished: tuple[int, bytes] | None = None  # see _unfinished
         self.overlapping = False
         schemas, self.channels, counts = self._catalogue()
         self.topics = self._topics(schemas, self.channels, counts)
@@ -149,6 +153,9 @@ class McapSource:
     def _catalogue(self):
         """Schemas, channels and per-channel message counts (None if unknown)."""
         with self._open() as f:
+            self.unfinished = _unfinished(f, self.path)
+            if self.unfinished is not None:
+                return self._stream_catalogue(f)
             try:
                 reader = make_reader(f, validate_crcs=True)
                 summary = reader.get_summary()
@@ -164,10 +171,9 @@ class McapSource:
 
     def _stream_catalogue(self, f):
         """Without a summary: one streaming pass over the records."""
-        f.seek(0)
         schemas, channels, counts = {}, {}, {}
         try:
-            for record in StreamReader(f).records:
+            for record in StreamReader(self._stream(f)).records:
                 if isinstance(record, Message):
                     counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
                 elif isinstance(record, Schema):
@@ -177,6 +183,11 @@ class McapSource:
         except _MCAP_ERRORS as err:
             raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
         return schemas, channels, counts
+
+    def _stream(self, f):
+        """``f`` from its start, for mcap's stream reader; an unfinished file up to its last record."""
+        f.seek(0)
+        return f if self.unfinished is None else _Finished(f, *self.unfinished)
 
     def _topics(self, schemas: dict, channels: dict, counts: dict | None) -> list[Topic]:
         topics: dict[str, Topic] = {}
@@ -221,14 +232,83 @@ class McapSource:
                 else:
                     # No summary or no chunk index: stream the records, never in log-time order
                     # (which would load the whole file).
-                    f.seek(0)
-                    yield from blocks_of(_streamed(f, by_channel))
+                    yield from blocks_of(_streamed(self._stream(f), by_channel))
             except _MCAP_ERRORS as err:
                 raise InputError(self.path, f"truncated or corrupt MCAP ({_message(err)})") from None
 
     def messages(self, topics: list[Topic]) -> Iterator[tuple[Topic, int, bytes]]:
         """``(topic, log_time_ns, raw)`` one by one (tests and small tools; readers use :meth:`blocks`)."""
         return messages_of(self.blocks(topics))
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, body length
+_RECORD_LIMIT = 4 << 30  # the record size mcap's readers accept
+#: A Footer record (opcode 2, 20 bytes: summary start, summary offset start, summary CRC: all 0,
+#: "no summary") and the closing magic.
+_FOOTER = 0x02
+_NO_SUMMARY_END = struct.pack("<BQQQI", _FOOTER, 20, 0, 0, 0) + MAGIC
+
+
+def _unfinished(f, path: str) -> tuple[int, bytes] | None:
+    """None if the MCAP file ends with the closing magic; else, for a file that was never
+    finished (a recording cut off at a record boundary), its size and what a finished file
+    would have after it: a footer without summary and the closing magic (only the magic if
+    the last record is a footer).
+
+    The top-level records are walked by their lengths (no body is read): a file that ends
+    inside a record is truncated, an :class:`InputError` that says so.
+    """
+    size = os.fstat(f.fileno()).st_size
+    if size >= 2 * len(MAGIC):
+        f.seek(size - len(MAGIC))
+        if f.read(len(MAGIC)) == MAGIC:
+            f.seek(0)
+            return None
+    pos, opcode = len(MAGIC), None
+    while pos < size:
+        f.seek(pos)
+        head = f.read(_RECORD_HEAD.size)
+        if len(head) < _RECORD_HEAD.size:
+            raise InputError(path, f"truncated or corrupt MCAP (the file ends inside a record: the last "
+                                   f"{size - pos} bytes, from byte {pos}, are the start of a record header)")
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if length > _RECORD_LIMIT:
+            raise InputError(path, f"truncated or corrupt MCAP (the record at byte {pos} claims {length} "
+                                   f"bytes, beyond the {_RECORD_LIMIT >> 30} GiB a record may hold)")
+        if pos + _RECORD_HEAD.size + length > size:
+            raise InputError(path, f"truncated or corrupt MCAP (the file ends inside a record: the "
+                                   f"{_opcode_name(opcode)} record at byte {pos} has {length} bytes, "
+                                   f"the file only {size - pos - _RECORD_HEAD.size} of them)")
+        pos += _RECORD_HEAD.size + length
+    return size, MAGIC if opcode == _FOOTER else _NO_SUMMARY_END
+
+
+def _opcode_name(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name.lower().replace("_", " ")
+    except ValueError:
+        return f"opcode 0x{opcode:02x}"
+
+
+class _Finished:
+    """An unfinished MCAP file read as if finished: its bytes up to ``end`` (where its last
+    whole record ends), then ``tail`` (:func:`_unfinished`), so that mcap's stream reader
+    ends there as it does on a finished file."""
+
+    def __init__(self, f, end: int, tail: bytes):
+        self.f, self.end, self.tail, self.pos = f, end, tail, 0
+
+    def read(self, n: int = -1) -> bytes:
+        if n is None or n < 0:
+            n = self.end + len(self.tail) - self.pos
+        data = b""
+        if self.pos < self.end:
+            data = self.f.read(min(n, self.end - self.pos))
+        at = self.pos + len(data) - self.end
+        if at >= 0 and len(data) < n:
+            data += self.tail[at:at + n - len(data)]
+        self.pos += len(data)
+        return data
 
 
 def _indexed_blocks(f, summary, by_channel: dict) -> Iterator[list[Block]]:

@@ -72,7 +72,7 @@ def sha256(path):
 
 def assert_one_line_error(result):
     assert result.exit_code == 1, result.output
-    assert result.output.startswith("Error: ")
+    assert result.output.startswith("certgrid: ")
     assert result.output.strip().count("\n") == 0, result.output
     assert "Traceback" not in result.output
 
@@ -668,7 +668,7 @@ def test_drift_writes_the_truth_beside_every_format(tmp_path):
     (tmp_path / "new.truth.csv").write_text("keep me\n")
     result = run([world, "--path", path, "--effects", "drift", "-o", tmp_path / "new.csv"])
     assert_one_line_error(result)
-    assert "new.truth.csv already exists" in result.output
+    assert "new.truth.csv: already exists" in result.output
     assert not (tmp_path / "new.csv").exists()
 
 
