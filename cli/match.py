@@ -198,8 +198,10 @@ class Matcher:
         cy_, sy_ = math.cos(yaw_a), math.sin(yaw_a)
         return (theta, cy_ * u - sy_ * v, sy_ * u + cy_ * v), top, second
 
-    def refine(self, start: tuple[float, float, float], angle_step: float, max_rounds: int = 12):
-        """The seed's final stage: quadratic fits over 3 x 3 x 3 lattices, re-centred until they settle."""
+    def refine(self, start: tuple[float, float, float], angle_step: float, max_angle: float = math.inf,
+               max_rounds: int = 12):
+        """The seed's final stage: quadratic fits over 3 x 3 x 3 lattices, re-centred until they
+        settle; the angle stays within the search's +-``max_angle`` (radians)."""
         steps = np.array([angle_step, self.a.resolution, self.a.resolution])
         centre = np.array(start, np.float64)
         rounds = 0
@@ -212,8 +214,10 @@ class Matcher:
                 if not best.any():  # the centre is best yet the fit has no peak: keep it
                     break
                 centre = centre + best * steps
+                centre[0] = np.clip(centre[0], -max_angle, max_angle)
                 continue
             centre = centre + peak * steps
+            centre[0] = np.clip(centre[0], -max_angle, max_angle)
             if np.abs(peak).max() < 0.02:
                 break
         return tuple(float(v) for v in centre), rounds
@@ -293,7 +297,8 @@ def match(map_a, map_b, max_angle, angle_step, blur, as_json, apply_path, overwr
         if top <= 0:
             raise InputError(map_b, f"does not overlap {map_a} anywhere within ±{max_angle:g} degrees "
                                     f"(no positive correlation)")
-        (theta, dx, dy), rounds = matcher.refine(start, step)
+        (theta, dx, dy), rounds = matcher.refine(start, step, math.radians(max_angle))
+        at_edge = abs(math.degrees(theta)) >= max_angle - 1e-9  # the best fit may lie beyond the search
         ncc = matcher.normalised(theta, dx, dy)
         confidence = float(min(1.0, max(0.0, 1.0 - second / top))) if np.isfinite(second) else 1.0
         cx, cy = matcher.centre
@@ -310,7 +315,7 @@ def match(map_a, map_b, max_angle, angle_step, blur, as_json, apply_path, overwr
         "coarse": {"yaw_deg": math.degrees(start[0]), "dx": start[1], "dy": start[2]},
         "fine_rounds": rounds,
         "search": {"max_angle_deg": max_angle, "angle_step_deg": angle_step, "angles": len(angles),
-                   "blur_m": blur_m},
+                   "blur_m": blur_m, "at_edge": at_edge},
         "apply": apply_path,
     }
     if as_json:
@@ -320,5 +325,8 @@ def match(map_a, map_b, max_angle, angle_step, blur, as_json, apply_path, overwr
                    f"then shift ({dx:.4f}, {dy:.4f}) m")
         click.echo(f"  as a pose: x_A = R({math.degrees(theta):.3f} deg) x_B + ({t[0]:.4f}, {t[1]:.4f}) m")
         click.echo(f"  correlation {ncc:.3f}, confidence {confidence:.3f}")
+        if at_edge:
+            click.echo(f"  the turn is at the edge of the search (±{max_angle:g} degrees): the best alignment "
+                       f"may lie beyond it; widen --max-angle")
     if apply_path:
         click.echo(f"wrote {apply_path}", err=True)

@@ -144,3 +144,14 @@ def test_errors(tmp_path):
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("certgrid: ")
     assert (tmp_path / "exists.npz").read_bytes() == b"mine"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["blank.pgm", "blank.yaml", "exists.npz"]
+
+
+def test_the_turn_stays_within_max_angle_and_says_when_at_its_edge(tmp_path):
+    """A map turned by 29 degrees searched within 20: the fine stage used to walk out to 29."""
+    b, _ = moved_world(tmp_path, 29.0, (0.1, 0.1))
+    doc = json.loads(run(WORLD, b, "--json", "--max-angle", "20").stdout)
+    assert abs(doc["transform"]["yaw_deg"]) <= 20.0 + 1e-9 and doc["search"]["at_edge"] is True
+    r = run(WORLD, b, "--max-angle", "20")
+    assert "edge of the search" in r.stdout and "widen --max-angle" in r.stdout
+    doc = json.loads(run(WORLD, b, "--json", "--max-angle", "35").stdout)
+    assert abs(doc["transform"]["yaw_deg"] - 29.0) < 0.25 and doc["search"]["at_edge"] is False
