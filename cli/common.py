@@ -5,7 +5,11 @@ import contextlib
 import ctypes
 import hashlib
 import math
+import multiprocessing
 import os
+import re
+import signal
+from concurrent.futures import ProcessPoolExecutor
 from importlib.metadata import PackageNotFoundError, version
 
 import click
@@ -53,7 +57,7 @@ def readable_errors():
 
 def log_stem(path: str) -> str:
     """``corridor`` for corridor.csv, ``intel`` for intel.log.gz, the folder name of a ROS 2 bag."""
-    name = os.path.basename(path.rstrip("/\\")) or "map"
+    name = os.path.basename(os.path.abspath(path)) or "map"  # abspath: the real name of "." or "run/"
     if name.endswith(".gz"):
         name = name[:-3]
     root, ext = os.path.splitext(name)
@@ -70,7 +74,36 @@ def output_stem(log: str, output: str | None, many: bool) -> str:
         return os.path.join(output, "stdin" if log == "-" else log_stem(log))
     root, ext = os.path.splitext(output)
     suffixes = {s for fmt in writers.FORMATS.values() for s in fmt}
-    return root if ext in suffixes else output
+    stem = root if ext in suffixes else output
+    if os.path.basename(stem) in ("", ".", ".."):
+        raise click.BadParameter(f"{output!r} gives the maps no file name", param_hint="-o/--output")
+    return stem
+
+
+def make_folder(folder: str) -> list[str]:
+    """Create ``folder`` and its missing parents; the folders created, deepest first (so a
+    failed run can remove the ones it leaves empty)."""
+    created, missing = [], os.path.abspath(folder)
+    while not os.path.lexists(missing):
+        created.append(missing)
+        missing = os.path.dirname(missing)
+    if os.path.lexists(missing) and not os.path.isdir(missing):
+        raise InputError(folder, f"cannot create the output folder: {missing} is not a folder")
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as err:
+        remove_empty(created)
+        raise InputError(folder, f"cannot create the output folder ({err.strerror})") from None
+    return created
+
+
+def remove_empty(folders: list[str]) -> None:
+    """Remove each of ``folders`` (deepest first) that is empty; leave the others."""
+    for folder in folders:
+        try:
+            os.rmdir(folder)
+        except OSError:
+            pass
 
 
 def parse_bounds(ctx, param, value):
@@ -93,6 +126,15 @@ def parse_formats(ctx, param, value):
     return names
 
 
+def parse_sets(ctx, param, value) -> tuple[str, ...]:
+    """``--set KEY=VALUE`` options: the shape is checked here (a usage error), the values by the config."""
+    for assignment in value:
+        key, sep, _ = assignment.partition("=")
+        if not sep or not key.strip():
+            raise click.BadParameter(f"{assignment!r} is not KEY=VALUE")
+    return tuple(value)
+
+
 def file_digest(path: str) -> dict:
     """SHA-256 of a file, or of a folder's files in name order (a ROS 2 bag)."""
     h = hashlib.sha256()
@@ -107,8 +149,6 @@ def file_digest(path: str) -> dict:
     return {"sha256": h.hexdigest(), "bytes": size}
 
 
-
-
 def parse_groups(ctx, param, value) -> dict[str, list[str]]:
     """``("sonar=/sonar/*,s?", "vision=/stereo/points")`` -> ``{"sonar": ["/sonar/*", "s?"], ...}``."""
     groups: dict[str, list[str]] = {}
@@ -118,6 +158,9 @@ def parse_groups(ctx, param, value) -> dict[str, list[str]]:
         pats = [p.strip() for p in patterns.split(",") if p.strip()]
         if not sep or not name or not pats:
             raise click.BadParameter(f"{spec!r} is not NAME=PATTERN[,PATTERN...]")
+        if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+            raise click.BadParameter(f"group name {name!r} must be letters, digits, '_' or '-' "
+                                     f"(it becomes part of file names)")
         if name in groups:
             raise click.BadParameter(f"group '{name}' is given twice")
         groups[name] = pats
@@ -143,3 +186,26 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, 32 << 20)) and bool(mallopt(_M_TRIM_THRESHOLD, 64 << 20))
+
+
+def _worker_signals() -> None:
+    """A worker leaves signals to certgrid's own process: Ctrl-C (sent to the whole process
+    group) is ignored here, and SIGTERM (sent by ``worker_pool``) ends the worker at once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def worker_pool(jobs: int):
+    """A pool of ``jobs`` worker processes.  If the body fails or is interrupted (SIGINT,
+    SIGTERM), pending work is cancelled and the workers are stopped at once, not waited for."""
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
+    try:
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():  # this process's own workers
+            child.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True)

@@ -124,7 +124,7 @@ def _typed(value, kind, where: str, key: str):
 
 def _sensor(name: str, table: dict, at) -> Sensor:
     if not isinstance(table, dict):
-        raise InputError(at("sensors"), f"'sensors.{name}' must be a table")
+        raise InputError(at(f"sensors.{name}"), f"'sensors.{name}' must be a table")
     values = {}
     for key, value in table.items():
         where = at(f"sensors.{name}", key)
@@ -181,9 +181,14 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
         _apply_set(data, assignment)
     line_of = _line_finder(text)
     name = path or "config"
+    set_keys = {a.partition("=")[0].strip() for a in sets}
 
     def at(table: str, key: str | None = None) -> str:
+        """Where a key's value came from: ``--set`` (its value wins over the file's), else the file and line."""
+        dotted = f"{table}.{key}" if key else table
         line = line_of(table, key) if text else ""
+        if dotted in set_keys or (not line and any(k.startswith(dotted + ".") for k in set_keys)):
+            return "--set"
         return f"{name} {line}".strip() if line else name
 
     cfg = Config(path=path)

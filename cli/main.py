@@ -1,6 +1,7 @@
 """The ``certgrid`` command line: one click group, one command per verb."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import json
@@ -19,8 +20,8 @@ from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import CLOCK_JUMPS, InputError
 from certgrid import writers
 
-from .common import (Finite, certgrid_version, file_digest, keep_freed_memory, output_stem, parse_bounds, parse_formats,
-                     parse_groups, readable_errors)
+from .common import (Finite, certgrid_version, file_digest, keep_freed_memory, make_folder, output_stem,
+                     parse_bounds, parse_formats, parse_groups, parse_sets, readable_errors, remove_empty, worker_pool)
 from .config import config_beside, load_config
 from .presets import ROBOTS
 
@@ -62,6 +63,12 @@ def cli():
       certgrid build sample_logs/corridor.csv --method bayes -o out/
       certgrid methods
     """
+
+
+#: Bounds on the work one command may ask for: each part is a map held until the merge, each
+#: snapshot a map kept and a PNG frame written.
+MAX_PARTS = 100
+MAX_SNAPSHOTS = 1000
 
 
 def parse_methods(ctx, param, value) -> tuple[str, ...]:
@@ -113,7 +120,7 @@ def peak_rss_bytes() -> int:
 @click.option("-c", "--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML config; default: LOG's stem + .toml beside the log, if there is one.")
 @click.option("--robot", type=click.Choice(sorted(ROBOTS)), help="Built-in robot preset (sensor geometry).")
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+@click.option("--set", "sets", multiple=True, callback=parse_sets, metavar="KEY=VALUE",
               help="Override a config key, e.g. --set method.bayes.p_o=0.6 (repeatable).")
 @click.option("-r", "--resolution", type=Finite(min=0, min_open=True),
               help="Cell size in metres [default: config, else 0.1].")
@@ -149,7 +156,7 @@ def peak_rss_bytes() -> int:
               help="Let evidence evaporate toward the prior as exp(-RATE * age in s) (bayes, dempster, fuzzy).")
 @click.option("--snapshot-every", type=Finite(min=0, min_open=True), metavar="S",
               help="Also keep the map every S seconds: STEM.snapshots.npz (a time axis) and PNG frames.")
-@click.option("--parts", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--parts", type=click.IntRange(min=1, max=MAX_PARTS), default=1, show_default=True,
               help="Build each log as this many time windows (in parallel with --jobs or --engine dask), "
                    "then merge them with `certgrid fuse` semantics.")
 @click.option("--engine", type=click.Choice(["local", "dask"]), default="local", show_default=True,
@@ -177,6 +184,8 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
         raise click.UsageError("standard input ('-') can be given once")
     if "-" in logs and (jobs > 1 or parts > 1 or engine == "dask"):
         raise click.UsageError("standard input ('-') cannot be read in parallel or in parts")
+    if start is not None and end is not None and end <= start:
+        raise click.BadParameter(f"{end:g} must be after --start {start:g}", param_hint="--end")
     if scheduler and engine != "dask":
         raise click.UsageError("--scheduler needs --engine dask")
     if (parts > 1 or engine == "dask") and (decay or snapshot_every or fusion == "sensor"):
@@ -202,29 +211,43 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
     stems = [stem for _, stem, _ in todo]
     if len(set(stems)) < len(stems):
         raise click.UsageError("two logs would write maps of the same name; give them separate folders")
-    with readable_errors():
-        for _, stem, method in todo:
-            folder = os.path.dirname(stem)
-            if folder and not os.path.isdir(folder) and (as_folder or len(methods) > 1):
-                os.makedirs(folder, exist_ok=True)
-            layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
-            writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
-    if jobs > 1 and len(todo) > 1 and parts == 1 and engine == "local":
-        from concurrent.futures import ProcessPoolExecutor
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            outcomes = list(pool.map(_run_job, todo, [settings] * len(todo)))
-    else:
-        outcomes = [_run_job(job, settings) for job in todo]
-    failed = [message for ok, message in outcomes if not ok]
-    for ok, message in outcomes:
-        if ok and message and not quiet:
-            click.echo(message, err=True)
-        elif not ok:
-            click.echo(f"certgrid: {message}", err=True)
+    created = []  # output folders this run made: removed again if it leaves them empty
+    try:
+        with readable_errors():
+            for _, stem, method in todo:
+                folder = os.path.dirname(stem)
+                if folder and not os.path.isdir(folder) and (as_folder or len(methods) > 1):
+                    created += make_folder(folder)
+                layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
+                writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
+        parallel = jobs > 1 and len(todo) > 1 and parts == 1 and engine == "local"
+        failed = _run_jobs(todo, settings, quiet, parallel)
+    finally:
+        remove_empty(sorted(created, key=len, reverse=True))  # deepest first
     if failed:
         if len(todo) > 1:
-            click.echo(f"certgrid: {len(failed)} of {len(todo)} maps failed", err=True)
+            click.echo(f"certgrid: {failed} of {len(todo)} maps failed", err=True)
         raise SystemExit(1)
+
+
+def _run_jobs(todo: list, st: "BuildSettings", quiet: bool, parallel: bool) -> int:
+    """Build every map (in ``st.jobs`` processes if ``parallel``) and write each here, in this
+    process, as it arrives; say how each went.  The number that failed."""
+    failed = 0
+    with worker_pool(st.jobs) if parallel else contextlib.nullcontext() as pool:
+        outcomes = pool.map(_run_job, todo, [st] * len(todo)) if pool else (_run_job(job, st) for job in todo)
+        for ok, message, files in outcomes:
+            if ok:
+                try:
+                    writers.write_outputs(files, st.overwrite)
+                except InputError as err:
+                    ok, message = False, str(err)
+            if not ok:
+                failed += 1
+                click.echo(f"certgrid: {message}", err=True)
+            elif not quiet:
+                click.echo(f"{message}; wrote {', '.join(files)}", err=True)
+    return failed
 
 
 @dataclass(frozen=True)
@@ -258,23 +281,52 @@ class BuildSettings:
     jobs: int = 1
 
 
-def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, str]:
-    """(True, summary line) or (False, the one-line error); one log's failure is not the others'."""
+def _run_job(job: tuple[str, str, str], settings: BuildSettings) -> tuple[bool, str, dict]:
+    """(True, summary line, the rendered files) or (False, the one-line error, {}); one log's
+    failure is not the others'.  Files are written by the caller, in certgrid's own process."""
     log_path, stem, method = job
     try:
-        return True, _build_one(log_path, stem, method, settings)
+        return (True, *_build_one(log_path, stem, method, settings))
     except InputError as err:
-        return False, str(err)
+        return False, str(err), {}
+    except MemoryError:
+        return False, (f"{log_path}: ran out of memory building the {method} map: use a coarser -r/--resolution "
+                       f"or smaller --bounds (a lower --max-cells refuses such maps before any work)"), {}
 
 
-def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> str:
-    """Build one map and write its outputs; the summary line."""
+def _build_one(log_path: str, stem: str, method: str, st: BuildSettings) -> tuple[str, dict]:
+    """Build one map and render its outputs; the summary line and the files."""
     if st.parts > 1 or st.engine == "dask":
         from .parts import build_in_parts
         result, context = build_in_parts(log_path, method, st)
     else:
         result, context = make_map(log_path, method, st)
-    return write_map(result, context, stem, method, st)
+    return render_map(result, context, stem, method, st)
+
+
+def open_inputs(log_path: str, st: BuildSettings):
+    """The log, with the poses of ``--poses`` if given (``--pose-source`` then picks that log's topic)."""
+    if not st.poses_from:
+        return open_log(log_path, st.options)
+    log = open_log(log_path, dataclasses.replace(st.options, pose_source=None))
+    track = open_log(st.poses_from, ReadOptions(pose_source=st.options.pose_source))
+    if not len(track.poses):
+        raise InputError(st.poses_from, "holds no poses to take with --poses")
+    return dataclasses.replace(log, poses=track.poses, pose_source=f"{track.pose_source} of {st.poses_from}")
+
+
+def check_snapshots(log, st: BuildSettings) -> None:
+    """Refuse, before any work, more than MAX_SNAPSHOTS snapshots (readings lie within the pose track)."""
+    if not st.snapshot_every or not len(log.poses):
+        return
+    t0, t1 = log.poses.span
+    span = float(t1 - t0)
+    if st.options.start is not None and st.options.end is not None:
+        span = min(span, st.options.end - st.options.start)
+    count = span / st.snapshot_every + 1  # a float: a tiny interval must not overflow an int conversion
+    if count >= MAX_SNAPSHOTS + 1:
+        raise InputError(log.path, f"--snapshot-every {st.snapshot_every:g} would keep up to {count:,.0f} snapshots "
+                         f"over the pose track's {span:.3f} s (at most {MAX_SNAPSHOTS:,}); give a longer interval")
 
 
 def make_map(log_path: str, method: str, st: BuildSettings) -> tuple:
@@ -283,12 +335,8 @@ def make_map(log_path: str, method: str, st: BuildSettings) -> tuple:
     cfg = load_config(cfg_path, list(st.sets), st.robot)
     calculus = METHODS[method]
     given = method_parameters(method, cfg, calculus, st.preset)
-    log = open_log(log_path, st.options)
-    if st.poses_from:
-        track = open_log(st.poses_from, ReadOptions(pose_source=st.options.pose_source))
-        if not len(track.poses):
-            raise InputError(st.poses_from, "holds no poses to take with --poses")
-        log = dataclasses.replace(log, poses=track.poses, pose_source=f"{track.pose_source} of {st.poses_from}")
+    log = open_inputs(log_path, st)
+    check_snapshots(log, st)
     sensors = resolve_sensors(log.sensors, cfg.sensors, log.path, st.max_range, config_name=cfg_path)
     grid = GridSpec(st.resolution or cfg.resolution, st.bounds or cfg.bounds)
     gate = GateSpec(cfg.min_translation, cfg.min_rotation_deg, st.max_pose_gap)
@@ -305,8 +353,8 @@ def make_map(log_path: str, method: str, st: BuildSettings) -> tuple:
     return result, context
 
 
-def write_map(result, context: dict, stem: str, method: str, st: BuildSettings) -> str:
-    """Complete the report, render and write every output; the summary line."""
+def render_map(result, context: dict, stem: str, method: str, st: BuildSettings) -> tuple[str, dict]:
+    """Complete the report and render every output; the summary line (without the files) and the files."""
     log_path, cfg_path = context["log_path"], context["cfg_path"]
     result.info["reader"] = context["reader"]  # what the reader left out, or put back in time order
     result.info.update({
@@ -324,14 +372,13 @@ def write_map(result, context: dict, stem: str, method: str, st: BuildSettings) 
     })
     files = writers.render(result, stem, list(st.formats), thresholds=st.thresholds, pgm_mode=st.pgm_mode,
                            png_style=st.png_style)
-    writers.write_outputs(files, st.overwrite)
     r = result.info["readings"]
     dropped = ", ".join(f"{n} {why}" for why, n in {**context["reader"]["skipped"], **r["discarded"]}.items())
     reordered = context["reader"]["reordered"]
     return (f"{context['path']}: {method}, {r['used']} of {r['total']} readings used"
             + (f" (dropped: {dropped})" if dropped else "")
             + (f"; {reordered} put back in time order after clock jumps" if reordered else "")
-            + f"; config {cfg_path or 'none'}; wrote {', '.join(files)}")
+            + f"; config {cfg_path or 'none'}"), files
 
 
 @cli.command()

@@ -14,13 +14,16 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from concurrent.futures import ProcessPoolExecutor
 
 from certgrid.fusion import METHODS
 from certgrid.fusion.mapfusion import fuse_maps
 from certgrid.fusion.pipeline import NoReadings
-from certgrid.readers import open_log
 from certgrid.readers.base import InputError
+
+from .common import worker_pool
+
+#: Seconds to wait for a ``--scheduler`` to answer (Dask's own default is 30).
+SCHEDULER_TIMEOUT = 10
 
 
 def windows(span: float, parts: int, start: float | None, end: float | None) -> list[tuple]:
@@ -52,7 +55,10 @@ def run(tasks: list[tuple], st) -> list:
         except ImportError:
             raise InputError("--engine dask", "needs Dask: pip install 'certgrid[dask]'") from None
         if st.scheduler:
-            client = Client(st.scheduler)
+            try:
+                client = Client(st.scheduler, timeout=SCHEDULER_TIMEOUT)
+            except (OSError, ValueError, TypeError) as err:  # unreachable, or not an address
+                raise InputError(st.scheduler, f"cannot connect to the Dask scheduler ({err})") from None
         else:
             client = Client(LocalCluster(n_workers=max(1, st.jobs), threads_per_worker=1, processes=True,
                                          dashboard_address=None))
@@ -60,18 +66,20 @@ def run(tasks: list[tuple], st) -> list:
             futures = [client.submit(part_map, *task, pure=False) for task in tasks]
             return client.gather(futures)
     if st.jobs > 1:
-        with ProcessPoolExecutor(max_workers=st.jobs) as pool:
+        with worker_pool(st.jobs) as pool:
             return list(pool.map(part_map, *zip(*tasks)))
     return [part_map(*task) for task in tasks]
 
 
 def build_in_parts(log_path: str, method: str, st) -> tuple:
     """The map of ``log_path`` built as ``st.parts`` windows and merged; (result, report context)."""
+    from .main import open_inputs
+
     t0 = time.perf_counter()
     calculus = METHODS[method]
     if calculus.combining is None:
         raise InputError(log_path, f"{method} maps cannot be built in parts: {calculus.no_combining}")
-    log = open_log(log_path, st.options)
+    log = open_inputs(log_path, st)  # with the poses of --poses: the windows split their span
     span = float(log.poses.span[1] - log.poses.span[0]) if len(log.poses) else 1.0
     parts = st.parts if st.parts > 1 else 2 * max(1, st.jobs)
     tasks = [(log_path, method, st, w) for w in windows(max(span, 1e-9), parts, st.options.start, st.options.end)]

@@ -751,7 +751,7 @@ def _(tmp, out):
 @case("config: --set of an unknown key")
 def _(tmp, out):
     log = write_csv(tmp, csv_rows())
-    return Bad(build(log, out, "--set", "grid.cellsize=0.1"), tmp / "run.toml", ("unknown key 'grid.cellsize'",))
+    return Bad(build(log, out, "--set", "grid.cellsize=0.1"), Path("--set"), ("unknown key 'grid.cellsize'",))
 
 
 # --- fuse and compare: NPZ, map_server YAML, images -------------------------------------------

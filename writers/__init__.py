@@ -1,16 +1,17 @@
 """Writers: each turns a MapResult into the bytes of one output format.
 
-``write_outputs`` renders every requested format in memory, then writes
+``render`` renders every requested format in memory; ``write_outputs`` writes
 each to a temporary file in the target folder and renames them all into
-place, so a failed run leaves no partial or corrupt file and never touches
-a file the user already has unless ``overwrite`` was asked for.
+place, all or none, so a failed run leaves no partial, corrupt or mixed set of
+files and never touches a file the user already has unless ``overwrite`` was
+asked for.
 """
 from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import tempfile
-
 
 from certgrid.fusion.types import MapResult
 from certgrid.readers.base import InputError
@@ -35,14 +36,20 @@ def output_paths(stem: str, formats: list[str], layers: tuple[str, ...] = ()) ->
 
 
 def check_outputs(paths: list[str], overwrite: bool) -> None:
-    """Fail before any work if an output exists (without ``overwrite``) or
+    """Fail before any work if an output exists (without ``overwrite``), is a folder, or
     its folder is missing."""
     for path in paths:
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder):
             raise InputError(path, f"output folder {folder} does not exist")
-        if os.path.exists(path) and not overwrite:
-            raise InputError(path, "already exists (use --overwrite to replace it)")
+        _check_target(path, overwrite)
+
+
+def _check_target(path: str, overwrite: bool) -> None:
+    if os.path.isdir(path):
+        raise InputError(path, "is a folder; an output must be a file")
+    if os.path.lexists(path) and not overwrite:
+        raise InputError(path, "already exists (use --overwrite to replace it)")
 
 
 def render(result: MapResult, stem: str, formats: list[str], *, thresholds: Thresholds,
@@ -79,22 +86,54 @@ def render(result: MapResult, stem: str, formats: list[str], *, thresholds: Thre
 
 
 def write_outputs(files: dict[str, bytes], overwrite: bool) -> None:
-    """Atomically put every file in place: all temporaries first, then renames."""
-    staged = []
+    """Put every file in place, all or none.
+
+    Each file is staged beside its target; then each existing target is moved aside to a
+    backup and the staged file renamed in.  If anything fails (or a signal arrives) the
+    new files are removed and the backups renamed back, so the user's files end as they
+    were; errors name the target, never a temporary.  A new file gets the mode ``open()``
+    would give it (0o666 less the umask); a replaced file keeps its own.
+    """
+    umask = os.umask(0)
+    os.umask(umask)
+    staged, backups, placed = [], [], []
+    target = "output"
     try:
-        for path, data in files.items():
-            if os.path.exists(path) and not overwrite:
-                raise InputError(path, "already exists (use --overwrite to replace it)")
-            fd, tmp = tempfile.mkstemp(prefix=".certgrid-", suffix=".tmp",
-                                       dir=os.path.dirname(os.path.abspath(path)))
-            staged.append((tmp, path))
+        for target, data in files.items():
+            _check_target(target, overwrite)
+            mode = stat.S_IMODE(os.stat(target).st_mode) if os.path.exists(target) else 0o666 & ~umask
+            fd, tmp = tempfile.mkstemp(prefix=".certgrid-", suffix=".tmp", dir=os.path.dirname(os.path.abspath(target)))
+            staged.append((tmp, target))
+            os.fchmod(fd, mode)
             with os.fdopen(fd, "wb") as f:
                 f.write(data)
-        for tmp, path in staged:
-            os.replace(tmp, path)
-    except OSError as err:
-        raise InputError(err.filename or "output", f"cannot write ({err.strerror})") from None
+        for tmp, target in staged:
+            if os.path.lexists(target):
+                backup = tmp[:-len(".tmp")] + ".old"
+                os.replace(target, backup)
+                backups.append((backup, target))
+            os.replace(tmp, target)
+            placed.append(target)
+    except BaseException as err:
+        for path in placed:
+            _quietly(os.unlink, path)
+        for backup, path in backups:
+            _quietly(os.replace, backup, path)
+        if isinstance(err, OSError):
+            raise InputError(target, f"cannot write ({err.strerror or err})") from None
+        raise
+    else:
+        for backup, _ in backups:
+            _quietly(os.unlink, backup)
     finally:
         for tmp, _ in staged:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+            if os.path.lexists(tmp):
+                _quietly(os.unlink, tmp)
+
+
+def _quietly(action, *paths) -> None:
+    """Best-effort clean-up: a failure here must not hide the error being reported."""
+    try:
+        action(*paths)
+    except OSError:
+        pass
