@@ -57,12 +57,21 @@ class Borenstein(Calculus):
         return 0.0
 
     def integrate(self, beams: Beams) -> None:
+        """The beams in time-ordered batches of about :data:`RAY_PAIRS` (beam, cell) pairs, so each
+        batch's traversal and sort stay in the cache; each batch's updates are folded per cell and
+        applied before the next batch's, which is time order."""
         ex = beams.x + beams.range * np.cos(beams.yaw)
         ey = beams.y + beams.range * np.sin(beams.yaw)
-        ray, cell, last = ray_cells(self.frame.grid, beams.x, beams.y, ex, ey)
+        load = np.cumsum((np.abs(ex - beams.x) + np.abs(ey - beams.y)) / self.frame.grid.resolution + 2)
+        cuts = (np.flatnonzero(np.diff((load // self.RAY_PAIRS).astype(np.int64))) + 1).tolist()
+        for a, b in zip([0] + cuts, cuts + [len(beams)]):
+            self._add_rays(beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], beams.occupied[a:b])
+
+    def _add_rays(self, x0, y0, x1, y1, occupied) -> None:
+        ray, cell, last = ray_cells(self.frame.grid, x0, y0, x1, y1)
         order = stable_order(cell)  # by cell, time order kept within a cell
         cell_sorted = cell[order]
-        step = np.where(last & beams.occupied[ray], HIT, MISS).astype(np.int32)[order]
+        step = np.where(last & occupied[ray], HIT, MISS).astype(np.int32)[order]
         # k equal steps in a row are one clamped add of k times the step
         same = np.ones(len(step), bool)
         same[1:] = (cell_sorted[1:] != cell_sorted[:-1]) | (step[1:] != step[:-1])

@@ -220,9 +220,11 @@ def revisits(n=400, seed=4):
     return Beams(np.arange(n, dtype=np.float64), np.zeros(n, np.int32), x, y, yaw, r, rng.random(n) > 0.05)
 
 
-def test_borenstein_bulk_equals_time_order():
+@pytest.mark.parametrize("batch", [1 << 16, 40])  # one batch of rays, or many small ones
+def test_borenstein_bulk_equals_time_order(batch, monkeypatch):
     beams = revisits()
     calc = make("borenstein")
+    monkeypatch.setattr(calc, "RAY_PAIRS", batch)
     calc.integrate(beams)
     got = calc.result().layers["certainty"]
     ref = sequential_borenstein(beams, calc.frame.grid)
