@@ -245,18 +245,20 @@ class Calculus:
         """(hit cells, free cells) of one scan's traversed cells, each once, a hit winning.
 
         No sort of the traversed cells: every pair writes its position into a
-        frame-sized scratch array at its cell, the hit cells then write -1,
-        and a pair whose own position is there afterwards is the one free
-        entry of its cell (whichever pair won the write).
+        frame-sized scratch array at its cell, the hit cells then write their
+        own negative marks, and a pair whose own position (or mark) is there
+        afterwards is the one free (or hit) entry of its cell, whichever pair
+        won the write.
         """
         if not hasattr(self, "_owner"):
             self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
         owner = self._owner
         order = np.arange(len(cells), dtype=np.int32)
         hit_cells = cells[hit]  # at most one a beam
+        mark = -1 - order[:len(hit_cells)]  # negative: no free pair matches a hit cell's mark
         owner[cells] = order
-        owner[hit_cells] = -1 - order[:len(hit_cells)]  # a hit's mark: negative, so no free pair matches
-        hits = hit_cells[owner.take(hit_cells) == -1 - order[:len(hit_cells)]]  # each hit cell once
+        owner[hit_cells] = mark
+        hits = hit_cells[owner.take(hit_cells) == mark]  # each hit cell once
         return hits, cells.take(np.flatnonzero(owner.take(cells) == order))
 
     def gaussian_cells(self, px: np.ndarray, py: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
