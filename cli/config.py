@@ -144,6 +144,9 @@ def _sensor(name: str, table: dict, at) -> Sensor:
             raise InputError(at(f"sensors.{name}", key), f"'sensors.{name}.{key}' must not be negative")
     if "max_range" in values and values["max_range"] <= 0:
         raise InputError(at(f"sensors.{name}", "max_range"), f"'sensors.{name}.max_range' must be positive")
+    if values.get("min_range", 0.0) >= values.get("max_range", float("inf")):
+        raise InputError(at(f"sensors.{name}", "min_range"), f"'sensors.{name}.min_range' = {values['min_range']:g} "
+                         f"must be below its max_range {values['max_range']:g}")
     if "sigma" in values and values["sigma"] <= 0:
         raise InputError(at(f"sensors.{name}", "sigma"), f"'sensors.{name}.sigma' must be positive")
     nr = values.get("no_return")

@@ -94,6 +94,9 @@ class _Columns:
         if "time" not in cols:
             raise InputError(name, "line 1: no 'time' column in the header "
                              f"(found: {', '.join(cols) or 'nothing'})")
+        twice = sorted({c for c in cols if cols.count(c) > 1 and c})
+        if twice:
+            raise InputError(name, f"line 1: column '{twice[0]}' appears more than once in the header")
         self.index = {c: i for i, c in enumerate(cols)}
         has_pose = [c in self.index for c in POSE_COLUMNS]
         has_reading = [c in self.index for c in READING_COLUMNS]

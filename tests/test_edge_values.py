@@ -47,3 +47,14 @@ def test_a_parameter_out_of_range_says_its_bound(tmp_path, run):
     assert res.exit_code == 1 and "'delta_r' = -1 must be at least 1e-06" in res.stderr
     res = run("build", log, "-c", cfg, "-o", f"{tmp_path}/")
     assert res.exit_code == 1 and "'p_e' = 0.7 must be between 0 and 0.5" in res.stderr
+
+
+def test_min_range_above_max_range_and_a_repeated_column_are_refused(tmp_path, run):
+    cfg = write(tmp_path / "c.toml", "[sensors.s0]\nkind = \"sonar\"\nmin_range = 5.0\nmax_range = 3.0\n")
+    log = ROOT / "sample_logs" / "corridor.csv"
+    res = run("build", log, "-c", cfg, "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1 and "'sensors.s0.min_range' = 5 must be below its max_range 3" in res.stderr
+    twice = write(tmp_path / "t.csv", "time,x,y,yaw,time\n0,0,0,0,1\n")
+    res = run("build", twice, "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1 and "line 1: column 'time' appears more than once" in res.stderr
+    assert files_in(tmp_path / "out") == []
