@@ -10,6 +10,7 @@ import os
 import re
 import signal
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from importlib.metadata import PackageNotFoundError, version
 
 import click
@@ -198,14 +199,18 @@ def _worker_signals() -> None:
 @contextlib.contextmanager
 def worker_pool(jobs: int):
     """A pool of ``jobs`` worker processes.  If the body fails or is interrupted (SIGINT,
-    SIGTERM), pending work is cancelled and the workers are stopped at once, not waited for."""
+    SIGTERM), pending work is cancelled and the workers are stopped at once, not waited for;
+    a worker the system killed (out of memory, most often) is an InputError, not a traceback."""
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
     try:
         yield pool
-    except BaseException:
+    except BaseException as err:
         pool.shutdown(wait=False, cancel_futures=True)
         for child in multiprocessing.active_children():  # this process's own workers
             child.terminate()
+        if isinstance(err, BrokenProcessPool):
+            raise InputError("--jobs", "a worker process was killed (by the system: out of memory?); "
+                                       "the maps it and the others were building were not written") from None
         raise
     finally:
         pool.shutdown(wait=True)

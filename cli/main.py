@@ -221,7 +221,8 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
                 layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
                 writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
         parallel = jobs > 1 and len(todo) > 1 and parts == 1 and engine == "local"
-        failed = _run_jobs(todo, settings, quiet, parallel)
+        with readable_errors():  # a worker the system killed
+            failed = _run_jobs(todo, settings, quiet, parallel)
     finally:
         remove_empty(sorted(created, key=len, reverse=True))  # deepest first
     if failed:

@@ -1,7 +1,12 @@
 """Extreme but legal values: what the map then says, and the errors for the illegal ones."""
 import math
+import os
+import signal
 
 import numpy as np
+import pytest
+
+from certgrid.readers.base import InputError
 
 from conftest import ROOT, files_in, write
 
@@ -58,3 +63,14 @@ def test_min_range_above_max_range_and_a_repeated_column_are_refused(tmp_path, r
     res = run("build", twice, "-o", f"{tmp_path}/out/")
     assert res.exit_code == 1 and "line 1: column 'time' appears more than once" in res.stderr
     assert files_in(tmp_path / "out") == []
+
+
+def _killed(_):
+    os.kill(os.getpid(), signal.SIGKILL)  # as the kernel's out-of-memory killer does
+
+
+def test_a_worker_killed_by_the_system_is_one_error_not_a_traceback():
+    from certgrid.cli.common import worker_pool
+    with pytest.raises(InputError, match="--jobs: a worker process was killed"):
+        with worker_pool(2) as pool:
+            list(pool.map(_killed, [1, 2]))
