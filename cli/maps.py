@@ -133,11 +133,9 @@ def load_npz(path: str) -> tuple[MapResult, dict, float]:
     """A certgrid NPZ (:func:`certgrid.writers.npz.load`), its parameters and its origin yaw (radians),
     which the MapResult's grid cannot hold; an InputError for a map beyond :data:`MAX_COORD`."""
     result, params = npz.load(path)
-    with np.load(path, allow_pickle=False) as z:  # checked by npz.load: 3 finite numbers
-        yaw = float(z["origin"][2])
     g = result.grid
     check_geometry(path, (g.origin_x, g.origin_y), g.resolution, g.shape)
-    return result, params, yaw
+    return result, params, result.info["origin_yaw"]
 
 
 def load(path: str) -> Map:

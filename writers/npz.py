@@ -125,7 +125,8 @@ def _first_line(err: BaseException) -> str:
 
 
 def load(path: str) -> tuple[MapResult, dict]:
-    """A certgrid NPZ as (MapResult, parameters); an InputError for anything else.
+    """A certgrid NPZ as (MapResult, parameters); an InputError for anything else.  The origin's
+    yaw, which the MapResult's grid cannot hold, is its ``info["origin_yaw"]`` (radians).
 
     Never unpickles: an archive holding object arrays is refused.  Every member is
     checked before it is read (:func:`check_members`) and every array after (shapes,
@@ -197,5 +198,5 @@ def load(path: str) -> tuple[MapResult, dict]:
     h, w = occupancy.shape
     grid = Grid(float(origin[0]), float(origin[1]), float(resolution), w, h)
     result = MapResult(grid, str(data["method"]), occupancy.astype(np.float32), observed.astype(bool), layers,
-                       {"parameters": params})
+                       {"parameters": params, "origin_yaw": float(origin[2])})  # the grid has no yaw
     return result, params
