@@ -9,19 +9,7 @@ import pytest
 from certgrid.readers.base import InputError
 
 from conftest import ROOT, files_in, write
-
-POINTS_TOML = """\
-[grid]
-resolution = 0.1
-bounds = [-0.05, -0.55, 3.05, 0.55]
-[sensors.cam]
-kind = "points"
-x = 0.0
-y = 0.0
-yaw_deg = 0.0
-max_range = 3.0
-sigma = {sigma}
-"""
+from test_fusion import POINTS_TOML  # a stereo camera at the origin, 10 cm cells, sigma 0.1 m
 
 
 def test_a_point_sharper_than_a_cell_never_clears_its_own_cell(tmp_path, run):
@@ -30,7 +18,7 @@ def test_a_point_sharper_than_a_cell_never_clears_its_own_cell(tmp_path, run):
     must not be called free either. The point sits 0.03 m off its cell's centre."""
     log = write(tmp_path / "p.csv", "time,x,y,yaw,sensor,range,bearing\n0,0,0,0,cam,1.03,0\n")
     for sigma in (0.005, 1e-300):
-        cfg = write(tmp_path / "p.toml", POINTS_TOML.format(sigma=sigma))
+        cfg = write(tmp_path / "p.toml", POINTS_TOML.replace("sigma = 0.1", f"sigma = {sigma}"))
         res = run("build", log, "-c", cfg, "-o", f"{tmp_path}/", "-q", "--overwrite")
         assert res.exit_code == 0 and res.stderr == "", res.output
         lo = np.load(tmp_path / "p.npz")["log_odds"][5]
