@@ -26,7 +26,7 @@ from certgrid.readers.base import Sensor
 
 from .calculus import Calculus
 from .folds import compose_clamped_add, fold_runs, stable_order
-from .geometry import Frame, ray_cells
+from .geometry import Frame, batches, ray_cells, ray_lengths
 from .types import Beams, MapResult
 
 D002 = "002_ff6b5738dd6117c9.txt"
@@ -62,9 +62,7 @@ class Borenstein(Calculus):
         applied before the next batch's, which is time order."""
         ex = beams.x + beams.range * np.cos(beams.yaw)
         ey = beams.y + beams.range * np.sin(beams.yaw)
-        load = np.cumsum((np.abs(ex - beams.x) + np.abs(ey - beams.y)) / self.frame.grid.resolution + 2)
-        cuts = (np.flatnonzero(np.diff((load // self.RAY_PAIRS).astype(np.int64))) + 1).tolist()
-        for a, b in zip([0] + cuts, cuts + [len(beams)]):
+        for a, b in batches(ray_lengths(self.frame.grid, beams.x, beams.y, ex, ey), self.RAY_PAIRS):
             self._add_rays(beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], beams.occupied[a:b])
 
     def _add_rays(self, x0, y0, x1, y1, occupied) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 
 from certgrid.readers.base import CONE_KINDS, Sensor
 
-from .geometry import ConeBlock, Frame, cone_blocks, ray_cells
+from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths
 from .types import Beams, MapResult, Param
 
 __all__ = ["Calculus", "lobe_model"]
@@ -201,11 +201,9 @@ class Calculus:
         ends = np.r_[starts[1:], len(beams)]
         ex = beams.x + beams.range * np.cos(beams.yaw)
         ey = beams.y + beams.range * np.sin(beams.yaw)
-        cells = (np.abs(ex - beams.x) + np.abs(ey - beams.y)) / self.frame.grid.resolution + 2
-        load = np.cumsum(np.add.reduceat(cells, starts)) if len(starts) else np.zeros(0)
-        batch = (load // self.RAY_PAIRS).astype(np.int64)
-        cuts = np.flatnonzero(np.diff(batch)) + 1
-        for s0, s1 in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(starts)].tolist()):
+        cells = ray_lengths(self.frame.grid, beams.x, beams.y, ex, ey)
+        per_scan = np.add.reduceat(cells, starts) if len(starts) else np.zeros(0)
+        for s0, s1 in batches(per_scan, self.RAY_PAIRS):
             a, b = int(starts[s0]), int(ends[s1 - 1])
             ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
             hit = last & beams.occupied[a:b][ray]

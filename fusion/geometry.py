@@ -24,7 +24,7 @@ from typing import Iterator
 
 import numpy as np
 
-__all__ = ["Grid", "Frame", "ConeBlock", "cone_blocks", "ray_cells", "HEADING_CLASSES"]
+__all__ = ["Grid", "Frame", "ConeBlock", "cone_blocks", "ray_cells", "ray_lengths", "batches", "HEADING_CLASSES"]
 
 #: Heading classes of the cone templates (360 / 32 = 11.25 degrees each).
 HEADING_CLASSES = 32
@@ -333,3 +333,17 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     walked = count > 0
     last[(np.cumsum(count) - 1)[walked]] = end_inside[walked]
     return ray, cell, last
+
+
+def ray_lengths(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray) -> np.ndarray:
+    """About how many cells each segment's walk holds (its Manhattan length in cells, plus 2)."""
+    return (np.abs(x1 - x0) + np.abs(y1 - y0)) / grid.resolution + 2
+
+
+def batches(load: np.ndarray, per_batch: float) -> list[tuple[int, int]]:
+    """Consecutive ``(start, end)`` index ranges over ``load`` whose loads sum to about
+    ``per_batch`` each (a range holds at least one item; none for an empty ``load``)."""
+    if not len(load):
+        return []
+    cuts = (np.flatnonzero(np.diff((np.cumsum(load) // per_batch).astype(np.int64))) + 1).tolist()
+    return list(zip([0] + cuts, cuts + [len(load)]))
