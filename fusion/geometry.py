@@ -200,13 +200,17 @@ def cone_blocks(frame: Frame, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray,
     radius = np.ceil(reach / res).astype(np.int64)
     radius = -(-radius // RADIUS_STEP) * RADIUS_STEP
     width = 2 * math.pi / HEADING_CLASSES
-    heading = np.floor((yaw + math.pi) / width).astype(np.int64) % HEADING_CLASSES
-    centre = (heading + 0.5) * width - math.pi
-    within = ((yaw - centre + math.pi) % (2 * math.pi) - math.pi).astype(np.float32)  # heading in its class
-    cos, sin = np.cos(centre), np.sin(centre)
+    turns = (yaw + math.pi) / width  # class widths from -pi: any yaw, wrapped or not
+    whole = np.floor(turns)
+    heading = whole.astype(np.int64) % HEADING_CLASSES
+    within = ((turns - whole - 0.5) * width).astype(np.float32)  # heading in its class, from its centre
+    centres = (np.arange(HEADING_CLASSES) + 0.5) * width - math.pi
+    cos, sin = np.cos(centres)[heading], np.sin(centres)[heading]
     px = (fx * cos + fy * sin).astype(np.float32)  # sensor offset in the class frame
     py = (fy * cos - fx * sin).astype(np.float32)
     key = radius * HEADING_CLASSES + heading
+    if key.max(initial=0) < 1 << 16:
+        key = key.astype(np.uint16)  # numpy's stable sort of 16-bit keys is a radix sort: 10x faster
     order = np.argsort(key, kind="stable")
     keys, starts = np.unique(key[order], return_index=True)
     ends = np.append(starts[1:], len(order))

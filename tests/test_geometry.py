@@ -29,7 +29,7 @@ def test_cone_blocks_cover_every_lobe_cell_with_exact_geometry(seed):
     n = 25
     sx = rng.uniform(-1.3, 2.7, n)
     sy = rng.uniform(0.7, 3.7, n)
-    yaw = rng.uniform(-math.pi, math.pi, n)
+    yaw = rng.uniform(-math.pi, math.pi, n) + 2 * math.pi * rng.integers(-2, 3, n)  # headings need no wrapping
     reach = rng.uniform(0.05, 1.5, n)
     frame = Frame.for_reach(grid, 1.5)
     found = {k: {} for k in range(n)}
