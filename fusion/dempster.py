@@ -14,10 +14,10 @@ log(1 - m_R(O) - m_R(E)) — and a chunk of readings is one scatter-add per
 layer, in any order.  They are float64: the masses come back as
 differences of commonalities, and the map must match eq 15-16 applied
 reading by reading to 1e-9.  The third is kept as its excess over the
-first two, log(1 - m_R(O) - m_R(E)) - log(1 - m_R(O)) - log(1 - m_R(E)) =
-log(1 - m_R(O) m_R(E) / ((1 - m_R(O)) (1 - m_R(E)))), which is zero unless a
-reading gives a cell both masses (the band just short of its range): each
-sum then only visits the pairs that change it.
+first, log(1 - m_R(O) - m_R(E)) - log(1 - m_R(E)) = log(1 - m_R(O) / (1 - m_R(E))),
+which, like the second, is zero unless the reading gives the cell an
+occupied mass (the band around its range): each sum then only visits the
+pairs that change it, and the two band sums visit the same pairs.
 
 Laser and point sensors: the end cell of a ray gets m(O) = k_O, the cells
 it passes through m(E) = k_E, each once per scan (a hit wins).
@@ -78,29 +78,23 @@ class Dempster(Evidence):
         super().__init__(frame, sensors, params_by_sensor)
         self.q_o = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(E))
         self.q_e = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O))
-        self.q_both = np.zeros(frame.size, np.float64)  # log(1 - m_R(O) - m_R(E)) less the two above, summed
+        self.q_oe_over_o = np.zeros(frame.size, np.float64)  # sum of log(1 - m_R(O) / (1 - m_R(E)))
 
     def evidence(self):
-        return [(self.q_o, 0.0), (self.q_e, 0.0), (self.q_both, 0.0)]
-
-    def q_oe(self) -> np.ndarray:
-        """The sum of log(1 - m_R(O) - m_R(E)) (log Q(O,E))."""
-        return self.q_o + self.q_e + self.q_both
+        return [(self.q_o, 0.0), (self.q_e, 0.0), (self.q_oe_over_o, 0.0)]
 
     def accumulate(self, cells, m_o, m_e, weight) -> None:
         """Commonalities multiply: each log-commonality sum gains w log(1 - mass)."""
         np.add.at(self.q_o, cells, weighted_log1m(m_e, weight))  # where m_e = 0 it adds log 1 = 0
-        cells, weight, m_o, m_e = picked(m_o > 0, cells, weight, m_o, m_e)
+        cells, weight, m_o, m_e = picked(m_o > 0, cells, weight, m_o, m_e)  # the band
         np.add.at(self.q_e, cells, weighted_log1m(m_o, weight))
-        cells, weight, o, e = picked(m_e > 0, cells, weight, m_o, m_e)  # both masses: the band
-        if len(cells):
-            o, e = o.astype(np.float64), e.astype(np.float64)
-            np.add.at(self.q_both, cells, weighted_log1m(o * e / ((1.0 - o) * (1.0 - e)), weight))
+        np.add.at(self.q_oe_over_o, cells, weighted_log1m(m_o / (1.0 - m_e.astype(np.float64)), weight))
 
     def result(self) -> MapResult:
         crop = self.frame.crop
-        q_oe = crop(self.q_oe())
-        m_o, m_e, m_u = masses(crop(self.q_o), crop(self.q_e), q_oe)
+        q_o, q_e = crop(self.q_o), crop(self.q_e)
+        q_oe = q_o + crop(self.q_oe_over_o)  # log Q(O,E), the sum of log(1 - m_R(O) - m_R(E))
+        m_o, m_e, m_u = masses(q_o, q_e, q_oe)
         return dempster_map(self.frame.grid, m_o, m_e, m_u, q_oe != 0)
 
     @classmethod
