@@ -120,20 +120,19 @@ class PoseTrack:
             n = len(t)
             return (np.full(n, self.x[0]), np.full(n, self.y[0]), np.full(n, self.yaw[0]), inside)
         k = np.clip(np.searchsorted(self.time, t, side="right") - 1, 0, len(self.time) - 2)
-        per_s, dx, dy, turn = self._segments
+        per_s, turn = self._segments
         w = np.clip((t - self.time[k]) * per_s[k], 0.0, 1.0)
-        x = self.x[k] + w * dx[k]
-        y = self.y[k] + w * dy[k]
+        x = self.x[k] + w * (self.x[k + 1] - self.x[k])
+        y = self.y[k] + w * (self.y[k + 1] - self.y[k])
         yaw = wrap_angle(self.yaw[k] + w * turn[k])
         return x, y, yaw, inside
 
     @functools.cached_property
-    def _segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per pose interval: 1 / its length (0 for two poses at one time), its x and y steps
-        and its turn along the shortest arc; worked out once, not once a reading."""
+    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per pose interval: 1 / its length (0 for two poses at one time) and its turn along
+        the shortest arc (a float modulo, the slow part), worked out once, not once a reading."""
         dt = np.diff(self.time)
-        per_s = np.divide(1.0, dt, out=np.zeros_like(dt), where=dt > 0)
-        return per_s, np.diff(self.x), np.diff(self.y), wrap_angle(np.diff(self.yaw))
+        return np.divide(1.0, dt, out=np.zeros_like(dt), where=dt > 0), wrap_angle(np.diff(self.yaw))
 
     def gap(self, t: np.ndarray) -> np.ndarray:
         """Length (s) of the pose interval each time falls in; 0 at a pose's own time."""
