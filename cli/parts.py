@@ -35,7 +35,8 @@ def windows(span: float, parts: int, start: float | None, end: float | None) -> 
 
 
 def part_map(log_path: str, method: str, st, window: tuple):
-    """The map of one window, or None when the window holds no usable reading."""
+    """``(map, report context)`` of one window, or ``(None, readings)`` when the window holds no
+    usable reading (what it held still counts in the merged report)."""
     from .common import keep_freed_memory
     from .main import make_map  # the worker's own import; main imports this module lazily
 
@@ -43,8 +44,8 @@ def part_map(log_path: str, method: str, st, window: tuple):
     options = dataclasses.replace(st.options, start=window[0], end=window[1])
     try:
         return make_map(log_path, method, dataclasses.replace(st, options=options, quiet=True, parts=1))
-    except NoReadings:
-        return None
+    except NoReadings as empty:
+        return None, empty.readings
 
 
 def run(tasks: list[tuple], st) -> list:
@@ -83,28 +84,29 @@ def build_in_parts(log_path: str, method: str, st) -> tuple:
     span = float(log.poses.span[1] - log.poses.span[0]) if len(log.poses) else 1.0
     parts = st.parts if st.parts > 1 else 2 * max(1, st.jobs)
     tasks = [(log_path, method, st, w) for w in windows(max(span, 1e-9), parts, st.options.start, st.options.end)]
-    built = [b for b in run(tasks, st) if b is not None]
+    results = run(tasks, st)
+    built = [(m, context) for m, context in results if m is not None]
+    counted = [m.info["readings"] if m is not None else readings for m, readings in results]
     if not built:
         raise NoReadings(log.path, "no part of the log gave a reading to integrate")
     maps = [m for m, _ in built]
     params = maps[0].info["parameters"]
     result = fuse_maps(calculus, maps, params, [log_path] * len(maps))
-    result.info.update(_merged_info(maps, params, time.perf_counter() - t0))
+    result.info.update(_merged_info(maps, counted, params, time.perf_counter() - t0))
     result.info["engine"] = {"name": st.engine, "parts": len(tasks), "parts_with_readings": len(maps),
                              "scheduler": st.scheduler, "windows": [list(w) for _, _, _, w in tasks]}
     context = dict(built[0][1])
-    skipped: dict = {}
-    for _, part in built:
-        for why, n in part["reader"]["skipped"].items():
-            skipped[why] = skipped.get(why, 0) + n
-    context["reader"] = {"skipped": skipped, "reordered": sum(part["reader"]["reordered"] for _, part in built)}
+    # what the reader left out of the whole window, as one build would say: each part's reader
+    # counts the other parts' readings as outside its own window, and file-wide skips once each
+    context["reader"] = {"skipped": dict(log.skipped), "reordered": int(log.reordered)}
     return result, context
 
 
-def _merged_info(maps: list, params: dict, wall: float) -> dict:
+def _merged_info(maps: list, counted: list[dict], params: dict, wall: float) -> dict:
+    """The merged report of the parts' maps; ``counted`` holds every part's reading counts,
+    the parts without a map included."""
     readings = {"total": 0, "used": 0, "discarded": {}}
-    for m in maps:
-        r = m.info["readings"]
+    for r in counted:
         readings["total"] += r["total"]
         readings["used"] += r["used"]
         for why, n in r["discarded"].items():

@@ -38,7 +38,15 @@ DEFAULT_NO_RETURN = {"sonar": "discard", "infrared": "discard", "laser": "clear"
 
 
 class NoReadings(InputError):
-    """The log (or the part of it asked for) gave no reading to integrate."""
+    """The log (or the part of it asked for) gave no reading to integrate; ``readings`` holds
+    the counts of what it did give (total, used, discarded by reason), as a map's report would."""
+
+    def __init__(self, where: str, problem: str, readings: dict | None = None):
+        super().__init__(where, problem)
+        self.readings = readings or {"total": 0, "used": 0, "discarded": {}}
+
+    def __reduce__(self):
+        return type(self), (self.where, self.problem, self.readings)
 
 
 @dataclass(frozen=True)
@@ -362,15 +370,17 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
         t_integrate += t0 - t1
         if progress is not None:
             progress(len(chunk))
+    readings = {"total": counts.total, "used": counts.used, "discarded": dict(counts.dropped)}
     if counts.total == 0:
-        raise NoReadings(log.path, "the log holds no range readings")
+        raise NoReadings(log.path, "the log holds no range readings", readings)
     if counts.dropped.get("outside pose span", 0) == counts.total:
         p0, p1 = log.poses.span
         raise NoReadings(log.path, f"no reading falls inside the pose track's time span "
-                         f"(poses {p0:.3f} to {p1:.3f} s, readings {counts.first:.3f} to {counts.last:.3f} s)")
+                         f"(poses {p0:.3f} to {p1:.3f} s, readings {counts.first:.3f} to {counts.last:.3f} s)",
+                         readings)
     if counts.used == 0:
         why = ", ".join(f"{n} {k}" for k, n in counts.dropped.items())
-        raise NoReadings(log.path, f"no reading could be used ({why})")
+        raise NoReadings(log.path, f"no reading could be used ({why})", readings)
     result = _combined(calculus, calcs, names, params)
     if snapshot_every:
         snapshots.append((counts.last, MapResult(result.grid, result.method, result.occupancy, result.observed)))
@@ -378,7 +388,7 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
     result.info.update({
         "parameters": params[0] if len(params) == 1 or all(p == params[0] for p in params) else
         {s.name: p for s, p in zip(sensors, params)},
-        "readings": {"total": counts.total, "used": counts.used, "discarded": dict(counts.dropped)},
+        "readings": readings,
         "cell_updates": int(sum(c.cell_updates for c in calcs)),
         "footprint_cells": int(sum(c.footprint_cells for c in calcs)),
         "timings": {"read_s": t_read, "integrate_s": t_integrate,

@@ -35,6 +35,11 @@ class InputError(Exception):
         self.where = where
         self.problem = problem
 
+    def __reduce__(self):
+        """Pickled as its parts, so an error raised in a ``--jobs`` or Dask worker reaches certgrid's
+        own process as the same error (by default an exception is rebuilt from its one message)."""
+        return type(self), (self.where, self.problem)
+
 
 def one_line(text) -> str:
     """``text`` with line breaks and other control characters escaped (``\\n``, ``\\x07``).
