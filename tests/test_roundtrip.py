@@ -93,3 +93,19 @@ def test_sample_corridor_builds_a_map_of_its_world(tmp_path, run):
             near_wall |= truth_at(ii + di, jj + dj) == 100
     assert len(ii) > 300 and near_wall.mean() > 0.9
     assert (truth_at(fi, fj) == 0).mean() > 0.97  # free cells are in the corridor
+
+
+@pytest.mark.parametrize("stem", ["a: b", "c #d", "- e", "[f]", "{g}", "h'i\"j", "ü ñ", "plain_1.x"])
+def test_yaml_names_its_image_whatever_the_stem(tmp_path, run, stem):
+    """The YAML's image is a YAML string that reads back as the PGM's name (quoted where a plain
+    scalar would not: ': ' and ' #' would cut it, a leading '-' or bracket would not be a string)."""
+    import yaml
+
+    cfg = write(tmp_path / "o.toml", SONAR)
+    log = obstacle_log(tmp_path / "o.csv")
+    (tmp_path / "out").mkdir()
+    r = run("build", log, "--config", cfg, "-o", str(tmp_path / "out" / stem), "-f", "pgm", "-q")
+    assert r.exit_code == 0, r.output
+    doc = yaml.safe_load((tmp_path / "out" / f"{stem}.yaml").read_text(encoding="utf-8"))
+    assert doc["image"] == f"{stem}.pgm"
+    assert load_map(str(tmp_path / "out" / f"{stem}.yaml")).occupancy.shape == (25, 40)

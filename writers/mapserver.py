@@ -15,6 +15,8 @@ The top image row is the largest y.
 """
 from __future__ import annotations
 
+import json
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +67,7 @@ def render(result: MapResult, image_name: str, thresholds: Thresholds, mode: str
     h, w = pixels.shape
     pgm = b"P5\n%d %d\n255\n" % (w, h) + pixels.tobytes()
     g = result.grid
-    yaml = (f"image: {image_name}\n"
+    yaml = (f"image: {_text(image_name)}\n"
             f"mode: {mode}\n"
             f"resolution: {_num(g.resolution)}\n"
             f"origin: [{_num(g.origin_x)}, {_num(g.origin_y)}, 0.0]\n"
@@ -77,3 +79,13 @@ def render(result: MapResult, image_name: str, thresholds: Thresholds, mode: str
 
 def _num(v: float) -> str:
     return repr(float(v))
+
+
+def _text(name: str) -> str:
+    """A YAML scalar for a file name: plain where YAML reads it back as that string, else
+    double-quoted (a JSON string is a valid YAML double-quoted scalar), so a name with
+    ``: ``, `` #``, a leading ``-`` or brackets still names its image."""
+    return name if _PLAIN.fullmatch(name) else json.dumps(name)
+
+
+_PLAIN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
