@@ -15,6 +15,7 @@ from certgrid import writers
 from certgrid.fusion import METHODS
 from certgrid.fusion.mapfusion import fuse_maps, union_grid
 from certgrid.fusion.pipeline import MAX_CELLS
+from certgrid.fusion.types import check_value
 from certgrid.readers.base import InputError
 
 from . import maps as mapfiles
@@ -30,6 +31,13 @@ def parse_band(ctx, param, value):
     if not 0 <= lo <= hi <= 1:
         raise click.BadParameter("expected 0 <= LOW <= HIGH <= 1")
     return lo, hi
+
+
+def stored(calculus, name: str, params: dict, path: str):
+    """A parameter the fusion reads from a map's stored ones (its default if absent), checked as a
+    config value is: a map file is input like any other."""
+    spec = next(p for p in calculus.params if p.name == name)
+    return check_value(spec, params.get(name, spec.default_for(None)), f"{path}: its parameters")
 
 
 def check_layers(calculus, params: dict, loaded, paths) -> None:
@@ -118,7 +126,7 @@ def fuse(ctx, maps, method, prior, rule, threshold, band, output, formats, overw
         calculus = METHODS[name]
         params = dict(loaded[0][1])
         if name == "bayes":
-            priors = {p.get("prior", 0.5) for _, p, _ in loaded}
+            priors = {stored(calculus, "prior", p, path) for path, (_, p, _) in zip(maps, loaded)}
             if prior is not None:
                 params["prior"] = prior
             elif len(priors) > 1:
@@ -127,7 +135,7 @@ def fuse(ctx, maps, method, prior, rule, threshold, band, output, formats, overw
             else:
                 params["prior"] = priors.pop()
         if name == "fuzzy":
-            params.setdefault("safe_set", "conservative")
+            params["safe_set"] = stored(calculus, "safe_set", params, maps[0])
         rules = {"rule": rule, "threshold": threshold, "band": band} if name == "bayes" else {}
         check_layers(calculus, params, loaded, maps)
         result = fuse_maps(calculus, [r for r, _, _ in loaded], params, list(maps), **rules)

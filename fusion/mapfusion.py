@@ -20,6 +20,11 @@ from .types import MapResult
 
 __all__ = ["union_grid", "embed", "fuse_maps"]
 
+#: How far from a whole number of cells two origins may lie and still share a lattice (as
+#: ``certgrid diff`` and ``compare`` allow): float64 origins of maps far from the map frame's
+#: origin carry rounding of about 1e-6 cells at 1e10 cells.
+CELL_TOL = 1e-4
+
 
 def union_grid(grids: list[Grid], where: list[str]) -> Grid:
     """The grid covering every grid; an InputError unless they share resolution and cell lattice."""
@@ -29,7 +34,7 @@ def union_grid(grids: list[Grid], where: list[str]) -> Grid:
             raise InputError(name, f"resolution {g.resolution} m differs from {first.resolution} m of {where[0]}")
         for a, b in ((g.origin_x, first.origin_x), (g.origin_y, first.origin_y)):
             cells = (a - b) / first.resolution
-            if abs(cells - round(cells)) > 1e-6:
+            if abs(cells - round(cells)) > CELL_TOL:
                 raise InputError(name, f"origin is not a whole number of cells from {where[0]}'s "
                                  f"({cells:.4f} cells apart)")
     r = first.resolution

@@ -220,3 +220,42 @@ def test_fuse_names_a_layer_of_the_wrong_shape(tmp_path, run, m):
     refused(run("fuse", m, bad, "-o", tmp_path / "f"), bad, "layer 'log_odds' has shape (19, 30), not the "
                                                           "map's (20, 30)")
     assert not list(tmp_path.glob("f.*"))
+
+
+# 7. what fuse reads from a map's stored parameters and layers is checked as input
+
+@pytest.mark.parametrize("prior, words", [
+    ("null", "'prior' must be a number, not None"), ('"x"', "'prior' must be a number, not 'x'"),
+    ("[0.5]", "not [0.5]"), ("true", "not True"), ("1.5", "'prior' = 1.5 must be between 1e-06 and 0.999999"),
+])
+def test_fuse_checks_the_stored_prior(tmp_path, run, m, prior, words):
+    bad = write_npz(tmp_path / "bad.npz", parameters=np.array(f'{{"prior": {prior}}}'))
+    for maps in ((m, bad), (bad, bad)):  # beside a good map, and fused with itself (it was all NaN)
+        refused(run("fuse", *maps, "-o", tmp_path / "f"), bad, "its parameters", words)
+    assert not list(tmp_path.glob("f.*"))
+
+
+def test_fuse_checks_the_stored_safe_set(tmp_path, run):
+    f = write_npz(tmp_path / "f.npz", method="fuzzy", mu_occupied=np.zeros((20, 30)), mu_empty=np.zeros((20, 30)),
+                  parameters=np.array('{"safe_set": "lax"}'))
+    refused(run("fuse", f, f, "-o", tmp_path / "g"), f, "'safe_set' = 'lax' is not one of")
+
+
+@pytest.mark.parametrize("value", [np.inf, -np.inf, np.nan])
+def test_a_layer_must_be_finite(tmp_path, run, m, value):
+    log_odds = np.zeros((20, 30))
+    log_odds[3, 4] = value
+    bad = write_npz(tmp_path / "bad.npz", log_odds=log_odds)
+    refused(run("fuse", m, bad, "-o", tmp_path / "f"), bad, "layer 'log_odds' must hold finite numbers")
+    assert not list(tmp_path.glob("f.*"))
+
+
+def test_far_origins_on_one_lattice_are_on_it(tmp_path, run, m):
+    """Origins 1e9 m out carry float64 rounding of about 1e-6 cells; diff and fuse agree they share a lattice."""
+    a = write_npz(tmp_path / "a.npz", origin=(1e9, 1e9, 0.0))
+    b = write_npz(tmp_path / "b.npz", origin=(1e9 + 2.0, 1e9, 0.0))
+    assert run("diff", a, b).exit_code == 0
+    r = run("fuse", a, b, "-o", tmp_path / "f", "-f", "npz", "-q")
+    assert r.exit_code == 0, r.stderr
+    off = write_npz(tmp_path / "off.npz", origin=(1e9 + 2.03, 1e9, 0.0))
+    refused(run("fuse", a, off, "-o", tmp_path / "g"), off, "not a whole number of cells", "0.3000 cells")

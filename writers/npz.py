@@ -192,8 +192,10 @@ def load(path: str) -> tuple[MapResult, dict]:
     for k, v in data.items():
         if k in _FIXED or v.shape != occupancy.shape:
             continue  # not a grid layer: a table (tbf's points) or a group's map, kept in the file only
-        if v.dtype.kind not in "biuf" or (v.dtype.kind == "f" and np.isnan(v).any()):
-            raise bad(f"layer '{k}' must hold numbers, not NaN or {v.dtype}")
+        if v.dtype.kind not in "biuf":
+            raise bad(f"layer '{k}' must hold numbers, not {v.dtype}")
+        if v.dtype.kind == "f" and not np.isfinite(v).all():
+            raise bad(f"layer '{k}' must hold finite numbers, not NaN or infinity")
         layers[k] = v
     h, w = occupancy.shape
     grid = Grid(float(origin[0]), float(origin[1]), float(resolution), w, h)
