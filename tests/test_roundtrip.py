@@ -109,3 +109,19 @@ def test_yaml_names_its_image_whatever_the_stem(tmp_path, run, stem):
     doc = yaml.safe_load((tmp_path / "out" / f"{stem}.yaml").read_text(encoding="utf-8"))
     assert doc["image"] == f"{stem}.pgm"
     assert load_map(str(tmp_path / "out" / f"{stem}.yaml")).occupancy.shape == (25, 40)
+
+
+@pytest.mark.parametrize("occupied, free", [(0.1, 0.05), (0.196, 0.1), (0.9, 0.3)])
+def test_unknown_survives_any_thresholds(tmp_path, run, occupied, free):
+    """The YAML's thresholds decode the three greys whatever the classification thresholds were:
+    free_thresh at most 0.196 and occupied_thresh at least 0.197 around grey 205 (p = 0.19608)."""
+    cfg = write(tmp_path / "o.toml", SONAR)
+    log = obstacle_log(tmp_path / "o.csv")
+    r = run("build", log, "--config", cfg, "-o", f"{tmp_path}/out/", "-q", "-f", "pgm,npz",
+            "--occupied-thresh", occupied, "--free-thresh", free)
+    assert r.exit_code == 0, r.output
+    d = np.load(tmp_path / "out/o.npz", allow_pickle=False)
+    occ, seen = d["occupancy"], d["observed"]
+    want = np.where(~seen, -1, np.where(occ > occupied, 100, np.where(occ < free, 0, -1)))
+    assert np.array_equal(load_map(str(tmp_path / "out/o.yaml")).occupancy, want)
+    assert (want == -1).sum() > 0 and (want == 100).sum() > 0

@@ -7,10 +7,13 @@ unknown.  In ``trinary`` mode certgrid writes 0 (occupied), 254 (free) and
 greys.  205 means p = 0.196: a ``free_thresh`` of 0.25 (nav2's saver
 default) would reload unknown cells as free (the trap of slam_toolbox
 #587), so the YAML gets ``free_thresh`` at or below 0.196, as ROS 1's
-map_saver writes.  In ``scale`` mode a cell is written as
+map_saver writes, and ``occupied_thresh`` at or above 0.197 (a lower
+``--occupied-thresh`` still decides which cells are written occupied; the
+YAML only has to decode the greys).  In ``scale`` mode a cell is written as
 v = round(255 (1 - occupancy)); a PGM has no alpha channel, so unobserved
-cells there are written as 205 and reload as a low intermediate value, not
-as unknown: use ``trinary`` when unknown must survive the round trip.
+cells there are written as 205, just above ``free_thresh``, and reload as
+free (nav2: 0) or nearly so (ROS 1: 1), not as unknown: use ``trinary``
+when unknown must survive the round trip.
 The top image row is the largest y.
 """
 from __future__ import annotations
@@ -28,6 +31,8 @@ __all__ = ["Thresholds", "classify", "render", "OCCUPIED", "FREE", "UNKNOWN"]
 OCCUPIED, FREE, UNKNOWN = 0, 254, 205
 #: (255 - 205) / 255 = 0.19608; ROS 1 map_saver writes 0.196.
 UNKNOWN_P = 0.196
+#: The lowest ``occupied_thresh`` written: above 0.19608, so grey 205 never reads as occupied.
+OCCUPIED_P_MIN = 0.197
 
 
 @dataclass(frozen=True)
@@ -72,7 +77,7 @@ def render(result: MapResult, image_name: str, thresholds: Thresholds, mode: str
             f"resolution: {_num(g.resolution)}\n"
             f"origin: [{_num(g.origin_x)}, {_num(g.origin_y)}, 0.0]\n"
             f"negate: 0\n"
-            f"occupied_thresh: {_num(thresholds.occupied)}\n"
+            f"occupied_thresh: {_num(max(thresholds.occupied, OCCUPIED_P_MIN))}\n"
             f"free_thresh: {_num(min(thresholds.free, UNKNOWN_P))}\n")
     return pgm, yaml.encode()
 
