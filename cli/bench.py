@@ -104,12 +104,13 @@ TABLE1_CELLS = 60 * 270
 
 
 @click.command()
-@click.option("-n", "--readings", default=100_000, show_default=True, help="Sonar readings in the log.")
+@click.option("-n", "--readings", default=100_000, show_default=True, type=click.IntRange(min=1),
+              help="Sonar readings in the log.")
 @click.option("--size", type=Finite(min=0, min_open=True), default=1.0, show_default=True,
               help="Scale the log: this many times --readings.")
 @click.option("-m", "--method", "methods", default=",".join(METHODS), show_default=True,
               help="Comma list of methods.")
-@click.option("--repeat", default=3, show_default=True, help="Best of this many runs.")
+@click.option("--repeat", default=3, show_default=True, type=click.IntRange(min=1), help="Best of this many runs.")
 @click.option("--json", "as_json", is_flag=True)
 def bench(readings, size, methods, repeat, as_json):
     """Seed 002's Table 1 for certgrid: every calculus on a sonar log of its 6 m x 27 m corridor at

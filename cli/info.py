@@ -23,7 +23,7 @@ import numpy as np
 from certgrid.readers import ReadOptions, sniff
 from certgrid.readers.base import CONE_KINDS, Log, Sensor
 
-from .common import readable_errors
+from .common import parse_sets, readable_errors
 from .presets import ROBOTS
 
 __all__ = ["info", "describe", "missing_fields"]
@@ -163,12 +163,13 @@ def _text(d: dict) -> list[str]:
 
 
 @click.command()
-@click.argument("log", type=click.Path(exists=True, allow_dash=False))
+@click.argument("log", type=click.Path(allow_dash=False))  # a missing log is bad input (exit 1), as for build
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @click.option("-c", "--config", "config_path", type=click.Path(dir_okay=False),
               help="TOML config to merge; default: LOG's stem + .toml beside the log, if there is one.")
 @click.option("--robot", type=click.Choice(sorted(ROBOTS)), help="Built-in robot preset (sensor geometry).")
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override a config key (repeatable).")
+@click.option("--set", "sets", multiple=True, callback=parse_sets, metavar="KEY=VALUE",
+              help="Override a config key (repeatable).")
 @click.option("--topics", default="", metavar="T1,T2", help="Read only these topics (or CARMEN line types).")
 @click.option("--pose-source", metavar="TOPIC", help="Pose topic when the log has several.")
 def info(log, as_json, config_path, robot, sets, topics, pose_source):

@@ -842,14 +842,14 @@ def _(tmp, out):
 def _(tmp, out):
     a = map_arrays(good_map(tmp))
     bad = npz_of(tmp / "bad.npz", **{**a, "log_odds": a["log_odds"] * np.nan})
-    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("layer 'log_odds' must hold numbers",))
+    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("layer 'log_odds' must hold finite numbers",))
 
 
 @case("fuse: NPZ with a text layer")
 def _(tmp, out):
     a = map_arrays(good_map(tmp))
     bad = npz_of(tmp / "bad.npz", **{**a, "log_odds": np.full(a["log_odds"].shape, "x")})
-    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("layer 'log_odds' must hold numbers",))
+    return Bad(fuse(out, good_map(tmp, "other"), bad), bad, ("layer 'log_odds' must hold numbers, not <U1",))
 
 
 @case("fuse: NPZ with a NaN resolution")
@@ -1137,9 +1137,9 @@ def _(tmp, out):
     return Bad(["info", log], log, ("corrupt bag data",))
 
 
-@case("usage: info on a log that does not exist")
+@case("info on a log that does not exist (bad input, as for build)")
 def _(tmp, out):
-    return Bad(["info", tmp / "absent.mcap"], tmp / "absent.mcap", ("does not exist",), code=2)
+    return Bad(["info", tmp / "absent.mcap"], tmp / "absent.mcap", ("no such file or folder",))
 
 
 @case("usage: build with a folder as the config")
