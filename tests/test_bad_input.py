@@ -924,6 +924,11 @@ NPZ_DAMAGE = {
     "member whose .npy header does not parse": (
         lambda p: rezip(p, lambda n, d: d.replace(b"(40, 48)", b"(40, 48 ") if n == "occupancy.npy" else d),
         "member 'occupancy' is not a .npy array", "member 'occupancy' is not a .npy array"),
+    # a bare name where the header's dict has a key: numpy's parser quotes an <ast.Name object at 0x...>
+    "member whose .npy header has a bare name": (
+        lambda p: rezip(p, lambda n, d: d.replace(b"'descr'", b"descr__", 1) if n == "occupancy.npy" else d),
+        "is not a .npy array (malformed node or string on line 1)",
+        "is not a .npy array (malformed node or string on line 1)"),
     "member whose header claims a huge array": (
         lambda p: rezip(p, lambda n, d: _claim(d, b"(4000, 4800)") if n == "occupancy.npy" else d),
         "member 'occupancy' claims shape (4000, 4800)", "member 'occupancy' claims shape (4000, 4800)"),

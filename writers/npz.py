@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 import tokenize
 import zipfile
 import zlib
@@ -105,7 +106,7 @@ def check_members(path: str) -> None:
                     version = fmt.read_magic(f)
                     shape, _fortran, dtype = readers.get(version, fmt.read_array_header_2_0)(f)
                 except (ValueError, SyntaxError, tokenize.TokenError) as err:  # a garbled header dict
-                    raise InputError(path, f"member '{key}' is not a .npy array ({_first_line(err)})") from None
+                    raise InputError(path, f"member '{key}' is not a .npy array ({_header_problem(err)})") from None
                 header = f.tell()
             if dtype.hasobject:
                 continue
@@ -117,6 +118,12 @@ def check_members(path: str) -> None:
             if claimed != held:
                 raise InputError(path, f"member '{key}' claims shape {shape} of {dtype} ({claimed:,} bytes) "
                                        f"but holds {held:,} bytes: a corrupt archive")
+
+
+def _header_problem(err: BaseException) -> str:
+    """What numpy says of a garbled .npy header, without the Python objects its parser quotes
+    (``malformed node or string on line 1: <ast.Name object at 0x7f...>``)."""
+    return re.sub(r"\s*:?\s*<[\w.]+ object at 0x[0-9a-f]+>", "", _first_line(err))
 
 
 def _first_line(err: BaseException) -> str:
