@@ -1196,12 +1196,19 @@ def simulate(ctx, world, path_csv, loop, clearance, output, fmt, storage, compre
         certgrid simulate corridor_world.yaml --path corridor_path.csv \\
             --effects specular,outliers --outlier-rate 0.02 -o run.mcap
     """
+    def given(name: str) -> bool:  # set on the command line, not left at its default
+        return ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE
+
     if loop == bool(path_csv):
         raise click.UsageError("give either --path PATH.csv or --loop")
     for name, effect in EFFECT_OPTIONS.items():
-        if effect not in effects and ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE:
+        if effect not in effects and given(name):
             raise click.UsageError(f"--{name.replace('_', '-')} needs {effect} in --effects")
+    if given("clearance") and not loop:
+        raise click.UsageError("--clearance needs --loop")
     fmt = output_format(output, fmt)
+    if given("storage") and fmt != "ros2":
+        raise click.UsageError(f"--storage is the storage of a ROS 2 bag; {output} is a {fmt} output")
     target = (output.rstrip("/" + os.sep) or output) if fmt == "ros2" else output
     truth_file = truth_path(output, fmt) if "drift" in effects else None
     laser = LaserSpec(laser_beams, math.radians(laser_fov))

@@ -303,3 +303,18 @@ def test_a_flaser_count_that_does_not_match_its_line_is_refused(run, tmp_path):
     one_line_error(run("build", log, "-o", f"{tmp_path}/m/"), "line 2: FLASER num_readings 0 does not match")
     write(tmp_path / "ok.log", good + "\n" + " ".join(["RLASER", "180", *["2.5"] * 180, *tail[:7]]) + "\n")
     assert open_log(str(tmp_path / "ok.log")).reading_count == 360  # host and logger_time may be left out
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--path", PATH, "--clearance", "0.3", "-o", "run.csv"], "--clearance needs --loop"),
+    (["--path", PATH, "--storage", "mcap", "-o", "run.csv"], "--storage is the storage of a ROS 2 bag"),
+    (["--path", PATH, "--storage", "mcap", "-o", "run.bag"], "run.bag is a ros1 output"),
+])
+def test_options_that_would_change_nothing_are_usage_errors(run, tmp_path, monkeypatch, args, words):
+    """An option the run would silently ignore is a usage error, as the effects' options are."""
+    monkeypatch.chdir(tmp_path)
+    r = run("simulate", WORLD, "--robot", "pioneer3dx", *args)
+    assert r.exit_code == 2 and words in r.stderr.strip().splitlines()[-1], r.stderr
+    assert files_in(tmp_path) == []
+    ok = run("simulate", WORLD, "--robot", "pioneer3dx", "--path", PATH, "--storage", "mcap", "-o", "bag/")
+    assert ok.exit_code == 0, ok.stderr
