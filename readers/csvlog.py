@@ -346,8 +346,8 @@ def open_csv(path: str, options: ReadOptions) -> Log:
 
     return Log(path=name, format="csv", sensors=sensors, poses=poses, chunks=chunks,
                reading_count=n_readings, pose_source="x, y, yaw columns", skipped=skipped, reordered=reordered,
-               topics=[{"topic": "sensor column", "type": "reading", "count": n_readings},
-                       {"topic": "x, y, yaw columns", "type": "pose", "count": len(poses)}])
+               topics=[{"topic": "sensor column", "type": "reading", "count": n_readings, "used_as": "readings"},
+                       {"topic": "x, y, yaw columns", "type": "pose", "count": len(poses), "used_as": "poses"}])
 
 
 register(ReaderPlugin("csv", accepts, open_csv, "CSV: time, x, y, yaw and/or sensor, range[, bearing][, sigma]"))

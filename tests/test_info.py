@@ -32,6 +32,13 @@ def test_info_text_for_an_mcap(tmp_path):
     assert "1 NaN range" in out
 
 
+def test_info_text_for_a_csv_says_what_each_column_is_used_as():
+    res = run(Path(__file__).parents[1] / "sample_logs" / "corridor.csv")
+    assert res.exit_code == 0, res.output
+    assert "  sensor column  reading  5008 messages -> readings\n" in res.output
+    assert "  x, y, yaw columns  pose  313 messages -> poses\n" in res.output  # was "-> ?"
+
+
 def test_info_json_lists_sensors_that_cannot_be_placed(tmp_path):
     recs = [r for r in rr.recording(rr.ROS2) if r[0] == "/sonar"]  # no poses, no mounts
     res = run(rr.write_mcap(tmp_path / "bare.mcap", recs), "--json")
