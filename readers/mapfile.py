@@ -165,13 +165,13 @@ def _image_path(path: str, image) -> str:
     target = os.path.realpath(os.path.join(folder, image))
     if os.path.commonpath([folder, target]) != folder:
         raise InputError(path, f"'image' {image!r} is outside the YAML's folder")
+    if not os.path.isfile(target):
+        raise InputError(path, f"image {image!r} not found" + (" (it is a folder)" if os.path.isdir(target) else ""))
     return target
 
 
 def _read_pixels(where: str, image_path: str) -> tuple[np.ndarray, np.ndarray | None]:
     """Colour channels (uint8, shape (rows, cols, 3) or (rows, cols)) and alpha or None."""
-    if not os.path.isfile(image_path):
-        raise InputError(where, f"image {os.path.basename(image_path)!r} not found")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)

@@ -160,6 +160,13 @@ def test_missing_image(tmp_path):
     _fails(write_yaml(tmp_path, _yaml()), "image 'm.pgm' not found")
 
 
+def test_image_that_is_a_folder_is_named_as_the_yaml_says(tmp_path):
+    (tmp_path / "sub").mkdir()
+    _fails(write_yaml(tmp_path, _yaml(image=".")), r"image '\.' not found \(it is a folder\)")  # said the folder's name
+    _fails(write_yaml(tmp_path, _yaml(image="sub")), r"image 'sub' not found \(it is a folder\)")
+    _fails(write_yaml(tmp_path, _yaml(image="sub/m.pgm")), "image 'sub/m.pgm' not found$")
+
+
 def test_image_path_escaping_folder(tmp_path):
     (tmp_path / "maps").mkdir()
     Image.fromarray(np.array([[0]], dtype=np.uint8)).save(tmp_path / "secret.pgm")
