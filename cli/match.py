@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import click
 import numpy as np
@@ -277,6 +278,9 @@ def match(map_a, map_b, max_angle, angle_step, blur, as_json, apply_path, overwr
     """
     with maps.map_errors(map_b):
         if apply_path:
+            if apply_path.endswith(("/", os.sep)):
+                raise click.BadParameter(f"{apply_path!r} is a folder; give the file to write (OUT.npz)",
+                                         param_hint="--apply")
             if not apply_path.endswith(".npz"):
                 apply_path += ".npz"
             writers.check_outputs([apply_path], overwrite)

@@ -146,6 +146,15 @@ def test_errors(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["blank.pgm", "blank.yaml", "exists.npz"]
 
 
+def test_apply_to_a_folder_is_a_usage_error(tmp_path):
+    """A folder is no --apply file, whether it exists (click says so) or not (it was 'outdir/.npz')."""
+    (tmp_path / "there").mkdir()
+    for target in (f"{tmp_path}/gone/", tmp_path / "there"):
+        r = run(WORLD, WORLD, "--apply", target)
+        assert r.exit_code == 2 and "--apply" in r.stderr.strip().splitlines()[-1], r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["there"]
+
+
 def test_the_turn_stays_within_max_angle_and_says_when_at_its_edge(tmp_path):
     """A map turned by 29 degrees searched within 20: the fine stage used to walk out to 29."""
     b, _ = moved_world(tmp_path, 29.0, (0.1, 0.1))
