@@ -93,9 +93,14 @@ class Map:
 
     @property
     def bounds_text(self) -> str:
+        """The map's extent: its x and y ranges, or for a turned map its corners (a point inside
+        the box of a turned map may lie outside the map)."""
         h, w = self.shape
         xs, ys = self.centres(np.array([-0.5, -0.5, h - 0.5, h - 0.5]), np.array([-0.5, w - 0.5, -0.5, w - 0.5]))
-        return f"x {xs.min():g}..{xs.max():g}, y {ys.min():g}..{ys.max():g} m"
+        if self.origin[2] == 0:
+            return f"x {xs.min():g}..{xs.max():g}, y {ys.min():g}..{ys.max():g} m"
+        corners = ", ".join(f"({x:g}, {y:g})" for x, y in zip(xs[[0, 1, 3, 2]], ys[[0, 1, 3, 2]]))
+        return f"a map turned by {math.degrees(self.origin[2]):g} deg, corners {corners} m"
 
 
 def background_of(method: str, params: dict) -> float:

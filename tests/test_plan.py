@@ -258,3 +258,17 @@ def test_map_server_world(tmp_path):
     assert r.exit_code == 0, r.output
     doc = read_json(tmp_path / "w")
     assert doc["length_m"] == pytest.approx(25.0, abs=0.01) and doc["min_clearance_m"] > 0.3
+
+
+def test_outside_a_turned_map_names_its_corners(tmp_path):
+    """(0.8, 0.05) lies inside the x/y box of a map turned by 0.5 rad, not inside the map: the error
+    gave that box, which holds the point."""
+    from PIL import Image
+
+    Image.fromarray(np.full((10, 10), 254, np.uint8), mode="L").save(tmp_path / "w.pgm")
+    (tmp_path / "w.yaml").write_text("image: w.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.5]\nnegate: 0\n"
+                                     "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    line = one_line_failure(run(tmp_path / "w.yaml", "--start", "0.8,0.05", "--goal", "0.1,0.5", "-o",
+                                tmp_path / "p"), tmp_path)
+    assert "start (0.8, 0.05) is outside the map (a map turned by 28.6479 deg, corners (0, 0), (0.877583, " \
+           "0.479426), (0.398157, 1.35701), (-0.479426, 0.877583) m)" in line
