@@ -200,7 +200,8 @@ class Log:
     """One opened log.
 
     ``chunks()`` can be called more than once; each call streams the
-    readings again from the start.  ``skipped`` counts what the reader
+    readings again from the start.  A chunk never ends inside a scan: the
+    readings of one time stamp are in one chunk (see :func:`scan_cuts`).  ``skipped`` counts what the reader
     left out, by reason (``{"unknown message type": 3}``); ``reordered`` the
     readings it moved into time order after a clock jump back (see
     :func:`clock_jump_mode`).
@@ -280,8 +281,20 @@ def sorted_chunks(chunks: Iterator[Readings], chunk_size: int) -> Iterator[Readi
     whole = Readings(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
                      cat("offset", 0.0), cat("sigma", np.nan))
     whole = whole.take(np.argsort(whole.time, kind="stable"))
-    for k in range(0, len(whole), max(1, chunk_size)):
-        yield whole.take(slice(k, k + chunk_size))
+    cuts = scan_cuts(whole.time, chunk_size)
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        yield whole.take(slice(a, b))
+
+
+def scan_cuts(time: np.ndarray, chunk_size: int) -> list[int]:
+    """Where to cut time-ordered readings into chunks of about ``chunk_size``: ``[0, ..., len]``,
+    each cut moved on to the next change of time, so that no chunk ends inside a scan (a laser
+    scan's beams, a cloud's points share its time stamp; the calculi take each chunk's scans
+    whole: a scan cut in two would be two scans, each cell updated twice)."""
+    n = len(time)
+    nominal = np.arange(max(1, chunk_size), n, max(1, chunk_size))
+    cuts = np.unique(np.searchsorted(time, time[nominal - 1], side="right"))
+    return [0, *cuts[cuts < n].tolist(), n] if n else [0]
 
 
 def after_jump(times: np.ndarray, latest: float = -np.inf) -> tuple[np.ndarray, float]:

@@ -334,13 +334,13 @@ def open_csv(path: str, options: ReadOptions) -> Log:
         if not scan.sorted:  # a clock that jumps back, or sensors out of step: stream in time order
             rows = sorted(rows, key=lambda r: r[0])
         for t, s, (cols, _line, cells) in rows:
+            if len(buf) >= chunk_size and t != buf[-1][0]:  # a chunk ends between scans (see scan_cuts)
+                yield flush()
             has_sigma = "sigma" in cols.index
             b = _cell(cells, cols, "bearing")
             sg = _cell(cells, cols, "sigma")
             buf.append((t, index[s], float(_cell(cells, cols, "range")), float(b) if b else 0.0,
                         float(sg) if sg else math.nan))
-            if len(buf) >= chunk_size:
-                yield flush()
         if buf:
             yield flush()
 

@@ -92,7 +92,7 @@ from typing import Callable, Iterable, Iterator, Protocol
 import numpy as np
 
 from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, InputError, Log, PoseTrack, Readings, Sensor,
-                   after_jump, clock_jump_mode, coord_problem, sorted_chunks, wrap_angle)
+                   after_jump, clock_jump_mode, coord_problem, scan_cuts, sorted_chunks, wrap_angle)
 
 __all__ = [
     "RANGE", "SCAN", "CLOUD", "ODOMETRY", "POSE", "POSE_COV", "TF",
@@ -1485,11 +1485,11 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
                     held += len(r)
             if held >= chunk_size:
                 merged = _time_sorted(_concat(carry))
-                n_full = (len(merged) // chunk_size) * chunk_size
-                for k in range(0, n_full, chunk_size):
-                    yield merged.take(slice(k, k + chunk_size))
-                rest = merged.take(slice(n_full, len(merged)))
-                carry, held = ([rest], len(rest)) if len(rest) else ([], 0)
+                cuts = scan_cuts(merged.time, chunk_size)
+                for a, b in zip(cuts[:-2], cuts[1:-1]):
+                    yield merged.take(slice(a, b))
+                rest = merged.take(slice(cuts[-2], len(merged)))  # the last piece, scans whole, waits
+                carry, held = [rest], len(rest)
         if held:
             yield _time_sorted(_concat(carry))
 
