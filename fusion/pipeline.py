@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from certgrid.readers.base import CONE_KINDS, InputError, Log, Sensor, wrap_angle
+from certgrid.readers.base import CONE_KINDS, OUTSIDE_WINDOW, InputError, Log, Sensor, wrap_angle
 
 from .geometry import Frame, Grid
 from .types import Beams, MapResult, resolve_params
@@ -137,15 +137,15 @@ def plan_grid(log: Log, sensors: list[Sensor], spec: GridSpec, max_cells: int = 
         box = (float(p.x.min()) - reach, float(p.y.min()) - reach,
                float(p.x.max()) + reach, float(p.y.max()) + reach)
     with np.errstate(over="ignore", invalid="ignore"):
-        w = (box[2] - box[0]) / spec.resolution
-        h = (box[3] - box[1]) / spec.resolution
-        cells = w * h
-    if not (math.isfinite(cells) and cells <= max_cells):
-        size = (f"{math.ceil(w):,} x {math.ceil(h):,} = {math.ceil(w) * math.ceil(h):,} cells (about "
-                f"{cells * bytes_per_cell / 1e9:.3g} GB)" if math.isfinite(cells) else "unbounded")
+        bounded = math.isfinite((box[2] - box[0]) / spec.resolution * (box[3] - box[1]) / spec.resolution)
+    grid = Grid.covering(*box, spec.resolution, snap=spec.bounds is None) if bounded else None
+    if grid is None or grid.width * grid.height > max_cells:  # the grid as built: whole cells, snapped
+        size = "unbounded" if grid is None else (
+            f"{grid.width:,} x {grid.height:,} = {grid.width * grid.height:,} cells (about "
+            f"{grid.width * grid.height * bytes_per_cell / 1e9:.3g} GB)")
         raise InputError(log.path, f"the map would be {size}, over --max-cells {max_cells:,}; "
                          f"bound it with --bounds or a coarser --resolution")
-    return Grid.covering(*box, spec.resolution, snap=spec.bounds is None)
+    return grid
 
 
 @dataclass
@@ -372,7 +372,9 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
             progress(len(chunk))
     readings = {"total": counts.total, "used": counts.used, "discarded": dict(counts.dropped)}
     if counts.total == 0:
-        raise NoReadings(log.path, "the log holds no range readings", readings)
+        outside = log.skipped.get(OUTSIDE_WINDOW, 0)
+        raise NoReadings(log.path, f"no reading falls inside the --start/--end window ({outside:,} readings outside "
+                                   f"it)" if outside else "the log holds no range readings", readings)
     if counts.dropped.get("outside pose span", 0) == counts.total:
         p0, p1 = log.poses.span
         raise NoReadings(log.path, f"no reading falls inside the pose track's time span "

@@ -252,6 +252,8 @@ def time_problem(value: float) -> str | None:
 #: ``Log.skipped`` under :data:`JUMP_DROPPED`).
 CLOCK_JUMPS = ("sort", "drop")
 JUMP_DROPPED = "clock jumped backwards (--clock-jumps drop)"
+#: What readers count the readings before --start or from --end on as (``Log.skipped``).
+OUTSIDE_WINDOW = "outside the --start/--end window"
 
 
 def clock_jump_mode(options) -> str:

@@ -78,8 +78,8 @@ from typing import Iterator
 import numpy as np
 
 from . import ReaderPlugin, ReadOptions, register
-from .base import (JUMP_DROPPED, MAX_COORD, MAX_TIME, MIN_HALF_ANGLE, InputError, Log, PoseTrack, Readings, Sensor,
-                   clock_jump_mode, coord_problem, sorted_chunks, time_problem, wrap_angle)
+from .base import (JUMP_DROPPED, MAX_COORD, MAX_TIME, MIN_HALF_ANGLE, OUTSIDE_WINDOW, InputError, Log, PoseTrack,
+                   Readings, Sensor, clock_jump_mode, coord_problem, sorted_chunks, time_problem, wrap_angle)
 
 __all__ = ["accepts", "open_carmen", "parse_line", "flaser_bearings", "LaserLine", "SonarLine", "OdomLine"]
 
@@ -607,7 +607,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         elif key not in KNOWN:
             skipped[f"unknown line type {key}"] = n
     if outside:
-        skipped["outside the --start/--end window"] = outside
+        skipped[OUTSIDE_WINDOW] = outside
     if options.start is not None or options.end is not None:
         i = max(int(np.searchsorted(track.time, lo)) - 1, 0)
         j = min(int(np.searchsorted(track.time, hi, side="right")) + 1, len(track))

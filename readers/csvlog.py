@@ -24,8 +24,8 @@ from array import array
 import numpy as np
 
 from . import ReaderPlugin, ReadOptions, register
-from .base import (JUMP_DROPPED, InputError, Log, PoseTrack, Readings, Sensor, after_jump, clock_jump_mode,
-                   coord_problem, time_problem, wrap_angle)
+from .base import (JUMP_DROPPED, OUTSIDE_WINDOW, InputError, Log, PoseTrack, Readings, Sensor, after_jump,
+                   clock_jump_mode, coord_problem, time_problem, wrap_angle)
 
 POSE_COLUMNS = ("x", "y", "yaw")
 F32_MAX = float(np.finfo(np.float32).max)
@@ -271,7 +271,7 @@ def _counts(scan: _Scan, index: dict, t_first: float, options: ReadOptions, drop
         mine = ids == i
         back[mine] = after_jump(times[mine])[0]
     if outside := int((chosen & ~window).sum()):
-        skipped["outside the --start/--end window"] = outside
+        skipped[OUTSIDE_WINDOW] = outside
     jumped = int((chosen & window & back).sum())
     kept = int((chosen & window).sum())
     if drop and jumped:

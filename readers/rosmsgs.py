@@ -91,8 +91,8 @@ from typing import Callable, Iterable, Iterator, Protocol
 
 import numpy as np
 
-from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, InputError, Log, PoseTrack, Readings, Sensor,
-                   after_jump, clock_jump_mode, coord_problem, scan_cuts, sorted_chunks, wrap_angle)
+from .base import (JUMP_DROPPED, MAX_COORD, MIN_HALF_ANGLE, OUTSIDE_WINDOW, InputError, Log, PoseTrack, Readings,
+                   Sensor, after_jump, clock_jump_mode, coord_problem, scan_cuts, sorted_chunks, wrap_angle)
 
 __all__ = [
     "RANGE", "SCAN", "CLOUD", "ODOMETRY", "POSE", "POSE_COV", "TF",
@@ -1418,7 +1418,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     outside = int(counts[~inside].sum())
     skipped = dict(scan.dropped)
     if outside:
-        skipped["outside the --start/--end window"] = outside
+        skipped[OUTSIDE_WINDOW] = outside
     back = np.frombuffer(scan.back_times, dtype=np.float64)
     jumped = int(((back >= lo) & (back < hi)).sum())
     if drop and jumped:

@@ -73,3 +73,31 @@ def test_reading_outside_pose_span_only_is_an_error():
     log = sonar_log([20.0, 30.0], [1.0, 1.0])
     with pytest.raises(InputError, match=r"t.csv: no reading falls inside the pose track's time span"):
         build(log)
+
+
+def test_max_cells_counts_the_grid_as_built():
+    """The box is grown to whole cells on the resolution's lattice before it is measured: a bound
+    of the raw box's 20,790 cells let a 20,856-cell map through, and the error gave the raw size."""
+    from certgrid.fusion.pipeline import plan_grid
+
+    log = sonar_log([1.0], [1.0], pose_times=(0.0, 10.0), xs=(0.03, 0.47))
+    sensors = resolve_sensors(log.sensors, [SONAR], "t.csv")
+    grid = plan_grid(log, sensors, GridSpec(0.1))
+    cells = grid.width * grid.height
+    raw = (0.47 - 0.03 + 6.0) * 6.0 / 0.1 ** 2  # the pose box grown by 3 m of range on each side
+    assert cells > raw  # snapping grows it
+    assert plan_grid(log, sensors, GridSpec(0.1), max_cells=cells) == grid
+    with pytest.raises(InputError, match=f"{grid.width} x {grid.height} = {cells:,} cells"):
+        plan_grid(log, sensors, GridSpec(0.1), max_cells=cells - 1)
+
+
+def test_a_window_past_the_log_says_so(run, tmp_path):
+    """--start after the last reading: the log holds readings, none in the window (it said 'the log
+    holds no range readings')."""
+    from conftest import ROOT
+
+    log = ROOT / "sample_logs" / "corridor.csv"
+    r = run("build", log, "--start", "100", "-o", f"{tmp_path}/")
+    assert r.exit_code == 1
+    assert r.stderr.strip() == f"certgrid: {log}: no reading falls inside the --start/--end window (5,008 readings " \
+                               f"outside it)"
