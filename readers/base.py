@@ -139,6 +139,15 @@ class PoseTrack:
         dt = np.diff(self.time)
         return np.divide(1.0, dt, out=np.zeros_like(dt), where=dt > 0), wrap_angle(np.diff(self.yaw))
 
+    def window(self, lo: float, hi: float) -> "PoseTrack":
+        """The poses in [lo, hi] and the nearest one outside on either side (to interpolate at the
+        window's ends): the track of a --start/--end window, so that the map covers the window."""
+        if not len(self):
+            return self
+        i = max(int(np.searchsorted(self.time, lo, side="left")) - 1, 0)
+        j = min(int(np.searchsorted(self.time, hi, side="right")) + 1, len(self))
+        return PoseTrack(*(a[i:j].copy() for a in (self.time, self.x, self.y, self.yaw)))
+
     def gap(self, t: np.ndarray) -> np.ndarray:
         """Length (s) of the pose interval each time falls in; 0 at a pose's own time."""
         t = np.asarray(t, dtype=np.float64)

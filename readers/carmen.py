@@ -609,9 +609,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
     if outside:
         skipped[OUTSIDE_WINDOW] = outside
     if options.start is not None or options.end is not None:
-        i = max(int(np.searchsorted(track.time, lo)) - 1, 0)
-        j = min(int(np.searchsorted(track.time, hi, side="right")) + 1, len(track))
-        track = PoseTrack(*(a[i:j].copy() for a in (track.time, track.x, track.y, track.yaw)))
+        track = track.window(lo, hi)
 
     chunk_size = max(1, int(options.chunk_size))
     kept = scan.kept

@@ -295,6 +295,9 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     sensors = [Sensor(s, source={"name": f"line {scan.first_line[s]}"}) for s in index]
     chunk_size = options.chunk_size
     t_first = poses.time[0] if len(poses) else scan.first_time  # --start/--end count from here
+    if options.start is not None or options.end is not None:  # the map covers the window, as for MCAP and bags
+        poses = poses.window(-math.inf if options.start is None else t_first + options.start,
+                             math.inf if options.end is None else t_first + options.end)
     drop = clock_jump_mode(options) == "drop"
     n_readings, reordered = _counts(scan, index, t_first, options, drop, skipped)
     scan.times = scan.ids = None

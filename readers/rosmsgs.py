@@ -1330,15 +1330,6 @@ def _window(t0: float, options) -> tuple[float, float]:
     return lo, hi
 
 
-def _trim_poses(track: PoseTrack, lo: float, hi: float) -> PoseTrack:
-    """Poses in [lo, hi] and the nearest one outside on either side."""
-    if not len(track):
-        return track
-    i = max(int(np.searchsorted(track.time, lo, side="left")) - 1, 0)
-    j = min(int(np.searchsorted(track.time, hi, side="right")) + 1, len(track))
-    return PoseTrack(*(a[i:j].copy() for a in (track.time, track.x, track.y, track.yaw)))
-
-
 def _after_jump(d: Decoded, topic: Topic, latest: dict) -> np.ndarray:
     """Readings of ``d`` earlier than their sensor's (topic and frame) latest reading before
     them in the log: a clock that jumped back.  ``latest`` carries over from batch to batch."""
@@ -1423,7 +1414,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     jumped = int(((back >= lo) & (back < hi)).sum())
     if drop and jumped:
         skipped[JUMP_DROPPED] = jumped
-    track = _trim_poses(track, lo, hi) if (options.start is not None or options.end is not None) else track
+    track = track.window(lo, hi) if (options.start is not None or options.end is not None) else track
 
     topics = []
     for t in source.topics:
