@@ -50,7 +50,8 @@ class Config:
     min_rotation_deg: float = 10.0
     sensors: list[Sensor] = field(default_factory=list)
     methods: dict[str, dict] = field(default_factory=dict)
-    method_lines: dict = field(default_factory=dict)
+    method_lines: dict = field(default_factory=dict)  # method -> key -> where its value came from
+    method_where: dict = field(default_factory=dict)  # method -> where its table came from
 
 
 def config_beside(log_path: str) -> str | None:
@@ -245,4 +246,5 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
             raise InputError(at(f"method.{mname}"), f"'method.{mname}' must be a table")
         cfg.methods[mname] = dict(table)
         cfg.method_lines[mname] = {k: at(f"method.{mname}", k) for k in table}
+        cfg.method_where[mname] = at(f"method.{mname}")
     return cfg

@@ -17,7 +17,7 @@ from certgrid.fusion import METHODS, PRESETS
 from certgrid.fusion.pipeline import MAX_CELLS, GateSpec, GridSpec, build_map, resolve_sensors, sensor_groups
 from certgrid.fusion.types import resolve_params
 from certgrid.readers import ReadOptions, open_log
-from certgrid.readers.base import CLOCK_JUMPS, InputError
+from certgrid.readers.base import CLOCK_JUMPS, SENSOR_KINDS, InputError
 from certgrid import writers
 
 from .common import (Finite, certgrid_version, file_digest, keep_freed_memory, make_folder, output_stem,
@@ -80,16 +80,16 @@ def parse_methods(ctx, param, value) -> tuple[str, ...]:
 
 
 def method_parameters(method: str, cfg, calculus, preset: str | None = None) -> dict:
-    """The config's ``[method.NAME]`` values for ``method``, checked key by key,
-    over the values of ``preset`` (if the calculus has that preset)."""
-    for name in cfg.methods:
+    """The config's ``[method.NAME]`` values for ``method``, over the values of ``preset`` (if the
+    calculus has that preset).  Every ``[method.X]`` table is checked key by key against its own
+    calculus's parameters, whichever method is built (the built method's first)."""
+    for name, table in sorted(cfg.methods.items(), key=lambda item: item[0] != method):
         if name not in METHODS:
-            raise InputError(cfg.path or "--set", f"unknown method table '[method.{name}]' "
+            raise InputError(cfg.method_where[name], f"unknown method table '[method.{name}]' "
                              f"(methods: {', '.join(METHODS)})")
-    given = cfg.methods.get(method, {})
-    for key, value in given.items():
-        resolve_params(calculus.params, {key: value}, cfg.method_lines.get(method, {}).get(key) or "--set")
-    return {**calculus.presets.get(preset, {}), **given}
+        for key, value in table.items():
+            resolve_params(METHODS[name].params, {key: value}, cfg.method_lines[name][key])
+    return {**calculus.presets.get(preset, {}), **cfg.methods.get(method, {})}
 
 
 def peak_rss_bytes() -> int:
@@ -219,7 +219,10 @@ def build(logs, methods, preset, fusion, group_specs, config_path, robot, sets, 
                 if folder and not os.path.isdir(folder) and (as_folder or len(methods) > 1):
                     created += make_folder(folder)
                 layers = tuple(METHODS[method].layers_doc) if png_style == "layers" else ()
-                writers.check_outputs(writers.output_paths(stem, formats, layers), overwrite)
+                # --fusion sensor with --png-style layers draws each group: --group's, else one per sensor kind
+                groups = tuple(group_specs or SENSOR_KINDS) if layers and fusion == "sensor" else ()
+                writers.check_outputs(writers.output_paths(stem, formats, layers, groups, bool(snapshot_every)),
+                                      overwrite)
         parallel = jobs > 1 and len(todo) > 1 and parts == 1 and engine == "local"
         with readable_errors():  # a worker the system killed
             failed = _run_jobs(todo, settings, quiet, parallel)
@@ -317,13 +320,17 @@ def open_inputs(log_path: str, st: BuildSettings):
 
 
 def check_snapshots(log, st: BuildSettings) -> None:
-    """Refuse, before any work, more than MAX_SNAPSHOTS snapshots (readings lie within the pose track)."""
+    """Refuse, before any work, more than MAX_SNAPSHOTS snapshots.  Readings lie within the pose
+    track, which the readers cut to the ``--start``/``--end`` window (keeping the nearest pose
+    outside it on either side), and within the window; a ``--poses`` track is not cut, so there
+    only a window given at both ends bounds the count."""
     if not st.snapshot_every or not len(log.poses):
         return
     t0, t1 = log.poses.span
     span = float(t1 - t0)
-    if st.options.start is not None and st.options.end is not None:
-        span = min(span, st.options.end - st.options.start)
+    start, end = st.options.start, st.options.end
+    if start is not None and end is not None:
+        span = min(span, end - start)
     count = span / st.snapshot_every + 1  # a float: a tiny interval must not overflow an int conversion
     if count >= MAX_SNAPSHOTS + 1:
         raise InputError(log.path, f"--snapshot-every {st.snapshot_every:g} would keep up to {count:,.0f} snapshots "

@@ -8,6 +8,7 @@ asked for.
 """
 from __future__ import annotations
 
+import glob
 import hashlib
 import os
 import stat
@@ -27,11 +28,22 @@ classify = mapserver.classify
 FORMATS = {"pgm": (".pgm", ".yaml"), "png": (".png",), "npz": (".npz",), "json": (".json",)}
 
 
-def output_paths(stem: str, formats: list[str], layers: tuple[str, ...] = ()) -> list[str]:
-    """Every file a build writes; ``layers``: the extra ``STEM.LAYER.png`` pictures of ``--png-style layers``."""
+def output_paths(stem: str, formats: list[str], layers: tuple[str, ...] = (), groups: tuple[str, ...] = (),
+                 snapshots: bool = False) -> list[str]:
+    """Every file a build writes, as far as it is known before the build: ``layers``, the extra
+    ``STEM.LAYER.png`` pictures of ``--png-style layers``; ``groups``, the sensor groups whose
+    ``STEM.group-NAME.png`` (and layer pictures) it adds; ``snapshots``, ``STEM.snapshots.npz``
+    and the PNG frames ``STEM.snapshot-NNNN.png``, whose number is known only after the build:
+    the frames that exist already are given."""
     paths = [stem + suffix for f in formats for suffix in FORMATS[f]]
+    if "npz" in formats and snapshots:
+        paths.append(stem + ".snapshots.npz")
     if "png" in formats:
         paths += [f"{stem}.{name}.png" for name in layers]
+        for group in groups:
+            paths += [f"{stem}.group-{group}.png"] + [f"{stem}.group-{group}.{name}.png" for name in layers]
+        if snapshots:
+            paths += sorted(glob.glob(glob.escape(stem) + ".snapshot-[0-9][0-9][0-9][0-9].png"))
     return paths
 
 
