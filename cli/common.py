@@ -5,7 +5,6 @@ import contextlib
 import ctypes
 import hashlib
 import math
-import multiprocessing
 import os
 import re
 import signal
@@ -195,7 +194,7 @@ def keep_freed_memory() -> bool:
 
 def _worker_signals() -> None:
     """A worker leaves signals to certgrid's own process: Ctrl-C (sent to the whole process
-    group) is ignored here, and SIGTERM (sent by ``worker_pool``) ends the worker at once."""
+    group) is ignored here, and SIGTERM (to the group, from a batch system) ends it at once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
@@ -209,12 +208,37 @@ def worker_pool(jobs: int):
     try:
         yield pool
     except BaseException as err:
-        pool.shutdown(wait=False, cancel_futures=True)
-        for child in multiprocessing.active_children():  # this process's own workers
-            child.terminate()
+        _stop_pool(pool)
         if isinstance(err, BrokenProcessPool):
             raise InputError("--jobs", "a worker process was killed (by the system: out of memory?); "
                                        "the maps it and the others were building were not written") from None
         raise
-    finally:
-        pool.shutdown(wait=True)
+    pool.shutdown(wait=True)
+
+
+#: Seconds to wait for a stopped pool's workers and manager thread before giving up on them.
+STOP_TIMEOUT = 5
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel ``pool``'s pending work and kill its workers, leaving no thread that blocks exit.
+
+    A worker killed while it sends a result back leaves the executor's manager thread
+    waiting in ``recv`` for the rest of the message, and the interpreter joins that thread
+    at exit: certgrid would hang.  This process holds the result pipe's last write end once
+    the workers are dead, so closing it ends that ``recv`` (the manager then sees a broken
+    pool and exits).  The attributes are CPython's ``ProcessPoolExecutor`` internals (3.9+).
+    """
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    results = getattr(pool, "_result_queue", None)
+    manager = getattr(pool, "_executor_manager_thread", None)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in workers:
+        worker.kill()  # SIGKILL: at once, even a worker stopped by SIGSTOP
+    for worker in workers:
+        worker.join(STOP_TIMEOUT)
+    writer = getattr(results, "_writer", None)
+    if writer is not None:
+        writer.close()
+    if manager is not None:
+        manager.join(STOP_TIMEOUT)

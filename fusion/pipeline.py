@@ -27,7 +27,7 @@ from certgrid.readers.base import CONE_KINDS, OUTSIDE_WINDOW, InputError, Log, S
 from .geometry import Frame, Grid
 from .types import Beams, MapResult, resolve_params
 
-__all__ = ["NoReadings", "GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "sensor_groups", "build_map"]
+__all__ = ["NoReadings", "why_no_map", "GridSpec", "GateSpec", "resolve_sensors", "plan_grid", "sensor_groups", "build_map"]
 
 #: Sensor fields a config table may set, overriding what the log says.
 CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range", "model", "no_return", "gate",
@@ -41,12 +41,30 @@ class NoReadings(InputError):
     """The log (or the part of it asked for) gave no reading to integrate; ``readings`` holds
     the counts of what it did give (total, used, discarded by reason), as a map's report would."""
 
-    def __init__(self, where: str, problem: str, readings: dict | None = None):
+    def __init__(self, where: str, problem: str, readings: dict | None = None,
+                 span: tuple[float, float] = (math.inf, -math.inf)):
         super().__init__(where, problem)
         self.readings = readings or {"total": 0, "used": 0, "discarded": {}}
+        self.span = span  # the first and last reading's time
 
     def __reduce__(self):
-        return type(self), (self.where, self.problem, self.readings)
+        return type(self), (self.where, self.problem, self.readings, self.span)
+
+
+def why_no_map(readings: dict, span: tuple[float, float], poses, skipped: dict) -> str | None:
+    """Why readings with these counts (``readings``: total, used, discarded by reason; ``span``: the
+    first and last one's time) give no map, or None if they give one; ``skipped`` is the reader's."""
+    if readings["total"] == 0:
+        outside = skipped.get(OUTSIDE_WINDOW, 0)
+        return (f"no reading falls inside the --start/--end window ({outside:,} readings outside it)" if outside
+                else "the log holds no range readings")
+    if readings["discarded"].get("outside pose span", 0) == readings["total"]:
+        p0, p1 = poses.span
+        return (f"no reading falls inside the pose track's time span "
+                f"(poses {p0:.3f} to {p1:.3f} s, readings {span[0]:.3f} to {span[1]:.3f} s)")
+    if readings["used"] == 0:
+        return f"no reading could be used ({', '.join(f'{n} {k}' for k, n in readings['discarded'].items())})"
+    return None
 
 
 @dataclass(frozen=True)
@@ -371,18 +389,9 @@ def build_map(log: Log, sensors: list[Sensor], calculus, given_params: dict, *,
         if progress is not None:
             progress(len(chunk))
     readings = {"total": counts.total, "used": counts.used, "discarded": dict(counts.dropped)}
-    if counts.total == 0:
-        outside = log.skipped.get(OUTSIDE_WINDOW, 0)
-        raise NoReadings(log.path, f"no reading falls inside the --start/--end window ({outside:,} readings outside "
-                                   f"it)" if outside else "the log holds no range readings", readings)
-    if counts.dropped.get("outside pose span", 0) == counts.total:
-        p0, p1 = log.poses.span
-        raise NoReadings(log.path, f"no reading falls inside the pose track's time span "
-                         f"(poses {p0:.3f} to {p1:.3f} s, readings {counts.first:.3f} to {counts.last:.3f} s)",
-                         readings)
-    if counts.used == 0:
-        why = ", ".join(f"{n} {k}" for k, n in counts.dropped.items())
-        raise NoReadings(log.path, f"no reading could be used ({why})", readings)
+    problem = why_no_map(readings, (counts.first, counts.last), log.poses, log.skipped)
+    if problem:
+        raise NoReadings(log.path, problem, readings, (counts.first, counts.last))
     result = _combined(calculus, calcs, names, params)
     if snapshot_every:
         snapshots.append((counts.last, MapResult(result.grid, result.method, result.occupancy, result.observed)))
