@@ -108,7 +108,8 @@ PAIR_BLOCK = 1 << 20
 BATCH_READINGS = 16384
 
 PARAMS = (
-    Param("window", 25.0, f"{D002} §3.6", "scans kept in the sliding window (a whole number)", low=1, high=10000),
+    Param("window", 25.0, f"{D002} §3.6", "scans kept in the sliding window (a whole number)", low=1, high=10000,
+          whole=True),
     Param("range_sigma_rel", 0.01, f"{D002} eq 34", "range standard deviation per metre of range", low=0.0, high=1.0),
     Param("range_sigma_abs", 0.01, f"{D002} eq 34", "range standard deviation at zero range (m)", low=1e-6, high=1.0),
     Param("max_sigma", 0.1, f"{D002} §3.6 (sqrt(rho(P_T)) < 0.1 m)",
@@ -229,11 +230,7 @@ class TBF(Calculus):
         self.certainty = np.zeros(size, F32)  # g, eq 36
         self.touched = np.zeros(size, bool)
         p0 = params_by_sensor[0] if params_by_sensor else {p.name: p.default for p in PARAMS}
-        window = p0["window"]
-        if window != int(window):
-            from certgrid.readers.base import InputError
-            raise InputError("tbf", f"'window' must be a whole number of scans, not {window}")
-        self.settings = {"window": int(window), "max_sigma": float(p0["max_sigma"]), "A": float(p0["A"])}
+        self.settings = {"window": int(p0["window"]), "max_sigma": float(p0["max_sigma"]), "A": float(p0["A"])}  # whole (its Param)
         cone = [s.kind in CONE_KINDS for s in sensors]
         self.sensor_consts = {
             "beta": np.array([s.half_angle if c and s.half_angle else math.radians(p["ray_half_angle_deg"])

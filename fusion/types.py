@@ -88,6 +88,7 @@ class Param:
     choices: tuple = ()
     low: float | None = None
     high: float | None = None
+    whole: bool = False  # a count: a whole number, though TOML may give it as 25.0
 
     def default_for(self, model: str | None):
         if isinstance(self.default, dict):
@@ -107,6 +108,8 @@ def check_value(param: Param, value, where: str):
             bound = (f"at least {param.low:g}" if param.high is None else f"at most {param.high:g}"
                      if param.low is None else f"between {param.low:g} and {param.high:g}")
             raise InputError(where, f"'{param.name}' = {value:g} must be {bound}")
+        if param.whole and value != int(value):
+            raise InputError(where, f"'{param.name}' = {value:g} must be a whole number")
     elif param.kind is str:
         if not isinstance(value, str):
             raise InputError(where, f"'{param.name}' must be a string, not {value!r}")

@@ -133,6 +133,7 @@ def test_an_unknown_method_table_from_set_names_set(tmp_path, run):
     ("[method.fuzzy]\nsafe_set = \"brave\"\n", "line 4: 'safe_set' = 'brave' is not one of conservative, "
                                                "less-conservative"),
     ("[method.bayes]\nmodel = \"nosuch\"\n", "line 4: 'model' = 'nosuch' is not one of"),
+    ("[method.tbf]\nwindow = 2.5\n", "line 4: 'window' = 2.5 must be a whole number"),  # was caught building tbf only
 ])
 def test_tables_of_methods_not_built_are_checked(tmp_path, run, table, error):
     cfg = write(tmp_path / "c.toml", "[robot]\npreset = \"pioneer3dx\"\n" + table)
