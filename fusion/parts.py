@@ -22,6 +22,7 @@ import ctypes
 import dataclasses
 import math
 import signal
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -253,12 +254,39 @@ def _worker_signals() -> None:
 
 
 @contextlib.contextmanager
+def _signals_held(signums: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)):
+    """Signals that arrive within the block reach their handlers when it ends.
+
+    Python drops an exception raised in an at-fork hook, and a handler can run in one: a
+    Ctrl-C while workers are forked would be lost.  Only the main thread sets handlers; a
+    handler installed outside Python (``None``) is left alone.
+    """
+    old = {s: signal.getsignal(s) for s in signums}
+    if threading.current_thread() is not threading.main_thread() or None in old.values():
+        yield
+        return
+    caught: list[int] = []
+    for s in signums:
+        signal.signal(s, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(caught):
+            signal.raise_signal(s)
+
+
+@contextlib.contextmanager
 def worker_pool(jobs: int):
     """A pool of ``jobs`` worker processes.  If the body fails or is interrupted (SIGINT,
     SIGTERM), pending work is cancelled and the workers are stopped at once, not waited for;
-    a worker the system killed (out of memory, most often) is an InputError, not a traceback."""
+    a worker the system killed (out of memory, most often) is an InputError, not a traceback.
+    The workers start here, with signals held while they are forked (none is lost)."""
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
     try:
+        with _signals_held():
+            pool.submit(int)  # the first task starts the workers (forks them all, with "fork")
         yield pool
     except BaseException as err:
         _stop_pool(pool)

@@ -112,14 +112,10 @@ def test_a_signal_stops_the_workers_and_nothing_is_written_after_it(tmp_path, si
     wait_for_handlers(proc)
     deadline = time.monotonic() + 60
     ignores_sigint = 1 << (signal.SIGINT - 1)  # a worker that ran its initializer
-    threads = len(os.listdir(f"/proc/{proc.pid}/task"))
 
     def started(workers):
-        """Both workers ran their initializer and certgrid has started the pool's manager thread (it
-        does once every worker is forked: a signal during a fork lands in an at-fork hook, where Python
-        drops the exception, and the build then goes on)."""
-        up = len(workers) >= 2 and all(signal_mask(w, "SigIgn") & ignores_sigint for w in workers)
-        return up and len(os.listdir(f"/proc/{proc.pid}/task")) > threads
+        """Both workers ran their initializer (a signal while they are forked: the next test)."""
+        return len(workers) >= 2 and all(signal_mask(w, "SigIgn") & ignores_sigint for w in workers)
 
     while not started(children(proc.pid)) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.01)
@@ -212,3 +208,36 @@ def test_a_worker_killed_by_the_system_is_one_error_not_a_traceback():
         with worker_pool(2) as pool:
             list(pool.map(_killed, [1, 2]))
     assert err.value.param == "jobs"
+
+
+#: certgrid with a SIGINT to itself in every fork's parent-side hook, as when Ctrl-C arrives while the
+#: worker pool starts: Python drops an exception raised in an at-fork hook, so a handler run there is lost.
+SIGINT_IN_FORK = """\
+import os, signal, sys
+from certgrid.cli import main
+
+def interrupt_in_hook():
+    os.kill(os.getpid(), signal.SIGINT)
+    sum(range(10_000))  # Python code, where the pending handler runs
+
+os.register_at_fork(after_in_parent=interrupt_in_hook)
+sys.argv = ["certgrid", *sys.argv[1:]]
+main.main()
+"""
+
+
+@pytest.mark.skipif(multiprocessing.get_all_start_methods()[0] != "fork", reason="the workers are forked here only")
+def test_ctrl_c_while_the_workers_are_forked_is_not_lost(tmp_path):
+    logs = [shutil.copy(CORRIDOR, tmp_path / f"c{k}.csv") for k in range(2)]
+    for k in range(2):
+        shutil.copy(CORRIDOR_TOML, tmp_path / f"c{k}.toml")
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-c", SIGINT_IN_FORK, "build", *map(str, logs), "--jobs", "2", "-o", f"{out}/", "-q"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.strip().splitlines() == ["certgrid: interrupted by SIGINT; maps not finished were not written"]
+    assert files_in(out) == []
