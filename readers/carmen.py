@@ -81,7 +81,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import MAX_ANGLE, ReaderPlugin, ReadOptions, angle_problem, register
+from . import CARMEN_KEYWORDS, MAX_ANGLE, ReaderPlugin, ReadOptions, angle_problem, carmen_claims, register
 from .base import (
     JUMP_DROPPED,
     MAX_COORD,
@@ -110,7 +110,7 @@ LASERS = ("FLASER", "RLASER", "ROBOTLASER1")
 READING_LINES = LASERS + ("SONAR",)
 KNOWN = READING_LINES + ("ODOM", "PARAM")
 #: Keywords that mark a CARMEN log when sniffing (known ones plus common others).
-SNIFF_KEYWORDS = KNOWN + ("TRUEPOS", "SYNC", "RAWLASER1", "RAWLASER2", "ROBOTLASER2", "GLOBALPOS", "NEFF")
+SNIFF_KEYWORDS = CARMEN_KEYWORDS
 #: Pose sources, in the default order of preference.
 POSE_SOURCES = ("FLASER", "ROBOTLASER1", "RLASER", "ODOM")
 
@@ -119,34 +119,10 @@ POSE_SOURCES = ("FLASER", "ROBOTLASER1", "RLASER", "ODOM")
 # Sniffing and opening
 
 
-def _text_head(head: bytes) -> str | None:
-    """The text the first bytes hold: as much as decompresses of a gzip head (a log corrupt
-    further on is still recognised, and its reader names the bad line), bytes that are not
-    ASCII replaced (garbage in a line is the reader's to report, not a reason to miss the log)."""
-    if head.startswith(GZIP_MAGIC):
-        d, text = zlib.decompressobj(zlib.MAX_WBITS | 16), []
-        try:
-            for i in range(0, len(head), 256):
-                text.append(d.decompress(head[i : i + 256]))
-        except zlib.error:
-            pass
-        head = b"".join(text)
-    return head.decode("ascii", errors="replace")
-
-
 def accepts(path: str, head: bytes) -> bool:
-    """A CARMEN log (plain or gzip) by its content: a known keyword starts a line."""
-    text = _text_head(head)
-    if not text:
-        return False
-    lines = text.splitlines()[:-1] or text.splitlines()  # the last line may be cut
-    for line in lines[:50]:
-        if line.startswith("# CARMEN") or line.startswith("# message formats defined"):
-            return True
-        tokens = line.split()
-        if tokens and not line.startswith("#"):
-            return tokens[0] in SNIFF_KEYWORDS and "," not in line
-    return False
+    """A CARMEN log (plain or gzip) by its content: a known keyword starts a line
+    (:func:`certgrid.readers.carmen_claims`, which sniffing asks before importing this module)."""
+    return carmen_claims(path, head)
 
 
 def _open_text(path: str):

@@ -15,18 +15,14 @@ A log on standard input (``-``) is first spooled to a temporary file.
 from __future__ import annotations
 
 import csv
-import io
 import math
-import shutil
-import sys
-import tempfile
 from array import array
 from collections import Counter
 from functools import partial
 
 import numpy as np
 
-from . import ReaderPlugin, ReadOptions, angle_problem, register
+from . import STDIN_NAME, ReaderPlugin, ReadOptions, _spool_stdin, angle_problem, csv_claims, register, stdin_budget
 from .base import (
     JUMP_DROPPED,
     NOT_SELECTED,
@@ -48,44 +44,21 @@ F32_MAX = float(np.finfo(np.float32).max)
 READING_COLUMNS = ("sensor", "range")
 
 
-#: First bytes of the binary formats certgrid reads or knows (MCAP, ROS 1 bag, gzip, SQLite):
-#: a file starting with one is not CSV whatever its name says, and goes to the reader of its format.
-BINARY_MAGIC = (b"\x89MCAP", b"#ROSBAG", b"\x1f\x8b", b"SQLite format 3\x00")
-
-
 def accepts(path: str, head: bytes) -> bool:
-    if path == "-":
-        return True
-    if head.startswith(BINARY_MAGIC):
-        return False
-    if path.lower().endswith(".csv"):
-        return True
-    try:
-        first = head.decode("utf-8-sig").splitlines()[0]
-    except (UnicodeDecodeError, IndexError):
-        return False
-    return "time" in [c.strip() for c in first.split(",")]
+    """Standard input (``-``), or a CSV log (:func:`certgrid.readers.csv_claims`, which sniffing
+    asks before importing this module)."""
+    return path == "-" or csv_claims(path, head)
 
 
 #: UTF-8, with or without the byte-order mark spreadsheets write first.
 ENCODING = "utf-8-sig"
 
 
-def _open_text(path: str):
-    if path == "-":
-        source = getattr(sys.stdin, "buffer", None)
-        if source is None:  # a text-only stdin (an embedding program): spool it as text
-            spool = tempfile.TemporaryFile("w+", newline="", encoding="utf-8")
-            shutil.copyfileobj(sys.stdin, spool)
-            return spool
-        spool = tempfile.TemporaryFile("w+b")
-        shutil.copyfileobj(source, spool)
-        spool.seek(0)
-        return io.TextIOWrapper(spool, encoding=ENCODING, newline="")
+def _open_text(path: str, name: str):
     try:
         return open(path, newline="", encoding=ENCODING)
     except OSError as err:
-        raise InputError(path, f"cannot read ({err.strerror})") from None
+        raise InputError(name, f"cannot read ({err.strerror})") from None
 
 
 def _not_utf8(f, name: str) -> InputError:
@@ -326,8 +299,10 @@ def _counts(
 
 
 def open_csv(path: str, options: ReadOptions) -> Log:
-    name = "<stdin>" if path == "-" else path
-    f = _open_text(path)
+    name = STDIN_NAME if path == "-" else path
+    if path == "-":  # spooled once, within max_stdin_bytes
+        path = _spool_stdin(stdin_budget(options.extra))
+    f = _open_text(path, name)
     f.seek(0)
     try:
         scan = _Scan(f, name, window=options.start is not None or options.end is not None)
