@@ -52,6 +52,7 @@ import struct
 import zlib
 from array import array
 from collections.abc import Iterator
+from contextlib import contextmanager
 from io import BytesIO
 
 import lz4.frame
@@ -67,10 +68,11 @@ from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_
 
 from . import ReaderPlugin, ReadOptions, register
 from .base import InputError, Log, ParamName
+from .foxglove import FoxgloveTopic, foxglove_topic, is_foxglove
 from .roslog import build_log
 from .rospacked import PAD, Packed, gather
-from .rossource import Block, Topic, blocks_of, messages_of
-from .rostypes import normalize_type
+from .rossource import Block, Topic, blocks_of, messages_of, topic_where
+from .rostypes import normalize_type, type_name
 
 __all__ = ["MAGIC", "MAX_CHUNK_BYTES", "chunk_budget", "accepts", "open_mcap", "McapSource", "typestore_for_schema"]
 
@@ -239,6 +241,7 @@ class McapSource:
     def _topics(self, schemas: dict, channels: dict, counts: dict | None) -> list[Topic]:
         topics: dict[str, Topic] = {}
         stores: dict[int, tuple] = {}
+        parsers: dict[int, tuple] = {}  # Foxglove schemas
         for cid, channel in sorted(channels.items()):
             count = None if counts is None else counts.get(cid, 0)
             known = topics.get(channel.topic)
@@ -247,6 +250,9 @@ class McapSource:
                     known.count += count
                 continue
             schema = schemas.get(channel.schema_id)
+            if is_foxglove(channel.message_encoding, schema):
+                topics[channel.topic] = foxglove_topic(channel.topic, channel.message_encoding, schema, count, parsers)
+                continue
             encoding = ENCODINGS.get(channel.message_encoding, channel.message_encoding)
             msgtype = normalize_type(schema.name) if schema is not None else "(no schema)"
             store, problem = None, None
@@ -677,7 +683,39 @@ def _chunks_overlap(indexes) -> bool:
 
 def open_mcap(path: str, options: ReadOptions) -> Log:
     """Open a standalone ``.mcap`` file."""
-    return build_log(McapSource(path, chunk_budget(options.extra)), options, fmt="mcap")
+    source = McapSource(path, chunk_budget(options.extra))
+    foxglove = {t.name: t for t in source.topics if isinstance(t, FoxgloveTopic)}
+    if not foxglove:
+        return build_log(source, options, fmt="mcap")
+    with _foxglove_names(path, foxglove):
+        log = build_log(source, options, fmt="mcap")
+    for entry in log.topics:
+        if entry["topic"] in foxglove:
+            entry["type"] = foxglove[entry["topic"]].schema
+    if log.pose_source is not None:
+        for t in foxglove.values():
+            log.pose_source = log.pose_source.replace(f"{t.name} ({type_name(t.msgtype)})", f"{t.name} ({t.schema})")
+    chunks = log.chunks
+
+    def named_chunks():
+        with _foxglove_names(path, foxglove):
+            yield from chunks()
+
+    log.chunks = named_chunks
+    return log
 
 
-register(ReaderPlugin("mcap", accepts, open_mcap, "MCAP files with ROS 1 or ROS 2 messages"))
+@contextmanager
+def _foxglove_names(path: str, foxglove: dict):
+    """Errors about a Foxglove topic's messages name its Foxglove schema, not the ROS type it is read as."""
+    try:
+        yield
+    except InputError as err:
+        for t in foxglove.values():
+            if err.where == topic_where(path, t):
+                problem = err.problem.replace(t.msgtype, t.schema).replace(type_name(t.msgtype), t.schema)
+                raise InputError(err.where, problem, params=err.params) from None
+        raise
+
+
+register(ReaderPlugin("mcap", accepts, open_mcap, "MCAP files with ROS 1, ROS 2 or Foxglove messages"))
