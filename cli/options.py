@@ -122,8 +122,8 @@ def parse_topics(ctx, param, value) -> tuple[str, ...]:
 
 def log_reading(f):
     """The options that say what a build reads of a log, ``build``'s and ``info``'s: ``-c``,
-    ``--robot``, ``--set``, ``--max-range``, ``--topics``, ``--pose-source``, ``--poses``,
-    ``--clock-jumps``, ``--start`` and ``--end`` (one not after the other: a usage error), named as
+    ``--robot``, ``--set``, ``--max-range``, ``--topics``, ``--pose-source``, ``--base-frame``, ``--fixed-frame``,
+    ``--poses``, ``--clock-jumps``, ``--start`` and ``--end`` (one not after the other: a usage error), named as
     :class:`~certgrid.fusion.options.BuildOptions`' fields."""
 
     @functools.wraps(f)
@@ -159,6 +159,8 @@ READING_OPTIONS = (
     click.option("--max-range", type=Finite(min=0, min_open=True), help="Override every sensor's max range (m)."),
     click.option("--topics", default="", callback=parse_topics, metavar="T1,T2", help=TOPICS_HELP),
     click.option("--pose-source", metavar="TOPIC", help="Pose topic when the log has several."),
+    click.option("--base-frame", metavar="FRAME", help="Robot base tf frame [default: config, else found in tf]."),
+    click.option("--fixed-frame", metavar="FRAME", help="tf frame the poses are in, e.g. map or odom [default: root]."),
     click.option(
         "--poses",
         "poses_from",

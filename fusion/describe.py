@@ -101,8 +101,8 @@ def describe_log(log_path: str, options: BuildOptions = BuildOptions()) -> dict:
         An unreadable log or config, an unknown topic.
     """
     plugin = sniff(log_path)
-    log = open_inputs(log_path, options)
-    cfg, cfg_path = load_build_config(log.path if log_path != "-" else log_path, options)
+    cfg, cfg_path = load_build_config(log_path, options)
+    log = open_inputs(log_path, options.with_config(cfg))
     sensors = resolve_sensors(
         log.sensors, cfg.sensors, log.path, options.max_range, require=False, config_name=cfg_path
     )

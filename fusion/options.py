@@ -9,6 +9,7 @@ Python caller gives them as keywords::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ from certgrid.readers.base import CLOCK_JUMPS, InputError, ParamName
 from . import METHODS, PRESETS
 from .pipeline import MAX_CELLS
 
-__all__ = ["BuildOptions", "FUSION_ORDERS", "ENGINES", "MAX_PARTS", "MAX_SNAPSHOTS"]
+__all__ = ["BuildOptions", "FUSION_ORDERS", "ENGINES", "FRAME_FIELDS", "MAX_PARTS", "MAX_SNAPSHOTS"]
 
 FUSION_ORDERS = ("reading", "sensor")
 ENGINES = ("local", "dask")
@@ -27,6 +28,8 @@ ENGINES = ("local", "dask")
 #: snapshot a map kept (and a picture written).
 MAX_PARTS = 100
 MAX_SNAPSHOTS = 1000
+#: The fields naming tf frames of a ROS log (the reader's ``extra`` keys of the same names).
+FRAME_FIELDS = ("base_frame", "fixed_frame")
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,12 @@ class BuildOptions:
         Read only the readings in ``[start, end)``, seconds from the log's start.
     clock_jumps : {"sort", "drop"}
         Readings whose time runs backwards: sorted into time order, or dropped (counted).
+    base_frame : str, optional
+        The robot's base frame in a ROS log's tf tree (``base_link``, ``robot1/base_link``); default
+        the config's ``[robot] base_frame``, else found from the tree.
+    fixed_frame : str, optional
+        The tf frame the poses are in (``map``, ``odom``); default the config's ``[robot]
+        fixed_frame``, else the tf tree's root.
     max_chunk_bytes : int, optional
         Refuse an MCAP or bag chunk (or a ROS 2 message) of more bytes than this, uncompressed, before
         decompressing it [default: the readers' 1 GiB].
@@ -106,6 +115,8 @@ class BuildOptions:
     start: float | None = None
     end: float | None = None
     clock_jumps: str = "sort"
+    base_frame: str | None = None
+    fixed_frame: str | None = None
     max_chunk_bytes: int | None = None
     poses_from: str | None = None
     max_pose_gap: float | None = None
@@ -147,8 +158,16 @@ class BuildOptions:
                 **self.reader_extra,
                 "clock_jumps": self.clock_jumps,
                 **({"max_chunk_bytes": self.max_chunk_bytes} if self.max_chunk_bytes else {}),
+                **{k: getattr(self, k) for k in FRAME_FIELDS if getattr(self, k) is not None},
             },
         )
+
+    def with_config(self, cfg) -> BuildOptions:
+        """These options with the config's ``[robot] base_frame`` / ``fixed_frame`` where they
+        give none (a :class:`~certgrid.readers.config.Config`)."""
+        given = {k: getattr(cfg, k, None) for k in FRAME_FIELDS if getattr(self, k) is None}
+        given = {k: v for k, v in given.items() if v is not None}
+        return dataclasses.replace(self, **given) if given else self
 
 
 def _positive(value: float | None) -> bool:
@@ -172,6 +191,10 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
     for name in ("start", "end"):
         if getattr(o, name) is not None and not math.isfinite(getattr(o, name)):
             return name, f"{getattr(o, name)!r} is not a finite number", ()
+    for name in FRAME_FIELDS:
+        value = getattr(o, name)
+        if value is not None and (not isinstance(value, str) or not value.strip("/ \t")):
+            return name, f"{value!r} is not a frame name", ()
     if o.start is not None and o.end is not None and o.end < o.start:  # equal: an empty window
         return "end", f"{o.end:g} must not be before start {o.start:g}", ("start",)
     if o.bounds is not None and not (len(o.bounds) == 4 and o.bounds[0] < o.bounds[2] and o.bounds[1] < o.bounds[3]):

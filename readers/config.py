@@ -2,7 +2,8 @@
 
     [grid]          resolution = 0.1, bounds = [xmin, ymin, xmax, ymax]
     [robot]         preset = "pioneer3dx", min_translation = 0.14, min_rotation_deg = 10,
-                    shared = true (a config for several logs: tables matching no sensor warn)
+                    shared = true (a config for several logs: tables matching no sensor warn),
+                    base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames)
     [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
                     topic, frame_id, model, no_return, gate, sigma
     [method.NAME]   the calculus's parameters (``certgrid methods`` lists them)
@@ -74,7 +75,14 @@ SENSOR_KEYS = {
 }
 TABLES = {
     "grid": {"resolution": float, "bounds": list},
-    "robot": {"preset": str, "min_translation": float, "min_rotation_deg": float, "shared": bool},
+    "robot": {
+        "preset": str,
+        "min_translation": float,
+        "min_rotation_deg": float,
+        "shared": bool,
+        "base_frame": str,
+        "fixed_frame": str,
+    },
 }
 
 
@@ -87,6 +95,9 @@ class Config:
     min_translation: float | None = None
     min_rotation_deg: float = 10.0
     shared: bool = False  # one config for several logs: a table matching no sensor is a warning
+    base_frame: str | None = None  # the robot's tf base frame (ROS logs); None: found from the tree
+    fixed_frame: str | None = None  # the tf frame the poses are in (ROS logs); None: the tree's root
+    frame_lines: dict = field(default_factory=dict)  # base_frame / fixed_frame -> where it was given
     sensors: list[Sensor] = field(default_factory=list)
     methods: dict[str, dict] = field(default_factory=dict)
     method_lines: dict = field(default_factory=dict)  # method -> key -> where its value came from
@@ -383,6 +394,12 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
                 raise InputError(at("robot", key), f"'robot.{key}' must not be negative")
             setattr(cfg, key, float(rob[key]))
     cfg.shared = rob.get("shared", False)
+    for key in ("base_frame", "fixed_frame"):
+        if key in rob:
+            if not rob[key].strip("/ \t"):
+                raise InputError(at("robot", key), f"'robot.{key}' must name a frame")
+            setattr(cfg, key, rob[key])
+            cfg.frame_lines[key] = at("robot", key)
     sensors = {s.name: s for s in (ROBOTS[cfg.preset]() if cfg.preset else [])}
     tables = data.get("sensors", {})
     if not isinstance(tables, dict):

@@ -51,7 +51,8 @@ from .rosposes import choose_pose, pose_candidates
 from .rosscan import FirstPass, add_counts
 from .rossensors import make_sensors
 from .rossource import Source, Topic, batches, topic_where
-from .rostypes import POSE_TYPES, READING_TYPES, TF, TF_STATIC_TOPICS, type_name
+from .rostf import frame_name
+from .rostypes import POSE_TYPES, READING_TYPES, TF_STATIC_TOPICS, TF_TYPES, type_name
 
 __all__ = ["build_log"]
 
@@ -62,9 +63,23 @@ def _role(topic: Topic) -> str:
         return "readings"
     if topic.msgtype in POSE_TYPES:
         return "poses"
-    if topic.msgtype == TF:
+    if topic.msgtype in TF_TYPES:
         return "mounts" if topic.name in TF_STATIC_TOPICS else "tf"
     return "unused"
+
+
+#: ``ReadOptions.extra`` keys naming frames: the robot's base frame and the fixed frame of the poses.
+FRAME_OPTIONS = ("base_frame", "fixed_frame")
+
+
+def frame_option(path: str, options, key: str) -> str | None:
+    """The frame ``options.extra[key]`` names (without a leading ``/``), or None if not given."""
+    value = options.extra.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, str) or not frame_name(value).strip():
+        raise InputError(path, f"{key} {value!r} is not a frame name", params=(key,))
+    return frame_name(value)
 
 
 def _empty_track() -> PoseTrack:
@@ -97,7 +112,7 @@ def _window(t0: float, options) -> tuple[float, float]:
 
 
 def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) -> Readings:
-    lookup = np.array([index.get((topic.name, f), -1) for f in d.frames], np.int32)
+    lookup = np.array([index.get((topic.name, frame_name(f)), -1) for f in d.frames], np.int32)
     sensor = lookup[d.frame] if len(d.frame) else np.zeros(0, np.int32)
     keep = (d.time >= lo) & (d.time < hi) & (sensor >= 0)
     return Readings(
@@ -145,15 +160,17 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     pose_topics = [t for t in chosen("poses") if not poses_sel or t in poses_sel]
     tf_topics = [t for t in chosen("tf") if not poses_sel or t in poses_sel]
     mounts = chosen("mounts")
-    scan = FirstPass(source, options, readings, pose_topics, tf_topics, mounts)
-
+    # every /tf topic is read: a link on it that never changes is a mount
+    scan = FirstPass(source, options, readings, pose_topics, chosen("tf"), mounts)
+    base, fixed = (frame_option(source.path, options, key) for key in FRAME_OPTIONS)
+    links = scan.link_tracks()
     candidates, why_not = pose_candidates(
-        pose_topics, tf_topics, scan.pose_tracks(), scan.pose_frame, scan.fixed_frame, scan.link_tracks(), scan.static
+        pose_topics, tf_topics, scan.pose_tracks(), scan.pose_frame, scan.fixed_frame, links, scan.static, base, fixed
     )
     pose_name = choose_pose(source.path, candidates, why_not, options.pose_source)
     chosen_pose = candidates.get(pose_name)
     track, pose_desc, pose_frame = chosen_pose[:3] if chosen_pose else (_empty_track(), None, None)
-    sensors, index = make_sensors(scan.params, scan.static, pose_frame or None)
+    sensors, index = make_sensors(scan.params, scan.static, pose_frame or base, scan.still_links())
 
     times, counts = scan.reading_times()
     starts = [a.min() for a in (times, track.time) if len(a)]

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 from .base import InputError, PoseTrack
 from .rossource import Topic
-from .rostf import BASE_FRAMES, tf_track, yaw_from_quaternion
+from .rostf import tf_track, yaw_from_quaternion
 from .rostypes import ODOMETRY, POSE_COV, POSE_TYPES, type_name
 
 __all__ = ["pose_of", "Candidate", "pose_candidates", "choose_pose"]
@@ -52,6 +52,8 @@ def pose_candidates(
     fixed_frames: dict[str, str],
     dynamic: dict[str, dict],
     static: dict,
+    base: str | None = None,
+    fixed: str | None = None,
 ) -> tuple[dict[str, Candidate], dict[str, str]]:
     """Every usable pose source, and why each other one is not.
 
@@ -69,6 +71,9 @@ def pose_candidates(
         ``{tf topic: {(parent, child): PoseTrack}}`` of the /tf links.
     static : dict
         ``{child: (parent, x, y, yaw)}`` of the /tf_static links.
+    base, fixed : str, optional
+        The base frame of a /tf chain (default: found from the tree) and the frame every pose
+        source's poses must be in (default: the tree's root, or any).
 
     Returns
     -------
@@ -79,9 +84,9 @@ def pose_candidates(
     """
     out, why_not = {}, {}
     for t in tf_topics:
-        found = tf_track(dynamic.get(t.name, {}), static)
-        if found is None:
-            why_not[t.name] = f"no moving transform chain to {' or '.join(BASE_FRAMES)}"
+        found = tf_track(dynamic.get(t.name, {}), static, base, fixed)
+        if isinstance(found, str):
+            why_not[t.name] = found
             continue
         track, chain = found
         out[t.name] = Candidate(track, f"{t.name} ({' -> '.join(chain)})", chain[-1], (0, -len(track)), chain[0])
@@ -90,9 +95,13 @@ def pose_candidates(
         if track is None or not len(track):
             why_not[t.name] = "no messages"
             continue
+        in_frame = fixed_frames.get(t.name, "")
+        if fixed is not None and in_frame != fixed:
+            why_not[t.name] = f"its poses are in {in_frame or 'no named frame'}, not the fixed frame {fixed}"
+            continue
         rank = (1 + POSE_TYPES.index(t.msgtype), -len(track))
         description = f"{t.name} ({type_name(t.msgtype)})"
-        out[t.name] = Candidate(track, description, frames.get(t.name, ""), rank, fixed_frames.get(t.name, ""))
+        out[t.name] = Candidate(track, description, frames.get(t.name, ""), rank, in_frame)
     return out, why_not
 
 

@@ -24,7 +24,7 @@ from .rosdecode import decode_readings, deserialize_all, unexpected_content
 from .rospacked import Packed
 from .rosposes import pose_of
 from .rossource import Block, Source, Topic, batches, topic_where
-from .rostf import frame_name, yaw_from_quaternion
+from .rostf import constant_links, frame_name, yaw_from_quaternion
 from .rostypes import ODOMETRY, RANGE, ns_to_seconds, stamp_seconds
 
 __all__ = ["Series", "FirstPass", "add_counts"]
@@ -226,7 +226,7 @@ class FirstPass:
         d = decode_readings(self.path, topic, packed, log_ns, extra=self.extra)
         for i, frame in enumerate(d.frames):
             if d.first[i]:
-                self.params.setdefault((topic.name, frame), d.first[i])
+                self.params.setdefault((topic.name, frame_name(frame)), d.first[i])
         self.readings[topic.name] = self.readings.get(topic.name, 0) + len(d.time)
         if d.stamp_zero:
             self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + d.stamp_zero
@@ -255,3 +255,11 @@ class FirstPass:
     def link_tracks(self) -> dict[str, dict[tuple[str, str], PoseTrack]]:
         """``{tf topic: {(parent, child): PoseTrack}}`` of the /tf links."""
         return {name: {e: s.track() for e, s in edges.items()} for name, edges in self.dynamic.items()}
+
+    def still_links(self) -> dict[str, tuple]:
+        """``{child: (parent, x, y, yaw)}`` of the /tf links that never change over the log (a
+        tf1 static publisher's, many drivers'): mounts, where /tf_static has none."""
+        still: dict[str, tuple] = {}
+        for edges in self.link_tracks().values():
+            still.update(constant_links(edges))
+        return still

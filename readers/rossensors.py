@@ -93,7 +93,23 @@ def sensor_names(keys: list[tuple[str, str]]) -> list[str]:
     return names
 
 
-def make_sensors(params: dict, static: dict, pose_frame: str | None) -> tuple[list[Sensor], dict]:
+def _mount(static: dict, still: dict, frame: str, bases: tuple[str, ...]) -> tuple[tuple | None, str]:
+    """A sensor frame's mount below ``bases`` and where it came from: /tf_static's links, else
+    with the /tf links that never change (``still``); ``(None, "")`` if neither places it."""
+    if not frame:
+        return None, ""
+    mount = static_mount(static, frame, bases)
+    if mount is not None:
+        return mount, "the pose frame" if frame == mount[3] else f"tf_static {mount[3]} -> {frame}"
+    mount = static_mount({**still, **static}, frame, bases)
+    if mount is not None:
+        return mount, f"tf {mount[3]} -> {frame} (a transform that never changes)"
+    return None, ""
+
+
+def make_sensors(
+    params: dict, static: dict, pose_frame: str | None, still: dict | None = None
+) -> tuple[list[Sensor], dict]:
     """The sensors of a log and each one's index, ``{(topic, frame): index}``.
 
     Parameters
@@ -105,6 +121,9 @@ def make_sensors(params: dict, static: dict, pose_frame: str | None) -> tuple[li
         ``{child: (parent, x, y, yaw)}`` of the /tf_static links, for mounts.
     pose_frame : str or None
         The pose source's base frame (else any of :data:`~certgrid.readers.rostf.BASE_FRAMES`).
+    still : dict, optional
+        ``{child: (parent, x, y, yaw)}`` of the /tf links that never change: mounts where
+        /tf_static has none.
     """
     keys = sorted(params)
     bases = (pose_frame,) if pose_frame else BASE_FRAMES
@@ -121,11 +140,9 @@ def make_sensors(params: dict, static: dict, pose_frame: str | None) -> tuple[li
         if "radiation_type" in p:
             source["kind"] = f"{log} (radiation_type {p['radiation_type']})"
             source["half_angle"] = f"{log} (field_of_view / 2)"
-        mount = static_mount(static, frame, bases) if frame else None
+        mount, via = _mount(static, still or {}, frame, bases)
         if mount is not None:
-            x, y, yaw, base = mount
-            fields.update(x=x, y=y, yaw=yaw)
-            via = "the pose frame" if frame == base else f"tf_static {base} -> {frame}"
+            fields.update(x=mount[0], y=mount[1], yaw=mount[2])
             source.update(x=via, y=via, yaw=via)
         sensors.append(Sensor(name, topic=topic, frame_id=frame or None, source=source, **fields))
     return sensors, {key: i for i, key in enumerate(keys)}

@@ -1,19 +1,27 @@
-"""The tf tree: robot poses from chains of /tf links, sensor mounts from /tf_static.
+"""The tf tree: robot poses from chains of /tf links, sensor mounts from /tf_static (or /tf).
 
-A ``tf2_msgs/TFMessage`` on ``/tf`` gives a pose track: the chain from the
-tree's root (e.g. ``map -> odom -> base_footprint``) to the base frame
-(:data:`BASE_FRAMES`: ``base_footprint``, else ``base_link``), composed in
-SE(2) (:func:`~certgrid.readers.base.compose_se2`); upper links of the chain
-are interpolated at the times of its densest moving link, and times outside a
-moving link's span are dropped, never extrapolated (:func:`tf_track`).
+A ``tf2_msgs/TFMessage`` (or ROS 1's ``tf/tfMessage``) on ``/tf`` gives a pose
+track: the chain from the fixed frame (the tree's root, e.g. ``map -> odom ->
+base_footprint``, or the ``fixed_frame`` asked for) to the base frame,
+composed in SE(2) (:func:`~certgrid.readers.base.compose_se2`); upper links of
+the chain are interpolated at the times of its densest moving link, and times
+outside a moving link's span are dropped, never extrapolated
+(:func:`tf_track`).
 
-A sensor's mount is the static chain of ``/tf_static`` links from the pose
-source's base frame to the sensor frame (:func:`static_mount`); without it the
-mount is unknown (``None``) and comes from the config.
+The base frame is the ``base_frame`` asked for, else found from the tree
+(:func:`find_base`): the first of :data:`BASE_NAMES` that hangs below a moving
+link, by name or after a namespace (``robot1/base_link``), else the one frame
+at the bottom of the moving links (``odom -> body``).
+
+A sensor's mount is the chain of static links from the pose source's base
+frame to the sensor frame (:func:`static_mount`): ``/tf_static`` links, and
+the ``/tf`` links that never change over the log (:func:`constant_links`: a
+tf1 ``static_transform_publisher``, many drivers); without one the mount is
+unknown (``None``) and comes from the config.
 
 Yaw is the rotation about z of the links' quaternions
 (:func:`yaw_from_quaternion`); frame names are compared without a leading
-``/`` (:func:`frame_name`).
+``/`` (:func:`frame_name`), so ROS 1's ``/base_link`` is ``base_link``.
 """
 
 from __future__ import annotations
@@ -24,10 +32,23 @@ import numpy as np
 
 from .base import PoseTrack, compose_se2
 
-__all__ = ["BASE_FRAMES", "yaw_from_quaternion", "frame_name", "tf_track", "static_mount"]
+__all__ = [
+    "BASE_FRAMES",
+    "BASE_NAMES",
+    "yaw_from_quaternion",
+    "frame_name",
+    "constant_links",
+    "find_base",
+    "tf_track",
+    "static_mount",
+]
 
-#: Robot base frames, in order of preference.
+#: Robot base frames, in order of preference (mounts are found below these when nothing else says).
 BASE_FRAMES = ("base_footprint", "base_link")
+#: Names of a base frame, in order of preference, alone or after a namespace (``robot1/base_link``).
+BASE_NAMES = (*BASE_FRAMES, "body")
+#: A /tf link whose values spread less than this (m, rad) over the log never changes: a mount.
+STILL = 1e-9
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
@@ -40,10 +61,26 @@ def frame_name(name: str) -> str:
     return name.lstrip("/")
 
 
-def _chain(parents: dict, base: str) -> list[tuple[str, str]]:
-    """Edges ``(parent, child)`` from ``base`` up to the root."""
+def _still(track: PoseTrack) -> bool:
+    """Whether a link's values never change (one message, or all equal)."""
+    if len(track) < 2:
+        return True
+    return all(float(np.ptp(v)) <= STILL for v in (track.x, track.y, np.cos(track.yaw), np.sin(track.yaw)))
+
+
+def constant_links(dynamic: dict) -> dict:
+    """``{child: (parent, x, y, yaw)}`` of the /tf links ``{(parent, child): PoseTrack}`` that never change."""
+    return {
+        child: (parent, float(t.x[0]), float(t.y[0]), float(t.yaw[0]))
+        for (parent, child), t in dynamic.items()
+        if len(t) and _still(t)
+    }
+
+
+def _chain(parents: dict, base: str, fixed: str | None = None) -> list[tuple[str, str]]:
+    """Edges ``(parent, child)`` from ``base`` up to the root (or up to ``fixed``)."""
     edges, frame, seen = [], base, {base}
-    while frame in parents:
+    while frame in parents and frame != fixed:
         parent = parents[frame]
         if parent in seen:
             break  # a loop in a broken tree
@@ -53,8 +90,46 @@ def _chain(parents: dict, base: str) -> list[tuple[str, str]]:
     return edges
 
 
-def tf_track(dynamic: dict, static: dict) -> tuple[PoseTrack, list[str]] | None:
-    """Base-frame poses in the root frame from /tf (moving) and /tf_static links.
+def _named(frames: list[str], name: str) -> list[str]:
+    return [f for f in frames if f == name or f.endswith("/" + name)]
+
+
+def find_base(parents: dict, moving: set) -> tuple[str | None, str]:
+    """The base frame of a tree (``{child: parent}``) whose ``moving`` edges move: the first of
+    :data:`BASE_NAMES` below a moving edge (alone or namespaced), else the one frame at the
+    bottom of the moving edges.  ``(frame, "")``, or ``(None, why)``."""
+    below = sorted(f for f in parents if any(e in moving for e in _chain(parents, f)))
+    for name in BASE_NAMES:
+        found = _named(below, name)
+        if len(found) == 1:
+            return found[0], ""
+        if found:
+            return None, f"several base frames ({', '.join(found)}): base_frame chooses one"
+    tops = {p for p, _c in moving}
+    bottoms = sorted({c for _p, c in moving if c not in tops})
+    if len(bottoms) == 1:
+        return bottoms[0], ""
+    if bottoms:
+        return (
+            None,
+            f"no {' or '.join(BASE_NAMES)} frame, and moving frames {', '.join(bottoms)}: base_frame chooses one",
+        )
+    return None, f"no moving transform chain to {' or '.join(BASE_FRAMES)}"
+
+
+def _link(track: PoseTrack, times: np.ndarray, still: bool) -> tuple[tuple, np.ndarray | None]:
+    """A link's pose at ``times`` and which times lie in its span (None: all, a constant link)."""
+    if still:
+        n = len(times)
+        return (np.full(n, track.x[0]), np.full(n, track.y[0]), np.full(n, track.yaw[0])), None
+    x, y, yaw, inside = track.at(times)
+    return (x, y, yaw), inside
+
+
+def tf_track(
+    dynamic: dict, static: dict, base: str | None = None, fixed: str | None = None
+) -> tuple[PoseTrack, list[str]] | str:
+    """Base-frame poses in the fixed frame from /tf (moving) and /tf_static links.
 
     Parameters
     ----------
@@ -62,48 +137,50 @@ def tf_track(dynamic: dict, static: dict) -> tuple[PoseTrack, list[str]] | None:
         ``{(parent, child): PoseTrack}`` of /tf links.
     static : dict
         ``{child: (parent, x, y, yaw)}`` of /tf_static links.
+    base, fixed : str, optional
+        The base frame (default: :func:`find_base`) and the frame the poses are in (default: the root).
 
     Returns
     -------
-    (PoseTrack, frames) or None
-        The track and the chain's frames from root to base, or None if no base
-        frame hangs below a moving link.
+    (PoseTrack, frames) or str
+        The track and the chain's frames from the fixed frame to the base, or why there is none.
     """
     parents = {child: parent for child, (parent, *_xyz) in static.items()}
     parents.update({child: parent for parent, child in dynamic})
-    for base in BASE_FRAMES:
-        edges = _chain(parents, base)
-        moving = [e for e in edges if e in dynamic]
-        if not moving:
-            continue
-        times = dynamic[max(moving, key=lambda e: len(dynamic[e]))].time
-        keep = np.ones(len(times), bool)
-        pose = (np.zeros(len(times)), np.zeros(len(times)), np.zeros(len(times)))
-        for edge in reversed(edges):  # root first
-            if edge in dynamic:
-                track = dynamic[edge]
-                if len(track) == 1:
-                    link = (
-                        np.full(len(times), track.x[0]),
-                        np.full(len(times), track.y[0]),
-                        np.full(len(times), track.yaw[0]),
-                    )
-                else:
-                    x, y, yaw, inside = track.at(times)
-                    keep &= inside
-                    link = (x, y, yaw)
-            else:
-                _parent, x, y, yaw = static[edge[1]]
-                link = (x, y, yaw)
-            pose = compose_se2(pose, link)
-        frames = [edges[-1][0]] + [child for _parent, child in reversed(edges)]
-        x, y, yaw = (np.asarray(v, np.float64)[keep] for v in pose)
-        return PoseTrack(times[keep].copy(), x, y, yaw), frames
-    return None
+    still = {e for e, t in dynamic.items() if _still(t)}
+    if base is None:
+        base, why = find_base(parents, (set(dynamic) - still) or set(dynamic))
+        if base is None:
+            return why
+    edges = _chain(parents, base, fixed)
+    chain = " -> ".join([edges[-1][0], *(c for _p, c in reversed(edges))]) if edges else base
+    if not edges:
+        return f"no transform to the base frame {base}"
+    if fixed is not None and edges[-1][0] != fixed:
+        return f"the fixed frame {fixed} is not above {base} (chain {chain})"
+    links = [e for e in edges if e in dynamic]
+    if not links:
+        return f"no moving transform in the chain {chain}"
+    moving = [e for e in links if e not in still] or links
+    times = dynamic[max(moving, key=lambda e: len(dynamic[e]))].time
+    keep = np.ones(len(times), bool)
+    pose = (np.zeros(len(times)), np.zeros(len(times)), np.zeros(len(times)))
+    for edge in reversed(edges):  # from the fixed frame down
+        if edge in dynamic:
+            link, inside = _link(dynamic[edge], times, edge in still)
+            if inside is not None:
+                keep &= inside
+        else:
+            _parent, x, y, yaw = static[edge[1]]
+            link = (x, y, yaw)
+        pose = compose_se2(pose, link)
+    frames = [edges[-1][0]] + [child for _parent, child in reversed(edges)]
+    x, y, yaw = (np.asarray(v, np.float64)[keep] for v in pose)
+    return PoseTrack(times[keep].copy(), x, y, yaw), frames
 
 
 def static_mount(static: dict, frame: str, bases: tuple[str, ...]):
-    """Mount ``(x, y, yaw, base)`` of ``frame`` below one of ``bases`` via /tf_static, or None."""
+    """Mount ``(x, y, yaw, base)`` of ``frame`` below one of ``bases`` via static links, or None."""
     if frame in bases:
         return 0.0, 0.0, 0.0, frame
     chain, f = [], frame

@@ -19,6 +19,8 @@ __all__ = [
     "POSE",
     "POSE_COV",
     "TF",
+    "TF1",
+    "TF_TYPES",
     "READING_TYPES",
     "POSE_TYPES",
     "TF_STATIC_TOPICS",
@@ -35,6 +37,10 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 POSE = "geometry_msgs/msg/PoseStamped"
 POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
 TF = "tf2_msgs/msg/TFMessage"
+#: ROS 1's tf (tf1) message: the same transforms as tf2's.
+TF1 = "tf/msg/tfMessage"
+#: Transform message types (``/tf``, ``/tf_static``).
+TF_TYPES = (TF, TF1)
 READING_TYPES = (RANGE, SCAN, CLOUD)
 #: Pose message types, in the default order of preference (after /tf).
 POSE_TYPES = (ODOMETRY, POSE_COV, POSE)

@@ -161,8 +161,8 @@ def transform(store, t: float, parent: str, child: str, x: float, y: float, yaw:
     )
 
 
-def tf_msg(store, transforms):
-    return store.types["tf2_msgs/msg/TFMessage"](transforms=transforms)
+def tf_msg(store, transforms, msgtype: str = "tf2_msgs/msg/TFMessage"):
+    return store.types[msgtype](transforms=transforms)
 
 
 def recording(store) -> list[tuple[str, str, int, object]]:
@@ -320,4 +320,161 @@ def write_carmen(path: Path, *, gz: bool = False, lines=None) -> Path:
             f.write(text)
     else:
         path.write_text(text)
+    return path
+
+
+# ---------------------------------------------------------------------------
+# A robot scanning a rectangular room at known poses (tf frames, Range rings)
+
+#: The room's walls: x in [-ROOM_X, ROOM_X], y in [-ROOM_Y, ROOM_Y] (map frame).
+ROOM_X, ROOM_Y = 3.0, 2.0
+#: map -> odom, a constant offset: the odom frame's walls are shifted by it.
+MAP_ODOM = (0.5, -0.25, 0.0)
+#: base -> laser mount, and the laser's beams.
+LASER_MOUNT = (0.25, 0.125, 0.5)
+ROOM_BEAMS = 120
+#: The infrared ring: radius, count, field of view (rad), range limits (m).
+RING = (0.125, 8, 0.05, 0.1, 5.0)
+ROOM_POSES = 16
+# Noetic's store has no tf1 message either.
+TF1 = "tf/msg/tfMessage"
+ROS1.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF1))
+
+
+def room_pose(k: int) -> tuple[float, float, float]:
+    """The robot's pose ``k`` in the odom frame (float32-exact)."""
+    return -1.0 + 0.125 * k, -0.5 + 0.0625 * k, 0.375 * k
+
+
+def room_time(k: int) -> float:
+    return T0 + 0.5 * k
+
+
+def wall_range(x: float, y: float, a: float) -> float:
+    """Distance from ``(x, y)`` (map frame, inside the room) along heading ``a`` to the walls."""
+    c, s = math.cos(a), math.sin(a)
+    hits = []
+    if abs(c) > 1e-12:
+        hits.append(((ROOM_X if c > 0 else -ROOM_X) - x) / c)
+    if abs(s) > 1e-12:
+        hits.append(((ROOM_Y if s > 0 else -ROOM_Y) - y) / s)
+    return min(h for h in hits if h > 0)
+
+
+def _in_map(k: int, mount: tuple[float, float, float]) -> tuple[float, float, float]:
+    """The map-frame pose of a sensor mounted at ``mount`` on the robot at pose ``k``."""
+    ox, oy, oth = MAP_ODOM
+    x, y, th = room_pose(k)
+    bx, by = ox + math.cos(oth) * x - math.sin(oth) * y, oy + math.sin(oth) * x + math.cos(oth) * y
+    mx, my, mth = mount
+    return (
+        bx + math.cos(th + oth) * mx - math.sin(th + oth) * my,
+        by + math.sin(th + oth) * mx + math.cos(th + oth) * my,
+        th + oth + mth,
+    )
+
+
+def ring_mounts() -> dict[str, tuple[float, float, float]]:
+    radius, count, *_ = RING
+    out = {}
+    for i in range(count):
+        a = 2 * math.pi * i / count
+        out[f"ir{i}"] = (radius * math.cos(a), radius * math.sin(a), a)
+    return out
+
+
+def room_recording(
+    store,
+    *,
+    base: str = "base_link",
+    mounts_on: str = "/tf_static",
+    prefix: str = "",
+    tf_type: str = "tf2_msgs/msg/TFMessage",
+    sensors: str = "laser",
+    radiation: int = 1,
+) -> list[tuple[str, str, int, object]]:
+    """``(topic, msgtype, log_ns, message)`` of the room run: ``map -> odom`` (constant, on /tf),
+    ``odom -> base`` (moving, on /tf), the sensors' mounts on ``mounts_on`` (``/tf_static``, or
+    ``/tf`` republished with every pose as tf1's static publisher does), frame ids written
+    with ``prefix`` (``"/"``: ROS 1 style), and a laser scan (``sensors="laser"``) or a ring of
+    ``sensor_msgs/Range`` (``"ring"``, ``radiation`` 1 infrared) at each pose."""
+    f = lambda name: prefix + name  # noqa: E731
+    mounts = {"laser": LASER_MOUNT} if sensors == "laser" else ring_mounts()
+    mount_tfs = lambda t: [transform(store, t, f(base), f(n), *m) for n, m in mounts.items()]  # noqa: E731
+    out = []
+    if mounts_on == "/tf_static":
+        out.append(("/tf_static", tf_type, int((T0 - 1) * 1e9), tf_msg(store, mount_tfs(T0 - 1), tf_type)))
+    radius, count, fov, lo, hi = RING
+    for k in range(ROOM_POSES):
+        t = room_time(k)
+        links = [
+            transform(store, t, f("map"), f("odom"), *MAP_ODOM),
+            transform(store, t, f("odom"), f(base), *room_pose(k)),
+        ]
+        if mounts_on == "/tf":
+            links += mount_tfs(t)
+        out.append(("/tf", tf_type, int(t * 1e9), tf_msg(store, links, tf_type)))
+        if sensors == "laser":
+            x, y, th = _in_map(k, LASER_MOUNT)
+            inc = 2 * math.pi / ROOM_BEAMS
+            ranges = [wall_range(x, y, th - math.pi + b * inc) for b in range(ROOM_BEAMS)]
+            msg = scan_msg(store, t, f("laser"), ranges, angle_min=-math.pi, angle_inc=inc)
+            out.append(("/scan", "sensor_msgs/msg/LaserScan", int(t * 1e9) + 1000, msg))
+        else:
+            for i, (name, mount) in enumerate(mounts.items()):
+                x, y, th = _in_map(k, mount)
+                r = wall_range(x, y, th)
+                msg = range_msg(store, t, f(name), r, radiation=radiation, fov=fov, lo=lo, hi=hi)
+                out.append(("/ir", "sensor_msgs/msg/Range", int(t * 1e9) + 1000 + i, msg))
+    return out
+
+
+def write_mcap_ros2(path: Path, records) -> Path:
+    """An MCAP file written with ``mcap_ros2.writer.Writer`` (messages given as dicts)."""
+    from mcap_ros2.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schemas = {}
+        for topic, msgtype, log_ns, msg in records:
+            if msgtype not in schemas:
+                text, _md5 = ROS2.generate_msgdef(msgtype, ros_version=2)
+                schemas[msgtype] = w.register_msgdef(msgtype, text)
+            w.write_message(topic, schemas[msgtype], _as_dict(msg), log_time=log_ns, publish_time=log_ns)
+        w.finish()
+    return path
+
+
+def _as_dict(msg):
+    """A rosbags message as the plain values ``mcap_ros2`` serialises."""
+    if hasattr(msg, "__dataclass_fields__"):
+        return {k: _as_dict(getattr(msg, k)) for k in msg.__dataclass_fields__ if k != "__msgtype__"}
+    if isinstance(msg, np.ndarray):
+        return msg.tolist()
+    if isinstance(msg, list):
+        return [_as_dict(m) for m in msg]
+    return msg
+
+
+class _Ros1Message:
+    """What ``mcap_ros1.writer.Writer`` asks of a genpy message, for a rosbags message."""
+
+    def __init__(self, msg, msgtype: str):
+        self._type = msgtype.replace("/msg/", "/")
+        self.__class__ = type("Msg", (_Ros1Message,), {"_full_text": ROS1.generate_msgdef(msgtype)[0]})
+        self._data = serialize(ROS1, msg, msgtype)
+
+    def serialize(self, buffer) -> None:
+        buffer.write(self._data)
+
+
+def write_mcap_ros1(path: Path, records) -> Path:
+    """An MCAP file written with ``mcap_ros1.writer.Writer``."""
+    from mcap_ros1.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        for topic, msgtype, log_ns, msg in records:
+            w.write_message(topic, _Ros1Message(msg, msgtype), log_time=log_ns, publish_time=log_ns)
+        w.finish()
     return path
