@@ -10,9 +10,7 @@ no traceback, nothing written, within a few hundred MB.
 from __future__ import annotations
 
 import io
-import json
 import struct
-import subprocess
 import sys
 import zlib
 from pathlib import Path
@@ -21,6 +19,7 @@ import lz4.frame
 import pytest
 import ros_recording as rr
 import zstandard
+from limited import PEAK_LIMIT, assert_refused, run_child
 from mcap.data_stream import RecordBuilder
 from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics
 from mcap.stream_reader import StreamReader
@@ -28,70 +27,10 @@ from mcap.stream_reader import StreamReader
 from certgrid.readers import InputError, ReadOptions, open_log
 from certgrid.readers.mcaplog import MAX_CHUNK_BYTES
 
-#: The child's address-space limit and wall-clock limit.
-MEMORY_LIMIT = 1536 << 20
-TIME_LIMIT = 60
-#: What a refused bomb may cost at most (peak resident set of the child).
-PEAK_LIMIT = 400 << 20
 #: A bomb expands to this many bytes, twice the child's memory.
 BOMB = 3 << 30
 PIECE = 1 << 24
 MAGIC = b"\x89MCAP0\r\n"
-
-CHILD = """
-import json, resource, sys
-resource.setrlimit(resource.RLIMIT_AS, ({limit}, {limit}))
-mode, args, out = sys.argv[1], sys.argv[2:-1], sys.argv[-1]
-code = 0
-try:
-    if mode == "cli":
-        from certgrid.cli.main import main
-        sys.argv = ["certgrid", *args]
-        try:
-            main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    else:
-        from certgrid.readers import InputError, ReadOptions, open_log
-        try:
-            log = open_log(args[0], ReadOptions(topics=tuple(args[1:])))
-            for _ in log.chunks():
-                pass
-            print("read")
-        except InputError as e:
-            print(e, file=sys.stderr)
-            code = 1
-finally:
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    with open(out, "w") as f:
-        json.dump({{"peak": peak}}, f)
-sys.exit(code)
-"""
-
-
-def run_child(tmp_path: Path, mode: str, *args: str) -> tuple[subprocess.CompletedProcess, int]:
-    """Run ``certgrid ARGS`` (``mode="cli"``) or ``open_log`` (``"open"``) under the limits;
-    the finished process and its peak memory in bytes."""
-    peak_file = tmp_path / "peak.json"
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD.format(limit=MEMORY_LIMIT), mode, *args, str(peak_file)],
-        capture_output=True,
-        text=True,
-        timeout=TIME_LIMIT,
-    )
-    return proc, json.loads(peak_file.read_text())["peak"]
-
-
-def assert_refused(proc, peak: int, path: Path, *words: str) -> None:
-    """Exit 1, one line on stderr naming the file and the words, no traceback, small peak."""
-    lines = proc.stderr.strip().splitlines()
-    assert proc.returncode == 1, proc.stderr[-2000:]
-    assert len(lines) == 1, proc.stderr[-2000:]
-    assert "Traceback" not in proc.stderr
-    assert str(path) in lines[0] or path.name in lines[0]
-    for word in words:
-        assert word in lines[0], lines[0]
-    assert peak < PEAK_LIMIT, f"peak {peak >> 20} MiB"
 
 
 def _record(opcode: int, body: bytes) -> bytes:
@@ -229,8 +168,8 @@ def test_mcap_chunk_over_the_limit_is_refused(tmp_path, bombs, compression, summ
     assert path.stat().st_size < 20 << 20
     out = tmp_path / "out"
     args = ["build", str(path), "-o", f"{out}/"] if mode == "cli" else [str(path)]
-    proc, peak = run_child(tmp_path, mode, *args)
-    assert_refused(proc, peak, path, str(MAX_CHUNK_BYTES), "max_chunk_bytes" if mode == "open" else "")
+    proc = run_child(mode, *args)
+    assert_refused(proc, path, str(MAX_CHUNK_BYTES), "max_chunk_bytes" if mode == "open" else "")
     assert "corrupt" not in proc.stderr
     assert not list(tmp_path.glob("out*"))
 
@@ -242,18 +181,18 @@ def test_mcap_chunk_expanding_past_its_stated_size_is_refused(tmp_path, bombs, c
     path = bombs[compression, "lying", layout]
     out = tmp_path / "out"
     args = ["build", str(path), "-o", f"{out}/"] if mode == "cli" else [str(path)]
-    proc, peak = run_child(tmp_path, mode, *args)
-    assert_refused(proc, peak, path, f"expands past the {PIECE} bytes it states")
+    proc = run_child(mode, *args)
+    assert_refused(proc, path, f"expands past the {PIECE} bytes it states")
     assert not list(tmp_path.glob("out*"))
 
 
 @pytest.mark.parametrize("compression", ["lz4", "zstd", "none"])
 def test_valid_compressed_mcap_reads_under_the_limits(tmp_path, compression):
     path = rr.write_mcap(tmp_path / "run.mcap", compression=compression)
-    proc, peak = run_child(tmp_path, "open", str(path))
+    proc = run_child("open", str(path))
     assert proc.returncode == 0 and proc.stdout.strip() == "read", proc.stderr
     out = tmp_path / "out"
-    proc, _ = run_child(tmp_path, "cli", "build", str(path), "-o", f"{out}/")
+    proc = run_child("cli", "build", str(path), "-o", f"{out}/")
     assert proc.returncode == 0, proc.stderr
     assert any(out.iterdir())
 
@@ -399,14 +338,14 @@ def bag_bombs(tmp_path_factory) -> dict:
 def test_bag_bomb_is_a_valid_bag_and_reads_without_its_topic(tmp_path, bag_bombs):
     path = bag_bombs["honest"]
     assert path.stat().st_size < 20 << 20
-    proc, peak = run_child(tmp_path, "open", str(path), "/scan", "/sonar")
+    proc = run_child("open", str(path), "/scan", "/sonar")
     assert proc.returncode == 0 and proc.stdout.strip() == "read", proc.stderr
-    assert peak < PEAK_LIMIT, f"peak {peak >> 20} MiB"
+    assert proc.peak < PEAK_LIMIT, f"peak {proc.peak >> 20} MiB"
     out = tmp_path / "out"
-    proc, peak = run_child(tmp_path, "cli", "build", str(path), "--topics", "/scan,/sonar", "-o", f"{out}/")
+    proc = run_child("cli", "build", str(path), "--topics", "/scan,/sonar", "-o", f"{out}/")
     assert proc.returncode == 0, proc.stderr
     assert any(out.iterdir())
-    assert peak < PEAK_LIMIT, f"peak {peak >> 20} MiB"
+    assert proc.peak < PEAK_LIMIT, f"peak {proc.peak >> 20} MiB"
 
 
 @pytest.mark.parametrize("mode", ["cli", "open"])
@@ -414,8 +353,8 @@ def test_bag_chunk_over_the_limit_is_refused_when_read(tmp_path, bag_bombs, mode
     path = bag_bombs["honest"]
     out = tmp_path / "out"
     args = ["build", str(path), "--topics", "/scan2", "-o", f"{out}/"] if mode == "cli" else [str(path), "/scan2"]
-    proc, peak = run_child(tmp_path, mode, *args)
-    assert_refused(proc, peak, path, "bag chunk at byte", f"over the limit of {MAX_CHUNK_BYTES} bytes")
+    proc = run_child(mode, *args)
+    assert_refused(proc, path, "bag chunk at byte", f"over the limit of {MAX_CHUNK_BYTES} bytes")
     assert not list(tmp_path.glob("out*"))
 
 
@@ -424,8 +363,8 @@ def test_bag_chunk_expanding_past_its_stated_size_is_refused(tmp_path, bag_bombs
     path = bag_bombs["lying"]
     out = tmp_path / "out"
     args = ["build", str(path), "--topics", "/scan2", "-o", f"{out}/"] if mode == "cli" else [str(path), "/scan2"]
-    proc, peak = run_child(tmp_path, mode, *args)
-    assert_refused(proc, peak, path, f"expands past the {PIECE} bytes it states")
+    proc = run_child(mode, *args)
+    assert_refused(proc, path, f"expands past the {PIECE} bytes it states")
     assert not list(tmp_path.glob("out*"))
 
 

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import gzip
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 from conftest import CORRIDOR, files_in
+from limited import assert_refused, run_child
 
 from certgrid.readers import MAX_ANGLE
 from certgrid.readers.carmen import MAX_LINE
@@ -24,62 +23,15 @@ from certgrid.readers.config import MAX_CONFIG_BYTES, MAX_NESTING
 
 #: The address space a child may use (bytes): far below what any bomb expands to.
 MEMORY = 1 << 30
-#: The child's time limit (s): generous for a loaded machine, far below what a bomb used to take.
-SECONDS = 60.0
-#: Peak resident memory a refusal may reach (KB, as ``ru_maxrss`` says on Linux).
-PEAK_KB = 400 << 10
-
-#: The child: the memory limit, then the command line; at exit it writes its peak memory (KB).
-CHILD = """\
-import atexit, resource, sys
-resource.setrlimit(resource.RLIMIT_AS, ({limit}, {limit}))
-def peak():
-    with open({peak_file!r}, "w") as f:
-        f.write(str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))
-atexit.register(peak)
-from certgrid.cli.main import cli
-sys.argv = ["certgrid", *sys.argv[1:]]
-cli()
-"""
-
-
-def certgrid(*args, feed: str | None = None, limit: int = MEMORY) -> tuple[int, str, float, int]:
-    """Run ``certgrid ARGS`` in a child under ``limit`` bytes of address space and
-    :data:`SECONDS`; ``(exit code, stderr, seconds, peak KB)``."""
-    peak_file = Path(os.environ.get("TMPDIR", "/tmp")) / f"certgrid-peak-{os.getpid()}"
-    code = CHILD.format(limit=limit, peak_file=str(peak_file))
-    start = time.monotonic()
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code, *map(str, args)],
-        stdin=subprocess.DEVNULL if feed is None else subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        _out, err = proc.communicate(feed, timeout=SECONDS)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        pytest.fail(f"certgrid {' '.join(map(str, args))} ran over {SECONDS} s")
-    peak = int(peak_file.read_text()) if peak_file.exists() else 0
-    peak_file.unlink(missing_ok=True)
-    return proc.returncode, err, time.monotonic() - start, peak
 
 
 def refused(out: Path, *args, needs: tuple[str, ...] = (), feed: str | None = None) -> str:
     """Assert ``certgrid ARGS`` fails with one line holding ``needs``, writing nothing into ``out``."""
     out.mkdir(exist_ok=True)
-    code, err, _seconds, peak = certgrid(*args, feed=feed)
-    lines = err.splitlines()
-    assert code == 1, err[-2000:]
-    assert len(lines) == 1 and lines[0].startswith("certgrid: "), err[-2000:]
-    assert "Traceback" not in err
-    for word in needs:
-        assert word in lines[0], lines[0]
+    line = assert_refused(run_child("cli", *args, feed=feed, memory=MEMORY), None, *needs)
+    assert line.startswith("certgrid: "), line
     assert files_in(out) == []
-    assert peak < PEAK_KB, f"peak {peak} KB"
-    return lines[0]
+    return line
 
 
 def build(tmp_path: Path, log, *extra, needs: tuple[str, ...] = (), feed: str | None = None) -> str:
@@ -101,8 +53,8 @@ def test_dev_stdin_from_a_pipe_is_refused_and_dash_reads_it(tmp_path):
     text = CORRIDOR.read_text()
     build(tmp_path, "/dev/stdin", "--robot", "pioneer3dx", needs=("named pipe", "'-'"), feed=text)
     out = tmp_path / "dash"
-    code, err, _, _ = certgrid("build", "-", "--robot", "pioneer3dx", "-o", f"{out}/", "-q", feed=text)
-    assert code == 0, err
+    child = run_child("cli", "build", "-", "--robot", "pioneer3dx", "-o", f"{out}/", "-q", feed=text)
+    assert child.returncode == 0, child.stderr
     assert files_in(out)
 
 
@@ -140,9 +92,7 @@ def test_a_gzip_carmen_log_of_one_4_gb_line_is_refused_at_its_line(tmp_path):
         for _ in range(256):
             f.write(block)
     assert log.stat().st_size < 8 << 20
-    start = time.monotonic()
-    line = build(tmp_path, log, needs=(str(log), "line 2", "longer than 1 MB"))
-    assert time.monotonic() - start < SECONDS, line
+    build(tmp_path, log, needs=(str(log), "line 2", "longer than 1 MB"))  # within the child's time limit
 
 
 def test_a_plain_carmen_line_over_the_limit_is_refused(tmp_path):
@@ -248,8 +198,8 @@ def test_preset_sensors_are_not_checked(tmp_path):
     log = tmp_path / "two.csv"
     log.write_text("time,x,y,yaw,sensor,range\n0,0,0,0,,\n0,,,,sonar0,1.0\n0.1,,,,sonar1,1.0\n")
     out = tmp_path / "out"
-    code, err, _, _ = certgrid("build", log, "--robot", "pioneer3dx", "-o", f"{out}/", "-q")
-    assert code == 0, err
+    child = run_child("cli", "build", log, "--robot", "pioneer3dx", "-o", f"{out}/", "-q")
+    assert child.returncode == 0, child.stderr
 
 
 @pytest.mark.parametrize(

@@ -11,89 +11,31 @@ from __future__ import annotations
 
 import functools
 import io
-import json
 import struct
-import subprocess
-import sys
 import time
 import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from limited import assert_refused, run_child
 from PIL import Image
 
 from certgrid.readers.base import InputError
 from certgrid.readers.mapfile import MAX_CELLS, load_map
 from certgrid.writers.npz import npz_bytes
 
-#: The child's address-space limit and wall-clock limit.
-MEMORY_LIMIT = 1536 << 20
-TIME_LIMIT = 60
-#: What a refused bomb may cost at most (peak resident set of the child), and how long.
-PEAK_LIMIT = 300 << 20
+#: What a refused map bomb may cost at most (peak resident set of the child), and how long.
+PEAK = 300 << 20
 SECONDS = 10
 #: A bomb of 20,000 x 20,000 float64 cells: 3.2 GB expanded, twice the child's memory.
 SIDE = 20_000
 PIECE = 1 << 20
 
-CHILD = """
-import json, resource, sys
-resource.setrlimit(resource.RLIMIT_AS, ({limit}, {limit}))
-mode, args, out = sys.argv[1], sys.argv[2:-1], sys.argv[-1]
-code = 0
-try:
-    if mode == "cli":
-        from certgrid.cli.main import main
-        sys.argv = ["certgrid", *args]
-        try:
-            main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    else:
-        from certgrid.readers.base import InputError
-        from certgrid.readers.mapfile import load_map
-        try:
-            print(load_map(args[0]).shape)
-        except InputError as e:
-            print(e, file=sys.stderr)
-            code = 1
-finally:
-    # this process's own peak (ru_maxrss would count the parent's memory at the fork)
-    with open("/proc/self/status") as f:
-        peak = next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:"))
-    with open(out, "w") as f:
-        json.dump({{"peak": peak}}, f)
-sys.exit(code)
-"""
 
-
-def run_child(tmp_path: Path, mode: str, *args: str) -> tuple[subprocess.CompletedProcess, int, float]:
-    """Run ``certgrid ARGS`` (``mode="cli"``) or ``load_map`` (``"load"``) under the limits; the
-    finished process, its peak memory in bytes and its wall time in seconds."""
-    peak_file = tmp_path / "peak.json"
-    start = time.monotonic()
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD.format(limit=MEMORY_LIMIT), mode, *args, str(peak_file)],
-        capture_output=True,
-        text=True,
-        timeout=TIME_LIMIT,
-    )
-    return proc, json.loads(peak_file.read_text())["peak"], time.monotonic() - start
-
-
-def assert_refused(result, path: Path, *words: str) -> None:
-    """Exit 1, one line on stderr naming the file and the words, no traceback, small and quick."""
-    proc, peak, seconds = result
-    lines = proc.stderr.strip().splitlines()
-    assert proc.returncode == 1, proc.stderr[-2000:]
-    assert len(lines) == 1, proc.stderr[-2000:]
-    assert "Traceback" not in proc.stderr
-    assert str(path) in lines[0] or path.name in lines[0]
-    for word in words:
-        assert word in lines[0], lines[0]
-    assert peak < PEAK_LIMIT, f"peak {peak >> 20} MiB"
-    assert seconds < SECONDS, f"{seconds:.1f} s"
+def refused(child, path: Path, *words: str) -> str:
+    """One line naming ``path`` and ``words``, exit 1, within :data:`PEAK` and :data:`SECONDS`."""
+    return assert_refused(child, path, *words, peak=PEAK, seconds=SECONDS)
 
 
 # --- NPZ archives written by hand, so that a member's data can be streamed or lie -------------
@@ -178,17 +120,17 @@ LIMIT_WORDS = ("400,000,000 cells", f"over the limit of {MAX_CELLS:,} cells")
 
 
 def test_npz_bomb_refused_by_explore(tmp_path, bomb):
-    assert_refused(run_child(tmp_path, "cli", "explore", str(bomb)), bomb, *LIMIT_WORDS, "--max-cells")
+    refused(run_child("cli", "explore", str(bomb)), bomb, *LIMIT_WORDS, "--max-cells")
 
 
 def test_npz_bomb_refused_by_fuse(tmp_path, bomb):
     out = tmp_path / "out"
-    assert_refused(run_child(tmp_path, "cli", "fuse", str(bomb), "-o", str(out / "x")), bomb, *LIMIT_WORDS)
+    refused(run_child("cli", "fuse", str(bomb), "-o", str(out / "x")), bomb, *LIMIT_WORDS)
     assert not out.exists() or not any(out.iterdir())
 
 
 def test_npz_bomb_refused_by_load_map(tmp_path, bomb):
-    assert_refused(run_child(tmp_path, "load", str(bomb)), bomb, *LIMIT_WORDS, "max_cells")
+    refused(run_child("load", str(bomb)), bomb, *LIMIT_WORDS, "max_cells")
 
 
 def test_npz_bomb_refused_in_process_quickly(bomb):
@@ -202,7 +144,7 @@ def test_npz_bomb_refused_in_process_quickly(bomb):
 def test_header_that_lies_about_its_size_is_not_expanded(tmp_path):
     # the header claims 100 x 100 cells, the zip 3.2 GB, the data is 3.2 GB of zeros
     path = npz_bomb(tmp_path / "liar.npz", (100, 100), SIDE * SIDE * 8, stated=SIDE * SIDE * 8)
-    assert_refused(run_child(tmp_path, "load", str(path)), path, "member 'occupancy' claims shape (100, 100)")
+    refused(run_child("load", str(path)), path, "member 'occupancy' claims shape (100, 100)")
 
 
 def test_data_longer_than_its_header_is_never_read(tmp_path):
@@ -214,9 +156,9 @@ def test_data_longer_than_its_header_is_never_read(tmp_path):
     path.write_bytes(
         zip_bytes([("occupancy.npy", data, zeros_crc(header, 80_000), size, 8), *small_members((100, 100))])
     )
-    proc, peak, seconds = run_child(tmp_path, "load", str(path))
-    assert proc.returncode == 0 and proc.stdout.strip() == "(100, 100)", proc.stderr
-    assert peak < PEAK_LIMIT and seconds < SECONDS
+    child = run_child("load", str(path))
+    assert child.returncode == 0 and child.stdout.strip() == "(100, 100)", child.stderr
+    assert child.peak < PEAK and child.seconds < SECONDS
 
 
 def test_max_cells_is_the_budget(tmp_path):
@@ -265,24 +207,24 @@ def test_png_bomb_refused_before_decoding(tmp_path):
     png_of_zeros(tmp_path / "m.png", SIDE, SIDE)  # 400 Mpixel in about 400 KB
     yml = write_yaml(tmp_path, "m.png")
     words = ("image 'm.png' holds 400,000,000 pixels", f"over the limit of {MAX_CELLS:,} cells")
-    assert_refused(run_child(tmp_path, "cli", "explore", str(yml)), yml, *words, "--max-cells")
-    assert_refused(run_child(tmp_path, "load", str(yml)), yml, *words)
+    refused(run_child("cli", "explore", str(yml)), yml, *words, "--max-cells")
+    refused(run_child("load", str(yml)), yml, *words)
 
 
 def test_png_just_over_the_budget_refused_by_its_size(tmp_path):
     png_of_zeros(tmp_path / "m.png", 12_000, 9_000)  # under twice the budget: certgrid's check, not Pillow's
     yml = write_yaml(tmp_path, "m.png")
     words = ("image 'm.png' is 12000 x 9000 pixels (108,000,000)", "over the limit of")
-    assert_refused(run_child(tmp_path, "load", str(yml)), yml, *words)
+    refused(run_child("load", str(yml)), yml, *words)
 
 
 def test_large_rgba_image_reads_in_bounded_memory(tmp_path):
     # 7,000 x 7,000 RGBA (49 Mpixel): the map holds 8 + 2 bytes a cell; decoding adds a few bytes a pixel
     Image.new("RGBA", (7000, 7000), (255, 255, 255, 255)).save(tmp_path / "m.png", compress_level=1)
     yml = write_yaml(tmp_path, "m.png")
-    proc, peak, seconds = run_child(tmp_path, "load", str(yml))
-    assert proc.returncode == 0 and proc.stdout.strip() == "(7000, 7000)", proc.stderr[-2000:]
-    assert peak < 1100 << 20, f"peak {peak >> 20} MiB"
+    child = run_child("load", str(yml))
+    assert child.returncode == 0 and child.stdout.strip() == "(7000, 7000)", child.stderr[-2000:]
+    assert child.peak < 1100 << 20, f"peak {child.peak >> 20} MiB"
 
 
 def billion_laughs() -> str:
@@ -296,7 +238,7 @@ def test_yaml_alias_tree_refused_at_once(tmp_path):
     yml = write_yaml(tmp_path, "m.pgm", origin="*a19")
     yml.write_text(billion_laughs() + yml.read_text())
     words = ("not valid YAML", "aliases and anchors")
-    assert_refused(run_child(tmp_path, "cli", "explore", str(yml)), yml, *words)
+    refused(run_child("cli", "explore", str(yml)), yml, *words)
     with pytest.raises(InputError, match="line 1: not valid YAML \\(aliases and anchors") as info:
         load_map(yml)
     assert info.value.where == str(yml)
