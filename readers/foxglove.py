@@ -41,10 +41,12 @@ import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from types import SimpleNamespace as Msg
 
 import numpy as np
 
+from .rosbulk import ScanColumns
 from .rossource import Topic
 from .rostypes import CLOUD, POSE, SCAN, TF
 
@@ -89,8 +91,11 @@ class FoxgloveTopic(Topic):
             raise ValueError(f"{self.encoding}: {_reason(err)}") from None
 
     @property
-    def bulk_decoder(self) -> None:
-        """None: Foxglove messages are decoded one by one (protobuf's own parser, or JSON's)."""
+    def bulk_decoder(self) -> Callable | None:
+        """LaserScans: a batch decoder into the scan columns (:func:`scan_columns`); other
+        types: None (one by one, :meth:`deserialize`)."""
+        if self.msgtype == SCAN and self.parse is not None:
+            return partial(scan_columns, self.parse)
         return None
 
 
@@ -168,6 +173,8 @@ def _get(m, name: str, default=None):
 
 
 def _number(m, name: str) -> float:
+    if not isinstance(m, dict):
+        return float(getattr(m, name))  # protobuf: typed
     value = _get(m, name, 0.0)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name} is {type(value).__name__}, not a number")
@@ -175,6 +182,8 @@ def _number(m, name: str) -> float:
 
 
 def _text(m, name: str) -> str:
+    if not isinstance(m, dict):
+        return getattr(m, name)
     value = _get(m, name, "")
     if not isinstance(value, str):
         raise ValueError(f"{name} is {type(value).__name__}, not a string")
@@ -182,6 +191,8 @@ def _text(m, name: str) -> str:
 
 
 def _child(m, name: str):
+    if not isinstance(m, dict):
+        return getattr(m, name)
     value = _get(m, name, {})
     if isinstance(m, dict) and not isinstance(value, dict):
         raise ValueError(f"{name} is {type(value).__name__}, not an object")
@@ -237,30 +248,55 @@ def _rotation(q: Msg) -> np.ndarray:
 # Foxglove messages to ROS-shaped objects
 
 
-def scan_angles(start: float, end: float, n: int, pose: Msg) -> tuple[float, float]:
+def plane_turn(x: float, y: float, z: float, w: float) -> tuple[float, float]:
+    """``(yaw, turn)`` of a quaternion's scan plane: the angle of its x axis about z, and -1 if
+    its z axis points down (the plane seen from below mirrors its angles), else 1."""
+    n = x * x + y * y + z * z + w * w
+    if n == 0 or not math.isfinite(n):
+        return 0.0, 1.0  # no rotation (protobuf's absent quaternion is all zero)
+    yaw = math.atan2(2 * (x * y + w * z), n - 2 * (y * y + z * z))
+    return yaw, -1.0 if n - 2 * (x * x + y * y) < 0 else 1.0
+
+
+def scan_angles(start: float, end: float, n: int, q: tuple) -> tuple[float, float]:
     """``(angle_min, angle_increment)`` in the scan's frame of ``n`` beams from ``start`` to
-    ``end`` (radians) in the plane of ``pose``: its yaw turns them, a plane upside down
-    (the pose's z axis pointing down) mirrors them."""
+    ``end`` (radians) in the plane of the scan pose's quaternion ``q`` (x, y, z, w): its yaw
+    turns them, a plane upside down (:func:`plane_turn`) mirrors them."""
     step = (end - start) / (n - 1) if n > 1 else 0.0
-    r = _rotation(pose.orientation)
-    yaw = math.atan2(r[1, 0], r[0, 0])
-    turn = -1.0 if r[2, 2] < 0 else 1.0
+    yaw, turn = plane_turn(*q)
     return yaw + turn * start, turn * step
 
 
-def _laser_scan(m) -> Msg:
+def _plane_pose(m) -> tuple[float, float, tuple]:
+    """``x``, ``y`` and quaternion ``(x, y, z, w)`` of a message's ``pose`` (protobuf read directly)."""
+    if isinstance(m, dict):
+        pose = _pose(_child(m, "pose"))
+        p, q = pose.position, pose.orientation
+    else:
+        p, q = m.pose.position, m.pose.orientation
+    return p.x, p.y, (q.x, q.y, q.z, q.w)
+
+
+def scan_fields(m) -> tuple[Msg, float, float, np.ndarray]:
+    """A LaserScan's header, ``angle_min`` and ``angle_increment`` in its frame, and its ranges
+    (float32); a ``ValueError`` for a pose that moves the scan's origin from its frame's."""
     header = _header(m)
-    pose = _pose(_child(m, "pose"))
-    off = math.hypot(pose.position.x, pose.position.y)
-    if off > ORIGIN_TOLERANCE:
+    x, y, q = _plane_pose(m)
+    off = math.hypot(x, y)
+    if not off <= ORIGIN_TOLERANCE:  # NaN too
         raise ValueError(
             f"its pose puts the scan's origin {off:.6g} m from frame {header.frame_id!r}; certgrid reads a scan "
             "from its frame's origin: record the offset as a FrameTransform to a frame of the scanner's own"
         )
-    ranges = np.asarray(_items(m, "ranges"), np.float64)
+    ranges = np.asarray(_items(m, "ranges"), np.float32)
     if ranges.ndim != 1:
         raise ValueError("ranges is not an array of numbers")
-    angle_min, step = scan_angles(_number(m, "start_angle"), _number(m, "end_angle"), len(ranges), pose)
+    angle_min, step = scan_angles(_number(m, "start_angle"), _number(m, "end_angle"), len(ranges), q)
+    return header, angle_min, step, ranges
+
+
+def _laser_scan(m) -> Msg:
+    header, angle_min, step, ranges = scan_fields(m)
     return Msg(
         header=header,
         angle_min=angle_min,
@@ -268,7 +304,41 @@ def _laser_scan(m) -> Msg:
         time_increment=0.0,
         range_min=math.nan,  # not in the message: the config says
         range_max=math.nan,
-        ranges=ranges.astype(np.float32),
+        ranges=ranges,
+    )
+
+
+def scan_columns(parse: Callable, packed) -> ScanColumns | None:
+    """A batch of LaserScan messages (a :class:`~certgrid.readers.rospacked.Packed`) as the
+    ROS scan decoder's columns, or None if a message does not decode (the per-message path
+    then says which, and why)."""
+    n = len(packed)
+    stamp, angle_min, step = (np.empty(n, np.float64) for _ in range(3))
+    count = np.empty(n, np.int64)
+    frame = np.empty(n, np.int32)
+    index: dict[str, int] = {}
+    ranges = []
+    try:
+        for i in range(n):
+            header, angle_min[i], step[i], r = scan_fields(parse(packed.raw(i)))
+            stamp[i] = header.stamp.sec + header.stamp.nanosec / 1e9
+            frame[i] = index.setdefault(header.frame_id, len(index))
+            count[i] = len(r)
+            ranges.append(r)
+    except (AttributeError, TypeError, ValueError, KeyError, IndexError, OverflowError):
+        return None
+    unknown = np.full(n, np.nan, np.float32)  # range limits: not in the message
+    return ScanColumns(
+        stamp,
+        frame,
+        list(index),
+        angle_min.astype(np.float32),
+        step.astype(np.float32),
+        unknown,
+        unknown,
+        count,
+        np.concatenate(ranges) if ranges else np.zeros(0, np.float32),
+        np.zeros(n, np.float32),
     )
 
 

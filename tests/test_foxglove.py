@@ -434,17 +434,16 @@ def test_one_degree_off_misses_the_walls(tmp_path):
 
 
 def test_scan_angles_of_a_scanner_upside_down():
-    up = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-    from types import SimpleNamespace as Msg
+    def q(yaw, roll=0.0):
+        return tuple(quaternion(yaw, roll)[c] for c in "xyzw")
 
-    def pose(q):
-        return Msg(orientation=Msg(**q))
-
-    assert scan_angles(-1.0, 1.0, 5, pose(up)) == (-1.0, 0.5)
-    flipped = quaternion(0.3, roll=math.pi)
-    a, step = scan_angles(-1.0, 1.0, 5, pose(flipped))
+    assert scan_angles(-1.0, 1.0, 5, (0.0, 0.0, 0.0, 1.0)) == (-1.0, 0.5)
+    assert scan_angles(-1.0, 1.0, 5, (0.0, 0.0, 0.0, 0.0)) == (-1.0, 0.5)  # protobuf's absent rotation
+    a, step = scan_angles(-1.0, 1.0, 5, q(0.3, roll=math.pi))
     assert a == pytest.approx(1.3) and step == pytest.approx(-0.5)  # mirrored, then turned
-    assert scan_angles(0.5, 0.5, 1, pose(up)) == (0.5, 0.0)
+    a, step = scan_angles(-1.0, 1.0, 5, q(0.3))
+    assert a == pytest.approx(-0.7) and step == pytest.approx(0.5)
+    assert scan_angles(0.5, 0.5, 1, (0.0, 0.0, 0.0, 1.0)) == (0.5, 0.0)
 
 
 def test_protobuf_decoder_only_imported_for_protobuf(tmp_path):
