@@ -42,7 +42,7 @@ from certgrid.readers.base import (
 )
 from certgrid.readers.config import load_config
 
-from . import METHODS
+from . import METHODS, kernel
 from .options import BuildOptions
 from .parts import build_in_parts
 from .prepare import PreparedBuild, build_prepared, method_parameters, prepare_build, prepare_log
@@ -124,7 +124,8 @@ def _digest(path: str | None) -> dict:
 def report_info(result: MapResult, prepared: PreparedBuild) -> dict:
     """What the report adds to ``build_map``'s ``info``: what the reader left out (or put back in
     time order), the version, the inputs with their SHA-256, the config, the presets, decay,
-    snapshot times, the resolved sensors, memory, the map's frame and the pose source.
+    snapshot times, the resolved sensors, memory, the map's frame, the pose source and the laser
+    kernel that ran (``"compiled"`` or ``"numpy"``).
     ``grid_bytes`` and ``bytes_per_cell`` move from ``result.info`` into ``memory``."""
     log, o = prepared.log, prepared.options
     return {
@@ -147,6 +148,7 @@ def report_info(result: MapResult, prepared: PreparedBuild) -> dict:
         "frame": log.frame,
         "pose_source": log.pose_source,
         "time_stamps": log.time_stamps,
+        "kernel": kernel.name(),  # the laser kernel that ran: "compiled" or "numpy" (docs/install.md)
         "warnings": [
             *log.warnings,
             *track_warnings(log.poses),

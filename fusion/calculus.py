@@ -20,6 +20,7 @@ import numpy as np
 
 from certgrid.readers.base import CONE_KINDS, Sensor
 
+from . import kernel
 from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths
 from .types import Beams, MapResult, Param
 
@@ -88,11 +89,15 @@ class Calculus:
                     kw = {} if w is None else {"weight": w[blk.reading][:, None]}
                     self.add_cone(sensor, p, blk, R, occupied, **kw)
             else:
-                for sensor, hit, free, strength, ws in self.scan_updates(part, w):
-                    kw = {} if ws is None else {"weight": ws}
-                    if strength is not None:
-                        kw["strength"] = strength
-                    self.add_scan(self.params[sensor], hit, free, **kw)
+                self.add_rays(part, w)
+
+    def add_rays(self, beams: Beams, weight: np.ndarray | None = None) -> None:
+        """Add a time-ordered run of ray readings, scan by scan (:meth:`scan_updates`, :meth:`add_scan`)."""
+        for sensor, hit, free, strength, ws in self.scan_updates(beams, weight):
+            kw = {} if ws is None else {"weight": ws}
+            if strength is not None:
+                kw["strength"] = strength
+            self.add_scan(self.params[sensor], hit, free, **kw)
 
     # -- decay ([Moravec88]: maps "extended in the time dimension") ------------------------
     #: Calculi whose evidence is a sum can let it evaporate toward "no information".
@@ -210,24 +215,65 @@ class Calculus:
     #: pairs: numpy's per-call cost is shared by the batch, and its arrays stay in cache.
     RAY_PAIRS = 1 << 16
 
-    def scan_updates(self, beams: Beams, weight: np.ndarray | None = None):
-        """``(sensor, hit, free, strength, weight)`` per scan (the beams of one sensor at one time
-        stamp: a laser scan, a point cloud), in time order; a laser hits its end cell, a point
-        sensor spreads its hit (:meth:`point_cells`).
-
-        The rays of consecutive scans are traversed in one :func:`ray_cells` call per batch
-        (:data:`RAY_PAIRS`), then each scan is reduced on its own (:meth:`once_per_scan`).
-        """
+    def scans(self, beams: Beams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The scans of ray readings (the beams of one sensor at one time stamp): ``(starts, ends)``
+        beam ranges, and the end points ``(ex, ey)`` of every beam."""
         new_scan = np.ones(len(beams), bool)
         new_scan[1:] = (beams.time[1:] != beams.time[:-1]) | (beams.sensor[1:] != beams.sensor[:-1])
         starts = np.flatnonzero(new_scan)
         ends = np.r_[starts[1:], len(beams)]
         ex = beams.x + beams.range * np.cos(beams.yaw)
         ey = beams.y + beams.range * np.sin(beams.yaw)
+        return starts, ends, ex, ey
+
+    def spreads(self, sensor: np.ndarray) -> np.ndarray:
+        """Whether each of these sensor indices spreads its hit (a point sensor with ``sigma``)."""
+        spread = np.array([s.kind == "points" and bool(s.sigma) for s in self.sensors] + [False])
+        return spread[sensor]
+
+    def scan_batches(self, beams: Beams, starts: np.ndarray, ex: np.ndarray, ey: np.ndarray, pairs: float):
+        """Consecutive ``(s0, s1)`` scan ranges of about ``pairs`` traversed (beam, cell) pairs each."""
         cells = ray_lengths(self.frame.grid, beams.x, beams.y, ex, ey)
         per_scan = np.add.reduceat(cells, starts) if len(starts) else np.zeros(0)
-        for s0, s1 in batches(per_scan, self.RAY_PAIRS):
+        return batches(per_scan, pairs)
+
+    def stamps(self) -> kernel.Stamps:
+        """The compiled kernel's once-per-scan marks (scratch, not map state)."""
+        if not hasattr(self, "_stamps"):
+            self._stamps = kernel.Stamps(self.frame.size)
+        return self._stamps
+
+    def scan_updates(self, beams: Beams, weight: np.ndarray | None = None):
+        """``(sensor, hit, free, strength, weight)`` per scan (the beams of one sensor at one time
+        stamp: a laser scan, a point cloud), in time order; a laser hits its end cell, a point
+        sensor spreads its hit (:meth:`point_cells`).
+
+        The rays of consecutive scans are traversed in one :func:`ray_cells` call per batch
+        (:data:`RAY_PAIRS`), then each scan is reduced on its own (:meth:`once_per_scan`); with
+        the compiled kernel (:mod:`~certgrid.fusion.kernel`), a batch without a spreading point
+        sensor is traversed and reduced in one call, to the same cells in the same order.
+        """
+        starts, ends, ex, ey = self.scans(beams)
+        spread = self.spreads(beams.sensor[starts])
+        for s0, s1 in self.scan_batches(beams, starts, ex, ey, self.RAY_PAIRS):
             a, b = int(starts[s0]), int(ends[s1 - 1])
+            if kernel.compiled() and not spread[s0:s1].any():
+                hit, hoff, free, foff = kernel.scans(
+                    self.frame,
+                    self.stamps(),
+                    beams.x[a:b],
+                    beams.y[a:b],
+                    ex[a:b],
+                    ey[a:b],
+                    beams.occupied[a:b],
+                    np.r_[starts[s0:s1], b] - a,
+                )
+                hoff, foff = hoff.tolist(), foff.tolist()
+                for k, s in enumerate(range(s0, s1)):
+                    first = int(starts[s])
+                    w = None if weight is None else float(weight[first])
+                    yield int(beams.sensor[first]), hit[hoff[k] : hoff[k + 1]], free[foff[k] : foff[k + 1]], None, w
+                continue
             ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
             hit = last & beams.occupied[a:b][ray]
             bounds = np.searchsorted(ray, np.r_[starts[s0:s1], b] - a).tolist()
@@ -236,7 +282,7 @@ class Calculus:
                 first, end = int(starts[s]), int(ends[s])  # its beams
                 sensor = int(beams.sensor[first])
                 w = None if weight is None else float(weight[first])
-                if self.sensors[sensor].kind == "points" and self.sensors[sensor].sigma:
+                if spread[s]:
                     yield (
                         sensor,
                         *self.point_cells(

@@ -1,0 +1,429 @@
+/* Compiled laser kernel: the exact grid traversal of certgrid.fusion.geometry.ray_cells, the
+ * once-per-scan rule of Calculus.once_per_scan and the clamped log-odds update of Bayes.add_scan.
+ *
+ * Every float64 operation of the numpy path is repeated here in the same order, with the same
+ * operands (build with -ffp-contract=off: no fused multiply-add), so every cell is the same and
+ * the maps are bit-identical.  Plain C over the CPython buffer protocol: no numpy headers, no
+ * build requirement beyond a C compiler.  The Python side (certgrid.fusion.kernel) checks dtypes
+ * and contiguity; this module checks the buffer sizes.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef struct {
+    double ox, oy, res;
+    int64_t W, H;      /* grid columns and rows */
+    int64_t width, pad; /* row stride and margin of the frame the cell indices are in */
+} grid_t;
+
+/* One segment's walk, as ray_cells sets it up. */
+typedef struct {
+    int ok;         /* touches the grid */
+    int end_inside; /* its end point lies in the grid: its last cell is the end cell */
+    int64_t steps;  /* main-axis columns after the first */
+    int64_t base, step, os;
+    int64_t first_other, end_other;
+    double intercept, dslope;
+} seg_t;
+
+/* numpy's minimum / maximum: a NaN operand gives NaN (fmin / fmax then skip it). */
+static inline double np_minimum(double a, double b) { return (isnan(a) || isnan(b)) ? NAN : (a < b ? a : b); }
+static inline double np_maximum(double a, double b) { return (isnan(a) || isnan(b)) ? NAN : (a > b ? a : b); }
+
+/* np.clip(v, lo, hi) for lo <= hi. */
+static inline double np_clip(double v, double lo, double hi) {
+    if (isnan(v)) return v;
+    v = v < lo ? lo : v;
+    return v > hi ? hi : v;
+}
+
+static void seg_setup(const grid_t *g, double x0, double y0, double x1, double y1, seg_t *s) {
+    const double eps = 1e-9;
+    const double Wm = (double)g->W - eps, Hm = (double)g->H - eps;
+    double gx0 = (x0 - g->ox) / g->res, gy0 = (y0 - g->oy) / g->res;
+    double gx1 = (x1 - g->ox) / g->res, gy1 = (y1 - g->oy) / g->res;
+    s->end_inside = (gx1 >= 0.0) && (gx1 <= Wm) && (gy1 >= 0.0) && (gy1 <= Hm);
+    /* Liang-Barsky, as _clip_segments */
+    double dx = gx1 - gx0, dy = gy1 - gy0;
+    double xa = (0.0 - gx0) / dx, xb = (Wm - gx0) / dx;
+    double ya = (0.0 - gy0) / dy, yb = (Hm - gy0) / dy;
+    double t0 = fmax(fmax(np_minimum(xa, xb), np_minimum(ya, yb)), 0.0);
+    double t1 = fmin(fmin(np_maximum(xa, xb), np_maximum(ya, yb)), 1.0);
+    s->ok = t1 >= t0;
+    if (!s->ok) return;
+    double ax = np_clip(gx0 + t0 * dx, 0.0, Wm), bx = np_clip(gx0 + t1 * dx, 0.0, Wm);
+    double ay = np_clip(gy0 + t0 * dy, 0.0, Hm), by = np_clip(gy0 + t1 * dy, 0.0, Hm);
+    int x_main = fabs(bx - ax) >= fabs(by - ay);
+    double a_main = x_main ? ax : ay, b_main = x_main ? bx : by;
+    double a_other = x_main ? ay : ax, b_other = x_main ? by : bx;
+    int64_t c_main = (int64_t)floor(a_main);
+    int64_t steps = llabs((int64_t)floor(b_main) - c_main);
+    double span = b_main - a_main;
+    int64_t d = span >= 0 ? 1 : -1;
+    double slope = steps > 0 ? (b_other - a_other) / span : 0.0;
+    double intercept = a_other + ((double)(c_main + (d < 0)) - a_main) * slope;
+    int64_t ms = x_main ? 1 : g->width, os = x_main ? g->width : 1;
+    s->steps = steps;
+    s->base = (c_main + g->pad) * ms + g->pad * os;
+    s->step = d * ms;
+    s->os = os;
+    s->first_other = (int64_t)floor(a_other);
+    s->end_other = (int64_t)floor(b_other);
+    s->intercept = intercept;
+    s->dslope = (double)d * slope;
+}
+
+/* The segment's cells in order from its start into out (room for 2 (steps + 1)); their count. */
+static int64_t seg_walk(const seg_t *s, int64_t *out) {
+    int64_t n = 0, steps = s->steps;
+    int64_t entry = s->first_other * s->os + s->base;
+    for (int64_t k = 0; k <= steps; k++) {
+        int64_t other = k + 1 <= steps ? (int64_t)(s->intercept + (double)(k + 1) * s->dslope) : s->end_other;
+        int64_t next = other * s->os + (k + 1) * s->step + s->base;
+        int64_t change = next - s->step;
+        out[n++] = entry;
+        if (change != entry) out[n++] = change;
+        entry = next;
+    }
+    return n;
+}
+
+/* The cell the walk ends in (its last cell). */
+static inline int64_t seg_last(const seg_t *s) { return s->end_other * s->os + s->steps * s->step + s->base; }
+
+static inline int64_t seg_room(const seg_t *s) { return s->ok ? 2 * (s->steps + 1) : 0; }
+
+/* -- argument helpers --------------------------------------------------------------------- */
+
+typedef struct {
+    Py_buffer b[16];
+    int n;
+} buffers_t;
+
+static void release(buffers_t *bs) {
+    for (int i = 0; i < bs->n; i++) PyBuffer_Release(&bs->b[i]);
+    bs->n = 0;
+}
+
+/* A C-contiguous buffer of exactly count items of itemsize bytes (writable if asked). */
+static void *get(buffers_t *bs, PyObject *obj, Py_ssize_t count, Py_ssize_t itemsize, int writable, const char *what) {
+    Py_buffer *b = &bs->b[bs->n];
+    if (PyObject_GetBuffer(obj, b, (writable ? PyBUF_WRITABLE : 0) | PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs->n++;
+    if (b->len != count * itemsize) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd bytes, got %zd", what, count * itemsize, b->len);
+        return NULL;
+    }
+    return b->buf;
+}
+
+/* A bytearray of n int64 (to shrink later) or NULL. */
+static PyObject *new_int64(Py_ssize_t n) { return PyByteArray_FromStringAndSize(NULL, n * (Py_ssize_t)sizeof(int64_t)); }
+
+static int shrink(PyObject *ba, Py_ssize_t n, Py_ssize_t itemsize) { return PyByteArray_Resize(ba, n * itemsize); }
+
+static int parse_grid(PyObject *t, grid_t *g) {
+    return PyArg_ParseTuple(t, "dddLLLL;grid: (origin_x, origin_y, resolution, W, H, width, pad)", &g->ox, &g->oy,
+                            &g->res, &g->W, &g->H, &g->width, &g->pad);
+}
+
+/* -- walk: ray_cells ------------------------------------------------------------------------ */
+
+static PyObject *walk(PyObject *self, PyObject *args) {
+    PyObject *ox0, *oy0, *ox1, *oy1, *ogrid;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "nOOOOO", &n, &ox0, &oy0, &ox1, &oy1, &ogrid)) return NULL;
+    grid_t g;
+    if (!parse_grid(ogrid, &g)) return NULL;
+    buffers_t bs = {.n = 0};
+    PyObject *ray = NULL, *cell = NULL, *last = NULL;
+    seg_t *segs = NULL;
+    const double *x0 = get(&bs, ox0, n, 8, 0, "x0"), *y0 = x0 ? get(&bs, oy0, n, 8, 0, "y0") : NULL;
+    const double *x1 = y0 ? get(&bs, ox1, n, 8, 0, "x1") : NULL, *y1 = x1 ? get(&bs, oy1, n, 8, 0, "y1") : NULL;
+    if (!y1) goto fail;
+    segs = PyMem_Malloc((n ? n : 1) * sizeof(seg_t));
+    if (!segs) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    Py_ssize_t room = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        seg_setup(&g, x0[i], y0[i], x1[i], y1[i], &segs[i]);
+        room += seg_room(&segs[i]);
+    }
+    ray = new_int64(room), cell = new_int64(room), last = PyByteArray_FromStringAndSize(NULL, room);
+    if (!ray || !cell || !last) goto fail;
+    int64_t *r = (int64_t *)PyByteArray_AS_STRING(ray), *c = (int64_t *)PyByteArray_AS_STRING(cell);
+    char *l = PyByteArray_AS_STRING(last);
+    Py_ssize_t m = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (!segs[i].ok) continue;
+        int64_t k = seg_walk(&segs[i], c + m);
+        for (int64_t j = 0; j < k; j++) r[m + j] = i, l[m + j] = 0;
+        l[m + k - 1] = (char)segs[i].end_inside;
+        m += k;
+    }
+    PyMem_Free(segs);
+    release(&bs);
+    if (shrink(ray, m, 8) < 0 || shrink(cell, m, 8) < 0 || shrink(last, m, 1) < 0) goto fail_out;
+    return Py_BuildValue("(NNN)", ray, cell, last);
+fail:
+    PyMem_Free(segs);
+    release(&bs);
+fail_out:
+    Py_XDECREF(ray);
+    Py_XDECREF(cell);
+    Py_XDECREF(last);
+    return NULL;
+}
+
+/* -- scans: once per scan ---------------------------------------------------------------------- */
+
+/* Shared by scans() and bayes(): for each scan, its hit cells and its free cells, each once (a hit
+ * winning), in the order once_per_scan gives (each cell at its last traversal).  A cell is marked
+ * in stamp[] with the scan's hit or free stamp; the cells are found walking the scan backwards, so
+ * the first one seen is the last traversed, and each list is reversed afterwards. */
+typedef struct {
+    const grid_t *g;
+    const double *x0, *y0, *x1, *y1;
+    const uint8_t *occupied;
+    const int64_t *starts; /* n_scans + 1 beam offsets */
+    Py_ssize_t n_scans;
+    uint32_t *stamp;
+    Py_ssize_t frame_size;
+    uint32_t stamp0;
+    seg_t *segs;
+    int64_t *tmp; /* one ray's cells */
+    int64_t tmp_room;
+} scan_ctx;
+
+static void reverse(int64_t *a, int64_t n) {
+    for (int64_t i = 0, j = n - 1; i < j; i++, j--) {
+        int64_t t = a[i];
+        a[i] = a[j];
+        a[j] = t;
+    }
+}
+
+/* Sets up the scan's segments; the room its free cells may need, or -1 (no memory). */
+static int64_t scan_setup(scan_ctx *cx, Py_ssize_t s) {
+    int64_t a = cx->starts[s], b = cx->starts[s + 1], room = 0, widest = 0;
+    for (int64_t i = a; i < b; i++) {
+        seg_t *sg = &cx->segs[i - cx->starts[0]];
+        seg_setup(cx->g, cx->x0[i], cx->y0[i], cx->x1[i], cx->y1[i], sg);
+        int64_t k = seg_room(sg);
+        room += k;
+        widest = k > widest ? k : widest;
+    }
+    if (widest > cx->tmp_room) {
+        int64_t *t = PyMem_Realloc(cx->tmp, widest * sizeof(int64_t));
+        if (!t) return -1;
+        cx->tmp = t, cx->tmp_room = widest;
+    }
+    return room;
+}
+
+/* The scan's hit cells into hit, its free cells into free; their counts. */
+static void scan_cells(scan_ctx *cx, Py_ssize_t s, int64_t *hit, int64_t *nhit, int64_t *free_, int64_t *nfree) {
+    int64_t a = cx->starts[s], b = cx->starts[s + 1], h = 0, f = 0;
+    uint32_t hs = cx->stamp0 + 2 * (uint32_t)s + 1, fs = hs + 1;
+    seg_t *segs = cx->segs - cx->starts[0];
+    for (int64_t i = b - 1; i >= a; i--) {
+        if (!(segs[i].ok && segs[i].end_inside && cx->occupied[i])) continue;
+        int64_t c = seg_last(&segs[i]);
+        if (cx->stamp[c] != hs) cx->stamp[c] = hs, hit[h++] = c;
+    }
+    for (int64_t i = b - 1; i >= a; i--) {
+        if (!segs[i].ok) continue;
+        int64_t k = seg_walk(&segs[i], cx->tmp);
+        for (int64_t j = k - 1; j >= 0; j--) {
+            int64_t c = cx->tmp[j];
+            uint32_t m = cx->stamp[c];
+            if (m != hs && m != fs) cx->stamp[c] = fs, free_[f++] = c;
+        }
+    }
+    reverse(hit, h);
+    reverse(free_, f);
+    *nhit = h, *nfree = f;
+}
+
+/* Parses (x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0) from args[0:9]. */
+static int scan_args(PyObject *args, Py_ssize_t first, scan_ctx *cx, grid_t *g, buffers_t *bs) {
+    PyObject *o[9];
+    Py_ssize_t n, ns;
+    unsigned long stamp0;
+    if (PyTuple_GET_SIZE(args) < first + 11) {
+        PyErr_SetString(PyExc_TypeError, "too few arguments");
+        return 0;
+    }
+    n = PyLong_AsSsize_t(PyTuple_GET_ITEM(args, 0));
+    ns = PyLong_AsSsize_t(PyTuple_GET_ITEM(args, 1));
+    if (PyErr_Occurred()) return 0;
+    for (int i = 0; i < 9; i++) o[i] = PyTuple_GET_ITEM(args, 2 + i);
+    if (!parse_grid(o[6], g)) return 0;
+    stamp0 = PyLong_AsUnsignedLong(o[8]);
+    if (PyErr_Occurred()) return 0;
+    if (ns < 0 || n < 0 || stamp0 + 2 * (unsigned long)ns + 2 > UINT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "bad counts or stamp");
+        return 0;
+    }
+    cx->g = g;
+    cx->n_scans = ns;
+    cx->stamp0 = (uint32_t)stamp0;
+    if (!(cx->x0 = get(bs, o[0], n, 8, 0, "x0")) || !(cx->y0 = get(bs, o[1], n, 8, 0, "y0")) ||
+        !(cx->x1 = get(bs, o[2], n, 8, 0, "x1")) || !(cx->y1 = get(bs, o[3], n, 8, 0, "y1")) ||
+        !(cx->occupied = get(bs, o[4], n, 1, 0, "occupied")) || !(cx->starts = get(bs, o[5], ns + 1, 8, 0, "starts")))
+        return 0;
+    Py_buffer *sb = &bs->b[bs->n];
+    if (PyObject_GetBuffer(o[7], sb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return 0;
+    bs->n++;
+    cx->stamp = sb->buf;
+    cx->frame_size = sb->len / 4;
+    if (cx->starts[0] != 0 || cx->starts[ns] != n) {
+        PyErr_SetString(PyExc_ValueError, "starts must run from 0 to the number of beams");
+        return 0;
+    }
+    for (Py_ssize_t s = 0; s < ns; s++)
+        if (cx->starts[s + 1] < cx->starts[s]) {
+            PyErr_SetString(PyExc_ValueError, "starts must not decrease");
+            return 0;
+        }
+    /* every cell index must fall inside the stamp array: the frame's margin holds the grid */
+    if (g->pad < 0 || g->width < g->W + 2 * g->pad || cx->frame_size < (g->H + 2 * g->pad) * g->width) {
+        PyErr_SetString(PyExc_ValueError, "stamp is smaller than the frame");
+        return 0;
+    }
+    cx->segs = PyMem_Malloc((n ? n : 1) * sizeof(seg_t));
+    cx->tmp = NULL, cx->tmp_room = 0;
+    if (!cx->segs) {
+        PyErr_NoMemory();
+        return 0;
+    }
+    return 1;
+}
+
+static void scan_free(scan_ctx *cx) {
+    PyMem_Free(cx->segs);
+    PyMem_Free(cx->tmp);
+}
+
+/* scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0)
+ *   -> (hit, hit_starts, free, free_starts): int64 bytearrays, the cells of scan s at
+ *      hit[hit_starts[s]:hit_starts[s + 1]] and free[free_starts[s]:free_starts[s + 1]]. */
+static PyObject *scans(PyObject *self, PyObject *args) {
+    scan_ctx cx = {0};
+    grid_t g;
+    buffers_t bs = {.n = 0};
+    PyObject *hit = NULL, *hoff = NULL, *free_ = NULL, *foff = NULL;
+    if (!scan_args(args, 0, &cx, &g, &bs)) goto fail;
+    Py_ssize_t n = cx.starts[cx.n_scans], ns = cx.n_scans;
+    /* the room the free cells of all scans may need */
+    int64_t room = 0;
+    for (Py_ssize_t s = 0; s < ns; s++) {
+        int64_t k = scan_setup(&cx, s);
+        if (k < 0) {
+            PyErr_NoMemory();
+            goto fail;
+        }
+        room += k;
+    }
+    hit = new_int64(n), hoff = new_int64(ns + 1), free_ = new_int64(room), foff = new_int64(ns + 1);
+    if (!hit || !hoff || !free_ || !foff) goto fail;
+    int64_t *h = (int64_t *)PyByteArray_AS_STRING(hit), *f = (int64_t *)PyByteArray_AS_STRING(free_);
+    int64_t *ho = (int64_t *)PyByteArray_AS_STRING(hoff), *fo = (int64_t *)PyByteArray_AS_STRING(foff);
+    ho[0] = fo[0] = 0;
+    for (Py_ssize_t s = 0; s < ns; s++) {
+        int64_t nh, nf;
+        scan_cells(&cx, s, h + ho[s], &nh, f + fo[s], &nf);
+        ho[s + 1] = ho[s] + nh, fo[s + 1] = fo[s] + nf;
+    }
+    scan_free(&cx);
+    release(&bs);
+    if (shrink(hit, ho[ns], 8) < 0 || shrink(free_, fo[ns], 8) < 0) goto fail_out;
+    return Py_BuildValue("(NNNN)", hit, hoff, free_, foff);
+fail:
+    scan_free(&cx);
+    release(&bs);
+fail_out:
+    Py_XDECREF(hit);
+    Py_XDECREF(hoff);
+    Py_XDECREF(free_);
+    Py_XDECREF(foff);
+    return NULL;
+}
+
+/* bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value,
+ *       miss_value, lo, hi) -> pairs: each scan's hit cells get acc = clip(acc + hit_value, lo, hi),
+ *       its free cells acc = clip(acc + miss_value, lo, hi), per scan (the values are per scan:
+ *       weight times log-odds); the number of cells updated. */
+static PyObject *bayes(PyObject *self, PyObject *args) {
+    scan_ctx cx = {0};
+    grid_t g;
+    buffers_t bs = {.n = 0};
+    int64_t *hit = NULL, *free_ = NULL, pairs = 0;
+    if (PyTuple_GET_SIZE(args) != 16) {
+        PyErr_SetString(PyExc_TypeError, "bayes takes 16 arguments");
+        return NULL;
+    }
+    if (!scan_args(args, 0, &cx, &g, &bs)) goto fail;
+    Py_ssize_t ns = cx.n_scans;
+    double *acc = get(&bs, PyTuple_GET_ITEM(args, 11), cx.frame_size, 8, 1, "acc");
+    const double *vh = acc ? get(&bs, PyTuple_GET_ITEM(args, 12), ns, 8, 0, "hit_value") : NULL;
+    const double *vm = vh ? get(&bs, PyTuple_GET_ITEM(args, 13), ns, 8, 0, "miss_value") : NULL;
+    const double *lo = vm ? get(&bs, PyTuple_GET_ITEM(args, 14), ns, 8, 0, "lo") : NULL;
+    const double *hi = lo ? get(&bs, PyTuple_GET_ITEM(args, 15), ns, 8, 0, "hi") : NULL;
+    if (!hi) goto fail;
+    int64_t hit_room = 0, free_room = 0;
+    for (Py_ssize_t s = 0; s < ns; s++) {
+        int64_t room = scan_setup(&cx, s), beams = cx.starts[s + 1] - cx.starts[s];
+        if (room < 0) {
+            PyErr_NoMemory();
+            goto fail;
+        }
+        hit_room = beams > hit_room ? beams : hit_room;
+        free_room = room > free_room ? room : free_room;
+    }
+    hit = PyMem_Malloc((hit_room + 1) * sizeof(int64_t));
+    free_ = PyMem_Malloc((free_room + 1) * sizeof(int64_t));
+    if (!hit || !free_) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    for (Py_ssize_t s = 0; s < ns; s++) {
+        int64_t nh, nf;
+        scan_cells(&cx, s, hit, &nh, free_, &nf);
+        for (int64_t j = 0; j < nh; j++) acc[hit[j]] = np_clip(acc[hit[j]] + vh[s], lo[s], hi[s]);
+        for (int64_t j = 0; j < nf; j++) acc[free_[j]] = np_clip(acc[free_[j]] + vm[s], lo[s], hi[s]);
+        pairs += nh + nf;
+    }
+    PyMem_Free(hit);
+    PyMem_Free(free_);
+    scan_free(&cx);
+    release(&bs);
+    return PyLong_FromLongLong(pairs);
+fail:
+    PyMem_Free(hit);
+    PyMem_Free(free_);
+    scan_free(&cx);
+    release(&bs);
+    return NULL;
+}
+
+static PyMethodDef methods[] = {
+    {"walk", walk, METH_VARARGS, "walk(n, x0, y0, x1, y1, grid) -> (ray, cell, last) bytearrays"},
+    {"scans", scans, METH_VARARGS,
+     "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0) -> (hit, hit_starts, free, "
+     "free_starts)"},
+    {"bayes", bayes, METH_VARARGS,
+     "bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value, miss_value, lo, hi) "
+     "-> cells updated"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_raykernel", "Compiled laser kernel of certgrid.", -1,
+                                    methods};
+
+PyMODINIT_FUNC PyInit__raykernel(void) { return PyModule_Create(&module); }

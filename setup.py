@@ -1,0 +1,18 @@
+"""The optional compiled laser kernel (certgrid.fusion._raykernel); everything else is in pyproject.toml.
+
+Built where a C compiler exists; where none does (or the build fails), the install goes on
+without it and certgrid runs its numpy path, which gives the same maps (docs/install.md).
+"""
+
+import sys
+
+from setuptools import Extension, setup
+
+# -ffp-contract=off: no fused multiply-add, so the kernel rounds as numpy does (bit-identical maps)
+FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-contract=off"]
+
+setup(
+    ext_modules=[
+        Extension("certgrid.fusion._raykernel", ["fusion/_raykernel.c"], extra_compile_args=FLAGS, optional=True)
+    ]
+)
