@@ -29,8 +29,10 @@ from mcap_protobuf.writer import Writer as ProtobufWriter
 
 from certgrid import build_map
 from certgrid.cli.main import cli
-from certgrid.readers import InputError, open_log
+from certgrid.readers import InputError, ReadOptions, open_log
 from certgrid.readers.foxglove import scan_angles
+from certgrid.readers.mcaplog import McapSource
+from certgrid.readers.rosdecode import decode_readings
 
 #: The room: walls on x = +-HALF and y = +-HALF, cell centres of RESOLUTION cells from 0.
 HALF = 2.525
@@ -523,3 +525,60 @@ def test_a_json_field_of_the_wrong_kind_is_one_line(tmp_path):
     line = one_line_error(["info", path])
     assert f"{path}: topic /tf: cannot decode foxglove.FrameTransform at log time 20.000000 s" in line
     assert "x is str, not a number" in line
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_batch_decoder_agrees_with_one_by_one(tmp_path, encoding):
+    flipped = scan_records(pose=pose_of(0.0, 0.0, 0.2, roll=math.pi))
+    flipped[3][3]["ranges"][5] = math.nan
+    path = write(tmp_path / "f.mcap", sorted_records(tf_records(), flipped), encoding)
+    source = McapSource(path)
+    (topic,) = [t for t in source.topics if t.name == "/scan"]
+    ((block,),) = [[b for b in group if b.topic is topic] for group in source.blocks([topic])]
+    fast = decode_readings(path, topic, block.packed, block.log_ns)
+    slow = decode_readings(path, topic, block.packed, block.log_ns, bulk=False)
+    for f in ("time", "range", "bearing", "offset"):
+        np.testing.assert_array_equal(getattr(fast, f), getattr(slow, f), err_msg=f)
+    assert fast.dropped == slow.dropped == {"NaN range": 1}
+    turned = fast.bearing[:BEAMS].astype(np.float64) - (0.2 - bearings())  # mirrored, then turned
+    np.testing.assert_allclose(np.remainder(turned + math.pi, math.tau) - math.pi, 0.0, atol=1e-6)
+
+
+def test_json_nulls_are_nan_ranges(tmp_path):
+    ranges = scan_ranges(0)
+    ranges[:3] = [None, None, None]  # JSON writers write NaN and infinity as null
+    path = write(
+        tmp_path / "n.mcap",
+        sorted_records(mount_records(), tf_records(), [scan_records()[0][:3] + (scan(0, ranges=ranges),)]),
+        "json",
+    )
+    log = open_log(path)
+    assert log.skipped == {"NaN range": 3} and log.reading_count == BEAMS - 3
+
+
+def test_unusable_schemas_are_listed_and_refused_when_selected(tmp_path):
+    path = tmp_path / "schemas.mcap"
+    with open(path, "wb") as f:
+        w = McapWriter(f)
+        w.start()
+        broken = w.register_schema("foxglove.LaserScan", "protobuf", b"\xff\xff not descriptors")
+        mismatch = w.register_schema("foxglove.PoseInFrame", "jsonschema", json_schema("foxglove.PoseInFrame"))
+        w.add_message(w.register_channel("/scan", "protobuf", broken), log_time=1, publish_time=1, data=b"")
+        w.add_message(w.register_channel("/pose", "protobuf", mismatch), log_time=2, publish_time=2, data=b"")
+        w.finish()
+    log = open_log(str(path))
+    by = {t["topic"]: t for t in log.topics}
+    assert by["/scan"]["type"] == "foxglove.LaserScan" and by["/scan"]["used_as"] == "skipped"
+    assert by["/scan"]["why"].startswith("cannot parse the protobuf schema of foxglove.LaserScan (")
+    assert by["/pose"]["why"] == "schema encoding 'jsonschema' does not match message encoding 'protobuf'"
+    with pytest.raises(InputError, match=r"schemas\.mcap: topic /scan: cannot parse the protobuf schema"):
+        open_log(str(path), ReadOptions(topics=("/scan",)))
+
+
+@pytest.mark.parametrize("data", [b"[" * 100_000 + b"]" * 100_000, b"[1, 2]", b"\xff\xfe"])
+def test_hostile_json_is_one_line(tmp_path, data):
+    records = sorted_records(mount_records(), tf_records(), scan_records())
+    records.append(("/scan", "foxglove.LaserScan", 30.0, data))
+    path = write(tmp_path / "h.mcap", records, "json")
+    line = one_line_error(["info", path])
+    assert f"{path}: topic /scan: cannot decode foxglove.LaserScan at log time 30.000000 s (json: " in line
