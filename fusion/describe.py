@@ -21,6 +21,7 @@ import numpy as np
 
 from certgrid.readers import sniff
 from certgrid.readers.base import CONE_KINDS, Log, Sensor
+from certgrid.readers.roscontainer import container_info
 
 from . import METHODS
 from .bench import targets
@@ -32,6 +33,7 @@ from .suspect import track_warnings
 __all__ = [
     "describe_log",
     "describe_text",
+    "container_text",
     "missing_fields",
     "method_docs",
     "methods_text",
@@ -119,6 +121,7 @@ def describe_log(log_path: str, options: BuildOptions = BuildOptions()) -> dict:
     return {
         "path": log.path,
         "format": log.format,
+        "container": container_info(log_path),
         "reader": plugin.name,
         "reader_description": plugin.description,
         "span": list(span) if span else None,
@@ -189,6 +192,27 @@ def _angle(v) -> str:
     return "?" if v is None else f"{math.degrees(v):.4g} deg ({v:.4g} rad)"
 
 
+def container_text(c: dict) -> str:
+    """:func:`~certgrid.readers.roscontainer.container_info`'s dict as one line."""
+    said = [c["container"]]
+    if c.get("version") is not None:
+        newer = " (newer than the reader knows: read through its storage files)" if c.get("newer_than_known") else ""
+        said.append(f"version {c['version']}{newer}")
+    if c.get("profile") is not None:
+        said.append(f"profile {c['profile'] or 'none'}")
+    if c.get("storage"):
+        said.append(f"storage {c['storage']}")
+    compression = c.get("compression")
+    if compression is not None:
+        kinds = ", ".join(compression) if isinstance(compression, list) else compression
+        mode = f" per {c['compression_mode']}" if c.get("compression_mode") not in (None, "none") else ""
+        said.append(f"compression {kinds or 'none'}{mode}")
+    if c.get("indexed") is False:
+        said.append("no summary (read by streaming)")
+    said.append("finalised" if c.get("finalised") else "never finalised")
+    return ", ".join(said)
+
+
 def describe_text(d: dict, *, reason: Callable[[str], str] = str, source: Callable[[str], str] = str) -> str:
     """:func:`describe_log`'s dict as text, one fact a line.
 
@@ -207,6 +231,8 @@ def describe_text(d: dict, *, reason: Callable[[str], str] = str, source: Callab
         return f"  [{'; '.join(found)}]" if found else ""
 
     out = [f"log: {d['path']}", f"format: {d['format']} (reader {d['reader']}: {d['reader_description']})"]
+    if d.get("container"):
+        out.append(f"container: {container_text(d['container'])}")
     if d["span"]:
         out.append(f"time span: {d['span'][0]:.3f} .. {d['span'][1]:.3f} s (duration {d['duration']:.3f} s)")
     else:

@@ -26,7 +26,17 @@ is decompressed, and chunks are decompressed by streaming with a cap at their
 stated size, so one that expands past it is corrupt and never held
 (:func:`_capped`).  A ROS 2 bag's message over ``max_chunk_bytes`` is
 refused, and a ROS 2 bag's MCAP storage files are refused, before rosbags
-reads them, if a chunk states more.
+reads them, if a chunk states more.  A ROS 2 bag compressed message by message
+(``compression_mode: message``, zstd) is read through its storage files and
+each message decompressed here by streaming with a cap: one that states or
+expands to more than ``max_chunk_bytes`` is refused (:func:`_inflate_message`).
+
+Metadata versions
+-----------------
+rosbags reads ROS 2 bag metadata up to version :data:`KNOWN_VERSION`; a newer
+bag (Jazzy's version 10, ...) whose storage files are plain ``.db3`` or
+``.mcap`` files is read through them, as rosbags reads a storage file given
+alone, with a warning in ``Log.warnings`` (:func:`storage_files`).
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ from pathlib import Path
 
 import lz4.frame
 import yaml
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Chunk
@@ -61,6 +72,12 @@ from .rostypes import normalize_type
 __all__ = ["accepts", "open_bag", "BagSource"]
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
+#: The newest ROS 2 bag metadata version rosbags reads; a newer bag is read through its storage files.
+KNOWN_VERSION = 9
+#: Storage plugins whose files rosbags reads on their own, by the files' suffix.
+STORAGE_SUFFIXES = {"sqlite3": ".db3", "mcap": ".mcap"}
+#: Bytes decompressed at a time from a compressed message.
+_MESSAGE_PIECE = 1 << 24
 
 
 def _optional_error(module: str, name: str) -> type:
@@ -96,6 +113,7 @@ _BAG_ERRORS = (
     _optional_error("apsw", "Error"),
     _optional_error("compression.zstd", "ZstdError"),
     _optional_error("backports.zstd", "ZstdError"),
+    zstandard.ZstdError,
 )
 
 
@@ -136,9 +154,16 @@ class BagSource:
         folder = _bag_folder(path)
         self.is2 = folder is not None
         self._target = folder or path
+        self.metadata: dict = {}
+        self.warnings: list[str] = []
+        self._files: list[Path] | None = None  # the storage files, when they are read on their own
+        self._per_message = False
         if folder is not None:
             _check_storage_paths(path, Path(folder))
             _check_mcap_storage(Path(folder), self.max_chunk_bytes)
+            self.metadata = bag_metadata(Path(folder))
+            self._files, self.warnings = storage_files(Path(folder), self.metadata)
+            self._per_message = self._files is not None and _per_message(self.metadata)
         self.topics: list[Topic] = []
         self.duration: float | None = None
         with self._open() as reader:
@@ -149,7 +174,8 @@ class BagSource:
     def _open(self) -> Iterator[AnyReader]:
         with _as_bag_path(self._target, self.is2) as target:
             try:
-                reader = AnyReader([target], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+                targets = self._files or [target]
+                reader = AnyReader(targets, default_typestore=get_typestore(Stores.ROS2_HUMBLE))
                 reader.open()
             except FileNotFoundError as err:
                 raise InputError(self.path, f"cannot read ({err})") from None
@@ -203,9 +229,94 @@ class BagSource:
                             f"{self.max_chunk_bytes} bytes a message may hold (max_chunk_bytes raises it)",
                             params=("max_chunk_bytes",),
                         )
+                    if self._per_message:
+                        raw = _inflate_message(raw, self.max_chunk_bytes, f"{self.path}: topic {c.topic}")
                     yield wanted[c.topic], t_ns, raw
             except _BAG_ERRORS as err:
                 raise InputError(self.path, f"corrupt bag data ({_message(err)})") from None
+
+
+def bag_metadata(folder: Path) -> dict:
+    """A ROS 2 bag's ``rosbag2_bagfile_information`` (metadata.yaml), or ``{}`` if it does not
+    parse (rosbags then says why)."""
+    try:
+        with open(folder / "metadata.yaml", "rb") as f:
+            info = yaml.safe_load(f)["rosbag2_bagfile_information"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def _per_message(meta: dict) -> bool:
+    """Whether the bag's messages are compressed one by one (``compression_mode: message``)."""
+    return str(meta.get("compression_mode") or "").lower() == "message"
+
+
+def storage_files(folder: Path, meta: dict) -> tuple[list[Path] | None, list[str]]:
+    """The storage files to read on their own, and the warnings that says, or ``(None, [])``
+    when rosbags reads the bag folder itself.
+
+    A bag is read through its storage files when its metadata version is newer than
+    :data:`KNOWN_VERSION`, or when its messages are compressed one by one (so that each is
+    decompressed with a cap, :func:`_inflate_message`); only if they are plain files of a
+    storage plugin rosbags reads (``.db3``, ``.mcap``; not a file compressed whole), all there.
+    """
+    version = meta.get("version")
+    newer = isinstance(version, int) and not isinstance(version, bool) and version > KNOWN_VERSION
+    if not (newer or _per_message(meta)):
+        return None, []
+    suffix = STORAGE_SUFFIXES.get(meta.get("storage_identifier"))
+    names = meta.get("relative_file_paths")
+    if suffix is None or not isinstance(names, list) or not names:
+        return None, []
+    files = [folder / Path(str(n)).name for n in names]
+    if any(f.suffix != suffix or not f.is_file() for f in files):
+        return None, []
+    if not newer:
+        return files, []
+    said = ", ".join(f.name for f in files)
+    return files, [
+        f"ROS 2 bag metadata version {version} is newer than the reader knows ({KNOWN_VERSION}): "
+        f"read through its storage files ({said})"
+    ]
+
+
+def _inflate_message(data: bytes, budget: int, where: str) -> bytes:
+    """A zstd-compressed message, decompressed by streaming, at most ``budget`` bytes: an
+    :class:`InputError` naming the limit if its frame states more or it expands further.
+
+    Pieces are kept up to :data:`_MESSAGE_PIECE` bytes; a message that expands further is
+    first measured (nothing kept) and decompressed again only if it fits, so a bomb costs a
+    piece of memory, not the budget."""
+    limit = f"over the limit of {budget} bytes a message may hold (max_chunk_bytes raises it)"
+    stated = zstandard.frame_content_size(data)
+    if stated > budget:
+        raise InputError(where, f"a message states {stated} bytes uncompressed, {limit}", params=("max_chunk_bytes",))
+    pieces, total = _expand(data, budget, keep=_MESSAGE_PIECE)
+    if total > budget:
+        raise InputError(
+            where,
+            f"a message expands past the limit of {budget} bytes a message may hold (max_chunk_bytes raises it)",
+            params=("max_chunk_bytes",),
+        )
+    if pieces is None:  # larger than a piece, within the budget: now kept whole
+        pieces, total = _expand(data, budget, keep=budget)
+    return b"".join(pieces)
+
+
+def _expand(data: bytes, budget: int, keep: int) -> tuple[list[bytes] | None, int]:
+    """The pieces of a zstd stream (None once past ``keep`` bytes: only counted) and its size,
+    read until it ends or passes ``budget``."""
+    pieces: list[bytes] | None = []
+    total = 0
+    with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as reader:
+        while total <= budget and (piece := reader.read(min(_MESSAGE_PIECE, budget + 1 - total))):
+            total += len(piece)
+            if pieces is not None and total <= keep:
+                pieces.append(piece)
+            else:
+                pieces = None
+    return pieces, total
 
 
 #: The longest ROS 1 record header read here (a chunk header is about 40 bytes).
@@ -349,7 +460,10 @@ def _as_bag_path(target: str, is2: bool) -> Iterator[Path]:
 def open_bag(path: str, options: ReadOptions) -> Log:
     """Open a ROS 1 bag or a ROS 2 bag folder."""
     source = BagSource(path, chunk_budget(options.extra))
-    return build_log(source, options, fmt="ros2 bag" if source.is2 else "ros1 bag")
+    log = build_log(source, options, fmt="ros2 bag" if source.is2 else "ros1 bag")
+    if source.warnings:
+        log.warnings = [*source.warnings, *log.warnings]
+    return log
 
 
 register(ReaderPlugin("rosbag", accepts, open_bag, "ROS 1 .bag files and ROS 2 bag folders (sqlite3, mcap)"))

@@ -6,7 +6,9 @@ a frame id).  Its fields come from its first message:
 
 ``sensor_msgs/Range``
     ``radiation_type`` ULTRASOUND (0) is kind ``sonar``, INFRARED (1) kind
-    ``infrared``.  ``field_of_view`` is the full cone angle, so
+    ``infrared``; a Range whose field of view is under 5 degrees
+    (:data:`NARROW_FOV`) is kind ``infrared`` whatever its radiation type (a
+    light beam: infrared, time of flight).  ``field_of_view`` is the full cone angle, so
     ``half_angle = field_of_view / 2``; ``min_range``/``max_range`` are taken
     from the sensor's first message.
 ``sensor_msgs/LaserScan``
@@ -32,9 +34,20 @@ import numpy as np
 from .base import MAX_COORD, MIN_HALF_ANGLE, Sensor
 from .rostf import BASE_FRAMES, static_mount
 
-__all__ = ["RADIATION_KINDS", "range_fields", "scan_fields", "cloud_fields", "sensor_names", "make_sensors"]
+__all__ = [
+    "RADIATION_KINDS",
+    "NARROW_FOV",
+    "range_fields",
+    "scan_fields",
+    "cloud_fields",
+    "sensor_names",
+    "make_sensors",
+]
 
 RADIATION_KINDS = {0: "sonar", 1: "infrared"}
+#: A Range whose full cone is narrower than this (rad) is a light beam (infrared, time of flight),
+#: whatever its ``radiation_type`` says: no ultrasound transducer is that narrow.
+NARROW_FOV = math.radians(5.0)
 
 
 def _f32_value(v) -> float:
@@ -54,10 +67,13 @@ def _limit(v, low: float, high: float = math.inf, *, open_low: bool = False) -> 
 def range_fields(radiation, field_of_view, min_range, max_range) -> dict:
     """Sensor fields of a ``sensor_msgs/Range`` message's values (``radiation_type`` kept for the report)."""
     r = int(radiation)
+    fov = _limit(field_of_view, 2 * MIN_HALF_ANGLE, math.pi)
+    narrow = fov is not None and fov < NARROW_FOV
     return {
-        "kind": RADIATION_KINDS.get(r),
+        "kind": "infrared" if narrow and r in RADIATION_KINDS else RADIATION_KINDS.get(r),
         "radiation_type": r,
-        "half_angle": None if (fov := _limit(field_of_view, 2 * MIN_HALF_ANGLE, math.pi)) is None else fov / 2,
+        "narrow": narrow,
+        "half_angle": None if fov is None else fov / 2,
         "min_range": _limit(min_range, 0.0, MAX_COORD),
         "max_range": _limit(max_range, 0.0, MAX_COORD, open_low=True),
     }
@@ -138,7 +154,8 @@ def make_sensors(
                 fields[key] = p[key]
                 source[key] = log
         if "radiation_type" in p:
-            source["kind"] = f"{log} (radiation_type {p['radiation_type']})"
+            narrow = ", field_of_view under 5 deg: a light beam" if p.get("narrow") else ""
+            source["kind"] = f"{log} (radiation_type {p['radiation_type']}{narrow})"
             source["half_angle"] = f"{log} (field_of_view / 2)"
         mount, via = _mount(static, still or {}, frame, bases)
         if mount is not None:

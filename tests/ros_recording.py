@@ -18,7 +18,7 @@ import numpy as np
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 from rosbags.rosbag1 import Writer as Bag1Writer
-from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2 import Writer as Bag2Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -27,6 +27,7 @@ ROS1 = get_typestore(Stores.ROS1_NOETIC)
 # Noetic's store has no tf2_msgs; its definition is one line.
 ROS1.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
 
+RANGE = "sensor_msgs/msg/Range"
 T0 = 100.0
 N_SCANS = 6
 ANGLE_MIN = float(np.float32(-0.5))
@@ -253,11 +254,15 @@ def write_bag1(path: Path, records=None, *, compression: str | None = None) -> P
     return path
 
 
-def write_bag2(path: Path, records=None, *, storage: str = "sqlite3") -> Path:
-    """A ROS 2 bag folder written with ``rosbags.rosbag2.Writer``."""
+def write_bag2(path: Path, records=None, *, storage: str = "sqlite3", per_message: bool = False) -> Path:
+    """A ROS 2 bag folder written with ``rosbags.rosbag2.Writer`` (messages zstd-compressed one
+    by one with ``per_message``)."""
     records = recording(ROS2) if records is None else records
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
-    with Bag2Writer(path, version=9, storage_plugin=plugin) as w:
+    w = Bag2Writer(path, version=9, storage_plugin=plugin)
+    if per_message:
+        w.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    with w:
         conns = {}
         for topic, msgtype, log_ns, msg in records:
             if topic not in conns:
@@ -478,3 +483,36 @@ def write_mcap_ros1(path: Path, records) -> Path:
             w.write_message(topic, _Ros1Message(msg, msgtype), log_time=log_ns, publish_time=log_ns)
         w.finish()
     return path
+
+
+def set_bag2_metadata(folder: Path, **values) -> Path:
+    """A ROS 2 bag folder with metadata.yaml's ``values`` changed (``version=10``)."""
+    import yaml
+
+    meta = folder / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    doc["rosbag2_bagfile_information"].update(values)
+    meta.write_text(yaml.safe_dump(doc))
+    return folder
+
+
+def zstd_bomb(size: int, piece: int = 1 << 24) -> bytes:
+    """``size`` zero bytes zstd-compressed by streaming (never all in memory), content size unstated."""
+    import zstandard
+
+    c = zstandard.ZstdCompressor(level=1, write_content_size=False).compressobj()
+    zeros = bytes(piece)
+    out = [c.compress(zeros) for _ in range(size // piece)]
+    return b"".join([*out, c.flush()])
+
+
+def plant_message(folder: Path, topic: str, data: bytes) -> Path:
+    """A sqlite3 ROS 2 bag with the first message of ``topic`` replaced by ``data`` (as stored)."""
+    import sqlite3
+
+    (db,) = folder.glob("*.db3")
+    with sqlite3.connect(db) as con:
+        (tid,) = con.execute("SELECT id FROM topics WHERE name = ?", (topic,)).fetchone()
+        (mid,) = con.execute("SELECT min(id) FROM messages WHERE topic_id = ?", (tid,)).fetchone()
+        con.execute("UPDATE messages SET data = ? WHERE id = ?", (data, mid))
+    return folder

@@ -9,6 +9,9 @@ right cells: every occupied cell near a wall, and most of the walls seen.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -159,3 +162,165 @@ def test_suggested_config_table_is_valid_toml(tmp_path):
     text = describe_text(describe_log(str(log)))
     line = next(x for x in text.splitlines() if "cannot be placed" in x)
     assert "[sensors.laser]" in line
+
+
+# ---------------------------------------------------------------------------
+# Range sensors by their field of view
+
+
+@pytest.mark.parametrize("radiation", [1, 0])
+def test_infrared_or_narrow_range_is_an_infrared_sensor(tmp_path, radiation):
+    """radiation_type INFRARED, or a cone under 5 degrees whatever the type: kind infrared,
+    half angle from the field of view."""
+    log = write("bag2", tmp_path / "room", rr.room_recording(rr.ROS2, sensors="ring", radiation=radiation))
+    sensors = open_log(str(log)).sensors
+    assert len(sensors) == rr.RING[1]
+    for s in sensors:
+        assert s.kind == "infrared"
+        assert s.half_angle == pytest.approx(rr.RING[2] / 2)
+        assert s.max_range == rr.RING[4]
+    if radiation == 0:
+        assert "field_of_view under 5 deg" in sensors[0].source["kind"]
+
+
+def test_wide_ultrasound_range_stays_a_sonar(tmp_path):
+    records = [(t, m, n, msg) for t, m, n, msg in rr.recording(rr.ROS2)]
+    (s0, s1) = [s for s in open_log(str(rr.write_bag2(tmp_path / "b", records))).sensors if s.kind == "sonar"]
+    assert s0.half_angle == rr.SONAR_FOV / 2
+
+
+@pytest.mark.xfail(
+    strict=True, reason="needs the visibility of an infrared sensor to be its max range in fusion.pipeline"
+)
+def test_infrared_ring_reading_past_the_sonar_visibility_draws_the_walls(tmp_path):
+    """Most readings lie beyond 1.5 m: with the sonar's 1.2 m visibility they would leave no wall."""
+    records = rr.room_recording(rr.ROS2, sensors="ring")
+    assert np.mean([m.range > 1.5 for t, _m, _n, m in records if t == "/ir"]) > 0.9
+    assert_walls(build_map(write("bag2", tmp_path / "room", records)), seen=3.0)
+
+
+# ---------------------------------------------------------------------------
+# ROS 2 containers: newer metadata, messages compressed one by one, what info shows
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_ros2_bag_with_newer_metadata_reads_through_its_storage_files(tmp_path, storage):
+    folder = rr.write_bag2(tmp_path / "room", rr.room_recording(rr.ROS2), storage=storage)
+    rr.set_bag2_metadata(folder, version=10)
+    result = build_map(folder)
+    assert_walls(result)
+    (warning,) = [w for w in result.info["warnings"] if "metadata version" in w]
+    assert warning.startswith("ROS 2 bag metadata version 10 is newer than the reader knows (9)")
+    doc = describe_log(str(folder))
+    assert doc["container"]["version"] == 10 and doc["container"]["read_through_storage_files"]
+    assert "version 10 (newer than the reader knows" in describe_text(doc)
+
+
+def test_ros2_bag_compressed_message_by_message_reads(tmp_path):
+    folder = rr.write_bag2(tmp_path / "room", rr.room_recording(rr.ROS2), per_message=True)
+    assert_walls(build_map(folder))
+    rr.set_bag2_metadata(folder, version=10)
+    assert_walls(build_map(folder))
+
+
+def test_zstd_message_over_the_limit_is_refused(tmp_path):
+    """A scan of 2,000 equal ranges: 8 kB that compress to a few dozen bytes."""
+    scan = rr.scan_msg(rr.ROS2, rr.T0, "laser", [2.0] * 2000)
+    records = [("/scan", "sensor_msgs/msg/LaserScan", int(rr.T0 * 1e9), scan)]
+    folder = rr.write_bag2(tmp_path / "room", records, per_message=True)
+    assert len(open_log(str(folder)).sensors) == 1
+    with pytest.raises(InputError, match="the limit of 1000 bytes a message may hold") as err:
+        list(open_log(str(folder), ReadOptions(extra={"max_chunk_bytes": 1000})).chunks())
+    assert err.value.params == ("max_chunk_bytes",)
+    assert "topic /scan" in str(err.value)
+
+
+#: The bomb's child process: its address-space limit, wall-clock limit and the peak it may reach.
+MEMORY_LIMIT, TIME_LIMIT, PEAK_LIMIT = 1536 << 20, 60, 400 << 20
+BOMB = 3 << 30
+CHILD = """\
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, ({limit}, {limit}))
+code = 0
+try:
+    if sys.argv[1] == "cli":
+        from certgrid.cli.main import main
+        sys.argv = ["certgrid", *sys.argv[2:]]
+        try:
+            main()
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+    else:
+        from certgrid.readers import InputError, open_log
+        try:
+            for _ in open_log(sys.argv[2]).chunks():
+                pass
+        except InputError as e:
+            print(e, file=sys.stderr)
+            code = 1
+finally:
+    with open("/proc/self/status") as f:
+        print(next(line.split()[1] for line in f if line.startswith("VmHWM:")))
+sys.exit(code)
+"""
+
+
+@pytest.mark.parametrize("mode", ["cli", "open"])
+def test_zstd_message_bomb_is_refused_within_seconds_and_little_memory(tmp_path, mode):
+    """A 3 GiB message compressed to ~100 kB, its size unstated: streamed with a cap, never held."""
+    folder = rr.write_bag2(tmp_path / "room", rr.room_recording(rr.ROS2), per_message=True)
+    rr.plant_message(folder, "/scan", rr.zstd_bomb(BOMB))
+    args = ["build", str(folder), "-o", str(tmp_path / "out" / "map")] if mode == "cli" else [str(folder)]
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD.format(limit=MEMORY_LIMIT), mode, *args],
+        capture_output=True,
+        text=True,
+        timeout=TIME_LIMIT,
+        stdin=subprocess.DEVNULL,
+    )
+    seconds, peak = time.monotonic() - start, int(proc.stdout.split()[-1]) * 1024
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, proc.stderr[-2000:]
+    assert str(folder) in lines[0] and "a message expands past the limit of 1073741824 bytes" in lines[0], lines[0]
+    assert ("--max-chunk-bytes" if mode == "cli" else "max_chunk_bytes") in lines[0]
+    assert peak < PEAK_LIMIT, f"peak {peak >> 20} MiB"
+    assert seconds < 30, f"{seconds:.1f} s"
+    assert not (tmp_path / "out").exists()
+
+
+def test_info_shows_the_container(tmp_path):
+    bag = rr.write_bag1(tmp_path / "a.bag", compression="lz4")
+    assert describe_log(str(bag))["container"] == {
+        "container": "ros1 bag",
+        "version": "2.0",
+        "finalised": True,
+        "chunks": 1,
+        "compression": ["lz4"],
+    }
+    mcap = rr.write_mcap_ros2(tmp_path / "b.mcap", rr.room_recording(rr.ROS2))
+    c = describe_log(str(mcap))["container"]
+    assert (c["profile"], c["compression"], c["indexed"], c["finalised"]) == ("ros2", ["zstd"], True, True)
+    folder = rr.write_bag2(tmp_path / "c", per_message=True)
+    c = describe_log(str(folder))["container"]
+    assert (c["version"], c["storage"], c["compression"], c["compression_mode"]) == (9, "sqlite3", "zstd", "message")
+    text = describe_text(describe_log(str(folder)))
+    assert "container: ros2 bag, version 9, storage sqlite3, compression zstd per message, finalised" in text
+
+
+def test_info_shows_an_mcap_never_finalised(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "cut.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=256)
+        w.start(profile="ros2")
+        sid = w.register_schema("sensor_msgs/msg/Range", "ros2msg", rr.ROS2.generate_msgdef(rr.RANGE)[0].encode())
+        cid = w.register_channel("/ir", "cdr", sid)
+        for t, _m, n, msg in rr.room_recording(rr.ROS2, sensors="ring"):
+            if t == "/ir":
+                w.add_message(cid, log_time=n, publish_time=n, data=rr.serialize(rr.ROS2, msg, rr.RANGE))
+        # never finished: no last chunk, no summary, no footer
+    c = describe_log(str(path))["container"]
+    assert (c["finalised"], c["indexed"]) == (False, False)
+    assert "no summary (read by streaming), never finalised" in describe_text(describe_log(str(path)))
