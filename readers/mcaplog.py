@@ -28,8 +28,11 @@ the file defines the type (parsed by rosbags' typesys), so no ROS install is
 needed.  Range, LaserScan and pose messages are decoded in bulk with numpy
 (:mod:`certgrid.readers.rosbulk`), other types by rosbags' deserializers;
 how messages become sensors, poses and readings:
-:mod:`certgrid.readers.roslog`.  Channels of other encodings (JSON,
-protobuf, ...) are listed and skipped.
+:mod:`certgrid.readers.roslog`.  Foxglove channels (``foxglove.LaserScan``,
+``PointCloud``, ``FrameTransform(s)``, ``PoseInFrame``, ``PosesInFrame``, in
+protobuf or JSON) are read as their ROS counterparts
+(:mod:`certgrid.readers.foxglove`), listed under their Foxglove names.
+Channels of other encodings are listed and skipped.
 
 Truncated or corrupt files are an :class:`InputError` naming the file.
 

@@ -582,3 +582,31 @@ def test_hostile_json_is_one_line(tmp_path, data):
     path = write(tmp_path / "h.mcap", records, "json")
     line = one_line_error(["info", path])
     assert f"{path}: topic /scan: cannot decode foxglove.LaserScan at log time 30.000000 s (json: " in line
+
+
+def test_poses_in_frame_of_several_poses_are_dropped(tmp_path):
+    records = pose_records(many=True)
+    records[2][3]["poses"].append(pose_of(9.0, 9.0, 0.0))  # a path, not the robot's pose
+    records[4][3]["poses"].clear()
+    log = open_log(write(tmp_path / "p.mcap", sorted_records(mount_records(), records, scan_records())))
+    assert len(log.poses) == len(POSES) - 2
+    assert log.skipped["poses or transforms with a NaN, infinite or far-off value"] == 2
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_a_cloud_of_x_and_y_only(tmp_path, encoding):
+    fields = {
+        "timestamp": time_of(stamp(0)),
+        "frame_id": "laser",
+        "point_stride": 16,
+        "fields": [{"name": "x", "offset": 4, "type": 7}, {"name": "y", "offset": 8, "type": 8}],
+        "data": struct.pack("<ffd", 7.0, 1.0, 2.0) + struct.pack("<ffd", 7.0, -3.0, 0.0),
+    }
+    path = write(
+        tmp_path / "xy.mcap",
+        sorted_records(tf_records(), [("/points", "foxglove.PointCloud", stamp(0), fields)]),
+        encoding,
+    )
+    got = readings(open_log(path))
+    np.testing.assert_allclose(got["range"], [math.sqrt(5), 3.0], rtol=1e-6)
+    np.testing.assert_allclose(got["bearing"], [math.atan2(2, 1), math.pi], rtol=1e-6)
