@@ -14,6 +14,7 @@ lines a person reads.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 
@@ -34,6 +35,7 @@ __all__ = [
     "describe_log",
     "describe_text",
     "container_text",
+    "toml_key",
     "missing_fields",
     "method_docs",
     "methods_text",
@@ -192,6 +194,14 @@ def _angle(v) -> str:
     return "?" if v is None else f"{math.degrees(v):.4g} deg ({v:.4g} rad)"
 
 
+def toml_key(name: str) -> str:
+    """``name`` as a TOML key: bare if it may be (letters, digits, ``_``, ``-``), else quoted
+    (a frame id such as ``robot1/laser``)."""
+    if name and all(c.isascii() and (c.isalnum() or c in "_-") for c in name):
+        return name
+    return json.dumps(name)
+
+
 def container_text(c: dict) -> str:
     """:func:`~certgrid.readers.roscontainer.container_info`'s dict as one line."""
     said = [c["container"]]
@@ -262,7 +272,7 @@ def describe_text(d: dict, *, reason: Callable[[str], str] = str, source: Callab
         if s["missing"]:
             out.append(
                 f"    cannot be placed: missing {', '.join(s['missing'])} "
-                f"(add a [sensors.{s['name']}] table to the config)"
+                f"(add a [sensors.{toml_key(s['name'])}] table to the config)"
             )
     if d["params"]:
         used = ", ".join(f"{k} {v}" for k, v in d["params_used"].items()) or "none"

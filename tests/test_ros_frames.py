@@ -9,6 +9,7 @@ right cells: every occupied cell near a wall, and most of the walls seen.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import time
@@ -155,13 +156,21 @@ def test_frame_options_on_the_command_line(tmp_path, run):
 
 
 def test_suggested_config_table_is_valid_toml(tmp_path):
-    """A sensor no tf places: the suggested table parses as TOML."""
+    """A sensor no tf places, named after its frame id: the table info suggests parses as TOML and
+    places it."""
     records = [r for r in rr.room_recording(rr.ROS2, base="robot1/base_link") if r[0] != "/tf_static"]
-    records = [(t, m, n, msg) for t, m, n, msg in records]
+    for _t, _m, _n, msg in records:
+        if hasattr(msg, "ranges"):
+            msg.header.frame_id = "/robot1/laser"
     log = rr.write_mcap_ros2(tmp_path / "room.mcap", records)
     text = describe_text(describe_log(str(log)))
     line = next(x for x in text.splitlines() if "cannot be placed" in x)
-    assert "[sensors.laser]" in line
+    table = line.split("add a ")[1].split(" table")[0]
+    assert table == '[sensors."robot1/laser"]'
+    x, y, yaw = rr.LASER_MOUNT
+    config = tmp_path / "robot.toml"
+    config.write_text(f"{table}\nx = {x}\ny = {y}\nyaw_deg = {math.degrees(yaw)}\n")
+    assert_walls(build_map(log, config_path=str(config)))
 
 
 # ---------------------------------------------------------------------------
