@@ -26,6 +26,8 @@ poses, the transform chain and readings come from the same code as for ROS
     The robot's pose in ``frame_id``; a ``PosesInFrame`` message gives one
     when it holds exactly one pose (a path of several poses is not the
     robot's pose at its time stamp: dropped and counted).
+``foxglove.Odometry`` -> ``nav_msgs/Odometry``
+    The pose of ``body_frame_id`` (the robot's base) in ``frame_id``.
 
 Times are the message's ``timestamp``, or its log time when that is zero.
 The protobuf decoder (``mcap_protobuf``, 45 ms to import) is imported only
@@ -48,7 +50,7 @@ import numpy as np
 
 from .rosbulk import ScanColumns
 from .rossource import Topic
-from .rostypes import CLOUD, POSE, SCAN, TF
+from .rostypes import CLOUD, ODOMETRY, POSE, SCAN, TF
 
 __all__ = ["SCHEMAS", "ENCODINGS", "is_foxglove", "foxglove_topic", "FoxgloveTopic"]
 
@@ -60,6 +62,7 @@ SCHEMAS = {
     "foxglove.FrameTransforms": TF,
     "foxglove.PoseInFrame": POSE,
     "foxglove.PosesInFrame": POSE,
+    "foxglove.Odometry": ODOMETRY,
 }
 #: Message encodings read, and the schema encoding each one needs.
 ENCODINGS = {"protobuf": "protobuf", "json": "jsonschema"}
@@ -424,6 +427,10 @@ def _poses_in_frame(m) -> Msg:
     return Msg(header=_header(m), pose=_pose(poses[0]) if len(poses) == 1 else _NO_POSE)
 
 
+def _odometry(m) -> Msg:
+    return Msg(header=_header(m), child_frame_id=_text(m, "body_frame_id"), pose=Msg(pose=_pose(_child(m, "pose"))))
+
+
 _CONVERT = {
     "foxglove.LaserScan": _laser_scan,
     "foxglove.PointCloud": _point_cloud,
@@ -431,4 +438,5 @@ _CONVERT = {
     "foxglove.FrameTransforms": _frame_transforms,
     "foxglove.PoseInFrame": _pose_in_frame,
     "foxglove.PosesInFrame": _poses_in_frame,
+    "foxglove.Odometry": _odometry,
 }

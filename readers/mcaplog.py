@@ -29,7 +29,7 @@ needed.  Range, LaserScan and pose messages are decoded in bulk with numpy
 (:mod:`certgrid.readers.rosbulk`), other types by rosbags' deserializers;
 how messages become sensors, poses and readings:
 :mod:`certgrid.readers.roslog`.  Foxglove channels (``foxglove.LaserScan``,
-``PointCloud``, ``FrameTransform(s)``, ``PoseInFrame``, ``PosesInFrame``, in
+``PointCloud``, ``FrameTransform(s)``, ``PoseInFrame(s)``, ``Odometry``, in
 protobuf or JSON) are read as their ROS counterparts
 (:mod:`certgrid.readers.foxglove`), listed under their Foxglove names.
 Channels of other encodings are listed and skipped.

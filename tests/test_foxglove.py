@@ -19,6 +19,7 @@ from click.testing import CliRunner
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
@@ -156,6 +157,7 @@ PROTOBUF = {
     "foxglove.FrameTransforms": FrameTransforms,
     "foxglove.PoseInFrame": PoseInFrame,
     "foxglove.PosesInFrame": PosesInFrame,
+    "foxglove.Odometry": Odometry,
 }
 
 
@@ -260,29 +262,19 @@ def tf_records(single: bool = False) -> list:
     return out
 
 
-def pose_records(many: bool = False) -> list:
-    """Poses in map as PoseInFrame (or PosesInFrame of one pose) on /pose."""
+def pose_records(kind: str = "foxglove.PoseInFrame") -> list:
+    """Poses in map on /pose as PoseInFrame, PosesInFrame of one pose or Odometry of base_link."""
     out = []
     for k in range(len(POSES)):
+        fields = {"timestamp": time_of(stamp(k)), "frame_id": "map"}
         pose = pose_of(*map_pose(k))
-        if many:
-            out.append(
-                (
-                    "/pose",
-                    "foxglove.PosesInFrame",
-                    stamp(k),
-                    {"timestamp": time_of(stamp(k)), "frame_id": "map", "poses": [pose]},
-                )
-            )
+        if kind == "foxglove.PosesInFrame":
+            fields["poses"] = [pose]
+        elif kind == "foxglove.Odometry":
+            fields.update(body_frame_id="base_link", pose=pose, linear_velocity={"x": 0.5, "y": 0.0, "z": 0.0})
         else:
-            out.append(
-                (
-                    "/pose",
-                    "foxglove.PoseInFrame",
-                    stamp(k),
-                    {"timestamp": time_of(stamp(k)), "frame_id": "map", "pose": pose},
-                )
-            )
+            fields["pose"] = pose
+        out.append(("/pose", kind, stamp(k), fields))
     return out
 
 
@@ -385,11 +377,10 @@ def test_scans_with_poses_from_frame_transforms(tmp_path, encoding, single):
 
 
 @pytest.mark.parametrize("encoding", ["protobuf", "json"])
-@pytest.mark.parametrize("many", [False, True])
-def test_scans_with_poses_in_frame(tmp_path, encoding, many):
-    path = write(tmp_path / "pose.mcap", sorted_records(mount_records(), pose_records(many), scan_records()), encoding)
+@pytest.mark.parametrize("kind", ["foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.Odometry"])
+def test_scans_with_poses_in_frame(tmp_path, encoding, kind):
+    path = write(tmp_path / "pose.mcap", sorted_records(mount_records(), pose_records(kind), scan_records()), encoding)
     log = open_log(path)
-    kind = "foxglove.PosesInFrame" if many else "foxglove.PoseInFrame"
     assert log.pose_source == f"/pose ({kind})" and log.frame == "map"
     np.testing.assert_allclose(
         log.poses.yaw, [math.remainder(map_pose(k)[2], math.tau) for k in range(len(POSES))], atol=1e-12
@@ -585,7 +576,7 @@ def test_hostile_json_is_one_line(tmp_path, data):
 
 
 def test_poses_in_frame_of_several_poses_are_dropped(tmp_path):
-    records = pose_records(many=True)
+    records = pose_records("foxglove.PosesInFrame")
     records[2][3]["poses"].append(pose_of(9.0, 9.0, 0.0))  # a path, not the robot's pose
     records[4][3]["poses"].clear()
     log = open_log(write(tmp_path / "p.mcap", sorted_records(mount_records(), records, scan_records())))
