@@ -8,20 +8,14 @@ The public Python API is what this module exports (see ``docs/api.md``)::
     certgrid.save_map(result, "out/corridor", formats=("pgm", "npz"))
     m = certgrid.load_map("out/corridor.npz")
 
-Names are imported when first used, so ``import certgrid`` (and the ``certgrid`` command,
-which imports it) stays quick.
+Names are imported when first used, and ``__version__`` read from the package metadata when
+first asked for, so ``import certgrid`` (and the ``certgrid`` command, which imports it) stays quick.
 """
 
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
-
-try:
-    __version__ = version("certgrid")
-except PackageNotFoundError:  # pragma: no cover - a source tree that is not installed
-    __version__ = "0+unknown"
 
 #: exported name -> the module that defines it
 _EXPORTS = {
@@ -68,7 +62,19 @@ __all__ = [  # every name in _EXPORTS (a test checks)
 ]
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("certgrid")
+    except PackageNotFoundError:  # pragma: no cover - a source tree that is not installed
+        return "0+unknown"
+
+
 def __getattr__(name: str):
+    if name == "__version__":
+        value = globals()["__version__"] = _version()
+        return value
     if name not in _EXPORTS:
         raise AttributeError(f"module 'certgrid' has no attribute {name!r}")
     value = getattr(importlib.import_module(_EXPORTS[name]), name)

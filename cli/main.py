@@ -14,17 +14,17 @@ import json
 import os
 import signal
 import sys
+import warnings
 
 import click
 
 from certgrid import writers
 from certgrid.fusion import METHODS, PRESETS
 from certgrid.fusion.build import report_summary
-from certgrid.fusion.describe import method_docs, methods_text
 from certgrid.fusion.jobs import Job, Outcome, run_jobs
 from certgrid.fusion.options import ENGINES, FUSION_ORDERS, MAX_PARTS, BuildOptions
 from certgrid.fusion.parts import keep_freed_memory
-from certgrid.readers.base import SENSOR_KINDS, InputError, certgrid_version
+from certgrid.readers.base import SENSOR_KINDS, InputError, certgrid_version  # noqa: F401 - tests import it here
 from certgrid.writers.report import SCHEMA
 
 from . import options
@@ -77,7 +77,7 @@ class LazyGroup(click.Group):
 
 
 @click.group(cls=LazyGroup, lazy=LAZY_COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(certgrid_version(), "--version", prog_name="certgrid", message="%(prog)s %(version)s")
+@click.version_option(None, "--version", package_name="certgrid", prog_name="certgrid", message="%(prog)s %(version)s")
 def cli():
     """Build certainty (occupancy) grid maps from robot logs.
 
@@ -309,6 +309,8 @@ def _say(outcome: Outcome, overwrite: bool, quiet: bool, note: str) -> bool:
 @click.option("-q", "--quiet", is_flag=True, help="Nothing on stderr but errors (methods prints on stdout).")
 def methods(as_json, quiet):
     """List each calculus: sensor models, parameters with defaults and references to the papers."""
+    from certgrid.fusion.describe import method_docs, methods_text  # what only this command needs
+
     doc = method_docs()
     if as_json:
         click.echo(json.dumps({"schema": SCHEMA, "methods": doc}, indent=2))
@@ -328,8 +330,16 @@ def _interrupt(signum, frame):
     raise Interrupted(signum)
 
 
+def _show_warning(message, category, *args, _default=warnings.showwarning, **kwargs):
+    """certgrid's own warnings (a reader plugin that did not load) as one line on stderr."""
+    if not category.__module__.startswith("certgrid."):
+        return _default(message, category, *args, **kwargs)
+    click.echo(f"certgrid: warning: {message}", err=True)
+
+
 def main():  # console script entry point
     """``certgrid``: Ctrl-C or SIGTERM leaves no partial output and exits 130 / 143."""
+    warnings.showwarning = _show_warning
     keep_freed_memory()
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)

@@ -237,30 +237,24 @@ BUILTINS = (
 _BUILTIN_NAMES = {b.name for b in BUILTINS}
 ENTRY_POINT_GROUP = "certgrid.readers"
 
-_PLUGINS: dict[str, ReaderPlugin] = {}  # registered by users, entry points, or built-ins imported directly
-_BUILT: dict[str, ReaderPlugin] = {}  # the built-ins imported here, when claimed
-_importing: set[str] = set()  # the built-in being imported here
+_PLUGINS: dict[str, ReaderPlugin] = {}  # registered by users and entry points
+_BUILT: dict[str, ReaderPlugin] = {}  # the built-ins, registered by their modules when imported
 _entry_points_loaded = False
 
 
 def register(plugin: ReaderPlugin) -> None:
     """Add a reader; a later registration under the same name replaces it (a built-in's too)."""
-    if plugin.name in _importing:
-        _BUILT[plugin.name] = plugin
+    builtin = next((b for b in BUILTINS if b.name == plugin.name), None)
+    if builtin is not None and getattr(plugin.open, "__module__", None) == f"{__name__}.{builtin.module}":
+        _BUILT[plugin.name] = plugin  # the built-in's own module registering it
     else:
         _PLUGINS[plugin.name] = plugin
 
 
 def _builtin(b: Builtin) -> ReaderPlugin:
-    """The plugin of built-in ``b``, its module imported (and registered) the first time."""
+    """The plugin of built-in ``b``, its module imported (and so registered) the first time."""
     if b.name not in _BUILT:
-        _importing.add(b.name)
-        try:
-            importlib.import_module(f"{__name__}.{b.module}")
-        finally:
-            _importing.discard(b.name)
-        if b.name not in _BUILT:  # imported before, elsewhere: it registered as a plain reader
-            _BUILT[b.name] = _PLUGINS.pop(b.name)
+        importlib.import_module(f"{__name__}.{b.module}")
     return _BUILT[b.name]
 
 
@@ -273,6 +267,27 @@ def _reason(err: BaseException) -> str:
     return f"{type(err).__name__}: {text[0]}" if text else type(err).__name__
 
 
+def _declared() -> bool:
+    """Whether an installed distribution on ``sys.path`` may declare a reader: some
+    ``*.dist-info`` or ``*.egg-info`` folder's ``entry_points.txt`` names the group.  Reading
+    those few files is quicker than importing and asking :mod:`importlib.metadata`."""
+    for entry in sys.path:
+        try:
+            folders = [e for e in os.scandir(entry or ".") if e.name.endswith((".dist-info", ".egg-info"))]
+        except OSError:  # a zip archive (importlib.metadata looks inside), or no folder
+            if os.path.isfile(entry):
+                return True
+            continue
+        for folder in folders:
+            try:
+                with open(os.path.join(folder.path, "entry_points.txt"), encoding="utf-8", errors="replace") as f:
+                    if ENTRY_POINT_GROUP in f.read():
+                        return True
+            except OSError:
+                continue
+    return False
+
+
 def _load_entry_points() -> None:
     """Register the readers of the ``certgrid.readers`` entry points, once; one that fails to
     load is a :class:`ReaderPluginWarning` naming it, and is left out."""
@@ -280,7 +295,9 @@ def _load_entry_points() -> None:
     if _entry_points_loaded:
         return
     _entry_points_loaded = True
-    from importlib.metadata import entry_points
+    if not _declared():
+        return
+    from importlib.metadata import entry_points  # some 40 ms, paid only where a plugin is installed
 
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         try:
@@ -414,7 +431,7 @@ def stdin_budget(extra: dict) -> int:
     return value
 
 
-_spooled: str | None = None  # standard input, read once, in this temporary file
+_spooled: tuple[object, str] | None = None  # (sys.stdin, the temporary file it was read into, once)
 SPOOL_BLOCK = 1 << 20
 
 
@@ -430,11 +447,14 @@ def _spool_stdin(budget: int) -> str:
     """The temporary file holding standard input, which is read once, at most ``budget`` bytes
     of it (more is an :class:`InputError` naming the limit, and nothing is kept)."""
     global _spooled
-    if _spooled is None:
-        _spooled = _copy_stdin(budget)
-    if os.path.getsize(_spooled) > budget:
+    if _spooled is None or _spooled[0] is not sys.stdin:  # an embedding program may swap stdin
+        if _spooled is not None:
+            _remove(_spooled[1])
+        _spooled = None
+        _spooled = (sys.stdin, _copy_stdin(budget))
+    if os.path.getsize(_spooled[1]) > budget:
         raise _too_much(budget)
-    return _spooled
+    return _spooled[1]
 
 
 def _copy_stdin(budget: int) -> str:

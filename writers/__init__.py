@@ -5,18 +5,21 @@ each to a temporary file in the target folder and renames them all into
 place, all or none (:mod:`certgrid.readers.atomic`), so a failed run leaves no
 partial, corrupt or mixed set of files and never touches a file the user
 already has unless ``overwrite`` was asked for.
+
+The PNG writer (and so Pillow) is imported only when a picture is rendered.
 """
 
 from __future__ import annotations
 
 import glob
 import hashlib
+import importlib
 import os
 
 from certgrid.fusion.types import MapResult
 from certgrid.readers import atomic
 
-from . import mapserver, npz, picture, report
+from . import mapserver, npz, report
 
 __all__ = ["FORMATS", "Thresholds", "classify", "output_paths", "check_outputs", "write_outputs", "render", "save_map"]
 
@@ -59,6 +62,11 @@ def check_outputs(paths: list[str], overwrite: bool) -> None:
     atomic.check_targets(paths, overwrite=overwrite)
 
 
+def _picture():
+    """The PNG writer, imported when a picture is asked for (it imports Pillow)."""
+    return importlib.import_module(f"{__name__}.picture")
+
+
 def render(
     result: MapResult,
     stem: str,
@@ -77,7 +85,8 @@ def render(
     if "pgm" in formats:
         pgm, yaml = mapserver.render(result, name + ".pgm", thresholds, pgm_mode)
         out[stem + ".pgm"], out[stem + ".yaml"] = pgm, yaml
-    if "png" in formats:
+    picture = _picture() if "png" in formats else None
+    if picture is not None:
         out[stem + ".png"] = picture.render(result)
         if png_style == "layers":
             for name, data in picture.render_layers(result).items():
@@ -90,7 +99,7 @@ def render(
         out[stem + ".npz"] = npz.render(result)
         if result.snapshots:
             out[stem + ".snapshots.npz"] = npz.render_snapshots(result)
-    if "png" in formats and result.snapshots:
+    if picture is not None and result.snapshots:
         for k, (_, snap) in enumerate(result.snapshots, 1):
             out[f"{stem}.snapshot-{k:04d}.png"] = picture.render(snap)
     if "json" in formats:
