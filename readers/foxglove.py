@@ -48,6 +48,8 @@ from types import SimpleNamespace as Msg
 
 import numpy as np
 
+from . import angle_problem
+from .base import time_problem
 from .rosbulk import ScanColumns
 from .rossource import Topic
 from .rostypes import CLOUD, ODOMETRY, POSE, SCAN, TF
@@ -216,6 +218,8 @@ def _header(m, frame_key: str = "frame_id") -> Msg:
         sec, nsec = _number(stamp, "sec"), _number(stamp, "nsec")
     else:
         sec, nsec = float(stamp.seconds), float(stamp.nanos)
+    if why := time_problem(sec + nsec / 1e9):
+        raise ValueError(f"timestamp {why}")
     return Msg(stamp=Msg(sec=sec, nanosec=nsec), frame_id=_text(m, frame_key))
 
 
@@ -234,8 +238,10 @@ def _pose(m) -> Msg:
 def _rotation(q: Msg) -> np.ndarray:
     """The 3x3 rotation matrix (float64) of a quaternion (normalised; all zero: none)."""
     n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
-    if n == 0 or not math.isfinite(n):
-        return np.eye(3)
+    if not math.isfinite(n):
+        raise ValueError("the pose's orientation is not finite")
+    if n == 0:
+        return np.eye(3)  # protobuf's absent quaternion
     x, y, z, w = q.x / n, q.y / n, q.z / n, q.w / n
     return np.array(
         [
@@ -255,7 +261,9 @@ def plane_turn(x: float, y: float, z: float, w: float) -> tuple[float, float]:
     """``(yaw, turn)`` of a quaternion's scan plane: the angle of its x axis about z, and -1 if
     its z axis points down (the plane seen from below mirrors its angles), else 1."""
     n = x * x + y * y + z * z + w * w
-    if n == 0 or not math.isfinite(n):
+    if not math.isfinite(n):
+        raise ValueError("the pose's orientation is not finite")
+    if n == 0:
         return 0.0, 1.0  # no rotation (protobuf's absent quaternion is all zero)
     yaw = math.atan2(2 * (x * y + w * z), n - 2 * (y * y + z * z))
     return yaw, -1.0 if n - 2 * (x * x + y * y) < 0 else 1.0
@@ -286,15 +294,22 @@ def scan_fields(m) -> tuple[Msg, float, float, np.ndarray]:
     header = _header(m)
     x, y, q = _plane_pose(m)
     off = math.hypot(x, y)
-    if not off <= ORIGIN_TOLERANCE:  # NaN too
+    if not math.isfinite(off):
+        raise ValueError("the pose's position is not finite")
+    if off > ORIGIN_TOLERANCE:
         raise ValueError(
             f"its pose puts the scan's origin {off:.6g} m from frame {header.frame_id!r}; certgrid reads a scan "
             "from its frame's origin: record the offset as a FrameTransform to a frame of the scanner's own"
         )
-    ranges = np.asarray(_items(m, "ranges"), np.float32)
+    with np.errstate(over="ignore"):  # beyond float32: inf, no return
+        ranges = np.asarray(_items(m, "ranges"), np.float32)
     if ranges.ndim != 1:
         raise ValueError("ranges is not an array of numbers")
-    angle_min, step = scan_angles(_number(m, "start_angle"), _number(m, "end_angle"), len(ranges), q)
+    start, end = _number(m, "start_angle"), _number(m, "end_angle")
+    for name, value in (("start_angle", start), ("end_angle", end)):
+        if why := angle_problem(value):
+            raise ValueError(f"{name} {value!r} {why}")
+    angle_min, step = scan_angles(start, end, len(ranges), q)
     return header, angle_min, step, ranges
 
 
@@ -389,6 +404,8 @@ def _point_cloud(m) -> Msg:
         return Msg(header=header, fields=[], is_bigendian=False, width=0, height=1, point_step=0, data=b"")
     pose = _pose(_child(m, "pose"))
     p = pose.position
+    if not all(math.isfinite(v) for v in (p.x, p.y, p.z)):
+        raise ValueError("the pose's position is not finite")
     placed = pts @ _rotation(pose.orientation).T + np.array([p.x, p.y, p.z], np.float64)
     fields = [Msg(name=c, offset=8 * k, datatype=8) for k, c in enumerate("xyz")]
     return Msg(

@@ -601,3 +601,38 @@ def test_a_cloud_of_x_and_y_only(tmp_path, encoding):
     got = readings(open_log(path))
     np.testing.assert_allclose(got["range"], [math.sqrt(5), 3.0], rtol=1e-6)
     np.testing.assert_allclose(got["bearing"], [math.atan2(2, 1), math.pi], rtol=1e-6)
+
+
+HOSTILE = {
+    "timestamp": ({"timestamp": {"sec": float("nan"), "nsec": 0}}, "timestamp is not a finite time"),
+    "far future": ({"timestamp": {"sec": 1e300, "nsec": 0}}, "timestamp is beyond 1e+15 s"),
+    "angle": ({"start_angle": 1e300}, "start_angle 1e+300 is too large an angle"),
+    "orientation": (
+        {"pose": {"orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": math.inf}}},
+        "orientation is not finite",
+    ),
+    "position": ({"pose": {"position": {"x": math.nan, "y": 0.0, "z": 0.0}}}, "position is not finite"),
+    "frame": ({"frame_id": 5}, "frame_id is int, not a string"),
+    "bool": ({"end_angle": True}, "end_angle is bool, not a number"),
+    "ranges": ({"ranges": "abc"}, "ranges is str, not an array"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE))
+def test_corrupt_scan_values_are_one_line(tmp_path, case):
+    change, problem = HOSTILE[case]
+    records = sorted_records(mount_records(), tf_records(), scan_records())
+    k = next(i for i, r in enumerate(records) if r[0] == "/scan")
+    records[k][3].update(change)
+    path = write(tmp_path / "v.mcap", records, "json")
+    line = one_line_error(["info", path])
+    assert f"{path}: topic /scan: cannot decode foxglove.LaserScan at log time 10.001000 s (json: " in line
+    assert problem in line
+
+
+def test_ranges_beyond_float32_are_no_return(tmp_path, recwarn):
+    ranges = scan_ranges(0)
+    ranges[0] = 1e300
+    records = sorted_records(mount_records(), tf_records(), [scan_records()[0][:3] + (scan(0, ranges=ranges),)])
+    got = readings(open_log(write(tmp_path / "inf.mcap", records, "json")))
+    assert got["range"][0] == np.inf and not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
