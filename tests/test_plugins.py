@@ -167,3 +167,68 @@ def test_the_example_map_has_the_wall_where_the_rays_end(fresh, tmp_path):
     rows = [int(math.floor((0.05 + 0.1 * t - g.origin_y) / g.resolution)) for t in range(2, 18)]
     assert (result.occupancy[rows, wall] > 0.5).all()
     assert (result.occupancy[rows, wall - 5] < 0.5).all()  # the free space the rays crossed
+
+
+# --- standard input, recognised by its bytes ----------------------------------------------------
+
+
+@pytest.fixture
+def stdin(monkeypatch):
+    """``feed(data)``: standard input holding ``data`` (bytes), read afresh."""
+    import io
+
+    def feed(data: bytes):
+        monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(data)))
+
+    monkeypatch.setattr(readers, "_spooled", None)
+    return feed
+
+
+def carmen_gz(tmp_path: Path) -> bytes:
+    import ros_recording as rr
+
+    return rr.write_carmen(tmp_path / "run.log.gz", gz=True).read_bytes()
+
+
+@pytest.mark.parametrize("log, fmt", [("corridor.mcap", "mcap"), ("corridor.bag", "ros1 bag"), ("carmen", "carmen")])
+def test_a_container_on_standard_input_is_read_as_what_it_is(log, fmt, tmp_path, stdin):
+    data = carmen_gz(tmp_path) if log == "carmen" else (ROOT / "sample_logs" / log).read_bytes()
+    stdin(data)
+    opened = open_log("-")
+    assert opened.path == "<stdin>" and opened.format == fmt
+    assert sum(len(c) for c in opened.chunks()) == opened.reading_count > 0
+    args = ["build", "-", "--robot", "pioneer3dx", "-o", str(tmp_path / "m"), "-f", "npz"]
+    result = CliRunner().invoke(cli, args, input=data)
+    assert result.exit_code == 0, result.output
+    assert result.stderr.startswith("<stdin>: bayes, ")
+
+
+def test_standard_input_over_its_budget_is_one_line_naming_the_limit(stdin):
+    stdin(CORRIDOR.read_bytes())
+    with pytest.raises(readers.InputError) as err:
+        open_log("-", readers.ReadOptions(extra={"max_stdin_bytes": 1000}))
+    assert (
+        str(err.value) == "<stdin>: more than 1,000 bytes on standard input, the most read (max_stdin_bytes raises it)"
+    )
+    assert err.value.params == ("max_stdin_bytes",)
+    with pytest.raises(readers.InputError, match="max_stdin_bytes: must be a positive whole number of bytes, not 0"):
+        open_log("-", readers.ReadOptions(extra={"max_stdin_bytes": 0}))
+
+
+def test_errors_of_a_log_on_standard_input_name_it_not_its_spool(stdin):
+    stdin((ROOT / "sample_logs" / "corridor.mcap").read_bytes()[:3000])  # cut short
+    with pytest.raises(readers.InputError) as err:
+        log = open_log("-")
+        for _ in log.chunks():
+            pass
+    assert str(err.value).startswith("<stdin>: ") and "certgrid-stdin-" not in str(err.value)
+
+
+def test_the_spooled_copy_is_removed_at_exit(tmp_path):
+    env = dict(os.environ, TMPDIR=str(tmp_path))
+    code = "from certgrid.readers import open_log; print(open_log('-').format)"
+    res = subprocess.run(
+        [sys.executable, "-c", code], input=CORRIDOR.read_bytes(), env=env, capture_output=True, timeout=120
+    )
+    assert res.stdout.decode().strip() == "csv", res.stderr
+    assert not list(tmp_path.iterdir())
