@@ -636,3 +636,25 @@ def test_ranges_beyond_float32_are_no_return(tmp_path, recwarn):
     records = sorted_records(mount_records(), tf_records(), [scan_records()[0][:3] + (scan(0, ranges=ranges),)])
     got = readings(open_log(write(tmp_path / "inf.mcap", records, "json")))
     assert got["range"][0] == np.inf and not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+def test_everything_on_one_topic_with_a_body_frame(tmp_path):
+    """A Foxglove-native robot: every transform on /tf, the mount a link that never changes, the
+    base frame named ``body``."""
+
+    def renamed(records):
+        out = []
+        for _topic, schema, t, fields in records:
+            links = [dict(link) for link in fields["transforms"]]
+            for link in links:
+                link.update({k: "body" for k in ("parent_frame_id", "child_frame_id") if link[k] == "base_link"})
+            out.append(("/tf", schema, t, {"transforms": links}))
+        return out
+
+    path = write(tmp_path / "one.mcap", sorted_records(renamed(mount_records() + tf_records()), scan_records()))
+    log = open_log(path)
+    assert log.pose_source == "/tf (map -> odom -> body)"
+    (laser,) = log.sensors
+    assert (laser.x, laser.y, laser.yaw) == (pytest.approx(0.2), pytest.approx(-0.1), pytest.approx(0.3))
+    assert_on_walls(endpoints(log))
+    assert_walls_in_cells(path, LASER_TOML, tmp_path)
