@@ -333,3 +333,54 @@ def test_info_shows_an_mcap_never_finalised(tmp_path):
     c = describe_log(str(path))["container"]
     assert (c["finalised"], c["indexed"]) == (False, False)
     assert "no summary (read by streaming), never finalised" in describe_text(describe_log(str(path)))
+
+
+# ---------------------------------------------------------------------------
+# What needs the library beyond the readers (the config's matching, the build's config path)
+
+NEEDS_PIPELINE = "needs the config matching and messages of fusion.pipeline to know frame ids"
+
+
+def _slashed_room(tmp_path, table: str):
+    """A ROS 1 bag whose frame ids start with ``/``, no /tf_static, and a config placing the laser."""
+    records = [r for r in rr.room_recording(rr.ROS1, prefix="/") if r[0] != "/tf_static"]
+    log = rr.write_bag1(tmp_path / "room.bag", records)
+    x, y, yaw = rr.LASER_MOUNT
+    config = tmp_path / "robot.toml"
+    config.write_text(f"{table}\nx = {x}\ny = {y}\nyaw_deg = {math.degrees(yaw)}\n")
+    return log, config
+
+
+def test_config_table_names_the_frame_without_its_slash(tmp_path):
+    log, config = _slashed_room(tmp_path, "[sensors.laser]")
+    assert_walls(build_map(log, config_path=str(config)))
+
+
+@pytest.mark.xfail(strict=True, reason=NEEDS_PIPELINE)
+@pytest.mark.parametrize("table", ['[sensors."/laser"]', '[sensors.front]\nframe_id = "/laser"'])
+def test_config_table_names_the_frame_with_its_slash(tmp_path, table):
+    log, config = _slashed_room(tmp_path, table)
+    assert_walls(build_map(log, config_path=str(config)))
+
+
+@pytest.mark.xfail(strict=True, reason=NEEDS_PIPELINE)
+def test_build_suggests_a_valid_toml_table(tmp_path):
+    records = [r for r in rr.room_recording(rr.ROS2, base="robot1/base_link") if r[0] != "/tf_static"]
+    for _t, _m, _n, msg in records:
+        if hasattr(msg, "ranges"):
+            msg.header.frame_id = "robot1/laser"
+    log = rr.write_mcap_ros2(tmp_path / "room.mcap", records)
+    with pytest.raises(InputError, match=r'to a \[sensors\."robot1/laser"\] table'):
+        build_map(log)
+
+
+@pytest.mark.xfail(strict=True, reason="needs the build to pass the config's [robot] frames to the reader")
+def test_config_base_frame_in_a_build(tmp_path):
+    one = rr.room_recording(rr.ROS2, base="robot1/base_link")
+    two = [r for r in rr.room_recording(rr.ROS2, base="robot2/base_link") if r[0] == "/tf"]
+    log = rr.write_mcap_ros2(tmp_path / "room.mcap", sorted(one + two, key=lambda r: r[2]))
+    config = tmp_path / "robot.toml"
+    config.write_text('[robot]\nbase_frame = "robot1/base_link"\nfixed_frame = "odom"\n')
+    result = build_map(log, config_path=str(config))
+    assert result.info["pose_source"] == "/tf (odom -> robot1/base_link)"
+    assert_walls(result, shift=rr.MAP_ODOM[:2])
