@@ -35,8 +35,7 @@ static inline double np_maximum(double a, double b) { return (isnan(a) || isnan(
 
 /* np.clip(v, lo, hi) for lo <= hi. */
 static inline double np_clip(double v, double lo, double hi) {
-    if (isnan(v)) return v;
-    v = v < lo ? lo : v;
+    v = v < lo ? lo : v; /* a NaN fails both tests: it stays NaN, as in numpy */
     return v > hi ? hi : v;
 }
 
@@ -47,11 +46,15 @@ static void seg_setup(const grid_t *g, double x0, double y0, double x1, double y
     double gx1 = (x1 - g->ox) / g->res, gy1 = (y1 - g->oy) / g->res;
     s->end_inside = (gx1 >= 0.0) && (gx1 <= Wm) && (gy1 >= 0.0) && (gy1 <= Hm);
     /* Liang-Barsky, as _clip_segments */
-    double dx = gx1 - gx0, dy = gy1 - gy0;
-    double xa = (0.0 - gx0) / dx, xb = (Wm - gx0) / dx;
-    double ya = (0.0 - gy0) / dy, yb = (Hm - gy0) / dy;
-    double t0 = fmax(fmax(np_minimum(xa, xb), np_minimum(ya, yb)), 0.0);
-    double t1 = fmin(fmin(np_maximum(xa, xb), np_maximum(ya, yb)), 1.0);
+    double dx = gx1 - gx0, dy = gy1 - gy0, t0 = 0.0, t1 = 1.0;
+    int start_inside = (gx0 >= 0.0) && (gx0 <= Wm) && (gy0 >= 0.0) && (gy0 <= Hm);
+    if (!(start_inside && s->end_inside)) {
+        /* both ends inside: the clip gives t0 = 0 and t1 = 1 exactly (rounding is monotonic), no division */
+        double xa = (0.0 - gx0) / dx, xb = (Wm - gx0) / dx;
+        double ya = (0.0 - gy0) / dy, yb = (Hm - gy0) / dy;
+        t0 = fmax(fmax(np_minimum(xa, xb), np_minimum(ya, yb)), 0.0);
+        t1 = fmin(fmin(np_maximum(xa, xb), np_maximum(ya, yb)), 1.0);
+    }
     s->ok = t1 >= t0;
     if (!s->ok) return;
     double ax = np_clip(gx0 + t0 * dx, 0.0, Wm), bx = np_clip(gx0 + t1 * dx, 0.0, Wm);
@@ -133,6 +136,7 @@ static int parse_grid(PyObject *t, grid_t *g) {
 /* -- walk: ray_cells ------------------------------------------------------------------------ */
 
 static PyObject *walk(PyObject *self, PyObject *args) {
+    (void)self;
     PyObject *ox0, *oy0, *ox1, *oy1, *ogrid;
     Py_ssize_t n;
     if (!PyArg_ParseTuple(args, "nOOOOO", &n, &ox0, &oy0, &ox1, &oy1, &ogrid)) return NULL;
@@ -250,12 +254,13 @@ static void scan_cells(scan_ctx *cx, Py_ssize_t s, int64_t *hit, int64_t *nhit, 
     *nhit = h, *nfree = f;
 }
 
-/* Parses (x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0) from args[0:9]. */
-static int scan_args(PyObject *args, Py_ssize_t first, scan_ctx *cx, grid_t *g, buffers_t *bs) {
+/* Parses (n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0) from args[0:11]; room for
+ * the segments of all beams (all_beams) or of the largest scan. */
+static int scan_args(PyObject *args, int all_beams, scan_ctx *cx, grid_t *g, buffers_t *bs) {
     PyObject *o[9];
     Py_ssize_t n, ns;
     unsigned long stamp0;
-    if (PyTuple_GET_SIZE(args) < first + 11) {
+    if (PyTuple_GET_SIZE(args) < 11) {
         PyErr_SetString(PyExc_TypeError, "too few arguments");
         return 0;
     }
@@ -296,7 +301,12 @@ static int scan_args(PyObject *args, Py_ssize_t first, scan_ctx *cx, grid_t *g, 
         PyErr_SetString(PyExc_ValueError, "stamp is smaller than the frame");
         return 0;
     }
-    cx->segs = PyMem_Malloc((n ? n : 1) * sizeof(seg_t));
+    Py_ssize_t room = n;
+    if (!all_beams) {
+        room = 0;
+        for (Py_ssize_t s = 0; s < ns; s++) room = cx->starts[s + 1] - cx->starts[s] > room ? cx->starts[s + 1] - cx->starts[s] : room;
+    }
+    cx->segs = PyMem_Malloc((room ? room : 1) * sizeof(seg_t));
     cx->tmp = NULL, cx->tmp_room = 0;
     if (!cx->segs) {
         PyErr_NoMemory();
@@ -314,11 +324,12 @@ static void scan_free(scan_ctx *cx) {
  *   -> (hit, hit_starts, free, free_starts): int64 bytearrays, the cells of scan s at
  *      hit[hit_starts[s]:hit_starts[s + 1]] and free[free_starts[s]:free_starts[s + 1]]. */
 static PyObject *scans(PyObject *self, PyObject *args) {
+    (void)self;
     scan_ctx cx = {0};
     grid_t g;
     buffers_t bs = {.n = 0};
     PyObject *hit = NULL, *hoff = NULL, *free_ = NULL, *foff = NULL;
-    if (!scan_args(args, 0, &cx, &g, &bs)) goto fail;
+    if (!scan_args(args, 1, &cx, &g, &bs)) goto fail;
     Py_ssize_t n = cx.starts[cx.n_scans], ns = cx.n_scans;
     /* the room the free cells of all scans may need */
     int64_t room = 0;
@@ -355,15 +366,67 @@ fail_out:
     return NULL;
 }
 
+/* Sets up the scan's segments in cx->segs (from 0) and makes room in cx->tmp for all its walks
+ * (plus one slot); 0, or -1 without memory. */
+static int scan_room(scan_ctx *cx, Py_ssize_t s) {
+    int64_t a = cx->starts[s], b = cx->starts[s + 1], room = 1;
+    for (int64_t i = a; i < b; i++) {
+        seg_setup(cx->g, cx->x0[i], cx->y0[i], cx->x1[i], cx->y1[i], &cx->segs[i - a]);
+        room += seg_room(&cx->segs[i - a]);
+    }
+    if (room > cx->tmp_room) {
+        int64_t *t = PyMem_Realloc(cx->tmp, room * sizeof(int64_t));
+        if (!t) return -1;
+        cx->tmp = t, cx->tmp_room = room;
+    }
+    return 0;
+}
+
+/* One scan's bayes update, fused: its segments set up into segs, its hit cells updated (each once),
+ * then its rays walked and each cell neither hit nor yet freed in this scan updated as free.  The
+ * order of the cells does not matter here: each is updated once, by its own value. */
+static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double vh, double vm, double lo, double hi) {
+    int64_t a = cx->starts[s], b = cx->starts[s + 1], pairs = 0;
+    uint32_t hs = cx->stamp0 + 2 * (uint32_t)s + 1, fs = hs + 1;
+    uint32_t *stamp = cx->stamp;
+    seg_t *segs = cx->segs;
+    for (int64_t i = a; i < b; i++) {
+        const seg_t *sg = &segs[i - a];
+        if (!(sg->ok && sg->end_inside && cx->occupied[i])) continue;
+        int64_t c = seg_last(sg);
+        if (stamp[c] != hs) stamp[c] = hs, acc[c] = np_clip(acc[c] + vh, lo, hi), pairs++;
+    }
+    for (int64_t i = a; i < b; i++) {
+        const seg_t *sg = &segs[i - a];
+        if (!sg->ok) continue;
+        int64_t steps = sg->steps, os = sg->os, step = sg->step;
+        int64_t col = sg->base, entry = sg->first_other * os + col; /* col: the column's cell in row 0 */
+        double kd = 0.0, intercept = sg->intercept, dslope = sg->dslope;
+        for (int64_t k = 1; k <= steps + 1; k++) {
+            kd += 1.0; /* (double)k, exactly */
+            int64_t other = k <= steps ? (int64_t)(intercept + kd * dslope) : sg->end_other;
+            col += step;
+            int64_t next = other * os + col, change = next - step;
+            if ((uint32_t)(stamp[entry] - hs) >= 2u) /* neither hit nor freed yet in this scan */
+                stamp[entry] = fs, acc[entry] = np_clip(acc[entry] + vm, lo, hi), pairs++;
+            if (change != entry && (uint32_t)(stamp[change] - hs) >= 2u)
+                stamp[change] = fs, acc[change] = np_clip(acc[change] + vm, lo, hi), pairs++;
+            entry = next;
+        }
+    }
+    return pairs;
+}
+
 /* bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value,
  *       miss_value, lo, hi) -> pairs: each scan's hit cells get acc = clip(acc + hit_value, lo, hi),
  *       its free cells acc = clip(acc + miss_value, lo, hi), per scan (the values are per scan:
  *       weight times log-odds); the number of cells updated. */
 static PyObject *bayes(PyObject *self, PyObject *args) {
+    (void)self;
     scan_ctx cx = {0};
     grid_t g;
     buffers_t bs = {.n = 0};
-    int64_t *hit = NULL, *free_ = NULL, pairs = 0;
+    int64_t pairs = 0;
     if (PyTuple_GET_SIZE(args) != 16) {
         PyErr_SetString(PyExc_TypeError, "bayes takes 16 arguments");
         return NULL;
@@ -376,37 +439,17 @@ static PyObject *bayes(PyObject *self, PyObject *args) {
     const double *lo = vm ? get(&bs, PyTuple_GET_ITEM(args, 14), ns, 8, 0, "lo") : NULL;
     const double *hi = lo ? get(&bs, PyTuple_GET_ITEM(args, 15), ns, 8, 0, "hi") : NULL;
     if (!hi) goto fail;
-    int64_t hit_room = 0, free_room = 0;
     for (Py_ssize_t s = 0; s < ns; s++) {
-        int64_t room = scan_setup(&cx, s), beams = cx.starts[s + 1] - cx.starts[s];
-        if (room < 0) {
+        if (scan_room(&cx, s) < 0) {
             PyErr_NoMemory();
             goto fail;
         }
-        hit_room = beams > hit_room ? beams : hit_room;
-        free_room = room > free_room ? room : free_room;
+        pairs += bayes_scan(&cx, s, acc, vh[s], vm[s], lo[s], hi[s]);
     }
-    hit = PyMem_Malloc((hit_room + 1) * sizeof(int64_t));
-    free_ = PyMem_Malloc((free_room + 1) * sizeof(int64_t));
-    if (!hit || !free_) {
-        PyErr_NoMemory();
-        goto fail;
-    }
-    for (Py_ssize_t s = 0; s < ns; s++) {
-        int64_t nh, nf;
-        scan_cells(&cx, s, hit, &nh, free_, &nf);
-        for (int64_t j = 0; j < nh; j++) acc[hit[j]] = np_clip(acc[hit[j]] + vh[s], lo[s], hi[s]);
-        for (int64_t j = 0; j < nf; j++) acc[free_[j]] = np_clip(acc[free_[j]] + vm[s], lo[s], hi[s]);
-        pairs += nh + nf;
-    }
-    PyMem_Free(hit);
-    PyMem_Free(free_);
     scan_free(&cx);
     release(&bs);
     return PyLong_FromLongLong(pairs);
 fail:
-    PyMem_Free(hit);
-    PyMem_Free(free_);
     scan_free(&cx);
     release(&bs);
     return NULL;

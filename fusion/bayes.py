@@ -212,13 +212,10 @@ class Bayes(Calculus):
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)
 
-    #: Beam-cell pairs a compiled call walks (its scratch: about 100 bytes a beam).
-    KERNEL_PAIRS = 1 << 22
-
     def add_rays(self, beams, weight=None) -> None:
-        """With the compiled kernel, the whole run in a few calls: each scan's rays walked, its
-        cells kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass."""
-        starts, ends, ex, ey = self.scans(beams)
+        """With the compiled kernel, the whole run in one call: each scan's rays walked, its cells
+        kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass."""
+        starts, _ends, ex, ey = self.scans(beams)
         sensor = beams.sensor[starts]
         if not kernel.compiled() or self.spreads(sensor).any():
             return super().add_rays(beams, weight)
@@ -226,26 +223,23 @@ class Bayes(Calculus):
             [scan_log_odds(p["p_hit"], p["p_miss"], p["clamp_min"], p["clamp_max"]) for p in self.params], np.float64
         ).reshape(-1, 4)[sensor]
         w = np.ones(len(starts)) if weight is None else weight[starts].astype(np.float64)
-        for s0, s1 in self.scan_batches(beams, starts, ex, ey, self.KERNEL_PAIRS):
-            a, b = int(starts[s0]), int(ends[s1 - 1])
-            t = table[s0:s1]
-            pairs = kernel.bayes_scans(
-                self.frame,
-                self.stamps(),
-                self.acc,
-                beams.x[a:b],
-                beams.y[a:b],
-                ex[a:b],
-                ey[a:b],
-                beams.occupied[a:b],
-                np.r_[starts[s0:s1], b] - a,
-                w[s0:s1] * t[:, 0],
-                w[s0:s1] * t[:, 1],
-                t[:, 2],
-                t[:, 3],
-            )
-            self.cell_updates += pairs
-            self.footprint_cells += pairs
+        pairs = kernel.bayes_scans(
+            self.frame,
+            self.stamps(),
+            self.acc,
+            beams.x,
+            beams.y,
+            ex,
+            ey,
+            beams.occupied,
+            np.r_[starts, len(beams)],
+            w * table[:, 0],
+            w * table[:, 1],
+            table[:, 2],
+            table[:, 3],
+        )
+        self.cell_updates += pairs
+        self.footprint_cells += pairs
 
     def result(self) -> MapResult:
         log_odds = np.ascontiguousarray(self.frame.crop(self.acc))
