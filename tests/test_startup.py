@@ -101,3 +101,22 @@ def test_the_version_is_read_when_asked():
         text=True,
     )
     assert res.returncode == 0 and res.stdout.startswith("certgrid ")
+
+
+def test_npz_members_are_deflated_at_the_measured_level_and_read_back_the_same():
+    import io
+    import zipfile
+
+    import numpy as np
+
+    import certgrid
+    from certgrid.writers import npz
+
+    result = certgrid.build_map(str(SAMPLES / "corridor.csv"), method="dempster")
+    data = npz.render(result)
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        assert {i.compress_type for i in zf.infolist()} == {zipfile.ZIP_DEFLATED}
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        for key, array in npz.arrays(result).items():
+            assert z[key].dtype == np.asarray(array).dtype and np.array_equal(z[key], array), key
+    assert npz.COMPRESS_LEVEL == 1 and npz.render(result) == data  # the same bytes every time

@@ -12,6 +12,10 @@ timestamp and key order, so the same map gives the same bytes (and
 SHA-256) on every run.  :func:`certgrid.readers.mapfile.load_map` reads it
 back, checking every member's header against its cell budget before any data
 is decompressed.
+
+Members are deflated at zlib level 1 (:data:`COMPRESS_LEVEL`): measured on the Intel log's maps
+(docs/outputs.md), it writes two to three times faster than zlib's default level 6 for files
+a quarter to two fifths larger; the arrays read back are the same at every level.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ import numpy as np
 from certgrid.fusion.types import MapResult
 
 _EPOCH = (1980, 1, 1, 0, 0, 0)
+#: The zlib level NPZ members are deflated at (1: fastest; 6 is zlib's default, 9 its smallest).
+COMPRESS_LEVEL = 1
 
 
 def arrays(result: MapResult) -> dict[str, np.ndarray]:
@@ -43,6 +49,8 @@ def arrays(result: MapResult) -> dict[str, np.ndarray]:
 
 
 def npz_bytes(named: dict[str, np.ndarray]) -> bytes:
+    """The archive of ``named`` arrays (``name.npy`` members, deflated at :data:`COMPRESS_LEVEL`,
+    in the given order, with a fixed timestamp)."""
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for name, array in named.items():
@@ -50,7 +58,7 @@ def npz_bytes(named: dict[str, np.ndarray]) -> bytes:
             info.compress_type = zipfile.ZIP_DEFLATED
             data = io.BytesIO()
             np.lib.format.write_array(data, np.asarray(array), allow_pickle=False)
-            zf.writestr(info, data.getvalue())
+            zf.writestr(info, data.getvalue(), compresslevel=COMPRESS_LEVEL)
     return buf.getvalue()
 
 
