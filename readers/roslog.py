@@ -24,7 +24,11 @@ job:
     and ``/tf`` stay candidates); ``/tf_static`` is always read for mounts.
     ``start``/``end`` are seconds from the earliest reading or pose time; they
     select readings, and poses in the window plus one pose either side of it
-    (for interpolation at the edges).
+    (for interpolation at the edges).  ``extra["base_frame"]`` and
+    ``extra["fixed_frame"]`` (:data:`FRAME_OPTIONS`, with or without a leading
+    ``/``) name the robot's base frame and the frame the poses are in
+    (:func:`~certgrid.readers.rostf.tf_track`); every ``/tf`` topic is read, as
+    ``/tf_static`` is, for the links that never change (mounts).
 """
 
 from __future__ import annotations

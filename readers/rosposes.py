@@ -3,8 +3,10 @@
 Poses
     ``nav_msgs/Odometry``, ``geometry_msgs/PoseStamped``,
     ``geometry_msgs/PoseWithCovarianceStamped`` (yaw from the quaternion,
-    :func:`pose_of`) and ``tf2_msgs/TFMessage`` on ``/tf`` (the chain to the
-    base frame, :func:`~certgrid.readers.rostf.tf_track`).
+    :func:`pose_of`) and ``tf2_msgs/TFMessage`` or tf1's ``tf/tfMessage`` on
+    ``/tf`` (the chain from the fixed frame to the base frame,
+    :func:`~certgrid.readers.rostf.tf_track`).  With a ``fixed`` frame asked
+    for, a pose topic whose ``header.frame_id`` is another frame is no candidate.
 Pose source
     ``ReadOptions.pose_source`` names one candidate (``/tf`` or a pose topic).
     By default: the ``/tf`` chain if there is one, else odometry, else
