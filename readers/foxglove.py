@@ -70,6 +70,16 @@ SCHEMAS = {
 ENCODINGS = {"protobuf": "protobuf", "json": "jsonschema"}
 #: A scan origin this far (m) from its frame's still counts as at it.
 ORIGIN_TOLERANCE = 1e-6
+#: Messages over this many bytes are checked before they are parsed: for protobuf their count of
+#: nested messages (:func:`submessages`, at most :data:`MAX_SUBMESSAGES`), for JSON what they
+#: parse into (:func:`json_cost`, at most :data:`JSON_BUDGET` bytes).  Below it a message
+#: parses into at most ~3 MB.
+CHECK_BYTES = 64 << 10
+MAX_SUBMESSAGES = 100_000
+MAX_DEPTH = 100
+JSON_BUDGET = 64 << 20
+#: Transforms in one FrameTransforms message, fields of one PointCloud, at most.
+MAX_ITEMS = 10_000
 #: PackedElementField.NumericType FLOAT32 and FLOAT64 (the codes of sensor_msgs/PointField).
 _FLOAT_TYPES = {7: "<f4", 8: "<f8"}
 
@@ -138,10 +148,13 @@ def _protobuf_parser(schema) -> tuple[Callable | None, str | None]:
 
     try:
         decode = DecoderFactory().decoder_for("protobuf", schema)
+        descriptor = type(decode(b"")).DESCRIPTOR
     except (McapError, DecodeError, TypeError, ValueError, KeyError) as err:
         return None, f"cannot parse the protobuf schema of {schema.name} ({_reason(err)})"
 
     def parse(raw: bytes):
+        if len(raw) > CHECK_BYTES:
+            submessages(raw, 0, len(raw), descriptor, MAX_SUBMESSAGES)
         try:
             return decode(raw)
         except DecodeError as err:
@@ -150,8 +163,71 @@ def _protobuf_parser(schema) -> tuple[Callable | None, str | None]:
     return parse, None
 
 
+def _varint(buf: bytes, pos: int) -> tuple[int, int]:
+    """The protobuf varint at ``buf[pos]`` and where it ends (an IndexError past the end)."""
+    value = shift = 0
+    while True:
+        byte = buf[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, pos
+        shift += 7
+        if shift >= 70:
+            raise ValueError("a varint longer than 10 bytes")
+
+
+def submessages(buf: bytes, start: int, end: int, descriptor, budget: int, depth: int = 0) -> int:
+    """How many messages the protobuf message ``buf[start:end]`` of type ``descriptor`` holds,
+    walking its wire format (not parsing it); a ``ValueError`` past ``budget`` of them or
+    :data:`MAX_DEPTH` levels.
+
+    A parsed protobuf message costs about 45 times the bytes of an empty sub-message (two bytes
+    on the wire), so a message's memory is bounded by this count before the parser sees it.
+    """
+    if depth > MAX_DEPTH:
+        raise ValueError(f"messages nested deeper than {MAX_DEPTH} levels")
+    fields = descriptor.fields_by_number
+    count, pos = 0, start
+    while pos < end:
+        key, pos = _varint(buf, pos)
+        wire = key & 7
+        if wire == 0:
+            pos = _varint(buf, pos)[1]
+        elif wire == 1:
+            pos += 8
+        elif wire == 5:
+            pos += 4
+        elif wire == 2:
+            length, pos = _varint(buf, pos)
+            stop = pos + length
+            if stop > end:
+                break
+            field = fields.get(key >> 3)
+            if field is not None and field.message_type is not None:
+                count += 1 + submessages(buf, pos, stop, field.message_type, budget - count - 1, depth + 1)
+                if count > budget:
+                    raise ValueError(
+                        f"holds more than {MAX_SUBMESSAGES} messages within it: refused before it is parsed"
+                    )
+            pos = stop
+        else:
+            raise ValueError(f"wire type {wire} (protobuf groups) is not read")
+    if pos != end:
+        raise ValueError("a field runs past the end of the message")
+    return count
+
+
+def json_cost(raw: bytes) -> int:
+    """An upper estimate of the bytes of Python objects JSON text parses into beyond its own
+    size: 64 an object or array, 32 an item."""
+    return 64 * (raw.count(b"{") + raw.count(b"[")) + 32 * raw.count(b",")
+
+
 def _json_object(raw: bytes) -> dict:
-    """A JSON message: one object."""
+    """A JSON message: one object (a large one within :data:`JSON_BUDGET`, :func:`json_cost`)."""
+    if len(raw) > CHECK_BYTES and (cost := json_cost(raw)) > JSON_BUDGET:
+        raise ValueError(f"holds more arrays, objects and items than certgrid parses (~{cost >> 20} MiB of them)")
     try:
         value = json.loads(raw)
     except (UnicodeDecodeError, RecursionError) as err:
@@ -204,10 +280,12 @@ def _child(m, name: str):
     return value
 
 
-def _items(m, name: str) -> list:
+def _items(m, name: str, limit: int | None = None) -> list:
     value = _get(m, name, [])
     if isinstance(m, dict) and not isinstance(value, list):
         raise ValueError(f"{name} is {type(value).__name__}, not an array")
+    if limit is not None and len(value) > limit:
+        raise ValueError(f"{name} holds {len(value)} items, more than the {limit} certgrid reads")
     return value
 
 
@@ -376,7 +454,7 @@ def cloud_points(m) -> np.ndarray | None:
     """(n, 3) float64 ``x, y, z`` of a PointCloud's points in its own frame (``z`` 0 where the
     cloud has none), or None if it has no FLOAT32/FLOAT64 ``x`` and ``y`` fields."""
     fields = {}
-    for f in _items(m, "fields"):
+    for f in _items(m, "fields", MAX_ITEMS):
         fields[_text(f, "name")] = (int(_number(f, "type")), int(_number(f, "offset")))
     if not all(c in fields and fields[c][0] in _FLOAT_TYPES for c in "xy"):
         return None
@@ -428,7 +506,7 @@ def _transform(m) -> Msg:
 
 
 def _frame_transforms(m) -> Msg:
-    return Msg(transforms=[_transform(t) for t in _items(m, "transforms")])
+    return Msg(transforms=[_transform(t) for t in _items(m, "transforms", MAX_ITEMS)])
 
 
 def _pose_in_frame(m) -> Msg:

@@ -24,6 +24,7 @@ from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from google.protobuf.json_format import MessageToDict
+from limited import assert_refused, run_child
 from mcap.writer import Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 from mcap_protobuf.writer import Writer as ProtobufWriter
@@ -658,3 +659,60 @@ def test_everything_on_one_topic_with_a_body_frame(tmp_path):
     assert (laser.x, laser.y, laser.yaw) == (pytest.approx(0.2), pytest.approx(-0.1), pytest.approx(0.3))
     assert_on_walls(endpoints(log))
     assert_walls_in_cells(path, LASER_TOML, tmp_path)
+
+
+def bomb_records(data: bytes, schema: str = "foxglove.FrameTransforms", topic: str = "/tf") -> list:
+    return sorted_records(mount_records(), tf_records(), scan_records()) + [(topic, schema, 30.0, data)]
+
+
+#: Messages of a few KB compressed that parse into gigabytes: 20 million empty transforms (protobuf:
+#: two bytes each, ~45 times that parsed), 20 million empty JSON objects, 30 million JSON numbers.
+BOMBS = {
+    "protobuf transforms": ("protobuf", b"\x0a\x00" * 20_000_000, "more than 100000 messages within it"),
+    "json transforms": ("json", b'{"transforms": [' + b"{}," * 20_000_000 + b"{}]}", "more arrays, objects and items"),
+    "json numbers": ("json", b'{"transforms": [' + b"1," * 30_000_000 + b"1]}", "more arrays, objects and items"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BOMBS))
+def test_message_bombs_are_refused_before_they_are_parsed(tmp_path, case):
+    encoding, data, words = BOMBS[case]
+    path = write(tmp_path / "bomb.mcap", bomb_records(data), encoding)
+    assert len(open(path, "rb").read()) < 1 << 20
+    child = run_child("cli", "info", path)
+    line = assert_refused(
+        child, path, "topic /tf: cannot decode foxglove.FrameTransforms at log time 30.000000 s", words
+    )
+    assert line.count(str(path)) == 1
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_too_many_transforms_or_fields_are_refused(tmp_path, encoding):
+    many = {"transforms": [transform(30.0, "a", f"f{i}", 0.0, 0.0, 0.0) for i in range(10_001)]}
+    line = one_line_error(["info", write(tmp_path / "many.mcap", bomb_records(many), encoding)])
+    assert "transforms holds 10001 items, more than the 10000 certgrid reads" in line
+
+
+def test_large_messages_within_the_limits_are_read(tmp_path):
+    """A 1.6 MB protobuf cloud and a JSON scan of 20,000 beams pass the checks before parsing."""
+    n = 100_000
+    pts = np.zeros((n, 4), np.float32)
+    pts[:, 0], pts[:, 1] = HALF, np.linspace(-HALF, HALF, n)
+    fields = [{"name": c, "offset": 4 * i, "type": 7} for i, c in enumerate("xyz")]
+    big = {
+        "timestamp": time_of(stamp(0)),
+        "frame_id": "laser",
+        "point_stride": 16,
+        "fields": fields,
+        "data": pts.tobytes(),
+    }
+    path = write(
+        tmp_path / "big.mcap", sorted_records(tf_records(), [("/points", "foxglove.PointCloud", stamp(0), big)])
+    )
+    assert open_log(path).reading_count == n
+    wide = scan(0, ranges=[1.0] * 20_000)
+    assert len(json_bytes(wide)) > 64 << 10
+    path = write(
+        tmp_path / "wide.mcap", sorted_records(tf_records(), [("/scan", "foxglove.LaserScan", stamp(0), wide)]), "json"
+    )
+    assert open_log(path).reading_count == 20_000
