@@ -78,6 +78,8 @@ CHECK_BYTES = 64 << 10
 MAX_SUBMESSAGES = 100_000
 MAX_DEPTH = 100
 JSON_BUDGET = 64 << 20
+#: A protobuf schema (a FileDescriptorSet) is parsed up to this many bytes.
+MAX_SCHEMA_BYTES = 1 << 20
 #: Transforms in one FrameTransforms message, fields of one PointCloud, at most.
 MAX_ITEMS = 10_000
 #: PackedElementField.NumericType FLOAT32 and FLOAT64 (the codes of sensor_msgs/PointField).
@@ -146,6 +148,11 @@ def _protobuf_parser(schema) -> tuple[Callable | None, str | None]:
     from mcap.exceptions import McapError
     from mcap_protobuf.decoder import DecoderFactory
 
+    if len(schema.data) > MAX_SCHEMA_BYTES:
+        return None, (
+            f"the protobuf schema of {schema.name} has {len(schema.data)} bytes, more than the "
+            f"{MAX_SCHEMA_BYTES} certgrid parses (Foxglove's take a few KB)"
+        )
     try:
         decode = DecoderFactory().decoder_for("protobuf", schema)
         descriptor = type(decode(b"")).DESCRIPTOR

@@ -555,14 +555,17 @@ def test_unusable_schemas_are_listed_and_refused_when_selected(tmp_path):
         w.start()
         broken = w.register_schema("foxglove.LaserScan", "protobuf", b"\xff\xff not descriptors")
         mismatch = w.register_schema("foxglove.PoseInFrame", "jsonschema", json_schema("foxglove.PoseInFrame"))
+        huge = w.register_schema("foxglove.PointCloud", "protobuf", b"\x0a\x00" * (1 << 20))
         w.add_message(w.register_channel("/scan", "protobuf", broken), log_time=1, publish_time=1, data=b"")
         w.add_message(w.register_channel("/pose", "protobuf", mismatch), log_time=2, publish_time=2, data=b"")
+        w.add_message(w.register_channel("/points", "protobuf", huge), log_time=3, publish_time=3, data=b"")
         w.finish()
     log = open_log(str(path))
     by = {t["topic"]: t for t in log.topics}
     assert by["/scan"]["type"] == "foxglove.LaserScan" and by["/scan"]["used_as"] == "skipped"
     assert by["/scan"]["why"].startswith("cannot parse the protobuf schema of foxglove.LaserScan (")
     assert by["/pose"]["why"] == "schema encoding 'jsonschema' does not match message encoding 'protobuf'"
+    assert by["/points"]["why"].startswith("the protobuf schema of foxglove.PointCloud has 2097152 bytes, more than")
     with pytest.raises(InputError, match=r"schemas\.mcap: topic /scan: cannot parse the protobuf schema"):
         open_log(str(path), ReadOptions(topics=("/scan",)))
 
