@@ -21,7 +21,8 @@ poses, the transform chain and readings come from the same code as for ROS
 ``foxglove.FrameTransform`` / ``foxglove.FrameTransforms`` -> ``tf2_msgs/TFMessage``
     ``parent_frame_id -> child_frame_id``; on ``/tf_static`` they are mounts,
     on any other topic the chain to the robot's base
-    (:func:`~certgrid.readers.rostf.tf_track`).
+    (:func:`~certgrid.readers.rostf.tf_track`), where a link that never
+    changes (a Foxglove robot's mounts, on the same topic) is a mount too.
 ``foxglove.PoseInFrame`` / ``foxglove.PosesInFrame`` -> ``geometry_msgs/PoseStamped``
     The robot's pose in ``frame_id``; a ``PosesInFrame`` message gives one
     when it holds exactly one pose (a path of several poses is not the
@@ -32,7 +33,20 @@ poses, the transform chain and readings come from the same code as for ROS
 Times are the message's ``timestamp``, or its log time when that is zero.
 The protobuf decoder (``mcap_protobuf``, 45 ms to import) is imported only
 when a file has a protobuf channel of one of these schemas.  Other
-``foxglove.*`` schemas are listed and skipped.
+``foxglove.*`` schemas are listed and skipped.  LaserScans are decoded a
+batch at a time straight into the scan decoder's columns
+(:func:`scan_columns`), other messages one by one.
+
+Limits
+------
+A parsed message takes more memory than its bytes: protobuf about 45 times
+an empty nested message's two bytes, JSON 64 bytes an object or array and 32
+an item.  So a message over :data:`CHECK_BYTES` is checked first, without
+parsing it: a protobuf message may hold :data:`MAX_SUBMESSAGES` nested
+messages (counted by walking its wire format with the file's descriptor,
+:func:`submessages`), a JSON message parse into :data:`JSON_BUDGET` bytes
+(:func:`json_cost`).  A message holds at most :data:`MAX_ITEMS` transforms or
+cloud fields, and a protobuf schema is parsed up to :data:`MAX_SCHEMA_BYTES`.
 """
 
 from __future__ import annotations
@@ -104,8 +118,10 @@ class FoxgloveTopic(Topic):
         try:
             message = self.parse(bytes(raw))
             return _CONVERT[self.schema](message)
-        except (AttributeError, TypeError, ValueError, KeyError, IndexError, OverflowError) as err:
+        except (AttributeError, TypeError, ValueError, KeyError, IndexError, OverflowError, RecursionError) as err:
             raise ValueError(f"{self.encoding}: {_reason(err)}") from None
+        except MemoryError:
+            raise ValueError(f"{self.encoding}: more than memory holds") from None
 
     @property
     def bulk_decoder(self) -> Callable | None:
