@@ -55,7 +55,7 @@ from .rosposes import choose_pose, pose_candidates
 from .rosscan import FirstPass, add_counts
 from .rossensors import make_sensors
 from .rossource import Source, Topic, batches, topic_where
-from .rostf import frame_name
+from .rostf import constant_links, frame_name
 from .rostypes import POSE_TYPES, READING_TYPES, TF_STATIC_TOPICS, TF_TYPES, type_name
 
 __all__ = ["build_log"]
@@ -191,6 +191,10 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
         skipped[JUMP_DROPPED] = jumped
     track = track.window(lo, hi) if (options.start is not None or options.end is not None) else track
 
+    def still_on(t: Topic) -> bool:
+        """Whether /tf topic ``t`` has a link that never changes (a mount)."""
+        return bool(constant_links(links.get(t.name, {})))
+
     topics = []
     for t in source.topics:
         entry = {
@@ -209,6 +213,8 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
         elif role in ("poses", "tf"):
             if t.name == pose_name:
                 entry.update(used_as="poses")
+            elif role == "tf" and any(s.source.get("x", "").startswith("tf ") for s in sensors) and still_on(t):
+                entry.update(used_as="mounts")  # not the pose source, but its unchanging links place sensors
             elif t not in pose_topics and t not in tf_topics:
                 entry.update(used_as="skipped", why=NOT_SELECTED)
             else:

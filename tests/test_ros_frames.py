@@ -91,6 +91,16 @@ def test_mounts_published_on_tf_only(tmp_path, kind):
     (s,) = result.info["sensors"]
     assert (s["x"], s["y"], s["yaw"]) == pytest.approx(rr.LASER_MOUNT)
     assert s["source"]["x"] == "tf base_link -> laser (a transform that never changes)"
+    with_odometry = [
+        *records,
+        *[
+            ("/odom", "nav_msgs/msg/Odometry", n + 7, rr.odometry_msg(store_of(kind), n / 1e9, 0, 0, 0))
+            for _t, _m, n, _msg in records[:3]
+        ],
+    ]
+    log = write(kind, tmp_path / "odom", with_odometry)
+    by = {t["topic"]: t for t in open_log(str(log), ReadOptions(pose_source="/odom")).topics}
+    assert by["/tf"]["used_as"] == "mounts" and by["/odom"]["used_as"] == "poses"
 
 
 @pytest.mark.parametrize("kind", KINDS)
