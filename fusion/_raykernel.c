@@ -39,10 +39,10 @@ static inline double np_clip(double v, double lo, double hi) {
     return v > hi ? hi : v;
 }
 
-static void seg_setup(const grid_t *g, double x0, double y0, double x1, double y1, seg_t *s) {
+/* The segment from (gx0, gy0), in cells from the grid's origin, to (x1, y1) in metres. */
+static void seg_setup_from(const grid_t *g, double gx0, double gy0, double x1, double y1, seg_t *s) {
     const double eps = 1e-9;
     const double Wm = (double)g->W - eps, Hm = (double)g->H - eps;
-    double gx0 = (x0 - g->ox) / g->res, gy0 = (y0 - g->oy) / g->res;
     double gx1 = (x1 - g->ox) / g->res, gy1 = (y1 - g->oy) / g->res;
     s->end_inside = (gx1 >= 0.0) && (gx1 <= Wm) && (gy1 >= 0.0) && (gy1 <= Hm);
     /* Liang-Barsky, as _clip_segments */
@@ -77,6 +77,10 @@ static void seg_setup(const grid_t *g, double x0, double y0, double x1, double y
     s->end_other = (int64_t)floor(b_other);
     s->intercept = intercept;
     s->dslope = (double)d * slope;
+}
+
+static void seg_setup(const grid_t *g, double x0, double y0, double x1, double y1, seg_t *s) {
+    seg_setup_from(g, (x0 - g->ox) / g->res, (y0 - g->oy) / g->res, x1, y1, s);
 }
 
 /* The segment's cells in order from its start into out (room for 2 (steps + 1)); their count. */
@@ -370,8 +374,12 @@ fail_out:
  * (plus one slot); 0, or -1 without memory. */
 static int scan_room(scan_ctx *cx, Py_ssize_t s) {
     int64_t a = cx->starts[s], b = cx->starts[s + 1], room = 1;
+    const grid_t *g = cx->g;
+    double x0 = NAN, y0 = NAN, gx0 = NAN, gy0 = NAN;
     for (int64_t i = a; i < b; i++) {
-        seg_setup(cx->g, cx->x0[i], cx->y0[i], cx->x1[i], cx->y1[i], &cx->segs[i - a]);
+        if (cx->x0[i] != x0 || cx->y0[i] != y0) /* a scan's beams share their origin: divide once */
+            x0 = cx->x0[i], y0 = cx->y0[i], gx0 = (x0 - g->ox) / g->res, gy0 = (y0 - g->oy) / g->res;
+        seg_setup_from(g, gx0, gy0, cx->x1[i], cx->y1[i], &cx->segs[i - a]);
         room += seg_room(&cx->segs[i - a]);
     }
     if (room > cx->tmp_room) {
