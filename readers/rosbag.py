@@ -142,6 +142,8 @@ def _message(err: BaseException) -> str:
     if isinstance(err, MemoryError):
         return "a record claims more bytes than memory holds: a corrupt length field"
     text = " ".join(str(a) for a in err.args) if err.args else type(err).__name__
+    if text.startswith("Bag is not indexed"):
+        return "never finalised: the bag has no index, as a recording cut off; rosbag reindex writes one"
     return text.splitlines()[0] if text.strip() else type(err).__name__
 
 

@@ -394,3 +394,12 @@ def test_config_base_frame_in_a_build(tmp_path):
     result = build_map(log, config_path=str(config))
     assert result.info["pose_source"] == "/tf (odom -> robot1/base_link)"
     assert_walls(result, shift=rr.MAP_ODOM[:2])
+
+
+def test_ros1_bag_never_finalised_says_so(tmp_path):
+    data = bytearray(rr.write_bag1(tmp_path / "a.bag").read_bytes())
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    data[at : at + 8] = bytes(8)  # the header as a recorder writes it first: no index yet
+    (tmp_path / "cut.bag").write_bytes(bytes(data))
+    with pytest.raises(InputError, match="never finalised: the bag has no index"):
+        open_log(str(tmp_path / "cut.bag"))
