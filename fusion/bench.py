@@ -1,15 +1,21 @@
 """Speed measured as ratios within one run: [Ivanjko09]'s Table 1 for certgrid.
 
-The floor is the scatter (DESIGN.md §5): a bare ``np.bincount`` of as many
-(cell, value) pairs as the build scattered, into the same grid.  Timings on
-shared machines are noisy, so every number is reported beside the floor
-measured in the same process, and each measurement is the best of
-``repeat`` runs.  ``certgrid bench`` prints :func:`bench_methods`.
+The floor is the scatter (DESIGN.md §5): a bare ``np.bincount`` of float64
+(cell, value) pairs into the same grid, as many as the build scattered
+(template cells outside every lobe included) and as many as changed a cell
+(the footprint: the work any sonar build must do, however tight its
+templates).  Timings on shared machines are noisy, so each floor is timed
+right after each build, in the same process, and every number is the best
+of ``repeat`` such rounds; the rows name the CPU (:func:`machine`), since
+the ratios depend on its vector units.  ``certgrid bench`` prints
+:func:`bench_methods`.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import platform
 import time
 
 import numpy as np
@@ -25,6 +31,7 @@ __all__ = [
     "synthetic_sonar_log",
     "bench_sonar",
     "bench_methods",
+    "machine",
     "targets",
     "TABLE1_MS",
     "TABLE1_KB",
@@ -61,40 +68,71 @@ def synthetic_sonar_log(n_readings: int, seed: int = 0, chunk: int = 65536) -> t
     return Log("synthetic", "synthetic", sensors, poses, chunks, reading_count=n_readings), sensors
 
 
-def _best(fn, repeat: int) -> float:
-    best = math.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+#: The CPU flags that decide numpy's vector loops, as /proc/cpuinfo spells them.
+VECTOR_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "neon", "asimd", "sve")
+
+
+def machine(cpuinfo: str = "/proc/cpuinfo") -> dict:
+    """The machine a benchmark ran on: CPU model, its vector flags among :data:`VECTOR_FLAGS`
+    (``None`` where the system does not say), logical CPUs and numpy's version.
+
+    Parameters
+    ----------
+    cpuinfo : str
+        Linux's CPU description; elsewhere (no such file) the model is ``platform.processor()``.
+    """
+    model, flags = None, None
+    try:
+        with open(cpuinfo, encoding="utf-8", errors="replace") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key = key.strip().lower()
+                if key in ("model name", "cpu model", "hardware") and model is None:
+                    model = value.strip()
+                elif key in ("flags", "features") and flags is None:
+                    flags = [v for v in VECTOR_FLAGS if v in value.split()]
+    except OSError:
+        pass
+    return {
+        "cpu": model or platform.processor() or platform.machine() or "unknown",
+        "cpu_flags": flags,
+        "cpus": os.cpu_count(),
+        "numpy": np.__version__,
+    }
+
+
+def _seconds(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def bench_sonar(n_readings: int, method: str, repeat: int) -> dict:
+    """One calculus on :func:`synthetic_sonar_log`: its integration time (best of ``repeat``) and,
+    timed in the same rounds, the bincount floors of its scattered and of its footprint pairs."""
     log, sensors = synthetic_sonar_log(n_readings)
     calc = METHODS[method]
     gate = GateSpec(0.0, 0.0)  # every reading integrated: measure the calculus, not the gate
-    results = []
 
     def run():
-        results.append(build_map(log, sensors, calc, {}, grid=GridSpec(0.1, CORRIDOR_BOUNDS), gate=gate))
+        return build_map(log, sensors, calc, {}, grid=GridSpec(0.1, CORRIDOR_BOUNDS), gate=gate)
 
-    run()  # warm-up (templates, caches)
-    results.clear()
-    integrate = math.inf
-    for _ in range(repeat):
-        run()
-        integrate = min(integrate, results[-1].info["timings"]["integrate_s"])
-    r = results[-1]
+    r = run()  # warm-up (templates, caches); the pair counts are the same every run
     pairs = r.info["cell_updates"]
+    touched = r.info["footprint_cells"]
     cells = r.grid.width * r.grid.height
     rng = np.random.default_rng(1)
     idx = rng.integers(0, cells, pairs)
-    val = rng.standard_normal(pairs).astype(np.float32)
-    floor = _best(lambda: np.bincount(idx, weights=val, minlength=cells), repeat)
+    val = rng.standard_normal(pairs)  # float64, as the accumulators
+    integrate = floor = floor_touched = math.inf
+    for _ in range(repeat):
+        r = run()
+        integrate = min(integrate, r.info["timings"]["integrate_s"])
+        floor = min(floor, _seconds(lambda: np.bincount(idx, weights=val, minlength=cells)))
+        floor_touched = min(
+            floor_touched, _seconds(lambda: np.bincount(idx[:touched], weights=val[:touched], minlength=cells))
+        )
     used = r.info["readings"]["used"]
-    touched = r.info["footprint_cells"]
-    floor_touched = _best(lambda: np.bincount(idx[:touched], weights=val[:touched], minlength=cells), repeat)
     return {
         "method": method,
         "readings": n_readings,
@@ -110,7 +148,9 @@ def bench_sonar(n_readings: int, method: str, repeat: int) -> dict:
         "cell_updates_per_s": pairs / integrate,
         "ratio_to_bincount": integrate / floor,
         "footprint_cells": touched,
+        "bincount_of_footprint_s": floor_touched,
         "ratio_to_bincount_of_footprint": integrate / floor_touched,
+        **machine(),
     }
 
 
