@@ -72,7 +72,7 @@ def range_fields(radiation, field_of_view, min_range, max_range) -> dict:
     return {
         "kind": "infrared" if narrow and r in RADIATION_KINDS else RADIATION_KINDS.get(r),
         "radiation_type": r,
-        "narrow": narrow,
+        "narrow": narrow and r != 1,
         "half_angle": None if fov is None else fov / 2,
         "min_range": _limit(min_range, 0.0, MAX_COORD),
         "max_range": _limit(max_range, 0.0, MAX_COORD, open_low=True),
