@@ -65,8 +65,9 @@ Passes
 ------
 Opening reads the whole log once and checks every known line (counts, poses,
 sensors, the reading count); the chunks then come from the reading lines that
-pass kept (float32 ranges, while under :data:`KEEP_BYTES`), or, for a longer
-log, from a second read that parses only the line types it streams.  Well-formed
+pass kept, column by column (:class:`_Kept`: float32 ranges end to end, some 40
+bytes a line beside them, while under :data:`KEEP_BYTES`), or, for a longer log,
+from a second read that parses only the line types it streams.  Well-formed
 ODOM lines and pose fields take a quick path (``float()``, which parses text as
 numpy does); a field it refuses goes through the checked path, which names it.
 """
@@ -76,6 +77,7 @@ from __future__ import annotations
 import gzip
 import math
 import zlib
+from array import array
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -449,10 +451,47 @@ def _bearings(n: int, start: float, step: float) -> np.ndarray:
 
 
 #: The first pass keeps the reading lines (float32 ranges) while they take at most this many
-#: bytes, counting :data:`LINE_BYTES` per line for the Python objects: a log that small is read
-#: once (the Intel log: 0.9 MB), a longer one again, chunk by chunk, so memory stays bounded.
-KEEP_BYTES = 8 << 20
-LINE_BYTES = 300
+#: bytes, counting :data:`LINE_BYTES` per line for its time, keyword and beam layout: a log that
+#: small is parsed once (the Intel log: 0.7 MB; 64 MB holds 90,000 scans of 180 beams), a longer
+#: one read again, chunk by chunk, so memory stays bounded.
+KEEP_BYTES = 64 << 20
+LINE_BYTES = 40
+
+
+class _Kept:
+    """The reading lines the chunks need (:func:`_reading`), column by column: every line's float32
+    ranges end to end in one buffer, its keyword, time and beam layout in arrays (33 bytes a line,
+    where a tuple of Python objects takes some 300)."""
+
+    def __init__(self):
+        self.ranges = array("f")
+        self.ends = array("q")  # where each line's ranges end in ``ranges``
+        self.keys = array("b")  # index in READING_LINES
+        self.times = array("d")
+        self.starts = array("d")  # a laser's first bearing; NaN for a SONAR line
+        self.steps = array("d")
+
+    def add(self, reading: tuple) -> int:
+        """Keep one reading line; the bytes it takes (counting :data:`LINE_BYTES` for its columns)."""
+        key, t, r, start, step = reading
+        self.ranges.frombytes(r.tobytes())
+        self.ends.append(len(self.ranges))
+        self.keys.append(READING_LINES.index(key))
+        self.times.append(t)
+        self.starts.append(math.nan if start is None else start)
+        self.steps.append(math.nan if step is None else step)
+        return r.nbytes + LINE_BYTES
+
+    def __iter__(self) -> Iterator[tuple[int, tuple]]:
+        """``(k, reading)`` for every kept line, as :func:`_reading` gave it (ranges as views)."""
+        ranges = np.frombuffer(self.ranges, dtype=np.float32) if len(self.ranges) else np.empty(0, np.float32)
+        begin = 0
+        for k, end in enumerate(self.ends):
+            start = self.starts[k]
+            laser = not math.isnan(start)
+            key = READING_LINES[self.keys[k]]
+            yield k, (key, self.times[k], ranges[begin:end], start if laser else None, self.steps[k] if laser else None)
+            begin = end
 
 
 def _drop_mask(r: np.ndarray, skipped: dict) -> np.ndarray:
@@ -479,7 +518,7 @@ class _Scan:
         self.params: dict[str, str] = {}
         self.reading_times: list[tuple[float, str, int]] = []  # (time, keyword, valid readings)
         self.dropped: dict[str, int] = {}
-        self.kept: list[tuple] | None = []  # the reading lines (_reading), while under KEEP_BYTES
+        self.kept: _Kept | None = _Kept()  # the reading lines (_reading), while under KEEP_BYTES
         kept_bytes = 0
         for n, key, line in _parsed(path):
             self.counts[key] = self.counts.get(key, 0) + 1
@@ -497,8 +536,7 @@ class _Scan:
                 valid = int(_drop_mask(reading[2], self.dropped).sum())
                 self.reading_times.append((line.time, key, valid))
                 if self.kept is not None:
-                    kept_bytes += reading[2].nbytes + LINE_BYTES
-                    self.kept.append(reading)
+                    kept_bytes += self.kept.add(reading)
                     if kept_bytes > KEEP_BYTES:
                         self.kept = None
             elif isinstance(line, OdomLine):
@@ -786,7 +824,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         """``(k, reading)``: the reading lines (:func:`_reading`) in file order, ``k`` counting every
         reading line; kept by the first pass, else read again."""
         if kept is not None:
-            return enumerate(kept)
+            return iter(kept)
         return reread()
 
     def reread() -> Iterator[tuple]:
