@@ -298,7 +298,7 @@ def _child(m, name: str):
     if not isinstance(m, dict):
         return getattr(m, name)
     value = _get(m, name, {})
-    if isinstance(m, dict) and not isinstance(value, dict):
+    if not isinstance(value, dict):
         raise ValueError(f"{name} is {type(value).__name__}, not an object")
     return value
 
