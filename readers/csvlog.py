@@ -7,9 +7,11 @@ scanner or one point of a stereo camera) and ``sigma`` (metres, a point's own
 position uncertainty).  A row may hold a pose, a reading or both; empty cells are absent
 values.  Other columns are ignored.  Sensor geometry comes from the config.
 
-The file is read twice: once for the poses, the sensor names and validation
-(so bad input fails before any map work), once to stream the readings.
-A log on standard input (``-``) is first spooled to a temporary file.
+The first pass reads the poses, the sensor names and validates every row (so bad input
+fails before any map work), keeping the readings' columns while they fit
+:data:`KEEP_BYTES`: the chunks then come from those arrays, and the file is parsed once.  A
+longer log is read a second time to stream the readings, so memory stays bounded.
+A log on standard input (``-``) is first spooled to a temporary file (``max_stdin_bytes``).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import csv
 import math
 from array import array
 from collections import Counter
+from collections.abc import Iterator
 from functools import partial
 
 import numpy as np
@@ -155,6 +158,38 @@ def _cell(cells, cols, column):
     return cells[i].strip() if i is not None and i < len(cells) else ""
 
 
+#: The first pass keeps the readings' columns (time, sensor, range, bearing, sigma: 36 bytes a
+#: reading) while they take at most this many bytes (1.8 million readings); a longer log is read
+#: again to stream them.
+KEEP_BYTES = 64 << 20
+READING_BYTES = 36
+
+
+class _Kept:
+    """The readings of the first pass, column by column, in file order (values as the second
+    pass would parse them: bearing 0 and sigma NaN where the cell is empty)."""
+
+    def __init__(self):
+        self.time, self.sensor = array("d"), array("i")
+        self.range, self.bearing, self.sigma = array("d"), array("d"), array("d")
+
+    def add(self, t: float, sensor: int, r: float, b: float, sg: float) -> None:
+        self.time.append(t)
+        self.sensor.append(sensor)
+        self.range.append(r)
+        self.bearing.append(b)
+        self.sigma.append(sg)
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    def columns(self) -> tuple[np.ndarray, ...]:
+        """time, sensor (the first pass's index), range, bearing, sigma as arrays."""
+        kinds = ((self.time, np.float64), (self.sensor, np.int32), (self.range, np.float64))
+        kinds += ((self.bearing, np.float64), (self.sigma, np.float64))
+        return tuple(np.frombuffer(a, dtype=d) if len(a) else np.zeros(0, d) for a, d in kinds)
+
+
 class _Scan:
     """First pass: poses, sensor names (in order of appearance), validation.
 
@@ -173,6 +208,7 @@ class _Scan:
         latest: dict[str, float] = {}  # each sensor's latest reading time so far
         back: dict[str, int] = {}  # readings after a clock jump back, per sensor
         times, ids = array("d"), array("i")  # with a window: every reading's time and sensor, in file order
+        kept: _Kept | None = _Kept()  # every reading, while under KEEP_BYTES
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
@@ -201,15 +237,21 @@ class _Scan:
                 if math.isnan(r) or r < 0:
                     raise InputError(name, f"line {line}: column 'range': {r} is not a valid range (NaN or negative)")
                 b = _cell(cells, cols, "bearing")
-                if b and (why := angle_problem(_number(name, line, "bearing", b))):
+                bv = _number(name, line, "bearing", b) if b else 0.0
+                if b and (why := angle_problem(bv)):
                     raise InputError(name, f"line {line}: column 'bearing': {b} {why}")
                 sg = _cell(cells, cols, "sigma")
-                if sg and not 0 < _number(name, line, "sigma", sg) <= F32_MAX:
+                sv = _number(name, line, "sigma", sg) if sg else math.nan
+                if sg and not 0 < sv <= F32_MAX:
                     raise InputError(name, f"line {line}: column 'sigma': {sg} is not a positive number")
                 s = _cell(cells, cols, "sensor")
                 if s not in sensors:
                     sensors[s] = len(sensors)
                     first_line[s] = line
+                if kept is not None:
+                    kept.add(t, sensors[s], r, bv, sv)
+                    if len(kept) * READING_BYTES > KEEP_BYTES:
+                        kept = None
                 n_readings += 1
                 per_sensor[s] = per_sensor.get(s, 0) + 1
                 if t < latest.get(s, -math.inf):
@@ -238,6 +280,8 @@ class _Scan:
         self.times, self.ids = times, ids
         self.sorted = sorted_
         self.first_time = first_time
+        self.kept = kept
+        self.has_sigma = "sigma" in cols.index
 
 
 def _pose_track(name: str, cols) -> PoseTrack:
@@ -298,6 +342,50 @@ def _counts(
     return kept, jumped
 
 
+def _chunk_cuts(time: np.ndarray, chunk_size: int) -> list[int]:
+    """Where the chunks of time-ordered readings start (and the last ends): a chunk ends at the
+    first change of time once it holds ``chunk_size`` readings, never inside a scan."""
+    cuts, n, size = [0], len(time), max(1, chunk_size)
+    while n - cuts[-1] > size:
+        cut = int(np.searchsorted(time, time[cuts[-1] + size - 1], side="right"))
+        if cut >= n:
+            break
+        cuts.append(cut)
+    return [*cuts, n] if n else []
+
+
+def _kept_readings(scan: _Scan, index: dict, t_first: float, options: ReadOptions, drop: bool) -> tuple:
+    """The first pass's readings the chunks hold, in stream order: those of the selected sensors
+    (``index``: first-pass sensor -> chunk sensor), with clock_jumps 'drop' not those earlier than
+    their sensor's latest before, within start/end; in time order if the log is not."""
+    time, sensor, rng, bearing, sigma = scan.kept.columns()
+    to_index = np.full(len(scan.sensors), -1, np.int32)
+    for s, i in index.items():
+        to_index[scan.sensors[s]] = i
+    keep = to_index[sensor] >= 0 if len(sensor) else np.zeros(0, bool)
+    if drop:
+        for s in index:
+            mine = np.flatnonzero(sensor == scan.sensors[s])
+            keep[mine[after_jump(time[mine])[0]]] = False
+    if options.start is not None:
+        keep &= ~(time - t_first < options.start)
+    if options.end is not None:
+        keep &= ~(time - t_first >= options.end)
+    rows = np.flatnonzero(keep)
+    if not scan.sorted:  # a clock that jumps back, or sensors out of step: in time order
+        rows = rows[np.argsort(time[rows], kind="stable")]
+    return time[rows], to_index[sensor[rows]], rng[rows], bearing[rows], sigma[rows]
+
+
+def _kept_chunks(kept: tuple, chunk_size: int, has_sigma: bool) -> Iterator[Readings]:
+    """The chunks of the readings :func:`_kept_readings` chose, as the second pass cuts them."""
+    time, sensor, rng, bearing, sigma = kept
+    cuts = _chunk_cuts(time, chunk_size)
+    for a, b in zip(cuts, cuts[1:]):
+        bear = np.where(np.abs(bearing[a:b]) > math.pi, wrap_angle(bearing[a:b]), bearing[a:b])  # fits float32
+        yield Readings.of(time[a:b], sensor[a:b], rng[a:b], bear, sigma=sigma[a:b] if has_sigma else None)
+
+
 def open_csv(path: str, options: ReadOptions) -> Log:
     name = STDIN_NAME if path == "-" else path
     if path == "-":  # spooled once, within max_stdin_bytes
@@ -323,8 +411,16 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     drop = clock_jump_mode(options) == "drop"
     n_readings, reordered = _counts(scan, index, t_first, options, drop, skipped)
     scan.times = scan.ids = None
+    kept = None
+    if scan.kept is not None:  # parsed once: the file is done with
+        f.close()
+        kept = _kept_readings(scan, index, t_first, options, drop)
+        scan.kept = None
 
     def chunks():
+        if kept is not None:
+            yield from _kept_chunks(kept, chunk_size, scan.has_sigma)
+            return
         f.seek(0)
         buf = []
         has_sigma = False

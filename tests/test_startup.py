@@ -120,3 +120,95 @@ def test_npz_members_are_deflated_at_the_measured_level_and_read_back_the_same()
         for key, array in npz.arrays(result).items():
             assert z[key].dtype == np.asarray(array).dtype and np.array_equal(z[key], array), key
     assert npz.COMPRESS_LEVEL == 1 and npz.render(result) == data  # the same bytes every time
+
+
+# --- CSV logs parsed once -------------------------------------------------------------------------
+
+
+def csv_outcome(path: Path, options, reread: bool = False):
+    """Everything open_csv gives, the chunks streamed twice; with ``reread``, from a second read."""
+    from unittest import mock
+
+    from certgrid.readers import InputError, csvlog
+
+    with mock.patch.object(csvlog, "KEEP_BYTES", -1 if reread else csvlog.KEEP_BYTES):
+        try:
+            log = csvlog.open_csv(str(path), options)
+            runs = [[(c.time, c.sensor, c.range, c.bearing, c.sigma) for c in log.chunks()] for _ in range(2)]
+        except InputError as err:
+            return str(err)
+    head = (log.sensors, log.reading_count, log.skipped, log.reordered, log.topics)
+    return head, [log.poses.time, log.poses.x, log.poses.y, log.poses.yaw], runs
+
+
+def assert_same_outcome(a, b):
+    import numpy as np
+
+    if isinstance(a, str) or isinstance(b, str):
+        assert a == b
+        return
+    assert a[0] == b[0]
+    for x, y in zip(a[1], b[1], strict=True):
+        assert x.dtype == y.dtype and np.array_equal(x, y)
+    for run_a, run_b in zip(a[2], b[2], strict=True):
+        assert len(run_a) == len(run_b)
+        for chunk_a, chunk_b in zip(run_a, run_b, strict=True):
+            for x, y in zip(chunk_a, chunk_b, strict=True):
+                assert (x is None) == (y is None)
+                if x is not None:
+                    assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
+
+
+JUMPY = "time,x,y,yaw,sensor,range,bearing,sigma\n0,1,3,0,,,,\n9,2,3,0,,,,\n" + "".join(
+    f"{t},,,,{s},{r},{b},{sg}\n"
+    for t, s, r, b, sg in [
+        (1, "a", 1.0, "", ""),
+        (3, "a", 2.0, "0.5", "0.1"),
+        (2, "a", 1.5, "7.0", ""),
+        (1.5, "b", 2.5, "-4", "0.2"),
+        (2.5, "a", 3.0, "", ""),
+        (1.2, "b", 0.5, "0.1", ""),
+        (4, "a", 1.0, "", "0.3"),
+        (3.9, "a", 2.0, "1e3", ""),
+        (4, "b", 2.0, "", ""),
+        (4, "b", 2.1, "", ""),
+    ]
+)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"chunk_size": 1},
+        {"chunk_size": 2},
+        {"chunk_size": 3, "extra": {"clock_jumps": "drop"}},
+        {"start": 1.5, "end": 3.95},
+        {"topics": ("b",), "chunk_size": 1},
+        {"start": 1.0, "extra": {"clock_jumps": "drop"}, "chunk_size": 2},
+    ],
+    ids=repr,
+)
+@pytest.mark.parametrize("log", ["jumps", "corridor.csv", "corridor_stereo.csv", "corridor_effects.csv"])
+def test_a_csv_log_parsed_once_streams_what_a_second_read_streams(log, options, tmp_path):
+    from certgrid.readers import ReadOptions
+
+    path = SAMPLES / log if log != "jumps" else tmp_path / "jumps.csv"
+    if log == "jumps":
+        path.write_text(JUMPY)
+    if "topics" in options and log != "jumps":
+        options = {**options, "topics": ("sonar3",)}
+    read = ReadOptions(**options)
+    once = csv_outcome(path, read)
+    assert not isinstance(once, str) and once[0][1] > 0
+    assert_same_outcome(once, csv_outcome(path, read, reread=True))
+
+
+def test_a_csv_log_that_fits_is_read_once(tmp_path):
+    from unittest import mock
+
+    from certgrid.readers import ReadOptions, csvlog
+
+    log = csvlog.open_csv(str(SAMPLES / "corridor.csv"), ReadOptions())
+    with mock.patch.object(csvlog, "_rows", side_effect=AssertionError("read again")):
+        assert sum(len(c) for c in log.chunks()) == log.reading_count
