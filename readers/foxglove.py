@@ -507,7 +507,12 @@ def _point_cloud(m) -> Msg:
     p = pose.position
     if not all(math.isfinite(v) for v in (p.x, p.y, p.z)):
         raise ValueError("the pose's position is not finite")
-    placed = pts @ _rotation(pose.orientation).T + np.array([p.x, p.y, p.z], np.float64)
+    rotation, shift = _rotation(pose.orientation), np.array([p.x, p.y, p.z], np.float64)
+    placed = pts
+    if not np.array_equal(rotation, np.eye(3)):
+        placed = placed @ rotation.T
+    if shift.any():
+        placed += shift
     fields = [Msg(name=c, offset=8 * k, datatype=8) for k, c in enumerate("xyz")]
     return Msg(
         header=header,
