@@ -14,7 +14,6 @@ lines a person reads.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 
@@ -22,6 +21,7 @@ import numpy as np
 
 from certgrid.readers import sniff
 from certgrid.readers.base import CONE_KINDS, Log, Sensor
+from certgrid.readers.config import toml_key
 from certgrid.readers.roscontainer import container_info
 
 from . import METHODS
@@ -35,7 +35,6 @@ __all__ = [
     "describe_log",
     "describe_text",
     "container_text",
-    "toml_key",
     "missing_fields",
     "method_docs",
     "methods_text",
@@ -192,14 +191,6 @@ def _num(v, unit="") -> str:
 
 def _angle(v) -> str:
     return "?" if v is None else f"{math.degrees(v):.4g} deg ({v:.4g} rad)"
-
-
-def toml_key(name: str) -> str:
-    """``name`` as a TOML key: bare if it may be (letters, digits, ``_``, ``-``), else quoted
-    (a frame id such as ``robot1/laser``)."""
-    if name and all(c.isascii() and (c.isalnum() or c in "_-") for c in name):
-        return name
-    return json.dumps(name)
 
 
 def container_text(c: dict) -> str:

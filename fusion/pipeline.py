@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from certgrid.readers.base import CONE_KINDS, MAX_CELLS, OUTSIDE_WINDOW, InputError, Log, ParamName, Sensor, wrap_angle
-from certgrid.readers.config import MAX_RESOLUTION, TABLE
+from certgrid.readers.config import MAX_RESOLUTION, TABLE, toml_key
 from certgrid.readers.presets import ROBOTS
 
 from .geometry import Frame, Grid
@@ -117,12 +117,19 @@ class GateSpec:
     max_pose_gap: float | None = None  # readings between poses further apart (s) are dropped
 
 
+def _frame(name: str | None) -> str | None:
+    """A tf frame id as tf2 spells it: ROS 1's leading ``/`` dropped (``/laser`` is ``laser``)."""
+    return None if name is None else name.lstrip("/")
+
+
 def _matches(configured: Sensor, found: Sensor) -> bool:
-    if configured.name == found.name:
+    """Whether a config table is about a sensor of the log: by name (a frame id's name with or
+    without its leading ``/``), or by the topic and frame id the table gives."""
+    if _frame(configured.name) == _frame(found.name):
         return True
     if configured.topic is not None or configured.frame_id is not None:
         topic_ok = configured.topic is None or configured.topic == found.topic
-        frame_ok = configured.frame_id is None or configured.frame_id == found.frame_id
+        frame_ok = configured.frame_id is None or _frame(configured.frame_id) == _frame(found.frame_id)
         return topic_ok and frame_ok
     return False
 
@@ -196,7 +203,7 @@ def _unmatched(c: Sensor, found: list[Sensor], where: str | None = None) -> str:
     by = f" (topic {c.topic})" if c.topic else f" (frame_id {c.frame_id})" if c.frame_id else ""
     hint = f"; did you mean {close[0]}?" if close else ""
     log = f"the log {where}" if where else "the log"
-    return f"[sensors.{c.name}]{by} matches no sensor of {log} (its sensors: {', '.join(names)}){hint}"
+    return f"[sensors.{toml_key(c.name)}]{by} matches no sensor of {log} (its sensors: {', '.join(names)}){hint}"
 
 
 def _preset_places(name: str) -> bool:
@@ -209,7 +216,7 @@ def unconfigured(s: Sensor, missing: list[str], where: str, config_name: str | N
     parameters) that would, and ``robot=NAME`` only where a preset has a sensor of that name."""
     names = ", ".join({"yaw": "yaw_deg", "half_angle": "half_angle_deg"}.get(k, k) for k in missing)
     seen = f" ({s.source['name']})" if "name" in s.source else ""
-    fixes = [f"add {names} to a [sensors.{s.name}] table"]
+    fixes = [f"add {names} to a [sensors.{toml_key(s.name)}] table"]
     params = []
     if missing == ["max_range"]:
         fixes.append("give max_range=M for every sensor")
@@ -433,7 +440,11 @@ def method_params(calculus, sensors: list[Sensor], given: dict, where: str) -> l
                 f"does not have (models: {', '.join(calculus.models)})",
             )
     base = resolve_params(calculus.params, given, where)
-    return [resolve_params(calculus.params, given, where, model=s.model or base.get("model")) for s in sensors]
+    params = [resolve_params(calculus.params, given, where, model=s.model or base.get("model")) for s in sensors]
+    for s, p in zip(sensors, params):
+        if s.kind == "infrared" and "rho_v" in p and "rho_v" not in given and s.max_range:
+            p["rho_v"] = s.max_range  # an infrared beam does not fade as a sonar's echo does
+    return params
 
 
 def sensor_groups(sensors: list[Sensor], patterns: dict[str, list[str]] | None = None) -> dict[str, list[int]]:

@@ -140,7 +140,7 @@ def prepare_build(log_path: str, options: BuildOptions = BuildOptions()) -> Prep
     given = method_parameters(options.method, cfg, calculus, options.preset)  # before the log is opened
     if options.in_parts and calculus.combining is None:
         raise InputError(log_path, f"{calculus.name} maps cannot be built in parts: {calculus.no_combining}")
-    return prepare_log(open_inputs(log_path, options), log_path, options, cfg, cfg_path, given)
+    return prepare_log(open_inputs(log_path, options.with_config(cfg)), log_path, options, cfg, cfg_path, given)
 
 
 def build_prepared(prepared: PreparedBuild, progress=None) -> MapResult:

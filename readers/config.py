@@ -16,6 +16,7 @@ and the line of the file.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import re
@@ -42,7 +43,17 @@ __all__ = [
     "MIN_HALF_ANGLE_DEG",
     "TABLE",
     "mark_table",
+    "toml_key",
 ]
+
+
+def toml_key(name: str) -> str:
+    """``name`` as a TOML key: bare if it may be (letters, digits, ``_``, ``-``), else quoted
+    (a frame id such as ``robot1/laser``)."""
+    if name and all(c.isascii() and (c.isalnum() or c in "_-") for c in name):
+        return name
+    return json.dumps(name)
+
 
 #: The largest config file read (bytes): a config is a few kilobytes.
 MAX_CONFIG_BYTES = 10 << 20

@@ -208,9 +208,6 @@ def test_wide_ultrasound_range_stays_a_sonar(tmp_path):
     assert s0.half_angle == rr.SONAR_FOV / 2
 
 
-@pytest.mark.xfail(
-    strict=True, reason="needs the visibility of an infrared sensor to be its max range in fusion.pipeline"
-)
 def test_infrared_ring_reading_past_the_sonar_visibility_draws_the_walls(tmp_path):
     """Most readings lie beyond 1.5 m: with the sonar's 1.2 m visibility they would leave no wall."""
     records = rr.room_recording(rr.ROS2, sensors="ring")
@@ -348,8 +345,6 @@ def test_info_shows_an_mcap_never_finalised(tmp_path):
 # ---------------------------------------------------------------------------
 # What needs the library beyond the readers (the config's matching, the build's config path)
 
-NEEDS_PIPELINE = "needs the config matching and messages of fusion.pipeline to know frame ids"
-
 
 def _slashed_room(tmp_path, table: str):
     """A ROS 1 bag whose frame ids start with ``/``, no /tf_static, and a config placing the laser."""
@@ -366,14 +361,12 @@ def test_config_table_names_the_frame_without_its_slash(tmp_path):
     assert_walls(build_map(log, config_path=str(config)))
 
 
-@pytest.mark.xfail(strict=True, reason=NEEDS_PIPELINE)
 @pytest.mark.parametrize("table", ['[sensors."/laser"]', '[sensors.front]\nframe_id = "/laser"'])
 def test_config_table_names_the_frame_with_its_slash(tmp_path, table):
     log, config = _slashed_room(tmp_path, table)
     assert_walls(build_map(log, config_path=str(config)))
 
 
-@pytest.mark.xfail(strict=True, reason=NEEDS_PIPELINE)
 def test_build_suggests_a_valid_toml_table(tmp_path):
     records = [r for r in rr.room_recording(rr.ROS2, base="robot1/base_link") if r[0] != "/tf_static"]
     for _t, _m, _n, msg in records:
@@ -384,7 +377,6 @@ def test_build_suggests_a_valid_toml_table(tmp_path):
         build_map(log)
 
 
-@pytest.mark.xfail(strict=True, reason="needs the build to pass the config's [robot] frames to the reader")
 def test_config_base_frame_in_a_build(tmp_path):
     one = rr.room_recording(rr.ROS2, base="robot1/base_link")
     two = [r for r in rr.room_recording(rr.ROS2, base="robot2/base_link") if r[0] == "/tf"]
