@@ -719,3 +719,48 @@ def test_large_messages_within_the_limits_are_read(tmp_path):
         tmp_path / "wide.mcap", sorted_records(tf_records(), [("/scan", "foxglove.LaserScan", stamp(0), wide)]), "json"
     )
     assert open_log(path).reading_count == 20_000
+
+
+def test_a_recording_of_the_foxglove_sdk(tmp_path):
+    """The room recorded with Foxglove's own SDK (``foxglove-sdk``: its protobuf channels, and a
+    JSON channel): the same walls, poses from /tf or from the JSON poses."""
+    pytest.importorskip("foxglove.channels", reason="foxglove-sdk is not installed")
+    import foxglove as sdk
+    from foxglove import messages as m
+    from foxglove.channels import FrameTransformsChannel, LaserScanChannel
+
+    def ts(t):
+        return m.Timestamp(sec=int(t), nsec=int(round((t - int(t)) * 1e9)))
+
+    def link(t, parent, child, x, y, yaw):
+        q = m.Quaternion(**quaternion(yaw))
+        return m.FrameTransform(
+            timestamp=ts(t),
+            parent_frame_id=parent,
+            child_frame_id=child,
+            translation=m.Vector3(x=x, y=y, z=0.0),
+            rotation=q,
+        )
+
+    path = tmp_path / "sdk.mcap"
+    with sdk.open_mcap(str(path)):
+        tf, scans = FrameTransformsChannel("/tf"), LaserScanChannel("/scan")
+        schema = sdk.Schema(
+            name="foxglove.PoseInFrame", encoding="jsonschema", data=json_schema("foxglove.PoseInFrame")
+        )
+        poses = sdk.Channel("/pose", schema=schema, message_encoding="json")
+        tf.log(m.FrameTransforms(transforms=[link(1.0, "base_link", "laser", *MOUNT)]), log_time=ns(1.0))
+        for k in range(len(POSES)):
+            t = stamp(k)
+            links = [link(t, "odom", "base_link", *POSES[k])] + ([link(t, "map", "odom", *ODOM)] if k == 0 else [])
+            tf.log(m.FrameTransforms(transforms=links), log_time=ns(t))
+            poses.log({"timestamp": time_of(t), "frame_id": "map", "pose": pose_of(*map_pose(k))}, log_time=ns(t))
+            scan_message = m.LaserScan(
+                timestamp=ts(t), frame_id="laser", start_angle=START, end_angle=END, ranges=scan_ranges(k)
+            )
+            scans.log(scan_message, log_time=ns(t) + 10**6)
+    for source, described in ((None, "/tf (map -> odom -> base_link)"), ("/pose", "/pose (foxglove.PoseInFrame)")):
+        log = open_log(str(path), ReadOptions(pose_source=source))
+        assert log.pose_source == described and log.frame == "map"
+        assert_on_walls(endpoints(log))
+        assert_walls_in_cells(str(path), LASER_TOML, tmp_path, pose_source=source)
