@@ -300,9 +300,13 @@ static int scan_args(PyObject *args, int all_beams, scan_ctx *cx, grid_t *g, buf
             PyErr_SetString(PyExc_ValueError, "starts must not decrease");
             return 0;
         }
-    /* every cell index must fall inside the stamp array: the frame's margin holds the grid */
-    if (g->pad < 0 || g->width < g->W + 2 * g->pad || cx->frame_size < (g->H + 2 * g->pad) * g->width) {
-        PyErr_SetString(PyExc_ValueError, "stamp is smaller than the frame");
+    /* every cell index must fall inside the stamp and log-odds arrays: a walk stays in the grid's
+     * columns and rows (its ends are clipped to W - 1e-9 and H - 1e-9, below W and H) but for the
+     * row at a grid line, one off at most, so a margin of one cell holds every walk */
+    if (g->pad < 1 || g->W < 1 || g->H < 1 || g->width < g->W + 2 * g->pad ||
+        cx->frame_size < (g->H + 2 * g->pad) * g->width || !((double)g->W - 1e-9 < (double)g->W) ||
+        !((double)g->H - 1e-9 < (double)g->H)) {
+        PyErr_SetString(PyExc_ValueError, "stamp is smaller than the frame, or the frame has no margin");
         return 0;
     }
     Py_ssize_t room = n;
