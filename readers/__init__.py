@@ -311,6 +311,10 @@ def _load_entry_points() -> None:
         register(plugin)
 
 
+if hasattr(os, "register_at_fork"):  # worker processes inherit the plugins: one warning, not one a worker
+    os.register_at_fork(before=_load_entry_points)
+
+
 def _readers() -> list[ReaderPlugin | Builtin]:
     """Every reader in the order they are asked: by priority, highest first; within one, the
     built-ins first, then the others in the order they were registered."""

@@ -157,6 +157,16 @@ def test_an_installed_plugin_builds_a_map_and_a_broken_one_is_one_line(tmp_path)
     assert res.returncode == 0 and res.stderr.count("warning: reader plugin broken") == 1
 
 
+def test_a_broken_plugin_is_one_warning_with_parallel_workers_too(tmp_path):
+    site = tmp_path / "site"
+    dist_info(site, "certgrid_broken", "broken = certgrid_broken_reader:PLUGIN")
+    logs = [marked_log(tmp_path / name) for name in ("a.txt", "b.txt")]  # no reader but the plugin's
+    dist_info(site, "certgrid_example", "example = example_plugin:PLUGIN")
+    res = certgrid(site, "build", *map(str, logs), "-j", "2", "-o", f"{tmp_path}/out/", "-f", "npz")
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.count("warning: reader plugin broken") == 1, res.stderr
+
+
 def test_the_example_map_has_the_wall_where_the_rays_end(fresh, tmp_path):
     import certgrid
 
