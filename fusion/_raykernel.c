@@ -21,7 +21,7 @@ typedef struct {
 
 /* One segment's walk, as ray_cells sets it up. */
 typedef struct {
-    int ok;         /* touches the grid */
+    int ok;         /* touches the grid (-1: an end that is not a finite number) */
     int end_inside; /* its end point lies in the grid: its last cell is the end cell */
     int64_t steps;  /* main-axis columns after the first */
     int64_t base, step, os;
@@ -44,6 +44,10 @@ static void seg_setup_from(const grid_t *g, double gx0, double gy0, double x1, d
     const double eps = 1e-9;
     const double Wm = (double)g->W - eps, Hm = (double)g->H - eps;
     double gx1 = (x1 - g->ox) / g->res, gy1 = (y1 - g->oy) / g->res;
+    if (!(isfinite(gx0) && isfinite(gy0) && isfinite(gx1) && isfinite(gy1))) {
+        s->ok = -1, s->end_inside = 0; /* no walk: the caller raises */
+        return;
+    }
     s->end_inside = (gx1 >= 0.0) && (gx1 <= Wm) && (gy1 >= 0.0) && (gy1 <= Hm);
     /* Liang-Barsky, as _clip_segments */
     double dx = gx1 - gx0, dy = gy1 - gy0, t0 = 0.0, t1 = 1.0;
@@ -62,8 +66,9 @@ static void seg_setup_from(const grid_t *g, double gx0, double gy0, double x1, d
     int x_main = fabs(bx - ax) >= fabs(by - ay);
     double a_main = x_main ? ax : ay, b_main = x_main ? bx : by;
     double a_other = x_main ? ay : ax, b_other = x_main ? by : bx;
-    int64_t c_main = (int64_t)floor(a_main);
-    int64_t steps = llabs((int64_t)floor(b_main) - c_main);
+    /* the clipped coordinates are >= 0: truncation is their floor (and no libm call) */
+    int64_t c_main = (int64_t)a_main;
+    int64_t steps = llabs((int64_t)b_main - c_main);
     double span = b_main - a_main;
     int64_t d = span >= 0 ? 1 : -1;
     double slope = steps > 0 ? (b_other - a_other) / span : 0.0;
@@ -73,8 +78,8 @@ static void seg_setup_from(const grid_t *g, double gx0, double gy0, double x1, d
     s->base = (c_main + g->pad) * ms + g->pad * os;
     s->step = d * ms;
     s->os = os;
-    s->first_other = (int64_t)floor(a_other);
-    s->end_other = (int64_t)floor(b_other);
+    s->first_other = (int64_t)a_other;
+    s->end_other = (int64_t)b_other;
     s->intercept = intercept;
     s->dslope = (double)d * slope;
 }
@@ -101,7 +106,7 @@ static int64_t seg_walk(const seg_t *s, int64_t *out) {
 /* The cell the walk ends in (its last cell). */
 static inline int64_t seg_last(const seg_t *s) { return s->end_other * s->os + s->steps * s->step + s->base; }
 
-static inline int64_t seg_room(const seg_t *s) { return s->ok ? 2 * (s->steps + 1) : 0; }
+static inline int64_t seg_room(const seg_t *s) { return s->ok > 0 ? 2 * (s->steps + 1) : 0; }
 
 /* -- argument helpers --------------------------------------------------------------------- */
 
@@ -160,6 +165,10 @@ static PyObject *walk(PyObject *self, PyObject *args) {
     Py_ssize_t room = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
         seg_setup(&g, x0[i], y0[i], x1[i], y1[i], &segs[i]);
+        if (segs[i].ok < 0) {
+            PyErr_Format(PyExc_ValueError, "segment %zd: an end is not a finite number", i);
+            goto fail;
+        }
         room += seg_room(&segs[i]);
     }
     ray = new_int64(room), cell = new_int64(room), last = PyByteArray_FromStringAndSize(NULL, room);
@@ -168,7 +177,7 @@ static PyObject *walk(PyObject *self, PyObject *args) {
     char *l = PyByteArray_AS_STRING(last);
     Py_ssize_t m = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
-        if (!segs[i].ok) continue;
+        if (segs[i].ok <= 0) continue;
         int64_t k = seg_walk(&segs[i], c + m);
         for (int64_t j = 0; j < k; j++) r[m + j] = i, l[m + j] = 0;
         l[m + k - 1] = (char)segs[i].end_inside;
@@ -216,12 +225,14 @@ static void reverse(int64_t *a, int64_t n) {
     }
 }
 
-/* Sets up the scan's segments; the room its free cells may need, or -1 (no memory). */
+/* Sets up the scan's segments; the room its free cells may need, -1 (no memory) or -2 (an end that is
+ * not a finite number). */
 static int64_t scan_setup(scan_ctx *cx, Py_ssize_t s) {
     int64_t a = cx->starts[s], b = cx->starts[s + 1], room = 0, widest = 0;
     for (int64_t i = a; i < b; i++) {
         seg_t *sg = &cx->segs[i - cx->starts[0]];
         seg_setup(cx->g, cx->x0[i], cx->y0[i], cx->x1[i], cx->y1[i], sg);
+        if (sg->ok < 0) return -2;
         int64_t k = seg_room(sg);
         room += k;
         widest = k > widest ? k : widest;
@@ -240,12 +251,12 @@ static void scan_cells(scan_ctx *cx, Py_ssize_t s, int64_t *hit, int64_t *nhit, 
     uint32_t hs = cx->stamp0 + 2 * (uint32_t)s + 1, fs = hs + 1;
     seg_t *segs = cx->segs - cx->starts[0];
     for (int64_t i = b - 1; i >= a; i--) {
-        if (!(segs[i].ok && segs[i].end_inside && cx->occupied[i])) continue;
+        if (!(segs[i].ok > 0 && segs[i].end_inside && cx->occupied[i])) continue;
         int64_t c = seg_last(&segs[i]);
         if (cx->stamp[c] != hs) cx->stamp[c] = hs, hit[h++] = c;
     }
     for (int64_t i = b - 1; i >= a; i--) {
-        if (!segs[i].ok) continue;
+        if (segs[i].ok <= 0) continue;
         int64_t k = seg_walk(&segs[i], cx->tmp);
         for (int64_t j = k - 1; j >= 0; j--) {
             int64_t c = cx->tmp[j];
@@ -344,7 +355,8 @@ static PyObject *scans(PyObject *self, PyObject *args) {
     for (Py_ssize_t s = 0; s < ns; s++) {
         int64_t k = scan_setup(&cx, s);
         if (k < 0) {
-            PyErr_NoMemory();
+            if (k == -1) PyErr_NoMemory();
+            else PyErr_Format(PyExc_ValueError, "scan %zd: a ray's end is not a finite number", s);
             goto fail;
         }
         room += k;
@@ -375,7 +387,7 @@ fail_out:
 }
 
 /* Sets up the scan's segments in cx->segs (from 0) and makes room in cx->tmp for all its walks
- * (plus one slot); 0, or -1 without memory. */
+ * (plus one slot); 0, -1 without memory, -2 for an end that is not a finite number. */
 static int scan_room(scan_ctx *cx, Py_ssize_t s) {
     int64_t a = cx->starts[s], b = cx->starts[s + 1], room = 1;
     const grid_t *g = cx->g;
@@ -384,6 +396,7 @@ static int scan_room(scan_ctx *cx, Py_ssize_t s) {
         if (cx->x0[i] != x0 || cx->y0[i] != y0) /* a scan's beams share their origin: divide once */
             x0 = cx->x0[i], y0 = cx->y0[i], gx0 = (x0 - g->ox) / g->res, gy0 = (y0 - g->oy) / g->res;
         seg_setup_from(g, gx0, gy0, cx->x1[i], cx->y1[i], &cx->segs[i - a]);
+        if (cx->segs[i - a].ok < 0) return -2;
         room += seg_room(&cx->segs[i - a]);
     }
     if (room > cx->tmp_room) {
@@ -404,13 +417,13 @@ static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double vh, do
     seg_t *segs = cx->segs;
     for (int64_t i = a; i < b; i++) {
         const seg_t *sg = &segs[i - a];
-        if (!(sg->ok && sg->end_inside && cx->occupied[i])) continue;
+        if (!(sg->ok > 0 && sg->end_inside && cx->occupied[i])) continue;
         int64_t c = seg_last(sg);
         if (stamp[c] != hs) stamp[c] = hs, acc[c] = np_clip(acc[c] + vh, lo, hi), pairs++;
     }
     for (int64_t i = a; i < b; i++) {
         const seg_t *sg = &segs[i - a];
-        if (!sg->ok) continue;
+        if (sg->ok <= 0) continue;
         int64_t steps = sg->steps, os = sg->os, step = sg->step;
         int64_t col = sg->base, entry = sg->first_other * os + col; /* col: the column's cell in row 0 */
         double kd = 0.0, intercept = sg->intercept, dslope = sg->dslope;
@@ -452,8 +465,10 @@ static PyObject *bayes(PyObject *self, PyObject *args) {
     const double *hi = lo ? get(&bs, PyTuple_GET_ITEM(args, 15), ns, 8, 0, "hi") : NULL;
     if (!hi) goto fail;
     for (Py_ssize_t s = 0; s < ns; s++) {
-        if (scan_room(&cx, s) < 0) {
-            PyErr_NoMemory();
+        int r = scan_room(&cx, s);
+        if (r < 0) {
+            if (r == -1) PyErr_NoMemory();
+            else PyErr_Format(PyExc_ValueError, "scan %zd: a ray's end is not a finite number", s);
             goto fail;
         }
         pairs += bayes_scan(&cx, s, acc, vh[s], vm[s], lo[s], hi[s]);

@@ -254,6 +254,20 @@ def test_kernel_rejects_a_short_buffer():
         kernel.scans(Frame(Grid(0.0, 0.0, 0.1, 5, 5), 2), kernel.Stamps(4), z, z, z, z, z > 0, [0, 3])
 
 
+@needs_compiled
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_kernel_refuses_an_end_that_is_not_finite(bad):
+    z, end = np.zeros(2) + 0.05, np.array([0.3, bad])
+    frame = Frame(Grid(0.0, 0.0, 0.1, 5, 5), 2)
+    with pytest.raises(ValueError, match="not a finite number"):
+        kernel.walk(frame.grid, z, z, end, z)
+    with pytest.raises(ValueError, match="not a finite number"):
+        kernel.scans(frame, kernel.Stamps(frame.size), z, z, end, z, z > 0, [0, 2])
+    acc = np.zeros(frame.size)
+    with pytest.raises(ValueError, match="not a finite number"):
+        kernel.bayes_scans(frame, kernel.Stamps(frame.size), acc, z, z, end, z, z > 0, [0, 2], [1.0], [1.0], [0], [2])
+
+
 # -- the switch ------------------------------------------------------------------------------
 
 
