@@ -259,10 +259,12 @@ def _builtin(b: Builtin) -> ReaderPlugin:
 
 
 def _warn(message: str) -> None:
+    """One :class:`ReaderPluginWarning` (the command line prints it as one line)."""
     warnings.warn(message, ReaderPluginWarning, stacklevel=3)
 
 
 def _reason(err: BaseException) -> str:
+    """``Type: first line of the message`` of a plugin's error."""
     text = str(err).strip().splitlines()
     return f"{type(err).__name__}: {text[0]}" if text else type(err).__name__
 
