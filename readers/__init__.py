@@ -307,7 +307,7 @@ def _load_entry_points() -> None:
             plugin = plugin if isinstance(plugin, ReaderPlugin) else plugin()
             if not isinstance(plugin, ReaderPlugin):
                 raise TypeError(f"gives a {type(plugin).__name__}, not a certgrid.readers.ReaderPlugin")
-        except Exception as err:  # anything a third-party import can raise; never a traceback
+        except (Exception, SystemExit) as err:  # anything a third-party import can raise; never a traceback
             _warn(f"reader plugin {ep.name} ({ep.value}) not loaded: {_reason(err)}")
             continue
         register(plugin)

@@ -76,3 +76,8 @@ def make_plugin() -> ReaderPlugin:
 def broken() -> ReaderPlugin:
     """A plugin factory that fails: loading it is a warning, never a traceback."""
     raise RuntimeError("the example's factory always fails")
+
+
+def exits() -> ReaderPlugin:
+    """A plugin factory that calls ``sys.exit``: still only a warning."""
+    raise SystemExit(3)

@@ -84,6 +84,7 @@ def test_a_plugin_of_priority_0_is_asked_after_the_built_ins(fresh, tmp_path):
         ("example_plugin:broken", "RuntimeError: the example's factory always fails"),
         ("example_plugin:MARKER", "TypeError: 'bytes' object is not callable"),
         ("example_plugin:accepts", "TypeError: accepts() missing 2 required positional arguments: 'path' and 'head'"),
+        ("example_plugin:exits", "SystemExit: 3"),
     ],
 )
 def test_a_plugin_that_fails_to_load_is_one_warning_and_the_others_work(fresh, value, says):
