@@ -68,6 +68,7 @@ __all__ = [
     "score",
     "roc_auc",
     "mahalanobis_figures",
+    "mahalanobis_gap",
 ]
 
 UNKNOWN_GREY = 128
@@ -357,6 +358,31 @@ def mahalanobis_figures(reference: np.ndarray, cells: np.ndarray) -> dict:
     out["mahalanobis_mean"] = float(d2.mean())
     out["mahalanobis_variance"] = float(d2.var())
     return out
+
+
+def mahalanobis_gap(mean: float | None) -> float | None:
+    """|mean d_M^2 - 2|: how far [ChavezBendtsen]'s Table 1 mean is from a map equal to its reference.
+
+    The reference's own cells have a mean squared Mahalanobis distance of
+    exactly 2 (the dimension: the trace of C_x^-1 C_x), so a map identical to
+    it scores 2, a map whose cells huddle near the reference's centroid
+    scores less and one spread beyond the walls more.  "Lower is better" on
+    the mean therefore favours maps that miss the outer walls; the gap from 2
+    is 0 for the identical map and grows either way, so it ranks maps more
+    nearly as their agreement with the reference does
+    (``benchmarks/sonar_findings.py`` measures both rankings against F1).
+
+    Parameters
+    ----------
+    mean : float or None
+        ``mahalanobis_mean`` of :func:`mahalanobis_figures`.
+
+    Returns
+    -------
+    float or None
+        The gap, or None where the mean is undefined.
+    """
+    return None if mean is None else abs(float(mean) - 2.0)
 
 
 def score(m: Map, truth: Map, offset: tuple[int, int]) -> dict:
