@@ -114,14 +114,23 @@ Choices the paper leaves open, and certgrid's:
   up behind every smooth wall.  The paper's steps discount only the
   freespace evidence; certgrid applies the same diffuse/specular model to
   the surface buckets: walking from the cell back to each surface
-  bucket's sensor position, a crossed cell w that holds a surface (its
-  step 5 occupancy times its concentration) with incidence psi mirrors the
-  reading with probability occupancy_w x concentration_w x s(psi); cells
-  on the cell's own surface line (within 1.5 cells along w's normal) do
-  not count.  On the sample corridor driven there and back with specular
-  walls (``certgrid simulate --effects specular --specular-angle 30``)
-  this takes the cells called occupied behind the walls from 55 to 2
-  (bayes: 13).  Set it to false for the paper's steps alone.
+  bucket's sensor position, a crossed cell w that holds a surface (the
+  paper's steps give it occupancy of at least ``SURFACE_HELD``, 0.65, the
+  maps' occupied threshold) with incidence psi mirrors the reading with
+  probability concentration_w x s(psi); cells on the cell's own surface
+  line (within 1.5 cells along w's normal) do not count.  Only held
+  surfaces mirror: a cell at the fringe of an arc holds a trace of surface
+  evidence (occupancy near 0.5, one surface bucket, concentration 1), and
+  weighted by their occupancy such cells in front of every wall would
+  shadow the wall itself (on the sample corridor with all three effects,
+  three seeds: F1 0.239 weighted, 0.290 held only, 0.306 without the
+  shadow).
+  On the sample corridor driven there and back with specular walls
+  (``certgrid simulate --effects specular,outliers --specular-angle 30``,
+  docs/experiments.md) the shadow takes the cells called occupied behind
+  the walls from 57 to 5 (bayes: 12), at F1 0.255 against 0.293 for the
+  paper's steps alone (bayes 0.454).  Set it to false for the paper's
+  steps alone.
 - **Laser and point beams** are narrow lobes (``ray_half_angle_deg`` 0.5
   degree, half the 1 degree spacing of the Intel lab's SICK scans): a lobe
   narrower than a cell lies in the cells its axis crosses, so those
@@ -173,6 +182,8 @@ COLS = int(round((Z_BEYOND + Z_BEFORE) / STEP))
 ROWS_PER_CLASS = int(round(RANGE_CLASS_M / STEP))
 #: Cells within this many cells of a surface line (along its normal) are on that surface: it does not shadow them.
 OWN_SURFACE = 1.5
+#: Occupancy (after steps 3-5) from which a cell holds a surface that can mirror a beam: the maps' occupied threshold.
+SURFACE_HELD = 0.65
 #: Readings handled per pass: buckets are deduplicated within a pass, then set before the next.
 PASS_READINGS = 8192
 
@@ -306,6 +317,20 @@ def specularity(psi, angle_deg: float, width_deg: float):
     certgrid's choice for [Ivanjko09] §3.5 step 3 (see the module docstring).
     """
     return 0.5 + 0.5 * np.tanh((np.degrees(psi) - angle_deg) / (2.0 * width_deg))
+
+
+def mirror_strength(first, concentration):
+    """How strongly each cell could have mirrored a beam: its concentration where it holds a surface.
+
+    A cell holds a surface where the paper's steps 3-5 alone give it
+    occupancy of at least ``SURFACE_HELD`` (log-odds ``first``); elsewhere it
+    mirrors nothing.  Cells at the fringe of an arc carry a trace of surface
+    evidence (log-odds near 0, one surface bucket, concentration 1): weighted
+    by their occupancy (about 0.5) they would shadow the real wall behind
+    them at every oblique incidence.
+    """
+    held = np.asarray(first, np.float64) >= math.log(SURFACE_HELD / (1.0 - SURFACE_HELD))
+    return np.where(held, np.asarray(concentration, np.float64), 0.0)
 
 
 def incidence(direction, normal):
@@ -529,8 +554,9 @@ class Muriel(Calculus):
         For every surface bucket (r, a) of a cell, the cells between it and
         the bucket's sensor position (direction of class a, distance of the
         centre of class r) are walked (exact traversal); a crossed cell w
-        with ``blocker`` strength b_w (its occupancy times the concentration
-        of its surface directions) and surface normal nu_w would have
+        with ``blocker`` strength b_w (:func:`mirror_strength`: the
+        concentration of its surface directions where it holds a surface,
+        else 0) and surface normal nu_w would have
         mirrored that reading with probability b_w s(psi), psi the walk's
         incidence on it.  Cells on the cell's own surface line (within 1.5
         cells of it along nu_w) are not blockers: an oblique wall does not
@@ -582,7 +608,7 @@ class Muriel(Calculus):
         normal[touched], conc, discount[touched] = self.surfaces(touched)
         first = self.surface_llr + (F32(1) - discount) * self.freespace_llr  # steps 3-5 as the paper has them
         if self.shadow:
-            blocker[touched] = conc / (1.0 + np.exp(-first[touched].astype(np.float64)))
+            blocker[touched] = mirror_strength(first[touched], conc)
             candidates = touched[first[touched] > 0]  # only evidence for a surface can be shadowed
             shadow[candidates] = self.shadows(candidates, blocker, normal)
         self.log_odds[:] = (F32(1) - shadow) * self.surface_llr + (F32(1) - discount) * self.freespace_llr
