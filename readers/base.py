@@ -15,7 +15,6 @@ import math
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
 
@@ -115,6 +114,8 @@ def file_digest(path: str) -> dict:
 
 def certgrid_version() -> str:
     """The installed certgrid's version, ``"unknown"`` in a source tree that is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
         return version("certgrid")
     except PackageNotFoundError:  # pragma: no cover - running from a bare checkout

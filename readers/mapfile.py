@@ -62,12 +62,14 @@ import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import yaml
-from PIL import Image, UnidentifiedImageError
 
 from .base import MAX_CELLS, MAX_COORD, InputError, ParamName, coord_problem
+
+if TYPE_CHECKING:  # yaml and Pillow are imported where a map file is read, not by every build
+    from PIL import Image
 
 __all__ = [
     "Map",
@@ -389,26 +391,31 @@ def _number(where: str, key: str, value) -> float:
     return value
 
 
-class _MapYamlLoader(yaml.SafeLoader):
+@functools.cache
+def _map_yaml_loader():
     """A safe loader that refuses aliases and anchors (a "billion laughs" expands a few lines into
     billions of nodes) and nesting deeper than :data:`MAX_YAML_DEPTH`: a map_server YAML needs
     neither."""
+    import yaml
 
-    def compose_node(self, parent, index):
-        event = self.peek_event()
-        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
-            raise yaml.composer.ComposerError(
-                None, None, "aliases and anchors (& and *) are not allowed in a map file", event.start_mark
-            )
-        self._depth = getattr(self, "_depth", 0) + 1
-        try:
-            if self._depth > MAX_YAML_DEPTH:
+    class MapYamlLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
                 raise yaml.composer.ComposerError(
-                    None, None, f"nested more than {MAX_YAML_DEPTH} deep", event.start_mark
+                    None, None, "aliases and anchors (& and *) are not allowed in a map file", event.start_mark
                 )
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
+            self._depth = getattr(self, "_depth", 0) + 1
+            try:
+                if self._depth > MAX_YAML_DEPTH:
+                    raise yaml.composer.ComposerError(
+                        None, None, f"nested more than {MAX_YAML_DEPTH} deep", event.start_mark
+                    )
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
+
+    return MapYamlLoader
 
 
 def _read_yaml(path: str) -> dict:
@@ -419,8 +426,10 @@ def _read_yaml(path: str) -> dict:
         raise InputError(path, f"cannot read ({err.strerror})") from None
     if len(text) > MAX_YAML_BYTES:
         raise InputError(path, f"is over {MAX_YAML_BYTES:,} bytes: not a map_server YAML file")
+    import yaml
+
     try:
-        doc = yaml.load(text, Loader=_MapYamlLoader)  # noqa: S506 - a SafeLoader
+        doc = yaml.load(text, Loader=_map_yaml_loader())  # noqa: S506 - a SafeLoader
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
@@ -498,6 +507,8 @@ def _read_pixels(
 ) -> tuple[np.ndarray, int, np.ndarray | None]:
     """The image's channel sums (:func:`_channel_sums`), read after its size (from the header) is
     checked against ``max_cells``."""
+    from PIL import Image, UnidentifiedImageError
+
     name = os.path.basename(image_path)
     try:
         with warnings.catch_warnings(), _PILLOW_LIMIT:

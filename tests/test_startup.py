@@ -66,11 +66,6 @@ def test_a_text_log_build_imports_no_container_library(kind, carmen_log, tmp_pat
     assert "certgrid.writers.picture" not in modules
 
 
-@pytest.mark.xfail(
-    reason="certgrid.readers.mapfile imports yaml and PIL when imported, and the build imports it "
-    "(fusion.parts -> fusion.mapfusion); both are needed only to read a map file back",
-    strict=False,
-)
 @pytest.mark.parametrize("formats", ["npz", "pgm"])
 def test_a_build_without_a_picture_imports_neither_pillow_nor_yaml(formats, carmen_log, tmp_path):
     modules = build(carmen_log, tmp_path, formats)
