@@ -386,10 +386,9 @@ fail_out:
     return NULL;
 }
 
-/* Sets up the scan's segments in cx->segs (from 0) and makes room in cx->tmp for all its walks
- * (plus one slot); 0, -1 without memory, -2 for an end that is not a finite number. */
-static int scan_room(scan_ctx *cx, Py_ssize_t s) {
-    int64_t a = cx->starts[s], b = cx->starts[s + 1], room = 1;
+/* Sets up the scan's segments in cx->segs (from 0); 0, or -2 for an end that is not a finite number. */
+static int scan_segments(scan_ctx *cx, Py_ssize_t s) {
+    int64_t a = cx->starts[s], b = cx->starts[s + 1];
     const grid_t *g = cx->g;
     double x0 = NAN, y0 = NAN, gx0 = NAN, gy0 = NAN;
     for (int64_t i = a; i < b; i++) {
@@ -397,17 +396,11 @@ static int scan_room(scan_ctx *cx, Py_ssize_t s) {
             x0 = cx->x0[i], y0 = cx->y0[i], gx0 = (x0 - g->ox) / g->res, gy0 = (y0 - g->oy) / g->res;
         seg_setup_from(g, gx0, gy0, cx->x1[i], cx->y1[i], &cx->segs[i - a]);
         if (cx->segs[i - a].ok < 0) return -2;
-        room += seg_room(&cx->segs[i - a]);
-    }
-    if (room > cx->tmp_room) {
-        int64_t *t = PyMem_Realloc(cx->tmp, room * sizeof(int64_t));
-        if (!t) return -1;
-        cx->tmp = t, cx->tmp_room = room;
     }
     return 0;
 }
 
-/* One scan's bayes update, fused: its segments set up into segs, its hit cells updated (each once),
+/* One scan's bayes update, fused (its segments set up by scan_segments): its hit cells updated (each once),
  * then its rays walked and each cell neither hit nor yet freed in this scan updated as free.  The
  * order of the cells does not matter here: each is updated once, by its own value. */
 static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double vh, double vm, double lo, double hi) {
@@ -464,14 +457,19 @@ static PyObject *bayes(PyObject *self, PyObject *args) {
     const double *lo = vm ? get(&bs, PyTuple_GET_ITEM(args, 14), ns, 8, 0, "lo") : NULL;
     const double *hi = lo ? get(&bs, PyTuple_GET_ITEM(args, 15), ns, 8, 0, "hi") : NULL;
     if (!hi) goto fail;
+    Py_ssize_t bad = -1;
+    Py_BEGIN_ALLOW_THREADS /* no Python object is touched below: other threads may run */
     for (Py_ssize_t s = 0; s < ns; s++) {
-        int r = scan_room(&cx, s);
-        if (r < 0) {
-            if (r == -1) PyErr_NoMemory();
-            else PyErr_Format(PyExc_ValueError, "scan %zd: a ray's end is not a finite number", s);
-            goto fail;
+        if (scan_segments(&cx, s) < 0) {
+            bad = s;
+            break;
         }
         pairs += bayes_scan(&cx, s, acc, vh[s], vm[s], lo[s], hi[s]);
+    }
+    Py_END_ALLOW_THREADS
+    if (bad >= 0) {
+        PyErr_Format(PyExc_ValueError, "scan %zd: a ray's end is not a finite number", bad);
+        goto fail;
     }
     scan_free(&cx);
     release(&bs);
