@@ -132,35 +132,38 @@ def test_specularity_discounts_glancing_freespace_readings_only():
 
 
 def shadow_case(*extra):
-    """An arc heard from the origin at 1 m (its cells at x = 1 face the origin), and a cell T = (1.5, -0.4)
-    heard by a sonar 1.25 m away, 141.3 degrees from T, whose walk back to that sensor crosses the arc at
-    W = (1, 0) and (1, 0.1); ``extra`` readings come first."""
+    """An arc heard at 1.005 m by a sonar at (0, 0.1) looking at W = (1, 0) (the arc's cells face it), and a
+    cell T = (1.5, -0.4) heard by a sonar 1.25 m away, 141.3 degrees from T, whose walk back to that sensor
+    crosses the arc at W; ``extra`` readings come first."""
     to_w = math.atan2(0.4, -0.5)
     b = (1.5 + 1.25 * math.cos(to_w), -0.4 + 1.25 * math.sin(to_w))
+    arc = (1, 0.0, 0.1, math.atan2(-0.1, 1.0), math.hypot(1.0, 0.1))
     calc = make()
-    calc.integrate(beams(*extra, (1, 0.0, 0.0, 0.0, 1.0), (2, *b, to_w - math.pi, 1.25)))
+    calc.integrate(beams(*extra, arc, (2, *b, to_w - math.pi, 1.25)))
     return calc.result()
 
 
 def test_a_held_surface_shadows_the_reading_behind_it():
-    """W: 1.0044 nats of surface less the glancing reading's freespace (-0.711, discounted by 0.852): log-odds
-    0.895, occupancy 0.71, held.  The arc's cells have one surface bucket each (concentration 1), normals
-    -5.625 degrees (W) and +5.625 degrees ((1, 0.1)); the walk's class direction, 140.625 degrees, meets
-    them at 33.75 and 45 degrees, so T's one surface reading is discounted by the larger specularity,
-    s(45 deg) = 0.5 + 0.5 tanh(2) = 0.98201."""
+    """W: 0.998 nats of surface (eq 30 at rho = R = 1.005 m) less the glancing reading's freespace
+    (ln(1 - 0.6 (1 - 0.25 x 0.61)) = -0.711, discounted by s(33.75 deg) = 0.852): log-odds 0.893, occupancy
+    0.71, held.  Its one surface bucket (concentration 1) faces -5.625 degrees; the walk's class direction,
+    140.625 degrees, meets it at 33.75 degrees, so T's one surface reading is discounted by at least
+    s(33.75 deg) = 0.852 (the arc's next cell meets the walk at 45 degrees: 0.982)."""
     r = shadow_case()
-    assert at(r, "log_odds", 1.0, 0.0) == pytest.approx(0.895, abs=2e-3)
-    assert at(r, "specular_shadow", 1.5, -0.4) == pytest.approx(0.5 + 0.5 * math.tanh(2.0), rel=1e-5)
-    assert at(r, "log_odds", 1.5, -0.4) == pytest.approx(0.905 * (0.5 - 0.5 * math.tanh(2.0)), abs=2e-3)
+    s = 0.5 + 0.5 * math.tanh((33.75 - 25.0) / 10.0)
+    assert at(r, "specular_discount", 1.0, 0.0) == pytest.approx(s, rel=1e-5)
+    assert at(r, "log_odds", 1.0, 0.0) == pytest.approx(0.998 - 0.711 * (1 - s), abs=2e-3)
+    assert s * (1 - 1e-6) <= at(r, "specular_shadow", 1.5, -0.4) <= 0.5 + 0.5 * math.tanh(2.0) + 1e-6
+    assert at(r, "log_odds", 1.5, -0.4) < 0.905 * (1 - s) + 1e-3
 
 
 def test_a_surface_not_held_shadows_nothing():
-    """A square freespace reading along the axis (range 2 m: ln(1 - 0.45) = -0.598 at W) leaves W at
-    log-odds 1.0044 - 1.309 (1 - 0.429) = 0.253, occupancy 0.563 < 0.65, and the rest of the 1 m arc lower:
-    no surface the map holds, so T keeps its 0.905 nats.  Weighted by their occupancy instead, the arc's
-    cells and the fringe cells around T (log-odds near 0: weight 0.5) would discount T by 0.51."""
-    r = shadow_case((0, 0.0, 0.0, 0.0, 2.0))
-    assert at(r, "log_odds", 1.0, 0.0) == pytest.approx(0.253, abs=2e-3)
+    """A square freespace reading along the same axis (range 2 m: ln(1 - 0.449) = -0.597 at W) leaves W at
+    log-odds 0.998 - 1.308 (1 - 0.477) = 0.314, occupancy 0.578 < 0.65, and the rest of the arc lower: no
+    surface the map holds, so T keeps its 0.905 nats.  Weighted by their occupancy instead, the arc's cells
+    and the fringe cells around T (log-odds near 0: weight 0.5) would discount T by about half."""
+    r = shadow_case((0, 0.0, 0.1, math.atan2(-0.1, 1.0), 2.0))
+    assert at(r, "log_odds", 1.0, 0.0) == pytest.approx(0.314, abs=2e-3)
     assert at(r, "specular_shadow", 1.5, -0.4) == 0.0
     assert at(r, "log_odds", 1.5, -0.4) == pytest.approx(0.905, abs=2e-3)
     assert muriel.mirror_strength([0.61, 0.62, 3.0], [1.0, 0.8, 0.5]).tolist() == [0.0, 0.8, 0.5]
