@@ -75,34 +75,19 @@ TOPICS_HELP = (
 
 #: Library parameter -> the option that sets it (``certgrid build``'s; ``info`` takes the reading ones).
 FLAGS = {
-    "method": "--method",
-    "preset": "--preset",
-    "fusion": "--fusion",
+    **{
+        name: "--" + name.replace("_", "-")
+        for name in (
+            "method preset fusion robot resolution bounds max_range topics pose_source base_frame fixed_frame start "
+            "end clock_jumps max_pose_gap max_cells decay snapshot_every parts engine scheduler jobs strict overwrite "
+            "max_chunk_bytes max_stdin_bytes"
+        ).split()
+    },
     "groups": "--group",
     "config_path": "--config",
-    "robot": "--robot",
     "sets": "--set",
-    "resolution": "--resolution",
-    "bounds": "--bounds",
-    "max_range": "--max-range",
-    "topics": "--topics",
-    "pose_source": "--pose-source",
     "start/end": "--start/--end",
-    "start": "--start",
-    "end": "--end",
-    "clock_jumps": "--clock-jumps",
     "poses_from": "--poses",
-    "max_pose_gap": "--max-pose-gap",
-    "max_cells": "--max-cells",
-    "decay": "--decay",
-    "snapshot_every": "--snapshot-every",
-    "parts": "--parts",
-    "engine": "--engine",
-    "scheduler": "--scheduler",
-    "jobs": "--jobs",
-    "strict": "--strict",
-    "overwrite": "--overwrite",
-    "max_chunk_bytes": "--max-chunk-bytes",
 }
 
 

@@ -205,7 +205,7 @@ def build(
     quiet,
     **settings,
 ):
-    """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for CSV on stdin).
+    """Build a map from each LOG (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN; '-' for standard input).
 
     \b
       certgrid build sample_logs/corridor.csv --method bayes -o out/

@@ -180,6 +180,11 @@ READING_OPTIONS = (
         type=click.IntRange(min=1),
         help="Refuse an MCAP or bag chunk larger than this, uncompressed [default: 1 GiB].",
     ),
+    click.option(
+        "--max-stdin-bytes",
+        type=click.IntRange(min=1),
+        help="Refuse a log on standard input ('-') larger than this [default: 4 GiB].",
+    ),
     click.option("--start", type=Finite(), help="Skip readings before this many seconds from the log start."),
     click.option("--end", type=Finite(), help="Skip readings after this many seconds from the log start."),
 )

@@ -68,8 +68,8 @@ def build_log(log_path: str, options: BuildOptions = BuildOptions(), *, progress
     Parameters
     ----------
     log_path : str
-        A log certgrid reads (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN); ``"-"``: CSV on
-        standard input.
+        A log certgrid reads (CSV, MCAP, ROS 1 bag, ROS 2 bag folder, CARMEN); ``"-"``: standard
+        input (any of these but a ROS 2 bag folder, found by its bytes).
     options : BuildOptions
         The calculus, config, grid, reading window and engine.
     progress : callable, optional

@@ -76,6 +76,8 @@ class BuildOptions:
     max_chunk_bytes : int, optional
         Refuse an MCAP or bag chunk (or a ROS 2 message) of more bytes than this, uncompressed, before
         decompressing it [default: the readers' 1 GiB].
+    max_stdin_bytes : int, optional
+        Refuse a log on standard input (``-``) of more bytes than this [default: 4 GiB].
     poses_from : str, optional
         Take the robot poses from this log (any format) instead of the map's log.
     max_pose_gap : float, optional
@@ -118,6 +120,7 @@ class BuildOptions:
     base_frame: str | None = None
     fixed_frame: str | None = None
     max_chunk_bytes: int | None = None
+    max_stdin_bytes: int | None = None
     poses_from: str | None = None
     max_pose_gap: float | None = None
     max_cells: int = MAX_CELLS
@@ -158,6 +161,7 @@ class BuildOptions:
                 **self.reader_extra,
                 "clock_jumps": self.clock_jumps,
                 **({"max_chunk_bytes": self.max_chunk_bytes} if self.max_chunk_bytes else {}),
+                **({"max_stdin_bytes": self.max_stdin_bytes} if self.max_stdin_bytes else {}),
                 **{k: getattr(self, k) for k in FRAME_FIELDS if getattr(self, k) is not None},
             },
         )

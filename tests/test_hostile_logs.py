@@ -58,6 +58,15 @@ def test_dev_stdin_from_a_pipe_is_refused_and_dash_reads_it(tmp_path):
     assert files_in(out)
 
 
+def test_standard_input_over_its_limit_is_refused_naming_the_option(tmp_path):
+    text = CORRIDOR.read_text()
+    limit = len(text.encode()) - 1
+    line = build(
+        tmp_path, "-", "--robot", "pioneer3dx", "--max-stdin-bytes", limit, needs=("<stdin>", f"{limit:,}"), feed=text
+    )
+    assert "--max-stdin-bytes" in line
+
+
 @pytest.mark.parametrize("device", ["/dev/zero", "fifo"])
 def test_a_device_or_fifo_as_the_config_is_refused(tmp_path, device):
     if device == "fifo":
