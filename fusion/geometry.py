@@ -8,10 +8,11 @@ sensor.  Sensor models are evaluated at those cell centres, as the papers do
 [Ivanjko09] §3.1).
 
 Speed (DESIGN.md §5): cones are cut from precomputed offset templates.
-Readings are grouped by footprint size and heading class; within a group,
-every reading uses the same list of cell offsets, so the whole group is one
-broadcast ``(readings, offsets)`` array computation with no ragged indexing,
-and cells outside the lobe simply get a zero update.  Accumulators carry a
+Readings are grouped by heading class and ordered by reach; a block of a
+group's readings uses the leading cells of one list of cell offsets (sorted
+by distance, cut at the block's farthest reach), so it is one broadcast
+``(readings, offsets)`` array computation with no ragged indexing, and
+cells outside the lobe simply get a zero update.  Accumulators carry a
 margin (``Frame.pad``) as wide as the longest footprint, so no footprint
 needs a bounds check; the margin is cut off when the map is finished.
 """
@@ -27,12 +28,12 @@ import numpy as np
 
 __all__ = ["Grid", "Frame", "ConeBlock", "cone_blocks", "ray_cells", "ray_lengths", "batches", "HEADING_CLASSES"]
 
-#: Heading classes of the cone templates (360 / 32 = 11.25 degrees each).
-HEADING_CLASSES = 32
+#: Heading classes of the cone templates (360 / 64 = 5.625 degrees each).
+HEADING_CLASSES = 64
 #: Footprint radii are rounded up to a multiple of this many cells.
 RADIUS_STEP = 4
 #: Broadcast blocks are cut to about this many (reading, cell) pairs.
-BLOCK_PAIRS = 1 << 16
+BLOCK_PAIRS = 1 << 15
 _HALF_DIAGONAL = math.sqrt(0.5)
 
 
@@ -144,7 +145,7 @@ class ConeBlock:
         return self.base[:, None] + self.offset[None, :]
 
 
-@lru_cache(maxsize=512)
+@lru_cache(maxsize=1024)
 def _template(half_angle: float, radius: int, heading_class: int) -> tuple[np.ndarray, np.ndarray]:
     """Cell offsets (di, dj) that some reading of this class can touch.
 
@@ -181,6 +182,12 @@ def cone_blocks(
     Readings whose sensor is too far outside the grid to touch it must have
     been dropped by the caller (see :meth:`Frame.reach_cells`).
 
+    Readings are grouped by heading class and, within a class, ordered by
+    reach; the class's template cells are ordered by their least distance
+    from the sensor's cell, so each block takes the rows of about
+    :data:`BLOCK_PAIRS` pairs and only the leading template cells its
+    farthest-reaching reading can touch (slices, no copies).
+
     A template's cell offsets are stored rotated into its heading class's
     centre direction, so a block costs two subtractions, one ``arctan2``
     and one ``sqrt`` per (reading, cell) pair: the angle from the sensor
@@ -199,8 +206,7 @@ def cone_blocks(
     fx = (gx - cj) * res  # sensor position inside its cell (m)
     fy = (gy - ci) * res
     base = (ci.astype(np.int64) + frame.pad) * wp + (cj.astype(np.int64) + frame.pad)
-    radius = np.ceil(reach / res).astype(np.int64)
-    radius = -(-radius // RADIUS_STEP) * RADIUS_STEP
+    cells = np.asarray(reach, np.float64) / res  # reach in cells
     width = 2 * math.pi / HEADING_CLASSES
     turns = (yaw + math.pi) / width  # class widths from -pi: any yaw, wrapped or not
     whole = np.floor(turns)
@@ -210,38 +216,68 @@ def cone_blocks(
     cos, sin = np.cos(centres)[heading], np.sin(centres)[heading]
     px = (fx * cos + fy * sin).astype(np.float32)  # sensor offset in the class frame
     py = (fy * cos - fx * sin).astype(np.float32)
-    key = radius * HEADING_CLASSES + heading
-    if key.max(initial=0) < 1 << 16:
-        key = key.astype(np.uint16)  # numpy's stable sort of 16-bit keys is a radix sort: 10x faster
-    order = np.argsort(key, kind="stable")
-    keys, starts = np.unique(key[order], return_index=True)
+    order = _class_then_reach(heading, cells)
+    heading, cells = heading[order], cells[order]
+    keys, starts = np.unique(heading, return_index=True)
     ends = np.append(starts[1:], len(order))
+    # per-reading values in block order, once: a block takes slices (views), not gathers
+    base, px, py, within = base[order], px[order, None], py[order, None], within[order, None]
     for k, a, b in zip(keys.tolist(), starts.tolist(), ends.tolist()):
-        offset, ox, oy = _class_offsets(float(half_angle), k // HEADING_CLASSES, k % HEADING_CLASSES, wp, res)
-        rows = max(1, BLOCK_PAIRS // max(1, len(offset)))
-        for lo in range(a, b, rows):
-            r = order[lo : min(b, lo + rows)]
-            dx = np.subtract(ox[None, :], px[r][:, None])
-            dy = np.subtract(oy[None, :], py[r][:, None])
+        radius = -(-math.ceil(float(cells[a:b].max())) // RADIUS_STEP) * RADIUS_STEP  # the class's farthest reach
+        offset, ox, oy, least = _class_offsets(float(half_angle), radius, k, wp, res)
+        # template cells each reading needs: those no farther than its reach from its cell
+        need = np.maximum.accumulate(np.searchsorted(least, cells[a:b], side="right"))
+        for lo, hi, m in _row_blocks(need, BLOCK_PAIRS):
+            r = slice(a + lo, a + hi)
+            dx = np.subtract(ox[:m], px[r])
+            dy = np.subtract(oy[:m], py[r])
             theta = np.arctan2(dy, dx)
-            theta -= within[r][:, None]
+            theta -= within[r]
             rho = np.multiply(dx, dx, out=dx)
             rho += np.multiply(dy, dy, out=dy)
-            yield ConeBlock(r, base[r], offset, np.sqrt(rho, out=rho), theta)
+            yield ConeBlock(order[r], base[r], offset[:m], np.sqrt(rho, out=rho), theta)
 
 
-@lru_cache(maxsize=512)
+def _class_then_reach(heading: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Reading order by heading class, then by reach: two stable sorts of 16-bit keys (numpy's radix
+    sort, 10x faster than sorting floats).  The reach is quantised to 16 bits, so readings within one
+    quantum keep their order and a block's width is its rows' largest need, not its last row's."""
+    top = float(cells.max(initial=0.0))
+    q = (cells * (65535.0 / top)).astype(np.uint16) if top > 0 else np.zeros(len(cells), np.uint16)
+    by_reach = np.argsort(q, kind="stable")
+    return by_reach[np.argsort(heading[by_reach].astype(np.uint16), kind="stable")]
+
+
+def _row_blocks(need: np.ndarray, pairs: int) -> Iterator[tuple[int, int, int]]:
+    """``(lo, hi, m)`` blocks of rows ``lo:hi`` over the first ``m`` template cells, for rows needing
+    a nondecreasing number ``need`` of cells: as many rows as ``pairs`` holds at the width of the
+    block's first row, then as many as it holds at the width of the last of those (at least one
+    row), so a block holds at most ``pairs`` pairs and its rows' needs differ little."""
+    n = len(need)
+    lo = 0
+    while lo < n:
+        hi = min(n, lo + max(1, pairs // max(1, int(need[lo]))))
+        hi = min(hi, lo + max(1, pairs // max(1, int(need[hi - 1]))))
+        yield lo, hi, int(need[hi - 1])
+        lo = hi
+
+
+@lru_cache(maxsize=1024)
 def _class_offsets(
     half_angle: float, radius: int, heading_class: int, wp: int, res: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A template's flat offsets in a padded frame ``wp`` cells wide, and the centres of its
-    cells (m, seen from the corner of the sensor's cell) in the heading class's frame."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A template's flat offsets in a padded frame ``wp`` cells wide, the centres of its cells (m,
+    seen from the corner of the sensor's cell) in the heading class's frame, and each cell's least
+    distance (cells) from a point of the sensor's cell, by which the cells are sorted."""
     di, dj = _template(half_angle, radius, heading_class)
+    least = np.maximum(0.0, np.hypot(di, dj) - _HALF_DIAGONAL)
+    s = np.argsort(least, kind="stable")
+    di, dj, least = di[s], dj[s], least[s]
     centre = (heading_class + 0.5) * 2 * math.pi / HEADING_CLASSES - math.pi
     x, y = (dj + 0.5) * res, (di + 0.5) * res
     ox = (x * math.cos(centre) + y * math.sin(centre)).astype(np.float32)
     oy = (y * math.cos(centre) - x * math.sin(centre)).astype(np.float32)
-    return di * wp + dj, ox, oy
+    return di * wp + dj, ox, oy, least
 
 
 def _clip_segments(x0, y0, x1, y1, xmin, ymin, xmax, ymax):
