@@ -322,6 +322,9 @@ def bench_text(rows: list[dict]) -> str:
     bincount floor, against bayes and against [Ivanjko09]'s Table 1, its memory, then whether
     each target of :func:`~certgrid.fusion.bench.targets` is met."""
     out = []
+    if rows and rows[0].get("cpu"):
+        flags = ", ".join(rows[0]["cpu_flags"] or ["flags unknown"])
+        out.append(f"machine: {rows[0]['cpu']} ({flags}), {rows[0]['cpus']} CPUs, numpy {rows[0]['numpy']}")
     for r in rows:
         out.append(
             f"{r['method']}: {r['readings_used']} sonar readings, {r['cell_updates']} cell updates "
@@ -340,10 +343,7 @@ def bench_text(rows: list[dict]) -> str:
             f"  update time {r['ms_per_16_readings']:.4f} ms per set of 16 readings, "
             f"{r['us_per_reading']:.2f} us per reading ({seed})"
         )
-        out.append(
-            f"  bare np.bincount of the same pairs {r['bincount_s']:.4f} s; "
-            f"ratio {r['ratio_to_bincount']:.2f}" + (" (target <= 5)" if r["method"] == "bayes" else "")
-        )
+        out.append(f"  bare np.bincount of the same pairs {r['bincount_s']:.4f} s; ratio {r['ratio_to_bincount']:.2f}")
         out.append(
             f"  against a bincount of only the {r['footprint_cells']} pairs with a nonzero update: "
             f"ratio {r['ratio_to_bincount_of_footprint']:.2f}"
