@@ -194,5 +194,7 @@ def test_bench_text_is_what_bench_prints(monkeypatch):
     rows = bench_methods(2000, ["bayes", "fuzzy"], 1)
     monkeypatch.setattr(bench_cli, "bench_methods", lambda *args: rows)
     text = bench_text(rows)
-    assert text.startswith("bayes: ") and text.splitlines()[-1].startswith("fuzzy / bayes = ")
+    lines = text.splitlines()
+    assert lines[0].startswith(f"machine: {rows[0]['cpu']} (") and lines[1].startswith("bayes: ")
+    assert lines[-1].startswith("fuzzy / bayes = ")
     assert CliRunner().invoke(cli, ["bench", "-m", "bayes,fuzzy"]).output == text + "\n"
