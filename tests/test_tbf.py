@@ -193,6 +193,19 @@ def test_chunks_do_not_change_the_map():
     assert a.info["tbf"] == b.info["tbf"]
 
 
+def test_a_scales_the_certainty_and_the_clamp_only_moves_the_threshold():
+    """Eq 38's max and halving are both scale-free, so twice A gives exactly twice every g: A, and the
+    occupancy's clamp min(1, g), only move the threshold a map is read at (the walls TBF finds do not
+    depend on them).  On the sample corridor, every cell and bit for bit (a power of two)."""
+    opts = BuildOptions(method="tbf")
+    one = build_log(str(CORRIDOR), opts)
+    two = build_log(str(CORRIDOR), BuildOptions(method="tbf", sets=(f"method.tbf.A={2 * math.pi * 1e-4!r}",)))
+    g1, g2 = one.layers["certainty"], two.layers["certainty"]
+    assert g1.max() > 1.0  # the clamp is met
+    np.testing.assert_array_equal(g2, 2 * g1)
+    np.testing.assert_array_equal(one.occupancy, np.minimum(g1, np.float32(1)))  # occupancy >= t iff g >= t
+
+
 def test_memory_per_cell():
     assert make().bytes_per_cell() == 5  # g (float32) and the observed mask
 
