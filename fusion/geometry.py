@@ -313,7 +313,14 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     ``np.repeat`` of per-segment values, no gathers) and two slots in the
     walk, the entry cell and the cell of the row change, left empty if the
     row does not change; the empty slots are dropped at the end.
+
+    With the compiled kernel (:mod:`~certgrid.fusion.kernel`) the same walk runs in C, to the
+    same cells: every float64 operation below is repeated there in the same order.
     """
+    from . import kernel  # here, not at the top: kernel stays free of geometry's imports
+
+    if kernel.compiled():
+        return kernel.walk(grid, x0, y0, x1, y1, frame)
     res = grid.resolution
     eps = 1e-9
     W, H = grid.width, grid.height

@@ -206,6 +206,15 @@ def test_random_rays_walk_the_same_cells(seed):
         assert_same_walk(*numpy_and_compiled(x0, y0, x1, y1, frame))
 
 
+@needs_compiled
+def test_ray_cells_runs_the_compiled_walk():
+    rays = hand_made_rays()
+    with kernel.numpy_only(False):
+        compiled = ray_cells(GRID, *rays.T, FRAME)
+    assert_same_walk(compiled, numpy_and_compiled(*rays.T, FRAME)[0])
+    assert not compiled[1].flags.owndata  # a view of the kernel's buffer: the compiled walk ran
+
+
 def test_empty_batch():
     z = np.zeros(0)
     for numpy_path in (True, False):
