@@ -77,6 +77,7 @@ from bench_streaming import LAUNCHER, write_range_mcap  # beside this script
 
 from certgrid.fusion import METHODS
 from certgrid.fusion.bench import CORRIDOR_BOUNDS, synthetic_sonar_log
+from certgrid.fusion.calculus import Calculus
 from certgrid.fusion.parts import keep_freed_memory
 from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map, resolve_sensors
 from certgrid.readers import open_log
@@ -115,6 +116,8 @@ def best_of(fn, repeat: int):
 class TraversalOnly(METHODS["bayes"]):
     """Bayes with its per-scan reduction and update taken out: what placing the beams and
     walking their rays costs by itself, the part no per-scan work can make cheaper."""
+
+    add_rays = Calculus.add_rays  # scan by scan, not bayes's fused integration
 
     def once_per_scan(self, cells, hit):
         return cells[:0], cells[:0]
