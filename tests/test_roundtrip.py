@@ -212,7 +212,8 @@ def test_layer_pictures_read_as_the_map_does(tmp_path, run):
             px, text = np.asarray(im), dict(im.text)
         assert px.shape == (h + LEGEND_HEIGHT, max(w, 96))
         cells = px[:h][::-1]  # north up
-        want = np.rint(255 * ((1 - d[name]) if flip else d[name])).astype(np.uint8)
+        layer = d[name].astype(np.float64)  # the writer's arithmetic: float64, then rounded
+        want = np.rint(255 * ((1 - layer) if flip else layer)).astype(np.uint8)
         assert np.array_equal(cells[seen], want[seen]) and (cells[~seen] == 128).all()
         assert text["certgrid:layer"] == name and text["certgrid:range"] == "0 1"
         bar = px[h + 4]  # the legend's shade, low end on the left
@@ -221,6 +222,7 @@ def test_layer_pictures_read_as_the_map_does(tmp_path, run):
     with Image.open(tmp_path / "corridor.m_empty.png") as im:
         assert np.asarray(im)[:h][::-1][free].mean() > 200  # the free corridor is white, not black
     with Image.open(tmp_path / "corridor.png") as im:  # the occupancy picture is as it was
-        assert np.array_equal(np.asarray(im), np.where(seen, np.rint(255 * (1 - d["occupancy"])), 128)[::-1])
+        occupancy = d["occupancy"].astype(np.float64)
+        assert np.array_equal(np.asarray(im), np.where(seen, np.rint(255 * (1 - occupancy)), 128)[::-1])
     every = {name for calculus in METHODS.values() for name in calculus.layers_doc} | {"conflict"}
     assert every <= set(LAYER_SENSE), every - set(LAYER_SENSE)
