@@ -35,7 +35,8 @@ or free (F); a map cell it calls unknown is never right:
   :func:`~certgrid.analysis.grid.distance_at`), largest and mean ([RiboPinz01] §4
   reports at most 3 cells for Bayes and D-S);
 - ``mahalanobis_cells`` / ``mahalanobis_mean`` / ``mahalanobis_variance``:
-  [ChavezBendtsen] Table 1 (:func:`mahalanobis_figures`).
+  [ChavezBendtsen] Table 1 (:func:`mahalanobis_figures`); ``mahalanobis_gap``:
+  |mean - 2|, which ranks maps (:func:`mahalanobis_gap`).
 
 Values that are undefined (no positive cell, a zero denominator, no wall) are
 ``None``.
@@ -87,6 +88,7 @@ METRICS = (
     "mahalanobis_cells",
     "mahalanobis_mean",
     "mahalanobis_variance",
+    "mahalanobis_gap",
 )
 
 
@@ -119,6 +121,7 @@ class Score:
     mahalanobis_cells: int
     mahalanobis_mean: float | None
     mahalanobis_variance: float | None
+    mahalanobis_gap: float | None
     cells: dict
     pixels: np.ndarray = field(repr=False, default=None)
 
@@ -415,6 +418,7 @@ def score(m: Map, truth: Map, offset: tuple[int, int]) -> dict:
         "wall_distance_mean": float(dist.mean()) if finite else None,
     }
     metrics.update(mahalanobis_figures(np.argwhere(walls), np.column_stack([rows, cols])))
+    metrics["mahalanobis_gap"] = mahalanobis_gap(metrics["mahalanobis_mean"])
     metrics["cells"] = {
         "truth_occupied": n_walls,
         "truth_free": n_free,

@@ -33,6 +33,7 @@ COLUMNS = [
     ("mahalanobis_cells", "occ cells"),
     ("mahalanobis_mean", "D2 mean"),
     ("mahalanobis_variance", "D2 var"),
+    ("mahalanobis_gap", "D2 gap"),
 ]
 
 

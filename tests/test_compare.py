@@ -424,3 +424,11 @@ def test_sample_corridor_bayes_against_its_world(tmp_path):
         "mahalanobis_mean",
     ):
         assert pgm[key] == pytest.approx(npz[key]), key
+
+
+def test_a_map_equal_to_its_truth_has_no_mahalanobis_gap():
+    """[ChavezBendtsen]'s mean is 2 for a map identical to its reference, so its gap from 2 is 0."""
+    world = str(Path(__file__).resolve().parents[1] / "sample_logs" / "corridor_world.yaml")
+    [same] = compare_maps([world], truth=world)
+    assert same.mahalanobis_mean == pytest.approx(2.0) and same.mahalanobis_gap == pytest.approx(0.0, abs=1e-9)
+    assert same.to_dict()["mahalanobis_gap"] == same.mahalanobis_gap
