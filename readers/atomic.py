@@ -168,6 +168,9 @@ def check_target(
             raise InputError(path, why)
     if not overwrite:
         raise InputError(path, "already exists (use overwrite to replace it)", params=("overwrite",))
+    if not folder and os.path.isfile(path) and not os.stat(path).st_mode & stat.S_IWUSR:
+        # a read-only file (a data set's own picture, say) is not an output to replace, even for root
+        raise InputError(path, "is read-only; overwrite replaces only files its owner may write (chmod u+w it)")
 
 
 def check_targets(

@@ -125,6 +125,18 @@ def test_atomic_outputs_refuse_before_writing_anything(tmp_path):
     assert (tmp_path / "keep.csv").read_text() == "mine\n" and os.listdir(tmp_path / "dir") == []
 
 
+def test_overwrite_never_replaces_a_read_only_file(tmp_path):
+    """A data set's own picture, read-only, beside the log: refused even with overwrite (and as root)."""
+    mine, theirs = tmp_path / "run.yaml", tmp_path / "run.png"
+    mine.write_text("old\n")
+    theirs.write_bytes(b"published")
+    theirs.chmod(0o444)
+    with pytest.raises(InputError, match=r"run.png: is read-only; overwrite replaces only files its owner may write"):
+        atomic.write_outputs([(str(mine), b"new\n"), (str(theirs), b"x")], overwrite=True)
+    assert mine.read_text() == "old\n" and theirs.read_bytes() == b"published"
+    assert sorted(files_in(tmp_path)) == ["run.png", "run.yaml"]
+
+
 def test_missing_folders_are_made_and_removed_again_if_the_set_fails(tmp_path, monkeypatch):
     target = tmp_path / "a" / "b" / "map.pgm"
     atomic.write_outputs([(str(target), b"P5")], overwrite=False)
