@@ -253,7 +253,8 @@ def build(
     bar = _progress_bar if not quiet and options.jobs == 1 and not options.in_parts else None
     # readable: a worker the system killed; closed: an interrupt stops the workers at once
     with readable_errors(), contextlib.closing(run_jobs(todo, options, render, progress=bar)) as outcomes:
-        failed = sum(not _say(outcome, overwrite, quiet, note) for outcome in outcomes)
+        said: set[str] = set()  # a log's error once, not once for each method
+        failed = sum(not _say(outcome, overwrite, quiet, note, said) for outcome in outcomes)
     if failed:
         if len(todo) > 1:
             click.echo(f"certgrid: {failed} of {len(todo)} maps failed", err=True)
@@ -275,7 +276,7 @@ def _progress_bar(label: str, total: int | None):
     )
 
 
-def _say(outcome: Outcome, overwrite: bool, quiet: bool, note: str) -> bool:
+def _say(outcome: Outcome, overwrite: bool, quiet: bool, note: str, said: set[str]) -> bool:
     """Write one map's files, here, in certgrid's own process, and say how it went (its warnings
     even with -q: a warning is not progress); whether it was written."""
     info, err = outcome.info, outcome.error
@@ -294,7 +295,9 @@ def _say(outcome: Outcome, overwrite: bool, quiet: bool, note: str) -> bool:
             err=True,
         )
     elif err is not None:
-        click.echo(f"certgrid: {cli_message(err)}", err=True)
+        if (line := f"certgrid: {cli_message(err)}") not in said:
+            said.add(line)
+            click.echo(line, err=True)
     elif not quiet:
         click.echo(
             f"{report_summary(info, outcome.job.method, reason=reason_words)}; wrote {', '.join(outcome.files)}"

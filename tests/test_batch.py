@@ -47,6 +47,16 @@ def test_a_failing_log_is_reported_and_the_others_still_build(tmp_path, run, job
     assert files_in(out) == ["a.npz", "b.npz"]  # nothing for the bad log, no partial file
 
 
+def test_a_missing_log_is_said_once_for_all_its_methods(tmp_path, run):
+    missing = tmp_path / "runs" / "*.bag"  # a shell glob that matched nothing
+    res = run("build", missing, "-m", "bayes,dempster,fuzzy", "-o", f"{tmp_path}/maps/")
+    assert res.exit_code == 1
+    assert res.stderr.strip().splitlines() == [
+        f"certgrid: {missing}: no such file or folder",
+        "certgrid: 3 of 3 maps failed",
+    ]
+
+
 def test_batch_usage_errors(tmp_path, run):
     a, b = two_logs(tmp_path)
     res = run("build", a, "-m", "bayes,fuzzy", "-o", tmp_path / "stem")
