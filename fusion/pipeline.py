@@ -151,7 +151,7 @@ def resolve_sensors(
     ``shared`` across logs (then :func:`table_warnings` says so); without
     ``require`` (for ``certgrid info``) such sensors are returned incomplete.
     """
-    out = []
+    out, unplaced = [], []
     for s in found:
         conf = next((c for c in configured if _matches(c, s)), None)
         merged = s
@@ -173,8 +173,10 @@ def resolve_sensors(
             if kind in CONE_KINDS and merged.half_angle is None:
                 missing.append("half_angle")
             if missing:
-                raise unconfigured(s, missing, where, config_name)
+                unplaced.append((s, missing))
         out.append(merged)
+    if unplaced:
+        raise unconfigured(unplaced, where, config_name)
     if require and found and not shared:  # a log without sensors is refused for that, by the caller
         if unmatched := unmatched_tables(found, configured):
             c = unmatched[0]
@@ -211,23 +213,35 @@ def _preset_places(name: str) -> bool:
     return any(name == p.name for make in ROBOTS.values() for p in make())
 
 
-def unconfigured(s: Sensor, missing: list[str], where: str, config_name: str | None) -> InputError:
-    """The error for a sensor the log names but nothing places: it names the config keys (and the
-    parameters) that would, and ``robot=NAME`` only where a preset has a sensor of that name."""
+def _listed(words: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
+
+
+def unconfigured(unplaced: list[tuple[Sensor, list[str]]], where: str, config_name: str | None) -> InputError:
+    """The error for the sensors the log names but nothing places (each with the fields it lacks):
+    one line naming them all, the config keys (and the parameters) that would place them, and
+    ``robot=NAME`` only where a preset has a sensor of that name."""
+    s, missing = unplaced[0]
     names = ", ".join({"yaw": "yaw_deg", "half_angle": "half_angle_deg"}.get(k, k) for k in missing)
-    seen = f" ({s.source['name']})" if "name" in s.source else ""
-    fixes = [f"add {names} to a [sensors.{toml_key(s.name)}] table"]
+    alike = [u for u, m in unplaced if m == missing]  # the sensors that lack the same fields
+    tables = _listed([f"[sensors.{toml_key(u.name)}]" for u in alike])
+    fixes = [f"add {names} to a {tables} table" if len(alike) == 1 else f"add {names} to {tables} tables"]
     params = []
     if missing == ["max_range"]:
         fixes.append("give max_range=M for every sensor")
         params.append("max_range=M")
-    if _preset_places(s.name):
+    if any(_preset_places(u.name) for u in alike):
         fixes.append("use robot=NAME")
         params.append("robot")
+    seen = f" ({s.source['name']})" if "name" in s.source else ""
+    who = f"sensor '{s.name}'{seen} is" if len(alike) == 1 else f"sensors {_listed([repr(u.name) for u in alike])} are"
+    more = len(unplaced) - len(alike)
+    others = f"; {more} more sensor{'s' if more > 1 else ''} lack other fields (certgrid info)" if more else ""
     return InputError(
         where,
-        f"sensor '{s.name}'{seen} is not configured: neither the log nor {config_name or 'a config'} "
-        f"gives its {names} ({', or '.join(fixes)})",
+        f"{who} not configured: neither the log nor {config_name or 'a config'} "
+        f"gives {'its' if len(alike) == 1 else 'their'} {names} ({', or '.join(fixes)}){others}",
         params=tuple(params),
     )
 

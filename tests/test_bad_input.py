@@ -537,7 +537,7 @@ def _(tmp, out):
         for r in rr.recording(rr.ROS2)
     ]
     log = rr.write_mcap(tmp / "run.mcap", recs)
-    return Bad(build(log, out), log, ("sensor 'sonar0'", "gives its half_angle_deg"))
+    return Bad(build(log, out), log, ("sensors 'sonar0' and 'sonar1'", "gives their half_angle_deg"))
 
 
 @case("mcap: Range max_range NaN and no config")
@@ -560,7 +560,7 @@ def _(tmp, out):
         for r in rr.recording(rr.ROS2)
     ]
     log = rr.write_mcap(tmp / "run.mcap", recs)
-    return Bad(build(log, out), log, ("sensor 'sonar0'", "gives its max_range"))
+    return Bad(build(log, out), log, ("sensors 'sonar0' and 'sonar1'", "gives their max_range"))
 
 
 @case("bag2: --topics selects a custom message type (no decoder for it)")

@@ -170,13 +170,16 @@ needs_tiago = pytest.mark.skipif(
 
 
 @needs_tiago
-@pytest.mark.parametrize("bag, sensor", [("sonar.bag", "base_sonar_01_link"), ("scan_lidar.bag", "base_laser_link")])
-def test_tiago_bags_without_tf_ask_for_the_mount(bag, sensor, run, tmp_path):
-    """The bags hold no /tf: with no options, one line naming the table that places the sensor."""
+@pytest.mark.parametrize(
+    "bag, sensors",
+    [("sonar.bag", [f"base_sonar_0{k}_link" for k in (1, 2, 3)]), ("scan_lidar.bag", ["base_laser_link"])],
+)
+def test_tiago_bags_without_tf_ask_for_the_mount(bag, sensors, run, tmp_path):
+    """The bags hold no /tf: with no options, one line naming the tables that place every sensor."""
     res = run("build", TIAGO / bag, "-o", f"{tmp_path}/")
     assert res.exit_code == 1
     (line,) = res.stderr.splitlines()
-    assert f"sensor '{sensor}'" in line and f"[sensors.{sensor}]" in line and "x, y, yaw_deg" in line
+    assert all(f"'{s}'" in line and f"[sensors.{s}]" in line for s in sensors) and "x, y, yaw_deg" in line
     assert "--robot" not in line  # no preset has these sensors
     assert not list(tmp_path.iterdir())
 
