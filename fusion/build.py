@@ -23,6 +23,7 @@ import numpy as np
 
 from certgrid.readers.base import (
     CLOCK_JUMPS,
+    CONE_KINDS,
     JUMP_DROPPED,
     MAX_COORD,
     MAX_TIME,
@@ -124,8 +125,8 @@ def _digest(path: str | None) -> dict:
 def report_info(result: MapResult, prepared: PreparedBuild) -> dict:
     """What the report adds to ``build_map``'s ``info``: what the reader left out (or put back in
     time order), the version, the inputs with their SHA-256, the config, the presets, decay,
-    snapshot times, the resolved sensors, memory, the map's frame, the pose source and the laser
-    kernel that ran (``"compiled"`` or ``"numpy"``).
+    snapshot times, the resolved sensors, memory, the map's frame, the pose source and the ray
+    kernel that ran (``"compiled"`` or ``"numpy"``; None for a map of cone sensors only).
     ``grid_bytes`` and ``bytes_per_cell`` move from ``result.info`` into ``memory``."""
     log, o = prepared.log, prepared.options
     return {
@@ -148,7 +149,8 @@ def report_info(result: MapResult, prepared: PreparedBuild) -> dict:
         "frame": log.frame,
         "pose_source": log.pose_source,
         "time_stamps": log.time_stamps,
-        "kernel": kernel.name(),  # the laser kernel that ran: "compiled" or "numpy" (docs/install.md)
+        # the ray kernel that ran: "compiled" or "numpy" (docs/install.md); None without ray readings
+        "kernel": kernel.name() if any(s.kind not in CONE_KINDS for s in prepared.sensors) else None,
         "warnings": [
             *log.warnings,
             *track_warnings(log.poses),

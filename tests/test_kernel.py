@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import REALDATA, SAMPLES, STEREO
+from conftest import CORRIDOR, REALDATA, SAMPLES, STEREO
 
 from certgrid.fusion import METHODS, kernel
 from certgrid.fusion.build import BuildOptions, build_log
@@ -303,3 +303,5 @@ def test_report_says_which_kernel_ran(tmp_path, monkeypatch):
         r = CliRunner().invoke(cli, ["build", str(STEREO), "-f", "json", "-q", "-o", str(stem)])
         assert r.exit_code == 0, r.output
         assert json.loads(stem.with_suffix(".json").read_text())["kernel"] == want
+    sonar = CliRunner().invoke(cli, ["build", str(CORRIDOR), "-f", "json", "-q", "-o", str(tmp_path / "sonar")])
+    assert sonar.exit_code == 0 and json.loads((tmp_path / "sonar.json").read_text())["kernel"] is None
