@@ -44,6 +44,7 @@ from __future__ import annotations
 import bz2
 import importlib
 import os
+import re
 import sqlite3
 import struct
 import tempfile
@@ -144,6 +145,7 @@ def _message(err: BaseException) -> str:
     text = " ".join(str(a) for a in err.args) if err.args else type(err).__name__
     if text.startswith("Bag is not indexed"):
         return "never finalised: the bag has no index, as a recording cut off; rosbag reindex writes one"
+    text = re.sub(r"""\((['"])(.*?)\1,?\)""", r"\2", text)  # rosbags quotes its causes as tuples: ('why',)
     return text.splitlines()[0] if text.strip() else type(err).__name__
 
 

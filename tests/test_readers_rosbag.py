@@ -181,3 +181,12 @@ def test_tiago_scan_and_odometry_bags():
     assert odom.poses.x[0] == pytest.approx(-0.008513779239737182)
     assert odom.poses.yaw[0] == pytest.approx(2 * math.atan2(-0.49217862625638675, 0.8704942273538498))
     assert np.all(np.diff(odom.poses.time) >= 0)
+
+
+def test_rosbags_causes_are_said_as_text_not_as_tuples():
+    from rosbags.rosbag1 import ReaderError
+
+    from certgrid.readers.rosbag import _message
+
+    err = ReaderError("Bag index looks damaged: %s" % (("Header could not be read from file.",),))
+    assert _message(err) == "Bag index looks damaged: Header could not be read from file."
