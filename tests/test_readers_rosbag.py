@@ -188,5 +188,5 @@ def test_rosbags_causes_are_said_as_text_not_as_tuples():
 
     from certgrid.readers.rosbag import _message
 
-    err = ReaderError("Bag index looks damaged: %s" % (("Header could not be read from file.",),))
+    err = ReaderError(f"Bag index looks damaged: {('Header could not be read from file.',)}")  # as rosbags says it
     assert _message(err) == "Bag index looks damaged: Header could not be read from file."
