@@ -15,6 +15,7 @@ lines a person reads.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 
 import numpy as np
@@ -245,9 +246,10 @@ def describe_text(d: dict, *, reason: Callable[[str], str] = str, source: Callab
         more = f" ({t['readings']} readings)" if "readings" in t else ""
         why = f": {reason(t['why'])}" if t.get("why") else ""
         zero = f"; {t['stamp_zero']} with a zero stamp (log time used)" if t.get("stamp_zero") else ""
-        out.append(f"  {t['topic']}  {t['type']}  {t['count']} messages -> {use}{more}{why}{zero}")
+        count = f"{t['count']} message{'' if t['count'] == 1 else 's'}"
+        out.append(f"  {t['topic']}  {t['type']}  {count} -> {use}{more}{why}{zero}")
     out.append(f"sensors ({len(d['sensors'])}):")
-    for s in d["sensors"]:
+    for s in sorted(d["sensors"], key=lambda s: _natural(s["name"])):
         at = ", ".join(f"{k} {s[k]}" for k in ("topic", "frame_id") if k in s)
         out.append(
             f"  {s['name']}: {s.get('kind', 'kind unknown')}, {s['readings']} readings" + (f" ({at})" if at else "")
@@ -289,6 +291,11 @@ def describe_text(d: dict, *, reason: Callable[[str], str] = str, source: Callab
         out.append(f"reordered: {d['reordered']} readings after a clock jump back, sorted into time order")
     out.extend(f"warning: {w}" for w in d["warnings"] if not w.startswith("time stamps unusable"))
     return "\n".join(out)
+
+
+def _natural(name: str) -> list:
+    """A sort key that orders ``sonar2`` before ``sonar10``."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
 
 
 def methods_text(docs: list[dict], *, option: Callable[[str], str] = str) -> str:

@@ -150,7 +150,8 @@ class Decoded:
 
 def _msg_times(stamp: np.ndarray, log_s: np.ndarray) -> tuple[np.ndarray, int]:
     zero = stamp == 0
-    return np.where(zero, log_s, stamp), int(zero.sum())
+    # counted where the log time says otherwise: a recording that starts at 0 has stamp 0 at its start
+    return np.where(zero, log_s, stamp), int((zero & (log_s != 0)).sum())
 
 
 def _first_params(frame: np.ndarray, frames: list[str], params: Callable[[int], dict]) -> list[dict]:

@@ -161,7 +161,8 @@ class FirstPass:
     def _time(self, topic: Topic, header, log_s: float) -> float:
         t = stamp_seconds(header)
         if t == 0:
-            self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + 1
+            if log_s != 0:  # a recording that starts at 0 has stamp 0 at its start
+                self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + 1
             return log_s
         return t
 
@@ -186,8 +187,8 @@ class FirstPass:
     ) -> None:
         """:meth:`_pose` for a block's columns."""
         zero = stamp == 0
-        if zero.any():
-            self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + int(zero.sum())
+        if (zero & (log_s != 0)).any():  # a recording that starts at 0 has stamp 0 at its start
+            self.stamp_zero[topic.name] = self.stamp_zero.get(topic.name, 0) + int((zero & (log_s != 0)).sum())
         t = np.where(zero, log_s, stamp)
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(yaw) & (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD)  # False for NaN

@@ -28,7 +28,7 @@ def test_info_text_for_an_mcap(tmp_path):
     assert "format: mcap (reader mcap" in out
     assert "time span: 100.000 .. 102.750 s (duration 2.750 s)" in out
     assert "/scan  sensor_msgs/LaserScan  6 messages -> readings (29 readings)" in out
-    assert "/tf_static  tf2_msgs/TFMessage  1 messages -> mounts" in out
+    assert "/tf_static  tf2_msgs/TFMessage  1 message -> mounts" in out
     assert "sonar0: sonar, 6 readings (topic /sonar, frame_id sonar0)" in out
     assert "mount: x 0.125 m, y 0.0625 m, yaw 28.65 deg (0.5 rad)  [tf_static base_link -> sonar0]" in out
     assert "lobe: half-angle 14.32 deg (0.25 rad)  [log /sonar (field_of_view / 2)]" in out
@@ -198,3 +198,11 @@ def test_bench_text_is_what_bench_prints(monkeypatch):
     assert lines[0].startswith(f"machine: {rows[0]['cpu']} (") and lines[1].startswith("bayes: ")
     assert lines[-1].startswith("fuzzy / bayes = ")
     assert CliRunner().invoke(cli, ["bench", "-m", "bayes,fuzzy"]).output == text + "\n"
+
+
+def test_info_lists_sensors_in_natural_order_and_no_zero_stamps_at_a_recording_start():
+    """sonar2 before sonar10; a recording that starts at time 0 has stamp 0 there, which is no defect."""
+    out = describe_text(describe_log(str(Path(__file__).resolve().parents[1] / "sample_logs" / "corridor.bag")))
+    names = [line.split(":")[0].strip() for line in out.splitlines() if line.startswith("  sonar")]
+    assert names == [f"sonar{k}" for k in range(16)]
+    assert "zero stamp" not in out
