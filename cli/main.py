@@ -188,8 +188,8 @@ def parse_methods(ctx, param, value) -> tuple[str, ...]:
 @click.option(
     "--strict",
     is_flag=True,
-    help="A map with warnings (one pose or time for many scans, most readings no-returns, almost no "
-    "occupied cells, poses that jump) is an error: not written, exit 1.",
+    help="A map with warnings (time stamps unusable, one pose or time for many scans, most readings "
+    "no-returns, almost no occupied cells, poses that jump) is an error: not written, exit 1.",
 )
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
 def build(
