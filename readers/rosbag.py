@@ -327,6 +327,17 @@ def _expand(data: bytes, budget: int, keep: int) -> tuple[list[bytes] | None, in
 _HEADER_LIMIT = 1 << 20
 
 
+def header_fields(header: bytes) -> dict[bytes, bytes]:
+    """A ROS 1 record header's ``name=value`` fields (each a u32 length, then the bytes)."""
+    fields, at = {}, 0
+    while at + 4 <= len(header):
+        (n,) = struct.unpack_from("<I", header, at)
+        name, _, value = header[at + 4 : at + 4 + n].partition(b"=")
+        fields[name] = value
+        at += 4 + n
+    return fields
+
+
 def _chunk_head(f, pos: int) -> tuple[str, int]:
     """The compression and stated uncompressed size of the ROS 1 chunk record at ``pos``
     (bag format 2.0: header length u32, then fields of u32 length and ``name=value``)."""
@@ -334,13 +345,7 @@ def _chunk_head(f, pos: int) -> tuple[str, int]:
     (length,) = struct.unpack("<I", f.read(4))
     if length > _HEADER_LIMIT:
         raise ValueError(f"the chunk header at byte {pos} claims {length} bytes")
-    header = f.read(length)
-    fields, at = {}, 0
-    while at + 4 <= len(header):
-        (n,) = struct.unpack_from("<I", header, at)
-        name, _, value = header[at + 4 : at + 4 + n].partition(b"=")
-        fields[name] = value
-        at += 4 + n
+    fields = header_fields(f.read(length))
     size = fields.get(b"size", b"")
     if len(size) != 4:
         raise ValueError(f"the chunk header at byte {pos} has no size")

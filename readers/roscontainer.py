@@ -26,7 +26,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from .mcaplog import _MCAP_ERRORS, MAGIC
-from .rosbag import KNOWN_VERSION, ROS1_MAGIC, _bag_folder, bag_metadata, storage_files
+from .rosbag import KNOWN_VERSION, ROS1_MAGIC, _bag_folder, bag_metadata, header_fields, storage_files
 
 __all__ = ["container_info"]
 
@@ -61,17 +61,6 @@ def _mcap_info(path: str) -> dict:
     return info
 
 
-def _fields(header: bytes) -> dict[bytes, bytes]:
-    """A ROS 1 record header's ``name=value`` fields."""
-    fields, at = {}, 0
-    while at + 4 <= len(header):
-        (n,) = struct.unpack_from("<I", header, at)
-        name, _, value = header[at + 4 : at + 4 + n].partition(b"=")
-        fields[name] = value
-        at += 4 + n
-    return fields
-
-
 def _record(f) -> tuple[dict, int] | None:
     """The fields of the ROS 1 record at the file's position and its data length (skipped), or None at the end."""
     head = f.read(4)
@@ -80,7 +69,7 @@ def _record(f) -> tuple[dict, int] | None:
     (length,) = struct.unpack("<I", head)
     if length > 1 << 20:
         return None  # not a record header: corrupt, stop listing
-    fields = _fields(f.read(length))
+    fields = header_fields(f.read(length))
     raw = f.read(4)
     if len(raw) < 4:
         return None

@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import ros_recording as rr
+from limited import assert_refused, run_child
 
 from certgrid import build_map
 from certgrid.fusion.describe import describe_log, describe_text
@@ -251,34 +249,8 @@ def test_zstd_message_over_the_limit_is_refused(tmp_path):
     assert "topic /scan" in str(err.value)
 
 
-#: The bomb's child process: its address-space limit, wall-clock limit and the peak it may reach.
-MEMORY_LIMIT, TIME_LIMIT, PEAK_LIMIT = 1536 << 20, 60, 400 << 20
+#: A message bomb expands to this many bytes, twice the child's memory.
 BOMB = 3 << 30
-CHILD = """\
-import resource, sys
-resource.setrlimit(resource.RLIMIT_AS, ({limit}, {limit}))
-code = 0
-try:
-    if sys.argv[1] == "cli":
-        from certgrid.cli.main import main
-        sys.argv = ["certgrid", *sys.argv[2:]]
-        try:
-            main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-    else:
-        from certgrid.readers import InputError, open_log
-        try:
-            for _ in open_log(sys.argv[2]).chunks():
-                pass
-        except InputError as e:
-            print(e, file=sys.stderr)
-            code = 1
-finally:
-    with open("/proc/self/status") as f:
-        print(next(line.split()[1] for line in f if line.startswith("VmHWM:")))
-sys.exit(code)
-"""
 
 
 @pytest.mark.parametrize("mode", ["cli", "open"])
@@ -287,21 +259,10 @@ def test_zstd_message_bomb_is_refused_within_seconds_and_little_memory(tmp_path,
     folder = rr.write_bag2(tmp_path / "room", rr.room_recording(rr.ROS2), per_message=True)
     rr.plant_message(folder, "/scan", rr.zstd_bomb(BOMB))
     args = ["build", str(folder), "-o", str(tmp_path / "out" / "map")] if mode == "cli" else [str(folder)]
-    start = time.monotonic()
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD.format(limit=MEMORY_LIMIT), mode, *args],
-        capture_output=True,
-        text=True,
-        timeout=TIME_LIMIT,
-        stdin=subprocess.DEVNULL,
+    line = assert_refused(
+        run_child(mode, *args), folder, "a message expands past the limit of 1073741824 bytes", seconds=30
     )
-    seconds, peak = time.monotonic() - start, int(proc.stdout.split()[-1]) * 1024
-    lines = proc.stderr.strip().splitlines()
-    assert proc.returncode == 1 and len(lines) == 1, proc.stderr[-2000:]
-    assert str(folder) in lines[0] and "a message expands past the limit of 1073741824 bytes" in lines[0], lines[0]
-    assert ("--max-chunk-bytes" if mode == "cli" else "max_chunk_bytes") in lines[0]
-    assert peak < PEAK_LIMIT, f"peak {peak >> 20} MiB"
-    assert seconds < 30, f"{seconds:.1f} s"
+    assert ("--max-chunk-bytes" if mode == "cli" else "max_chunk_bytes") in line
     assert not (tmp_path / "out").exists()
 
 
