@@ -24,7 +24,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from certgrid.readers.base import CONE_KINDS, MAX_CELLS, OUTSIDE_WINDOW, InputError, Log, ParamName, Sensor, wrap_angle
+from certgrid.readers.base import (
+    CONE_KINDS,
+    MAX_CELLS,
+    OUTSIDE_WINDOW,
+    InputError,
+    Log,
+    ParamName,
+    Sensor,
+    is_level,
+    rotation_rpy,
+    wrap_angle,
+)
 from certgrid.readers.config import MAX_RESOLUTION, TABLE, toml_key
 from certgrid.readers.presets import ROBOTS
 
@@ -46,7 +57,29 @@ __all__ = [
 ]
 
 #: Sensor fields a config table may set, overriding what the log says.
-CONFIGURABLE = ("kind", "x", "y", "yaw", "half_angle", "min_range", "max_range", "model", "no_return", "gate", "sigma")
+CONFIGURABLE = (
+    "kind",
+    "x",
+    "y",
+    "yaw",
+    "half_angle",
+    "min_range",
+    "max_range",
+    "model",
+    "no_return",
+    "gate",
+    "sigma",
+    "z",
+    "roll",
+    "pitch",
+    "z_min",
+    "z_max",
+)
+#: What readings whose end point lies below ``z_min`` or above ``z_max`` (robot frame) are counted as.
+OUTSIDE_BAND = "end point outside the height band (z_min/z_max)"
+#: A scan plane (or beam fan) whose normal is further than this from vertical (deg) cannot be
+#: projected into the map plane: its beams would run up and down, not across the room.
+MAX_TILT_DEG = 60.0
 #: Default position uncertainty of a stereo / depth point (m): half a 10 cm cell.
 DEFAULT_POINT_SIGMA = 0.05
 #: What a reading at or beyond max range does by default, by sensor kind.  A laser's no-return
@@ -169,6 +202,8 @@ def resolve_sensors(
             fill["half_angle"] = 0.0
         merged = merged.merged({k: v for k, v in fill.items() if getattr(merged, k) is None}, "default")
         if require:
+            if why := steep_mount(merged):
+                raise InputError(merged.source.get("roll") or merged.source.get("pitch") or where, why)
             missing = [k for k in ("kind", "x", "y", "yaw", "max_range") if getattr(merged, k) is None]
             if kind in CONE_KINDS and merged.half_angle is None:
                 missing.append("half_angle")
@@ -182,6 +217,22 @@ def resolve_sensors(
             c = unmatched[0]
             raise InputError(c.source[TABLE], f"{_unmatched(c, found, where)}; {SHARED_HINT}")
     return out
+
+
+def steep_mount(sensor: Sensor) -> str | None:
+    """Why a sensor's mount cannot be projected into the map plane (its scan plane tilted more
+    than :data:`MAX_TILT_DEG` from level), or None.  A cloud's points are 3-D: any mount works."""
+    if sensor.kind == "points" or is_level(sensor.roll, sensor.pitch):
+        return None
+    normal_z = math.cos(sensor.roll or 0.0) * math.cos(sensor.pitch or 0.0)
+    if abs(normal_z) >= math.cos(math.radians(MAX_TILT_DEG)):
+        return None
+    tilt = math.degrees(math.acos(min(1.0, abs(normal_z))))
+    return (
+        f"sensor '{sensor.name}' has its scan plane {tilt:.0f} deg from level "
+        f"(roll {math.degrees(sensor.roll or 0.0):g} deg, pitch {math.degrees(sensor.pitch or 0.0):g} deg): "
+        f"a plane that steep cannot be projected into the map plane (at most {MAX_TILT_DEG:g} deg)"
+    )
 
 
 def unmatched_tables(found: list[Sensor], configured: list[Sensor]) -> list[Sensor]:
@@ -412,6 +463,13 @@ def _place(
     counts.no_returns += int(beyond.sum())
     counts.drop("no return (at or beyond max range)", int((beyond & ~clear).sum()))
     keep = inside & ~below & ~(beyond & ~clear)
+    planar = _projected(sensors, chunk, np.where(beyond, rmax, r), beyond)
+    if planar is not None:
+        reach, bearing, outside = planar
+        counts.drop(OUTSIDE_BAND, int((keep & outside).sum()))
+        keep &= ~outside
+    else:
+        bearing = chunk.bearing.astype(np.float64)
     c, s = np.cos(ryaw), np.sin(ryaw)
     sx = rx + c * mx - s * my
     sy = ry + s * mx + c * my
@@ -430,8 +488,8 @@ def _place(
         return None
     counts.used += len(idx)
     occupied = ~beyond[idx]
-    rng = np.where(occupied, r[idx], rmax[idx]).astype(np.float32)
-    yaw = wrap_angle(ryaw[idx] + myaw[idx] + chunk.bearing[idx].astype(np.float64))
+    rng = np.where(occupied, r[idx], rmax[idx]).astype(np.float32) if planar is None else reach[idx]
+    yaw = wrap_angle(ryaw[idx] + myaw[idx] + bearing[idx])
     return Beams(
         chunk.time[idx],
         chunk.sensor[idx],
@@ -442,6 +500,57 @@ def _place(
         occupied,
         None if chunk.sigma is None else chunk.sigma[idx],
     )
+
+
+def _solid(s: Sensor) -> bool:
+    """Whether a sensor's readings need the 3-D projection: a tilted mount or a height band."""
+    return not is_level(s.roll, s.pitch) or s.z_min is not None or s.z_max is not None
+
+
+def _projected(sensors: list[Sensor], chunk, reach: np.ndarray, beyond: np.ndarray):
+    """Readings of 3-D mounts projected into the map plane, or None if no sensor needs it.
+
+    A reading's end point in the sensor frame, ``(r cos b, r sin b, z)`` (``z``: a cloud
+    point's own height, else 0; ``r``: ``reach``, the range or, for a no-return, the max
+    range), is turned by the mount's roll and pitch (its yaw is added later, with the pose's)
+    and raised by its height.  Returns float32 planar reaches (``reach`` projected), float64 bearings from the
+    sensor's projected origin, and which readings' end points (returns only: a no-return has
+    none) lie outside their sensor's ``z_min`` / ``z_max`` band.  An upside-down mount (roll
+    pi, pitch 0) mirrors the bearings exactly."""
+    solid = np.array([_solid(s) for s in sensors])
+    rows = np.flatnonzero(solid[chunk.sensor])
+    if not len(rows):
+        return None
+    out = reach.astype(np.float32)
+    bearing = chunk.bearing.astype(np.float64)
+    outside = np.zeros(len(chunk), bool)
+    sid = chunk.sensor[rows]
+    b = bearing[rows]
+    px, py = reach[rows] * np.cos(b), reach[rows] * np.sin(b)
+    pz = np.zeros(len(rows)) if getattr(chunk, "z", None) is None else chunk.z[rows].astype(np.float64)
+    rot = np.stack([rotation_rpy(s.roll or 0.0, s.pitch or 0.0, 0.0) for s in sensors])[sid]
+    flip = np.array([_flipped(s) for s in sensors])[sid]
+    level = np.array([is_level(s.roll, s.pitch) for s in sensors])[sid]
+    qx = rot[:, 0, 0] * px + rot[:, 0, 1] * py + rot[:, 0, 2] * pz
+    qy = rot[:, 1, 0] * px + rot[:, 1, 1] * py + rot[:, 1, 2] * pz
+    qz = rot[:, 2, 0] * px + rot[:, 2, 1] * py + rot[:, 2, 2] * pz
+    exact = flip | level  # no turn out of the plane: range and bearing as read (mirrored)
+    planar_r = np.where(exact, reach[rows], np.hypot(qx, qy))
+    planar_b = np.where(level, b, np.where(flip, -b, np.arctan2(qy, qx)))
+    qz = np.where(level, pz, np.where(flip, -pz, qz))
+    height = np.array([s.z or 0.0 for s in sensors])[sid] + qz
+    lo = np.array([-np.inf if s.z_min is None else s.z_min for s in sensors])[sid]
+    hi = np.array([np.inf if s.z_max is None else s.z_max for s in sensors])[sid]
+    with np.errstate(over="ignore"):
+        out[rows] = planar_r.astype(np.float32)
+    bearing[rows] = planar_b
+    outside[rows] = ~beyond[rows] & ((height < lo) | (height > hi))
+    return out, bearing, outside
+
+
+def _flipped(s: Sensor) -> bool:
+    """Whether a mount is upside down and otherwise level: roll pi, pitch 0."""
+    return abs(s.pitch or 0.0) <= 1e-12 and abs(abs(s.roll or 0.0) - math.pi) <= 1e-12
 
 
 def method_params(calculus, sensors: list[Sensor], given: dict, where: str) -> list[dict]:

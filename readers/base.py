@@ -45,6 +45,9 @@ __all__ = [
     "wrap_angle",
     "compose_se2",
     "invert_se2",
+    "rotation_rpy",
+    "rpy_of",
+    "is_level",
 ]
 
 SENSOR_KINDS = ("sonar", "infrared", "laser", "points")
@@ -126,7 +129,10 @@ def certgrid_version() -> str:
 class Sensor:
     """One range sensor.  Fields a log does not tell are ``None``.
 
-    ``x, y, yaw`` is the mount in the robot frame, ``half_angle`` the half
+    ``x, y, yaw`` is the mount in the robot frame, ``z, roll, pitch`` the rest of
+    a 3-D mount (``None``: 0; the rotation is ``Rz(yaw) Ry(pitch) Rx(roll)``, see
+    :func:`rotation_rpy`), ``z_min, z_max`` the band of heights in the robot frame
+    whose end points are kept (``None``: unbounded), ``half_angle`` the half
     opening of the lobe (0 for a ray), ``source`` says where each value came
     from (``{"x": "config", "half_angle": "log"}``) for ``certgrid info``.
     """
@@ -145,6 +151,11 @@ class Sensor:
     no_return: str | None = None
     gate: bool | None = None
     sigma: float | None = None  # points: std. dev. (m) of a point's position ([ChavezBendtsen] §3.3)
+    z: float | None = None
+    roll: float | None = None
+    pitch: float | None = None
+    z_min: float | None = None
+    z_max: float | None = None
     source: dict = field(default_factory=dict, compare=False)
 
     def merged(self, known: dict, source) -> Sensor:
@@ -191,6 +202,38 @@ def invert_se2(a: tuple) -> tuple:
     x, y, yaw = a
     c, s = np.cos(yaw), np.sin(yaw)
     return -c * x - s * y, s * x - c * y, -yaw
+
+
+#: A mount whose roll and pitch are both within this (rad) of 0 is level (a planar mount).
+LEVEL = 1e-12
+
+
+def is_level(roll: float | None, pitch: float | None) -> bool:
+    """Whether a mount's roll and pitch (``None``: 0) are both 0 (within :data:`LEVEL`)."""
+    return abs(roll or 0.0) <= LEVEL and abs(pitch or 0.0) <= LEVEL
+
+
+def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """The rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` (ROS's fixed-axis roll, pitch, yaw) as a
+    float64 3 x 3 matrix."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ],
+        dtype=np.float64,
+    )
+
+
+def rpy_of(rot: np.ndarray) -> tuple[float, float, float]:
+    """``(roll, pitch, yaw)`` of a rotation matrix, the inverse of :func:`rotation_rpy`
+    (pitch in [-pi/2, pi/2]; at +-pi/2 the roll is taken as 0)."""
+    pitch = math.asin(max(-1.0, min(1.0, -float(rot[2, 0]))))
+    if abs(float(rot[2, 0])) >= 1.0 - 1e-12:  # gimbal lock: roll and yaw turn about one axis
+        return 0.0, pitch, math.atan2(-float(rot[0, 1]), float(rot[1, 1]))
+    return math.atan2(float(rot[2, 1]), float(rot[2, 2])), pitch, math.atan2(float(rot[1, 0]), float(rot[0, 0]))
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@
                     shared = true (a config for several logs: tables matching no sensor warn),
                     base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames)
     [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
-                    topic, frame_id, model, no_return, gate, sigma
+                    topic, frame_id, model, no_return, gate, sigma,
+                    z, roll_deg, pitch_deg (a 3-D mount), z_min, z_max (robot-frame heights kept)
     [method.NAME]   the calculus's parameters (``certgrid methods`` lists them)
 
 ``sets`` (``KEY=VALUE`` strings) override any dotted key (the value is read as TOML,
@@ -83,6 +84,11 @@ SENSOR_KEYS = {
     "no_return": str,
     "gate": bool,
     "sigma": float,
+    "z": float,
+    "roll_deg": float,
+    "pitch_deg": float,
+    "z_min": float,
+    "z_max": float,
 }
 TABLES = {
     "grid": {"resolution": float, "bounds": list},
@@ -266,7 +272,12 @@ def _sensor(name: str, table: dict, at) -> Sensor:
             at(f"sensors.{name}", "half_angle_deg"),
             f"'sensors.{name}.half_angle_deg' = {half:g} must be at least {MIN_HALF_ANGLE_DEG:.3g} (a microradian)",
         )
-    for key in ("sigma",):  # metres: a spread past MAX_COORD is a typo (and its square may overflow)
+    for key in (
+        "sigma",
+        "z",
+        "z_min",
+        "z_max",
+    ):  # metres: a spread past MAX_COORD is a typo (and its square may overflow)
         if key in values and (why := coord_problem(values[key])):
             raise InputError(at(f"sensors.{name}", key), f"'sensors.{name}.{key}' = {values[key]:g} {why}")
     for key in ("min_range", "max_range"):
@@ -286,9 +297,16 @@ def _sensor(name: str, table: dict, at) -> Sensor:
         raise InputError(
             at(f"sensors.{name}", "no_return"), f"'sensors.{name}.no_return' = {nr!r} is not one of discard, clear"
         )
-    if "yaw_deg" in values and (why := angle_problem(math.radians(values["yaw_deg"]))):  # 1e30 wraps to noise
-        raise InputError(at(f"sensors.{name}", "yaw_deg"), f"'sensors.{name}.yaw_deg' = {values['yaw_deg']:g} {why}")
-    deg = {k: math.radians(values[k]) for k in ("yaw_deg", "half_angle_deg") if k in values}
+    if values.get("z_min", -math.inf) >= values.get("z_max", math.inf):
+        raise InputError(
+            at(f"sensors.{name}", "z_min"),
+            f"'sensors.{name}.z_min' = {values['z_min']:g} must be below its z_max {values['z_max']:g}",
+        )
+    for key in ("yaw_deg", "roll_deg", "pitch_deg"):
+        if key in values and (why := angle_problem(math.radians(values[key]))):  # 1e30 wraps to noise
+            raise InputError(at(f"sensors.{name}", key), f"'sensors.{name}.{key}' = {values[key]:g} {why}")
+    angles = ("yaw_deg", "half_angle_deg", "roll_deg", "pitch_deg")
+    deg = {k: math.radians(values[k]) for k in angles if k in values}
     fields = dict(
         kind=kind,
         x=values.get("x"),
@@ -303,6 +321,11 @@ def _sensor(name: str, table: dict, at) -> Sensor:
         no_return=nr,
         gate=values.get("gate"),
         sigma=values.get("sigma"),
+        z=values.get("z"),
+        roll=deg.get("roll_deg"),
+        pitch=deg.get("pitch_deg"),
+        z_min=values.get("z_min"),
+        z_max=values.get("z_max"),
     )
     return Sensor(name, **fields, source={k: "config" for k, v in fields.items() if v is not None})
 

@@ -104,6 +104,7 @@ class FirstPass:
         self.fixed_frame: dict[str, str] = {}  # pose topic -> the frame its poses are in (header.frame_id)
         self.dynamic: dict[str, dict[tuple[str, str], Series]] = {}
         self.static: dict[str, tuple] = {}
+        self.solid: dict[tuple[str, str], tuple] = {}  # /tf link -> its first (z, qx, qy, qz, qw)
         by_role = {
             t.name: r
             for r, ts in (
@@ -218,9 +219,14 @@ class FirstPass:
             pose = (float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w))
             if not self._finite(pose):
                 continue
+            solid = (float(p.z), float(q.x), float(q.y), float(q.z), float(q.w))
+            if not all(math.isfinite(v) for v in solid) or coord_problem(solid[0]):
+                add_counts(self.dropped, {"poses or transforms with a NaN, infinite or far-off value": 1})
+                continue
             if static:
-                self.static[child] = (parent, *pose)
+                self.static[child] = (parent, *pose, *solid)
             else:
+                self.solid.setdefault((parent, child), solid)
                 edges.setdefault((parent, child), Series()).add(self._time(topic, tr.header, log_s), *pose)
 
     def _readings(self, topic: Topic, packed: Packed, log_ns: np.ndarray) -> None:
@@ -258,9 +264,9 @@ class FirstPass:
         return {name: {e: s.track() for e, s in edges.items()} for name, edges in self.dynamic.items()}
 
     def still_links(self) -> dict[str, tuple]:
-        """``{child: (parent, x, y, yaw)}`` of the /tf links that never change over the log (a
+        """``{child: (parent, x, y, yaw, z, qx, qy, qz, qw)}`` of the /tf links that never change over the log (a
         tf1 static publisher's, many drivers'): mounts, where /tf_static has none."""
         still: dict[str, tuple] = {}
         for edges in self.link_tracks().values():
-            still.update(constant_links(edges))
+            still.update(constant_links(edges, self.solid))
         return still

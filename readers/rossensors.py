@@ -21,7 +21,8 @@ corrupt or placeholder value is not geometry, and the config must say.
 
 Mounts
     From ``/tf_static``: the static chain from the pose source's base frame to
-    the sensor frame (:func:`~certgrid.readers.rostf.static_mount`).  Without
+    the sensor frame (:func:`~certgrid.readers.rostf.static_mount`), in 3-D: a
+    height, roll or pitch that is not 0 is the sensor's ``z``, ``roll``, ``pitch``.  Without
     it the mount is unknown (``None``) and comes from the config.
 """
 
@@ -134,11 +135,11 @@ def make_sensors(
         ``{(topic, frame_id): fields}`` from each sensor's first message
         (:func:`range_fields`, :func:`scan_fields`, :func:`cloud_fields`).
     static : dict
-        ``{child: (parent, x, y, yaw)}`` of the /tf_static links, for mounts.
+        ``{child: (parent, x, y, yaw, z, qx, qy, qz, qw)}`` of the /tf_static links, for mounts.
     pose_frame : str or None
         The pose source's base frame (else any of :data:`~certgrid.readers.rostf.BASE_FRAMES`).
     still : dict, optional
-        ``{child: (parent, x, y, yaw)}`` of the /tf links that never change: mounts where
+        ``{child: (parent, x, y, yaw, z, qx, qy, qz, qw)}`` of the /tf links that never change: mounts where
         /tf_static has none.
     """
     keys = sorted(params)
@@ -161,5 +162,8 @@ def make_sensors(
         if mount is not None:
             fields.update(x=mount[0], y=mount[1], yaw=mount[2])
             source.update(x=via, y=via, yaw=via)
+            solid = {k: v for k, v in zip(("z", "roll", "pitch"), mount[4:7]) if v != 0.0}
+            fields.update(solid)
+            source.update({k: via for k in solid})
         sensors.append(Sensor(name, topic=topic, frame_id=frame or None, source=source, **fields))
     return sensors, {key: i for i, key in enumerate(keys)}

@@ -17,7 +17,11 @@ A sensor's mount is the chain of static links from the pose source's base
 frame to the sensor frame (:func:`static_mount`): ``/tf_static`` links, and
 the ``/tf`` links that never change over the log (:func:`constant_links`: a
 tf1 ``static_transform_publisher``, many drivers); without one the mount is
-unknown (``None``) and comes from the config.
+unknown (``None``) and comes from the config.  Mounts are 3-D: a link is
+``(parent, x, y, yaw, z, qx, qy, qz, qw)`` (its translation and quaternion), and
+a chain whose upper links are level is composed in SE(2) as the poses are (its
+height summed, the last link's roll and pitch kept), any other chain with
+rotation matrices; the mount then keeps its height, roll and pitch.
 
 Yaw is the rotation about z of the links' quaternions
 (:func:`yaw_from_quaternion`); frame names are compared without a leading
@@ -30,7 +34,7 @@ import math
 
 import numpy as np
 
-from .base import PoseTrack, compose_se2
+from .base import PoseTrack, compose_se2, rpy_of
 
 __all__ = [
     "BASE_FRAMES",
@@ -41,6 +45,8 @@ __all__ = [
     "find_base",
     "tf_track",
     "static_mount",
+    "quaternion_matrix",
+    "LEVEL_LINK",
 ]
 
 #: Robot base frames, in order of preference (mounts are found below these when nothing else says).
@@ -56,6 +62,34 @@ def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+#: The 3-D part ``(z, qx, qy, qz, qw)`` of a link that is level at height 0.
+LEVEL_LINK = (0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """The float64 3 x 3 rotation of a quaternion (normalised first; a zero one is the identity)."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 0:
+        return np.eye(3)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ],
+        dtype=np.float64,
+    )
+
+
+def _link_level(link: tuple) -> bool:
+    """Whether a link ``(parent, x, y, yaw, z, qx, qy, qz, qw)`` turns about z only."""
+    if len(link) < 9:
+        return True
+    qx, qy = link[5], link[6]
+    return abs(qx) <= 1e-12 and abs(qy) <= 1e-12
+
+
 def frame_name(name: str) -> str:
     """A tf frame id without its leading ``/`` (ROS 1 logs may write ``/base_link``)."""
     return name.lstrip("/")
@@ -68,10 +102,13 @@ def _still(track: PoseTrack) -> bool:
     return all(float(np.ptp(v)) <= STILL for v in (track.x, track.y, np.cos(track.yaw), np.sin(track.yaw)))
 
 
-def constant_links(dynamic: dict) -> dict:
-    """``{child: (parent, x, y, yaw)}`` of the /tf links ``{(parent, child): PoseTrack}`` that never change."""
+def constant_links(dynamic: dict, solid: dict | None = None) -> dict:
+    """``{child: (parent, x, y, yaw, z, qx, qy, qz, qw)}`` of the /tf links ``{(parent, child):
+    PoseTrack}`` that never change; ``solid`` holds each link's first ``(z, qx, qy, qz, qw)``
+    (missing: level at height 0)."""
+    solid = solid or {}
     return {
-        child: (parent, float(t.x[0]), float(t.y[0]), float(t.yaw[0]))
+        child: (parent, float(t.x[0]), float(t.y[0]), float(t.yaw[0]), *solid.get((parent, child), LEVEL_LINK))
         for (parent, child), t in dynamic.items()
         if len(t) and _still(t)
     }
@@ -171,8 +208,7 @@ def tf_track(
             if inside is not None:
                 keep &= inside
         else:
-            _parent, x, y, yaw = static[edge[1]]
-            link = (x, y, yaw)
+            link = tuple(static[edge[1]][1:4])
         pose = compose_se2(pose, link)
     frames = [edges[-1][0]] + [child for _parent, child in reversed(edges)]
     x, y, yaw = (np.asarray(v, np.float64)[keep] for v in pose)
@@ -180,21 +216,42 @@ def tf_track(
 
 
 def static_mount(static: dict, frame: str, bases: tuple[str, ...]):
-    """Mount ``(x, y, yaw, base)`` of ``frame`` below one of ``bases`` via static links, or None."""
+    """Mount ``(x, y, yaw, base, z, roll, pitch)`` of ``frame`` below one of ``bases`` via
+    static links ``{child: (parent, x, y, yaw, z, qx, qy, qz, qw)}``, or None."""
     if frame in bases:
-        return 0.0, 0.0, 0.0, frame
+        return 0.0, 0.0, 0.0, frame, 0.0, 0.0, 0.0
     chain, f = [], frame
     seen = {frame}
     while f in static:
-        parent, x, y, yaw = static[f]
-        chain.append((x, y, yaw))
-        if parent in bases:
-            pose = (0.0, 0.0, 0.0)
-            for link in reversed(chain):
-                pose = compose_se2(pose, link)
-            return float(pose[0]), float(pose[1]), float(pose[2]), parent
-        if parent in seen:
+        link = static[f]
+        chain.append(link)
+        if link[0] in bases:
+            m = _composed(list(reversed(chain)))
+            return (*m[:3], link[0], *m[3:])
+        if link[0] in seen:
             break
-        seen.add(parent)
-        f = parent
+        seen.add(link[0])
+        f = link[0]
     return None
+
+
+def _composed(links: list[tuple]) -> tuple[float, ...]:
+    """``(x, y, yaw, z, roll, pitch)`` of a chain of links from the base down.
+
+    Where every link but the last is level the chain is composed in SE(2), as the poses are
+    (so that a planar mount is what it always was), its height summed and the last link's
+    roll and pitch kept; otherwise in 3-D."""
+    if all(_link_level(k) for k in links[:-1]):
+        pose = (0.0, 0.0, 0.0)
+        for k in links:
+            pose = compose_se2(pose, tuple(k[1:4]))
+        z = sum(float(k[4]) for k in links if len(k) >= 9)
+        last = links[-1]
+        roll, pitch = (0.0, 0.0) if _link_level(last) else rpy_of(quaternion_matrix(*last[5:9]))[:2]
+        return float(pose[0]), float(pose[1]), float(pose[2]), z, roll, pitch
+    rot, t = np.eye(3), np.zeros(3)
+    for k in links:
+        t = t + rot @ np.array([k[1], k[2], k[4]], np.float64)
+        rot = rot @ quaternion_matrix(*k[5:9])
+    roll, pitch, yaw = rpy_of(rot)
+    return float(t[0]), float(t[1]), yaw, float(t[2]), roll, pitch

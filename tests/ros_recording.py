@@ -162,6 +162,33 @@ def transform(store, t: float, parent: str, child: str, x: float, y: float, yaw:
     )
 
 
+def quaternion_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of the rotation ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
+
+
+def transform3d(store, t: float, parent: str, child: str, x, y, yaw, z=0.0, roll=0.0, pitch=0.0):
+    """A 3-D ``TransformStamped``: translation ``(x, y, z)``, rotation ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    T = store.types
+    qx, qy, qz, qw = quaternion_rpy(roll, pitch, yaw)
+    return T["geometry_msgs/msg/TransformStamped"](
+        header=_header(store, t, parent),
+        child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=_vector(store, "geometry_msgs/msg/Vector3", x, y, z),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+        ),
+    )
+
+
 def tf_msg(store, transforms, msgtype: str = "tf2_msgs/msg/TFMessage"):
     return store.types[msgtype](transforms=transforms)
 
@@ -379,6 +406,25 @@ def _in_map(k: int, mount: tuple[float, float, float]) -> tuple[float, float, fl
     )
 
 
+def beam_3d(k: int, mount: tuple, a: float) -> tuple[float, float, float]:
+    """Where beam ``a`` (sensor frame, in its scan plane) of a sensor on the 3-D ``mount``
+    ``(x, y, yaw, z, roll, pitch)`` meets the room at pose ``k``: ``(range, heading, height)``,
+    the nearer of a wall and the floor (height 0 in the base frame).  ``heading`` is the
+    beam's map-frame heading (nan for a beam straight down)."""
+    x, y, th = _in_map(k, mount[:3])
+    z, roll, pitch = mount[3:]
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    ca, sa = math.cos(a), math.sin(a)
+    # Ry(pitch) Rx(roll) (cos a, sin a, 0)
+    dx, dy, dz = cp * ca + sp * sr * sa, cr * sa, -sp * ca + cp * sr * sa
+    h = math.hypot(dx, dy)
+    heading = th + math.atan2(dy, dx)
+    wall = wall_range(x, y, heading) / h if h > 1e-12 else math.inf
+    floor = z / -dz if dz < -1e-12 else math.inf
+    r = min(wall, floor)
+    return r, heading, z + r * dz
+
+
 def ring_mounts() -> dict[str, tuple[float, float, float]]:
     radius, count, *_ = RING
     out = {}
@@ -397,15 +443,19 @@ def room_recording(
     tf_type: str = "tf2_msgs/msg/TFMessage",
     sensors: str = "laser",
     radiation: int = 1,
+    solid: tuple[float, float, float] | None = None,
 ) -> list[tuple[str, str, int, object]]:
     """``(topic, msgtype, log_ns, message)`` of the room run: ``map -> odom`` (constant, on /tf),
     ``odom -> base`` (moving, on /tf), the sensors' mounts on ``mounts_on`` (``/tf_static``, or
     ``/tf`` republished with every pose as tf1's static publisher does), frame ids written
     with ``prefix`` (``"/"``: ROS 1 style), and a laser scan (``sensors="laser"``) or a ring of
-    ``sensor_msgs/Range`` (``"ring"``, ``radiation`` 1 infrared) at each pose."""
+    ``sensor_msgs/Range`` (``"ring"``, ``radiation`` 1 infrared) at each pose.  ``solid``
+    ``(z, roll, pitch)`` mounts the laser in 3-D: its beams end on a wall or on the floor."""
     f = lambda name: prefix + name  # noqa: E731
     mounts = {"laser": LASER_MOUNT} if sensors == "laser" else ring_mounts()
     mount_tfs = lambda t: [transform(store, t, f(base), f(n), *m) for n, m in mounts.items()]  # noqa: E731
+    if solid is not None:
+        mount_tfs = lambda t: [transform3d(store, t, f(base), f("laser"), *LASER_MOUNT, *solid)]  # noqa: E731
     out = []
     if mounts_on == "/tf_static":
         out.append(("/tf_static", tf_type, int((T0 - 1) * 1e9), tf_msg(store, mount_tfs(T0 - 1), tf_type)))
@@ -422,7 +472,10 @@ def room_recording(
         if sensors == "laser":
             x, y, th = _in_map(k, LASER_MOUNT)
             inc = 2 * math.pi / ROOM_BEAMS
-            ranges = [wall_range(x, y, th - math.pi + b * inc) for b in range(ROOM_BEAMS)]
+            if solid is None:
+                ranges = [wall_range(x, y, th - math.pi + b * inc) for b in range(ROOM_BEAMS)]
+            else:
+                ranges = [beam_3d(k, (*LASER_MOUNT, *solid), -math.pi + b * inc)[0] for b in range(ROOM_BEAMS)]
             msg = scan_msg(store, t, f("laser"), ranges, angle_min=-math.pi, angle_inc=inc)
             out.append(("/scan", "sensor_msgs/msg/LaserScan", int(t * 1e9) + 1000, msg))
         else:

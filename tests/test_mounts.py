@@ -1,0 +1,125 @@
+"""Sensors on 3-D mounts: upside down, tilted, a depth camera in its optical frame.
+
+Each log is written with the ROS writers: a robot scanning a rectangular room at known
+poses (:func:`ros_recording.room_recording`), its laser mounted in 3-D (``solid``), the
+beams ending on a wall or on the floor.  The map must put the walls in the right cells.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import ros_recording as rr
+from test_ros_frames import NEAR, assert_walls, store_of, wall_cells, write
+
+from certgrid import build_map
+from certgrid.fusion.pipeline import OUTSIDE_BAND
+from certgrid.readers import InputError
+
+TILT = math.radians(10.0)
+
+
+def room(tmp_path, kind: str, solid):
+    return write(kind, tmp_path / "room", rr.room_recording(store_of(kind), solid=solid))
+
+
+@pytest.mark.parametrize("kind", ["bag1", "mcap2"])
+def test_a_level_laser_above_the_floor(tmp_path, kind):
+    result = build_map(room(tmp_path, kind, (0.3, 0.0, 0.0)))
+    assert_walls(result)
+    (s,) = result.info["sensors"]
+    assert s["z"] == pytest.approx(0.3)
+    assert "roll" not in s and "pitch" not in s
+
+
+@pytest.mark.parametrize("kind", ["bag1", "bag2", "mcap1", "mcap2"])
+def test_an_upside_down_laser_is_not_mirrored(tmp_path, kind):
+    log = room(tmp_path, kind, (0.3, math.pi, 0.0))
+    result = build_map(log)
+    assert_walls(result)
+    (s,) = result.info["sensors"]
+    assert abs(s["roll"]) == pytest.approx(math.pi)
+    assert (s["x"], s["y"], s["yaw"]) == pytest.approx(rr.LASER_MOUNT)
+    # Taken as upright, the same scans give a mirrored map, off the walls.
+    flat = build_map(log, sets=("sensors.laser.roll_deg=0",))
+    assert wall_cells(flat)[0].max() > NEAR
+
+
+def test_a_tilted_laser_drops_its_floor_hits(tmp_path):
+    log = room(tmp_path, "mcap2", (0.4, 0.0, TILT))
+    result = build_map(log, sets=("sensors.laser.z_min=0.05",))
+    assert_walls(result, seen=5.0)
+    assert result.info["readings"]["discarded"][OUTSIDE_BAND] > 0
+    (s,) = result.info["sensors"]
+    assert s["pitch"] == pytest.approx(TILT)
+    floor_hits = sum(
+        rr.beam_3d(k, (*rr.LASER_MOUNT, 0.4, 0.0, TILT), -math.pi + b * 2 * math.pi / rr.ROOM_BEAMS)[2] < 0.05
+        for k in range(rr.ROOM_POSES)
+        for b in range(rr.ROOM_BEAMS)
+    )
+    assert result.info["readings"]["discarded"][OUTSIDE_BAND] == floor_hits
+    # Without the band every floor hit is integrated.
+    assert OUTSIDE_BAND not in build_map(log).info["readings"]["discarded"]
+
+
+def test_a_nearly_vertical_scan_plane_is_refused(tmp_path):
+    log = room(tmp_path, "bag1", (0.3, math.radians(75.0), 0.0))
+    with pytest.raises(InputError, match=r"sensor 'laser' has its scan plane 75 deg from level"):
+        build_map(log)
+
+
+def csv_room(tmp_path, mount: tuple, config: str):
+    """The room run as a CSV log (map-frame poses, one laser's beams) and its config beside it."""
+    rows = ["time,x,y,yaw,sensor,range,bearing"]
+    inc = 2 * math.pi / rr.ROOM_BEAMS
+    for k in range(rr.ROOM_POSES):
+        t = rr.room_time(k)
+        rows.append(f"{t!r},{','.join(repr(v) for v in rr._in_map(k, (0.0, 0.0, 0.0)))},,,")
+        for b in range(rr.ROOM_BEAMS):
+            a = -math.pi + b * inc
+            rows.append(f"{t!r},,,,laser,{rr.beam_3d(k, mount, a)[0]!r},{a!r}")
+    log = tmp_path / "room.csv"
+    log.write_text("\n".join(rows) + "\n")
+    (tmp_path / "room.toml").write_text(config)
+    return log
+
+
+def laser_table(**keys) -> str:
+    x, y, yaw = rr.LASER_MOUNT
+    lines = [f'kind = "laser"\nx = {x}\ny = {y}\nyaw_deg = {math.degrees(yaw)!r}\nmax_range = 8.0']
+    lines += [f"{k} = {v!r}" for k, v in keys.items()]
+    return "[sensors.laser]\n" + "\n".join(lines) + "\n"
+
+
+def test_a_config_placed_sensor_upside_down(tmp_path):
+    log = csv_room(tmp_path, (*rr.LASER_MOUNT, 0.3, math.pi, 0.0), laser_table(z=0.3, roll_deg=180.0))
+    result = build_map(log)
+    assert_walls(result)
+    (s,) = result.info["sensors"]
+    assert s["roll"] == pytest.approx(math.pi)
+    assert wall_cells(build_map(log, sets=("sensors.laser.roll_deg=0",)))[0].max() > NEAR
+
+
+def test_a_config_placed_sensor_tilted_keeps_its_walls(tmp_path):
+    mount = (*rr.LASER_MOUNT, 0.4, 0.0, TILT)
+    log = csv_room(tmp_path, mount, laser_table(z=0.4, pitch_deg=10.0, z_min=0.05))
+    result = build_map(log)
+    assert_walls(result, seen=5.0)
+    assert result.info["readings"]["discarded"][OUTSIDE_BAND] > 0
+
+
+@pytest.mark.parametrize(
+    ("keys", "message"),
+    [
+        ({"roll_deg": 90.0}, r"sensor 'laser' has its scan plane 90 deg from level"),
+        ({"pitch_deg": -70.0, "roll_deg": 10.0}, r"sensor 'laser' has its scan plane 70 deg from level"),
+        ({"roll_deg": 1e30}, r"'sensors.laser.roll_deg' = 1e\+30"),
+        ({"z_min": 1.0, "z_max": 0.5}, r"'sensors.laser.z_min' = 1 must be below its z_max 0.5"),
+        ({"z": 1e13}, r"'sensors.laser.z' = 1e\+13 is beyond"),
+    ],
+)
+def test_config_mounts_refused(tmp_path, keys, message):
+    log = csv_room(tmp_path, (*rr.LASER_MOUNT, 0.0, 0.0, 0.0), laser_table(**keys))
+    with pytest.raises(InputError, match=message):
+        build_map(log)
