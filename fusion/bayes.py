@@ -21,6 +21,8 @@ merging them, gives the map of one build to 1e-9.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 from functools import lru_cache
 
 import numpy as np
@@ -92,6 +94,22 @@ PARAMS = (
         high=1.0,
     ),
 )
+
+
+#: Set while one part of a log is built (``--parts``): bayes then keeps, per cell, its updates as one
+#: clamped add x -> clip(x + s, low, high) (clamped adds compose into a clamped add), so that parts
+#: merged in time order give the one-process map (:meth:`Bayes.compose`), laser scans included.
+_COMPOSABLE = contextvars.ContextVar("certgrid_bayes_composable", default=False)
+
+
+@contextlib.contextmanager
+def composable_parts():
+    """Within this block, bayes maps carry what :meth:`Bayes.compose` merges exactly."""
+    token = _COMPOSABLE.set(True)
+    try:
+        yield
+    finally:
+        _COMPOSABLE.reset(token)
 
 
 def prior_log_odds(prior: float) -> float:
@@ -179,7 +197,10 @@ class Bayes(Calculus):
         super().__init__(frame, sensors, params_by_sensor)
         prior = params_by_sensor[0]["prior"] if params_by_sensor else 0.5
         self.l0 = prior_log_odds(prior)
-        self.acc = np.full(frame.size, self.l0, np.float64)
+        self.acc = np.full(frame.size, self.l0, np.float64)  # composable: l0 + every update, never clamped
+        if _COMPOSABLE.get():
+            self.low = np.full(frame.size, -np.inf)  # each cell's composed clamp bounds
+            self.high = np.full(frame.size, np.inf)
 
     def evidence(self):
         return [(self.acc, self.l0)]
@@ -198,6 +219,9 @@ class Bayes(Calculus):
             L *= weight
         cells = blk.cell  # after the model (see ConeBlock)
         np.add.at(self.acc, cells.ravel(), L.ravel())
+        if hasattr(self, "low"):  # a clamp met before moves with the sum
+            np.add.at(self.low, cells.ravel(), L.ravel())
+            np.add.at(self.high, cells.ravel(), L.ravel())
         self.cell_updates += cells.size
 
     def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
@@ -208,7 +232,12 @@ class Bayes(Calculus):
         if strength is not None:
             l_hit = models.logit(0.5 + (p["p_hit"] - 0.5) * strength).astype(np.float64)
         for cells, value in ((hit, l_hit), (free, l_miss)):
-            self.acc[cells] = np.clip(self.acc[cells] + w * value, lo, hi)
+            if hasattr(self, "low"):  # clip(clip(x + s, a, b) + v, lo, hi) = clip(x + s + v, clip(a + v), clip(b + v))
+                self.acc[cells] += w * value
+                self.low[cells] = np.clip(self.low[cells] + w * value, lo, hi)
+                self.high[cells] = np.clip(self.high[cells] + w * value, lo, hi)
+            else:
+                self.acc[cells] = np.clip(self.acc[cells] + w * value, lo, hi)
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)
 
@@ -217,7 +246,7 @@ class Bayes(Calculus):
         kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass."""
         starts, _ends, ex, ey = self.scans(beams)
         sensor = beams.sensor[starts]
-        if not kernel.compiled() or self.spreads(sensor).any():
+        if not kernel.compiled() or self.spreads(sensor).any() or hasattr(self, "low"):
             return super().add_rays(beams, weight)
         table = np.array(
             [scan_log_odds(p["p_hit"], p["p_miss"], p["clamp_min"], p["clamp_max"]) for p in self.params], np.float64
@@ -242,17 +271,40 @@ class Bayes(Calculus):
         self.footprint_cells += pairs
 
     def result(self) -> MapResult:
-        log_odds = np.ascontiguousarray(self.frame.crop(self.acc))
-        occupancy = logistic(log_odds)
+        crop = lambda a: np.ascontiguousarray(self.frame.crop(a))  # noqa: E731
+        if not hasattr(self, "low"):
+            log_odds = crop(self.acc)
+            return self._map(self.frame.grid, log_odds, log_odds != self.l0)
+        unclamped, low, high = crop(self.acc), crop(self.low), crop(self.high)
+        log_odds = np.clip(unclamped, low, high)  # the part's map, from the prior
+        out = self._map(self.frame.grid, log_odds, log_odds != self.l0)
+        out.layers.update(unclamped=unclamped, clamp_low=low, clamp_high=high)
+        return out
+
+    @classmethod
+    def _map(cls, grid, log_odds: np.ndarray, observed: np.ndarray) -> MapResult:
+        """A bayes map of these log-odds."""
         shown = float(models.logit(0.99))  # pictures span p = 0.01 .. 0.99
-        return MapResult(
-            self.frame.grid,
-            self.name,
-            occupancy,
-            log_odds != self.l0,
-            {"log_odds": log_odds},
-            ranges={"log_odds": (-shown, shown)},
-        )
+        layers = {"log_odds": log_odds}
+        return MapResult(grid, cls.name, logistic(log_odds), observed, layers, ranges={"log_odds": (-shown, shown)})
+
+    @classmethod
+    def part_neutral(cls, params: dict) -> dict[str, float]:
+        """The layers :meth:`compose` reads, each with its value where a part holds no information."""
+        l0 = prior_log_odds(params["prior"])
+        return {"log_odds": l0, "unclamped": l0, "clamp_low": -np.inf, "clamp_high": np.inf}
+
+    @classmethod
+    def compose(cls, maps: list[MapResult], params: dict) -> MapResult:
+        """Consecutive parts of one log (built in :func:`composable_parts`, on one grid), in time
+        order, merged exactly: a part's updates of a cell are one clamped add, applied in turn to the
+        prior, x := clip(x + unclamped - L(o), clamp_low, clamp_high): the one-process map to
+        rounding, laser scans (clamped after each scan) included."""
+        l0 = prior_log_odds(params["prior"])
+        x = np.full(maps[0].occupancy.shape, l0)
+        for m in maps:
+            x = np.clip(x + (m.layers["unclamped"] - l0), m.layers["clamp_low"], m.layers["clamp_high"])
+        return cls._map(maps[0].grid, x, np.logical_or.reduce([m.observed for m in maps]))
 
     @classmethod
     def neutral(cls, params: dict) -> dict[str, float]:
@@ -287,12 +339,4 @@ class Bayes(Calculus):
             log_odds = np.where(np.logical_or.reduce([m.observed for m in maps]), total, l0)
         else:
             log_odds = sum(m.layers["log_odds"] for m in maps) - (len(maps) - 1) * l0
-        shown = float(models.logit(0.99))
-        return MapResult(
-            maps[0].grid,
-            cls.name,
-            logistic(log_odds),
-            np.logical_or.reduce([m.observed for m in maps]),
-            {"log_odds": log_odds},
-            ranges={"log_odds": (-shown, shown)},
-        )
+        return cls._map(maps[0].grid, log_odds, np.logical_or.reduce([m.observed for m in maps]))

@@ -22,7 +22,7 @@ from certgrid.readers.mapfile import Map, lattice_offset
 from .geometry import Grid
 from .types import MapResult
 
-__all__ = ["union_grid", "embed", "fuse_maps", "result_of"]
+__all__ = ["union_grid", "embed", "fuse_maps", "merge_parts", "result_of"]
 
 
 class _Lattice(NamedTuple):
@@ -80,6 +80,16 @@ def result_of(m: Map) -> MapResult:
     grid = Grid(m.origin[0], m.origin[1], m.resolution, w, h)
     info = {"parameters": dict(m.params), "origin_yaw": m.origin[2]}
     return MapResult(grid, m.method, m.occupancy.astype(np.float32), m.observed.copy(), dict(m.layers), info)
+
+
+def merge_parts(calculus, maps: list[MapResult], params: dict, where: list[str]) -> MapResult:
+    """The map of consecutive time windows of one log, in time order: composed exactly where the
+    calculus composes its updates (bayes, ``compose``), else fused by its map-combining rule."""
+    if not hasattr(calculus, "compose"):
+        return fuse_maps(calculus, maps, params, where)
+    grid = union_grid([m.grid for m in maps], where)
+    neutral = calculus.part_neutral(params)
+    return calculus.compose([embed(m, grid, neutral) for m in maps], params)
 
 
 def fuse_maps(calculus, maps: list[MapResult], params: dict, where: list[str], **rule) -> MapResult:

@@ -1,13 +1,16 @@
 """One log built as time windows in parallel, then merged: the unit of distribution.
 
     log -> windows [t_k, t_k+1) -> one map per window (processes or a Dask cluster)
-        -> fuse_maps (the calculus's map-combining rule) -> one map
+        -> merge_parts (in time order: bayes composed exactly, the others by their
+           map-combining rule) -> one map
 
 Each worker opens the log itself, so every worker must see the log's path
-(a shared filesystem on a cluster).  For bayes, dempster and fuzzy the
-merged map equals the one-process map to rounding, provided the
-pose-change gate is off or no cut falls where it would skip a reading (a
-part does not inherit the gate's last pose).
+(a shared filesystem on a cluster).  For bayes (laser scans, clamped after
+each scan, included: a part keeps each cell's updates as one clamped add,
+:func:`~certgrid.fusion.bayes.composable_parts`), dempster and fuzzy the
+merged map equals the one-process map to rounding, provided the pose-change
+gate is off or no cut falls where it would skip a reading (a part does not
+inherit the gate's last pose).
 
 Also here: the pool of worker processes these builds (and a batch of logs)
 run in, which leaves signals to the caller's process and stops at once when
@@ -30,7 +33,8 @@ from concurrent.futures.process import BrokenProcessPool
 from certgrid.readers.base import InputError, ParamName
 
 from . import METHODS
-from .mapfusion import fuse_maps
+from .bayes import composable_parts
+from .mapfusion import merge_parts
 from .options import BuildOptions
 from .pipeline import NoReadings, why_no_map
 from .prepare import PreparedBuild, build_prepared, prepare_build
@@ -78,7 +82,8 @@ def part_map(log_path: str, options: BuildOptions, window: tuple) -> MapResult |
     keep_freed_memory()  # a Dask worker is not started by certgrid's command line
     one = dataclasses.replace(options, start=window[0], end=window[1], parts=1, engine="local", scheduler=None)
     try:
-        return build_prepared(prepare_build(log_path, one))
+        with composable_parts():
+            return build_prepared(prepare_build(log_path, one))
     except NoReadings as empty:
         return empty
 
@@ -173,7 +178,7 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     if not maps:
         raise _no_map(log, results)
     params = maps[0].info["parameters"]
-    result = fuse_maps(calculus, maps, params, [prepared.log_path] * len(maps))
+    result = merge_parts(calculus, maps, params, [prepared.log_path] * len(maps))
     result.info.update(_merged_info(maps, counted, params, time.perf_counter() - t0))
     result.info["engine"] = {
         "name": o.engine,
