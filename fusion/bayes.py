@@ -21,8 +21,6 @@ merging them, gives the map of one build to 1e-9.
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
 from functools import lru_cache
 
 import numpy as np
@@ -94,22 +92,6 @@ PARAMS = (
         high=1.0,
     ),
 )
-
-
-#: Set while one part of a log is built (``--parts``): bayes then keeps, per cell, its updates as one
-#: clamped add x -> clip(x + s, low, high) (clamped adds compose into a clamped add), so that parts
-#: merged in time order give the one-process map (:meth:`Bayes.compose`), laser scans included.
-_COMPOSABLE = contextvars.ContextVar("certgrid_bayes_composable", default=False)
-
-
-@contextlib.contextmanager
-def composable_parts():
-    """Within this block, bayes maps carry what :meth:`Bayes.compose` merges exactly."""
-    token = _COMPOSABLE.set(True)
-    try:
-        yield
-    finally:
-        _COMPOSABLE.reset(token)
 
 
 def prior_log_odds(prior: float) -> float:
@@ -198,7 +180,7 @@ class Bayes(Calculus):
         prior = params_by_sensor[0]["prior"] if params_by_sensor else 0.5
         self.l0 = prior_log_odds(prior)
         self.acc = np.full(frame.size, self.l0, np.float64)  # composable: l0 + every update, never clamped
-        if _COMPOSABLE.get():
+        if self.composing:  # a part of a log: what its updates do to a cell is clip(x + s, low, high)
             self.low = np.full(frame.size, -np.inf)  # each cell's composed clamp bounds
             self.high = np.full(frame.size, np.inf)
 
@@ -219,7 +201,7 @@ class Bayes(Calculus):
             L *= weight
         cells = blk.cell  # after the model (see ConeBlock)
         np.add.at(self.acc, cells.ravel(), L.ravel())
-        if hasattr(self, "low"):  # a clamp met before moves with the sum
+        if self.composing:  # a clamp met before moves with the sum
             np.add.at(self.low, cells.ravel(), L.ravel())
             np.add.at(self.high, cells.ravel(), L.ravel())
         self.cell_updates += cells.size
@@ -232,7 +214,7 @@ class Bayes(Calculus):
         if strength is not None:
             l_hit = models.logit(0.5 + (p["p_hit"] - 0.5) * strength).astype(np.float64)
         for cells, value in ((hit, l_hit), (free, l_miss)):
-            if hasattr(self, "low"):  # clip(clip(x + s, a, b) + v, lo, hi) = clip(x + s + v, clip(a + v), clip(b + v))
+            if self.composing:  # clip(clip(x + s, a, b) + v, lo, hi) = clip(x + s + v, clip(a + v), clip(b + v))
                 self.acc[cells] += w * value
                 self.low[cells] = np.clip(self.low[cells] + w * value, lo, hi)
                 self.high[cells] = np.clip(self.high[cells] + w * value, lo, hi)
@@ -246,7 +228,7 @@ class Bayes(Calculus):
         kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass."""
         starts, _ends, ex, ey = self.scans(beams)
         sensor = beams.sensor[starts]
-        if not kernel.compiled() or self.spreads(sensor).any() or hasattr(self, "low"):
+        if not kernel.compiled() or self.spreads(sensor).any() or self.composing:
             return super().add_rays(beams, weight)
         table = np.array(
             [scan_log_odds(p["p_hit"], p["p_miss"], p["clamp_min"], p["clamp_max"]) for p in self.params], np.float64
@@ -272,7 +254,7 @@ class Bayes(Calculus):
 
     def result(self) -> MapResult:
         crop = lambda a: np.ascontiguousarray(self.frame.crop(a))  # noqa: E731
-        if not hasattr(self, "low"):
+        if not self.composing:
             log_odds = crop(self.acc)
             return self._map(self.frame.grid, log_odds, log_odds != self.l0)
         unclamped, low, high = crop(self.acc), crop(self.low), crop(self.high)
@@ -296,10 +278,11 @@ class Bayes(Calculus):
 
     @classmethod
     def compose(cls, maps: list[MapResult], params: dict) -> MapResult:
-        """Consecutive parts of one log (built in :func:`composable_parts`, on one grid), in time
-        order, merged exactly: a part's updates of a cell are one clamped add, applied in turn to the
-        prior, x := clip(x + unclamped - L(o), clamp_low, clamp_high): the one-process map to
-        rounding, laser scans (clamped after each scan) included."""
+        """Consecutive parts of one log (built in
+        :func:`~certgrid.fusion.calculus.composable_parts`, on one grid), in time order, merged
+        exactly: a part's updates of a cell are one clamped add, applied in turn to the prior,
+        x := clip(x + unclamped - L(o), clamp_low, clamp_high): the one-process map to rounding,
+        laser scans (clamped after each scan) included."""
         l0 = prior_log_odds(params["prior"])
         x = np.full(maps[0].occupancy.shape, l0)
         for m in maps:

@@ -53,6 +53,10 @@ class Borenstein(Calculus):
         size = frame.grid.width * frame.grid.height
         self.certainty = np.full(size, START, np.uint8)
         self.touched = np.zeros(size, bool)
+        if self.composing:  # a part of a log: what its readings do to a cell is clip(x + shift, low, high)
+            self.shift = np.zeros(size, np.int32)
+            self.low = np.zeros(size, np.int32)  # the identity on 0..15
+            self.high = np.full(size, CAP, np.int32)
 
     @staticmethod
     def margin(sensor: Sensor, params: dict) -> float:
@@ -82,22 +86,44 @@ class Borenstein(Calculus):
             cell_sorted[starts], (d, np.zeros(n, np.int32), np.full(n, CAP, np.int32)), compose_clamped_add
         )
         self.certainty[cells] = np.clip(self.certainty[cells].astype(np.int32) + d, low, high).astype(np.uint8)
+        if self.composing:
+            before = (self.shift[cells], self.low[cells], self.high[cells])
+            self.shift[cells], self.low[cells], self.high[cells] = compose_clamped_add(before, (d, low, high))
         self.touched[cells] = True
         self.cell_updates += len(cell)
         self.footprint_cells += len(cell)
 
     def result(self) -> MapResult:
         shape = self.frame.grid.shape
-        certainty = self.certainty.reshape(shape).copy()
+        out = self._map(self.frame.grid, self.certainty.reshape(shape).copy(), self.touched.reshape(shape).copy())
+        if self.composing:
+            out.layers.update(
+                shift=self.shift.reshape(shape).copy(),
+                clamp_low=self.low.reshape(shape).copy(),
+                clamp_high=self.high.reshape(shape).copy(),
+            )
+        return out
+
+    @classmethod
+    def _map(cls, grid, certainty: np.ndarray, observed: np.ndarray) -> MapResult:
+        """A Borenstein map of these counts (uint8 0..15)."""
         occupancy = (certainty.astype(np.float32) / np.float32(CAP)).astype(np.float32)
-        return MapResult(
-            self.frame.grid,
-            self.name,
-            occupancy,
-            self.touched.reshape(shape).copy(),
-            {"certainty": certainty},
-            ranges={"certainty": (0, CAP)},
-        )
+        return MapResult(grid, cls.name, occupancy, observed, {"certainty": certainty}, ranges={"certainty": (0, CAP)})
+
+    @classmethod
+    def part_neutral(cls, params: dict) -> dict[str, float]:
+        """The layers :meth:`compose` reads, each with its value where a part holds no information."""
+        return {"certainty": START, "shift": 0, "clamp_low": 0, "clamp_high": CAP}
+
+    @classmethod
+    def compose(cls, maps: list[MapResult], params: dict) -> MapResult:
+        """Consecutive parts of one log, in time order, merged exactly: each part's readings of a cell
+        are one clamped add, applied in turn to the start value 5, x := clip(x + shift, low, high):
+        the map of one pass over the log."""
+        x = np.full(maps[0].occupancy.shape, START, np.int32)
+        for m in maps:
+            x = np.clip(x + m.layers["shift"], m.layers["clamp_low"], m.layers["clamp_high"])
+        return cls._map(maps[0].grid, x.astype(np.uint8), np.logical_or.reduce([m.observed for m in maps]))
 
     @classmethod
     def neutral(cls, params: dict) -> dict[str, float]:
@@ -113,11 +139,4 @@ class Borenstein(Calculus):
         """
         change = sum(m.layers["certainty"].astype(np.int32) - START for m in maps)
         certainty = np.clip(START + change, 0, CAP).astype(np.uint8)
-        return MapResult(
-            maps[0].grid,
-            cls.name,
-            (certainty / np.float32(CAP)).astype(np.float32),
-            np.logical_or.reduce([m.observed for m in maps]),
-            {"certainty": certainty},
-            ranges={"certainty": (0, CAP)},
-        )
+        return cls._map(maps[0].grid, certainty, np.logical_or.reduce([m.observed for m in maps]))

@@ -14,6 +14,8 @@ passes through, each once (a hit wins); a subclass says what those add
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 from collections.abc import Iterator
 
 import numpy as np
@@ -24,7 +26,23 @@ from . import kernel
 from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths
 from .types import Beams, MapResult, Param
 
-__all__ = ["Calculus", "lobe_model"]
+__all__ = ["Calculus", "lobe_model", "composable_parts"]
+
+#: Set while one part of a log is built (``--parts``): a calculus with a ``compose`` rule then keeps,
+#: per cell, what its part's updates do as one function of the cell's value before the part, so
+#: that parts merged in time order give the one-process map exactly.
+_COMPOSABLE = contextvars.ContextVar("certgrid_composable_parts", default=False)
+
+
+@contextlib.contextmanager
+def composable_parts():
+    """Within this block, maps of calculi that ``compose`` carry what composing them needs."""
+    token = _COMPOSABLE.set(True)
+    try:
+        yield
+    finally:
+        _COMPOSABLE.reset(token)
+
 
 F32 = np.float32
 
@@ -63,6 +81,7 @@ class Calculus:
         self.params = params_by_sensor
         self.cell_updates = 0  # (cell, value) pairs scattered, zeros of the templates included
         self.footprint_cells = 0  # pairs that changed a cell
+        self.composing = _COMPOSABLE.get() and hasattr(type(self), "compose")  # a part of a log
 
     @staticmethod
     def margin(sensor: Sensor, params: dict) -> float:

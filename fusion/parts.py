@@ -7,7 +7,7 @@
 Each worker opens the log itself, so every worker must see the log's path
 (a shared filesystem on a cluster).  For bayes (laser scans, clamped after
 each scan, included: a part keeps each cell's updates as one clamped add,
-:func:`~certgrid.fusion.bayes.composable_parts`), dempster and fuzzy the
+:func:`~certgrid.fusion.calculus.composable_parts`), dempster and fuzzy the
 merged map equals the one-process map to rounding, provided the pose-change
 gate is off or no cut falls where it would skip a reading (a part does not
 inherit the gate's last pose).
@@ -33,7 +33,7 @@ from concurrent.futures.process import BrokenProcessPool
 from certgrid.readers.base import InputError, ParamName
 
 from . import METHODS
-from .bayes import composable_parts
+from .calculus import composable_parts
 from .mapfusion import merge_parts
 from .options import BuildOptions
 from .pipeline import NoReadings, why_no_map

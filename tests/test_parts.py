@@ -53,19 +53,21 @@ def test_parts_in_processes_equal_one_build(method):
 INTEL = REALDATA / "radish-intel" / "intel-corrected.log.gz"
 
 
+@pytest.mark.parametrize("method, layer", [("bayes", "log_odds"), ("borenstein", "certainty")])
 @pytest.mark.parametrize(
     "log, parts",
     [(STEREO, 3), pytest.param(INTEL, 4, marks=pytest.mark.skipif(not INTEL.exists(), reason=f"{INTEL} absent"))],
 )
-def test_clamped_laser_and_point_scans_in_parts_equal_one_build(log, parts):
-    """Bayes clamps after each laser or point scan, which does not commute: a part keeps each cell's
-    updates as one clamped add, and the parts compose in time order into the one-process map
-    (merged by the map-combining rule, the Intel log in 4 parts differed by up to 0.88 in occupancy)."""
+def test_clamped_updates_in_parts_equal_one_build(log, parts, method, layer):
+    """Bayes clamps after each laser or point scan and Borenstein after each reading, which does not
+    commute: a part keeps each cell's updates as one clamped add, and the parts compose in time order
+    into the one-process map (merged by the map-combining rule, bayes on the Intel log in 4 parts
+    differed by up to 0.88 in occupancy, on corridor_stereo by 5.8 in log-odds)."""
     options = {"sets": GATE_OFF[1::2]} if log == STEREO else {"max_range": 20.0}
-    whole = npz.arrays(build_log(str(log), BuildOptions(**options)))
-    split = npz.arrays(build_log(str(log), BuildOptions(parts=parts, jobs=2, **options)))
+    whole = npz.arrays(build_log(str(log), BuildOptions(method=method, **options)))
+    split = npz.arrays(build_log(str(log), BuildOptions(method=method, parts=parts, jobs=2, **options)))
     assert sorted(split) == sorted(whole)  # the parts' composing layers stay inside the merge
-    np.testing.assert_allclose(split["log_odds"], whole["log_odds"], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(split[layer], whole[layer], atol=1e-9, rtol=0)
     np.testing.assert_array_equal(split["observed"], whole["observed"])
 
 
