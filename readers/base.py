@@ -311,6 +311,9 @@ class Readings:
     ``offset`` is how long after ``time`` the reading was measured (a
     LaserScan's beam k: k * time_increment): the pose is looked up at
     ``time + offset``, while ``time`` still tells one scan from the next.
+    ``z`` is a cloud point's height in its sensor's frame (the point is
+    ``(range cos bearing, range sin bearing, z)`` there; None: all 0, a scan's
+    beams), for the pipeline to place it through the sensor's 3-D mount.
     """
 
     time: np.ndarray  # float64 seconds
@@ -319,6 +322,7 @@ class Readings:
     bearing: np.ndarray  # float32 radians
     offset: np.ndarray | None = None  # float32 seconds after time; None: all 0
     sigma: np.ndarray | None = None  # float32 metres, a point's own position std. dev.; NaN or None: the sensor's
+    z: np.ndarray | None = None  # float32 metres, a point's height in the sensor frame; None: all 0
 
     def __len__(self) -> int:
         return len(self.time)
@@ -329,7 +333,7 @@ class Readings:
         return self.time if self.offset is None else self.time + self.offset
 
     @staticmethod
-    def of(time, sensor, range_, bearing=None, offset=None, sigma=None) -> Readings:
+    def of(time, sensor, range_, bearing=None, offset=None, sigma=None, z=None) -> Readings:
         time = np.asarray(time, dtype=np.float64)
         bearing = np.zeros(len(time), np.float32) if bearing is None else bearing
         with np.errstate(over="ignore"):  # a range beyond float32 is inf: no return
@@ -341,6 +345,7 @@ class Readings:
             np.asarray(bearing, dtype=np.float32),
             None if offset is None else np.asarray(offset, dtype=np.float32),
             None if sigma is None else np.asarray(sigma, dtype=np.float32),
+            None if z is None else np.asarray(z, dtype=np.float32),
         )
 
     def take(self, keep: np.ndarray) -> Readings:
@@ -351,6 +356,7 @@ class Readings:
             self.bearing[keep],
             None if self.offset is None else self.offset[keep],
             None if self.sigma is None else self.sigma[keep],
+            None if self.z is None else self.z[keep],
         )
 
 
@@ -459,6 +465,7 @@ def sorted_chunks(chunks: Iterator[Readings], chunk_size: int) -> Iterator[Readi
         *(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
         cat("offset", 0.0),
         cat("sigma", np.nan),
+        cat("z", 0.0),
     )
     whole = whole.take(np.argsort(whole.time, kind="stable"))
     cuts = scan_cuts(whole.time, chunk_size)

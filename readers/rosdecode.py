@@ -26,10 +26,13 @@ Message semantics
     NaN and negative beams dropped (counted), ``inf`` kept.  A scan with no
     beams is an :class:`InputError`.
 ``sensor_msgs/PointCloud2``
-    Float ``x, y, z`` fields; points with ``z_min <= z <= z_max`` (sensor frame;
-    ``ReadOptions.extra["z_min"]``/``["z_max"]``, default unbounded) become
-    readings ``range = hypot(x, y)``, ``bearing = atan2(y, x)``.  Points with
-    a NaN coordinate, or outside the band, are counted.
+    Float ``x, y, z`` fields; points become readings ``range = hypot(x, y)``,
+    ``bearing = atan2(y, x)`` with their ``z`` kept (``Readings.z``): the
+    pipeline places them through the sensor's 3-D mount and keeps those in the
+    sensor's ``z_min`` / ``z_max`` band, heights in the robot's base frame.  (A
+    band in the sensor frame, ``ReadOptions.extra["z_min"]``/``["z_max"]``,
+    default unbounded, is applied here.)  Points with a NaN coordinate, or
+    outside that band, are counted.
 Times
     ``header.stamp``, or the message's log time when the stamp is zero.
 """
@@ -121,6 +124,7 @@ class Decoded:
     dropped: dict = field(default_factory=dict)
     stamp_zero: int = 0
     offset: np.ndarray | None = None  # float32 seconds after time (LaserScan beams)
+    z: np.ndarray | None = None  # float32 metres, a cloud point's height in its frame
 
     def take(self, keep: np.ndarray) -> Decoded:
         """The readings where ``keep`` is True."""
@@ -134,6 +138,7 @@ class Decoded:
             self.dropped,
             self.stamp_zero,
             None if self.offset is None else self.offset[keep],
+            None if self.z is None else self.z[keep],
         )
 
     def after_jump(self, topic: str, latest: dict) -> np.ndarray:
@@ -252,7 +257,7 @@ def _cloud_decoded(msgs: list, log_s: np.ndarray, extra: dict) -> Decoded:
     frames, frame_of_msg = _frame_index(m.header.frame_id for m in msgs)
     stamp = np.array([stamp_seconds(m.header) for m in msgs], np.float64)
     time_of_msg, zero = _msg_times(stamp, log_s)
-    times, frame, rng, bearing = [], [], [], []
+    times, frame, rng, bearing, height = [], [], [], [], []
     dropped: dict[str, int] = {}
     for j, m in enumerate(msgs):
         pts = _cloud_points(m)
@@ -272,6 +277,8 @@ def _cloud_decoded(msgs: list, log_s: np.ndarray, extra: dict) -> Decoded:
         with np.errstate(over="ignore"):  # beyond float32: inf, no return
             rng.append(np.hypot(p[:, 0], p[:, 1]).astype(np.float32))
         bearing.append(np.arctan2(p[:, 1], p[:, 0]).astype(np.float32))
+        with np.errstate(over="ignore"):
+            height.append(p[:, 2].astype(np.float32))
 
     def cat(parts, dtype):
         return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
@@ -286,6 +293,7 @@ def _cloud_decoded(msgs: list, log_s: np.ndarray, extra: dict) -> Decoded:
         cat(bearing, np.float32),
         dropped,
         zero,
+        z=cat(height, np.float32),
     )
 
 

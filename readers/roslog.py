@@ -120,16 +120,29 @@ def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) ->
     sensor = lookup[d.frame] if len(d.frame) else np.zeros(0, np.int32)
     keep = (d.time >= lo) & (d.time < hi) & (sensor >= 0)
     return Readings(
-        d.time[keep], sensor[keep], d.range[keep], d.bearing[keep], None if d.offset is None else d.offset[keep]
+        d.time[keep],
+        sensor[keep],
+        d.range[keep],
+        d.bearing[keep],
+        None if d.offset is None else d.offset[keep],
+        z=None if d.z is None else d.z[keep],
+    )
+
+
+def _column(parts: list[Readings], name: str) -> np.ndarray | None:
+    """The optional float32 column ``name`` of ``parts`` joined (0 where a part has none), or None."""
+    if all(getattr(p, name) is None for p in parts):
+        return None
+    return np.concatenate(
+        [np.zeros(len(p), np.float32) if getattr(p, name) is None else getattr(p, name) for p in parts]
     )
 
 
 def _concat(parts: list[Readings]) -> Readings:
-    offsets = None
-    if any(p.offset is not None for p in parts):
-        offsets = np.concatenate([np.zeros(len(p), np.float32) if p.offset is None else p.offset for p in parts])
     return Readings(
-        *(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")), offsets
+        *(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
+        _column(parts, "offset"),
+        z=_column(parts, "z"),
     )
 
 

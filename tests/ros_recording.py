@@ -425,6 +425,51 @@ def beam_3d(k: int, mount: tuple, a: float) -> tuple[float, float, float]:
     return r, heading, z + r * dz
 
 
+#: The depth camera's rays in its level frame (x forward, y left, z up): azimuths and elevations (rad).
+DEPTH_AZIMUTHS = tuple(-0.6 + 0.05 * i for i in range(25))
+DEPTH_ELEVATIONS = (-0.3, -0.15, 0.0, 0.15)
+#: Height of the depth camera (m) above the floor (the base frame's z = 0).
+DEPTH_Z = 0.4
+
+
+def depth_points(k: int) -> list[tuple[float, float, float]]:
+    """The depth camera's points at pose ``k`` in its optical frame (z forward, x right, y down),
+    mounted at :data:`LASER_MOUNT`, :data:`DEPTH_Z` high: each ray ends on a wall or the floor."""
+    x, y, th = _in_map(k, LASER_MOUNT)
+    out = []
+    for e in DEPTH_ELEVATIONS:
+        for a in DEPTH_AZIMUTHS:
+            d = (math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e))
+            t = wall_range(x, y, th + a) / math.cos(e)
+            if d[2] < 0:
+                t = min(t, DEPTH_Z / -d[2])
+            out.append((-t * d[1], -t * d[2], t * d[0]))
+    return out
+
+
+def depth_points_below(height: float) -> int:
+    """How many of the depth camera's points over the run lie below ``height`` (base frame)."""
+    return sum(DEPTH_Z - y < height for k in range(ROOM_POSES) for _x, y, _z in depth_points(k))
+
+
+def cloud_msg(store, t: float, frame: str, pts):
+    """A ``sensor_msgs/PointCloud2`` of float32 ``x, y, z`` points."""
+    T = store.types
+    fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")]
+    data = np.array(pts, np.float32).tobytes()
+    return T["sensor_msgs/msg/PointCloud2"](
+        header=_header(store, t, frame),
+        height=1,
+        width=len(pts),
+        fields=fields,
+        is_bigendian=False,
+        point_step=12,
+        row_step=12 * len(pts),
+        data=np.frombuffer(data, np.uint8),
+        is_dense=False,
+    )
+
+
 def ring_mounts() -> dict[str, tuple[float, float, float]]:
     radius, count, *_ = RING
     out = {}
@@ -456,6 +501,10 @@ def room_recording(
     mount_tfs = lambda t: [transform(store, t, f(base), f(n), *m) for n, m in mounts.items()]  # noqa: E731
     if solid is not None:
         mount_tfs = lambda t: [transform3d(store, t, f(base), f("laser"), *LASER_MOUNT, *solid)]  # noqa: E731
+    if sensors == "depth":
+        x, y, yaw = LASER_MOUNT
+        optical = (x, y, yaw - math.pi / 2, DEPTH_Z, -math.pi / 2, 0.0)
+        mount_tfs = lambda t: [transform3d(store, t, f(base), f("camera_optical"), *optical)]  # noqa: E731
     out = []
     if mounts_on == "/tf_static":
         out.append(("/tf_static", tf_type, int((T0 - 1) * 1e9), tf_msg(store, mount_tfs(T0 - 1), tf_type)))
@@ -478,6 +527,9 @@ def room_recording(
                 ranges = [beam_3d(k, (*LASER_MOUNT, *solid), -math.pi + b * inc)[0] for b in range(ROOM_BEAMS)]
             msg = scan_msg(store, t, f("laser"), ranges, angle_min=-math.pi, angle_inc=inc)
             out.append(("/scan", "sensor_msgs/msg/LaserScan", int(t * 1e9) + 1000, msg))
+        elif sensors == "depth":
+            msg = cloud_msg(store, t, f("camera_optical"), depth_points(k))
+            out.append(("/camera/points", "sensor_msgs/msg/PointCloud2", int(t * 1e9) + 1000, msg))
         else:
             for i, (name, mount) in enumerate(mounts.items()):
                 x, y, th = _in_map(k, mount)

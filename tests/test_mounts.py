@@ -123,3 +123,15 @@ def test_config_mounts_refused(tmp_path, keys, message):
     log = csv_room(tmp_path, (*rr.LASER_MOUNT, 0.0, 0.0, 0.0), laser_table(**keys))
     with pytest.raises(InputError, match=message):
         build_map(log)
+
+
+@pytest.mark.parametrize("kind", ["bag1", "mcap2"])
+def test_a_depth_camera_in_its_optical_frame_gives_the_walls(tmp_path, kind):
+    log = write(kind, tmp_path / "depth", rr.room_recording(store_of(kind), sensors="depth"))
+    result = build_map(log, max_range=8.0, sets=("sensors.camera_optical.z_min=0.05",))
+    assert_walls(result, seen=3.0)
+    assert result.info["readings"]["discarded"][OUTSIDE_BAND] == rr.depth_points_below(0.05)
+    (s,) = result.info["sensors"]
+    assert s["roll"] == pytest.approx(-math.pi / 2) and s["z"] == pytest.approx(rr.DEPTH_Z)
+    # Without the band the floor points stand in the room as obstacles.
+    assert wall_cells(build_map(log, max_range=8.0))[0].max() > NEAR
