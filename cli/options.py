@@ -122,8 +122,9 @@ def parse_topics(ctx, param, value) -> tuple[str, ...]:
 
 def log_reading(f):
     """The options that say what a build reads of a log, ``build``'s and ``info``'s: ``-c``,
-    ``--robot``, ``--set``, ``--max-range``, ``--topics``, ``--pose-source``, ``--base-frame``, ``--fixed-frame``,
-    ``--poses``, ``--clock-jumps``, ``--start`` and ``--end`` (one not after the other: a usage error), named as
+    ``--robot``, ``--set``, ``--max-range``, ``--z-min``, ``--z-max``, ``--topics``, ``--pose-source``,
+    ``--base-frame``, ``--fixed-frame``, ``--poses``, ``--clock-jumps``, ``--start`` and ``--end`` (one not
+    after the other, nor ``--z-max`` at or below ``--z-min``: usage errors), named as
     :class:`~certgrid.fusion.options.BuildOptions`' fields."""
 
     @functools.wraps(f)
@@ -131,6 +132,9 @@ def log_reading(f):
         start, end = kwargs["start"], kwargs["end"]
         if start is not None and end is not None and end <= start:  # an empty window: a map of nothing
             raise click.BadParameter(f"{end:g} must be after --start {start:g}", param_hint="--end")
+        low, high = kwargs["z_min"], kwargs["z_max"]
+        if low is not None and high is not None and high <= low:  # a band that keeps nothing
+            raise click.BadParameter(f"{high:g} must be above --z-min {low:g}", param_hint="--z-max")
         return f(*args, **kwargs)
 
     for option in reversed(READING_OPTIONS):
@@ -157,6 +161,8 @@ READING_OPTIONS = (
         help="Override a config key, e.g. --set method.bayes.p_o=0.6 (repeatable).",
     ),
     click.option("--max-range", type=Finite(min=0, min_open=True), help="Override every sensor's max range (m)."),
+    click.option("--z-min", type=Finite(), help="Drop readings ending below this height (m, robot frame; the floor)."),
+    click.option("--z-max", type=Finite(), help="Drop readings ending above this height (m, robot frame)."),
     click.option("--topics", default="", callback=parse_topics, metavar="T1,T2", help=TOPICS_HELP),
     click.option("--pose-source", metavar="TOPIC", help="Pose topic when the log has several."),
     click.option("--base-frame", metavar="FRAME", help="Robot base tf frame [default: config, else found in tf]."),

@@ -108,7 +108,13 @@ def describe_log(log_path: str, options: BuildOptions = BuildOptions()) -> dict:
     cfg, cfg_path = load_build_config(log_path, options)
     log = open_inputs(log_path, options.with_config(cfg))
     sensors = resolve_sensors(
-        log.sensors, cfg.sensors, log.path, options.max_range, require=False, config_name=cfg_path
+        log.sensors,
+        cfg.sensors,
+        log.path,
+        options.max_range,
+        require=False,
+        config_name=cfg_path,
+        band=(options.z_min, options.z_max),
     )
     stats = _stream_stats(log, len(sensors))
     spans = [s for s in (stats["span"], log.poses.span if len(log.poses) else None) if s]
@@ -190,6 +196,17 @@ def _num(v, unit="") -> str:
     return "?" if v is None else f"{v:.4g}{unit}"
 
 
+#: The parts of a 3-D mount :func:`describe_text` says where they are not 0.
+SOLID = ("z", "roll", "pitch")
+
+
+def _solid_text(s: dict) -> str:
+    """``", z 0.3 m, roll 180 deg (3.142 rad)"``: a mount's height, roll and pitch, those not 0."""
+    parts = [f"z {_num(s['z'], ' m')}" if s.get("z") else ""]
+    parts += [f"{k} {_angle(s[k])}" for k in ("roll", "pitch") if s.get(k)]
+    return "".join(f", {p}" for p in parts if p)
+
+
 def _angle(v) -> str:
     return "?" if v is None else f"{math.degrees(v):.4g} deg ({v:.4g} rad)"
 
@@ -256,9 +273,14 @@ def describe_text(d: dict, *, reason: Callable[[str], str] = str, source: Callab
         )
         if all(k in s for k in ("x", "y", "yaw")):
             mount = f"x {_num(s['x'], ' m')}, y {_num(s['y'], ' m')}, yaw {_angle(s['yaw'])}"
-            out.append(f"    mount: {mount}" + where(s, "x", "y", "yaw"))
+            solid = _solid_text(s)
+            out.append(f"    mount: {mount}{solid}" + where(s, "x", "y", "yaw", *(k for k in SOLID if s.get(k))))
         else:
             out.append("    mount: unknown")
+        if s.get("z_min") is not None or s.get("z_max") is not None:
+            band = f"{_num(s.get('z_min'), ' m') if s.get('z_min') is not None else '-inf'} .. "
+            band += _num(s.get("z_max"), " m") if s.get("z_max") is not None else "inf"
+            out.append(f"    height band: {band} (robot frame)" + where(s, "z_min", "z_max"))
         out.append(f"    lobe: half-angle {_angle(s.get('half_angle'))}" + where(s, "half_angle"))
         span = f"{_num(s.get('min_range'), ' m')} .. {_num(s.get('max_range'), ' m')}"
         out.append(f"    range: {span}" + where(s, "min_range", "max_range"))

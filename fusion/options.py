@@ -59,6 +59,9 @@ class BuildOptions:
         Map extent (m); default what the log saw: the pose track and the end points of its returns.
     max_range : float, optional
         Every sensor's max range (m), over the log's and the config's.
+    z_min, z_max : float, optional
+        Every sensor's band of end-point heights (m, robot base frame), over the config's:
+        readings ending below ``z_min`` (the floor) or above ``z_max`` are dropped (counted).
     topics : tuple of str
         Read only these topics (bag and MCAP logs), line types (CARMEN) or sensor names (CSV).
     pose_source : str, optional
@@ -112,6 +115,8 @@ class BuildOptions:
     resolution: float | None = None
     bounds: tuple[float, float, float, float] | None = None
     max_range: float | None = None
+    z_min: float | None = None
+    z_max: float | None = None
     topics: tuple[str, ...] = ()
     pose_source: str | None = None
     start: float | None = None
@@ -131,7 +136,7 @@ class BuildOptions:
     scheduler: str | None = None
     jobs: int = 1
     strict: bool = False
-    #: Reader options beyond these (``z_min`` / ``z_max`` for point clouds), passed on as they are.
+    #: Reader options beyond these (``z_min`` / ``z_max``: point clouds in their sensor frame), passed on as they are.
     reader_extra: Mapping = field(default_factory=dict)
 
     def __post_init__(self):
@@ -192,9 +197,11 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
             return name, f"{getattr(o, name)!r} must be a finite number above 0", ()
     if o.decay is not None and not (math.isfinite(o.decay) and o.decay >= 0):
         return "decay", f"{o.decay!r} must be a finite number, at least 0", ()
-    for name in ("start", "end"):
+    for name in ("start", "end", "z_min", "z_max"):
         if getattr(o, name) is not None and not math.isfinite(getattr(o, name)):
             return name, f"{getattr(o, name)!r} is not a finite number", ()
+    if o.z_min is not None and o.z_max is not None and o.z_max <= o.z_min:
+        return "z_max", f"{o.z_max:g} must be above z_min {o.z_min:g}", ("z_min",)
     for name in FRAME_FIELDS:
         value = getattr(o, name)
         if value is not None and (not isinstance(value, str) or not value.strip("/ \t")):

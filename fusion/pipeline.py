@@ -90,6 +90,8 @@ DEFAULT_POINT_SIGMA = 0.05
 DEFAULT_NO_RETURN = {"sonar": "discard", "infrared": "discard", "laser": "discard", "points": "clear"}
 #: Where a sensor's max range given to :func:`resolve_sensors` (over every sensor's own) is said to come from.
 MAX_RANGE = ParamName("max_range")
+#: Where a height band given to :func:`resolve_sensors` (over every sensor's own) is said to come from.
+Z_MIN, Z_MAX = ParamName("z_min"), ParamName("z_max")
 #: How a config shared by logs whose sensors differ says so (then an unmatched table is a warning).
 SHARED_HINT = "a config shared by several logs says so with [robot] shared = true"
 #: What readings dropped for ``GateSpec.max_pose_gap`` are counted as.
@@ -175,8 +177,12 @@ def resolve_sensors(
     require: bool = True,
     config_name: str | None = None,
     shared: bool = False,
+    band: tuple[float | None, float | None] = (None, None),
 ) -> list[Sensor]:
     """The log's sensors completed from the config, which wins where it says something.
+
+    ``max_range`` and ``band`` (``z_min``, ``z_max``: heights in the robot frame; None: the
+    sensor's own) are every sensor's, over the log's and the config's.
 
     With ``require`` a sensor the log names but neither the log nor the
     config locates is an :class:`InputError` naming it, and so is a table of
@@ -191,6 +197,7 @@ def resolve_sensors(
         if conf is not None:
             merged = merged.merged({k: getattr(conf, k) for k in CONFIGURABLE}, conf.source)
         merged = merged.merged({"max_range": max_range}, MAX_RANGE)
+        merged = merged.merged({"z_min": band[0], "z_max": band[1]}, {"z_min": Z_MIN, "z_max": Z_MAX})
         kind = merged.kind
         fill = {
             "min_range": 0.0,

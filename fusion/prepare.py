@@ -121,7 +121,13 @@ def prepare_log(
         given = method_parameters(options.method, cfg, METHODS[options.method], options.preset)
     check_snapshots(log, options)
     sensors = resolve_sensors(
-        log.sensors, cfg.sensors, log.path, options.max_range, config_name=cfg_path, shared=cfg.shared
+        log.sensors,
+        cfg.sensors,
+        log.path,
+        options.max_range,
+        config_name=cfg_path,
+        shared=cfg.shared,
+        band=(options.z_min, options.z_max),
     )
     if cfg.shared and (unmatched := table_warnings(log.sensors, cfg.sensors)):
         # the log's warnings reach the report's (and strict's) with the other warnings

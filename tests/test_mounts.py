@@ -11,9 +11,12 @@ import math
 
 import pytest
 import ros_recording as rr
+from click.testing import CliRunner
 from test_ros_frames import NEAR, assert_walls, store_of, wall_cells, write
 
 from certgrid import build_map
+from certgrid.cli.main import cli
+from certgrid.fusion.options import BuildOptions
 from certgrid.fusion.pipeline import OUTSIDE_BAND
 from certgrid.readers import InputError
 
@@ -135,3 +138,35 @@ def test_a_depth_camera_in_its_optical_frame_gives_the_walls(tmp_path, kind):
     assert s["roll"] == pytest.approx(-math.pi / 2) and s["z"] == pytest.approx(rr.DEPTH_Z)
     # Without the band the floor points stand in the room as obstacles.
     assert wall_cells(build_map(log, max_range=8.0))[0].max() > NEAR
+
+
+def test_info_prints_the_full_mount_and_band(tmp_path):
+    log = room(tmp_path, "mcap2", (0.3, math.pi, 0.1))
+    got = CliRunner().invoke(cli, ["info", str(log), "--z-min", "0.05"])
+    assert got.exit_code == 0, got.output
+    assert (
+        "mount: x 0.25 m, y 0.125 m, yaw 28.65 deg (0.5 rad), z 0.3 m, roll 180 deg (3.142 rad), pitch 5.73 deg"
+        in got.output
+    )
+    assert "height band: 0.05 m .. inf (robot frame)  [--z-min]" in got.output
+    (tmp_path / "level").mkdir()
+    level = CliRunner().invoke(cli, ["info", str(room(tmp_path / "level", "mcap2", (0.0, 0.0, 0.0)))])
+    assert "mount: x 0.25 m, y 0.125 m, yaw 28.65 deg (0.5 rad)  [tf_static" in level.output
+    assert "height band" not in level.output
+
+
+def test_z_band_options(tmp_path):
+    log = room(tmp_path, "mcap2", (0.4, 0.0, TILT))
+    out = tmp_path / "map"
+    got = CliRunner().invoke(cli, ["build", str(log), "-o", str(out), "--z-min", "0.05", "--z-max", "2", "-q"])
+    assert got.exit_code == 0, got.output
+    report = (tmp_path / "map.json").read_text()
+    assert OUTSIDE_BAND in report
+    bad = CliRunner().invoke(cli, ["build", str(log), "-o", str(out), "--z-min", "1", "--z-max", "0.5"])
+    assert bad.exit_code == 2 and "Invalid value for --z-max: 0.5 must be above --z-min 1" in bad.output
+    nan = CliRunner().invoke(cli, ["info", str(log), "--z-min", "nan"])
+    assert nan.exit_code == 2 and "--z-min" in nan.output
+    with pytest.raises(InputError, match=r"z_max: 0.5 must be above z_min 1"):
+        BuildOptions(z_min=1.0, z_max=0.5)
+    with pytest.raises(InputError, match=r"z_min: inf is not a finite number"):
+        BuildOptions(z_min=math.inf)
