@@ -210,7 +210,7 @@ def resolve_sensors(
         merged = merged.merged({k: v for k, v in fill.items() if getattr(merged, k) is None}, "default")
         if require:
             if why := steep_mount(merged):
-                raise InputError(merged.source.get("roll") or merged.source.get("pitch") or where, why)
+                raise InputError(where, why)
             missing = [k for k in ("kind", "x", "y", "yaw", "max_range") if getattr(merged, k) is None]
             if kind in CONE_KINDS and merged.half_angle is None:
                 missing.append("half_angle")
@@ -235,11 +235,18 @@ def steep_mount(sensor: Sensor) -> str | None:
     if abs(normal_z) >= math.cos(math.radians(MAX_TILT_DEG)):
         return None
     tilt = math.degrees(math.acos(min(1.0, abs(normal_z))))
+    via = sorted({sensor.source[k] for k in ("roll", "pitch") if k in sensor.source})
     return (
         f"sensor '{sensor.name}' has its scan plane {tilt:.0f} deg from level "
-        f"(roll {math.degrees(sensor.roll or 0.0):g} deg, pitch {math.degrees(sensor.pitch or 0.0):g} deg): "
-        f"a plane that steep cannot be projected into the map plane (at most {MAX_TILT_DEG:g} deg)"
+        f"(roll {_degrees(sensor.roll)} deg, pitch {_degrees(sensor.pitch)} deg"
+        + (f", from {' and '.join(via)}" if via else "")
+        + f"): a plane that steep cannot be projected into the map plane (at most {MAX_TILT_DEG:g} deg)"
     )
+
+
+def _degrees(angle: float | None) -> str:
+    """An angle (rad; None: 0) in degrees, to a millionth of one (no float dust such as 1e-15)."""
+    return f"{round(math.degrees(angle or 0.0), 6) + 0.0:g}"
 
 
 def unmatched_tables(found: list[Sensor], configured: list[Sensor]) -> list[Sensor]:
@@ -524,35 +531,41 @@ def _projected(sensors: list[Sensor], chunk, reach: np.ndarray, beyond: np.ndarr
     sensor's projected origin, and which readings' end points (returns only: a no-return has
     none) lie outside their sensor's ``z_min`` / ``z_max`` band.  An upside-down mount (roll
     pi, pitch 0) mirrors the bearings exactly."""
-    solid = np.array([_solid(s) for s in sensors])
-    rows = np.flatnonzero(solid[chunk.sensor])
-    if not len(rows):
+    solid = [i for i, s in enumerate(sensors) if _solid(s)]
+    if not solid or not np.isin(chunk.sensor, solid).any():
         return None
     out = reach.astype(np.float32)
     bearing = chunk.bearing.astype(np.float64)
     outside = np.zeros(len(chunk), bool)
-    sid = chunk.sensor[rows]
-    b = bearing[rows]
-    px, py = reach[rows] * np.cos(b), reach[rows] * np.sin(b)
-    pz = np.zeros(len(rows)) if getattr(chunk, "z", None) is None else chunk.z[rows].astype(np.float64)
-    rot = np.stack([rotation_rpy(s.roll or 0.0, s.pitch or 0.0, 0.0) for s in sensors])[sid]
-    flip = np.array([_flipped(s) for s in sensors])[sid]
-    level = np.array([is_level(s.roll, s.pitch) for s in sensors])[sid]
-    qx = rot[:, 0, 0] * px + rot[:, 0, 1] * py + rot[:, 0, 2] * pz
-    qy = rot[:, 1, 0] * px + rot[:, 1, 1] * py + rot[:, 1, 2] * pz
-    qz = rot[:, 2, 0] * px + rot[:, 2, 1] * py + rot[:, 2, 2] * pz
-    exact = flip | level  # no turn out of the plane: range and bearing as read (mirrored)
-    planar_r = np.where(exact, reach[rows], np.hypot(qx, qy))
-    planar_b = np.where(level, b, np.where(flip, -b, np.arctan2(qy, qx)))
-    qz = np.where(level, pz, np.where(flip, -pz, qz))
-    height = np.array([s.z or 0.0 for s in sensors])[sid] + qz
-    lo = np.array([-np.inf if s.z_min is None else s.z_min for s in sensors])[sid]
-    hi = np.array([np.inf if s.z_max is None else s.z_max for s in sensors])[sid]
-    with np.errstate(over="ignore"):
-        out[rows] = planar_r.astype(np.float32)
-    bearing[rows] = planar_b
-    outside[rows] = ~beyond[rows] & ((height < lo) | (height > hi))
+    for i in solid:
+        rows = np.flatnonzero(chunk.sensor == i)
+        if len(rows):
+            z = None if chunk.z is None else chunk.z[rows]
+            r, bearing[rows], height = _lift(sensors[i], reach[rows], bearing[rows], z)
+            with np.errstate(over="ignore"):
+                out[rows] = r.astype(np.float32)
+            s = sensors[i]
+            lo = -np.inf if s.z_min is None else s.z_min
+            hi = np.inf if s.z_max is None else s.z_max
+            outside[rows] = ~beyond[rows] & ((height < lo) | (height > hi))
     return out, bearing, outside
+
+
+def _lift(s: Sensor, r: np.ndarray, b: np.ndarray, z: np.ndarray | None) -> tuple[np.ndarray, ...]:
+    """One sensor's end points ``(r cos b, r sin b, z)`` (its frame; ``z`` None: 0) through its
+    mount: float64 planar ranges, bearings from the mount's yaw and heights in the robot frame."""
+    pz = np.zeros(len(r)) if z is None else z.astype(np.float64)
+    lift = s.z or 0.0
+    if is_level(s.roll, s.pitch):  # in the plane already
+        return r.astype(np.float64), b, lift + pz
+    if _flipped(s):  # upside down: the bearings mirrored exactly
+        return r.astype(np.float64), -b, lift - pz
+    rot = rotation_rpy(s.roll or 0.0, s.pitch or 0.0, 0.0)
+    px, py = r * np.cos(b), r * np.sin(b)
+    qx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * pz
+    qy = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * pz
+    qz = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * pz
+    return np.hypot(qx, qy), np.arctan2(qy, qx), lift + qz
 
 
 def _flipped(s: Sensor) -> bool:

@@ -248,10 +248,15 @@ def _composed(links: list[tuple]) -> tuple[float, ...]:
         z = sum(float(k[4]) for k in links if len(k) >= 9)
         last = links[-1]
         roll, pitch = (0.0, 0.0) if _link_level(last) else rpy_of(quaternion_matrix(*last[5:9]))[:2]
-        return float(pose[0]), float(pose[1]), float(pose[2]), z, roll, pitch
+        return float(pose[0]), float(pose[1]), float(pose[2]), z, _clean(roll), _clean(pitch)
     rot, t = np.eye(3), np.zeros(3)
     for k in links:
         t = t + rot @ np.array([k[1], k[2], k[4]], np.float64)
         rot = rot @ quaternion_matrix(*k[5:9])
     roll, pitch, yaw = rpy_of(rot)
-    return float(t[0]), float(t[1]), yaw, float(t[2]), roll, pitch
+    return float(t[0]), float(t[1]), yaw, float(t[2]), _clean(roll), _clean(pitch)
+
+
+def _clean(angle: float) -> float:
+    """An angle of a composed mount with float rounding (1e-15 rad) taken as the 0 it stands for."""
+    return 0.0 if abs(angle) < 1e-12 else angle
