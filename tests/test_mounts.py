@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import ros_recording as rr
 from click.testing import CliRunner
@@ -170,3 +171,39 @@ def test_z_band_options(tmp_path):
         BuildOptions(z_min=1.0, z_max=0.5)
     with pytest.raises(InputError, match=r"z_min: inf is not a finite number"):
         BuildOptions(z_min=math.inf)
+
+
+@pytest.mark.parametrize("kind", ["bag1", "mcap2"])
+def test_an_upside_down_mount_on_tf_that_never_changes(tmp_path, kind):
+    records = rr.room_recording(store_of(kind), mounts_on="/tf", solid=(0.3, math.pi, 0.0))
+    result = build_map(write(kind, tmp_path / "room", records))
+    assert_walls(result)
+    (s,) = result.info["sensors"]
+    assert abs(s["roll"]) == pytest.approx(math.pi) and s["z"] == pytest.approx(0.3)
+    assert "never changes" in s["source"]["roll"]
+
+
+def link(parent, x, y, yaw, z=0.0, roll=0.0, pitch=0.0):
+    """A static link as the ROS readers keep it: ``(parent, x, y, yaw, z, qx, qy, qz, qw)``."""
+    return (parent, x, y, yaw, z, *rr.quaternion_rpy(roll, pitch, yaw))
+
+
+def test_a_chain_through_a_tilted_link_is_composed_in_3d():
+    from certgrid.readers.base import rotation_rpy
+    from certgrid.readers.rostf import static_mount
+
+    a = ((0.1, 0.0, 0.2), (math.pi, 0.0, 0.3))  # base -> bracket: upside down, turned, 0.2 m up
+    b = ((0.2, 0.05, 0.1), (0.0, 0.2, 0.4))  # bracket -> laser: pitched, turned
+    static = {"bracket": link("base_link", *a[0][:2], a[1][2], a[0][2], *a[1][:2])}
+    static["laser"] = link("bracket", *b[0][:2], b[1][2], b[0][2], *b[1][:2])
+    x, y, yaw, base, z, roll, pitch = static_mount(static, "laser", ("base_link",))
+    ra, rb = rotation_rpy(*a[1]), rotation_rpy(*b[1])
+    t = np.array(a[0]) + ra @ np.array(b[0])
+    assert base == "base_link"
+    assert (x, y, z) == pytest.approx(tuple(t))
+    np.testing.assert_allclose(rotation_rpy(roll, pitch, yaw), ra @ rb, atol=1e-12)
+    # Level links above the sensor's: composed in SE(2) exactly as the poses are, roll kept.
+    static["bracket"] = link("base_link", 0.1, 0.0, 0.3, 0.2)
+    x, y, yaw, _base, z, roll, pitch = static_mount(static, "laser", ("base_link",))
+    assert (z, roll, pitch) == pytest.approx((0.3, 0.0, 0.2))
+    assert yaw == pytest.approx(0.7)
