@@ -331,14 +331,21 @@ def seen_box(log: Log, sensors: list[Sensor], margins: list[float] | None = None
             continue
         rx, ry, ryaw, inside = p.at(chunk.measured)
         k, r = chunk.sensor, chunk.range
-        idx = np.flatnonzero(inside & (r >= rmin[k]) & ((r < rmax[k]) | clears[k]))
+        ok = inside & (r >= rmin[k]) & ((r < rmax[k]) | clears[k])
+        planar = _projected(sensors, chunk, np.minimum(r, rmax[k]), r >= rmax[k])  # 3-D mounts: in the plane
+        if planar is not None:
+            ok &= ~planar[2]
+        idx = np.flatnonzero(ok)
         if not len(idx):
             continue
         k, rx, ry, ryaw = k[idx], rx[idx], ry[idx], ryaw[idx]
-        rng = np.minimum(r[idx], rmax[k]).astype(np.float64)
+        if planar is None:
+            rng, bearing = np.minimum(r[idx], rmax[k]).astype(np.float64), chunk.bearing[idx].astype(np.float64)
+        else:
+            rng, bearing = planar[0][idx].astype(np.float64), planar[1][idx]
         c, sn = np.cos(ryaw), np.sin(ryaw)
         sx, sy = rx + c * mx[k] - sn * my[k], ry + sn * mx[k] + c * my[k]
-        yaw = ryaw + myaw[k] + chunk.bearing[idx].astype(np.float64)
+        yaw = ryaw + myaw[k] + bearing
         grow = rng * spread[k] + margin[k]
         ex, ey = sx + rng * np.cos(yaw), sy + rng * np.sin(yaw)
         box[0] = min(box[0], float((ex - grow).min()), float(sx.min()))

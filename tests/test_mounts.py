@@ -207,3 +207,16 @@ def test_a_chain_through_a_tilted_link_is_composed_in_3d():
     x, y, yaw, _base, z, roll, pitch = static_mount(static, "laser", ("base_link",))
     assert (z, roll, pitch) == pytest.approx((0.3, 0.0, 0.2))
     assert yaw == pytest.approx(0.7)
+
+
+def test_the_grid_covers_what_a_3d_mount_saw(tmp_path):
+    """The map's extent comes from the projected end points: an upside-down laser's is the level one's."""
+    (tmp_path / "level").mkdir()
+    level = build_map(room(tmp_path / "level", "mcap2", (0.3, 0.0, 0.0))).grid
+    flipped = build_map(room(tmp_path, "mcap2", (0.3, math.pi, 0.0))).grid
+    assert (flipped.origin_x, flipped.origin_y, flipped.width, flipped.height) == (
+        level.origin_x,
+        level.origin_y,
+        level.width,
+        level.height,
+    )
