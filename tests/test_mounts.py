@@ -220,3 +220,11 @@ def test_the_grid_covers_what_a_3d_mount_saw(tmp_path):
         level.width,
         level.height,
     )
+
+
+def test_3d_mounts_in_parts(tmp_path):
+    """A build in time windows places the readings as one build does."""
+    log = write("mcap2", tmp_path / "depth", rr.room_recording(rr.ROS2, sensors="depth"))
+    result = build_map(log, parts=2, max_range=8.0, z_min=0.05)
+    assert_walls(result, seen=3.0)
+    assert result.info["readings"]["discarded"][OUTSIDE_BAND] == rr.depth_points_below(0.05)
