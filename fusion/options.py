@@ -136,7 +136,7 @@ class BuildOptions:
     scheduler: str | None = None
     jobs: int = 1
     strict: bool = False
-    #: Reader options beyond these (``z_min`` / ``z_max``: point clouds in their sensor frame), passed on as they are.
+    #: Reader options beyond these (a reader plugin's own), passed on as they are.
     reader_extra: Mapping = field(default_factory=dict)
 
     def __post_init__(self):

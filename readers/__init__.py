@@ -89,8 +89,7 @@ class ReadOptions:
     ``extra`` holds reader options: ``clock_jumps`` (``"sort"``, the default, or
     ``"drop"``: readings earlier than their sensor's latest before them in the
     log are sorted into time order, counted in ``Log.reordered``, or dropped,
-    counted in ``Log.skipped``), ``z_min`` / ``z_max`` (point clouds),
-    ``max_chunk_bytes`` (MCAP and bags), ``max_stdin_bytes`` (standard input).
+    counted in ``Log.skipped``), ``max_chunk_bytes`` (MCAP and bags), ``max_stdin_bytes`` (standard input).
     """
 
     topics: tuple[str, ...] = ()

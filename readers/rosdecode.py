@@ -29,10 +29,8 @@ Message semantics
     Float ``x, y, z`` fields; points become readings ``range = hypot(x, y)``,
     ``bearing = atan2(y, x)`` with their ``z`` kept (``Readings.z``): the
     pipeline places them through the sensor's 3-D mount and keeps those in the
-    sensor's ``z_min`` / ``z_max`` band, heights in the robot's base frame.  (A
-    band in the sensor frame, ``ReadOptions.extra["z_min"]``/``["z_max"]``,
-    default unbounded, is applied here.)  Points with a NaN coordinate, or
-    outside that band, are counted.
+    sensor's ``z_min`` / ``z_max`` band, heights in the robot's base frame.
+    Points with a NaN coordinate are dropped and counted here.
 Times
     ``header.stamp``, or the message's log time when the stamp is zero.
 """
@@ -251,9 +249,7 @@ def _cloud_points(m) -> np.ndarray | None:
     return np.stack([pts[c].astype(np.float64) for c in "xyz"], axis=1)
 
 
-def _cloud_decoded(msgs: list, log_s: np.ndarray, extra: dict) -> Decoded:
-    z_min = float(extra.get("z_min", -math.inf))
-    z_max = float(extra.get("z_max", math.inf))
+def _cloud_decoded(msgs: list, log_s: np.ndarray) -> Decoded:
     frames, frame_of_msg = _frame_index(m.header.frame_id for m in msgs)
     stamp = np.array([stamp_seconds(m.header) for m in msgs], np.float64)
     time_of_msg, zero = _msg_times(stamp, log_s)
@@ -267,11 +263,9 @@ def _cloud_decoded(msgs: list, log_s: np.ndarray, extra: dict) -> Decoded:
             )
             continue
         nan = np.isnan(pts).any(axis=1)
-        band = (pts[:, 2] >= z_min) & (pts[:, 2] <= z_max) & ~nan
-        for reason, count in (("NaN point", int(nan.sum())), ("point outside z band", int((~band & ~nan).sum()))):
-            if count:
-                dropped[reason] = dropped.get(reason, 0) + count
-        p = pts[band]
+        if nan.any():
+            dropped["NaN point"] = dropped.get("NaN point", 0) + int(nan.sum())
+        p = pts[~nan]
         times.append(np.full(len(p), time_of_msg[j]))
         frame.append(np.full(len(p), frame_of_msg[j], np.int32))
         with np.errstate(over="ignore"):  # beyond float32: inf, no return
@@ -314,7 +308,7 @@ def deserialize_all(path: str, topic: Topic, packed: Packed, log_s: np.ndarray) 
     return out
 
 
-def decode_readings(path: str, topic: Topic, raws, log_ns, *, extra: dict | None = None, bulk: bool = True) -> Decoded:
+def decode_readings(path: str, topic: Topic, raws, log_ns, *, bulk: bool = True) -> Decoded:
     """Decode a batch of Range, LaserScan or PointCloud2 messages of one topic.
 
     Parameters
@@ -327,8 +321,6 @@ def decode_readings(path: str, topic: Topic, raws, log_ns, *, extra: dict | None
         The serialised messages, in log order.
     log_ns : array_like of int, shape (n,)
         Their log times (ns), used where ``header.stamp`` is zero.
-    extra : dict, optional
-        ``ReadOptions.extra`` (``z_min``, ``z_max`` for point clouds).
     bulk : bool
         Use the numpy decoder where the layout allows (``False`` forces the
         per-message rosbags decoder, for tests and benchmarks).
@@ -360,7 +352,7 @@ def decode_readings(path: str, topic: Topic, raws, log_ns, *, extra: dict | None
     if topic.msgtype == CLOUD:
         msgs = deserialize_all(path, topic, packed, log_s)
         try:
-            return _cloud_decoded(msgs, log_s, extra or {})
+            return _cloud_decoded(msgs, log_s)
         except ValueError as err:
             raise InputError(where, str(err)) from None
         except (AttributeError, TypeError) as err:

@@ -244,7 +244,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
 
     chunk_size = max(1, int(options.chunk_size))
     per_msg = {t.name: max(1, scan.readings.get(t.name, 0) // max(1, scan.messages.get(t.name, 1))) for t in readings}
-    path, extra = source.path, dict(options.extra)
+    path = source.path
 
     def chunks() -> Iterator[Readings]:
         if not readings or not sensors:
@@ -263,7 +263,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
         stream = source.blocks(readings)
         for batch in batches(stream, chunk_size, lambda b: per_msg[b.topic.name] * len(b)):
             for topic, packed, log_ns in batch:
-                d = decode_readings(path, topic, packed, log_ns, extra=extra)
+                d = decode_readings(path, topic, packed, log_ns)
                 if drop:
                     d = d.take(~d.after_jump(topic.name, latest))
                 r = _readings_of(d, topic, index, lo, hi)

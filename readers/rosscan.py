@@ -84,7 +84,6 @@ class FirstPass:
         mount_topics: list[Topic],
     ):
         self.path = source.path
-        self.extra = dict(options.extra)
         self.messages: dict[str, int] = {}
         self.readings: dict[str, int] = {}
         self.stamp_zero: dict[str, int] = {}
@@ -230,7 +229,7 @@ class FirstPass:
                 edges.setdefault((parent, child), Series()).add(self._time(topic, tr.header, log_s), *pose)
 
     def _readings(self, topic: Topic, packed: Packed, log_ns: np.ndarray) -> None:
-        d = decode_readings(self.path, topic, packed, log_ns, extra=self.extra)
+        d = decode_readings(self.path, topic, packed, log_ns)
         for i, frame in enumerate(d.frames):
             if d.first[i]:
                 self.params.setdefault((topic.name, frame_name(frame)), d.first[i])

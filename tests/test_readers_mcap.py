@@ -228,17 +228,17 @@ def _cloud(store, t, frame, pts):
     )
 
 
-def test_pointcloud_projected_in_a_z_band(tmp_path):
+def test_pointcloud_points_keep_their_height(tmp_path):
+    """Each point becomes a reading (range, bearing) with its sensor-frame z kept; the height band is
+    applied after the 3-D mount, in the base frame (tests/test_mounts.py), so the reader drops only NaN."""
     pts = [(1.0, 0.0, 0.1), (0.0, 2.0, 0.2), (3.0, 4.0, 5.0), (math.nan, 0.0, 0.0), (-1.0, -1.0, -0.5)]
     recs = [("/points", "sensor_msgs/msg/PointCloud2", 10**9, _cloud(ROS2, 3.0, "lidar", pts))]
-    path = str(rr.write_mcap(tmp_path / "c.mcap", recs))
-    log = open_log(path, ReadOptions(extra={"z_min": -0.25, "z_max": 1.0}))
+    log = open_log(str(rr.write_mcap(tmp_path / "c.mcap", recs)))
     got = readings(log)
-    np.testing.assert_allclose(got["range"], [1.0, 2.0], rtol=1e-6)
-    np.testing.assert_allclose(got["bearing"], [0.0, math.pi / 2], rtol=1e-6)
-    assert log.sensors[0].kind == "points" and log.skipped == {"NaN point": 1, "point outside z band": 2}
-    everything = readings(open_log(path))  # default band: unbounded
-    np.testing.assert_allclose(everything["range"], [1.0, 2.0, 5.0, math.sqrt(2)], rtol=1e-6)
+    np.testing.assert_allclose(got["range"], [1.0, 2.0, 5.0, math.sqrt(2)], rtol=1e-6)
+    np.testing.assert_allclose(got["bearing"], [0.0, math.pi / 2, math.atan2(4.0, 3.0), -3 * math.pi / 4], rtol=1e-6)
+    np.testing.assert_allclose(np.concatenate([c.z for c in log.chunks()]), [0.1, 0.2, 5.0, -0.5], rtol=1e-6)
+    assert log.sensors[0].kind == "points" and log.skipped == {"NaN point": 1}
 
 
 def _tf_records(store):
