@@ -211,28 +211,11 @@ def test_bulk_decoder_agrees_with_rosbags(tmp_path, msgtype, make, ros1):
     assert len(fast.time) == (40 if msgtype.endswith("Range") else 120)
 
 
-def _cloud(store, t, frame, pts):
-    T = store.types
-    fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")]
-    data = np.array(pts, np.float32).tobytes()
-    return T["sensor_msgs/msg/PointCloud2"](
-        header=rr._header(store, t, frame),
-        height=1,
-        width=len(pts),
-        fields=fields,
-        is_bigendian=False,
-        point_step=12,
-        row_step=12 * len(pts),
-        data=np.frombuffer(data, np.uint8),
-        is_dense=False,
-    )
-
-
 def test_pointcloud_points_keep_their_height(tmp_path):
     """Each point becomes a reading (range, bearing) with its sensor-frame z kept; the height band is
     applied after the 3-D mount, in the base frame (tests/test_mounts.py), so the reader drops only NaN."""
     pts = [(1.0, 0.0, 0.1), (0.0, 2.0, 0.2), (3.0, 4.0, 5.0), (math.nan, 0.0, 0.0), (-1.0, -1.0, -0.5)]
-    recs = [("/points", "sensor_msgs/msg/PointCloud2", 10**9, _cloud(ROS2, 3.0, "lidar", pts))]
+    recs = [("/points", "sensor_msgs/msg/PointCloud2", 10**9, rr.cloud_msg(ROS2, 3.0, "lidar", pts))]
     log = open_log(str(rr.write_mcap(tmp_path / "c.mcap", recs)))
     got = readings(log)
     np.testing.assert_allclose(got["range"], [1.0, 2.0, 5.0, math.sqrt(2)], rtol=1e-6)
