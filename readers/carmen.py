@@ -516,6 +516,8 @@ class _Scan:
         self.same_poses: dict[str, bool] = {k: True for k in LASERS}  # laser pose == odom pose on every line
         self.histogram: dict[str, np.ndarray] = {}  # a laser's ranges by decimetre, under HISTOGRAM_TOP m
         self.params: dict[str, str] = {}
+        self.param_lines: dict[str, int] = {}
+        self.param_conflicts: dict[str, list[tuple[int, str]]] = {}  # a PARAM given again, otherwise
         self.reading_times: list[tuple[float, str, int]] = []  # (time, keyword, valid readings)
         self.dropped: dict[str, int] = {}
         self.kept: _Kept | None = _Kept()  # the reading lines (_reading), while under KEEP_BYTES
@@ -542,7 +544,11 @@ class _Scan:
             elif isinstance(line, OdomLine):
                 self.poses["ODOM"].append((line.time, *line.pose))
             else:
-                self.params[line[1]] = line[2]
+                name, value = line[1], line[2]
+                if name in self.params and value != self.params[name]:
+                    history = self.param_conflicts.setdefault(name, [(self.param_lines[name], self.params[name])])
+                    history.append((n, value))
+                self.params[name], self.param_lines[name] = value, n
 
 
 #: Ranges at or beyond this many metres are a SICK scanner's "no return" codes (80, 80.99, 81.83,
@@ -890,7 +896,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         skipped=skipped,
         pose_source=f"{pose_key} {'pose' if pose_key == 'ODOM' else 'laser pose'} fields" if pose_key else None,
         time_stamps=stamps,
-        warnings=[_stamp_warning(stamps)] if stamps else [],
+        warnings=([_stamp_warning(stamps)] if stamps else []) + _param_warnings(scan.param_conflicts, sensors),
         params=dict(scan.params),
     )
 
@@ -914,6 +920,19 @@ def _repair_stamps(scan: _Scan, pose_key: str | None) -> dict | None:
         + ("k s)" if step == 1 else f"{step:g} k s)"),
         "scans": len(scan.pose_lines[pose_key]),
     }
+
+
+def _param_warnings(conflicts: dict[str, list[tuple[int, str]]], sensors) -> list[str]:
+    """One line for each PARAM a sensor of the log is built from that the log gives again with
+    another value (the last is used, as CARMEN's own tools do)."""
+    used = {value.split()[1] for s in sensors for value in s.source.values() if value.startswith("PARAM ")}
+    return [
+        f"PARAM {name} is given {len(seen)} times with different values ("
+        + ", ".join(f"{value} at line {n}" for n, value in seen)
+        + "): the last is used"
+        for name, seen in conflicts.items()
+        if name in used
+    ]
 
 
 def _stamp_warning(stamps: dict) -> str:

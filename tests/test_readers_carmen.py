@@ -173,6 +173,13 @@ def test_param_lines_give_max_range_and_mount(tmp_path):
     # over the SICK no-return codes' 80 m: capped there; the rear laser faces back
     assert (rear.max_range, rear.x, rear.yaw) == (80.0, -0.2, math.pi)
     assert log.params["robot_front_laser_max"] == "10"
+    # a PARAM a sensor is built from, given twice with other values, is said; an unused one or a repeat is not
+    assert log.warnings == [
+        "PARAM robot_frontlaser_offset is given 2 times with different values (0.0 at line 2, -0.04 at line 3): "
+        "the last is used"
+    ]
+    quiet = [lines[0], lines[0], "PARAM robot_width 0.5 nohost 0", "PARAM robot_width 0.6 nohost 0", *lines[3:]]
+    assert open_log(str(rr.write_carmen(tmp_path / "q.log", lines=quiet))).warnings == []
 
 
 def test_param_offset_is_not_applied_where_the_line_gives_the_laser_pose(tmp_path):
