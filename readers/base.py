@@ -445,15 +445,11 @@ def clock_jump_mode(options) -> str:
     return mode
 
 
-def sorted_chunks(chunks: Iterator[Readings], chunk_size: int) -> Iterator[Readings]:
-    """``chunks`` merged and re-cut in time order (stable), for a log whose clock jumped back.
-
-    Holds every reading at once (24 bytes each, 32 with offsets); readers call it only when
-    their first pass found a jump.
-    """
-    parts = [c for c in chunks if len(c)]
-    if not parts:
-        return
+def _joined(parts: list[Readings]) -> Readings:
+    """``parts`` as one chunk (in the order given); an optional column absent from some is filled."""
+    parts = [p for p in parts if len(p)]
+    if len(parts) == 1:
+        return parts[0]
 
     def cat(name: str, fill: float):
         got = [getattr(p, name) for p in parts]
@@ -461,16 +457,53 @@ def sorted_chunks(chunks: Iterator[Readings], chunk_size: int) -> Iterator[Readi
             return None
         return np.concatenate([np.full(len(p), fill, np.float32) if g is None else g for p, g in zip(parts, got)])
 
-    whole = Readings(
+    return Readings(
         *(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
         cat("offset", 0.0),
         cat("sigma", np.nan),
         cat("z", 0.0),
     )
-    whole = whole.take(np.argsort(whole.time, kind="stable"))
-    cuts = scan_cuts(whole.time, chunk_size)
-    for a, b in zip(cuts[:-1], cuts[1:]):
-        yield whole.take(slice(a, b))
+
+
+def sorted_chunks(
+    chunks: Callable[[], Iterator[Readings]], chunk_size: int, back: float | None = None
+) -> Iterator[Readings]:
+    """The readings of ``chunks()`` (a log in file order, whose clock jumped back) in time order
+    (stable: equal times keep file order), re-cut between scans into chunks of about ``chunk_size``.
+
+    ``back`` is how far the clock ever jumps back behind the latest time before (s; at least that:
+    a reader's first pass may know it), else a first pass over ``chunks()`` finds it; the readings
+    are then held only while a later one may still precede them (within ``back`` of the latest time
+    read), so memory follows the jumps, not the log.
+    """
+    if back is None:
+        back, latest = 0.0, -math.inf
+        for c in chunks():
+            if len(c):
+                before = np.maximum.accumulate(np.r_[latest, c.time[:-1]])  # the latest time before each
+                back, latest = max(back, float((before - c.time).max())), max(latest, float(c.time.max()))
+    held: list[Readings] = []  # time-sorted, not yet safe to pass on
+    ready: list[Readings] = []  # time-sorted, safe, not yet a whole chunk
+    latest = -math.inf
+    for c in chunks():
+        if not len(c):
+            continue
+        latest = max(latest, float(c.time.max()))
+        pool = _joined([*held, c])
+        pool = pool.take(np.argsort(pool.time, kind="stable"))
+        # every later reading's time is at least latest - back: what is earlier is in its place
+        safe = int(np.searchsorted(pool.time, np.nextafter(latest - back, -math.inf), side="left"))
+        held = [pool.take(slice(safe, None))]
+        ready.append(pool.take(slice(0, safe)))
+        if sum(map(len, ready)) >= chunk_size:
+            done = _joined(ready)
+            cuts = scan_cuts(done.time, chunk_size)
+            yield from (done.take(slice(a, b)) for a, b in zip(cuts[:-2], cuts[1:-1]))
+            ready = [done.take(slice(cuts[-2], None))]  # the last piece may grow by the next safe scans
+    rest = _joined([*ready, *held]) if any(map(len, [*ready, *held])) else None
+    if rest is not None:
+        cuts = scan_cuts(rest.time, chunk_size)
+        yield from (rest.take(slice(a, b)) for a, b in zip(cuts[:-1], cuts[1:]))
 
 
 def scan_cuts(time: np.ndarray, chunk_size: int) -> list[int]:

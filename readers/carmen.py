@@ -798,8 +798,10 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
     drop = clock_jump_mode(options) == "drop"
     count = outside = jumped = 0
     latest: dict[str, float] = {}
+    newest, reach_back = -math.inf, 0.0  # how far any reading lies behind the latest before it (s)
     for t, key, n in scan.reading_times:  # in file order
         if key in selected:
+            reach_back, newest = max(reach_back, newest - t), max(newest, t)
             back = t < latest.get(key, -math.inf)  # this line type's clock jumped back
             if not back:
                 latest[key] = t
@@ -845,7 +847,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
 
     def chunks() -> Iterator[Readings]:
         if jumped and not drop:
-            yield from sorted_chunks(file_order(), chunk_size)
+            yield from sorted_chunks(file_order, chunk_size, back=reach_back)
         else:
             yield from file_order()
 

@@ -250,7 +250,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
         if not readings or not sensors:
             return
         if jumped and not drop:
-            yield from sorted_chunks(log_order(), chunk_size)
+            yield from sorted_chunks(log_order, chunk_size)
         else:
             yield from log_order()
 

@@ -45,8 +45,36 @@ def assert_no_stamp_in_two_chunks(log):
 def test_sorted_chunks_keep_scans_whole():
     t = np.array([3.0, 3.0, 3.0, 1.0, 1.0, 2.0, 2.0, 2.0, 2.0])  # a clock that jumped back
     chunks = [Readings.of(t[:5], np.zeros(5), np.ones(5)), Readings.of(t[5:], np.zeros(4), np.ones(4))]
-    got = [c.time.tolist() for c in sorted_chunks(iter(chunks), 3)]
+    got = [c.time.tolist() for c in sorted_chunks(lambda: iter(chunks), 3)]
     assert got == [[1.0, 1.0, 2.0, 2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]
+
+
+def test_sorted_chunks_hold_only_what_a_jump_can_reach():
+    """A long log whose clock jumps back 0.5 s now and then: the readings come out in the order a stable
+    sort of the whole log gives, in whole scans, while at most a few chunks' worth is held at a time."""
+    rng = np.random.default_rng(3)
+    scans = np.arange(4000) * 0.1
+    scans[rng.choice(4000, 40, replace=False)] -= 0.5  # clock jumps back
+    time = np.repeat(scans, 5)  # five beams a scan
+    whole = Readings.of(time, np.zeros(len(time)), np.arange(len(time)) % 7 + 1.0, z=np.arange(len(time)) * 1.0)
+    chunks = [whole.take(slice(a, a + 50)) for a in range(0, len(time), 50)]
+    read = [0]
+
+    def file_order():
+        read[0] = 0
+        for c in chunks:
+            read[0] += len(c)
+            yield c
+
+    got, held = [], []
+    for c in sorted_chunks(file_order, 100):
+        got.append(c)
+        held.append(read[0] - sum(map(len, got)))  # read in the second pass, not yet passed on
+    order = np.argsort(time, kind="stable")
+    np.testing.assert_array_equal(np.concatenate([c.time for c in got]), time[order])
+    np.testing.assert_array_equal(np.concatenate([c.z for c in got]), whole.z[order])
+    assert all(c.time[-1] != d.time[0] for c, d in zip(got, got[1:]))  # no scan in two chunks
+    assert max(map(len, got)) < 200 and max(held) < 300  # of 20,000 readings
 
 
 LASER = Sensor("l", kind="laser", x=0.0, y=0.0, yaw=0.0, max_range=4.0)
