@@ -348,6 +348,27 @@ class Readings:
             None if z is None else np.asarray(z, dtype=np.float32),
         )
 
+    @staticmethod
+    def joined(parts: list[Readings]) -> Readings:
+        """``parts`` (at least one) as one chunk, in the order given; an optional column that some
+        parts lack is filled (offset and z with 0, sigma with NaN: the sensor's)."""
+        parts = [p for p in parts if len(p)] or parts[:1]
+        if len(parts) == 1:
+            return parts[0]
+
+        def cat(name: str, fill: float):
+            got = [getattr(p, name) for p in parts]
+            if all(g is None for g in got):
+                return None
+            return np.concatenate([np.full(len(p), fill, np.float32) if g is None else g for p, g in zip(parts, got)])
+
+        return Readings(
+            *(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
+            cat("offset", 0.0),
+            cat("sigma", np.nan),
+            cat("z", 0.0),
+        )
+
     def take(self, keep: np.ndarray) -> Readings:
         return Readings(
             self.time[keep],
@@ -445,26 +466,6 @@ def clock_jump_mode(options) -> str:
     return mode
 
 
-def _joined(parts: list[Readings]) -> Readings:
-    """``parts`` as one chunk (in the order given); an optional column absent from some is filled."""
-    parts = [p for p in parts if len(p)]
-    if len(parts) == 1:
-        return parts[0]
-
-    def cat(name: str, fill: float):
-        got = [getattr(p, name) for p in parts]
-        if all(g is None for g in got):
-            return None
-        return np.concatenate([np.full(len(p), fill, np.float32) if g is None else g for p, g in zip(parts, got)])
-
-    return Readings(
-        *(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
-        cat("offset", 0.0),
-        cat("sigma", np.nan),
-        cat("z", 0.0),
-    )
-
-
 def sorted_chunks(
     chunks: Callable[[], Iterator[Readings]], chunk_size: int, back: float | None = None
 ) -> Iterator[Readings]:
@@ -489,19 +490,19 @@ def sorted_chunks(
         if not len(c):
             continue
         latest = max(latest, float(c.time.max()))
-        pool = _joined([*held, c])
+        pool = Readings.joined([*held, c])
         pool = pool.take(np.argsort(pool.time, kind="stable"))
         # every later reading's time is at least latest - back: what is earlier is in its place
         safe = int(np.searchsorted(pool.time, np.nextafter(latest - back, -math.inf), side="left"))
         held = [pool.take(slice(safe, None))]
         ready.append(pool.take(slice(0, safe)))
         if sum(map(len, ready)) >= chunk_size:
-            done = _joined(ready)
+            done = Readings.joined(ready)
             cuts = scan_cuts(done.time, chunk_size)
             yield from (done.take(slice(a, b)) for a, b in zip(cuts[:-2], cuts[1:-1]))
             ready = [done.take(slice(cuts[-2], None))]  # the last piece may grow by the next safe scans
-    rest = _joined([*ready, *held]) if any(map(len, [*ready, *held])) else None
-    if rest is not None:
+    if ready or held:
+        rest = Readings.joined([*ready, *held])
         cuts = scan_cuts(rest.time, chunk_size)
         yield from (rest.take(slice(a, b)) for a, b in zip(cuts[:-1], cuts[1:]))
 

@@ -129,23 +129,6 @@ def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) ->
     )
 
 
-def _column(parts: list[Readings], name: str) -> np.ndarray | None:
-    """The optional float32 column ``name`` of ``parts`` joined (0 where a part has none), or None."""
-    if all(getattr(p, name) is None for p in parts):
-        return None
-    return np.concatenate(
-        [np.zeros(len(p), np.float32) if getattr(p, name) is None else getattr(p, name) for p in parts]
-    )
-
-
-def _concat(parts: list[Readings]) -> Readings:
-    return Readings(
-        *(np.concatenate([getattr(p, f) for p in parts]) for f in ("time", "sensor", "range", "bearing")),
-        _column(parts, "offset"),
-        z=_column(parts, "z"),
-    )
-
-
 def _time_sorted(r: Readings) -> Readings:
     """``r`` sorted by time (stable); as it is if it already is (a log in time order: no copy)."""
     if np.all(r.time[1:] >= r.time[:-1]):
@@ -271,14 +254,14 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
                     carry.append(r)
                     held += len(r)
             if held >= chunk_size:
-                merged = _time_sorted(_concat(carry))
+                merged = _time_sorted(Readings.joined(carry))
                 cuts = scan_cuts(merged.time, chunk_size)
                 for a, b in zip(cuts[:-2], cuts[1:-1]):
                     yield merged.take(slice(a, b))
                 rest = merged.take(slice(cuts[-2], len(merged)))  # the last piece, scans whole, waits
                 carry, held = [rest], len(rest)
         if held:
-            yield _time_sorted(_concat(carry))
+            yield _time_sorted(Readings.joined(carry))
 
     return Log(
         path=source.path,
