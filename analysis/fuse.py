@@ -156,6 +156,11 @@ def _as_map(m, k: int, max_cells: int) -> Map:
     """A map to fuse: read from a path (within ``max_cells``), given, or (a MapResult built in memory) seen as one."""
     if not isinstance(m, MapResult):
         return as_map(m, "npz", max_cells=max_cells)
+    return map_of_result(m, f"map {k}")
+
+
+def map_of_result(m: MapResult, name: str) -> Map:
+    """A map built in memory seen as the :class:`Map` its NPZ would read back as, named ``name``."""
     g = m.grid
     params = dict(m.info.get("parameters", {}))
     background = background_of(m.method, params)
@@ -164,7 +169,7 @@ def _as_map(m, k: int, max_cells: int) -> Map:
     layers = {k: v for k, v in m.layers.items() if v.shape == observed.shape}
     yaw = float(m.info.get("origin_yaw", 0.0))
     return Map(
-        f"map {k}",
+        name,
         "npz",
         m.method,
         occupancy,

@@ -20,6 +20,7 @@ import difflib
 import fnmatch
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,7 @@ __all__ = [
     "plan_grid",
     "sensor_groups",
     "build_map",
+    "placed_readings",
 ]
 
 #: Sensor fields a config table may set, overriding what the log says.
@@ -452,12 +454,13 @@ def _place(
     log: Log,
     sensors: list[Sensor],
     chunk,
-    frame: Frame,
+    frame: Frame | None,
     gate: _Gate,
     counts: _Counts,
     max_pose_gap: float | None = None,
 ) -> Beams | None:
-    """One chunk of readings as map-frame beams, with the drops counted."""
+    """One chunk of readings as map-frame beams, with the drops counted (``frame``: the grid a
+    sensor must be near to touch, None for no such limit)."""
     n = len(chunk)
     counts.total += n
     if not n:
@@ -494,13 +497,13 @@ def _place(
     c, s = np.cos(ryaw), np.sin(ryaw)
     sx = rx + c * mx - s * my
     sy = ry + s * mx + c * my
-    # sensors too far outside the grid to touch it
-    g = frame.grid
-    k = frame.reach_cells() * g.resolution
-    x0, y0, x1, y1 = g.bounds
-    near = (sx > x0 - k) & (sx < x1 + k) & (sy > y0 - k) & (sy < y1 + k)
-    counts.drop("sensor outside the grid", int((keep & ~near).sum()))
-    keep &= near
+    if frame is not None:  # sensors too far outside the grid to touch it
+        g = frame.grid
+        k = frame.reach_cells() * g.resolution
+        x0, y0, x1, y1 = g.bounds
+        near = (sx > x0 - k) & (sx < x1 + k) & (sy > y0 - k) & (sy < y1 + k)
+        counts.drop("sensor outside the grid", int((keep & ~near).sum()))
+        keep &= near
     idx = np.flatnonzero(keep)
     passed = gate(chunk.sensor[idx], rx[idx], ry[idx], ryaw[idx])
     counts.drop("pose-change gate", int((~passed).sum()))
@@ -521,6 +524,17 @@ def _place(
         occupied,
         None if chunk.sigma is None else chunk.sigma[idx],
     )
+
+
+def placed_readings(log: Log, sensors: list[Sensor], max_pose_gap: float | None = None) -> Iterator[Beams]:
+    """Every reading of ``log`` a build would use, as world-frame beams chunk by chunk, with no
+    pose-change gate and no grid: what a sensor model is fitted to."""
+    gate = _Gate(sensors, GateSpec(0.0, 0.0), 1.0)
+    counts = _Counts()
+    for chunk in log.chunks():
+        beams = _place(log, sensors, chunk, None, gate, counts, max_pose_gap)
+        if beams is not None:
+            yield beams
 
 
 def _solid(s: Sensor) -> bool:

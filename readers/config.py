@@ -119,6 +119,7 @@ class Config:
     methods: dict[str, dict] = field(default_factory=dict)
     method_lines: dict = field(default_factory=dict)  # method -> key -> where its value came from
     method_where: dict = field(default_factory=dict)  # method -> where its table came from
+    data: dict = field(default_factory=dict)  # the file's tables with ``sets`` applied, as read
 
 
 def config_beside(log_path: str) -> str | None:
@@ -384,7 +385,7 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
             return SETS
         return f"{name} {line}".strip() if line else name
 
-    cfg = Config(path=path)
+    cfg = Config(path=path, data=data)
     for table in data:
         if table not in ("grid", "robot", "sensors", "method"):
             raise InputError(at(table), f"unknown table '[{table}]' (known: grid, robot, sensors, method)")
@@ -454,3 +455,37 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
         cfg.method_lines[mname] = {k: at(f"method.{mname}", k) for k in table}
         cfg.method_where[mname] = at(f"method.{mname}")
     return cfg
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string: JSON's escapes are TOML's
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    raise TypeError(f"no TOML form for {value!r}")  # pragma: no cover - configs hold TOML values only
+
+
+def dump_config(data: dict, header: str = "") -> str:
+    """A config's tables (as :attr:`Config.data` holds them) as TOML text that
+    :func:`load_config` reads back to the same values: ``[grid]``, ``[robot]``, then each
+    ``[sensors.NAME]`` and ``[method.NAME]``; ``header`` lines go first as comments."""
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+
+    def table(name: str, values: dict) -> None:
+        scalars = {k: v for k, v in values.items() if not isinstance(v, dict)}
+        if scalars or not values:
+            lines.append(f"[{name}]")
+            lines.extend(f"{toml_key(k)} = {_toml_value(v)}" for k, v in scalars.items())
+        for key, sub in values.items():
+            if isinstance(sub, dict):
+                table(f"{name}.{toml_key(key)}", sub)
+
+    for name, values in data.items():
+        table(toml_key(name), values)
+    return "\n".join(lines) + "\n"
