@@ -49,7 +49,8 @@ WARNING_PARAMS = ("max_range",)
 #: The commands defined in modules of their own, imported when used: ``certgrid build`` does not
 #: import the drawing, simulation and map-analysis code of the others.
 LAZY_COMMANDS = {
-    name: f".{name}" for name in ("bench", "compare", "diff", "explore", "fuse", "info", "match", "plan", "simulate")
+    name: f".{name}"
+    for name in ("bench", "calibrate", "compare", "diff", "explore", "fuse", "info", "match", "plan", "simulate")
 }
 
 
