@@ -122,7 +122,9 @@ def parameters_table(name: str, calculus) -> str:
     lines = [
         f"*{cell(calculus.summary)}.* References: {cell(calculus.references)}.",
         "",
-        f"Order-dependent: {'yes' if calculus.order_dependent else 'no'}. "
+        f"Order-dependent: {'yes' if calculus.order_dependent else 'no'}"
+        + "".join(f" (yes with `{m}`)" for m in getattr(calculus, "order_dependent_models", ()))
+        + ". "
         f"Sensor models (`model`): {', '.join(f'`{m}`' for m in calculus.models) or 'its paper’s own only'}. "
         "Presets: "
         + (
@@ -157,7 +159,9 @@ def parameters_table(name: str, calculus) -> str:
 def calculi_table(methods: dict) -> str:
     """One row per calculus: name (a link to its section), summary, order, models."""
     rows = [
-        f"| [`{name}`](#{name}) | {cell(calc.summary)} | {'time order' if calc.order_dependent else 'free'} "
+        f"| [`{name}`](#{name}) | {cell(calc.summary)} | {'time order' if calc.order_dependent else 'free'}"
+        + "".join(f" (time order with `{m}`)" for m in getattr(calc, "order_dependent_models", ()))
+        + " "
         f"| {', '.join(f'`{m}`' for m in calc.models) or '—'} |"
         for name, calc in methods.items()
     ]

@@ -7,7 +7,10 @@ scatter-add of logit(P) over every footprint cell, in any order.
 
 Sensor models (``model`` in ``[method.bayes]`` or per sensor):
 ``quadratic`` ([Ivanjko09] eq 7-10, the default), ``ribo-pinz`` ([RiboPinz01] eq 4-6) and
-``murphy`` ([OccGridSlides], regions I and II).  Laser and point sensors use a ray
+``murphy`` ([OccGridSlides], regions I and II); ``wedge`` ([Moravec88] eq 18-28), which reads
+the map: its readings are taken one by one in time order (:meth:`Bayes.add_wedges`), the map then
+depends on their order, and parts of a log are refused (their merge would not be its map).
+Laser and point sensors use a ray
 model as OctoMap does: the end cell is a hit, the cells before it misses,
 each cell updated once per scan (a hit wins), and the log-odds clamped to
 [logit(clamp_min), logit(clamp_max)] after each scan — the clamp makes
@@ -16,7 +19,7 @@ laser updates order-dependent; sonar updates are never clamped.
 The accumulator is float64 (8 bytes a cell, where [Ivanjko09]'s Table 1
 counts 4): the sum then does not depend on the order of its terms beyond
 1e-15, so building per sensor and fusing, or building parts of a log and
-merging them, gives the map of one build to 1e-9.
+merging them, gives the map of one build to 1e-9 (not with ``wedge``, whose updates read the map).
 """
 
 from __future__ import annotations
@@ -25,22 +28,26 @@ from functools import lru_cache
 
 import numpy as np
 
-from certgrid.readers.base import Sensor
+from certgrid.readers.base import CONE_KINDS, InputError, ParamName, Sensor
 
 from . import kernel, models
 from .calculus import Calculus, lobe_model
-from .geometry import Frame
+from .geometry import Frame, cone_blocks
 from .types import MapResult, Param
 
 F32 = np.float32
 
-MODELS = ("quadratic", "ribo-pinz", "murphy")
+MODELS = ("quadratic", "ribo-pinz", "murphy", "wedge")
+
+#: Readings of wedge sensors taken in time order this many at a time: their footprints in one
+#: broadcast pass, then the updates one reading after another (each reads the map).
+WEDGE_BATCH = 256
 
 PARAMS = (
     Param(
         "model",
         "quadratic",
-        "[Ivanjko09] §3.1; [RiboPinz01] §2.1; [OccGridSlides]",
+        "[Ivanjko09] §3.1; [RiboPinz01] §2.1; [OccGridSlides]; [Moravec88] eq 18-28",
         "sonar/infrared sensor model for every sensor without its own `model`",
         str,
         MODELS,
@@ -70,6 +77,22 @@ PARAMS = (
     ),
     Param(
         "max_occupied", 0.98, "[OccGridSlides] example", "murphy: maximum certainty of an obstacle", low=0.5, high=1.0
+    ),
+    Param(
+        "e_hit",
+        0.05,
+        "[Moravec88] Measurement Errors (learnt there; an initial value)",
+        "wedge: chance that an empty cell acts as occupied, on the beam's axis",
+        low=1e-6,
+        high=0.5,
+    ),
+    Param(
+        "e_miss",
+        0.05,
+        "[Moravec88] Measurement Errors (learnt there; an initial value)",
+        "wedge: chance that an occupied cell is not detected, on the beam's axis",
+        low=1e-6,
+        high=0.5,
     ),
     Param(
         "p_hit", 0.7, "OctoMap default (prob_hit)", "laser/points: P(occupied) at the end of a ray", low=0.5, high=1.0
@@ -169,6 +192,7 @@ class Bayes(Calculus):
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False
+    order_dependent_models = ("wedge",)
     decays = True
     combining = (
         "[Moravec88] eq 15-17: L(o|A,B) = L(o|A) + L(o|B) - L(o), the prior P(o) stored in the maps; "
@@ -180,6 +204,16 @@ class Bayes(Calculus):
         prior = params_by_sensor[0]["prior"] if params_by_sensor else 0.5
         self.l0 = prior_log_odds(prior)
         self.acc = np.full(frame.size, self.l0, np.float64)  # composable: l0 + every update, never clamped
+        self.wedge = np.array(
+            [s.kind in CONE_KINDS and lobe_model(s, p) == "wedge" for s, p in zip(sensors, params_by_sensor)], bool
+        )
+        self.order_dependent = bool(self.wedge.any())  # a wedge reading reads the map built so far
+        if self.composing and self.order_dependent:
+            raise InputError(
+                ParamName("parts"),
+                "bayes model 'wedge' reads the map built before each reading, so a log built in parts "
+                "does not merge into its map: build it in one part",
+            )
         if self.composing:  # a part of a log: what its updates do to a cell is clip(x + s, low, high)
             self.low = np.full(frame.size, -np.inf)  # each cell's composed clamp bounds
             self.high = np.full(frame.size, np.inf)
@@ -189,7 +223,75 @@ class Bayes(Calculus):
 
     @staticmethod
     def margin(sensor: Sensor, params: dict) -> float:
-        return params["tolerance"] if lobe_model(sensor, params) == "murphy" else params["delta_r"]
+        model = lobe_model(sensor, params)
+        # wedge: up to half a cell beyond R (its range arc), which the frame's margin holds
+        return params["tolerance"] if model == "murphy" else 0.0 if model == "wedge" else params["delta_r"]
+
+    def add_cones(self, beams, weight=None) -> None:
+        """Cone readings in broadcast blocks, but a run of wedge sensors' readings one by one in time order."""
+        wedge = self.wedge[beams.sensor]
+        if not wedge.any():
+            return super().add_cones(beams, weight)
+        cut = np.flatnonzero(np.diff(wedge.astype(np.int8))) + 1
+        for a, b in zip(np.r_[0, cut].tolist(), np.r_[cut, len(beams)].tolist()):
+            w = None if weight is None else weight[a:b]
+            (self.add_wedges if wedge[a] else super().add_cones)(beams.take(slice(a, b)), w)
+
+    def add_wedges(self, beams, weight=None) -> None:
+        """[Moravec88]'s sonar wedges, one reading after another in time order, each updating
+        L += log(p(M|o) / p(M|not o)) (eq 7) from the map before it
+        (:func:`~certgrid.fusion.models.wedge_log_ratio`).  With decay, the map a reading reads is
+        the grid's evidence scaled back to the reading's time (divided by its ``weight``)."""
+        res = self.frame.grid.resolution
+        for a in range(0, len(beams), WEDGE_BATCH):
+            part = beams.take(slice(a, a + WEDGE_BATCH))
+            w = None if weight is None else weight[a : a + WEDGE_BATCH].astype(np.float64)
+            for k, (cells, arc, theta) in enumerate(self.wedge_cones(part)):
+                s = int(part.sensor[k])
+                wk = 1.0 if w is None else float(w[k])
+                if wk == 0.0:  # decayed to nothing
+                    continue
+                p, sensor = self.params[s], self.sensors[s]
+                L = self.acc[cells]
+                if w is not None:
+                    L = self.l0 + (L - self.l0) / wk
+                ratio = models.wedge_log_ratio(
+                    0.5 + 0.5 * np.tanh(0.5 * L),
+                    arc,
+                    theta,
+                    arc_range=int(np.floor(float(part.range[k]) / res + 0.5)),
+                    theta0=sensor.half_angle,
+                    e_hit=p["e_hit"],
+                    e_miss=p["e_miss"],
+                    occupied=bool(part.occupied[k]),
+                )
+                self.acc[cells] += ratio * wk if w is not None else ratio  # a cone's cells are distinct
+                self.cell_updates += len(cells)
+                self.footprint_cells += np.count_nonzero(ratio)
+
+    def wedge_cones(self, beams) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per reading of ``beams`` (in their order): the padded cells inside its cone
+        (|theta| <= half-angle) out to its range arc, their range arcs round(rho / cell size) and
+        their angles theta (float64)."""
+        res = self.frame.grid.resolution
+        out: list = [None] * len(beams)
+        halves = np.array([s.half_angle for s in self.sensors])[beams.sensor]
+        last = np.floor(beams.range.astype(np.float64) / res + 0.5)  # each reading's range arc
+        for half in np.unique(halves).tolist():
+            index = np.flatnonzero(halves == half)
+            part = beams.take(index)
+            reach = (last[index] + 0.5) * res  # the range arc's far edge
+            for blk in cone_blocks(self.frame, part.x, part.y, part.yaw, reach, half):
+                arc = np.floor(blk.rho / F32(res) + F32(0.5)).astype(np.int64)
+                inside = (np.abs(blk.theta) <= F32(half)) & (arc <= last[index[blk.reading]][:, None])
+                rows, cols = np.nonzero(inside)
+                cells = blk.cell[rows, cols]
+                bounds = np.searchsorted(rows, np.arange(len(blk.reading) + 1)).tolist()
+                theta, arc = blk.theta[rows, cols].astype(np.float64), arc[rows, cols]
+                for r, k in enumerate(index[blk.reading].tolist()):
+                    lo, hi = bounds[r], bounds[r + 1]
+                    out[k] = (cells[lo:hi], arc[lo:hi], theta[lo:hi])
+        return out
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         model = lobe_model(sensor, p)
@@ -282,7 +384,8 @@ class Bayes(Calculus):
         :func:`~certgrid.fusion.calculus.composable_parts`, on one grid), in time order, merged
         exactly: a part's updates of a cell are one clamped add, applied in turn to the prior,
         x := clip(x + unclamped - L(o), clamp_low, clamp_high): the one-process map to rounding,
-        laser scans (clamped after each scan) included."""
+        laser scans (clamped after each scan) included; never of ``wedge`` sensors, whose parts are
+        refused (each reading reads the map built before it)."""
         l0 = prior_log_odds(params["prior"])
         x = np.full(maps[0].occupancy.shape, l0)
         for m in maps:

@@ -70,6 +70,8 @@ class Calculus:
     params: tuple[Param, ...] = ()
     presets: dict[str, dict] = {}
     order_dependent = False
+    #: Sensor models with which the map depends on the readings' order (``order_dependent`` of an instance).
+    order_dependent_models: tuple[str, ...] = ()
     #: How two maps of this calculus combine (``fusion="sensor"``, parts, ``certgrid fuse``), or None.
     combining = None
     #: Why there is no combining rule, when there is none.
@@ -104,11 +106,15 @@ class Calculus:
             weight = np.exp(-self.decay * (t_last - beams.time))
         for is_cone, part, w in self.runs(beams, weight):
             if is_cone:
-                for sensor, p, blk, R, occupied in self.cone_footprints(part):
-                    kw = {} if w is None else {"weight": w[blk.reading][:, None]}
-                    self.add_cone(sensor, p, blk, R, occupied, **kw)
+                self.add_cones(part, w)
             else:
                 self.add_rays(part, w)
+
+    def add_cones(self, beams: Beams, weight: np.ndarray | None = None) -> None:
+        """Add a time-ordered run of cone readings, in broadcast blocks (:meth:`cone_footprints`, :meth:`add_cone`)."""
+        for sensor, p, blk, R, occupied in self.cone_footprints(beams):
+            kw = {} if weight is None else {"weight": weight[blk.reading][:, None]}
+            self.add_cone(sensor, p, blk, R, occupied, **kw)
 
     def add_rays(self, beams: Beams, weight: np.ndarray | None = None) -> None:
         """Add a time-ordered run of ray readings, scan by scan (:meth:`scan_updates`, :meth:`add_scan`)."""

@@ -172,6 +172,7 @@ def method_docs() -> list[dict]:
                 "summary": calc.summary,
                 "references": calc.references,
                 "order_dependent": calc.order_dependent,
+                "order_dependent_models": list(calc.order_dependent_models),
                 "models": list(calc.models),
                 "combining": calc.combining or f"none: {calc.no_combining}",
                 "presets": dict(calc.presets),
@@ -330,7 +331,8 @@ def methods_text(docs: list[dict], *, option: Callable[[str], str] = str) -> str
         out += [
             f"{m['name']}: {m['summary']}",
             f"  references: {m['references']}",
-            f"  order-dependent: {'yes' if m['order_dependent'] else 'no'}",
+            f"  order-dependent: {'yes' if m['order_dependent'] else 'no'}"
+            + "".join(f" (yes with model {k})" for k in m.get("order_dependent_models", ())),
             f"  sensor models: {', '.join(m['models']) or 'its paper’s own (see the references)'}",
             f"  presets: {presets or no_presets}",
             f"  layers: {', '.join(m['layers'])}",

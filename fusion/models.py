@@ -213,3 +213,77 @@ def evidence(rho, theta, R, *, model, theta0, k_o, k_e, delta_r, rho_v, occupied
     f_o *= w
     f_e *= w
     return f_o, f_e
+
+
+# -- [Moravec88]'s sonar wedge: a reading's p(M|o) / p(M|not o) from the map read so far ----------
+
+
+def wedge_errors(theta, theta0: float, e: float) -> np.ndarray:
+    """e(theta) = 1/2 - (1/2 - e) (1 - (theta/theta0)^2): ``e`` on the axis, 1/2 at the beam's edge.
+
+    [Moravec88], Measurement Errors: "toward the edges of the beam, they [e_hit, e_miss] creep
+    toward 1/2, achieving this value perfectly outside the beam"; the quadratic is the
+    shape of [Ivanjko09] eq 1, one way to creep.  float64.
+    """
+    t = np.asarray(theta, np.float64) / theta0
+    return 0.5 - (0.5 - e) * np.clip(1.0 - t * t, 0.0, 1.0)
+
+
+def arc_echoes(p_occ, arc, n_arcs: int, *, e_hit: float, e_miss: float) -> np.ndarray:
+    """S(R_k) per range arc k < ``n_arcs``: the chance that some cell of the arc echoes.
+
+    Each cell echoes with d = p(o|A) (1 - e_miss) + p(not o|A) e_hit ([Moravec88] eq 28, whose
+    "=" is a misprinted "+"), and S = 1 - prod(1 - d) over the arc's cells.  The paper's S is
+    the sum of the d, which is this to first order but exceeds 1 on an arc of many cells.  float64.
+    """
+    d = np.asarray(p_occ, np.float64) * (1.0 - e_miss - e_hit) + e_hit
+    return -np.expm1(np.bincount(arc, np.log1p(-d), minlength=n_arcs)[:n_arcs])
+
+
+def range_probabilities(S) -> tuple[np.ndarray, np.ndarray]:
+    """(P(R_k), sum_{j >= k} P(R_j)) per arc: [Moravec88] eq 18, P(R_i) = S(R_i) (1 - sum_{j<i} P(R_j)).
+
+    1 - sum_{j<i} P(R_j) = prod_{j<i} (1 - S(R_j)) (the pulse passed every nearer arc), which is
+    also sum_{R >= R_i} P(R) with "no echo" counted as a range beyond the last arc.  float64.
+    """
+    S = np.asarray(S, np.float64)
+    beyond = np.concatenate(([1.0], np.cumprod(1.0 - S)[:-1]))
+    return S * beyond, beyond
+
+
+def wedge_log_ratio(p_occ, arc, theta, *, arc_range: int, theta0: float, e_hit: float, e_miss: float, occupied):
+    """log(p(M|o) / p(M|not o)) of one sonar reading M at each cell of its cone, with errors.
+
+    ``p_occ`` is p(o|A) of the map read so far at the cells (|theta| <= theta0), ``arc`` their
+    range arc (round(rho / cell size)), ``arc_range`` the arc of the reading's range R(M).  Cells of
+    arc ``arc_range`` are the range surface (n cells), nearer ones the interior, farther ones
+    external (0: eq 19-21).  A no-return reading (``occupied`` false) has only an interior,
+    ``arc_range`` included.  Bayes's rule in log-odds (eq 7) adds the result to each cell's L.
+
+    Perfect sensor ([Moravec88] eq 22-25): range surface p(M|o) = sum_{R >= R(M)} P(R),
+    p(M|not o) = P(R(M)) (n - 1)/(n - P(R(M))); interior p(M|o) = 0,
+    p(M|not o) = P(R(M)) / (1 - P(Rc)/k).  Errors (eq 26-27; eq 27's second term is misprinted
+    as p(M|not o), and "e_hit = e_miss = 1/2 gives p(M|o) = p(M|not o)" makes it p(M|o)):
+    p(M|o)_err = p(M|o) (1 - e_miss) + p(M|not o) e_miss,
+    p(M|not o)_err = p(M|not o) (1 - e_hit) + p(M|o) e_hit, with e(theta) of
+    :func:`wedge_errors`.  Divided through by sum_{R >= R(M)} P(R), everything stays finite:
+    the range surface's ratio is [(1 - e_miss) + b e_miss] / [b (1 - e_hit) + e_hit] with
+    b = S(R(M)) (n - 1)/(n - P(R(M))) (eq 18: P(R(M)) = S(R(M)) sum_{R >= R(M)} P(R)), the
+    interior's e_miss / (1 - e_hit): eq 25's p(M|not o) multiplies both of its terms, so its
+    normalisation cancels.  The detection chance in S (eq 28, :func:`arc_echoes`) takes the
+    axis values ``e_hit``, ``e_miss``.  float64.
+    """
+    arc = np.asarray(arc, np.int64)
+    em = wedge_errors(theta, theta0, e_miss)
+    eh = wedge_errors(theta, theta0, e_hit)
+    out = np.log(em / (1.0 - eh))  # interior, eq 24-27
+    if occupied:
+        surface = arc == arc_range
+        n = np.count_nonzero(surface)
+        S = arc_echoes(p_occ, arc, arc_range + 1, e_hit=e_hit, e_miss=e_miss)
+        P, _ = range_probabilities(S)
+        b = S[arc_range] * (n - 1) / (n - P[arc_range]) if n > 1 else 0.0
+        em, eh = em[surface], eh[surface]
+        out[surface] = np.log(((1.0 - em) + b * em) / (b * (1.0 - eh) + eh))
+    out[arc > arc_range] = 0.0
+    return out

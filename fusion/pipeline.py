@@ -766,7 +766,7 @@ def build_map(
             "cell_updates": int(sum(c.cell_updates for c in calcs)),
             "footprint_cells": int(sum(c.footprint_cells for c in calcs)),
             "timings": {"read_s": t_read, "integrate_s": t_integrate, "build_s": time.perf_counter() - t_start},
-            "order_dependent": bool(calculus.order_dependent),
+            "order_dependent": bool(calcs[0].order_dependent),  # an instance's: bayes's wedge model is
             "fusion": "reading" if groups is None else "sensor",
             "groups": None if groups is None else {n: [sensors[i].name for i in groups[n]] for n in names},
             "grid_bytes": int(
