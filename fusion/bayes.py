@@ -246,21 +246,20 @@ class Bayes(Calculus):
         for a in range(0, len(beams), WEDGE_BATCH):
             part = beams.take(slice(a, a + WEDGE_BATCH))
             w = None if weight is None else weight[a : a + WEDGE_BATCH].astype(np.float64)
-            for k, (cells, arc, theta) in enumerate(self.wedge_cones(part)):
+            for k, (cells, arc, alpha) in enumerate(self.wedge_cones(part)):
                 s = int(part.sensor[k])
                 wk = 1.0 if w is None else float(w[k])
                 if wk == 0.0:  # decayed to nothing
                     continue
-                p, sensor = self.params[s], self.sensors[s]
+                p = self.params[s]
                 L = self.acc[cells]
                 if w is not None:
                     L = self.l0 + (L - self.l0) / wk
                 ratio = models.wedge_log_ratio(
                     0.5 + 0.5 * np.tanh(0.5 * L),
                     arc,
-                    theta,
+                    alpha,
                     arc_range=int(np.floor(float(part.range[k]) / res + 0.5)),
-                    theta0=sensor.half_angle,
                     e_hit=p["e_hit"],
                     e_miss=p["e_miss"],
                     occupied=bool(part.occupied[k]),
@@ -272,7 +271,7 @@ class Bayes(Calculus):
     def wedge_cones(self, beams) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Per reading of ``beams`` (in their order): the padded cells inside its cone
         (|theta| <= half-angle) out to its range arc, their range arcs round(rho / cell size) and
-        their angles theta (float64)."""
+        their lobe alpha = 1 - (theta / half-angle)^2 ([Ivanjko09] eq 1; float64)."""
         res = self.frame.grid.resolution
         out: list = [None] * len(beams)
         halves = np.array([s.half_angle for s in self.sensors])[beams.sensor]
@@ -288,9 +287,10 @@ class Bayes(Calculus):
                 cells = blk.cell[rows, cols]
                 bounds = np.searchsorted(rows, np.arange(len(blk.reading) + 1)).tolist()
                 theta, arc = blk.theta[rows, cols].astype(np.float64), arc[rows, cols]
+                alpha = np.clip(1.0 - (theta / half) ** 2, 0.0, 1.0)
                 for r, k in enumerate(index[blk.reading].tolist()):
                     lo, hi = bounds[r], bounds[r + 1]
-                    out[k] = (cells[lo:hi], arc[lo:hi], theta[lo:hi])
+                    out[k] = (cells[lo:hi], arc[lo:hi], alpha[lo:hi])
         return out
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:

@@ -218,15 +218,15 @@ def evidence(rho, theta, R, *, model, theta0, k_o, k_e, delta_r, rho_v, occupied
 # -- [Moravec88]'s sonar wedge: a reading's p(M|o) / p(M|not o) from the map read so far ----------
 
 
-def wedge_errors(theta, theta0: float, e: float) -> np.ndarray:
-    """e(theta) = 1/2 - (1/2 - e) (1 - (theta/theta0)^2): ``e`` on the axis, 1/2 at the beam's edge.
+def wedge_errors(alpha, e: float) -> np.ndarray:
+    """e(theta) = 1/2 - (1/2 - e) alpha(theta), alpha = 1 - (theta/theta0)^2 (:func:`angular_modulation`):
+    ``e`` on the axis, 1/2 at the beam's edge.
 
     [Moravec88], Measurement Errors: "toward the edges of the beam, they [e_hit, e_miss] creep
-    toward 1/2, achieving this value perfectly outside the beam"; the quadratic is the
-    shape of [Ivanjko09] eq 1, one way to creep.  float64.
+    toward 1/2, achieving this value perfectly outside the beam"; alpha is [Ivanjko09] eq 1's
+    lobe, one way to creep.  float64.
     """
-    t = np.asarray(theta, np.float64) / theta0
-    return 0.5 - (0.5 - e) * np.clip(1.0 - t * t, 0.0, 1.0)
+    return 0.5 - (0.5 - e) * np.asarray(alpha, np.float64)
 
 
 def arc_echoes(p_occ, arc, n_arcs: int, *, e_hit: float, e_miss: float) -> np.ndarray:
@@ -251,11 +251,12 @@ def range_probabilities(S) -> tuple[np.ndarray, np.ndarray]:
     return S * beyond, beyond
 
 
-def wedge_log_ratio(p_occ, arc, theta, *, arc_range: int, theta0: float, e_hit: float, e_miss: float, occupied):
+def wedge_log_ratio(p_occ, arc, alpha, *, arc_range: int, e_hit: float, e_miss: float, occupied):
     """log(p(M|o) / p(M|not o)) of one sonar reading M at each cell of its cone, with errors.
 
     ``p_occ`` is p(o|A) of the map read so far at the cells (|theta| <= theta0), ``arc`` their
-    range arc (round(rho / cell size)), ``arc_range`` the arc of the reading's range R(M).  Cells of
+    range arc (round(rho / cell size)), ``alpha`` their 1 - (theta/theta0)^2, ``arc_range`` the arc
+    of the reading's range R(M).  Cells of
     arc ``arc_range`` are the range surface (n cells), nearer ones the interior, farther ones
     external (0: eq 19-21).  A no-return reading (``occupied`` false) has only an interior,
     ``arc_range`` included.  Bayes's rule in log-odds (eq 7) adds the result to each cell's L.
@@ -274,8 +275,8 @@ def wedge_log_ratio(p_occ, arc, theta, *, arc_range: int, theta0: float, e_hit: 
     axis values ``e_hit``, ``e_miss``.  float64.
     """
     arc = np.asarray(arc, np.int64)
-    em = wedge_errors(theta, theta0, e_miss)
-    eh = wedge_errors(theta, theta0, e_hit)
+    em = wedge_errors(alpha, e_miss)
+    eh = wedge_errors(alpha, e_hit)
     out = np.log(em / (1.0 - eh))  # interior, eq 24-27
     if occupied:
         surface = arc == arc_range
