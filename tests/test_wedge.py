@@ -13,6 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from certgrid.fusion import METHODS
+from certgrid.fusion.calculus import lobe_model
 from certgrid.fusion.geometry import Frame, Grid
 from certgrid.fusion.pipeline import method_params
 from certgrid.fusion.types import Beams
@@ -188,3 +189,36 @@ def test_methods_say_wedge_is_order_dependent():
     (bayes,) = [m for m in method_docs() if m["name"] == "bayes"]
     assert "wedge" in bayes["models"] and bayes["order_dependent_models"] == ["wedge"]
     assert "order-dependent: no (yes with model wedge)" in methods_text([bayes])
+
+
+def test_wedge_and_bulk_sensors_together_keep_time_order():
+    """A wedge sensor and a quadratic one interleaved: the quadratic readings between two wedge
+    readings are in the map the second reads, so one chunk equals one reading a chunk (1e-9), and
+    differs from the wedge readings all taken first."""
+    sensors = [
+        Sensor("w", kind="sonar", x=0.0, y=0.0, yaw=0.0, half_angle=0.2, min_range=0.0, max_range=1.0, model="wedge"),
+        Sensor("q", kind="sonar", x=0.0, y=0.0, yaw=0.0, half_angle=0.2, min_range=0.0, max_range=1.0),
+    ]
+    params = method_params(METHODS["bayes"], sensors, {}, "test")
+    assert [lobe_model(s, p) for s, p in zip(sensors, params)] == ["wedge", "quadratic"]
+    fresh = lambda: METHODS["bayes"](Frame.for_reach(GRID, 1.2), sensors, params)  # noqa: E731
+    n = 6
+    beams = Beams(
+        np.arange(n, dtype=np.float64),
+        np.array([0, 1, 0, 1, 1, 0], np.int32),
+        np.full(n, SX),
+        np.full(n, SY),
+        np.zeros(n),
+        np.full(n, 0.6, np.float32),
+        np.ones(n, bool),
+    )
+    bulk, single, wedges_first = fresh(), fresh(), fresh()
+    bulk.integrate(beams)
+    for i in range(n):
+        single.integrate(beams.take(slice(i, i + 1)))
+    order = np.argsort(beams.sensor, kind="stable")
+    for i in order.tolist():
+        wedges_first.integrate(beams.take(slice(i, i + 1)))
+    np.testing.assert_allclose(log_odds(bulk), log_odds(single), atol=1e-9)
+    assert np.abs(log_odds(bulk) - log_odds(wedges_first)).max() > 1e-3
+    assert bulk.order_dependent
