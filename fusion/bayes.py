@@ -6,8 +6,9 @@ with P = P(R | S = O) from the sensor model, so a chunk of readings is one
 scatter-add of logit(P) over every footprint cell, in any order.
 
 Sensor models (``model`` in ``[method.bayes]`` or per sensor):
-``quadratic`` ([Ivanjko09] eq 7-10, the default), ``ribo-pinz`` ([RiboPinz01] eq 4-6) and
-``murphy`` ([OccGridSlides], regions I and II).  Laser and point sensors use a ray
+``quadratic`` ([Ivanjko09] eq 7-10, the default), ``ribo-pinz`` ([RiboPinz01] eq 4-6),
+``murphy`` ([OccGridSlides], regions I and II) and ``chavez-bendtsen`` ([ChavezBendtsen]
+eq 1-3, :func:`~certgrid.fusion.models.p_chavez`).  Laser and point sensors use a ray
 model as OctoMap does: the end cell is a hit, the cells before it misses,
 each cell updated once per scan (a hit wins), and the log-odds clamped to
 [logit(clamp_min), logit(clamp_max)] after each scan — the clamp makes
@@ -29,24 +30,27 @@ from certgrid.readers.base import Sensor
 
 from . import kernel, models
 from .calculus import Calculus, lobe_model
+from .evidence import CHAVEZ, chavez_sigma
 from .geometry import Frame
 from .types import MapResult, Param
 
 F32 = np.float32
 
-MODELS = ("quadratic", "ribo-pinz", "murphy")
+MODELS = ("quadratic", "ribo-pinz", "murphy", CHAVEZ)
 
 PARAMS = (
     Param(
         "model",
         "quadratic",
-        "[Ivanjko09] §3.1; [RiboPinz01] §2.1; [OccGridSlides]",
+        "[Ivanjko09] §3.1; [RiboPinz01] §2.1; [OccGridSlides]; [ChavezBendtsen] §3.2",
         "sonar/infrared sensor model for every sensor without its own `model`",
         str,
         MODELS,
     ),
     Param("prior", 0.5, "[Ivanjko09] eq 5", "initial occupancy probability of every cell", low=1e-6, high=1 - 1e-6),
-    Param("p_e", 0.3, "[Ivanjko09] §3.1", "quadratic: lower bound of P(R|O) (empty)", low=0.0, high=0.5),
+    Param(
+        "p_e", 0.3, "[Ivanjko09] §3.1", "quadratic, chavez-bendtsen: lower bound of P(R|O) (empty)", low=0.0, high=0.5
+    ),
     Param(
         "p_o",
         {"quadratic": 0.7, "ribo-pinz": 0.6, None: 0.7},
@@ -59,7 +63,7 @@ PARAMS = (
         "delta_r",
         {"quadratic": 0.1, "ribo-pinz": 0.15, None: 0.1},
         "[Ivanjko09] §3.1; [RiboPinz01] §3",
-        "half width (m) of the band around the range considered proximal",
+        "half width (m) of the band around the range considered proximal (chavez-bendtsen: eps)",
         low=1e-6,
     ),
     Param(
@@ -104,6 +108,19 @@ def logistic(log_odds: np.ndarray) -> np.ndarray:
 
 
 def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
+    if model == CHAVEZ:
+        return models.p_chavez(
+            rho,
+            theta,
+            R,
+            u=sensor.min_range or 0.0,
+            eps=p["delta_r"],
+            sigma=chavez_sigma(sensor),
+            half_angle=sensor.half_angle,
+            p_e=p["p_e"],
+            p_o=p["p_o"],
+            occupied=occupied,
+        )
     if model == "quadratic":
         return models.p_quadratic(
             rho,
@@ -141,9 +158,10 @@ def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
 
 def _inside(model: str, p: dict) -> bool:
     """Whether the model's P stays inside [P_EPS, 1 - P_EPS] with room for float32 rounding:
-    the quadratic and ribo-pinz P lie between p_E and p_O ([Ivanjko09] eq 7-10, [RiboPinz01] eq 4-6); Murphy's
+    the quadratic, ribo-pinz and chavez-bendtsen P lie between p_E and p_O ([Ivanjko09] eq 7-10, [RiboPinz01]
+    eq 4-6, :func:`~certgrid.fusion.models.p_chavez`); Murphy's
     region II reaches 1 at the sensor."""
-    if model == "quadratic":
+    if model in ("quadratic", CHAVEZ):
         lo, hi = min(p["p_e"], 0.5), max(p["p_o"], 0.5)
     elif model == "ribo-pinz":
         lo, hi = min(p["p_o"], 1.0 - p["p_o"]), max(p["p_o"], 1.0 - p["p_o"])
@@ -163,7 +181,7 @@ class Bayes(Calculus):
 
     name = "bayes"
     summary = "Bayesian probabilities accumulated as log-odds"
-    references = "[Ivanjko09] §3.1 eq 5-10; [RiboPinz01] §2.1 eq 4-7; [OccGridSlides]"
+    references = "[Ivanjko09] §3.1 eq 5-10; [RiboPinz01] §2.1 eq 4-7; [OccGridSlides]; [ChavezBendtsen] eq 1-3, 7"
     layers_doc = {"log_odds": "float64 log(p/(1-p)) per cell"}
     models = MODELS
     params = PARAMS

@@ -2,7 +2,8 @@
 
 Each cell holds masses on {O, E}: m(O), m(E) and the ignorance m(O,E),
 starting at total ignorance m(O,E) = 1 ([Ivanjko09] eq 14).  A reading gives
-m_R(O) = alpha Delta f_O and m_R(E) = alpha Delta f_E ([Ivanjko09] eq 17-20) and is
+m_R(O) = alpha Delta f_O and m_R(E) = alpha Delta f_E ([Ivanjko09] eq 17-20; model
+``chavez-bendtsen``: k_O P_O and k_E P_E, [ChavezBendtsen] eq 1-3) and is
 combined by Dempster's rule ([Ivanjko09] eq 15-16, [RiboPinz01] eq 12).
 
 Exact and order-free: on the frame {O, E} Dempster's rule multiplies the
@@ -29,11 +30,11 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from .evidence import LOBE_PARAMS, MODELS, Evidence, picked, weighted_log1m
+from .evidence import CHAVEZ, LOBE_PARAMS, MODELS, Evidence, picked, weighted_log1m, with_chavez
 from .geometry import Frame
 from .types import MapResult, Param
 
-PARAMS = LOBE_PARAMS + (
+PARAMS = with_chavez(LOBE_PARAMS) + (
     Param(
         "k_o",
         0.45,
@@ -80,7 +81,7 @@ class Dempster(Evidence):
         "belief": "float64 Bel(O) = m(O)",
         "plausibility": "float64 Pl(O) = m(O) + m(O,E)",
     }
-    models = MODELS
+    models = (*MODELS, CHAVEZ)
     params = PARAMS
     presets = {"ribo-pinz": {"model": "ribo-pinz"}}
     order_dependent = False

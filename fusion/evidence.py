@@ -9,6 +9,8 @@ subclass says how a batch of pairs accumulates (:meth:`Evidence.accumulate`).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from certgrid.readers.base import Sensor
@@ -41,8 +43,53 @@ LOBE_PARAMS = (
 )
 
 
+#: [ChavezBendtsen]'s sonar model (eq 1-3), which the paper uses with Bayes and Dempster-Shafer.
+CHAVEZ = "chavez-bendtsen"
+
+#: The angular Gaussian's standard deviation of the chavez-bendtsen model, as a fraction of the cone's
+#: top angle omega.  The paper gives no value; omega / 4 puts the cone's edge at 2 sigma (A_n = exp(-2)),
+#: 6.25 deg for the Pioneer sonar's 12.5 deg half angle.  Not a parameter: a calculus's parameters are
+#: recorded in every map it writes, and the maps of the other models stay as they were.
+SIGMA_PER_OMEGA = 0.25
+
+
+def with_chavez(params: tuple[Param, ...]) -> tuple[Param, ...]:
+    """``params`` (from :data:`LOBE_PARAMS`) with ``chavez-bendtsen`` among the models: for a
+    calculus the paper uses it with ([ChavezBendtsen] §4)."""
+    out = []
+    for q in params:
+        if q.name == "model":
+            q = dataclasses.replace(
+                q,
+                reference=f"{q.reference}; [ChavezBendtsen] eq 1-3",
+                doc=f"{q.doc}, or chavez-bendtsen ([ChavezBendtsen] eq 1-3: Gaussian A_n(theta))",
+                choices=(*q.choices, CHAVEZ),
+            )
+        out.append(q)
+    return tuple(out)
+
+
+def chavez_sigma(sensor: Sensor) -> float:
+    """A_n's standard deviation (rad) for this sensor: :data:`SIGMA_PER_OMEGA` of its top angle."""
+    return SIGMA_PER_OMEGA * 2.0 * sensor.half_angle
+
+
 def cone_evidence(sensor: Sensor, p: dict, blk, R, occupied):
-    """(occupied, empty) evidence of a block of cone readings ([Ivanjko09] eq 17-20)."""
+    """(occupied, empty) evidence of a block of cone readings ([Ivanjko09] eq 17-20; chavez-bendtsen:
+    m(O) = k_O P_O, m(E) = k_E P_E, [ChavezBendtsen] eq 1-3)."""
+    if lobe_model(sensor, p) == CHAVEZ:
+        return models.chavez_evidence(
+            blk.rho,
+            blk.theta,
+            R,
+            u=sensor.min_range or 0.0,
+            eps=p["delta_r"],
+            sigma=chavez_sigma(sensor),
+            half_angle=sensor.half_angle,
+            k_o=p["k_o"],
+            k_e=p["k_e"],
+            occupied=occupied,
+        )
     return models.evidence(
         blk.rho,
         blk.theta,

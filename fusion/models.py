@@ -213,3 +213,95 @@ def evidence(rho, theta, R, *, model, theta0, k_o, k_e, delta_r, rho_v, occupied
     f_o *= w
     f_e *= w
     return f_o, f_e
+
+
+def chavez_empty(rho, R, *, u, eps):
+    """E_s(delta, r) = 1 - ((delta - u) / (r - eps - u))^2 for u <= delta <= r - eps, else 0.
+
+    ``rho`` is delta, the distance sensor -> cell, ``u`` the sensor's minimal
+    measurement, ``eps`` the mean sonar deviation error.  1 at the sensor's minimal range,
+    0 at r - eps, where O_s begins (Elfes' empty profile).  The print splits the fraction
+    over lines; this is the reading whose region is the one the equation states
+    ([u, r - eps]) and that vanishes where the occupied region starts.
+    References: [ChavezBendtsen] eq 1.
+    """
+    span = np.asarray(R - F32(eps) - F32(u), dtype=F32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = _fresh((rho - F32(u)) / span)
+    t = np.where((span > 0) & (t >= 0), t, F32(1)).astype(F32)  # before u, or no region: 0
+    return _hump(t)
+
+
+def chavez_occupied(rho, R, *, eps):
+    """O_s(delta, r) = 1 - ((delta - r) / eps)^2 for r - eps <= delta <= r + eps, else 0.
+
+    The print shows a garbled factor before the parenthesis; it is taken as 1, so O_s
+    peaks at 1 on the range surface as E_s does at the sensor's minimal range.
+    References: [ChavezBendtsen] eq 2.
+    """
+    return _hump(_band(rho, R, eps))
+
+
+def chavez_angular(theta, *, sigma, half_angle):
+    """A_n(theta) = exp(-theta^2 / (2 sigma^2)) for |theta| <= omega / 2, else 0.
+
+    ``omega`` is the top angle of the cone (twice the sensor's ``half_angle``).  The
+    print's normalising factor in front is unreadable; a density's 1 / (sigma sqrt(2 pi))
+    would make P_E and P_O exceed 1 for sigma below 0.4 rad, so A_n here peaks at 1.
+    References: [ChavezBendtsen] eq 3.
+    """
+    t = _fresh(theta * F32(1 / sigma))
+    np.multiply(t, t, out=t)
+    t *= F32(-0.5)
+    np.exp(t, out=t)
+    t *= np.abs(theta) <= F32(half_angle)
+    return t
+
+
+def chavez_pair(rho, theta, R, *, u, eps, sigma, half_angle, occupied=1.0):
+    """(P_O, P_E) = (O_s A_n, E_s A_n): the cell's probabilities of being occupied and empty.
+
+    ``occupied`` 0 (a no-return reading) drops P_O.
+    References: [ChavezBendtsen] §3.2, eq 1-3.
+    """
+    a = chavez_angular(theta, sigma=sigma, half_angle=half_angle)
+    p_o = chavez_occupied(rho, R, eps=eps)
+    p_o *= a
+    if not (np.isscalar(occupied) and occupied == 1):
+        p_o = p_o * occupied
+    p_e = chavez_empty(rho, R, u=u, eps=eps)
+    p_e *= a
+    return p_o, p_e
+
+
+def p_chavez(rho, theta, R, *, u, eps, sigma, half_angle, p_e, p_o, occupied=1.0):
+    """P(R | S = O) of the Bayesian map from [ChavezBendtsen]'s P_O and P_E.
+
+    P = 0.5 + (p_O - 0.5) P_O - (0.5 - p_E) P_E: the paper's eq 7 takes "the probabilistic
+    sensor model" P_O as P(R | O) but P_O is 0 wherever the cell is seen empty (and not
+    observed), so the two profiles are mapped onto [p_E, p_O] around the prior 0.5 as
+    [Ivanjko09] eq 7-10 map theirs; with p_E = 0 and p_O = 1 this is (1 + P_O - P_E) / 2.
+    The regions do not overlap (both are 0 at r - eps), so P is continuous.
+    References: [ChavezBendtsen] eq 1-3, 7.
+    """
+    occ, emp = chavez_pair(rho, theta, R, u=u, eps=eps, sigma=sigma, half_angle=half_angle, occupied=occupied)
+    occ *= F32(p_o - 0.5)
+    emp *= F32(0.5 - p_e)
+    occ -= emp
+    occ += F32(0.5)
+    return occ
+
+
+def chavez_evidence(rho, theta, R, *, u, eps, sigma, half_angle, k_o, k_e, occupied=1.0):
+    """(m(O), m(E)) = (k_O P_O, k_E P_E), each at most 1 - P_EPS.
+
+    The paper's Dempster-Shafer masses are the model's P_O and P_E (k_O = k_E = 1); a
+    mass of exactly 1 on the range surface's axis would make Dempster's rule undefined for
+    a later conflicting reading, hence the clip, and certgrid's k_O, k_E scale them.
+    References: [ChavezBendtsen] eq 1-3, 15-17.
+    """
+    occ, emp = chavez_pair(rho, theta, R, u=u, eps=eps, sigma=sigma, half_angle=half_angle, occupied=occupied)
+    top = F32(1 - P_EPS)
+    occ *= F32(k_o)
+    emp *= F32(k_e)
+    return np.minimum(occ, top, out=occ), np.minimum(emp, top, out=emp)
