@@ -20,9 +20,9 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from certgrid.readers.base import CONE_KINDS, Sensor
+from certgrid.readers.base import CONE_KINDS, Sensor, wrap_angle
 
-from . import kernel
+from . import kernel, stereo
 from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths
 from .types import Beams, MapResult, Param
 
@@ -327,14 +327,22 @@ class Calculus:
         triangulation error as a normal distribution), ``strength`` =
         exp(-d^2 / 2 sigma^2) at each cell centre within 3 sigma (the largest
         over the scan's points); the rays before it are free space ([Moravec88]'s
-        stereo reasoning: the volume up to a seen surface is empty).
+        stereo reasoning: the volume up to a seen surface is empty).  A sensor with
+        ``covariance = "stereo"`` spreads it over the point's triangulation covariance
+        plus sigma^2 I (:meth:`stereo_covariance`, :meth:`ellipse_cells`).
         """
         ends = np.unique(ray[hit])
-        sigma = np.full(len(ends), float(self.sensors[int(beams.sensor[0])].sigma))
+        sensor = self.sensors[int(beams.sensor[0])]
+        sigma = np.full(len(ends), float(sensor.sigma))
         if beams.sigma is not None:  # the points' own (a CSV sigma column)
             own = beams.sigma[ends].astype(np.float64)
             sigma = np.where(np.isnan(own), sigma, own)
-        occupied, strength = self.gaussian_cells(ex[ends], ey[ends], sigma)
+        if sensor.covariance == "stereo":
+            occupied, strength = self.ellipse_cells(
+                ex[ends], ey[ends], self.stereo_covariance(sensor, beams, ends, sigma)
+            )
+        else:
+            occupied, strength = self.gaussian_cells(ex[ends], ey[ends], sigma)
         # a point's own cell is never free space, even when its centre lies beyond 3 sigma
         return occupied, np.setdiff1d(cells, np.union1d(occupied, cells[hit])), strength
 
@@ -373,6 +381,50 @@ class Calculus:
         cells = ((ci + f.pad) * f.shape[1] + (cj + f.pad))[near]
         with np.errstate(over="ignore"):  # a sigma so small that sigma^2 underflows: 0, or 1 at d = 0
             strength = np.exp(-(d2 / sigma) / (2 * sigma))[near]
+        unique, inverse = np.unique(cells, return_inverse=True)
+        best = np.zeros(len(unique))
+        np.maximum.at(best, inverse, strength)
+        return unique, best
+
+    @staticmethod
+    def stereo_covariance(sensor: Sensor, beams: Beams, ends: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """The map-plane covariance (n, 2, 2) of the scan's points ``ends``: the stereo triangulation
+        error W ([ChavezBendtsen] eq 4-6, :func:`~certgrid.fusion.stereo.plane_covariance`) of each
+        point's range and bearing from the camera, plus ``sigma``^2 I (the error that is not the
+        triangulation's: pose, calibration; it also keeps a near point's spread from being narrower
+        than a cell)."""
+        heading = beams.axis[ends]
+        W = stereo.plane_covariance(
+            beams.range[ends].astype(np.float64),
+            wrap_angle(beams.yaw[ends] - heading),
+            heading,
+            baseline=sensor.baseline,
+            focal_px=sensor.focal_px,
+            pixel_sigma=sensor.pixel_sigma,
+        )
+        W[:, 0, 0] += sigma**2
+        W[:, 1, 1] += sigma**2
+        return W
+
+    def ellipse_cells(self, px: np.ndarray, py: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unique padded cells within Mahalanobis distance 3 of the points (covariances ``cov``
+        (n, 2, 2), positive definite), with the largest exp(-d^T cov^-1 d / 2)."""
+        g, f = self.frame.grid, self.frame
+        res = g.resolution
+        cov = np.asarray(cov, np.float64)
+        reach = 3 * np.sqrt(np.maximum(cov[:, 0, 0], cov[:, 1, 1]).max(initial=0.0))  # the ellipses' boxes
+        k = min(int(np.ceil(reach / res)), f.pad - 1)
+        off = np.arange(-k, k + 1)
+        di, dj = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
+        ci = np.floor((py - g.origin_y) / res).astype(np.int64)[:, None] + di
+        cj = np.floor((px - g.origin_x) / res).astype(np.int64)[:, None] + dj
+        dx = g.origin_x + (cj + 0.5) * res - px[:, None]
+        dy = g.origin_y + (ci + 0.5) * res - py[:, None]
+        inv = np.linalg.inv(cov)
+        q = inv[:, 0, 0, None] * dx * dx + 2 * inv[:, 0, 1, None] * dx * dy + inv[:, 1, 1, None] * dy * dy
+        near = q <= 9.0
+        cells = ((ci + f.pad) * f.shape[1] + (cj + f.pad))[near]
+        strength = np.exp(-0.5 * q[near])
         unique, inverse = np.unique(cells, return_inverse=True)
         best = np.zeros(len(unique))
         np.maximum.at(best, inverse, strength)

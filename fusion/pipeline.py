@@ -40,6 +40,7 @@ from certgrid.readers.config import MAX_RESOLUTION, TABLE, toml_key
 from certgrid.readers.presets import ROBOTS
 
 from .geometry import Frame, Grid
+from .stereo import DEFAULT_BASELINE, DEFAULT_FOCAL_PX, DEFAULT_PIXEL_SIGMA
 from .types import Beams, MapResult, resolve_params
 
 __all__ = [
@@ -74,6 +75,10 @@ CONFIGURABLE = (
     "pitch",
     "z_min",
     "z_max",
+    "covariance",
+    "baseline",
+    "focal_px",
+    "pixel_sigma",
 )
 #: What readings whose end point lies below ``z_min`` or above ``z_max`` (robot frame) are counted as.
 OUTSIDE_BAND = "end point outside the height band (z_min/z_max)"
@@ -205,12 +210,18 @@ def resolve_sensors(
             "gate": kind == "sonar",
             "sigma": DEFAULT_POINT_SIGMA if kind == "points" else None,
         }
+        if kind == "points" and merged.covariance == "stereo":
+            fill.update(baseline=DEFAULT_BASELINE, focal_px=DEFAULT_FOCAL_PX, pixel_sigma=DEFAULT_PIXEL_SIGMA)
         if kind is not None and kind not in CONE_KINDS:
             fill["half_angle"] = 0.0
         merged = merged.merged({k: v for k, v in fill.items() if getattr(merged, k) is None}, "default")
         if require:
             if why := steep_mount(merged):
                 raise InputError(where, why)
+            if merged.covariance == "stereo" and kind != "points":
+                raise InputError(
+                    where, f"sensor '{merged.name}' is a {kind} sensor: 'covariance' is for kind \"points\""
+                )
             missing = [k for k in ("kind", "x", "y", "yaw", "max_range") if getattr(merged, k) is None]
             if kind in CONE_KINDS and merged.half_angle is None:
                 missing.append("half_angle")
@@ -520,6 +531,7 @@ def _place(
         rng,
         occupied,
         None if chunk.sigma is None else chunk.sigma[idx],
+        wrap_angle(ryaw[idx] + myaw[idx]) if any(s.covariance == "stereo" for s in sensors) else None,
     )
 
 

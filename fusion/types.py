@@ -31,6 +31,7 @@ class Beams:
     range: np.ndarray  # float32
     occupied: np.ndarray  # bool
     sigma: np.ndarray | None = None  # float32 a point's own position std. dev. (NaN: the sensor's)
+    axis: np.ndarray | None = None  # float64 the sensor's heading (stereo covariance only; NaN: unknown)
 
     def __len__(self) -> int:
         return len(self.time)
@@ -45,6 +46,7 @@ class Beams:
             self.range[keep],
             self.occupied[keep],
             None if self.sigma is None else self.sigma[keep],
+            None if self.axis is None else self.axis[keep],
         )
 
     @staticmethod
@@ -57,12 +59,16 @@ class Beams:
             sigma = np.concatenate(
                 [np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma for c in (a, b)]
             )
+        axis = None
+        if a.axis is not None or b.axis is not None:
+            axis = np.concatenate([np.full(len(c), np.nan) if c.axis is None else c.axis for c in (a, b)])
         return Beams(
             *(
                 np.concatenate([getattr(a, f), getattr(b, f)])
                 for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")
             ),
             sigma,
+            axis,
         )
 
 

@@ -156,6 +156,11 @@ class Sensor:
     pitch: float | None = None
     z_min: float | None = None
     z_max: float | None = None
+    # points: "stereo" spreads each point over its triangulation covariance ([ChavezBendtsen] eq 4-6)
+    covariance: str | None = None
+    baseline: float | None = None  # stereo: distance (m) between the two cameras
+    focal_px: float | None = None  # stereo: focal length in pixels
+    pixel_sigma: float | None = None  # stereo: std. dev. (px) of an image point
     source: dict = field(default_factory=dict, compare=False)
 
     def merged(self, known: dict, source) -> Sensor:

@@ -6,6 +6,7 @@
                     base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames)
     [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
                     topic, frame_id, model, no_return, gate, sigma,
+                    covariance, baseline, focal_px, pixel_sigma (points: stereo covariance),
                     z, roll_deg, pitch_deg (a 3-D mount), z_min, z_max (robot-frame heights kept)
     [method.NAME]   the calculus's parameters (``certgrid methods`` lists them)
 
@@ -89,7 +90,14 @@ SENSOR_KEYS = {
     "pitch_deg": float,
     "z_min": float,
     "z_max": float,
+    "covariance": str,
+    "baseline": float,
+    "focal_px": float,
+    "pixel_sigma": float,
 }
+#: The values of a sensor's ``covariance`` key: a point's spread is isotropic (``sigma``) or
+#: its stereo triangulation covariance plus that ([ChavezBendtsen] eq 4-6).
+COVARIANCES = ("isotropic", "stereo")
 TABLES = {
     "grid": {"resolution": float, "bounds": list},
     "robot": {
@@ -292,6 +300,21 @@ def _sensor(name: str, table: dict, at) -> Sensor:
         )
     if "sigma" in values and values["sigma"] <= 0:
         raise InputError(at(f"sensors.{name}", "sigma"), f"'sensors.{name}.sigma' must be positive")
+    cov = values.get("covariance")
+    if cov is not None and cov not in COVARIANCES:
+        raise InputError(
+            at(f"sensors.{name}", "covariance"),
+            f"'sensors.{name}.covariance' = {cov!r} is not one of {', '.join(COVARIANCES)}",
+        )
+    if cov is not None and kind is not None and kind != "points":
+        raise InputError(
+            at(f"sensors.{name}", "covariance"), f"'sensors.{name}.covariance' is for kind \"points\", not {kind!r}"
+        )
+    for key in ("baseline", "focal_px", "pixel_sigma"):
+        if key in values and not 0 < values[key] <= 1e6:
+            raise InputError(
+                at(f"sensors.{name}", key), f"'sensors.{name}.{key}' = {values[key]:g} must be above 0 and at most 1e6"
+            )
     nr = values.get("no_return")
     if nr is not None and nr not in ("discard", "clear"):
         raise InputError(
@@ -326,6 +349,10 @@ def _sensor(name: str, table: dict, at) -> Sensor:
         pitch=deg.get("pitch_deg"),
         z_min=values.get("z_min"),
         z_max=values.get("z_max"),
+        covariance=cov,
+        baseline=values.get("baseline"),
+        focal_px=values.get("focal_px"),
+        pixel_sigma=values.get("pixel_sigma"),
     )
     return Sensor(name, **fields, source={k: "config" for k, v in fields.items() if v is not None})
 

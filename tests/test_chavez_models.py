@@ -103,3 +103,143 @@ def test_the_model_is_refused_where_the_paper_does_not_use_it(tmp_path):
 
     with pytest.raises(InputError, match="chavez-bendtsen"):
         build(tmp_path, "fuzzy", "method.fuzzy.model=chavez-bendtsen")
+
+
+# -- stereo point covariance, [ChavezBendtsen] eq 4-6 ------------------------------------------
+
+from certgrid.fusion import stereo  # noqa: E402
+
+B, FPX, SPX = 0.12, 500.0, 0.5  # baseline (m), focal length (px), image point sigma (px)
+
+
+def test_midpoint_triangulation_eq4_5():
+    # skew rays: the left one along z from the origin, the right one from T = (0, 1, 2) along x;
+    # the closest points are (0, 0, 2) and (0, 1, 2), their midpoint (0, 0.5, 2)
+    M = stereo.triangulate(np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]), np.eye(3), [0.0, 1.0, 2.0])
+    assert M[0] == pytest.approx([0.0, 0.5, 2.0], abs=1e-12)
+    # a right camera turned 10 deg about y and moved: its image of a point gives the point back
+    a = math.radians(10)
+    R = np.array([[math.cos(a), 0, -math.sin(a)], [0, 1, 0], [math.sin(a), 0, math.cos(a)]])
+    T = np.array([0.3, 0.02, 0.05])
+    P = np.array([0.4, -0.1, 2.5])
+    in_right = R @ (P - T)  # the right camera's frame: p_l = R^T p_r + T
+    M = stereo.triangulate((P / P[2])[None], (in_right / in_right[2])[None], R, T)
+    assert M[0] == pytest.approx(P, abs=1e-12)
+    # the rectified rig: projected then triangulated
+    pts = np.array([[0.0, 0.0, 2.0], [1.0, 0.2, 3.0]])
+    assert stereo.rig_point(stereo.project(pts, B, FPX), B, FPX) == pytest.approx(pts, abs=1e-12)
+
+
+@pytest.mark.parametrize("Z", [1.0, 2.0, 4.0])
+def test_covariance_straight_ahead_is_the_textbook_one(Z):
+    """sigma_Z = Z^2 / (f b) sigma_d, sigma_d = sqrt(2) sigma_px; sigma_X = Z / (sqrt(2) f) sigma_px (the
+    mean of the two image points' x); sigma_Y = Z / (sqrt(2) f) sigma_px; no correlation."""
+    W = stereo.point_covariance(np.array([[0.0, 0.0, Z]]), baseline=B, focal_px=FPX, pixel_sigma=SPX)[0]
+    assert math.sqrt(W[2, 2]) == pytest.approx(Z**2 / (FPX * B) * math.sqrt(2) * SPX, rel=1e-6)
+    assert math.sqrt(W[0, 0]) == pytest.approx(Z / (math.sqrt(2) * FPX) * SPX, rel=1e-6)
+    assert math.sqrt(W[1, 1]) == pytest.approx(Z / (math.sqrt(2) * FPX) * SPX, rel=1e-6)
+    assert abs(W[0, 2]) < 1e-9 * W[2, 2]
+
+
+def test_covariance_grows_as_depth_squared():
+    W = stereo.point_covariance(np.array([[0.0, 0.0, 1.5], [0.0, 0.0, 3.0]]), baseline=B, focal_px=FPX, pixel_sigma=SPX)
+    assert math.sqrt(W[1, 2, 2] / W[0, 2, 2]) == pytest.approx(4.0, rel=1e-6)  # twice as deep: 4x sigma_Z
+    assert math.sqrt(W[1, 0, 0] / W[0, 0, 0]) == pytest.approx(2.0, rel=1e-6)  # lateral: 2x
+
+
+def test_covariance_off_axis_is_elongated_along_the_line_of_sight():
+    heading, bearing = 0.3, 0.5  # camera axis 0.3 rad in the map; the point 0.5 rad left of it
+    C = stereo.plane_covariance(
+        np.array([3.0]), np.array([bearing]), np.array([heading]), baseline=B, focal_px=FPX, pixel_sigma=SPX
+    )[0]
+    w, v = np.linalg.eigh(C)
+    major = math.atan2(v[1, 1], v[0, 1]) % math.pi
+    assert major == pytest.approx(heading + bearing, abs=math.radians(0.5))  # the ray from the rig
+    assert w[1] / w[0] > 100
+    # straight ahead the major axis is the camera's axis, in the map's frame
+    C0 = stereo.plane_covariance(
+        np.array([3.0]), np.array([0.0]), np.array([heading]), baseline=B, focal_px=FPX, pixel_sigma=SPX
+    )[0]
+    w0, v0 = np.linalg.eigh(C0)
+    assert math.atan2(v0[1, 1], v0[0, 1]) % math.pi == pytest.approx(heading, abs=1e-6)
+    assert math.sqrt(w0[1]) == pytest.approx(9 / (FPX * B) * math.sqrt(2) * SPX, rel=1e-6)
+
+
+STEREO_CAM = """\
+[grid]
+resolution = 0.1
+bounds = [-0.05, -0.55, 3.05, 0.55]
+[robot]
+min_translation = 0.0
+min_rotation_deg = 0.0
+[sensors.cam]
+kind = "points"
+x = 0.0
+y = 0.0
+yaw_deg = 0.0
+max_range = 3.0
+sigma = 0.02
+"""
+STEREO_KEYS = 'covariance = "stereo"\nbaseline = 0.12\nfocal_px = 500.0\npixel_sigma = 0.5\n'
+
+
+def logit(p):
+    return math.log(p / (1 - p))
+
+
+def point_map(tmp_path, rng, bearing=0.0, keys=STEREO_KEYS, method="bayes"):
+    log = write(tmp_path / "p.csv", f"time,x,y,yaw,sensor,range,bearing\n0,0,0,0,cam,{rng},{bearing}\n")
+    cfg = write(tmp_path / "p.toml", STEREO_CAM + keys)
+    return npz.arrays(build_log(str(log), BuildOptions(method=method, config_path=str(cfg))))
+
+
+def test_build_spreads_a_point_over_its_stereo_covariance(tmp_path):
+    """A point at 2 m straight ahead: sigma_Z^2 = (4 / 60)^2 2 (0.5)^2 + 0.02^2 = 0.0026222; the cell 0.1 m
+    behind it gets exp(-0.01 / (2 sigma_Z^2)) = 0.1486; the cell 0.1 m beside it is 5 sigma away: untouched."""
+    d = point_map(tmp_path, 2.0)
+    lo = d["log_odds"]
+    var = (4 / 60) ** 2 * 2 * 0.25 + 0.02**2
+    g = math.exp(-0.01 / (2 * var))
+    assert lo[5, 20] == pytest.approx(logit(0.7), abs=1e-6)  # the point's own cell: strength 1
+    assert lo[5, 21] == pytest.approx(logit(0.5 + 0.2 * g), abs=1e-6)
+    assert lo[5, 19] == pytest.approx(logit(0.5 + 0.2 * g), abs=1e-6)  # crossed, but a hit wins
+    assert lo[6, 20] == 0.0 and lo[4, 20] == 0.0
+    assert lo[5, 10] == pytest.approx(logit(0.4), abs=1e-6)  # free space before it
+    iso = point_map(tmp_path, 2.0, keys="")["log_odds"]  # sigma 0.02 alone: the neighbours are 5 sigma off
+    assert iso[5, 21] == 0.0 and iso[5, 20] == pytest.approx(logit(0.7), abs=1e-6)
+
+
+@pytest.mark.parametrize("method", ["bayes", "dempster"])
+def test_a_far_point_is_spread_more_than_a_near_one(tmp_path, method):
+    key = "log_odds" if method == "bayes" else "m_occupied"
+    hits = lambda d: int(np.count_nonzero(d[key] > 0))  # noqa: E731
+    near, far = point_map(tmp_path, 1.0, method=method), point_map(tmp_path, 2.8, method=method)
+    assert hits(far) > 2 * hits(near) >= 2
+    iso_near = point_map(tmp_path, 1.0, keys="", method=method)
+    iso_far = point_map(tmp_path, 2.8, keys="", method=method)
+    assert hits(iso_near) == hits(iso_far) == 1
+
+
+@pytest.mark.parametrize(
+    "keys,words",
+    [
+        ('covariance = "wide"\n', ["sensors.cam.covariance", "isotropic, stereo"]),
+        ('covariance = "stereo"\nbaseline = -0.1\n', ["sensors.cam.baseline", "above 0"]),
+        ('covariance = "stereo"\nfocal_px = 0\n', ["sensors.cam.focal_px"]),
+        ('covariance = "stereo"\nkind = "laser"\n', ["sensors.cam.covariance", "'laser'"]),
+    ],
+)
+def test_bad_stereo_keys(tmp_path, run, keys, words):
+    from conftest import one_line_error
+
+    log = write(tmp_path / "p.csv", "time,x,y,yaw,sensor,range,bearing\n0,0,0,0,cam,1.0,0\n")
+    base = STEREO_CAM.replace('kind = "points"\n', "") if "kind" in keys else STEREO_CAM
+    cfg = write(tmp_path / "p.toml", base + keys)
+    one_line_error(run("build", log, "-c", cfg, "-o", f"{tmp_path}/", "-q"), *words)
+
+
+def test_stereo_covariance_on_a_preset_sonar_is_refused(tmp_path, run):
+    from conftest import CORRIDOR, one_line_error
+
+    cfg = write(tmp_path / "c.toml", '[robot]\npreset = "pioneer3dx"\n[sensors.sonar0]\ncovariance = "stereo"\n')
+    one_line_error(run("build", CORRIDOR, "-c", cfg, "-o", f"{tmp_path}/", "-q"), "sonar0", "covariance", "points")
