@@ -406,6 +406,10 @@ class Calculus:
         W[:, 1, 1] += sigma**2
         return W
 
+    #: :meth:`ellipse_cells` takes the points in batches of about this many (point, cell) pairs: a
+    #: far stereo point's window is wide, and a depth camera's cloud holds thousands of points.
+    ELLIPSE_PAIRS = 1 << 20
+
     def ellipse_cells(self, px: np.ndarray, py: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unique padded cells within Mahalanobis distance 3 of the points (covariances ``cov``
         (n, 2, 2), positive definite), with the largest exp(-d^T cov^-1 d / 2)."""
@@ -416,16 +420,20 @@ class Calculus:
         k = min(int(np.ceil(reach / res)), f.pad - 1)
         off = np.arange(-k, k + 1)
         di, dj = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
-        ci = np.floor((py - g.origin_y) / res).astype(np.int64)[:, None] + di
-        cj = np.floor((px - g.origin_x) / res).astype(np.int64)[:, None] + dj
-        dx = g.origin_x + (cj + 0.5) * res - px[:, None]
-        dy = g.origin_y + (ci + 0.5) * res - py[:, None]
         inv = np.linalg.inv(cov)
-        q = inv[:, 0, 0, None] * dx * dx + 2 * inv[:, 0, 1, None] * dx * dy + inv[:, 1, 1, None] * dy * dy
-        near = q <= 9.0
-        cells = ((ci + f.pad) * f.shape[1] + (cj + f.pad))[near]
-        strength = np.exp(-0.5 * q[near])
-        unique, inverse = np.unique(cells, return_inverse=True)
+        step = max(1, self.ELLIPSE_PAIRS // len(di))
+        cells, strength = [], []
+        for a in range(0, len(px), step):
+            b = slice(a, a + step)
+            ci = np.floor((py[b] - g.origin_y) / res).astype(np.int64)[:, None] + di
+            cj = np.floor((px[b] - g.origin_x) / res).astype(np.int64)[:, None] + dj
+            dx = g.origin_x + (cj + 0.5) * res - px[b, None]
+            dy = g.origin_y + (ci + 0.5) * res - py[b, None]
+            q = inv[b, 0, 0, None] * dx * dx + 2 * inv[b, 0, 1, None] * dx * dy + inv[b, 1, 1, None] * dy * dy
+            near = q <= 9.0
+            cells.append(((ci + f.pad) * f.shape[1] + (cj + f.pad))[near])
+            strength.append(np.exp(-0.5 * q[near]))
+        unique, inverse = np.unique(np.concatenate(cells or [np.zeros(0, np.int64)]), return_inverse=True)
         best = np.zeros(len(unique))
-        np.maximum.at(best, inverse, strength)
+        np.maximum.at(best, inverse, np.concatenate(strength or [np.zeros(0)]))
         return unique, best

@@ -243,3 +243,15 @@ def test_stereo_covariance_on_a_preset_sonar_is_refused(tmp_path, run):
 
     cfg = write(tmp_path / "c.toml", '[robot]\npreset = "pioneer3dx"\n[sensors.sonar0]\ncovariance = "stereo"\n')
     one_line_error(run("build", CORRIDOR, "-c", cfg, "-o", f"{tmp_path}/", "-q"), "sonar0", "covariance", "points")
+
+
+def test_points_taken_in_batches_give_the_same_map(tmp_path, monkeypatch):
+    from certgrid.fusion.calculus import Calculus
+
+    rows = "".join(f"0,0,0,0,cam,{1.0 + 0.4 * k},{0.1 * (k - 2)}\n" for k in range(5))
+    log = write(tmp_path / "p.csv", "time,x,y,yaw,sensor,range,bearing\n" + rows)
+    cfg = write(tmp_path / "p.toml", STEREO_CAM + STEREO_KEYS)
+    whole = npz.arrays(build_log(str(log), BuildOptions(config_path=str(cfg))))["log_odds"]
+    monkeypatch.setattr(Calculus, "ELLIPSE_PAIRS", 1)  # one point a batch
+    batched = npz.arrays(build_log(str(log), BuildOptions(config_path=str(cfg))))["log_odds"]
+    assert np.count_nonzero(whole > 0) > 5 and np.array_equal(whole, batched)
