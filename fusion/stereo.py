@@ -78,13 +78,9 @@ def point_covariance(points: np.ndarray, *, baseline: float, focal_px: float, pi
     differences at the points' own image points.
     """
     image = project(points, baseline, focal_px)
-    J = np.empty(image.shape[:-1] + (3, 4), F64)
-    for k in range(4):
-        step = np.zeros(4, F64)
-        step[k] = STEP_PX
-        J[..., k] = (rig_point(image + step, baseline, focal_px) - rig_point(image - step, baseline, focal_px)) / (
-            2 * STEP_PX
-        )
+    step = np.eye(4, dtype=F64).reshape((4,) + (1,) * (image.ndim - 1) + (4,)) * STEP_PX  # (4, ..., 4)
+    M = rig_point(np.stack([image + step, image - step]), baseline, focal_px)  # (2, 4, ..., 3): all in one solve
+    J = np.moveaxis((M[0] - M[1]) / (2 * STEP_PX), 0, -1)  # (..., 3, 4)
     return (J * F64(pixel_sigma) ** 2) @ np.swapaxes(J, -1, -2)
 
 
