@@ -218,7 +218,7 @@ def resolve_sensors(
         if require:
             if why := steep_mount(merged):
                 raise InputError(where, why)
-            if merged.covariance == "stereo" and kind != "points":
+            if merged.covariance == "stereo" and kind is not None and kind != "points":
                 raise InputError(
                     where, f"sensor '{merged.name}' is a {kind} sensor: 'covariance' is for kind \"points\""
                 )
