@@ -70,6 +70,9 @@ P_E_GRID = tuple(round(0.05 + 0.05 * k, 2) for k in range(9))  # 0.05 .. 0.45
 #: Self-consistent iteration: at most this many rounds, stopping when values move less than this.
 MAX_ROUNDS = 6
 STEADY = {"half_angle_deg": 0.5, "noise": 0.002, "e_hit": 0.005, "e_miss": 0.005}
+#: The self-consistent reference: cells the map holds more likely occupied than not are walls (a
+#: wedge map's walls are faint: each reading adds little to a wide range arc).
+SELF_OCCUPIED = 0.5
 #: Fitted rates are kept inside these bounds: bayes needs 0 < e < 1/2, 1/2 < p_hit < 1, 0 < p_miss < 1/2.
 RATE_BOUNDS = (0.005, 0.45)
 P_HIT_BOUNDS = (0.55, 0.99)
@@ -517,10 +520,10 @@ def calibrate(
 def _merged(maps: list[Map]) -> Map:
     """The reference of the self-consistent iteration: the logs' maps (one log: its map)."""
     if len(maps) == 1:
-        return maps[0].classified()
+        return maps[0].classified(SELF_OCCUPIED, 0.25)
     from certgrid.analysis.fuse import fuse_files  # several logs of one place: one map of them
 
-    return map_of_result(fuse_files(maps), "fused map").classified()
+    return map_of_result(fuse_files(maps), "fused map").classified(SELF_OCCUPIED, 0.25)
 
 
 def _round(fits: list[SensorFit]) -> dict:
