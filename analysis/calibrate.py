@@ -67,8 +67,8 @@ TOLERANCE_SIGMAS = 3.0
 #: The quadratic model's values tried against a truth map.
 P_O_GRID = tuple(round(0.55 + 0.05 * k, 2) for k in range(9))  # 0.55 .. 0.95
 P_E_GRID = tuple(round(0.05 + 0.05 * k, 2) for k in range(9))  # 0.05 .. 0.45
-#: Self-consistent iteration: at most this many rounds, stopping when values move less than this.
-MAX_ROUNDS = 6
+#: Self-consistent iteration: at most this many iterations, stopping when values move less than this.
+MAX_ITERATIONS = 6
 STEADY = {"half_angle_deg": 0.5, "noise": 0.002, "e_hit": 0.005, "e_miss": 0.005}
 #: The self-consistent reference: cells the map holds more likely occupied than not are walls (a
 #: wedge map's walls are faint: each reading adds little to a wide range arc).
@@ -122,14 +122,14 @@ class Calibration:
     auc_after: float | None
     f1_before: float | None
     f1_after: float | None
-    rounds: tuple[dict, ...]
+    iterations: tuple[dict, ...]
     config_text: str
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
         out["fits"] = [f.to_dict() for f in self.fits]
         out["logs"] = list(self.logs)
-        out["rounds"] = list(self.rounds)
+        out["iterations"] = list(self.iterations)
         del out["config_text"]
         return out
 
@@ -468,7 +468,7 @@ def calibrate(
         raise InputError(logs[0], "holds no readings a map would use: nothing to calibrate")
     resolution = options.resolution or config.resolution
     given = dict(config.methods.get("bayes", {}))
-    rounds: list[dict] = []
+    iterations: list[dict] = []
     auc_before = auc_after = f1_before = f1_after = None
     truth_map = as_map(truth).classified() if truth is not None else None
     if truth_map is not None:
@@ -481,14 +481,14 @@ def calibrate(
         else:
             after = _scores(_maps(logs, options, _sets(per_sensor, method)), truth_map)
         (auc_before, f1_before), (auc_after, f1_after) = before, after
-        rounds.append(_round(fits))
+        iterations.append(_iteration(fits))
     else:
         sets: tuple[str, ...] = ()
         fits = []
-        for _ in range(MAX_ROUNDS):
+        for _ in range(MAX_ITERATIONS):
             reference = _merged(_maps(logs, options, sets))
             new = [fit_sensor(reference, beams, sensors, kind, lobe=False) for kind, beams in sorted(pooled.items())]
-            rounds.append(_round(new))
+            iterations.append(_iteration(new))
             steady = fits and _steady(fits, new)
             fits = new
             per_sensor, method = _values(fits, sensors, model, resolution, truth=False)
@@ -499,7 +499,7 @@ def calibrate(
     for name, values in per_sensor.items():
         data.setdefault("sensors", {}).setdefault(name, {}).update(values)
     data.setdefault("method", {}).setdefault("bayes", {}).update(method)
-    header = _header(logs, truth_map, fits, (auc_before, auc_after, f1_before, f1_after), len(rounds))
+    header = _header(logs, truth_map, fits, (auc_before, auc_after, f1_before, f1_after), len(iterations))
     return Calibration(
         reference="truth" if truth_map is not None else "self",
         truth=None if truth_map is None else truth_map.path,
@@ -512,7 +512,7 @@ def calibrate(
         auc_after=auc_after,
         f1_before=f1_before,
         f1_after=f1_after,
-        rounds=tuple(rounds),
+        iterations=tuple(iterations),
         config_text=dump_config(data, header),
     )
 
@@ -526,7 +526,7 @@ def _merged(maps: list[Map]) -> Map:
     return map_of_result(fuse_files(maps), "fused map").classified(SELF_OCCUPIED, 0.25)
 
 
-def _round(fits: list[SensorFit]) -> dict:
+def _iteration(fits: list[SensorFit]) -> dict:
     keys = ("half_angle_deg", "noise", "e_hit", "e_miss", "outlier_rate", "explained")
     return {f.kind: {k: getattr(f, k) for k in keys} for f in fits}
 
@@ -540,10 +540,10 @@ def _steady(old: list[SensorFit], new: list[SensorFit]) -> bool:
     return True
 
 
-def _header(logs, truth, fits, scores, rounds: int) -> str:
+def _header(logs, truth, fits, scores, iterations: int) -> str:
     lines = [f"certgrid calibrate: {', '.join(os.path.basename(p) for p in logs)}"]
     lines.append(
-        f"against {os.path.basename(truth.path)}" if truth is not None else f"self-consistent, {rounds} rounds"
+        f"against {os.path.basename(truth.path)}" if truth is not None else f"self-consistent, {iterations} iterations"
     )
     for f in fits:
         angle = f", half-angle {f.half_angle_deg:g} deg" if f.half_angle_deg is not None else ""

@@ -73,7 +73,7 @@ def test_moravecs_iteration_learns_e_hit_without_the_truth(narrow_log):
     sim = log.parent / "sim.toml"  # the lobe known: a map cannot measure the lobe that drew it
     truth = calibrate([log], truth=WORLD, options=BuildOptions(config_path=str(sim)), model="wedge").fits[0]
     own = calibrate([log], options=BuildOptions(config_path=str(sim)), model="wedge")
-    assert own.reference == "self" and 2 <= len(own.rounds) <= 6
+    assert own.reference == "self" and 2 <= len(own.iterations) <= 6
     assert near(own.fits[0].e_hit, truth.e_hit, 0.15)
     assert own.sensor_values == {}  # no lobe written without a truth
 
