@@ -22,7 +22,7 @@ from certgrid import writers
 from certgrid.fusion import METHODS, PRESETS
 from certgrid.fusion.build import report_summary
 from certgrid.fusion.jobs import Job, Outcome, run_jobs
-from certgrid.fusion.options import ENGINES, FUSION_ORDERS, MAX_PARTS, BuildOptions
+from certgrid.fusion.options import ENGINES, FRAMES, FUSION_ORDERS, MAX_PARTS, BuildOptions
 from certgrid.fusion.parts import keep_freed_memory
 from certgrid.readers.base import SENSOR_KINDS, InputError, certgrid_version  # noqa: F401 - tests import it here
 from certgrid.writers.report import SCHEMA
@@ -43,6 +43,8 @@ from .common import (
 
 __all__ = ["cli", "main", "build", "methods"]
 
+FRAME_HELP = "The map's frame: the log's, or the robot's at the last reading (at 0,0 facing +x), old readings blurred."
+WINDOW_HELP = "--frame robot: the seconds of readings up to the last one that go in [default: 60]."
 #: The parameters a map's warnings may name (said as options).
 WARNING_PARAMS = ("max_range",)
 
@@ -161,6 +163,8 @@ def parse_methods(ctx, param, value) -> tuple[str, ...]:
     metavar="S",
     help="Also keep the map every S seconds: STEM.snapshots.npz (a time axis) and PNG frames.",
 )
+@click.option("--frame", type=click.Choice(FRAMES), default="world", show_default=True, help=FRAME_HELP)
+@click.option("--window", type=Finite(min=0, min_open=True), metavar="S", help=WINDOW_HELP)
 @click.option(
     "--parts",
     type=click.IntRange(min=1, max=MAX_PARTS),

@@ -47,6 +47,7 @@ from . import METHODS, kernel
 from .options import BuildOptions
 from .parts import build_in_parts
 from .prepare import PreparedBuild, build_prepared, method_parameters, prepare_build, prepare_log
+from .robotframe import BEFORE_WINDOW, build_robot_map
 from .suspect import SuspectMap, map_warnings, track_warnings
 from .types import MapResult
 
@@ -97,9 +98,13 @@ def run_build(prepared: PreparedBuild, *, progress=None) -> MapResult:
     cluster) and complete its report; ``progress`` as for :func:`build_log`."""
     if prepared.options.in_parts:
         result = build_in_parts(prepared)
+    elif prepared.options.frame == "robot":
+        result = build_robot_map(prepared, progress)
     else:
         result = build_prepared(prepared, progress)
     result.info.update(report_info(result, prepared))
+    if before := result.info.get("robot_frame", {}).get("before_window"):
+        result.info["reader"]["skipped"][BEFORE_WINDOW] = before
     if prepared.options.strict and result.info["warnings"]:
         raise SuspectMap(prepared.log.path, result.info["warnings"])
     return result

@@ -19,8 +19,9 @@ from certgrid.readers.base import CLOCK_JUMPS, InputError, ParamName
 
 from . import METHODS, PRESETS
 from .pipeline import MAX_CELLS
+from .robotframe import FRAMES
 
-__all__ = ["BuildOptions", "FUSION_ORDERS", "ENGINES", "FRAME_FIELDS", "MAX_PARTS", "MAX_SNAPSHOTS"]
+__all__ = ["BuildOptions", "FUSION_ORDERS", "ENGINES", "FRAMES", "FRAME_FIELDS", "MAX_PARTS", "MAX_SNAPSHOTS"]
 
 FUSION_ORDERS = ("reading", "sensor")
 ENGINES = ("local", "dask")
@@ -99,6 +100,12 @@ class BuildOptions:
         The Dask scheduler's address for ``engine="dask"``; default a local cluster.
     jobs : int
         Worker processes for the parts (or the local Dask cluster's workers).
+    frame : {"world", "robot"}
+        The map's frame: the log's own, or the robot's at the last reading of the last ``window``
+        seconds, older readings blurred by the odometry drift since ([Moravec88]; the robot at
+        (0, 0) heading along +x; :mod:`~certgrid.fusion.robotframe`).
+    window : float, optional
+        ``frame="robot"``: the seconds of readings before the last one that go in [default: 60].
     strict : bool
         A map with warnings (``result.info["warnings"]``: one pose or time for many scans, most
         readings no-returns, almost no occupied cells, poses that jump) is an error
@@ -136,6 +143,8 @@ class BuildOptions:
     scheduler: str | None = None
     jobs: int = 1
     strict: bool = False
+    frame: str = "world"
+    window: float | None = None
     #: Reader options beyond these (a reader plugin's own), passed on as they are.
     reader_extra: Mapping = field(default_factory=dict)
 
@@ -186,13 +195,19 @@ def _positive(value: float | None) -> bool:
 def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
     """The first field of ``o`` that is wrong, why, and the other fields the reason names; None
     if all are right."""
-    choices = {"method": METHODS, "fusion": FUSION_ORDERS, "engine": ENGINES, "clock_jumps": CLOCK_JUMPS}
+    choices = {
+        "method": METHODS,
+        "fusion": FUSION_ORDERS,
+        "engine": ENGINES,
+        "clock_jumps": CLOCK_JUMPS,
+        "frame": FRAMES,
+    }
     for name, known in choices.items():
         if getattr(o, name) not in known:
             return name, f"{getattr(o, name)!r} is not one of {', '.join(known)}", ()
     if o.preset is not None and o.preset not in PRESETS:
         return "preset", f"{o.preset!r} is not one of {', '.join(PRESETS)}", ()
-    for name in ("resolution", "max_range", "max_pose_gap", "snapshot_every"):
+    for name in ("resolution", "max_range", "max_pose_gap", "snapshot_every", "window"):
         if not _positive(getattr(o, name)):
             return name, f"{getattr(o, name)!r} must be a finite number above 0", ()
     if o.decay is not None and not (math.isfinite(o.decay) and o.decay >= 0):
@@ -221,4 +236,16 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
     if o.in_parts and (o.decay or o.snapshot_every or o.fusion == "sensor"):
         plain = "builds plain maps: not with decay, snapshot_every or fusion='sensor'"
         return ("parts" if o.parts > 1 else "engine='dask'"), plain, ("decay", "snapshot_every", "fusion")
+    return _frame_problem(o)
+
+
+def _frame_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
+    """What is wrong with ``o``'s robot-frame fields, or None."""
+    if o.window is not None and o.frame != "robot":
+        return "window", "needs frame='robot'", ("frame",)
+    if o.frame == "robot":
+        clash = [n for n in ("decay", "snapshot_every", "in_parts") if getattr(o, n)]
+        if o.fusion == "sensor" or clash:
+            why = "builds one map of bands it blurs: not with decay, snapshot_every, parts or fusion='sensor'"
+            return "frame='robot'", why, ("frame", "decay", "snapshot_every", "parts", "fusion")
     return None

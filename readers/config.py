@@ -3,7 +3,8 @@
     [grid]          resolution = 0.1, bounds = [xmin, ymin, xmax, ymax]
     [robot]         preset = "pioneer3dx", min_translation = 0.14, min_rotation_deg = 10,
                     shared = true (a config for several logs: tables matching no sensor warn),
-                    base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames)
+                    base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames),
+                    drift_per_metre = 0.05, drift_deg_per_turn = 5 (odometry drift: robot-frame maps)
     [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
                     topic, frame_id, model, no_return, gate, sigma,
                     z, roll_deg, pitch_deg (a 3-D mount), z_min, z_max (robot-frame heights kept)
@@ -99,6 +100,8 @@ TABLES = {
         "shared": bool,
         "base_frame": str,
         "fixed_frame": str,
+        "drift_per_metre": float,
+        "drift_deg_per_turn": float,
     },
 }
 
@@ -115,6 +118,8 @@ class Config:
     base_frame: str | None = None  # the robot's tf base frame (ROS logs); None: found from the tree
     fixed_frame: str | None = None  # the tf frame the poses are in (ROS logs); None: the tree's root
     frame_lines: dict = field(default_factory=dict)  # base_frame / fixed_frame -> where it was given
+    drift_per_metre: float | None = None  # odometry drift, m std. dev. per sqrt(m) travelled; None: the default
+    drift_deg_per_turn: float | None = None  # heading drift, deg std. dev. per sqrt(full turn); None: the default
     sensors: list[Sensor] = field(default_factory=list)
     methods: dict[str, dict] = field(default_factory=dict)
     method_lines: dict = field(default_factory=dict)  # method -> key -> where its value came from
@@ -423,6 +428,11 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
             f"unknown robot preset {cfg.preset!r} (known: {', '.join(ROBOTS)})",
         )
     for key in ("min_translation", "min_rotation_deg"):
+        if key in rob:
+            if rob[key] < 0:
+                raise InputError(at("robot", key), f"'robot.{key}' must not be negative")
+            setattr(cfg, key, float(rob[key]))
+    for key in ("drift_per_metre", "drift_deg_per_turn"):  # finite already (_typed)
         if key in rob:
             if rob[key] < 0:
                 raise InputError(at("robot", key), f"'robot.{key}' must not be negative")

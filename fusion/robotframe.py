@@ -1,0 +1,398 @@
+"""Robot-centred maps: the map in the frame of the robot's last pose, old readings blurred by the
+uncertainty of the robot's motion since they were taken ([Moravec88], "robot coordinates").
+
+    Log -> poses in the final robot frame (rigid) -> readings in bands of like uncertainty
+        -> one grid per band (one pass) -> each band blurred toward "no information"
+        -> the calculus's own combine -> MapResult, the robot at (0, 0) heading along +x
+
+[Moravec88]: "If the certainty grid is maintained so it is accurate with respect to the robot's
+present position (so-called robot coordinates), then the past positions of the robot will be
+uncertain ... blurring the certainty grid accumulated from previous readings ... New readings are
+inserted without blur"; old readings "will have their effect gradually diffused by this operation
+until they eventually evaporate to the background certainty value".
+
+Certgrid builds such a map in batch, at the time of the window's last reading, from the readings
+of the last ``window`` seconds.  The motion between a reading and that time is taken as many
+independent small moves whose variances add: after ``d`` metres travelled and ``a`` radians
+turned, the past pose is uncertain by
+
+    sigma_xy^2  = drift_per_metre^2 * d                        (m^2)
+    sigma_yaw^2 = drift_deg_per_turn^2 * a / (2 pi)            (deg^2)
+
+(``[robot] drift_per_metre``: the position's standard deviation after one metre;
+``drift_deg_per_turn``: the heading's after one full turn).  A heading error turns the past about
+the robot, so evidence ``r`` metres from the robot moves by ``r * sigma_yaw`` across: a cell's
+blur is the isotropic Gaussian of sigma(r) = sqrt(sigma_xy^2 + (r sigma_yaw)^2) (the arc drawn
+as a disc, an approximation).  Readings are grouped into bands whose uncertainty at the farthest
+reach differs by under :data:`BAND_RATIO`; the sharpest band (under half a cell) is not blurred.
+The readers keep no pose covariance (nav_msgs/Odometry's), so the drift rates always come from
+the config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from certgrid.readers.base import InputError, Log, ParamName, PoseTrack, wrap_angle
+
+from . import METHODS
+from .geometry import Frame, Grid
+from .pipeline import GateSpec, GridSpec, build_map, method_params, plan_grid
+from .types import MapResult
+
+__all__ = [
+    "FRAMES",
+    "DEFAULT_WINDOW",
+    "Drift",
+    "to_robot_frame",
+    "travelled",
+    "uncertainty",
+    "band_of",
+    "gaussian_kernel",
+    "blur",
+    "blur_varying",
+    "blurred_map",
+    "build_robot_map",
+]
+
+#: The frames a map is built in: the log's fixed frame, or the robot's at the map's time.
+FRAMES = ("world", "robot")
+#: Readings of the last so many seconds go into a robot-frame map by default.
+DEFAULT_WINDOW = 60.0
+#: Drift rates when the config gives none: 5 cm per sqrt(m) travelled, 5 deg per sqrt(full turn).
+DEFAULT_DRIFT_PER_METRE = 0.05
+DEFAULT_DRIFT_DEG_PER_TURN = 5.0
+#: A band whose blur is under this many cells is not blurred (the newest readings).
+SHARP_CELLS = 0.5
+#: Bands: each one's sigma at the farthest reach is up to this factor above the band before.
+BAND_RATIO = 1.5
+#: A blur whose sigma varies across the grid is interpolated between blurs this far apart.
+LEVEL_RATIO = math.sqrt(2.0)
+#: What readings older than the window are counted as (the report's reader ``skipped``).
+BEFORE_WINDOW = "before the robot-frame window"
+#: A blurred cell counts as observed when this share of its kernel's weight came from observed cells.
+OBSERVED_MIN = 0.05
+
+
+@dataclass(frozen=True)
+class Drift:
+    """Odometry drift rates: m of standard deviation per sqrt(m) travelled, deg per sqrt(turn)."""
+
+    per_metre: float = DEFAULT_DRIFT_PER_METRE
+    deg_per_turn: float = DEFAULT_DRIFT_DEG_PER_TURN
+
+    @classmethod
+    def of(cls, cfg) -> Drift:
+        """The config's ``[robot] drift_per_metre`` / ``drift_deg_per_turn``, else the defaults."""
+        per_metre = getattr(cfg, "drift_per_metre", None)
+        per_turn = getattr(cfg, "drift_deg_per_turn", None)
+        return cls(
+            DEFAULT_DRIFT_PER_METRE if per_metre is None else float(per_metre),
+            DEFAULT_DRIFT_DEG_PER_TURN if per_turn is None else float(per_turn),
+        )
+
+
+def to_robot_frame(track: PoseTrack, x0: float, y0: float, yaw0: float) -> PoseTrack:
+    """The pose track seen from the pose ``(x0, y0, yaw0)``: that pose becomes (0, 0, 0).
+
+    A rigid transform, p' = R(-yaw0) (p - p0), yaw' = yaw - yaw0: it commutes with the pipeline's
+    interpolation (linear in x, y; shortest arc in yaw) and with the sensor mounts.
+
+    Parameters
+    ----------
+    track : PoseTrack
+        Poses in the map (world) frame.
+    x0, y0, yaw0 : float
+        The reference pose (m, m, rad) in that frame.
+
+    Returns
+    -------
+    PoseTrack
+        float64 poses in the reference pose's frame.
+    """
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    dx, dy = track.x - x0, track.y - y0
+    return PoseTrack(
+        track.time.copy(),
+        (c * dx + s * dy).astype(np.float64),
+        (-s * dx + c * dy).astype(np.float64),
+        wrap_angle(track.yaw - yaw0).astype(np.float64),
+    )
+
+
+def travelled(track: PoseTrack) -> tuple[np.ndarray, np.ndarray]:
+    """Metres driven and radians turned (shortest arcs, absolute) from the first pose to each pose.
+
+    Returns float64 arrays of the track's length, both non-decreasing.
+    """
+    step = np.hypot(np.diff(track.x), np.diff(track.y))
+    turn = np.abs(wrap_angle(np.diff(track.yaw)))
+    return np.r_[0.0, np.cumsum(step)], np.r_[0.0, np.cumsum(turn)]
+
+
+def uncertainty(track: PoseTrack, t: np.ndarray, t_ref: float, drift: Drift) -> tuple[np.ndarray, np.ndarray]:
+    """How uncertain the robot's poses at times ``t`` are as seen from its pose at ``t_ref``.
+
+    Independent moves' variances add ([Moravec88]: the map blurred "after each move to reflect the
+    uncertainty in this move"): sigma_xy^2 = drift_per_metre^2 d and sigma_yaw^2 =
+    drift_deg_per_turn^2 a / 2 pi, ``d`` and ``a`` the metres and radians between ``t`` and
+    ``t_ref`` along the track (interpolated between poses).
+
+    Returns
+    -------
+    sigma_xy, sigma_yaw : float64 arrays
+        Metres and radians, 0 at ``t_ref``.
+    """
+    dist, turn = travelled(track)
+    t = np.asarray(t, np.float64)
+    d = np.abs(np.interp(t_ref, track.time, dist) - np.interp(t, track.time, dist))
+    a = np.abs(np.interp(t_ref, track.time, turn) - np.interp(t, track.time, turn))
+    sigma_yaw = math.radians(drift.deg_per_turn) * np.sqrt(a / (2 * math.pi))
+    return drift.per_metre * np.sqrt(d), sigma_yaw
+
+
+def band_of(sigma_xy: np.ndarray, sigma_yaw: np.ndarray, reach: float, resolution: float) -> np.ndarray:
+    """Each reading's band: 0 while its blur at ``reach`` m from the robot is under
+    :data:`SHARP_CELLS` cells, then one band per factor :data:`BAND_RATIO` (int64)."""
+    q = np.hypot(sigma_xy, reach * sigma_yaw) / resolution
+    with np.errstate(divide="ignore"):
+        k = np.floor(np.log(np.maximum(q, 1e-300) / SHARP_CELLS) / math.log(BAND_RATIO)) + 1
+    return np.where(q < SHARP_CELLS, 0, k).astype(np.int64)
+
+
+def gaussian_kernel(sigma: float, limit: int | None = None) -> np.ndarray:
+    """The normalised 1-D Gaussian of ``sigma`` cells sampled at whole cells to 4 sigma (float64),
+    cut at ``limit`` cells each side (what lies further only leaves the grid)."""
+    half = max(1, math.ceil(4.0 * sigma))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1, dtype=np.float64) / sigma) ** 2)
+    k /= k.sum()
+    if limit is not None and half > limit:
+        k = k[half - limit : half + limit + 1]
+    return k
+
+
+def _convolve_axis(a: np.ndarray, kernel: np.ndarray, axis: int) -> np.ndarray:
+    """``a`` convolved with a centred, odd-length ``kernel`` along ``axis`` (zeros beyond the
+    edges; the same shape back), by FFT: as fast for a kernel as wide as the grid as for a small one."""
+    n, half = a.shape[axis], len(kernel) // 2
+    size = n + len(kernel) - 1
+    shape = [1] * a.ndim
+    shape[axis] = -1
+    spectrum = np.fft.rfft(a, size, axis=axis) * np.fft.rfft(kernel, size).reshape(shape)
+    full = np.fft.irfft(spectrum, size, axis=axis)
+    return np.take(full, np.arange(half, half + n), axis=axis)
+
+
+def blur(layer: np.ndarray, sigma: float, neutral: float = 0.0) -> np.ndarray:
+    """``layer`` blurred by an isotropic Gaussian of ``sigma`` cells toward ``neutral``.
+
+    What a cell holds beyond ``neutral`` (its evidence) is spread by the separable Gaussian;
+    beyond the grid lies ``neutral`` (evidence that spreads off the grid evaporates, [Moravec88]).
+    A kernel sums to 1, so a convex combination of valid cell values stays valid (masses,
+    memberships).  Returns float64.
+    """
+    excess = np.asarray(layer, np.float64) - neutral
+    if sigma <= 0:
+        return excess + neutral
+    for axis in (0, 1):
+        excess = _convolve_axis(excess, gaussian_kernel(sigma, excess.shape[axis]), axis)
+    return excess + neutral
+
+
+def blur_varying(layer: np.ndarray, sigma: np.ndarray, neutral: float = 0.0) -> np.ndarray:
+    """``layer`` blurred toward ``neutral`` by a Gaussian whose sigma (cells) varies by cell.
+
+    Blurs at sigmas :data:`LEVEL_RATIO` apart spanning ``sigma``'s range; each cell takes its own
+    sigma's value, linear in log sigma between the two levels around it (float64).
+    """
+    lo, hi = float(sigma.min()), float(sigma.max())
+    if hi - lo <= 1e-9 * max(hi, 1.0):
+        return blur(layer, hi, neutral)
+    lo = max(lo, 1e-3)
+    count = max(2, math.ceil(math.log(hi / lo) / math.log(LEVEL_RATIO)) + 1)
+    levels = np.geomspace(lo, hi, count)
+    out = np.empty(layer.shape, np.float64)
+    position = np.interp(np.log(np.maximum(sigma, lo)), np.log(levels), np.arange(count, dtype=np.float64))
+    below = np.minimum(np.floor(position).astype(np.int64), count - 2)
+    w = position - below
+    previous = blur(layer, levels[0], neutral)
+    for k in range(count - 1):
+        following = blur(layer, levels[k + 1], neutral)
+        mine = below == k
+        out[mine] = (1 - w[mine]) * previous[mine] + w[mine] * following[mine]
+        previous = following
+    return out
+
+
+def cell_distance(grid: Grid) -> np.ndarray:
+    """Each cell centre's distance (m) from the origin of the frame, where the robot is (float64)."""
+    r = grid.resolution
+    x = grid.origin_x + (np.arange(grid.width) + 0.5) * r
+    y = grid.origin_y + (np.arange(grid.height) + 0.5) * r
+    return np.hypot(x[None, :], y[:, None])
+
+
+def blurred_map(m: MapResult, neutral: dict[str, float], sigma_xy: float, sigma_yaw: float) -> MapResult:
+    """A band's map with its evidence blurred by the pose uncertainty ``sigma_xy`` (m) and
+    ``sigma_yaw`` (rad): sigma(r) = sqrt(sigma_xy^2 + (r sigma_yaw)^2) at r m from the robot.
+
+    The layers ``neutral`` names (the calculus's ``combine`` inputs) are blurred toward their
+    no-information values and keep their dtypes (an integer layer rounded); a cell is observed
+    where :data:`OBSERVED_MIN` of its blur's weight came from observed cells.
+    """
+    res = m.grid.resolution
+    sigma = np.hypot(sigma_xy, cell_distance(m.grid) * sigma_yaw) / res
+    layers = dict(m.layers)
+    for name, none in neutral.items():
+        if name not in layers:
+            continue
+        old = layers[name]
+        new = blur_varying(old, sigma, float(none))
+        if np.issubdtype(old.dtype, np.integer):
+            info = np.iinfo(old.dtype)
+            new = np.clip(np.rint(new), info.min, info.max)
+        layers[name] = new.astype(old.dtype)
+    observed = blur_varying(m.observed.astype(np.float64), sigma, 0.0) >= OBSERVED_MIN
+    return MapResult(m.grid, m.method, m.occupancy, observed, layers, dict(m.info), dict(m.ranges))
+
+
+# ----------------------------------------------------------------------------
+# The build
+
+
+def _last_reading(log: Log) -> float:
+    """The time of the log's last reading inside its pose track's span (one pass)."""
+    t0, t1 = log.poses.span
+    last = -math.inf
+    for chunk in log.chunks():
+        t = chunk.time[(chunk.time >= t0) & (chunk.time <= t1)]
+        if len(t):
+            last = max(last, float(t.max()))
+    return last if math.isfinite(last) else t1
+
+
+def build_robot_map(prepared, progress=None) -> MapResult:
+    """The map of a prepared build (``frame="robot"``) in the frame of the robot at the window's
+    last reading: readings of the last ``options.window`` seconds, each band of like pose
+    uncertainty on a grid of its own (one pass), blurred and combined by the calculus's rule.
+
+    The map's origin is the robot: it stands at (0, 0) heading along +x.  ``info["robot_frame"]``
+    says the reference time and world pose, the window, the drift rates and each band's time span,
+    readings and blur.
+
+    Raises
+    ------
+    InputError
+        A calculus without a rule to combine maps (the bands are combined), no poses, no readings.
+    """
+    o, cfg, world = prepared.options, prepared.config, prepared.log
+    calculus = METHODS[o.method]
+    if calculus.combining is None:
+        raise InputError(
+            ParamName("frame='robot'"),
+            f"combines bands of readings, but {calculus.name} maps cannot be combined: {calculus.no_combining}",
+            params=("frame",),
+        )
+    if not len(world.poses):
+        return build_map(world, prepared.sensors, calculus, prepared.given)  # its own error: no poses
+    drift = Drift.of(cfg)
+    window = DEFAULT_WINDOW if o.window is None else o.window
+    t_ref = _last_reading(world)
+    t_lo = t_ref - window
+    x0, y0, yaw0, _ = world.poses.at(np.array([t_ref]))
+    track = to_robot_frame(world.poses, float(x0[0]), float(y0[0]), float(yaw0[0]))
+    sensors, n = prepared.sensors, len(prepared.sensors)
+    resolution = o.resolution or cfg.resolution
+    reach = max([s.max_range for s in sensors if s.max_range and math.isfinite(s.max_range)], default=1.0)
+    first = max(t_lo, world.poses.span[0])
+    bands = int(band_of(*uncertainty(track, np.array([first]), t_ref, drift), reach, resolution)[0]) + 1
+    stats = {"count": np.zeros(bands, np.int64), "var_xy": np.zeros(bands), "var_yaw": np.zeros(bands)}
+    span = {"lo": np.full(bands, math.inf), "hi": np.full(bands, -math.inf)}
+    before = [0]
+    reporting = [False]
+
+    def chunks():
+        for v in stats.values():  # each pass counts afresh
+            v[:] = 0
+        span["lo"][:], span["hi"][:] = math.inf, -math.inf
+        before[0] = 0
+        for chunk in world.chunks():
+            if reporting[0] and progress is not None:
+                progress(len(chunk))
+            keep = (chunk.time >= t_lo) & (chunk.time <= t_ref)
+            before[0] += int((chunk.time < t_lo).sum())
+            part = chunk.take(keep)
+            if not len(part):
+                continue
+            sxy, syaw = uncertainty(track, part.measured, t_ref, drift)
+            band = np.minimum(band_of(sxy, syaw, reach, resolution), bands - 1)
+            np.add.at(stats["count"], band, 1)
+            np.add.at(stats["var_xy"], band, sxy * sxy)
+            np.add.at(stats["var_yaw"], band, syaw * syaw)
+            np.minimum.at(span["lo"], band, part.time)
+            np.maximum.at(span["hi"], band, part.time)
+            yield dataclasses.replace(part, sensor=(part.sensor + n * band).astype(np.int32))
+
+    log = dataclasses.replace(world, poses=track, chunks=chunks, frame="robot")
+    copies = sensors * bands
+    groups = {f"band{k}": list(range(k * n, (k + 1) * n)) for k in range(bands)}
+    where = prepared.config_path or "config"
+    params = method_params(calculus, copies, prepared.given, where)
+    margins = [calculus.margin(s, p) for s, p in zip(copies, params)]
+    per_cell = calculus(Frame(Grid(0.0, 0.0, 1.0, 1, 1), 0), copies, params).bytes_per_cell() * bands
+    grid = plan_grid(log, copies, GridSpec(resolution, o.bounds or cfg.bounds), o.max_cells, per_cell, margins)
+    reporting[0] = True
+    result = build_map(
+        log,
+        copies,
+        calculus,
+        prepared.given,
+        grid=GridSpec(resolution, grid.bounds),
+        gate=GateSpec(cfg.min_translation, cfg.min_rotation_deg, o.max_pose_gap),
+        where=where,
+        groups=groups,
+        max_cells=o.max_cells,
+        progress=None,
+    )
+    neutral = calculus.neutral(params[0])
+    maps, said = [], []
+    for k, name in enumerate(groups):
+        count = int(stats["count"][k])
+        if not count:
+            continue
+        sxy = math.sqrt(stats["var_xy"][k] / count)
+        syaw = math.sqrt(stats["var_yaw"][k] / count)
+        part = result.groups[name]
+        maps.append(part if k == 0 else blurred_map(part, neutral, sxy, syaw))
+        said.append(
+            {
+                "from": float(span["lo"][k]),
+                "to": float(span["hi"][k]),
+                "readings": count,
+                "sigma_m": sxy,
+                "sigma_deg": math.degrees(syaw),
+                "blurred": k > 0,
+            }
+        )
+    combined = calculus.combine(maps, params[0])
+    combined.info.update(result.info)
+    combined.info.update(
+        {
+            "fusion": o.fusion,
+            "groups": None,
+            "robot_frame": {
+                "time": t_ref,
+                "world_pose": [float(x0[0]), float(y0[0]), float(yaw0[0])],
+                "window_s": window,
+                "before_window": before[0],
+                "drift_per_metre": drift.per_metre,
+                "drift_deg_per_turn": drift.deg_per_turn,
+                "bands": said,
+            },
+        }
+    )
+    return combined
