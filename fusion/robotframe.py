@@ -2,8 +2,9 @@
 uncertainty of the robot's motion since they were taken ([Moravec88], "robot coordinates").
 
     Log -> poses in the final robot frame (rigid) -> readings in bands of like uncertainty
-        -> one grid per band (one pass) -> each band blurred toward "no information"
-        -> the calculus's own combine -> MapResult, the robot at (0, 0) heading along +x
+        -> one grid per band (one pass) -> oldest first: the grid so far blurred toward
+        "no information" by the moves since, the next band combined in (the calculus's
+        combine) -> MapResult, the robot at (0, 0) heading along +x
 
 [Moravec88]: "If the certainty grid is maintained so it is accurate with respect to the robot's
 present position (so-called robot coordinates), then the past positions of the robot will be
@@ -25,6 +26,9 @@ the robot, so evidence ``r`` metres from the robot moves by ``r * sigma_yaw`` ac
 blur is the isotropic Gaussian of sigma(r) = sqrt(sigma_xy^2 + (r sigma_yaw)^2) (the arc drawn
 as a disc, an approximation).  Readings are grouped into bands whose uncertainty at the farthest
 reach differs by under :data:`BAND_RATIO`; the sharpest band (under half a cell) is not blurred.
+As [Moravec88] keeps the grid, the bands are folded in oldest first, the grid so far blurred by
+the variance the moves between two bands add (:func:`accumulate`); a blur is the cell's value
+marginalised over the pose error, taken in probability for log-odds layers (:func:`blurred_map`).
 The readers keep no pose covariance (nav_msgs/Odometry's), so the drift rates always come from
 the config.
 """
@@ -41,6 +45,7 @@ from certgrid.readers.base import InputError, Log, ParamName, PoseTrack, wrap_an
 
 from . import METHODS
 from .geometry import Frame, Grid
+from .models import P_EPS
 from .pipeline import GateSpec, GridSpec, build_map, method_params, plan_grid
 from .types import MapResult
 
@@ -56,6 +61,7 @@ __all__ = [
     "blur",
     "blur_varying",
     "blurred_map",
+    "accumulate",
     "build_robot_map",
 ]
 
@@ -63,9 +69,9 @@ __all__ = [
 FRAMES = ("world", "robot")
 #: Readings of the last so many seconds go into a robot-frame map by default.
 DEFAULT_WINDOW = 60.0
-#: Drift rates when the config gives none: 5 cm per sqrt(m) travelled, 5 deg per sqrt(full turn).
+#: Drift rates when the config gives none: 5 cm per sqrt(m) travelled, 2 deg per sqrt(full turn).
 DEFAULT_DRIFT_PER_METRE = 0.05
-DEFAULT_DRIFT_DEG_PER_TURN = 5.0
+DEFAULT_DRIFT_DEG_PER_TURN = 2.0
 #: A band whose blur is under this many cells is not blurred (the newest readings).
 SHARP_CELLS = 0.5
 #: Bands: each one's sigma at the farthest reach is up to this factor above the band before.
@@ -74,6 +80,10 @@ BAND_RATIO = 1.5
 LEVEL_RATIO = math.sqrt(2.0)
 #: What readings older than the window are counted as (the report's reader ``skipped``).
 BEFORE_WINDOW = "before the robot-frame window"
+#: A blur under this many cells is taken as none (its neighbours' weight is under 1e-3).
+MIN_SIGMA = 0.25
+#: Layers holding log-odds: blurred as probabilities (:func:`blurred_map`).
+LOG_ODDS = ("log_odds",)
 #: A blurred cell counts as observed when this share of its kernel's weight came from observed cells.
 OBSERVED_MIN = 0.05
 
@@ -210,9 +220,9 @@ def blur_varying(layer: np.ndarray, sigma: np.ndarray, neutral: float = 0.0) -> 
     sigma's value, linear in log sigma between the two levels around it (float64).
     """
     lo, hi = float(sigma.min()), float(sigma.max())
-    if hi - lo <= 1e-9 * max(hi, 1.0):
-        return blur(layer, hi, neutral)
-    lo = max(lo, 1e-3)
+    if hi <= MIN_SIGMA or hi - lo <= 1e-9 * hi:
+        return blur(layer, hi if hi > MIN_SIGMA else 0.0, neutral)
+    lo = max(lo, MIN_SIGMA)
     count = max(2, math.ceil(math.log(hi / lo) / math.log(LEVEL_RATIO)) + 1)
     levels = np.geomspace(lo, hi, count)
     out = np.empty(layer.shape, np.float64)
@@ -236,13 +246,28 @@ def cell_distance(grid: Grid) -> np.ndarray:
     return np.hypot(x[None, :], y[:, None])
 
 
+def _probability(log_odds: np.ndarray) -> np.ndarray:
+    """p = 1 / (1 + exp(-L)) (float64)."""
+    return 0.5 + 0.5 * np.tanh(0.5 * np.asarray(log_odds, np.float64))
+
+
+def _log_odds(p: np.ndarray) -> np.ndarray:
+    """L = log(p / (1 - p)), ``p`` kept inside [P_EPS, 1 - P_EPS] as everywhere in certgrid (float64)."""
+    p = np.clip(p, P_EPS, 1.0 - P_EPS)
+    return np.log(p / (1.0 - p))
+
+
 def blurred_map(m: MapResult, neutral: dict[str, float], sigma_xy: float, sigma_yaw: float) -> MapResult:
     """A band's map with its evidence blurred by the pose uncertainty ``sigma_xy`` (m) and
     ``sigma_yaw`` (rad): sigma(r) = sqrt(sigma_xy^2 + (r sigma_yaw)^2) at r m from the robot.
 
     The layers ``neutral`` names (the calculus's ``combine`` inputs) are blurred toward their
     no-information values and keep their dtypes (an integer layer rounded); a cell is observed
-    where :data:`OBSERVED_MIN` of its blur's weight came from observed cells.
+    where :data:`OBSERVED_MIN` of its blur's weight came from observed cells.  The blur is the
+    cell's value marginalised over the pose error, an expectation: linear in masses, memberships
+    and counts, and in the probability of a log-odds layer (:data:`LOG_ODDS`), so that a wall
+    blurred into the free space beside it becomes "unknown" (p near 0.5), not "free" (the mean
+    of the log-odds, which the many free cells outweigh).
     """
     res = m.grid.resolution
     sigma = np.hypot(sigma_xy, cell_distance(m.grid) * sigma_yaw) / res
@@ -251,13 +276,42 @@ def blurred_map(m: MapResult, neutral: dict[str, float], sigma_xy: float, sigma_
         if name not in layers:
             continue
         old = layers[name]
-        new = blur_varying(old, sigma, float(none))
+        if name in LOG_ODDS:  # marginalised over the pose as a probability, not as log-odds
+            p, p0 = _probability(old), float(_probability(np.array(none)))
+            new = _log_odds(blur_varying(p, sigma, p0))
+        else:
+            new = blur_varying(old, sigma, float(none))
         if np.issubdtype(old.dtype, np.integer):
             info = np.iinfo(old.dtype)
             new = np.clip(np.rint(new), info.min, info.max)
         layers[name] = new.astype(old.dtype)
     observed = blur_varying(m.observed.astype(np.float64), sigma, 0.0) >= OBSERVED_MIN
     return MapResult(m.grid, m.method, m.occupancy, observed, layers, dict(m.info), dict(m.ranges))
+
+
+def accumulate(calculus, params: dict, parts: list[tuple[MapResult, float, float]]) -> MapResult:
+    """One map from band maps, oldest first, as [Moravec88] keeps a robot-centred grid: the grid
+    of the readings so far is blurred by the uncertainty of the moves since, then the next band's
+    readings are combined in (the calculus's ``combine``), down to the newest, "inserted without
+    blur".
+
+    ``parts`` holds each band's map with its pose variances ``var_xy`` (m^2) and ``var_yaw``
+    (rad^2) as seen from the map's time, non-increasing; each blur step is the difference of two
+    bands' variances (independent moves: Gaussian blurs compose by adding variances).  Blurring
+    the accumulated grid, not each band on its own, keeps old evidence to what one grid holds: the
+    bands share the pose error of the moves after them, and so are not independent evidence.
+    """
+    neutral = calculus.neutral(params)
+    grid, last_xy, last_yaw = parts[0]
+    for part, var_xy, var_yaw in parts[1:]:
+        step_xy, step_yaw = max(last_xy - var_xy, 0.0), max(last_yaw - var_yaw, 0.0)
+        if step_xy or step_yaw:
+            grid = blurred_map(grid, neutral, math.sqrt(step_xy), math.sqrt(step_yaw))
+        grid = calculus.combine([grid, part], params)
+        last_xy, last_yaw = var_xy, var_yaw
+    if last_xy or last_yaw:  # the newest band is blurred too (none is sharp)
+        grid = blurred_map(grid, neutral, math.sqrt(last_xy), math.sqrt(last_yaw))
+    return grid
 
 
 # ----------------------------------------------------------------------------
@@ -304,7 +358,8 @@ def build_robot_map(prepared, progress=None) -> MapResult:
     t_ref = _last_reading(world)
     t_lo = t_ref - window
     x0, y0, yaw0, _ = world.poses.at(np.array([t_ref]))
-    track = to_robot_frame(world.poses, float(x0[0]), float(y0[0]), float(yaw0[0]))
+    # the window's poses (and the nearest before it): the grid covers what the window saw
+    track = to_robot_frame(world.poses.window(t_lo, t_ref), float(x0[0]), float(y0[0]), float(yaw0[0]))
     sensors, n = prepared.sensors, len(prepared.sensors)
     resolution = o.resolution or cfg.resolution
     reach = max([s.max_range for s in sensors if s.max_range and math.isfinite(s.max_range)], default=1.0)
@@ -323,7 +378,7 @@ def build_robot_map(prepared, progress=None) -> MapResult:
         for chunk in world.chunks():
             if reporting[0] and progress is not None:
                 progress(len(chunk))
-            keep = (chunk.time >= t_lo) & (chunk.time <= t_ref)
+            keep = chunk.time >= t_lo  # any later reading lies outside the pose span: the pipeline counts it
             before[0] += int((chunk.time < t_lo).sum())
             part = chunk.take(keep)
             if not len(part):
@@ -358,27 +413,24 @@ def build_robot_map(prepared, progress=None) -> MapResult:
         max_cells=o.max_cells,
         progress=None,
     )
-    neutral = calculus.neutral(params[0])
-    maps, said = [], []
+    parts, said = [], []
     for k, name in enumerate(groups):
         count = int(stats["count"][k])
         if not count:
             continue
-        sxy = math.sqrt(stats["var_xy"][k] / count)
-        syaw = math.sqrt(stats["var_yaw"][k] / count)
-        part = result.groups[name]
-        maps.append(part if k == 0 else blurred_map(part, neutral, sxy, syaw))
+        var_xy, var_yaw = (0.0, 0.0) if k == 0 else (stats["var_xy"][k] / count, stats["var_yaw"][k] / count)
+        parts.append((result.groups[name], float(var_xy), float(var_yaw)))
         said.append(
             {
                 "from": float(span["lo"][k]),
                 "to": float(span["hi"][k]),
                 "readings": count,
-                "sigma_m": sxy,
-                "sigma_deg": math.degrees(syaw),
+                "sigma_m": math.sqrt(var_xy),
+                "sigma_deg": math.degrees(math.sqrt(var_yaw)),
                 "blurred": k > 0,
             }
         )
-    combined = calculus.combine(maps, params[0])
+    combined = accumulate(calculus, params[0], parts[::-1])
     combined.info.update(result.info)
     combined.info.update(
         {

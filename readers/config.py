@@ -4,7 +4,7 @@
     [robot]         preset = "pioneer3dx", min_translation = 0.14, min_rotation_deg = 10,
                     shared = true (a config for several logs: tables matching no sensor warn),
                     base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames),
-                    drift_per_metre = 0.05, drift_deg_per_turn = 5 (odometry drift: robot-frame maps)
+                    drift_per_metre = 0.05, drift_deg_per_turn = 2 (odometry drift: robot-frame maps)
     [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
                     topic, frame_id, model, no_return, gate, sigma,
                     z, roll_deg, pitch_deg (a 3-D mount), z_min, z_max (robot-frame heights kept)

@@ -11,16 +11,22 @@ import numpy as np
 import pytest
 from conftest import one_line_error
 
+from certgrid.fusion.bayes import Bayes
 from certgrid.fusion.build import BuildOptions, build_from_arrays, build_log
+from certgrid.fusion.dempster import Dempster, dempster_map
+from certgrid.fusion.geometry import Grid
 from certgrid.fusion.robotframe import (
     Drift,
+    accumulate,
     band_of,
     blur,
     blur_varying,
+    blurred_map,
     gaussian_kernel,
     to_robot_frame,
     uncertainty,
 )
+from certgrid.fusion.types import MapResult
 from certgrid.readers.base import InputError, PoseTrack, Sensor
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -160,9 +166,9 @@ def test_new_readings_sharp_old_ones_diffused():
 
     near_peak, near_rows = profile(-1.0, 0.0)
     far_peak, far_rows = profile(-19.0, -17.0)
-    # measured: peak 0.88 over 1.2 rows beside the robot, 0.56 over 2.7 rows 18 m back
+    # measured: peak 0.88 over 1.24 rows beside the robot, 0.53 over 1.99 rows 18 m back
     assert near_peak > 0.85 and far_peak < near_peak - 0.2
-    assert near_rows < 1.5 and far_rows > 2 * near_rows
+    assert near_rows < 1.4 and far_rows > 1.5 * near_rows
 
 
 def test_without_drift_the_robot_map_is_the_world_map_moved():
@@ -262,3 +268,42 @@ def test_the_command_line_writes_a_robot_centred_map(run, tmp_path):
     yaml = (tmp_path / "robot.yaml").read_text()
     origin = [float(v) for v in yaml.split("origin: [")[1].split("]")[0].split(",")]
     assert origin[0] < -20.0 and -2.5 < origin[1] < -1.5 and origin[2] == 0.0  # the robot at (0, 0)
+
+
+def _dempster_band(grid, m_occupied: np.ndarray):
+    m_u = 1.0 - m_occupied
+    return dempster_map(grid, m_occupied, np.zeros_like(m_occupied), m_u, m_occupied > 0)
+
+
+def test_the_grid_so_far_is_blurred_after_each_move_and_blurs_compose_by_variance():
+    """[Moravec88]'s process: the accumulated grid blurred by each move's uncertainty, new readings
+    inserted without blur.  Gaussian blurs compose by adding variances: evidence of the oldest band
+    (variance 4 cells^2), blurred by 3 then by 1, is spread as by one blur of sigma 2."""
+    grid = Grid(-3.0, -3.0, 0.1, 61, 61)
+    delta = np.zeros(grid.shape)
+    delta[30, 30] = 0.9
+    vacuous = np.zeros(grid.shape)
+    old, mid, new = (_dempster_band(grid, m) for m in (delta, vacuous, vacuous))
+    r2 = 0.1**2  # one cell, m^2
+    out = accumulate(Dempster, {}, [(old, 4 * r2, 0.0), (mid, 1 * r2, 0.0), (new, 0.0, 0.0)])
+    once = blur(delta, 2.0)
+    np.testing.assert_allclose(out.layers["m_occupied"], once, atol=2e-4 * once.max())
+    np.testing.assert_allclose(out.layers["m_occupied"] + out.layers["m_unknown"], 1.0, atol=1e-9)
+    # the newest band is inserted as it is: its own delta stays sharp on top
+    out = accumulate(Dempster, {}, [(old, 4 * r2, 0.0), (_dempster_band(grid, delta), 0.0, 0.0)])
+    assert out.layers["m_occupied"][30, 30] > 0.9
+
+
+def test_log_odds_are_blurred_as_probabilities():
+    """A wall (p 0.98) with free space (p 0.02) on one side and nothing known on the other, blurred:
+    the expectation over the pose error is the mean probability, not the mean log-odds."""
+    grid = Grid(0.0, 0.0, 0.1, 40, 40)
+    p = np.full(grid.shape, 0.5)
+    p[:, :20] = 0.02
+    p[:, 20] = 0.98
+    log_odds = np.log(p / (1 - p))
+    m = MapResult(grid, "bayes", p.astype(np.float32), np.ones(grid.shape, bool), {"log_odds": log_odds})
+    out = blurred_map(m, Bayes.neutral({"prior": 0.5}), 0.3, 0.0)  # 3 cells
+    expected = blur(p, 3.0, 0.5)
+    np.testing.assert_allclose(out.layers["log_odds"], np.log(expected / (1 - expected)), atol=1e-9)
+    assert abs(out.layers["log_odds"][20, 20]) < abs(blur(log_odds, 3.0)[20, 20])  # nearer "unknown"
