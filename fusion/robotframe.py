@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -430,8 +431,12 @@ def build_robot_map(prepared, progress=None) -> MapResult:
                 "blurred": k > 0,
             }
         )
+    t_blur = time.perf_counter()
     combined = accumulate(calculus, params[0], parts[::-1])
     combined.info.update(result.info)
+    blur_s = time.perf_counter() - t_blur
+    timings = combined.info["timings"]
+    combined.info["timings"] = {**timings, "blur_s": blur_s, "build_s": timings["build_s"] + blur_s}
     combined.info.update(
         {
             "fusion": o.fusion,
