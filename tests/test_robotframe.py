@@ -4,6 +4,7 @@ without blur"; old ones "gradually diffused ... until they eventually evaporate"
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -268,6 +269,14 @@ def test_the_command_line_writes_a_robot_centred_map(run, tmp_path):
     yaml = (tmp_path / "robot.yaml").read_text()
     origin = [float(v) for v in yaml.split("origin: [")[1].split("]")[0].split(",")]
     assert origin[0] < -20.0 and -2.5 < origin[1] < -1.5 and origin[2] == 0.0  # the robot at (0, 0)
+    report = json.loads((tmp_path / "robot.json").read_text())
+    frame = report["robot_frame"]
+    assert frame["time"] == pytest.approx(62.4) and frame["window_s"] == 60.0
+    assert report["reader"]["skipped"]["before the robot-frame window"] == frame["before_window"] > 0
+    sigmas = [band["sigma_m"] for band in frame["bands"]]
+    assert sigmas[0] == 0.0 and sigmas == sorted(sigmas) and not frame["bands"][0]["blurred"]
+    assert report["readings"]["total"] + frame["before_window"] == 5008  # every reading counted once
+    assert report["timings"]["blur_s"] >= 0.0
 
 
 def _dempster_band(grid, m_occupied: np.ndarray):
