@@ -24,13 +24,14 @@ turned, the past pose is uncertain by
 ``drift_deg_per_turn``: the heading's after one full turn).  A heading error turns the past about
 the robot, so evidence ``r`` metres from the robot moves by ``r * sigma_yaw`` across: a cell's
 blur is the isotropic Gaussian of sigma(r) = sqrt(sigma_xy^2 + (r sigma_yaw)^2) (the arc drawn
-as a disc, an approximation).  Readings are grouped into bands whose uncertainty at the farthest
-reach differs by under :data:`BAND_RATIO`; the sharpest band (under half a cell) is not blurred.
+as a disc, an approximation).  Readings are grouped into bands, each one's blur at the sensors'
+farthest reach up to a factor :data:`BAND_RATIO` above the band before; the sharpest band (under
+half a cell) is not blurred.
 As [Moravec88] keeps the grid, the bands are folded in oldest first, the grid so far blurred by
 the variance the moves between two bands add (:func:`accumulate`); a blur is the cell's value
 marginalised over the pose error, taken in probability for log-odds layers (:func:`blurred_map`).
 The readers keep no pose covariance (nav_msgs/Odometry's), so the drift rates always come from
-the config.
+the config (or its defaults).
 """
 
 from __future__ import annotations
