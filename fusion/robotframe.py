@@ -387,9 +387,9 @@ def build_robot_map(prepared, progress=None) -> MapResult:
                 continue
             sxy, syaw = uncertainty(track, part.measured, t_ref, drift)
             band = np.minimum(band_of(sxy, syaw, reach, resolution), bands - 1)
-            np.add.at(stats["count"], band, 1)
-            np.add.at(stats["var_xy"], band, sxy * sxy)
-            np.add.at(stats["var_yaw"], band, syaw * syaw)
+            stats["count"] += np.bincount(band, minlength=bands)
+            stats["var_xy"] += np.bincount(band, sxy * sxy, minlength=bands)
+            stats["var_yaw"] += np.bincount(band, syaw * syaw, minlength=bands)
             np.minimum.at(span["lo"], band, part.time)
             np.maximum.at(span["hi"], band, part.time)
             yield dataclasses.replace(part, sensor=(part.sensor + n * band).astype(np.int32))
