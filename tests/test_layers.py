@@ -94,6 +94,10 @@ def test_no_import_cycle():
 
 
 def test_the_command_line_stays_thin():
-    """cli/ parses options and prints: the work is the library's (under 2,000 lines in all)."""
+    """cli/ parses options and prints: the work is the library's (at most 150 lines a command,
+    options and help text included, and 300 of plumbing the commands share)."""
+    from certgrid.cli.main import cli
+
     lines = sum(len(path.read_text().splitlines()) for path in (ROOT / "cli").glob("*.py"))
-    assert lines < 2000, f"cli/ holds {lines} lines"
+    budget = 150 * len(cli.list_commands(None)) + 300
+    assert lines <= budget, f"cli/ holds {lines} lines, over {budget}"
