@@ -148,6 +148,12 @@ def parse_methods(ctx, param, value) -> tuple[str, ...]:
     metavar="S",
     help="Drop readings between two poses more than S seconds apart instead of interpolating across.",
 )
+@click.option(
+    "--footprint-radius",
+    type=Finite(min=0, min_open=True),
+    metavar="M",
+    help="The robot's radius (m): cells under it along its path are free [default: config's [robot] footprint].",
+)
 @options.max_cells()
 @click.option(
     "--decay",

@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from certgrid.readers.base import Sensor
+from certgrid.readers.base import CONE_KINDS, Sensor
 
 from . import kernel, models
 from .calculus import Calculus, lobe_model
@@ -222,6 +222,25 @@ class Bayes(Calculus):
                 self.acc[cells] = np.clip(self.acc[cells] + w * value, lo, hi)
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)
+
+    def add_footprint(self, cells, t, x, y) -> None:
+        """A ray's miss, logit(p_miss), on every cell under the robot: clamped as a laser scan's
+        (:meth:`add_scan`) when the log has ray sensors; in a map of cone sensors only, unclamped
+        as their updates are (a clamp would lift the cells sonars made surer than ``clamp_min``)."""
+        if any(s.kind not in CONE_KINDS for s in self.sensors):
+            return super().add_footprint(cells, t, x, y)
+        w = 1.0
+        if self.decay:
+            self.evaporate(t)
+            w = float(np.exp(-self.decay * (self.t_decay - t)))
+        padded = self.frame.padded(cells)
+        miss = w * float(models.logit(self.ray_params()["p_miss"]))
+        self.acc[padded] += miss
+        if self.composing:  # a clamp met before moves with the sum
+            self.low[padded] += miss
+            self.high[padded] += miss
+        self.cell_updates += len(cells)
+        self.footprint_cells += len(cells)
 
     def add_rays(self, beams, weight=None) -> None:
         """With the compiled kernel, the whole run in one call: each scan's rays walked, its cells

@@ -93,6 +93,19 @@ class Borenstein(Calculus):
         self.cell_updates += len(cell)
         self.footprint_cells += len(cell)
 
+    def add_footprint(self, cells: np.ndarray, t: float, x: float, y: float) -> None:
+        """Cells under the robot's body lose 1, floored at 0: eq 29's step for a cell of the beam
+        axis short of the range, once per footprint pose."""
+        d = np.full(len(cells), MISS, np.int32)
+        low, high = np.zeros(len(cells), np.int32), np.full(len(cells), CAP, np.int32)
+        self.certainty[cells] = np.clip(self.certainty[cells].astype(np.int32) + d, low, high).astype(np.uint8)
+        if self.composing:
+            before = (self.shift[cells], self.low[cells], self.high[cells])
+            self.shift[cells], self.low[cells], self.high[cells] = compose_clamped_add(before, (d, low, high))
+        self.touched[cells] = True
+        self.cell_updates += len(cells)
+        self.footprint_cells += len(cells)
+
     def result(self) -> MapResult:
         shape = self.frame.grid.shape
         out = self._map(self.frame.grid, self.certainty.reshape(shape).copy(), self.touched.reshape(shape).copy())

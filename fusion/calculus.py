@@ -118,6 +118,25 @@ class Calculus:
                 kw["strength"] = strength
             self.add_scan(self.params[sensor], hit, free, **kw)
 
+    # -- the robot's own footprint ([Moravec88] Inserting Measurements) -------------------
+    def ray_params(self) -> dict:
+        """The parameters of the first ray sensor (laser, points), else of the first sensor: those
+        the robot footprint's free-space evidence is given with."""
+        ray = [i for i, s in enumerate(self.sensors) if s.kind not in CONE_KINDS]
+        return self.params[ray[0] if ray else 0]
+
+    def add_footprint(self, cells: np.ndarray, t: float, x: float, y: float) -> None:
+        """The robot's body, its centre at (``x``, ``y``) at time ``t``, covers these grid cells (flat
+        ``row * width + col``, each once): each gets the free-space evidence a ray gives a cell it passes through
+        (:meth:`add_scan` with no hit, :meth:`ray_params`); [Moravec88] Inserting Measurements:
+        "areas traversed by the robot are almost certainly empty".  With ``decay`` the evidence is
+        weighted as a reading's at ``t``.  Calculi without :meth:`add_scan` override this."""
+        weight = None
+        if self.decay:
+            self.evaporate(t)
+            weight = float(np.exp(-self.decay * (self.t_decay - t)))
+        self.add_scan(self.ray_params(), np.zeros(0, np.int64), self.frame.padded(cells), weight=weight)
+
     # -- decay ([Moravec88]: maps "extended in the time dimension") ------------------------
     #: Calculi whose evidence is a sum can let it evaporate toward "no information".
     decays = False

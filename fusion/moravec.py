@@ -203,6 +203,17 @@ class Moravec(Calculus):
         self.cell_updates += len(cell)
         self.footprint_cells += len(cell)
 
+    def add_footprint(self, cells: np.ndarray, t: float, x: float, y: float) -> None:
+        """The no-hit formula C := C (1 - E) with E = ``k_e`` (a ray's, :meth:`ray_params`) on every
+        cell under the robot: [Moravec88]'s "confident sharp-edged distribution in the shape of the
+        robot".  Applied at once: the batch its time falls in is still pending, so the footprint's
+        no-hit comes before that batch's hits, as the batch's own no-hits do."""
+        padded = self.frame.padded(cells)
+        self.certainty[padded] = (self.certainty[padded] * (F32(1) - F32(self.ray_params()["k_e"]))).astype(F32)
+        self.touched[padded] = True
+        self.cell_updates += len(cells)
+        self.footprint_cells += len(cells)
+
     def result(self) -> MapResult:
         if self.pending is not None and len(self.pending):
             self._apply(self.pending, self.batches(self.pending.time))

@@ -509,6 +509,27 @@ class Muriel(Calculus):
         self.footprint_cells += len(win)
         self.counts["readings_redundant"] += n - len(np.unique(reading))
 
+    def add_footprint(self, cells: np.ndarray, t: float, x: float, y: float) -> None:
+        """Cells under the robot's body as freespace readings from its centre (steps 1 and 4): a
+        cell at distance rho from the centre adds ln(1 - alpha(rho)) to ``freespace_llr`` (eq 31
+        with the echo certainly beyond the cell, Phi = 1; eq 33's alpha), once per pose bucket:
+        the range class of rho, the angle class of the cell-to-centre direction (a cell at the
+        centre: direction 0).  A robot back where it stood adds nothing, as a redundant reading."""
+        g = self.frame.grid
+        cx = g.origin_x + (cells % g.width + 0.5) * g.resolution
+        cy = g.origin_y + (cells // g.width + 0.5) * g.resolution
+        rho = np.hypot(x - cx, y - cy)
+        a = angle_class(np.arctan2(y - cy, x - cx))
+        padded = self.frame.padded(cells)
+        r_class = np.minimum((rho / RANGE_CLASS_M).astype(np.int64), RANGE_CLASSES - 1)
+        word = padded * WORDS + RANGE_CLASSES + r_class
+        flat = self.bits.reshape(-1)
+        new = ((flat[word] >> a.astype(np.uint32)) & 1) == 0
+        np.add.at(self.freespace_llr, padded[new], np.log1p(-alpha(rho[new])).astype(F32))
+        flat[word[new]] |= np.uint32(1) << a[new].astype(np.uint32)  # one word per cell: no repeats
+        self.cell_updates += len(cells)
+        self.footprint_cells += int(new.sum())
+
     # -- steps 3 and 5: specularity and final odds ----------------------------------
     def unpack(self, cells: np.ndarray) -> np.ndarray:
         """Bucket bits of ``cells`` as ``(n, 2, C_r, C_a)`` uint8: [surface, freespace][range class][angle class]."""

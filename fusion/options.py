@@ -85,6 +85,10 @@ class BuildOptions:
         Take the robot poses from this log (any format) instead of the map's log.
     max_pose_gap : float, optional
         Drop readings between two poses more than this many seconds apart.
+    footprint_radius : float, optional
+        The robot's radius (m), over the config's ``[robot] footprint_radius`` / ``footprint``: the
+        cells under the robot along its path get the calculus's free-space evidence ([Moravec88]);
+        default the config's outline, else none.
     max_cells : int
         Refuse, before allocating, a map of more cells.
     decay : float, optional
@@ -128,6 +132,7 @@ class BuildOptions:
     max_stdin_bytes: int | None = None
     poses_from: str | None = None
     max_pose_gap: float | None = None
+    footprint_radius: float | None = None
     max_cells: int = MAX_CELLS
     decay: float | None = None
     snapshot_every: float | None = None
@@ -192,7 +197,7 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
             return name, f"{getattr(o, name)!r} is not one of {', '.join(known)}", ()
     if o.preset is not None and o.preset not in PRESETS:
         return "preset", f"{o.preset!r} is not one of {', '.join(PRESETS)}", ()
-    for name in ("resolution", "max_range", "max_pose_gap", "snapshot_every"):
+    for name in ("resolution", "max_range", "max_pose_gap", "snapshot_every", "footprint_radius"):
         if not _positive(getattr(o, name)):
             return name, f"{getattr(o, name)!r} must be a finite number above 0", ()
     if o.decay is not None and not (math.isfinite(o.decay) and o.decay >= 0):
@@ -214,6 +219,8 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
         value = getattr(o, name)
         if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
             return name, f"{value!r} must be a whole number from {low}" + (f" to {high}" if high < math.inf else ""), ()
+    if o.footprint_radius is not None and o.fusion == "sensor":
+        return "footprint_radius", "goes into one grid: not with fusion='sensor'", ("fusion='sensor'",)
     if o.groups and o.fusion != "sensor":
         return "groups", "needs fusion='sensor'", ("fusion",)
     if o.scheduler and o.engine != "dask":

@@ -39,6 +39,7 @@ from certgrid.readers.base import (
 from certgrid.readers.config import MAX_RESOLUTION, TABLE, toml_key
 from certgrid.readers.presets import ROBOTS
 
+from .footprint import Footprint, FootprintGate, cells_under
 from .geometry import Frame, Grid
 from .types import Beams, MapResult, resolve_params
 
@@ -643,6 +644,64 @@ def _feed(calcs, route: np.ndarray, beams: Beams) -> None:
             calc.integrate(beams.take(group == k))
 
 
+class _Footprints:
+    """The robot footprint's evidence, fed in time order with the readings.  Its poses: the pose
+    track's own poses and the poses at the readings' distinct times, from the first reading read
+    to the last, thinned by :class:`~certgrid.fusion.footprint.FootprintGate`; each goes to the
+    calculus after the readings up to its time."""
+
+    def __init__(self, footprint: Footprint, gate: FootprintGate, log: Log, grid: Grid):
+        self.footprint, self.gate, self.poses, self.grid = footprint, gate, log.poses, grid
+        self.pending: list[tuple[float, float, float, np.ndarray]] = []  # (t, x, y, cells), time order
+        self.done: float | None = None  # the last time whose poses were taken
+        self.count = {"poses": 0, "cells": 0}
+
+    def add(self, chunk) -> None:
+        """The footprint poses of a chunk of readings' time span (after the last chunk's)."""
+        if not len(chunk):
+            return
+        t1 = float(chunk.time.max())
+        track = self.poses.time
+        lo = 0 if self.done is None else int(np.searchsorted(track, self.done, side="right"))
+        first = float(chunk.time.min()) if self.done is None else self.done
+        lo = max(lo, int(np.searchsorted(track, first, side="left")))
+        hi = int(np.searchsorted(track, t1, side="right"))
+        t = np.unique(np.concatenate([track[lo:hi], chunk.time.astype(np.float64)]))
+        if self.done is not None:
+            t = t[t > self.done]
+        self.done = t1 if self.done is None else max(self.done, t1)
+        x, y, yaw, inside = self.poses.at(t)
+        t, x, y, yaw = t[inside], x[inside], y[inside], yaw[inside]
+        for k in np.flatnonzero(self.gate(x, y, yaw)).tolist():
+            cells = cells_under(self.grid, self.footprint, float(x[k]), float(y[k]), float(yaw[k]))
+            self.count["poses"] += 1
+            self.count["cells"] += len(cells)
+            if len(cells):
+                self.pending.append((float(t[k]), float(x[k]), float(y[k]), cells))
+
+    def feed(self, calcs, route: np.ndarray, beams: Beams) -> None:
+        """``beams`` to the calculus, each pending footprint up to their last time after the readings up to its own."""
+        lo, done = 0, 0
+        last = float(beams.time[-1]) if len(beams) else -math.inf
+        for t, x, y, cells in self.pending:
+            if t > last:
+                break
+            hi = int(np.searchsorted(beams.time, t, side="right"))
+            _feed(calcs, route, beams.take(slice(lo, hi)))
+            for calc in calcs:
+                calc.add_footprint(cells, t, x, y)
+            lo, done = hi, done + 1
+        del self.pending[:done]
+        _feed(calcs, route, beams.take(slice(lo, None)))
+
+    def flush(self, calcs) -> None:
+        """Every pending footprint to the calculus (the log's end)."""
+        for t, x, y, cells in self.pending:
+            for calc in calcs:
+                calc.add_footprint(cells, t, x, y)
+        self.pending.clear()
+
+
 def _combined(calculus, calcs, names, params, at: float | None = None) -> MapResult:
     """The map now (evidence decayed to ``at`` if given): one grid's, or the groups' combined."""
     if at is not None:
@@ -671,6 +730,7 @@ def build_map(
     decay: float | None = None,
     snapshot_every: float | None = None,
     progress=None,
+    footprint: Footprint | None = None,
 ) -> MapResult:
     """Integrate every reading of ``log`` with ``calculus`` (a class from METHODS).
 
@@ -684,6 +744,12 @@ def build_map(
     exp(-decay * age) (calculi whose evidence is a sum); ``snapshot_every``
     (s) keeps the map as it stood every so many seconds after the first
     reading, and at the last ([Moravec88]: maps "extended in the time dimension").
+
+    ``footprint`` (the robot's outline, :mod:`~certgrid.fusion.footprint`): the cells under the
+    robot at its poses from the first reading to the last (the pose track's and those at the
+    readings' times), once it has moved or turned as far as the pose-change gate asks (``gate``),
+    get the calculus's free-space evidence (:meth:`~certgrid.fusion.calculus.Calculus.add_footprint`),
+    in time order with the readings ([Moravec88] Inserting Measurements).  Not with ``groups``.
     """
     t_start = time.perf_counter()
     if not len(log.poses):
@@ -698,6 +764,12 @@ def build_map(
         raise InputError(
             ParamName("decay"),
             f"{calculus.name} has no evidence sum to decay (decay works for bayes, dempster and fuzzy)",
+        )
+    if footprint is not None and groups is not None:
+        raise InputError(
+            footprint.source,
+            "the robot footprint goes into one grid: not with fusion='sensor'",
+            params=("fusion='sensor'",),
         )
     if groups is not None and calculus.combining is None:
         raise InputError(
@@ -723,6 +795,10 @@ def build_map(
             route[groups[name]] = k
     counts = _Counts()
     gates = _Gate(sensors, gate, g.resolution)
+    steps = (
+        None if footprint is None else _Footprints(footprint, FootprintGate(gates.dmin, gate.min_rotation_deg), log, g)
+    )
+    feed = _feed if steps is None else steps.feed
     snapshots: list = []
     next_snapshot = None
     t_read = t_integrate = 0.0
@@ -731,19 +807,21 @@ def build_map(
         t1 = time.perf_counter()
         t_read += t1 - t0
         beams = _place(log, sensors, chunk, frame, gates, counts, gate.max_pose_gap)
+        if steps is not None:
+            steps.add(chunk)
         while beams is not None and snapshot_every and len(beams):
             if next_snapshot is None:
                 next_snapshot = float(beams.time[0]) + snapshot_every
             cut = int(np.searchsorted(beams.time, next_snapshot, side="left"))
             if cut == len(beams):
                 break
-            _feed(calcs, route, beams.take(slice(0, cut)))
+            feed(calcs, route, beams.take(slice(0, cut)))
             now = _combined(calculus, calcs, names, params, next_snapshot)
             snapshots.append((next_snapshot, MapResult(now.grid, now.method, now.occupancy, now.observed)))
             beams = beams.take(slice(cut, None))
             next_snapshot += snapshot_every
         if beams is not None:
-            _feed(calcs, route, beams)
+            feed(calcs, route, beams)
         t0 = time.perf_counter()
         t_integrate += t0 - t1
         if progress is not None:
@@ -752,6 +830,8 @@ def build_map(
     problem = why_no_map(readings, (counts.first, counts.last), log.poses, log.skipped)
     if problem:
         raise NoReadings(log.path, problem, readings, (counts.first, counts.last))
+    if steps is not None:
+        steps.flush(calcs)
     result = _combined(calculus, calcs, names, params)
     if snapshot_every:
         snapshots.append((counts.last, MapResult(result.grid, result.method, result.occupancy, result.observed)))
@@ -768,6 +848,7 @@ def build_map(
             "timings": {"read_s": t_read, "integrate_s": t_integrate, "build_s": time.perf_counter() - t_start},
             "order_dependent": bool(calculus.order_dependent),
             "fusion": "reading" if groups is None else "sensor",
+            "robot_footprint": None if steps is None else {**footprint.describe(), **steps.count},
             "groups": None if groups is None else {n: [sensors[i].name for i in groups[n]] for n in names},
             "grid_bytes": int(
                 sum(

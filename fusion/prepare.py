@@ -13,10 +13,11 @@ import dataclasses
 from dataclasses import dataclass
 
 from certgrid.readers import ReadOptions, open_log
-from certgrid.readers.base import InputError, Log, Sensor
+from certgrid.readers.base import InputError, Log, ParamName, Sensor
 from certgrid.readers.config import Config, config_beside, load_config
 
 from . import METHODS
+from .footprint import Footprint
 from .options import MAX_SNAPSHOTS, BuildOptions
 from .pipeline import GateSpec, GridSpec, build_map, resolve_sensors, sensor_groups, table_warnings
 from .types import MapResult, resolve_params
@@ -30,6 +31,7 @@ __all__ = [
     "check_snapshots",
     "load_build_config",
     "method_parameters",
+    "robot_footprint",
 ]
 
 
@@ -149,6 +151,18 @@ def prepare_build(log_path: str, options: BuildOptions = BuildOptions()) -> Prep
     return prepare_log(open_inputs(log_path, options.with_config(cfg)), log_path, options, cfg, cfg_path, given)
 
 
+def robot_footprint(options: BuildOptions, cfg: Config) -> Footprint | None:
+    """The robot's outline a build uses: ``options.footprint_radius``, else the config's ``[robot]
+    footprint_radius`` or ``footprint`` polygon, else None (no footprint)."""
+    if options.footprint_radius is not None:
+        return Footprint(radius=float(options.footprint_radius), source=ParamName("footprint_radius"))
+    if cfg.footprint_radius is not None:
+        return Footprint(radius=cfg.footprint_radius, source=cfg.footprint_where)
+    if cfg.footprint is not None:
+        return Footprint(polygon=cfg.footprint, source=cfg.footprint_where)
+    return None
+
+
 def build_prepared(prepared: PreparedBuild, progress=None) -> MapResult:
     """The map of a prepared build, integrated here in one pass (``progress(n)`` after each
     chunk of ``n`` readings).  Its ``info`` holds what :func:`~certgrid.fusion.pipeline.build_map`
@@ -168,4 +182,5 @@ def build_prepared(prepared: PreparedBuild, progress=None) -> MapResult:
         decay=o.decay,
         snapshot_every=o.snapshot_every,
         progress=progress,
+        footprint=robot_footprint(o, cfg),
     )

@@ -576,6 +576,15 @@ class TBF(Calculus):
         self.cell_updates += len(cell)
         self.footprint_cells += len(cell)
 
+    def add_footprint(self, cells: np.ndarray, t: float, x: float, y: float) -> None:
+        """Cells under the robot's body are halved, g := g / 2: eq 38's update of the cells of the
+        line L from a point to its sensor, the free space TBF knows of (g starts at 0, so a cell
+        only the robot covered stays 0 and is observed)."""
+        self.certainty[cells] = (self.certainty[cells] * F32(0.5)).astype(F32)
+        self.touched[cells] = True
+        self.cell_updates += len(cells)
+        self.footprint_cells += len(cells)
+
     # -- the map --------------------------------------------------------------------
     def point_table(self) -> dict[str, np.ndarray]:
         if not self.points:

@@ -3,7 +3,9 @@
     [grid]          resolution = 0.1, bounds = [xmin, ymin, xmax, ymax]
     [robot]         preset = "pioneer3dx", min_translation = 0.14, min_rotation_deg = 10,
                     shared = true (a config for several logs: tables matching no sensor warn),
-                    base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames)
+                    base_frame = "base_link", fixed_frame = "odom" (ROS logs' tf frames),
+                    footprint_radius = 0.25 or footprint = [[x, y], ...] (the robot's outline:
+                    the cells under it are known empty)
     [sensors.NAME]  kind, x, y, yaw_deg, half_angle_deg, min_range, max_range,
                     topic, frame_id, model, no_return, gate, sigma,
                     z, roll_deg, pitch_deg (a 3-D mount), z_min, z_max (robot-frame heights kept)
@@ -99,8 +101,12 @@ TABLES = {
         "shared": bool,
         "base_frame": str,
         "fixed_frame": str,
+        "footprint_radius": float,
+        "footprint": list,
     },
 }
+#: The most vertices a ``[robot] footprint`` polygon may have.
+MAX_FOOTPRINT_VERTICES = 256
 
 
 @dataclass
@@ -115,6 +121,9 @@ class Config:
     base_frame: str | None = None  # the robot's tf base frame (ROS logs); None: found from the tree
     fixed_frame: str | None = None  # the tf frame the poses are in (ROS logs); None: the tree's root
     frame_lines: dict = field(default_factory=dict)  # base_frame / fixed_frame -> where it was given
+    footprint_radius: float | None = None  # the robot's outline: a disc about the base frame origin (m)
+    footprint: tuple | None = None  # or a polygon of (x, y) vertices in the base frame (m)
+    footprint_where: str | None = None  # where the outline was given
     sensors: list[Sensor] = field(default_factory=list)
     methods: dict[str, dict] = field(default_factory=dict)
     method_lines: dict = field(default_factory=dict)  # method -> key -> where its value came from
@@ -330,6 +339,46 @@ def _sensor(name: str, table: dict, at) -> Sensor:
     return Sensor(name, **fields, source={k: "config" for k, v in fields.items() if v is not None})
 
 
+def _polygon_problem(vertices) -> str | None:
+    """Why ``vertices`` (a config value) is not a robot outline polygon, or None."""
+    if not 3 <= len(vertices) <= MAX_FOOTPRINT_VERTICES:
+        return f"must list 3 to {MAX_FOOTPRINT_VERTICES} [x, y] vertices, not {len(vertices)}"
+    for k, v in enumerate(vertices):
+        if not (isinstance(v, list) and len(v) == 2 and all(_number(c) for c in v)):
+            return f"vertex {k} is {v!r}, not [x, y] (metres)"
+        if why := coord_problem(float(v[0])) or coord_problem(float(v[1])):
+            return f"vertex {k} {why}"
+    x, y = [float(v[0]) for v in vertices], [float(v[1]) for v in vertices]
+    area = sum(x[k] * y[k - 1] - x[k - 1] * y[k] for k in range(len(x))) / 2
+    if area == 0:
+        return "encloses no area (its vertices lie on one line)"
+    return None
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _footprint(cfg: Config, rob: dict, at) -> None:
+    """The ``[robot]`` outline keys into ``cfg``: ``footprint_radius`` (positive metres) or
+    ``footprint`` (a polygon), not both."""
+    if "footprint_radius" in rob and "footprint" in rob:
+        raise InputError(
+            at("robot", "footprint"), "give 'robot.footprint_radius' or 'robot.footprint' (a polygon), not both"
+        )
+    if "footprint_radius" in rob:
+        r = float(rob["footprint_radius"])
+        if r <= 0 or coord_problem(r):
+            why = coord_problem(r) or "must be positive"
+            raise InputError(at("robot", "footprint_radius"), f"'robot.footprint_radius' = {r:g} {why}")
+        cfg.footprint_radius, cfg.footprint_where = r, at("robot", "footprint_radius")
+    if "footprint" in rob:
+        if why := _polygon_problem(rob["footprint"]):
+            raise InputError(at("robot", "footprint"), f"'robot.footprint' {why}")
+        cfg.footprint = tuple((float(x), float(y)) for x, y in rob["footprint"])
+        cfg.footprint_where = at("robot", "footprint")
+
+
 #: The key of ``Sensor.source`` that marks a sensor given by a ``[sensors.NAME]`` table of the
 #: config or ``sets`` (not only by a robot preset): where the table is.
 TABLE = "table"
@@ -434,6 +483,7 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
                 raise InputError(at("robot", key), f"'robot.{key}' must name a frame")
             setattr(cfg, key, rob[key])
             cfg.frame_lines[key] = at("robot", key)
+    _footprint(cfg, rob, at)
     sensors = {s.name: s for s in (ROBOTS[cfg.preset]() if cfg.preset else [])}
     tables = data.get("sensors", {})
     if not isinstance(tables, dict):
