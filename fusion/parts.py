@@ -201,11 +201,19 @@ def _merged_info(maps: list, counted: list[dict], params: dict, wall: float) -> 
         "footprint_cells": add("footprint_cells"),
         "order_dependent": maps[0].info["order_dependent"],
         "fusion": "reading",
+        "robot_footprint": _footprints([m.info.get("robot_footprint") for m in maps]),
         "groups": None,
         "grid_bytes": max(m.info.get("grid_bytes") or 0 for m in maps),
         "bytes_per_cell": maps[0].info.get("bytes_per_cell"),
         "timings": {"build_s": wall, "parts_integrate_s": math.fsum(m.info["timings"]["integrate_s"] for m in maps)},
     }
+
+
+def _footprints(parts: list[dict | None]) -> dict | None:
+    """The robot footprint of the parts' reports: its outline, the poses and cells of all parts."""
+    if parts[0] is None:
+        return None
+    return {**parts[0], "poses": sum(p["poses"] for p in parts), "cells": sum(p["cells"] for p in parts)}
 
 
 def _summed(counted: list[dict]) -> dict:
