@@ -2,10 +2,12 @@
 
 [Moravec88] ("Inserting Measurements"): "Areas traversed by the robot are almost certainly empty,
 and their cells can be reduced by the no-hit formula, applied over a confident sharp-edged
-distribution in the shape of the robot."  [Ivanjko09] §4 builds its maps from the robot's path
-with the pose-change gate of §3.1 / §4.1 (a reading is integrated once the robot has moved or
-turned enough); certgrid takes the same gate for the footprint, so a robot standing still covers
-its cells once, not at every reading.
+distribution in the shape of the robot."  [Ivanjko09] §4 sets the "locations traversed by the
+mobile robot" to pure empty space (occupancy 0); certgrid gives them each calculus's own
+free-space evidence instead (:meth:`~certgrid.fusion.calculus.Calculus.add_footprint`), so a cell
+stays a cell of that calculus.  Footprint poses pass the pose-change gate of [Ivanjko09] §3.1 /
+§4.1 (the robot has moved or turned enough since the last), so a robot standing still covers its
+cells once, not at every reading.
 
     footprint poses (distinct reading times, gated) -> cells_under -> Calculus.add_footprint
 
