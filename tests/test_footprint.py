@@ -285,3 +285,39 @@ def test_command_line_footprint_radius(tmp_path):
     assert '"robot_footprint"' in report and '"radius": 0.25' in report
     bad = _certgrid("build", CORRIDOR, "--footprint-radius", "0", "-o", str(tmp_path) + "/", cwd=tmp_path)
     assert bad.returncode == 2 and "--footprint-radius" in bad.stderr
+
+
+#: A laser 1 m behind the robot's centre facing back: its rays never reach the cells under the robot there.
+BACK_LASER = Sensor("l0", kind="laser", x=-1.0, y=0.0, yaw=math.pi, max_range=5.0)
+
+
+def _spin_then_look(method):
+    """The robot turns in place at (1.05, 1.05), 20 degrees a step, t = 0..5 (six footprint poses: each
+    turn passes the 10 degree gate), then at t = 10 stands at (4.05, 1.05) and its laser hits (1.05, 1.05)."""
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 10.0])
+    x = np.array([1.05] * 6 + [4.05])
+    yaw = np.radians([0, 20, 40, 60, 80, 100, 0])
+    poses = np.column_stack([t, x, np.full(7, 1.05), yaw])
+    readings = (t, np.array(["l0"] * 7), np.array([0.5] * 6 + [2.0]))
+    options = BuildOptions(method=method, bounds=(0.0, 0.0, 5.0, 2.0), footprint_radius=0.12)
+    return build_from_arrays(poses, readings, [BACK_LASER], options)
+
+
+def test_footprints_go_in_time_order_with_the_readings():
+    result = _spin_then_look("borenstein")
+    assert result.info["robot_footprint"]["poses"] == 7
+    # six misses first: 5 -> 0 (floored at 0), then the laser's hit: +3.  Footprints applied after
+    # the readings would give 5 + 3 = 8, then 8 - 6 = 2.
+    assert result.layers["certainty"][_at(result, 1.05, 1.05)] == 3
+
+
+def test_bayes_with_a_laser_clamps_the_footprint_as_a_scan():
+    poses = np.array([[0.0, 3.05, 1.05, 0.0], [2.0, 3.55, 1.05, 0.0]])
+    readings = (np.array([0.0, 2.0]), np.array(["l0"] * 2), np.array([1.0, 1.0]))
+    options = BuildOptions(bounds=(0.0, 0.0, 5.0, 2.0), footprint_radius=0.12)
+    result = build_from_arrays(poses, readings, [BACK_LASER], options)
+    assert result.layers["log_odds"][_at(result, 3.05, 1.05)] == pytest.approx(math.log(0.4 / 0.6), abs=1e-6)
+    # six footprint poses on one cell: six misses, held at logit(clamp_min) as a laser scan's are
+    spun = _spin_then_look("bayes")
+    lo = math.log(0.1192 / (1 - 0.1192))
+    assert spun.layers["log_odds"][_at(spun, 1.05, 1.05 + 0.1)] == pytest.approx(lo, abs=1e-4)
