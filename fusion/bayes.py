@@ -223,6 +223,10 @@ class Bayes(Calculus):
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)
 
+    def footprint_commutes(self) -> bool:
+        """A laser scan's clamp does not commute; sonar and infrared updates are an unclamped sum."""
+        return all(s.kind in CONE_KINDS for s in self.sensors)
+
     def add_footprint(self, cells, t, x, y) -> None:
         """A ray's miss, logit(p_miss), on every cell under the robot: clamped as a laser scan's
         (:meth:`add_scan`) when the log has ray sensors; in a map of cone sensors only, unclamped

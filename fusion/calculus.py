@@ -125,6 +125,11 @@ class Calculus:
         ray = [i for i, s in enumerate(self.sensors) if s.kind not in CONE_KINDS]
         return self.params[ray[0] if ray else 0]
 
+    def footprint_commutes(self) -> bool:
+        """Whether the footprint's evidence commutes with the readings' (an order-free sum), so a
+        chunk's footprints may follow all its readings instead of being fed between them."""
+        return not self.order_dependent
+
     def add_footprint(self, cells: np.ndarray, t: float, x: float, y: float) -> None:
         """The robot's body, its centre at (``x``, ``y``) at time ``t``, covers these grid cells (flat
         ``row * width + col``, each once): each gets the free-space evidence a ray gives a cell it passes through

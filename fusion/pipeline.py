@@ -683,14 +683,19 @@ class _Footprints:
         """``beams`` to the calculus, each pending footprint up to their last time after the readings up to its own."""
         lo, done = 0, 0
         last = float(beams.time[-1]) if len(beams) else -math.inf
+        if all(calc.footprint_commutes() for calc in calcs):  # an order-free sum: the readings first, in one run
+            _feed(calcs, route, beams)
+            lo = len(beams)
         for t, x, y, cells in self.pending:
             if t > last:
                 break
-            hi = int(np.searchsorted(beams.time, t, side="right"))
-            _feed(calcs, route, beams.take(slice(lo, hi)))
+            if lo < len(beams):
+                hi = int(np.searchsorted(beams.time, t, side="right"))
+                _feed(calcs, route, beams.take(slice(lo, hi)))
+                lo = hi
             for calc in calcs:
                 calc.add_footprint(cells, t, x, y)
-            lo, done = hi, done + 1
+            done += 1
         del self.pending[:done]
         _feed(calcs, route, beams.take(slice(lo, None)))
 
@@ -749,7 +754,8 @@ def build_map(
     robot at its poses from the first reading to the last (the pose track's and those at the
     readings' times), once it has moved or turned as far as the pose-change gate asks (``gate``),
     get the calculus's free-space evidence (:meth:`~certgrid.fusion.calculus.Calculus.add_footprint`),
-    in time order with the readings ([Moravec88] Inserting Measurements).  Not with ``groups``.
+    in time order with the readings ([Moravec88] Inserting Measurements; after a chunk's readings
+    where they commute, :meth:`~certgrid.fusion.calculus.Calculus.footprint_commutes`).  Not with ``groups``.
     """
     t_start = time.perf_counter()
     if not len(log.poses):

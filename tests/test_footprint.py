@@ -321,3 +321,13 @@ def test_bayes_with_a_laser_clamps_the_footprint_as_a_scan():
     spun = _spin_then_look("bayes")
     lo = math.log(0.1192 / (1 - 0.1192))
     assert spun.layers["log_odds"][_at(spun, 1.05, 1.05 + 0.1)] == pytest.approx(lo, abs=1e-4)
+
+
+@pytest.mark.parametrize("method", ["bayes", "dempster", "fuzzy"])
+def test_order_free_calculi_take_a_chunks_footprints_after_its_readings(method, monkeypatch):
+    options = BuildOptions(method=method, max_range=0.6, footprint_radius=0.25, decay=0.01)
+    bulk = build_log(CORRIDOR, options)
+    monkeypatch.setattr(METHODS[method], "footprint_commutes", lambda self: False)
+    between = build_log(CORRIDOR, options)  # each footprint between the readings, in time order
+    assert np.abs(bulk.occupancy - between.occupancy).max() < 1e-9
+    assert bulk.info["robot_footprint"] == between.info["robot_footprint"]
