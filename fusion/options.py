@@ -220,7 +220,7 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
         if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
             return name, f"{value!r} must be a whole number from {low}" + (f" to {high}" if high < math.inf else ""), ()
     if o.footprint_radius is not None and o.fusion == "sensor":
-        return "footprint_radius", "goes into one grid: not with fusion='sensor'", ("fusion='sensor'",)
+        return "footprint_radius", "goes into one grid: not with fusion='sensor'", ("fusion",)
     if o.groups and o.fusion != "sensor":
         return "groups", "needs fusion='sensor'", ("fusion",)
     if o.scheduler and o.engine != "dask":

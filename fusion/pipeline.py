@@ -775,7 +775,7 @@ def build_map(
         raise InputError(
             footprint.source,
             "the robot footprint goes into one grid: not with fusion='sensor'",
-            params=("fusion='sensor'",),
+            params=("fusion",),
         )
     if groups is not None and calculus.combining is None:
         raise InputError(

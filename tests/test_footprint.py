@@ -331,3 +331,12 @@ def test_order_free_calculi_take_a_chunks_footprints_after_its_readings(method, 
     between = build_log(CORRIDOR, options)  # each footprint between the readings, in time order
     assert np.abs(bulk.occupancy - between.occupancy).max() < 1e-9
     assert bulk.info["robot_footprint"] == between.info["robot_footprint"]
+
+
+def test_command_line_says_fusion_as_its_option(tmp_path):
+    done = _certgrid("build", CORRIDOR, "--footprint-radius", "0.25", "--fusion", "sensor", cwd=tmp_path)
+    assert done.returncode == 2 and "--footprint-radius goes into one grid: not with --fusion sensor" in done.stderr
+    sets = ("--set", "robot.footprint_radius=0.25", "--fusion", "sensor", "-o", str(tmp_path) + "/")
+    done = _certgrid("build", CORRIDOR, *sets, cwd=tmp_path)
+    assert done.returncode == 1
+    assert done.stderr.strip() == "certgrid: --set: the robot footprint goes into one grid: not with --fusion sensor"
