@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 from certgrid.readers import ReadOptions
 from certgrid.readers.base import CLOCK_JUMPS, InputError, ParamName
+from certgrid.readers.config import MAX_FOOTPRINT_M
 
 from . import METHODS, PRESETS
 from .pipeline import MAX_CELLS
@@ -219,6 +220,8 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
         value = getattr(o, name)
         if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
             return name, f"{value!r} must be a whole number from {low}" + (f" to {high}" if high < math.inf else ""), ()
+    if o.footprint_radius is not None and o.footprint_radius > MAX_FOOTPRINT_M:
+        return "footprint_radius", f"{o.footprint_radius:g} m is over {MAX_FOOTPRINT_M:g} m", ()
     if o.footprint_radius is not None and o.fusion == "sensor":
         return "footprint_radius", "goes into one grid: not with fusion='sensor'", ("fusion",)
     if o.groups and o.fusion != "sensor":

@@ -43,6 +43,7 @@ __all__ = [
     "MAX_CONFIG_BYTES",
     "MAX_NESTING",
     "MAX_RESOLUTION",
+    "MAX_FOOTPRINT_M",
     "MIN_HALF_ANGLE_DEG",
     "TABLE",
     "mark_table",
@@ -107,6 +108,9 @@ TABLES = {
 }
 #: The most vertices a ``[robot] footprint`` polygon may have.
 MAX_FOOTPRINT_VERTICES = 256
+#: The farthest a robot outline may reach from its base frame origin (m): each footprint pose
+#: tests the cells of its box, so a typo of kilometres would test a whole map at every pose.
+MAX_FOOTPRINT_M = 100.0
 
 
 @dataclass
@@ -348,6 +352,8 @@ def _polygon_problem(vertices) -> str | None:
             return f"vertex {k} is {v!r}, not [x, y] (metres)"
         if why := coord_problem(float(v[0])) or coord_problem(float(v[1])):
             return f"vertex {k} {why}"
+        if math.hypot(float(v[0]), float(v[1])) > MAX_FOOTPRINT_M:
+            return f"vertex {k} is over {MAX_FOOTPRINT_M:g} m from the base frame origin"
     x, y = [float(v[0]) for v in vertices], [float(v[1]) for v in vertices]
     area = sum(x[k] * y[k - 1] - x[k - 1] * y[k] for k in range(len(x))) / 2
     if area == 0:
@@ -368,8 +374,8 @@ def _footprint(cfg: Config, rob: dict, at) -> None:
         )
     if "footprint_radius" in rob:
         r = float(rob["footprint_radius"])
-        if r <= 0 or coord_problem(r):
-            why = coord_problem(r) or "must be positive"
+        if r <= 0 or coord_problem(r) or r > MAX_FOOTPRINT_M:
+            why = coord_problem(r) or ("must be positive" if r <= 0 else f"is over {MAX_FOOTPRINT_M:g} m")
             raise InputError(at("robot", "footprint_radius"), f"'robot.footprint_radius' = {r:g} {why}")
         cfg.footprint_radius, cfg.footprint_where = r, at("robot", "footprint_radius")
     if "footprint" in rob:

@@ -227,6 +227,8 @@ def test_parts_carry_the_footprint():
         (["robot.footprint_radius=-0.25"], "'robot.footprint_radius' = -0.25 must be positive"),
         (["robot.footprint_radius=0"], "'robot.footprint_radius' = 0 must be positive"),
         (["robot.footprint_radius=1e300"], "'robot.footprint_radius' = 1e+300 is beyond"),
+        (["robot.footprint_radius=150"], "'robot.footprint_radius' = 150 is over 100 m"),
+        (["robot.footprint=[[0, 0], [1, 0], [0, 200]]"], "'robot.footprint' vertex 2 is over 100 m from the base"),
         (["robot.footprint_radius=true"], "'robot.footprint_radius' must be a number"),
         (["robot.footprint=0.3"], "'robot.footprint' must be a list"),
         (["robot.footprint=[[0, 0], [1, 1]]"], "'robot.footprint' must list 3 to 256 [x, y] vertices, not 2"),
@@ -257,6 +259,8 @@ def test_bad_footprint_key_in_a_file_names_its_line(tmp_path):
 def test_footprint_with_fusion_by_sensor_is_refused():
     with pytest.raises(InputError, match="footprint_radius: goes into one grid: not with fusion='sensor'"):
         BuildOptions(fusion="sensor", footprint_radius=0.25)
+    with pytest.raises(InputError, match="footprint_radius: 101 m is over 100 m"):
+        BuildOptions(footprint_radius=101.0)
     options = BuildOptions(fusion="sensor", sets=("robot.footprint_radius=0.25",))
     with pytest.raises(InputError, match="sets: the robot footprint goes into one grid"):
         build_log(CORRIDOR, options)
