@@ -67,13 +67,27 @@ def _inside_polygon(u: np.ndarray, v: np.ndarray, polygon) -> np.ndarray:
 
 
 def cells_under(grid: Grid, footprint: Footprint, x: float, y: float, yaw: float) -> np.ndarray:
-    """Flat grid cells (row * width + col, int64, ascending, each once) whose centre lies under the
-    robot's outline at pose (x, y, yaw); cells outside the grid are left out.
+    """The grid cells whose centre lies under the robot's outline at a pose.
 
     A disc: centres within ``radius`` of (x, y).  A polygon: centres turned into the robot's frame,
     ``u = cos(yaw) dx + sin(yaw) dy``, ``v = -sin(yaw) dx + cos(yaw) dy`` (dx, dy from (x, y)),
-    inside the polygon by the even-odd rule.  [Moravec88]'s "sharp-edged distribution in the shape
-    of the robot": a cell is wholly under the robot or not at all.
+    inside the polygon by the even-odd rule.  [Moravec88] (Inserting Measurements)'s "sharp-edged
+    distribution in the shape of the robot": a cell is wholly under the robot or not at all.
+
+    Parameters
+    ----------
+    grid : Grid
+        The map's cells.
+    footprint : Footprint
+        The outline in the robot's base frame.
+    x, y, yaw : float
+        The robot's pose in the map frame (m, m, rad).
+
+    Returns
+    -------
+    numpy.ndarray
+        int64 flat cells ``row * width + col``, ascending, each once; cells outside the grid are
+        left out.
     """
     res = grid.resolution
     reach = footprint.reach()
