@@ -343,6 +343,29 @@ class Bayes(Calculus):
         self.cell_updates += len(hit) + len(free)
         self.footprint_cells += len(hit) + len(free)
 
+    def footprint_commutes(self) -> bool:
+        """A laser scan's clamp does not commute; sonar and infrared updates are an unclamped sum."""
+        return all(s.kind in CONE_KINDS for s in self.sensors)
+
+    def add_footprint(self, cells, t, x, y) -> None:
+        """A ray's miss, logit(p_miss), on every cell under the robot: clamped as a laser scan's
+        (:meth:`add_scan`) when the log has ray sensors; in a map of cone sensors only, unclamped
+        as their updates are (a clamp would lift the cells sonars made surer than ``clamp_min``)."""
+        if any(s.kind not in CONE_KINDS for s in self.sensors):
+            return super().add_footprint(cells, t, x, y)
+        w = 1.0
+        if self.decay:
+            self.evaporate(t)
+            w = float(np.exp(-self.decay * (self.t_decay - t)))
+        padded = self.frame.padded(cells)
+        miss = w * float(models.logit(self.ray_params()["p_miss"]))
+        self.acc[padded] += miss
+        if self.composing:  # a clamp met before moves with the sum
+            self.low[padded] += miss
+            self.high[padded] += miss
+        self.cell_updates += len(cells)
+        self.footprint_cells += len(cells)
+
     def add_rays(self, beams, weight=None) -> None:
         """With the compiled kernel, the whole run in one call: each scan's rays walked, its cells
         kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass."""
