@@ -322,9 +322,12 @@ def _readings(logs: Sequence[str], options: BuildOptions) -> tuple[list[Sensor],
 
 
 def _joined(parts: list[Beams]) -> Beams:
-    fields = [f.name for f in dataclasses.fields(Beams)]
-    joined = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields if f != "sigma"}
-    return Beams(**joined)
+    """Chunks of beams as one (an optional column kept where every chunk has it)."""
+    out = {}
+    for f in dataclasses.fields(Beams):
+        columns = [getattr(p, f.name) for p in parts]
+        out[f.name] = None if any(c is None for c in columns) else np.concatenate(columns)
+    return Beams(**out)
 
 
 # --- model parameters -------------------------------------------------------------------------
