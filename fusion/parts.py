@@ -37,7 +37,7 @@ from .calculus import composable_parts
 from .mapfusion import merge_parts
 from .options import BuildOptions
 from .pipeline import NoReadings, why_no_map
-from .prepare import PreparedBuild, build_prepared, prepare_build
+from .prepare import PreparedBuild, build_prepared, prepare_build, prepare_log
 from .types import MapResult
 
 __all__ = [
@@ -83,9 +83,32 @@ def part_map(log_path: str, options: BuildOptions, window: tuple) -> MapResult |
     one = dataclasses.replace(options, start=window[0], end=window[1], parts=1, engine="local", scheduler=None)
     try:
         with composable_parts():
-            return build_prepared(prepare_build(log_path, one))
+            return build_prepared(_part_prepared(log_path, one))
     except NoReadings as empty:
         return empty
+
+
+#: The build whose parts this process (or the workers it forks) makes: a part opens its window
+#: from the log this build opened (``Log.reopen``: a CARMEN log's first pass is not read again).
+_PARENT: PreparedBuild | None = None
+
+
+def _part_prepared(log_path: str, one: BuildOptions) -> PreparedBuild:
+    parent = _PARENT
+    if parent is None or parent.log_path != log_path or parent.log.reopen is None or one.poses_from:
+        return prepare_build(log_path, one)  # on a Dask worker, or a reader with no shortcut
+    log = parent.log.reopen(one.read_options())
+    return prepare_log(log, log_path, one, parent.config, parent.config_path, parent.given)
+
+
+@contextlib.contextmanager
+def _parent(prepared: PreparedBuild):
+    global _PARENT
+    _PARENT = prepared
+    try:
+        yield
+    finally:
+        _PARENT = None
 
 
 def run(tasks: list[tuple], options: BuildOptions) -> list:
@@ -172,7 +195,8 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
         raise InputError(prepared.log_path, f"{o.method} maps cannot be built in parts: {calculus.no_combining}")
     parts = o.parts if o.parts > 1 else 2 * max(1, o.jobs)
     spans = windows(parts, o.start, o.end, log_end(log, o))  # with a poses_from track: its span
-    results = run([(prepared.log_path, o, w) for w in spans], o)
+    with _parent(prepared):  # before the workers fork: they inherit it
+        results = run([(prepared.log_path, o, w) for w in spans], o)
     maps = [r for r in results if isinstance(r, MapResult)]
     counted = [r.info["readings"] if isinstance(r, MapResult) else r.readings for r in results]
     if not maps:

@@ -775,7 +775,12 @@ def _topics(scan: _Scan, selected, pose_key) -> list[dict]:
 
 def open_carmen(path: str, options: ReadOptions) -> Log:
     """Open a CARMEN log (plain text or gzip)."""
-    scan = _Scan(path)
+    return _open_scanned(path, _Scan(path), options)
+
+
+def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
+    """The log whose first pass is ``scan``, read with ``options``; its ``reopen`` reads another
+    window of it from the same first pass (the parts of a log built in parallel)."""
     selected = _select(path, scan, options.topics)
     pose_key = _choose_pose(path, scan, options.pose_source)
     stamps = _repair_stamps(scan, pose_key)
@@ -835,15 +840,32 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
             return iter(kept)
         return reread()
 
-    def reread() -> Iterator[tuple]:
-        k = -1
-        for _n, key, line in _parsed(path, tuple(index)):
-            if key in READING_LINES:
-                k += 1
-                if key in index:
-                    yield k, _reading(key, line)
-
     repaired = stamps is not None
+    line_times = np.array([t for t, _k, _n in scan.reading_times], np.float64)
+    if repaired:
+        line_times = np.arange(len(line_times)) * FILE_ORDER_STEP
+    line_keys = np.array([k in index for _t, k, _n in scan.reading_times], bool)
+    inside = line_keys & (line_times >= lo) & (line_times < hi)
+    last_inside = int(np.flatnonzero(inside)[-1]) if inside.any() else -1
+
+    def reread() -> Iterator[tuple]:
+        """The reading lines read again (the first pass kept none): only those inside the
+        window are parsed (the others pass with their time, for the clock-jump rule), and
+        reading stops after the last of them."""
+        k = -1
+        for n, text in _lines(path):
+            key = text.split(None, 1)[0] if not text.isspace() else ""
+            if key not in READING_LINES:
+                continue
+            k += 1
+            if k > last_inside:
+                return
+            if key not in index:
+                continue
+            if not inside[k]:
+                yield k, (key, float(line_times[k]), None, None, None)
+            else:
+                yield k, _reading(key, parse_line(f"{path}: line {n}", text.split()))
 
     def chunks() -> Iterator[Readings]:
         if jumped and not drop:
@@ -900,6 +922,7 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
         time_stamps=stamps,
         warnings=([_stamp_warning(stamps)] if stamps else []) + _param_warnings(scan.param_conflicts, sensors),
         params=dict(scan.params),
+        reopen=lambda other: _open_scanned(path, scan, other),
     )
 
 

@@ -23,7 +23,7 @@ def test_methods_lists_parameters_with_paper_references(run):
     params = {p["name"]: p for p in doc["bayes"]["parameters"]}
     assert params["p_e"]["default"] == 0.3 and "[Ivanjko09]" in params["p_e"]["reference"]
     assert params["p_o"]["default"]["ribo-pinz"] == 0.6
-    assert set(doc["bayes"]["models"]) == {"quadratic", "ribo-pinz", "murphy", "wedge"}
+    assert set(doc["bayes"]["models"]) == {"quadratic", "ribo-pinz", "murphy", "chavez-bendtsen", "wedge"}
     text = run("methods").output
     assert "max_occupied = 0.98" in text
 

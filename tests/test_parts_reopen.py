@@ -1,0 +1,70 @@
+"""A CARMEN log built in parts reads its first pass once: each part opens its window from the
+build's opened log (``Log.reopen``), and a log too big to keep re-reads only up to its window,
+parsing only the lines inside it.  The maps are the maps of opening each part afresh."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import ros_recording as rr
+
+from certgrid.fusion import parts
+from certgrid.fusion.build import BuildOptions, build_log
+from certgrid.fusion.prepare import prepare_build
+from certgrid.readers import carmen
+
+
+@pytest.fixture
+def carmen_log(tmp_path):
+    path = tmp_path / "run.log"
+    path.write_text("\n".join(rr.carmen_lines()) + "\n")
+    return path
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """How often a CARMEN log's first pass runs, and how many reading lines are parsed."""
+    seen = {"scans": 0, "parsed": 0}
+    scan, parse = carmen._Scan, carmen.parse_line
+
+    def counting_scan(path):
+        seen["scans"] += 1
+        return scan(path)
+
+    def counting_parse(where, tokens):
+        seen["parsed"] += tokens[0] in carmen.READING_LINES
+        return parse(where, tokens)
+
+    monkeypatch.setattr(carmen, "_Scan", counting_scan)
+    monkeypatch.setattr(carmen, "parse_line", counting_parse)
+    return seen
+
+
+@pytest.mark.parametrize("keep", [True, False], ids=["kept", "read again"])
+def test_parts_read_the_first_pass_once_and_give_the_same_map(carmen_log, counted, monkeypatch, keep):
+    if not keep:
+        monkeypatch.setattr(carmen, "KEEP_BYTES", 0)
+    options = BuildOptions(method="bayes", parts=3, max_range=10.0, resolution=0.1)
+    reused = build_log(str(carmen_log), options)
+    assert counted["scans"] == 1
+    monkeypatch.setattr(parts, "_part_prepared", prepare_build)  # each part opens the log afresh
+    fresh = build_log(str(carmen_log), options)
+    assert counted["scans"] == 1 + 1 + 3
+    assert np.array_equal(reused.occupancy, fresh.occupancy)
+    assert reused.info["readings"] == fresh.info["readings"]
+
+
+def test_a_window_read_again_parses_only_its_lines(carmen_log, counted, monkeypatch):
+    monkeypatch.setattr(carmen, "KEEP_BYTES", 0)
+    log = carmen.open_carmen(str(carmen_log), carmen.ReadOptions())
+    lines = len([1 for t in rr.carmen_lines() if t.split()[0] in carmen.READING_LINES])
+    assert counted["parsed"] == lines  # the first pass
+    whole = [c for c in log.chunks()]
+    assert counted["parsed"] == 2 * lines
+    span = float(whole[-1].time.max() - whole[0].time.min())
+    early = log.reopen(carmen.ReadOptions(end=span / 4))
+    counted["parsed"] = 0
+    got = np.concatenate([c.time for c in early.chunks()])
+    assert 0 < counted["parsed"] < lines / 2  # the lines after the window are not even read
+    assert np.array_equal(got, np.concatenate([c.time for c in whole])[: len(got)])
+    assert got.max() < whole[0].time.min() + span / 4
