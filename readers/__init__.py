@@ -503,7 +503,8 @@ def _stdin_log(log: Log, spool: str) -> Log:
         except InputError as err:
             raise _as_stdin(err, spool) from None
 
-    return dataclasses.replace(log, path=STDIN_NAME, chunks=chunks)
+    reopen = None if log.reopen is None else (lambda options: _stdin_log(log.reopen(options), spool))
+    return dataclasses.replace(log, path=STDIN_NAME, chunks=chunks, reopen=reopen)
 
 
 def open_log(path: str, options: ReadOptions | None = None) -> Log:

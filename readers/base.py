@@ -419,8 +419,9 @@ class Log:
     warnings: list = field(default_factory=list)
     #: The log's own parameters (CARMEN PARAM lines), by name.
     params: dict = field(default_factory=dict)
-    #: ``reopen(options)``: the same log opened with other read options (a time window), reusing
-    #: what opening it read; None where a reader has no such shortcut (open it again).
+    #: ``reopen(options)``: the same log read with another time window (read options that differ in
+    #: ``start``/``end`` only), reusing what opening it read (its first pass); None where a reader
+    #: has no such shortcut (open it again).
     reopen: Callable[[object], Log] | None = None
 
 

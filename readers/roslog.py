@@ -173,106 +173,115 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     sensors, index = make_sensors(scan.params, scan.static, pose_frame or base, scan.still_links())
 
     times, counts = scan.reading_times()
-    starts = [a.min() for a in (times, track.time) if len(a)]
-    t0 = float(min(starts)) if starts else 0.0
-    lo, hi = _window(t0, options)
-    inside = (times >= lo) & (times < hi)
-    outside = int(counts[~inside].sum())
-    skipped = dict(scan.dropped)
-    if outside:
-        skipped[OUTSIDE_WINDOW] = outside
-    back = np.frombuffer(scan.back_times, dtype=np.float64)
-    jumped = int(((back >= lo) & (back < hi)).sum())
-    if drop and jumped:
-        skipped[JUMP_DROPPED] = jumped
-    track = track.window(lo, hi) if (options.start is not None or options.end is not None) else track
+    whole = track
 
-    def still_on(t: Topic) -> bool:
-        """Whether /tf topic ``t`` has a link that never changes (a mount)."""
-        return bool(constant_links(links.get(t.name, {})))
+    def windowed(options) -> Log:
+        """The log read with ``options`` (another time window): the first pass is not read again."""
+        starts = [a.min() for a in (times, whole.time) if len(a)]
+        t0 = float(min(starts)) if starts else 0.0
+        lo, hi = _window(t0, options)
+        inside = (times >= lo) & (times < hi)
+        outside = int(counts[~inside].sum())
+        skipped = dict(scan.dropped)
+        if outside:
+            skipped[OUTSIDE_WINDOW] = outside
+        back = np.frombuffer(scan.back_times, dtype=np.float64)
+        jumped = int(((back >= lo) & (back < hi)).sum())
+        if drop and jumped:
+            skipped[JUMP_DROPPED] = jumped
+        track = whole.window(lo, hi) if (options.start is not None or options.end is not None) else whole
 
-    topics = []
-    for t in source.topics:
-        entry = {
-            "topic": t.name,
-            "type": type_name(t.msgtype),
-            "count": scan.messages.get(t.name, t.count if t.count is not None else 0),
+        def still_on(t: Topic) -> bool:
+            """Whether /tf topic ``t`` has a link that never changes (a mount)."""
+            return bool(constant_links(links.get(t.name, {})))
+
+        topics = []
+        for t in source.topics:
+            entry = {
+                "topic": t.name,
+                "type": type_name(t.msgtype),
+                "count": scan.messages.get(t.name, t.count if t.count is not None else 0),
+            }
+            role = _role(t)
+            if t.problem:
+                entry.update(used_as="skipped", why=t.problem)
+            elif role == "readings":
+                if t in readings:
+                    entry.update(used_as="readings", readings=scan.readings.get(t.name, 0))
+                else:
+                    entry.update(used_as="skipped", why=NOT_SELECTED)
+            elif role in ("poses", "tf"):
+                if t.name == pose_name:
+                    entry.update(used_as="poses")
+                elif role == "tf" and any(s.source.get("x", "").startswith("tf ") for s in sensors) and still_on(t):
+                    entry.update(used_as="mounts")  # not the pose source, but its unchanging links place sensors
+                elif t not in pose_topics and t not in tf_topics:
+                    entry.update(used_as="skipped", why=NOT_SELECTED)
+                else:
+                    entry.update(used_as="skipped", why=why_not.get(t.name, f"pose source is {pose_name}"))
+            elif role == "mounts":
+                entry.update(used_as="mounts")
+            else:
+                entry.update(used_as="skipped", why=f"{type_name(t.msgtype)} is not a message type certgrid reads")
+            if scan.stamp_zero.get(t.name):
+                entry["stamp_zero"] = scan.stamp_zero[t.name]
+            if entry["used_as"] == "skipped" and entry["count"] and (role == "unused" or t.problem):
+                add_counts(skipped, {"messages of unused or undecodable types": entry["count"]})
+            topics.append(entry)
+
+        chunk_size = max(1, int(options.chunk_size))
+        per_msg = {
+            t.name: max(1, scan.readings.get(t.name, 0) // max(1, scan.messages.get(t.name, 1))) for t in readings
         }
-        role = _role(t)
-        if t.problem:
-            entry.update(used_as="skipped", why=t.problem)
-        elif role == "readings":
-            if t in readings:
-                entry.update(used_as="readings", readings=scan.readings.get(t.name, 0))
+        path = source.path
+
+        def chunks() -> Iterator[Readings]:
+            if not readings or not sensors:
+                return
+            if jumped and not drop:
+                yield from sorted_chunks(log_order, chunk_size)
             else:
-                entry.update(used_as="skipped", why=NOT_SELECTED)
-        elif role in ("poses", "tf"):
-            if t.name == pose_name:
-                entry.update(used_as="poses")
-            elif role == "tf" and any(s.source.get("x", "").startswith("tf ") for s in sensors) and still_on(t):
-                entry.update(used_as="mounts")  # not the pose source, but its unchanging links place sensors
-            elif t not in pose_topics and t not in tf_topics:
-                entry.update(used_as="skipped", why=NOT_SELECTED)
-            else:
-                entry.update(used_as="skipped", why=why_not.get(t.name, f"pose source is {pose_name}"))
-        elif role == "mounts":
-            entry.update(used_as="mounts")
-        else:
-            entry.update(used_as="skipped", why=f"{type_name(t.msgtype)} is not a message type certgrid reads")
-        if scan.stamp_zero.get(t.name):
-            entry["stamp_zero"] = scan.stamp_zero[t.name]
-        if entry["used_as"] == "skipped" and entry["count"] and (role == "unused" or t.problem):
-            add_counts(skipped, {"messages of unused or undecodable types": entry["count"]})
-        topics.append(entry)
+                yield from log_order()
 
-    chunk_size = max(1, int(options.chunk_size))
-    per_msg = {t.name: max(1, scan.readings.get(t.name, 0) // max(1, scan.messages.get(t.name, 1))) for t in readings}
-    path = source.path
+        def log_order() -> Iterator[Readings]:
+            """Chunks in log order, each sorted by time; after a clock jump back, the readings
+            earlier than their sensor's latest dropped if so asked."""
+            carry: list[Readings] = []
+            held = 0
+            latest: dict[tuple[str, str], float] = {}
+            stream = source.blocks(readings)
+            for batch in batches(stream, chunk_size, lambda b: per_msg[b.topic.name] * len(b)):
+                for topic, packed, log_ns in batch:
+                    d = decode_readings(path, topic, packed, log_ns)
+                    if drop:
+                        d = d.take(~d.after_jump(topic.name, latest))
+                    r = _readings_of(d, topic, index, lo, hi)
+                    if len(r):
+                        carry.append(r)
+                        held += len(r)
+                if held >= chunk_size:
+                    merged = _time_sorted(Readings.joined(carry))
+                    cuts = scan_cuts(merged.time, chunk_size)
+                    for a, b in zip(cuts[:-2], cuts[1:-1]):
+                        yield merged.take(slice(a, b))
+                    rest = merged.take(slice(cuts[-2], len(merged)))  # the last piece, scans whole, waits
+                    carry, held = [rest], len(rest)
+            if held:
+                yield _time_sorted(Readings.joined(carry))
 
-    def chunks() -> Iterator[Readings]:
-        if not readings or not sensors:
-            return
-        if jumped and not drop:
-            yield from sorted_chunks(log_order, chunk_size)
-        else:
-            yield from log_order()
+        return Log(
+            path=source.path,
+            format=fmt,
+            sensors=sensors,
+            poses=track,
+            chunks=chunks,
+            reading_count=int(counts[inside].sum()) - (jumped if drop else 0),
+            topics=topics,
+            skipped=skipped,
+            reordered=0 if drop else jumped,
+            pose_source=pose_desc,
+            frame=(chosen_pose.fixed or None) if chosen_pose else None,
+            reopen=windowed,
+        )
 
-    def log_order() -> Iterator[Readings]:
-        """Chunks in log order, each sorted by time; after a clock jump back, the readings
-        earlier than their sensor's latest dropped if so asked."""
-        carry: list[Readings] = []
-        held = 0
-        latest: dict[tuple[str, str], float] = {}
-        stream = source.blocks(readings)
-        for batch in batches(stream, chunk_size, lambda b: per_msg[b.topic.name] * len(b)):
-            for topic, packed, log_ns in batch:
-                d = decode_readings(path, topic, packed, log_ns)
-                if drop:
-                    d = d.take(~d.after_jump(topic.name, latest))
-                r = _readings_of(d, topic, index, lo, hi)
-                if len(r):
-                    carry.append(r)
-                    held += len(r)
-            if held >= chunk_size:
-                merged = _time_sorted(Readings.joined(carry))
-                cuts = scan_cuts(merged.time, chunk_size)
-                for a, b in zip(cuts[:-2], cuts[1:-1]):
-                    yield merged.take(slice(a, b))
-                rest = merged.take(slice(cuts[-2], len(merged)))  # the last piece, scans whole, waits
-                carry, held = [rest], len(rest)
-        if held:
-            yield _time_sorted(Readings.joined(carry))
-
-    return Log(
-        path=source.path,
-        format=fmt,
-        sensors=sensors,
-        poses=track,
-        chunks=chunks,
-        reading_count=int(counts[inside].sum()) - (jumped if drop else 0),
-        topics=topics,
-        skipped=skipped,
-        reordered=0 if drop else jumped,
-        pose_source=pose_desc,
-        frame=(chosen_pose.fixed or None) if chosen_pose else None,
-    )
+    return windowed(options)
