@@ -400,10 +400,24 @@ static int scan_segments(scan_ctx *cx, Py_ssize_t s) {
     return 0;
 }
 
+/* One cell's bayes update by v: acc = clip(acc + v, lo, hi); for a part of a log (low, high given) the
+ * sum unclamped and the part's clamp bounds clamped as the map would be. */
+static inline int64_t bayes_cell(double *acc, double *low, double *high, int64_t c, double v, double lo, double hi) {
+    if (low) {
+        acc[c] += v;
+        low[c] = np_clip(low[c] + v, lo, hi);
+        high[c] = np_clip(high[c] + v, lo, hi);
+    } else {
+        acc[c] = np_clip(acc[c] + v, lo, hi);
+    }
+    return 1;
+}
+
 /* One scan's bayes update, fused (its segments set up by scan_segments): its hit cells updated (each once),
  * then its rays walked and each cell neither hit nor yet freed in this scan updated as free.  The
  * order of the cells does not matter here: each is updated once, by its own value. */
-static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double vh, double vm, double lo, double hi) {
+static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double *low, double *high, double vh, double vm,
+                          double lo, double hi) {
     int64_t a = cx->starts[s], b = cx->starts[s + 1], pairs = 0;
     uint32_t hs = cx->stamp0 + 2 * (uint32_t)s + 1, fs = hs + 1;
     uint32_t *stamp = cx->stamp;
@@ -412,7 +426,7 @@ static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double vh, do
         const seg_t *sg = &segs[i - a];
         if (!(sg->ok > 0 && sg->end_inside && cx->occupied[i])) continue;
         int64_t c = seg_last(sg);
-        if (stamp[c] != hs) stamp[c] = hs, acc[c] = np_clip(acc[c] + vh, lo, hi), pairs++;
+        if (stamp[c] != hs) stamp[c] = hs, pairs += bayes_cell(acc, low, high, c, vh, lo, hi);
     }
     for (int64_t i = a; i < b; i++) {
         const seg_t *sg = &segs[i - a];
@@ -426,9 +440,9 @@ static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double vh, do
             col += step;
             int64_t next = other * os + col, change = next - step;
             if ((uint32_t)(stamp[entry] - hs) >= 2u) /* neither hit nor freed yet in this scan */
-                stamp[entry] = fs, acc[entry] = np_clip(acc[entry] + vm, lo, hi), pairs++;
+                stamp[entry] = fs, pairs += bayes_cell(acc, low, high, entry, vm, lo, hi);
             if (change != entry && (uint32_t)(stamp[change] - hs) >= 2u)
-                stamp[change] = fs, acc[change] = np_clip(acc[change] + vm, lo, hi), pairs++;
+                stamp[change] = fs, pairs += bayes_cell(acc, low, high, change, vm, lo, hi);
             entry = next;
         }
     }
@@ -436,17 +450,19 @@ static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double vh, do
 }
 
 /* bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value,
- *       miss_value, lo, hi) -> pairs: each scan's hit cells get acc = clip(acc + hit_value, lo, hi),
+ *       miss_value, lo, hi[, low, high]) -> pairs: each scan's hit cells get acc = clip(acc + hit_value, lo, hi),
  *       its free cells acc = clip(acc + miss_value, lo, hi), per scan (the values are per scan:
- *       weight times log-odds); the number of cells updated. */
+ *       weight times log-odds); the number of cells updated.  With low and high (a part of a log):
+ *       acc += value, unclamped, and low, high = clip(low + value, lo, hi), clip(high + value, lo, hi). */
 static PyObject *bayes(PyObject *self, PyObject *args) {
     (void)self;
     scan_ctx cx = {0};
     grid_t g;
     buffers_t bs = {.n = 0};
     int64_t pairs = 0;
-    if (PyTuple_GET_SIZE(args) != 16) {
-        PyErr_SetString(PyExc_TypeError, "bayes takes 16 arguments");
+    Py_ssize_t nargs = PyTuple_GET_SIZE(args);
+    if (nargs != 16 && nargs != 18) {
+        PyErr_SetString(PyExc_TypeError, "bayes takes 16 or 18 arguments");
         return NULL;
     }
     if (!scan_args(args, 0, &cx, &g, &bs)) goto fail;
@@ -457,6 +473,12 @@ static PyObject *bayes(PyObject *self, PyObject *args) {
     const double *lo = vm ? get(&bs, PyTuple_GET_ITEM(args, 14), ns, 8, 0, "lo") : NULL;
     const double *hi = lo ? get(&bs, PyTuple_GET_ITEM(args, 15), ns, 8, 0, "hi") : NULL;
     if (!hi) goto fail;
+    double *low = NULL, *high = NULL;
+    if (nargs == 18) {
+        low = get(&bs, PyTuple_GET_ITEM(args, 16), cx.frame_size, 8, 1, "low");
+        high = low ? get(&bs, PyTuple_GET_ITEM(args, 17), cx.frame_size, 8, 1, "high") : NULL;
+        if (!high) goto fail;
+    }
     Py_ssize_t bad = -1;
     Py_BEGIN_ALLOW_THREADS /* no Python object is touched below: other threads may run */
     for (Py_ssize_t s = 0; s < ns; s++) {
@@ -464,7 +486,7 @@ static PyObject *bayes(PyObject *self, PyObject *args) {
             bad = s;
             break;
         }
-        pairs += bayes_scan(&cx, s, acc, vh[s], vm[s], lo[s], hi[s]);
+        pairs += bayes_scan(&cx, s, acc, low, high, vh[s], vm[s], lo[s], hi[s]);
     }
     Py_END_ALLOW_THREADS
     if (bad >= 0) {
@@ -486,8 +508,8 @@ static PyMethodDef methods[] = {
      "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0) -> (hit, hit_starts, free, "
      "free_starts)"},
     {"bayes", bayes, METH_VARARGS,
-     "bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value, miss_value, lo, hi) "
-     "-> cells updated"},
+     "bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value, miss_value, lo, hi"
+     "[, low, high]) -> cells updated"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -369,7 +369,7 @@ class Bayes(Calculus):
     def add_rays(self, beams, weight=None) -> None:
         """With the compiled kernel, the whole run in one call: each scan's rays walked, its cells
         kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass (a part of a
-        log: its clamp bounds clamped as the map would be, and its sum unclamped, one pass each)."""
+        log: its sum unclamped and its clamp bounds clamped as the map would be)."""
         starts, _ends, ex, ey = self.scans(beams)
         sensor = beams.sensor[starts]
         if not kernel.compiled() or self.spreads(sensor).any():
@@ -381,11 +381,9 @@ class Bayes(Calculus):
         rays = (beams.x, beams.y, ex, ey, beams.occupied, np.r_[starts, len(beams)])
         values = (w * table[:, 0], w * table[:, 1])
         lo, hi = table[:, 2], table[:, 3]
-        if self.composing:  # clip(clip(x + s, a, b) + v, lo, hi) = clip(x + s + v, clip(a + v), clip(b + v))
-            for bound in (self.low, self.high):
-                kernel.bayes_scans(self.frame, self.stamps(), bound, *rays, *values, lo, hi)
-            lo, hi = np.full(len(lo), -np.inf), np.full(len(hi), np.inf)
-        pairs = kernel.bayes_scans(self.frame, self.stamps(), self.acc, *rays, *values, lo, hi)
+        # a part: clip(clip(x + s, a, b) + v, lo, hi) = clip(x + s + v, clip(a + v), clip(b + v))
+        bounds = (self.low, self.high) if self.composing else None
+        pairs = kernel.bayes_scans(self.frame, self.stamps(), self.acc, *rays, *values, lo, hi, bounds)
         self.cell_updates += pairs
         self.footprint_cells += pairs
 

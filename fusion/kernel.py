@@ -121,12 +121,29 @@ def scans(frame, stamps: Stamps, x0, y0, x1, y1, occupied, starts) -> tuple[np.n
 
 
 def bayes_scans(
-    frame, stamps: Stamps, acc: np.ndarray, x0, y0, x1, y1, occupied, starts, hit_value, miss_value, lo, hi
+    frame,
+    stamps: Stamps,
+    acc: np.ndarray,
+    x0,
+    y0,
+    x1,
+    y1,
+    occupied,
+    starts,
+    hit_value,
+    miss_value,
+    lo,
+    hi,
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> int:
     """Each scan's update of the log-odds ``acc`` (float64, in place): its hit cells
     ``clip(acc + hit_value, lo, hi)``, its free cells ``clip(acc + miss_value, lo, hi)``, with
-    the scan's values (arrays, one a scan); the number of cells updated."""
-    if acc.dtype != np.float64 or not acc.flags.c_contiguous or acc.size != frame.size:
-        raise ValueError("acc must be the frame's contiguous float64 accumulator")
+    the scan's values (arrays, one a scan); the number of cells updated.  With ``bounds`` (a part
+    of a log: its clamp bounds ``(low, high)``), ``acc`` gets the values unclamped and each bound
+    ``clip(bound + value, lo, hi)``, in the same pass."""
+    arrays = (acc,) if bounds is None else (acc, *bounds)
+    if any(a.dtype != np.float64 or not a.flags.c_contiguous or a.size != frame.size for a in arrays):
+        raise ValueError("acc (and bounds) must be the frame's contiguous float64 accumulators")
     values = tuple(_f64(v) for v in (hit_value, miss_value, lo, hi))
-    return _raykernel.bayes(*_scan_args(frame, stamps, x0, y0, x1, y1, occupied, starts), acc, *values)
+    extra = () if bounds is None else tuple(bounds)
+    return _raykernel.bayes(*_scan_args(frame, stamps, x0, y0, x1, y1, occupied, starts), acc, *values, *extra)

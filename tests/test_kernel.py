@@ -91,6 +91,16 @@ def test_simulated_laser_both_ways(laser_log, method):
 
 
 @needs_compiled
+@pytest.mark.parametrize("method", ("bayes", "borenstein"))
+def test_parts_both_ways(laser_log, method):
+    """A part of a log keeps its clamp bounds (bayes in one fused pass with the compiled kernel)."""
+    numpy_map, compiled = both_ways(laser_log, method, parts=3)
+    assert numpy_map.info["engine"]["parts"] == 3 and compiled.info["kernel"] == "compiled"
+    for name in ("occupancy", "observed"):
+        assert np.array_equal(getattr(numpy_map, name), getattr(compiled, name)), name
+
+
+@needs_compiled
 @pytest.mark.parametrize("method", ("bayes", "dempster"))
 def test_decay_weights_both_ways(laser_log, method):
     assert_same_map(*both_ways(laser_log, method, decay=0.05))
