@@ -402,10 +402,55 @@ def parse_line(where: str, tokens: list[str]):
     raise ValueError(f.key)
 
 
-def _parsed(path: str, keys: tuple[str, ...] = KNOWN) -> Iterator[tuple[int, str, object]]:
+class _OdomLines:
+    """ODOM lines held as text and parsed together (a log holds many: 16 for each laser line of
+    the Intel log), with the checks :func:`_odom` makes; a line that fails them is parsed alone
+    for the one-line error naming it."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.numbers = array("q")
+        self.texts: list[str] = []
+
+    def add(self, n: int, text: str) -> None:
+        self.numbers.append(n)
+        self.texts.append(text)
+
+    def poses(self) -> list[tuple[float, float, float, float]]:
+        """``(time, x, y, theta)`` of every line, in file order."""
+        if not self.texts:
+            return []
+        tokens = " ".join(self.texts).split()
+        columns = None
+        if len(tokens) == 10 * len(self.texts):  # ODOM x y theta tv rv accel time host logger_time
+            table = np.array(tokens, dtype=object).reshape(-1, 10)
+            try:
+                columns = table[:, [7, 1, 2, 3]].astype(np.float64)
+            except ValueError:
+                columns = None
+        if columns is not None:
+            t, x, y, th = columns.T
+            good = (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD) & (np.abs(th) < MAX_ANGLE)
+            good &= np.abs(t) <= MAX_TIME  # NaN fails every test
+            if good.all():
+                return list(map(tuple, columns.tolist()))
+        out = []
+        for n, text in zip(self.numbers, self.texts):  # a line the bulk parse could not take: its own error
+            line = parse_line(f"{self.path}: line {n}", text.split())
+            out.append((line.time, *line.pose))
+        return out
+
+
+def _parsed(
+    path: str, keys: tuple[str, ...] = KNOWN, odom: _OdomLines | None = None
+) -> Iterator[tuple[int, str, object]]:
     """``(line number, keyword, parsed)``; parsed is None for skipped lines and for known
-    lines whose keyword is not in ``keys`` (not parsed: the first pass checked them)."""
+    lines whose keyword is not in ``keys`` (not parsed: the first pass checked them).  With
+    ``odom``, the ODOM lines go to it as text, not through here."""
     for n, text in _lines(path):
+        if odom is not None and text.startswith("ODOM") and text[4:5].isspace():
+            odom.add(n, text)
+            continue
         if text.startswith("#"):  # comments are counted, never split
             yield n, "#", None
             continue
@@ -522,7 +567,8 @@ class _Scan:
         self.dropped: dict[str, int] = {}
         self.kept: _Kept | None = _Kept()  # the reading lines (_reading), while under KEEP_BYTES
         kept_bytes = 0
-        for n, key, line in _parsed(path):
+        odom = _OdomLines(path)
+        for n, key, line in _parsed(path, odom=odom):
             self.counts[key] = self.counts.get(key, 0) + 1
             self.first_line.setdefault(key, n)
             if line is None:
@@ -541,14 +587,18 @@ class _Scan:
                     kept_bytes += self.kept.add(reading)
                     if kept_bytes > KEEP_BYTES:
                         self.kept = None
-            elif isinstance(line, OdomLine):
-                self.poses["ODOM"].append((line.time, *line.pose))
             else:
                 name, value = line[1], line[2]
                 if name in self.params and value != self.params[name]:
                     history = self.param_conflicts.setdefault(name, [(self.param_lines[name], self.params[name])])
                     history.append((n, value))
                 self.params[name], self.param_lines[name] = value, n
+        if odom.texts:
+            self.counts["ODOM"] = len(odom.texts)
+            self.first_line["ODOM"] = odom.numbers[0]
+            self.poses["ODOM"] = odom.poses()
+            t, x, y, th = self.poses["ODOM"][0]
+            self.first["ODOM"] = OdomLine(t, (x, y, th))
 
 
 #: Ranges at or beyond this many metres are a SICK scanner's "no return" codes (80, 80.99, 81.83,
