@@ -18,15 +18,16 @@ occupied reference cell inside its lobe; comparing it with the measured range gi
 - for lasers, OctoMap's inverse model: ``p_hit``, how often a beam's end cell is occupied, and
   ``p_miss``, how often a cell it crosses is.
 
-These set the model parameters of ``bayes``: ``e_hit``/``e_miss`` of the wedge model
-([Moravec88] eq 26-28); the half-angle of every cone sensor, ``delta_r`` (2 sigma at the median
-range) and the visibility radius ``rho_v`` of the quadratic model ([Ivanjko09] eq 1, 2, 7-10);
-``p_hit``/``p_miss`` for lasers.  With a truth map, the quadratic model's ``p_o``, ``p_e``,
-``rho_v`` and ``delta_r`` are then chosen by the map's AUC against the truth (coordinate ascent
-over a grid of values, the fitted and the given values among them), so the fit can only keep or
-raise it.  Without one, Moravec's iteration: build, fit to the map, rebuild, until the fitted
-values stop changing; a map cannot say how strong its own evidence should be, so there
-``p_o``/``p_e`` keep their given values.
+With a truth map, the values of ``bayes`` are then chosen by the maps they build: the
+quadratic model's ``p_o``, ``p_e``, ``rho_v``, ``delta_r`` and the sonars' half-angle ([Ivanjko09]
+eq 1, 2, 7-10), the wedge's ``e_hit``/``e_miss`` ([Moravec88] eq 26-28), the lasers' ``p_hit``/
+``p_miss``: coordinate ascent on the AUC against the truth from the given values, over grids that
+hold the fitted and the given values, among values whose F1 is no lower than the given values'.
+The written config never scores lower than the given one.  The fitted rates are measurements;
+as log-odds evidence they would count each cell once per reading crossing it, which is why the
+maps choose.  Without a truth, Moravec's iteration: build with the wedge model, fit ``e_hit`` and
+``e_miss`` to the map, rebuild, until they stop changing; a map cannot say how wide the lobe or
+how strong the evidence that drew it was, so nothing else is learnt.
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ ANGLE_STEP_DEG = 0.5
 MAX_HALF_ANGLE_DEG = 30.0
 #: Readings fitted per sensor kind at most (evenly spread over the logs): enough for rates of 1e-4.
 MAX_FIT_READINGS = 50_000
+#: Rays cast in one call at most (their marching arrays grow with this times the steps of the reach).
+CAST_RAYS = 20_000
 #: An explained reading lies within this many sigmas of its expected range (and within a cell).
 TOLERANCE_SIGMAS = 3.0
 #: The quadratic model's values tried against a truth map.
@@ -118,6 +121,7 @@ class Calibration:
     fits: tuple[SensorFit, ...]
     sensor_values: dict  # sensor name -> {key: value} written to [sensors.NAME]
     method_values: dict  # key -> value written to [method.bayes]
+    given: dict  # key -> the value before calibration (half_angle_deg: every sonar's)
     auc_before: float | None
     auc_after: float | None
     f1_before: float | None
@@ -147,10 +151,13 @@ def nearest_walls(reference: Map, beams: Beams, reach: np.ndarray, max_steps: in
     n = len(beams)
     offsets = np.radians(np.arange(-max_steps, max_steps + 1) * ANGLE_STEP_DEG)
     fan = len(offsets)
-    angle = (beams.yaw[:, None] + offsets[None, :]).ravel()
-    dist = cast_rays(
-        reference, np.repeat(beams.x, fan), np.repeat(beams.y, fan), angle, float(reach.max(initial=0.0))
-    ).reshape(n, fan)
+    dist = np.empty((n, fan))
+    block = max(1, CAST_RAYS // fan)  # the rays cast together: bounded memory, whatever the log
+    for a in range(0, n, block):
+        b = min(n, a + block)
+        angle = (beams.yaw[a:b, None] + offsets[None, :]).ravel()
+        x, y = np.repeat(beams.x[a:b], fan), np.repeat(beams.y[a:b], fan)
+        dist[a:b] = cast_rays(reference, x, y, angle, float(reach[a:b].max(initial=0.0))).reshape(b - a, fan)
     dist[dist > reach[:, None]] = np.inf
     out = np.empty((n, max_steps + 1))
     out[:, 0] = dist[:, max_steps]
@@ -216,14 +223,19 @@ def _laser_rates(reference: Map, beams: Beams, measured: np.ndarray, echo: np.nd
     ex, ey = beams.x[echo] + c[echo] * end, beams.y[echo] + s[echo] * end
     hits = _occupied_at(reference, walls, ex, ey)
     steps = np.maximum((measured - reference.resolution) / half, 0).astype(np.int64)
-    k = np.arange(int(steps.max(initial=0)))
-    along = k[None, :] < steps[:, None]
-    t = (k[None, :] + 0.5) * half
-    crossed = _occupied_at(
-        reference, walls, (beams.x[:, None] + c[:, None] * t)[along], (beams.y[:, None] + s[:, None] * t)[along]
-    )
+    crossed = samples = 0
+    block = max(1, CAST_RAYS * 8 // max(1, int(steps.max(initial=1))))  # bounded memory
+    for a in range(0, len(steps), block):
+        n = steps[a : a + block]
+        k = np.arange(int(n.max(initial=0)))
+        along = k[None, :] < n[:, None]
+        t = (k[None, :] + 0.5) * half
+        x = beams.x[a : a + block, None] + c[a : a + block, None] * t
+        y = beams.y[a : a + block, None] + s[a : a + block, None] * t
+        crossed += int(_occupied_at(reference, walls, x[along], y[along]).sum())
+        samples += int(along.sum())
     p_hit = float(hits.mean()) if len(hits) else P_HIT_BOUNDS[1]
-    p_miss = float(crossed.mean()) if len(crossed) else P_MISS_BOUNDS[0]
+    p_miss = crossed / samples if samples else P_MISS_BOUNDS[0]
     return float(np.clip(p_hit, *P_HIT_BOUNDS)), float(np.clip(p_miss, *P_MISS_BOUNDS))
 
 
@@ -250,7 +262,7 @@ def fit_sensor(
     walls = nearest_walls(reference, beams, max_range, steps)
     cell = reference.resolution
     given = np.degrees([s.half_angle for s in sensors if s.kind == kind]) if cone else np.zeros(1)
-    given_step = int(round(float(np.median(given)) / ANGLE_STEP_DEG)) if cone else 0
+    given_step = int(round(float(np.median(given)) / ANGLE_STEP_DEG)) if cone else 0  # the nearest tried
     noise = _noise(walls[:, min(given_step, steps)], measured, echo, cell, noise_guess)
     best = given_step
     for _ in range(3):  # half-angle and noise, each given the other
@@ -273,7 +285,7 @@ def fit_sensor(
         sensors=tuple(sorted({sensors[i].name for i in np.unique(beams.sensor).tolist()})),
         readings=len(beams),
         half_angle_deg=best * ANGLE_STEP_DEG if cone else None,
-        given_half_angle_deg=float(np.median(given)) if cone else None,
+        given_half_angle_deg=round(float(np.median(given)), 3) if cone else None,
         noise=noise,
         e_hit=float(np.clip(out.short.mean(), *RATE_BOUNDS)),
         e_miss=float(np.clip(out.long[has_wall].mean() if has_wall.any() else 0.0, *RATE_BOUNDS)),
@@ -332,40 +344,59 @@ def _joined(parts: list[Beams]) -> Beams:
 
 # --- model parameters -------------------------------------------------------------------------
 
+#: The laser values tried against a truth map (OctoMap's inverse model).
+P_HIT_GRID = tuple(round(0.55 + 0.05 * k, 2) for k in range(9))  # 0.55 .. 0.95
+P_MISS_GRID = tuple(round(0.05 + 0.05 * k, 2) for k in range(8))  # 0.05 .. 0.40
+#: The wedge's rates tried against a truth map, beside the fitted ones.
+RATE_GRID = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3)
+#: Against a truth, fewer readings than this within the noise of its walls: not a map of the place.
+MIN_EXPLAINED = 0.5
+#: Keys that set every sonar's ``[sensors.NAME]`` table rather than ``[method.bayes]``.
+LOBE = "half_angle_deg"
 
-def _values(
-    fits: list[SensorFit], sensors: list[Sensor], model: str, resolution: float, truth: bool = True
-) -> tuple[dict, dict]:
-    """The fitted values as ``[sensors.NAME]`` keys and ``[method.bayes]`` keys (without a
-    ``truth``, a map cannot measure the lobe that drew it: only the wedge's rates and the lasers')."""
-    per_sensor: dict[str, dict] = {}
-    method: dict = {}
+
+def _given(config, model: str) -> dict:
+    """The bayes values the config gives, the defaults for ``model`` where it gives none."""
+    from certgrid.fusion import METHODS
+    from certgrid.fusion.types import resolve_params
+
+    return resolve_params(METHODS["bayes"].params, config.methods.get("bayes", {}), "config", model=model)
+
+
+def _choices(fits: list[SensorFit], given: dict, model: str, resolution: float) -> tuple[dict, dict]:
+    """(start, choices): the given values of every key a fit can move, and the values tried for
+    each against a truth (the fitted and the given among them)."""
+    start: dict = {}
+    choices: dict = {}
     for f in fits:
-        if f.kind in CONE_KINDS and not truth:
-            if f.kind == "sonar" and model == "wedge":
-                method.update(model="wedge", e_hit=round(f.e_hit, 4), e_miss=round(f.e_miss, 4))
-        elif f.kind in CONE_KINDS:
-            for s in sensors:
-                if s.kind == f.kind:
-                    per_sensor[s.name] = {"half_angle_deg": f.half_angle_deg}
-            if f.kind != "sonar":
-                continue
-            if model == "wedge":
-                method.update(model="wedge", e_hit=round(f.e_hit, 4), e_miss=round(f.e_miss, 4))
-            else:
-                delta_r = max(2 * f.noise * f.median_range, resolution)
-                method.update(model="quadratic", delta_r=round(delta_r, 4), rho_v=round(f.rho_v, 3))
-        else:
-            method.update(p_hit=round(f.p_hit, 4), p_miss=round(f.p_miss, 4))
-    return per_sensor, method
+        if f.kind == "sonar" and model == "wedge":
+            start.update(model="wedge", e_hit=given["e_hit"], e_miss=given["e_miss"])
+            choices["e_hit"] = (round(f.e_hit, 4), given["e_hit"], *RATE_GRID)
+            choices["e_miss"] = (round(f.e_miss, 4), given["e_miss"], *RATE_GRID)
+        elif f.kind == "sonar":
+            delta_r = round(max(2 * f.noise * f.median_range, resolution), 4)
+            start.update({LOBE: f.given_half_angle_deg}, model="quadratic")
+            start.update({k: given[k] for k in ("p_o", "p_e", "rho_v", "delta_r")})
+            choices[LOBE] = (f.half_angle_deg, f.given_half_angle_deg)
+            choices.update(p_o=P_O_GRID, p_e=P_E_GRID, rho_v=(round(f.rho_v, 3), given["rho_v"]))
+            choices["delta_r"] = (delta_r, given["delta_r"])
+        elif f.kind not in CONE_KINDS:
+            start.update(p_hit=given["p_hit"], p_miss=given["p_miss"])
+            choices.update(p_hit=(*P_HIT_GRID, given["p_hit"]), p_miss=(*P_MISS_GRID, given["p_miss"]))
+    return start, choices
 
 
-def _sets(per_sensor: dict, method: dict) -> tuple[str, ...]:
+def _split(values: dict, sensors: list[Sensor]) -> tuple[dict, dict]:
+    """``values`` as ``[sensors.NAME]`` tables (the lobe, for every sonar) and ``[method.bayes]`` keys."""
+    per_sensor = {s.name: {LOBE: values[LOBE]} for s in sensors if s.kind == "sonar"} if LOBE in values else {}
+    return per_sensor, {k: v for k, v in values.items() if k != LOBE}
+
+
+def _sets(values: dict, sensors: list[Sensor]) -> tuple[str, ...]:
     """The values as ``--set`` assignments."""
+    per_sensor, method = _split(values, sensors)
     out = [f"sensors.{toml_key(n)}.{k}={v!r}" for n, kv in per_sensor.items() for k, v in kv.items()]
-    out += [
-        f"method.bayes.{k}={v!r}" if not isinstance(v, str) else f'method.bayes.{k}="{v}"' for k, v in method.items()
-    ]
+    out += [f'method.bayes.{k}="{v}"' if isinstance(v, str) else f"method.bayes.{k}={v!r}" for k, v in method.items()]
     return tuple(out)
 
 
@@ -382,57 +413,61 @@ def _scores(maps: list[Map], truth: Map) -> tuple[float, float]:
     return float(np.mean(auc)) if auc else math.nan, float(np.mean(f1)) if f1 else 0.0
 
 
-def _ascend(logs, options, truth: Map, fits, sensors, method: dict, given: dict) -> tuple[dict, dict, tuple]:
-    """The quadratic model's p_o, p_e, rho_v, delta_r and the sonars' half-angle by coordinate
-    ascent on the AUC against the truth, from the given values (so it never falls), among values
-    whose F1 at the build's thresholds is no lower than the given values' (the AUC ranks cells
-    whatever the threshold, and alone favours a weak p_o that leaves almost no cell occupied).  The
-    half-angle is the fitted or the given one: the lobe that explains the readings need not be
-    the one the model maps best with."""
-    sonar = next(f for f in fits if f.kind == "sonar")
-    start = {
-        "p_o": given.get("p_o", 0.7),
-        "p_e": given.get("p_e", 0.3),
-        "rho_v": given.get("rho_v", 1.2),
-        "delta_r": given.get("delta_r", 0.1),
-        "half_angle_deg": sonar.given_half_angle_deg,
-    }
-    choices = {
-        "half_angle_deg": (sonar.half_angle_deg, sonar.given_half_angle_deg),
-        "p_o": P_O_GRID,
-        "p_e": P_E_GRID,
-        "rho_v": (method["rho_v"], start["rho_v"]),
-        "delta_r": (method["delta_r"], start["delta_r"]),
-    }
-    cache: dict = {}
-
-    def split(values: dict) -> tuple[dict, dict]:
-        lobe = {s.name: {"half_angle_deg": values["half_angle_deg"]} for s in sensors if s.kind == "sonar"}
-        return lobe, dict(method, **{k: v for k, v in values.items() if k != "half_angle_deg"})
-
-    def score(values: dict) -> float:
-        key = tuple(sorted(values.items()))
-        if key not in cache:
-            cache[key] = _scores(_maps(logs, options, _sets(*split(values))), truth)
-        auc, f1 = cache[key]
-        return auc if f1 >= floor else -math.inf
-
-    floor = -math.inf
-    floor = _scores(_maps(logs, options, _sets(*split(start))), truth)[1] - 1e-9
+def _ascend(score, start: dict, choices: dict) -> dict:
+    """Coordinate ascent of ``score(values)`` from ``start`` over ``choices`` (two sweeps at
+    most): the best values met, ``start`` if none beats it."""
     best, top = start, score(start)
     for _ in range(2):
         moved = False
         for name, grid in choices.items():
             for value in dict.fromkeys(grid):
                 trial = dict(best, **{name: value})
-                if trial["p_e"] >= trial["p_o"]:
+                if trial.get("p_e", 0.0) >= trial.get("p_o", 1.0):
                     continue
                 if (s := score(trial)) > top + 1e-9:
                     best, top, moved = trial, s, True
         if not moved:
             break
-    lobe, chosen = split(best)
-    return lobe, chosen, cache[tuple(sorted(best.items()))]
+    return best
+
+
+def _against_truth(logs, options, truth: Map, start: dict, choices: dict, sensors) -> tuple[dict, tuple, tuple]:
+    """The values with the highest AUC against the truth among those whose F1 is no lower than
+    the given values' (the AUC ranks cells whatever the threshold, and alone favours weak hits
+    that leave almost no cell occupied); their scores and the given values' scores."""
+    cache: dict = {}
+
+    def scores(values: dict) -> tuple[float, float]:
+        key = tuple(sorted(values.items()))
+        if key not in cache:
+            cache[key] = _scores(_maps(logs, options, _sets(values, sensors)), truth)
+        return cache[key]
+
+    before = scores(start)
+    if not math.isfinite(before[0]):
+        raise InputError(truth.path, "the maps of the logs share no known cell with it: is it a map of this place?")
+    best = _ascend(lambda v: scores(v)[0] if scores(v)[1] >= before[1] - 1e-9 else -math.inf, start, choices)
+    return best, scores(best), before
+
+
+def _check_truth(truth: Map, fits: list[SensorFit], resolution: float) -> None:
+    """A truth the readings fit: on the map's lattice (a whole fraction of its cells), and near
+    the walls most readings report."""
+    ratio = resolution / truth.resolution
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        raise InputError(
+            truth.path,
+            f"its {truth.resolution:g} m cells do not divide the map's {resolution:g} m: build at a multiple of "
+            f"{truth.resolution:g} m (resolution)",
+            params=("resolution",),
+        )
+    for f in fits:
+        if f.explained < MIN_EXPLAINED:
+            raise InputError(
+                truth.path,
+                f"only {100 * f.explained:.0f} % of the {f.kind} readings lie near its walls: "
+                "is it a map of this place, in the log's frame?",
+            )
 
 
 def calibrate(
@@ -449,7 +484,8 @@ def calibrate(
     logs : sequence of path
         Logs of one robot (the first log's config is the one calibrated).
     truth : Map or path, optional
-        A map of the place (map_server or NPZ); without it, Moravec's self-consistent iteration.
+        A map of the place (map_server or NPZ); without it, Moravec's self-consistent iteration
+        of the wedge model's rates (``model="wedge"`` only).
     options : BuildOptions
         How the logs are read and built (config, resolution, max range ...); the method is bayes.
     model : {"quadratic", "wedge"}
@@ -458,10 +494,18 @@ def calibrate(
     Returns
     -------
     Calibration
-        The fits, the values, the AUC before and after (with a truth) and the config text.
+        The fits, the values given and written, the AUC and F1 before and after (with a truth)
+        and the config text.
     """
     if model not in MODELS:
         raise InputError("model", f"unknown sonar model '{model}' (models: {', '.join(MODELS)})", params=("model",))
+    if truth is None and model != "wedge":
+        raise InputError(
+            "model",
+            "without a truth map only the wedge model's error rates are learnt (a map cannot measure "
+            "the lobe or the evidence that drew it): give truth=MAP, or model='wedge'",
+            params=("truth", "model"),
+        )
     logs = [os.fspath(p) for p in logs]
     if not logs:
         raise InputError("logs", "no log to calibrate from", params=("logs",))
@@ -469,40 +513,38 @@ def calibrate(
     sensors, pooled, config = _readings(logs, options)
     if not pooled:
         raise InputError(logs[0], "holds no readings a map would use: nothing to calibrate")
+    if truth is None and "sonar" not in pooled:
+        raise InputError(logs[0], "holds no sonar readings: without a truth map only a sonar wedge is learnt")
     resolution = options.resolution or config.resolution
-    given = dict(config.methods.get("bayes", {}))
+    given = _given(config, model)
     iterations: list[dict] = []
-    auc_before = auc_after = f1_before = f1_after = None
+    scores_before = scores_after = (None, None)
     truth_map = as_map(truth).classified() if truth is not None else None
     if truth_map is not None:
         fits = [fit_sensor(truth_map, beams, sensors, kind) for kind, beams in sorted(pooled.items())]
-        per_sensor, method = _values(fits, sensors, model, resolution)
-        before = _scores(_maps(logs, options, ()), truth_map)
-        if method.get("model") == "quadratic":
-            lobe, method, after = _ascend(logs, options, truth_map, fits, sensors, method, given)
-            per_sensor.update(lobe)
-        else:
-            after = _scores(_maps(logs, options, _sets(per_sensor, method)), truth_map)
-        (auc_before, f1_before), (auc_after, f1_after) = before, after
+        _check_truth(truth_map, fits, resolution)
+        start, choices = _choices(fits, given, model, resolution)
+        values, scores_after, scores_before = _against_truth(logs, options, truth_map, start, choices, sensors)
         iterations.append(_iteration(fits))
     else:
-        sets: tuple[str, ...] = ()
-        fits = []
+        start = {"model": "wedge", "e_hit": given["e_hit"], "e_miss": given["e_miss"]}
+        values, fits = start, []
         for _ in range(MAX_ITERATIONS):
-            reference = _merged(_maps(logs, options, sets))
-            new = [fit_sensor(reference, beams, sensors, kind, lobe=False) for kind, beams in sorted(pooled.items())]
+            reference = _merged(_maps(logs, options, _sets(values, sensors)))
+            new = [fit_sensor(reference, pooled["sonar"], sensors, "sonar", lobe=False)]
             iterations.append(_iteration(new))
             steady = fits and _steady(fits, new)
             fits = new
-            per_sensor, method = _values(fits, sensors, model, resolution, truth=False)
-            sets = _sets(per_sensor, method)
+            values = {"model": "wedge", "e_hit": round(new[0].e_hit, 4), "e_miss": round(new[0].e_miss, 4)}
             if steady:
                 break
+    per_sensor, method = _split(values, sensors)
     data = copy.deepcopy(config.data)
-    for name, values in per_sensor.items():
-        data.setdefault("sensors", {}).setdefault(name, {}).update(values)
+    for name, table in per_sensor.items():
+        data.setdefault("sensors", {}).setdefault(name, {}).update(table)
     data.setdefault("method", {}).setdefault("bayes", {}).update(method)
-    header = _header(logs, truth_map, fits, (auc_before, auc_after, f1_before, f1_after), len(iterations))
+    changes = {k: (start.get(k), v) for k, v in values.items()}
+    header = _header(logs, truth_map, fits, changes, scores_before, scores_after, len(iterations))
     return Calibration(
         reference="truth" if truth_map is not None else "self",
         truth=None if truth_map is None else truth_map.path,
@@ -511,10 +553,11 @@ def calibrate(
         fits=tuple(fits),
         sensor_values=per_sensor,
         method_values=method,
-        auc_before=auc_before,
-        auc_after=auc_after,
-        f1_before=f1_before,
-        f1_after=f1_after,
+        given={k: start.get(k) for k in values},
+        auc_before=scores_before[0],
+        auc_after=scores_after[0],
+        f1_before=scores_before[1],
+        f1_after=scores_after[1],
         iterations=tuple(iterations),
         config_text=dump_config(data, header),
     )
@@ -543,20 +586,28 @@ def _steady(old: list[SensorFit], new: list[SensorFit]) -> bool:
     return True
 
 
-def _header(logs, truth, fits, scores, iterations: int) -> str:
+def _header(logs, truth, fits, changes: dict, before: tuple, after: tuple, iterations: int) -> str:
+    """What the fit found and what it wrote, as the config's first comment lines."""
     lines = [f"certgrid calibrate: {', '.join(os.path.basename(p) for p in logs)}"]
     lines.append(
-        f"against {os.path.basename(truth.path)}" if truth is not None else f"self-consistent, {iterations} iterations"
+        f"against {os.path.basename(truth.path)}"
+        if truth is not None
+        else f"by Moravec's iteration, {iterations} iterations"
     )
     for f in fits:
-        angle = f", half-angle {f.half_angle_deg:g} deg" if f.half_angle_deg is not None else ""
+        sample = "" if f.readings < MAX_FIT_READINGS else " (an even sample)"
+        lobe = f", lobe half-angle {f.half_angle_deg:g} deg" if f.half_angle_deg is not None and truth else ""
         lines.append(
-            f"{f.kind}: {f.readings} readings{angle}, noise {f.noise:.4f} of the range, e_hit {f.e_hit:.4f}, "
-            f"e_miss {f.e_miss:.4f}, outliers {f.outlier_rate:.4f}, explained {f.explained:.3f} "
-            f"(given: {f.explained_before:.3f})"
+            f"{f.kind}: {f.readings} readings{sample}{lobe}, range noise {100 * f.noise:.2f} % of the range, "
+            f"{100 * f.explained:.1f} % near a wall, e_hit {f.e_hit:.4f}, e_miss {f.e_miss:.4f}"
         )
-    if scores[0] is not None:
+    for key, (old, new) in changes.items():
+        where = f"sensors.*.{key}" if key == LOBE else f"method.bayes.{key}"
+        lines.append(f"{where}: {old!r} -> {new!r}" if old != new else f"{where}: {new!r} (unchanged)")
+    if before[0] is not None:
         lines.append(
-            "against the truth, given -> calibrated: AUC {:.4f} -> {:.4f}, F1 {:.4f} -> {:.4f}".format(*scores)
+            "against the truth: AUC {:.4f} -> {:.4f}, F1 {:.4f} -> {:.4f}".format(
+                *before[:1], after[0], before[1], after[1]
+            )
         )
     return "\n".join(lines)

@@ -64,8 +64,9 @@ def test_truth_recovers_the_simulated_lobe_noise_and_outlier_rate(narrow_log):
     # a phantom is an outlier landing short of the wall, a miss one landing past it: together
     # about the outlier rate
     assert 0.05 < fit.e_hit < 0.1 and 0.8 * 0.1 < fit.e_hit + fit.e_miss < 1.2 * 0.1
-    assert c.method_values == {"model": "wedge", "e_hit": round(fit.e_hit, 4), "e_miss": round(fit.e_miss, 4)}
-    assert c.auc_after > c.auc_before  # the wedge model with the learned rates, against the quadratic
+    # the rates the maps choose: never a lower AUC, nor a lower F1, than the given wedge's
+    assert c.method_values["model"] == "wedge" and c.given["e_hit"] == 0.05
+    assert c.auc_after >= c.auc_before and c.f1_after >= c.f1_before
 
 
 def test_moravecs_iteration_learns_e_hit_without_the_truth(narrow_log):
@@ -87,9 +88,10 @@ def test_calibrating_the_sample_corridor_raises_its_auc(tmp_path):
 
 def test_the_written_config_builds_the_map_calibrate_scored(tmp_path, run):
     out = tmp_path / "robot.toml"
-    result = run("calibrate", SAMPLE / "corridor.csv", "--truth", WORLD, "-o", out, "--json")
+    result = run("calibrate", SAMPLE / "corridor.csv", "--truth", WORLD, "-o", out, "--json", "-q")
     assert result.exit_code == 0, result.output
     doc = json.loads(result.output)
+    assert doc["schema"] == 1 and doc["given"]["p_o"] == 0.7
     values = doc["method_values"]
     assert load_config(str(out)).methods["bayes"] == values
     m = build_log(str(SAMPLE / "corridor.csv"), BuildOptions(config_path=str(out)))
@@ -121,8 +123,43 @@ def test_laser_hit_and_miss_probabilities_follow_the_outliers(tmp_path, run):
     assert noisy_hit < clean_hit - 0.1 and noisy_miss > clean_miss
 
 
+def test_the_summary_says_each_value_given_and_written(tmp_path, run):
+    result = run("calibrate", SAMPLE / "corridor.csv", "--truth", WORLD, "-o", tmp_path / "c.toml")
+    assert result.exit_code == 0
+    text = (tmp_path / "c.toml").read_text()
+    p_o = load_config(str(tmp_path / "c.toml")).methods["bayes"]["p_o"]
+    assert f"# method.bayes.p_o: 0.7 -> {p_o!r}" in text and f"method.bayes.p_o: 0.7 -> {p_o!r}" in result.output
+
+
+def test_a_truth_of_another_place_is_refused(tmp_path, run):
+    """A 2 m square room with no wall: the corridor's readings lie near none of its walls."""
+    write(tmp_path / "other.pgm", "P2\n40 40\n255\n" + "254 " * 1600 + "\n")
+    yaml = "image: other.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+    write(tmp_path / "other.yaml", yaml + "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    result = run("calibrate", SAMPLE / "corridor.csv", "--truth", tmp_path / "other.yaml", "-o", tmp_path / "c.toml")
+    one_line_error(result, "other.yaml", "is it a map of this place")
+    assert not (tmp_path / "c.toml").exists()
+
+
+def test_without_a_truth_only_the_wedge_is_learnt(tmp_path, run):
+    result = run("calibrate", SAMPLE / "corridor.csv", "-o", tmp_path / "c.toml")
+    assert result.exit_code == 2 and "--model wedge" in result.output
+    laser = tmp_path / "laser.csv"
+    args = [
+        "simulate",
+        WORLD,
+        "--config",
+        write(tmp_path / "laser.toml", LASER),
+        "--path",
+        SAMPLE / "corridor_path.csv",
+    ]
+    assert run(*args, "--laser-beams", "11", "-q", "-o", laser).exit_code == 0
+    one_line_error(run("calibrate", laser, "--model", "wedge", "-o", tmp_path / "c.toml"), "laser.csv", "no sonar")
+
+
 def test_errors_are_one_line(tmp_path, run):
-    one_line_error(run("calibrate", tmp_path / "missing.csv", "-o", tmp_path / "c.toml"), "missing.csv")
+    missing = run("calibrate", tmp_path / "missing.csv", "--truth", WORLD, "-o", tmp_path / "c.toml")
+    one_line_error(missing, "missing.csv")
     result = run("calibrate", SAMPLE / "corridor.csv", "--truth", tmp_path / "none.yaml", "-o", tmp_path / "c.toml")
     one_line_error(result, "none.yaml")
     assert not (tmp_path / "c.toml").exists()
