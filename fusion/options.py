@@ -237,8 +237,8 @@ def options_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
             return name, f"{value!r} must be a whole number from {low}" + (f" to {high}" if high < math.inf else ""), ()
     if o.footprint_radius is not None and o.footprint_radius > MAX_FOOTPRINT_M:
         return "footprint_radius", f"{o.footprint_radius:g} m is over {MAX_FOOTPRINT_M:g} m", ()
-    if o.footprint_radius is not None and o.fusion == "sensor":
-        return "footprint_radius", "goes into one grid: not with fusion='sensor'", ("fusion",)
+    if o.footprint_radius is not None and (o.fusion == "sensor" or o.frame == "robot"):
+        return "footprint_radius", "goes into one grid: not with fusion='sensor' or frame='robot'", ("fusion", "frame")
     if o.groups and o.fusion != "sensor":
         return "groups", "needs fusion='sensor'", ("fusion",)
     if o.scheduler and o.engine != "dask":

@@ -353,6 +353,12 @@ def build_robot_map(prepared, progress=None) -> MapResult:
             f"combines bands of readings, but {calculus.name} maps cannot be combined: {calculus.no_combining}",
             params=("frame",),
         )
+    if cfg.footprint_radius is not None or cfg.footprint is not None:
+        raise InputError(
+            cfg.footprint_where or prepared.config_path or "config",
+            "a robot footprint goes into one grid: not with frame='robot', whose bands are grids of their own",
+            params=("frame",),
+        )
     if not len(world.poses):
         return build_map(world, prepared.sensors, calculus, prepared.given)  # its own error: no poses
     drift = Drift.of(cfg)

@@ -72,6 +72,10 @@ MAX_RESOLUTION = 1e6
 #: cone's lobe arithmetic (``1 / half_angle`` in float32) would overflow.
 MIN_HALF_ANGLE_DEG = math.degrees(MIN_HALF_ANGLE)
 
+#: The most odometry drift a robot-centred map takes: metres of standard deviation per square-root
+#: metre driven, degrees per square-root full turn (past these, one metre blurs a map away).
+MAX_DRIFT_M = 10.0
+MAX_DRIFT_DEG = 360.0
 #: Where a value given in ``sets`` (not in the file) is said to come from.
 SETS = ParamName("sets")
 
@@ -390,7 +394,7 @@ def _polygon_problem(vertices) -> str | None:
     x, y = [float(v[0]) for v in vertices], [float(v[1]) for v in vertices]
     area = sum(x[k] * y[k - 1] - x[k - 1] * y[k] for k in range(len(x))) / 2
     if area == 0:
-        return "encloses no area (its vertices lie on one line)"
+        return "encloses no area (its vertices lie on one line, or its edges cross)"
     return None
 
 
@@ -515,10 +519,10 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
             if rob[key] < 0:
                 raise InputError(at("robot", key), f"'robot.{key}' must not be negative")
             setattr(cfg, key, float(rob[key]))
-    for key in ("drift_per_metre", "drift_deg_per_turn"):  # finite already (_typed)
+    for key, most in (("drift_per_metre", MAX_DRIFT_M), ("drift_deg_per_turn", MAX_DRIFT_DEG)):  # finite (_typed)
         if key in rob:
-            if rob[key] < 0:
-                raise InputError(at("robot", key), f"'robot.{key}' must not be negative")
+            if not 0 <= rob[key] <= most:
+                raise InputError(at("robot", key), f"'robot.{key}' = {rob[key]!r} must be from 0 to {most:g}")
             setattr(cfg, key, float(rob[key]))
     cfg.shared = rob.get("shared", False)
     for key in ("base_frame", "fixed_frame"):

@@ -240,15 +240,17 @@ def test_other_calculi_blur_their_own_layers(method):
 
 
 def test_bad_values_are_one_line_errors(run, tmp_path):
-    with pytest.raises(InputError, match="'robot.drift_per_metre' must not be negative"):
+    with pytest.raises(InputError, match="'robot.drift_per_metre' = -0.1 must be from 0 to 10"):
         build_log(str(CORRIDOR), BuildOptions(frame="robot", sets=("robot.drift_per_metre=-0.1",)))
+    with pytest.raises(InputError, match="'robot.drift_per_metre' = 1000000000.0 must be from 0 to 10"):
+        build_log(str(CORRIDOR), BuildOptions(frame="robot", sets=("robot.drift_per_metre=1e9",)))
     with pytest.raises(InputError, match="not one of world, robot"):
         BuildOptions(frame="robots")
     with pytest.raises(InputError, match="needs frame='robot'"):
         BuildOptions(window=10.0)
     out = tmp_path / "m"
     res = run("build", CORRIDOR, "--frame", "robot", "--set", "robot.drift_deg_per_turn=-1", "-o", out)
-    one_line_error(res, "robot.drift_deg_per_turn", "must not be negative")
+    one_line_error(res, "robot.drift_deg_per_turn", "must be from 0 to 360")
     res = run("build", CORRIDOR, "--frame", "robot", "--set", "robot.drift_per_metre='far'", "-o", out)
     one_line_error(res, "robot.drift_per_metre", "must be a number")
     res = run("build", CORRIDOR, "--frame", "robot", "-m", "tbf", "-o", out)
@@ -316,3 +318,13 @@ def test_log_odds_are_blurred_as_probabilities():
     expected = blur(p, 3.0, 0.5)
     np.testing.assert_allclose(out.layers["log_odds"], np.log(expected / (1 - expected)), atol=1e-9)
     assert abs(out.layers["log_odds"][20, 20]) < abs(blur(log_odds, 3.0)[20, 20])  # nearer "unknown"
+
+
+def test_a_robot_footprint_is_refused_not_dropped(run, tmp_path):
+    """The bands are grids of their own: a footprint would be counted in each, so it is refused."""
+    out = tmp_path / "m/"
+    res = run("build", CORRIDOR, "--frame", "robot", "--footprint-radius", "0.25", "-o", out)
+    assert res.exit_code == 2 and "--frame robot" in res.output
+    res = run("build", CORRIDOR, "--frame", "robot", "--set", "robot.footprint_radius=0.25", "-o", out)
+    one_line_error(res, "footprint goes into one grid", "--frame robot")
+    assert not out.exists()
