@@ -549,6 +549,33 @@ def _drop_mask(r: np.ndarray, skipped: dict) -> np.ndarray:
     return ~(nan | negative)
 
 
+class _RangeTally:
+    """The first pass's range counts, a batch of lines at a time (a numpy call a line would cost
+    more than the counting): the lasers' range histograms (:func:`_count_ranges`) and the NaN and
+    negative ranges of every reading line (:func:`_drop_mask`)."""
+
+    BATCH = 1 << 20  # ranges
+
+    def __init__(self, histogram: dict, dropped: dict):
+        self.histogram, self.dropped = histogram, dropped
+        self.pending: dict[tuple[str, bool], list[np.ndarray]] = {}
+        self.held = 0
+
+    def add(self, key: str, ranges: np.ndarray, laser: bool) -> None:
+        self.pending.setdefault((key, laser), []).append(ranges)
+        self.held += len(ranges)
+        if self.held >= self.BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        for (key, laser), parts in self.pending.items():
+            r = np.concatenate(parts)
+            _drop_mask(r, self.dropped)
+            if laser:
+                _count_ranges(self.histogram, key, r)
+        self.pending, self.held = {}, 0
+
+
 class _Scan:
     """Counts, poses, sensor geometry and validation, before any reading is streamed."""
 
@@ -568,6 +595,7 @@ class _Scan:
         self.kept: _Kept | None = _Kept()  # the reading lines (_reading), while under KEEP_BYTES
         kept_bytes = 0
         odom = _OdomLines(path)
+        tally = _RangeTally(self.histogram, self.dropped)
         for n, key, line in _parsed(path, odom=odom):
             self.counts[key] = self.counts.get(key, 0) + 1
             self.first_line.setdefault(key, n)
@@ -579,9 +607,9 @@ class _Scan:
                     self.poses[key].append((line.time, *line.laser_pose))
                     self.pose_lines[key].append(len(self.reading_times))
                     self.same_poses[key] &= line.laser_pose == line.robot_pose
-                    _count_ranges(self.histogram, key, line.ranges)
+                tally.add(key, line.ranges, isinstance(line, LaserLine))
                 reading = _reading(key, line)
-                valid = int(_drop_mask(reading[2], self.dropped).sum())
+                valid = int(np.count_nonzero(reading[2] >= 0))  # not NaN, not negative (inf: no return)
                 self.reading_times.append((line.time, key, valid))
                 if self.kept is not None:
                     kept_bytes += self.kept.add(reading)
@@ -593,6 +621,7 @@ class _Scan:
                     history = self.param_conflicts.setdefault(name, [(self.param_lines[name], self.params[name])])
                     history.append((n, value))
                 self.params[name], self.param_lines[name] = value, n
+        tally.flush()
         if odom.texts:
             self.counts["ODOM"] = len(odom.texts)
             self.first_line["ODOM"] = odom.numbers[0]
