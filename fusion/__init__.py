@@ -7,16 +7,37 @@ nothing of file formats.
 
 from __future__ import annotations
 
-from .bayes import Bayes
-from .borenstein import Borenstein
-from .dempster import Dempster
-from .fuzzy import Fuzzy
-from .moravec import Moravec
-from .muriel import Muriel
-from .tbf import TBF
+import importlib
+from collections.abc import Iterator, Mapping
 
 __all__ = ["METHODS", "PRESETS"]
 
-METHODS = {cls.name: cls for cls in (Bayes, Dempster, Fuzzy, Borenstein, Moravec, Muriel, TBF)}
+
+class _Methods(Mapping):
+    """Method name -> calculus class, each calculus's module imported when first asked for (a
+    bayes build does not import the other six)."""
+
+    CLASSES = {
+        "bayes": ("bayes", "Bayes"),
+        "dempster": ("dempster", "Dempster"),
+        "fuzzy": ("fuzzy", "Fuzzy"),
+        "borenstein": ("borenstein", "Borenstein"),
+        "moravec": ("moravec", "Moravec"),
+        "muriel": ("muriel", "Muriel"),
+        "tbf": ("tbf", "TBF"),
+    }
+
+    def __getitem__(self, name: str):
+        module, cls = self.CLASSES[name]
+        return getattr(importlib.import_module(f".{module}", __name__), cls)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.CLASSES)
+
+    def __len__(self) -> int:
+        return len(self.CLASSES)
+
+
+METHODS = _Methods()
 #: Parameter presets any calculus may define (``BuildOptions.preset``); absent: [Ivanjko09]'s values.
 PRESETS = ("ribo-pinz",)
