@@ -27,9 +27,19 @@ Exact and in bulk: within a batch every update of a cell commutes, so a
 (cell, batch) pair is one affine map C := a C + c with a = prod(1 - E)
 prod(1 - P), c = 1 - prod(1 - P); batches are folded per cell in time
 order (:mod:`certgrid.fusion.folds`).
+
+In parts of one log (``parts``): affine maps compose, so a part keeps, per cell, its updates
+composed into one, C_after = A C_before + B (layers ``affine_scale``, ``affine_shift``), and the
+parts merge in time order (:meth:`Moravec.compose`).  A cut must not split a batch: the parts
+count bins from the whole build's first reading, each reads a little past its cuts
+(:func:`part_windows`) and keeps only the batches it owns.
 """
 
 from __future__ import annotations
+
+import contextlib
+import contextvars
+import math
 
 import numpy as np
 
@@ -43,6 +53,26 @@ from .geometry import Frame, ray_cells
 from .types import Beams, MapResult, Param
 
 F32 = np.float32
+
+#: While one part of a log is built: (first reading's time of the whole build, first batch owned,
+#: batch after the last owned; None: open), so that its batches are the one-process build's.
+_OWNED: contextvars.ContextVar = contextvars.ContextVar("certgrid_moravec_owned", default=None)
+
+#: Seconds a part reads past each of its cuts (at most a quarter window), so that a reading on a
+#: batch boundary, or a start/end clock a little off the readings', reaches the part owning it.
+CUT_MARGIN = 1e-3
+
+
+@contextlib.contextmanager
+def owned_batches(owned: tuple | None):
+    """Within this block a Moravec part counts bins from ``owned[0]`` and keeps batches
+    ``owned[1] <= b < owned[2]`` only (None: the whole window, bins from its first reading)."""
+    token = _OWNED.set(owned)
+    try:
+        yield
+    finally:
+        _OWNED.reset(token)
+
 
 PARAMS = LOBE_PARAMS + (
     Param(
@@ -112,6 +142,13 @@ class Moravec(Calculus):
         self.touched = np.zeros(frame.size, bool)
         self.pending: Beams | None = None
         self.t0: float | None = None
+        self.owned: tuple | None = None
+        if self.composing:  # a part of a log: what its updates do to a cell is C := scale C + shift
+            self.scale = np.ones(frame.size, np.float64)
+            self.shift = np.zeros(frame.size, np.float64)
+            owned = _OWNED.get()
+            if owned is not None and self.window > 0:
+                self.t0, self.owned = owned[0], owned[1:]
 
     def batches(self, time: np.ndarray) -> np.ndarray:
         """Batch number of each reading: window bins from the first reading, or time stamps."""
@@ -129,6 +166,19 @@ class Moravec(Calculus):
         self.pending = beams.take(~done)
         if done.any():
             self._apply(beams.take(done), batch[done])
+
+    def owned_readings(self, chunk):
+        """The readings of a chunk (a Readings or Beams) in the batches this part owns: all of
+        them outside a build in parts (:func:`owned_batches`)."""
+        if self.owned is None or not len(chunk):
+            return chunk
+        keep = self._owns(self.batches(chunk.time))
+        return chunk if keep.all() else chunk.take(keep)
+
+    def _owns(self, batch: np.ndarray) -> np.ndarray:
+        """Which of these batches this part owns (:func:`owned_batches`)."""
+        lo, hi = self.owned
+        return (batch >= (-math.inf if lo is None else lo)) & (batch < (math.inf if hi is None else hi))
 
     def _pairs(self, beams: Beams):
         """(reading, padded cell, E, R shape, direct P) of every footprint cell with evidence."""
@@ -199,6 +249,9 @@ class Moravec(Calculus):
         seg_cell = key[start] // (int(b[-1]) + 1)
         cells, a, c = fold_runs(seg_cell, (a, c), compose_affine)
         self.certainty[cells] = (a * self.certainty[cells] + c).astype(F32)
+        if self.composing:  # a (S C + T) + c
+            self.scale[cells] *= a
+            self.shift[cells] = a * self.shift[cells] + c
         self.touched[cells] = True
         self.cell_updates += len(cell)
         self.footprint_cells += len(cell)
@@ -208,8 +261,14 @@ class Moravec(Calculus):
         cell under the robot: [Moravec88]'s "confident sharp-edged distribution in the shape of the
         robot".  Applied at once: the batch its time falls in is still pending, so the footprint's
         no-hit comes before that batch's hits, as the batch's own no-hits do."""
+        if self.owned is not None and not self._owns(self.batches(np.array([t]))).all():
+            return  # a pose read past a cut: the neighbouring part's
         padded = self.frame.padded(cells)
-        self.certainty[padded] = (self.certainty[padded] * (F32(1) - F32(self.ray_params()["k_e"]))).astype(F32)
+        keep = F32(1) - F32(self.ray_params()["k_e"])
+        self.certainty[padded] = (self.certainty[padded] * keep).astype(F32)
+        if self.composing:
+            self.scale[padded] *= keep
+            self.shift[padded] *= keep
         self.touched[padded] = True
         self.cell_updates += len(cells)
         self.footprint_cells += len(cells)
@@ -218,11 +277,73 @@ class Moravec(Calculus):
         if self.pending is not None and len(self.pending):
             self._apply(self.pending, self.batches(self.pending.time))
             self.pending = None
-        certainty = np.ascontiguousarray(self.frame.crop(self.certainty))
-        return MapResult(
-            self.frame.grid,
-            self.name,
-            certainty.copy(),
-            np.ascontiguousarray(self.frame.crop(self.touched)),
-            {"certainty": certainty},
+        crop = lambda a: np.ascontiguousarray(self.frame.crop(a))  # noqa: E731
+        out = self._map(self.frame.grid, crop(self.certainty), crop(self.touched))
+        if self.composing:
+            out.layers.update(affine_scale=crop(self.scale), affine_shift=crop(self.shift))
+        return out
+
+    @classmethod
+    def _map(cls, grid, certainty: np.ndarray, observed: np.ndarray) -> MapResult:
+        """A Moravec map of these certainties (float32; occupancy is the certainty)."""
+        return MapResult(grid, cls.name, certainty.copy(), observed, {"certainty": certainty})
+
+    @staticmethod
+    def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
+        """Each part's window and owned batches: :func:`part_windows`."""
+        return part_windows(prepared, spans)
+
+    @classmethod
+    def part_neutral(cls, params: dict) -> dict[str, float]:
+        """The layers :meth:`compose` reads, each with its value where a part holds no information."""
+        return {"certainty": params["background"], "affine_scale": 1.0, "affine_shift": 0.0}
+
+    @classmethod
+    def compose(cls, maps: list[MapResult], params: dict) -> MapResult:
+        """Consecutive parts of one log, in time order, merged exactly: each part's updates of a cell
+        are one affine map ([Moravec88]'s no-hit C (1 - E) and hit C + P - C P, folded), applied
+        in turn to the background C_b, C := A C + B: the map of one pass over the log."""
+        c = np.full(maps[0].occupancy.shape, np.float32(params["background"]), np.float64)
+        for m in maps:
+            c = m.layers["affine_scale"] * c + m.layers["affine_shift"]
+        observed = np.logical_or.reduce([m.observed for m in maps])
+        return cls._map(maps[0].grid, c.astype(F32), observed)
+
+
+def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
+    """The window each part of a build in parts reads, and the batches it owns (for
+    :func:`owned_batches`), for ``spans`` (:func:`~certgrid.fusion.parts.windows`).
+
+    A batch is one ``window`` of seconds counted from the build's first reading, so every
+    inner cut moves to the batch boundary nearest it, and each part reads :data:`CUT_MARGIN`
+    past its cuts (a reading on a boundary belongs to the batch ``floor`` puts it in) and keeps
+    only the batches between its cuts: no cut splits a batch.  The reader counts start/end from
+    the log's start, here the pose track's first time (less ``start`` where the reader cut the
+    track to it, as :func:`~certgrid.fusion.parts.log_end` counts).  ``window`` 0 (one time stamp a
+    batch) needs nothing: a reader's window never splits a time stamp.
+    """
+    from .pipeline import method_params, placed_readings
+
+    o = prepared.options
+    w = method_params(Moravec, prepared.sensors, prepared.given, prepared.config_path or "config")[0]["window"]
+    first = None
+    if w > 0 and len(spans) > 1 and len(prepared.log.poses):
+        readings = placed_readings(prepared.log, prepared.sensors, o.max_pose_gap)
+        first = next((b for b in readings if len(b)), None)
+        readings.close()
+    if first is None:
+        return [(s, None) for s in spans]
+    t0 = float(first.time[0])
+    cut = o.start is not None and not o.poses_from
+    base = float(prepared.log.poses.time[0]) - (max(o.start, 0.0) if cut else 0.0)
+    bins = np.maximum.accumulate([round((base + s[1] - t0) / w) for s in spans[:-1]]).tolist()
+    edges = [t0 + b * w - base for b in bins]
+    margin = min(CUT_MARGIN, w / 4)
+    last = len(spans) - 1
+    return [
+        (
+            (lo if k == 0 else edges[k - 1] - margin, hi if k == last else edges[k] + margin),
+            (t0, None if k == 0 else bins[k - 1], None if k == last else bins[k]),
         )
+        for k, (lo, hi) in enumerate(spans)
+    ]

@@ -35,6 +35,7 @@ from certgrid.readers.base import InputError, ParamName
 from . import METHODS
 from .calculus import composable_parts
 from .mapfusion import merge_parts
+from .moravec import owned_batches
 from .options import BuildOptions
 from .pipeline import NoReadings, why_no_map
 from .prepare import PreparedBuild, build_prepared, prepare_build, prepare_log
@@ -76,13 +77,14 @@ def log_end(log, options: BuildOptions) -> float:
     return (max(options.start, 0.0) if cut else 0.0) + (p1 - p0)
 
 
-def part_map(log_path: str, options: BuildOptions, window: tuple) -> MapResult | NoReadings:
+def part_map(log_path: str, options: BuildOptions, window: tuple, owned=None) -> MapResult | NoReadings:
     """The map of one window, or the :class:`NoReadings` of a window that holds no usable
-    reading (its counts still go into the merged report, its problem into the error)."""
+    reading (its counts still go into the merged report, its problem into the error);
+    ``owned``: the batches a moravec part keeps (:func:`~certgrid.fusion.moravec.part_windows`)."""
     keep_freed_memory()  # a Dask worker is not started by certgrid's command line
     one = dataclasses.replace(options, start=window[0], end=window[1], parts=1, engine="local", scheduler=None)
     try:
-        with composable_parts():
+        with composable_parts(), owned_batches(owned):
             return build_prepared(_part_prepared(log_path, one))
     except NoReadings as empty:
         return empty
@@ -191,12 +193,15 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     t0 = time.perf_counter()
     o, log = prepared.options, prepared.log
     calculus = METHODS[o.method]
-    if calculus.combining is None:
+    if calculus.combining is None and not hasattr(calculus, "compose"):
         raise InputError(prepared.log_path, f"{o.method} maps cannot be built in parts: {calculus.no_combining}")
     parts = o.parts if o.parts > 1 else 2 * max(1, o.jobs)
     spans = windows(parts, o.start, o.end, log_end(log, o))  # with a poses_from track: its span
+    plan = getattr(calculus, "part_windows", None)  # moravec: cuts on batch boundaries
+    reads = plan(prepared, spans) if plan else [(w, None) for w in spans]
+    spans = [w for w, _ in reads]
     with _parent(prepared):  # before the workers fork: they inherit it
-        results = run([(prepared.log_path, o, w) for w in spans], o)
+        results = run([(prepared.log_path, o, w, owned) for w, owned in reads], o)
     maps = [r for r in results if isinstance(r, MapResult)]
     counted = [r.info["readings"] if isinstance(r, MapResult) else r.readings for r in results]
     if not maps:

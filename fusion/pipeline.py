@@ -835,7 +835,10 @@ def build_map(
     next_snapshot = None
     t_read = t_integrate = 0.0
     t0 = time.perf_counter()
+    owned = getattr(calcs[0], "owned_readings", None)  # a moravec part: the readings of its own batches
     for chunk in log.chunks():
+        if owned is not None and not len(chunk := owned(chunk)):
+            continue
         t1 = time.perf_counter()
         t_read += t1 - t0
         beams = _place(log, sensors, chunk, frame, gates, counts, gate.max_pose_gap)

@@ -146,7 +146,7 @@ def prepare_build(log_path: str, options: BuildOptions = BuildOptions()) -> Prep
     cfg, cfg_path = load_build_config(log_path, options)
     calculus = METHODS[options.method]
     given = method_parameters(options.method, cfg, calculus, options.preset)  # before the log is opened
-    if options.in_parts and calculus.combining is None:
+    if options.in_parts and calculus.combining is None and not hasattr(calculus, "compose"):
         raise InputError(log_path, f"{calculus.name} maps cannot be built in parts: {calculus.no_combining}")
     return prepare_log(open_inputs(log_path, options.with_config(cfg)), log_path, options, cfg, cfg_path, given)
 

@@ -81,8 +81,8 @@ def test_parts_on_a_local_dask_cluster_equal_one_build():
 
 
 def test_parts_errors(tmp_path, run):
-    res = run("build", CORRIDOR, "-m", "moravec", "--parts", "2", "-o", f"{tmp_path}/")
-    assert res.exit_code == 1 and "moravec maps cannot be built in parts" in res.stderr
+    res = run("build", CORRIDOR, "-m", "muriel", "--parts", "2", "-o", f"{tmp_path}/")
+    assert res.exit_code == 1 and "muriel maps cannot be built in parts" in res.stderr
     res = run("build", CORRIDOR, "--parts", "2", "--decay", "0.1", "-o", f"{tmp_path}/")
     assert res.exit_code == 2
     res = run("build", CORRIDOR, "--scheduler", "tcp://x:1", "-o", f"{tmp_path}/")

@@ -1,0 +1,145 @@
+"""Moravec's certainty grid built in parts: each part's updates of a cell are one affine map
+C := A C + B ([Moravec88] no-hit C (1 - E), hit C + P - C P, folded), the parts compose in time
+order, and no cut splits a batch (a ``window`` of seconds counted from the build's first reading).
+
+The one-process map keeps C as float32, rounded after each chunk's batches; the merged parts
+round once.  So the maps agree to a float32 rounding (one unit in the last place), and, with the
+grid kept in float64 (``moravec.F32`` patched), to 1e-9: what the parts compose is exact."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CORRIDOR, REALDATA, SAMPLES, one_line_error
+
+from certgrid.fusion import moravec
+from certgrid.fusion.build import BuildOptions, build_log
+from certgrid.fusion.geometry import Grid
+from certgrid.fusion.types import MapResult
+
+GATE_OFF = ("robot.min_translation=0", "robot.min_rotation_deg=0")
+INTEL_LOG = Path("radish-intel", "intel-corrected.log.gz")
+#: The Intel Research Lab log, beside the checkout or in the shared real-data folder.
+INTEL = next((d / INTEL_LOG for d in (REALDATA, Path("/work/shared/realdata")) if (d / INTEL_LOG).exists()), REALDATA)
+LASER_TOML = (
+    '[grid]\nresolution = 0.1\n[sensors.front]\nkind = "laser"\nx = 0.1\ny = 0.0\nyaw_deg = 0.0\nmax_range = 6.0\n'
+)
+
+
+@pytest.fixture(scope="module")
+def laser_log(tmp_path_factory):
+    """A simulated laser run down the sample corridor (91 beams, 2 scans a second)."""
+    folder = tmp_path_factory.mktemp("laser")
+    (folder / "laser.toml").write_text(LASER_TOML)
+    run = [sys.executable, "-m", "certgrid.cli.main", "simulate", str(SAMPLES / "corridor_world.yaml")]
+    run += ["--path", str(SAMPLES / "corridor_path.csv"), "-c", str(folder / "laser.toml"), "--laser-beams", "91"]
+    run += ["--rate", "2", "--seed", "0", "-q", "-o", str(folder / "laser.csv")]
+    r = subprocess.run(run, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return folder / "laser.csv"
+
+
+def whole_and_parts(log, parts: int, jobs: int = 1, sets: tuple = (), **options):
+    sets = GATE_OFF + sets
+    whole = build_log(str(log), BuildOptions(method="moravec", sets=sets, **options))
+    split = build_log(str(log), BuildOptions(method="moravec", sets=sets, parts=parts, jobs=jobs, **options))
+    return whole, split
+
+
+def assert_same(whole, split, atol: float) -> None:
+    assert sorted(split.layers) == sorted(whole.layers) == ["certainty"]  # A, B stay inside the merge
+    assert split.grid == whole.grid
+    np.testing.assert_array_equal(split.observed, whole.observed)
+    for a, b in ((split.occupancy, whole.occupancy), (split.layers["certainty"], whole.layers["certainty"])):
+        np.testing.assert_allclose(a.astype(np.float64), b.astype(np.float64), atol=atol, rtol=0)
+    assert split.info["readings"] == whole.info["readings"]  # a reading read past a cut counted once
+
+
+def float32_rounding(whole) -> float:
+    """One unit in the last place of the largest certainty: the one-process map's rounding."""
+    return float(np.spacing(whole.layers["certainty"].max()))
+
+
+def test_compose_applies_each_parts_affine_map_in_time_order():
+    """Background 1/8, part 1 C := 0.5 C + 0.3, part 2 C := 0.8 C + 0.1: 0.8 (0.0625 + 0.3) + 0.1."""
+    grid = Grid(0.0, 0.0, 1.0, 2, 1)
+    part = lambda a, c: MapResult(  # noqa: E731
+        grid,
+        "moravec",
+        np.zeros((1, 2), np.float32),
+        np.array([[True, False]]),
+        {"affine_scale": np.array([[a, 1.0]]), "affine_shift": np.array([[c, 0.0]])},
+    )
+    merged = moravec.Moravec.compose([part(0.5, 0.3), part(0.8, 0.1)], {"background": 0.125})
+    np.testing.assert_allclose(merged.layers["certainty"], [[0.39, 0.125]], rtol=1e-6)
+    np.testing.assert_array_equal(merged.observed, [[True, False]])
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_sonar_parts_equal_one_build(jobs):
+    whole, split = whole_and_parts(CORRIDOR, 3, jobs)
+    assert split.info["engine"]["parts"] == 3 and split.info["engine"]["parts_with_readings"] == 3
+    assert_same(whole, split, atol=float32_rounding(whole))
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_parts_compose_exactly_in_float64(monkeypatch, jobs):
+    """The grid in float64: no rounding between batches, and the merged map is the one-process map
+    to 1e-9 (the workers fork with the patch)."""
+    monkeypatch.setattr(moravec, "F32", np.float64)
+    whole, split = whole_and_parts(CORRIDOR, 3, jobs)
+    assert whole.layers["certainty"].dtype == np.float64
+    assert_same(whole, split, atol=1e-9)
+
+
+def test_laser_parts_equal_one_build(laser_log):
+    """Rays (the hit formula with P = ray_hit at the end cell).  One grid for every part: this
+    simulated corridor's rays run along cell edges, where a part's own grid would walk them
+    through other cells."""
+    bounds = (0.5, 1.0, 27.0, 5.0)
+    whole, split = whole_and_parts(laser_log, 3, 2, bounds=bounds)
+    assert_same(whole, split, atol=float32_rounding(whole))
+
+
+@pytest.mark.skipif(not INTEL.exists(), reason="the Intel Research Lab log is not in /work/shared/realdata")
+def test_intel_laser_log_in_parts_equals_one_build():
+    whole, split = whole_and_parts(INTEL, 4, 2)
+    assert_same(whole, split, atol=float32_rounding(whole))
+
+
+def test_a_cut_inside_a_batch_moves_to_its_boundary(monkeypatch):
+    """Batches of 1 s from the first reading (t = 0): the cut at 20.8 s would split the batch
+    [20, 21); it moves to 21 s, each part reading 1 ms past its cuts.  Cut at 20.8 with the same
+    bins (only the batch split), the map differs by 0.03."""
+    sets = ("method.moravec.window=1.0",)
+    whole, split = whole_and_parts(CORRIDOR, 3, sets=sets)
+    windows = split.info["engine"]["windows"]
+    assert windows[0][1] == pytest.approx(21.001) and windows[1][0] == pytest.approx(20.999)
+    assert_same(whole, split, atol=float32_rounding(whole))
+
+    plan = moravec.part_windows
+
+    def cut_anywhere(prepared, spans):
+        t0 = plan(prepared, spans)[0][1][0]
+        return [(span, (t0, None, None)) for span in spans]
+
+    monkeypatch.setattr(moravec.Moravec, "part_windows", staticmethod(cut_anywhere))
+    _, split = whole_and_parts(CORRIDOR, 3, sets=sets)
+    assert split.info["engine"]["windows"][0][1] == pytest.approx(20.8)
+    assert np.abs(split.layers["certainty"] - whole.layers["certainty"]).max() > 1e-2
+
+
+def test_window_zero_cuts_stay_where_they_are():
+    """``window`` 0: a batch is one time stamp, which no cut splits."""
+    whole, split = whole_and_parts(CORRIDOR, 4, sets=("method.moravec.window=0",))
+    assert split.info["engine"]["windows"][0][1] == pytest.approx(62.4 / 4, abs=0.1)
+    assert_same(whole, split, atol=float32_rounding(whole))
+
+
+@pytest.mark.parametrize("method", ["muriel", "tbf"])
+def test_calculi_without_a_composing_rule_are_refused(tmp_path, run, method):
+    res = run("build", CORRIDOR, "-m", method, "--parts", "2", "-o", f"{tmp_path}/")
+    one_line_error(res, f"{method} maps cannot be built in parts")
+    assert list(tmp_path.iterdir()) == []
