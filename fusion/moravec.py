@@ -319,7 +319,9 @@ def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
     past its cuts (a reading on a boundary belongs to the batch ``floor`` puts it in) and keeps
     only the batches between its cuts: no cut splits a batch.  The reader counts start/end from
     the log's start, here the pose track's first time (less ``start`` where the reader cut the
-    track to it, as :func:`~certgrid.fusion.parts.log_end` counts).  ``window`` 0 (one time stamp a
+    track to it, as :func:`~certgrid.fusion.parts.log_end` counts, and then read one pose interval
+    further past each cut: the cut track keeps the pose before ``start``).  The readings read
+    past a cut are dropped before they are counted (:meth:`Moravec.owned_readings`).  ``window`` 0 (one time stamp a
     batch) needs nothing: a reader's window never splits a time stamp.
     """
     from .pipeline import method_params, placed_readings
@@ -335,10 +337,14 @@ def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
         return [(s, None) for s in spans]
     t0 = float(first.time[0])
     cut = o.start is not None and not o.poses_from
-    base = float(prepared.log.poses.time[0]) - (max(o.start, 0.0) if cut else 0.0)
+    track = prepared.log.poses.time
+    base = float(track[0]) - (max(o.start, 0.0) if cut else 0.0)
+    # a track cut to the window keeps the pose before its start: the log's start lies up to one
+    # pose interval later, which the parts read past their cuts too
+    unsure = float(track[1] - track[0]) if cut and len(track) > 1 else 0.0
     bins = np.maximum.accumulate([round((base + s[1] - t0) / w) for s in spans[:-1]]).tolist()
     edges = [t0 + b * w - base for b in bins]
-    margin = min(CUT_MARGIN, w / 4)
+    margin = min(CUT_MARGIN, w / 4) + unsure
     last = len(spans) - 1
     return [
         (

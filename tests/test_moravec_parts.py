@@ -143,3 +143,11 @@ def test_calculi_without_a_composing_rule_are_refused(tmp_path, run, method):
     res = run("build", CORRIDOR, "-m", method, "--parts", "2", "-o", f"{tmp_path}/")
     one_line_error(res, f"{method} maps cannot be built in parts")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_parts_of_a_start_end_window_read_past_the_kept_pose():
+    """With --start the reader keeps the pose before the window, so the log's start (which start
+    and end count from) is known to within one pose interval: the parts read that much past each
+    cut, and no batch is lost (read only 1 ms past, the parts lost a time stamp's 16 readings)."""
+    whole, split = whole_and_parts(CORRIDOR, 3, start=5.3, end=50.1)
+    assert_same(whole, split, atol=float32_rounding(whole))
