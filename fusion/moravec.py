@@ -58,9 +58,9 @@ F32 = np.float32
 #: batch after the last owned; None: open), so that its batches are the one-process build's.
 _OWNED: contextvars.ContextVar = contextvars.ContextVar("certgrid_moravec_owned", default=None)
 
-#: Seconds a part reads past each of its cuts (at most a quarter window), so that a reading on a
-#: batch boundary, or a start/end clock a little off the readings', reaches the part owning it.
-CUT_MARGIN = 1e-3
+#: Seconds a part reads past each of its cuts beyond one batch, so that it reaches into the
+#: batches beside its own though start/end count from a time a little off the readings'.
+CUT_MARGIN = 1.0
 
 
 @contextlib.contextmanager
@@ -143,6 +143,7 @@ class Moravec(Calculus):
         self.pending: Beams | None = None
         self.t0: float | None = None
         self.owned: tuple | None = None
+        self.read: tuple | None = None  # a part's first and last batch read (owned or not)
         if self.composing:  # a part of a log: what its updates do to a cell is C := scale C + shift
             self.scale = np.ones(frame.size, np.float64)
             self.shift = np.zeros(frame.size, np.float64)
@@ -172,7 +173,10 @@ class Moravec(Calculus):
         them outside a build in parts (:func:`owned_batches`)."""
         if self.owned is None or not len(chunk):
             return chunk
-        keep = self._owns(self.batches(chunk.time))
+        batch = self.batches(chunk.time)
+        lo, hi = int(batch.min()), int(batch.max())
+        self.read = (lo, hi) if self.read is None else (min(self.read[0], lo), max(self.read[1], hi))
+        keep = self._owns(batch)
         return chunk if keep.all() else chunk.take(keep)
 
     def _owns(self, batch: np.ndarray) -> np.ndarray:
@@ -281,6 +285,7 @@ class Moravec(Calculus):
         out = self._map(self.frame.grid, crop(self.certainty), crop(self.touched))
         if self.composing:
             out.layers.update(affine_scale=crop(self.scale), affine_shift=crop(self.shift))
+            out.info["batches_read"] = None if self.read is None else list(self.read)
         return out
 
     @classmethod
@@ -292,6 +297,11 @@ class Moravec(Calculus):
     def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
         """Each part's window and owned batches: :func:`part_windows`."""
         return part_windows(prepared, spans)
+
+    @staticmethod
+    def parts_complete(results: list, reads: list[tuple]) -> bool:
+        """Whether each part read all of its batches: :func:`parts_complete`."""
+        return parts_complete(results, reads)
 
     @classmethod
     def part_neutral(cls, params: dict) -> dict[str, float]:
@@ -315,36 +325,33 @@ def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
     :func:`owned_batches`), for ``spans`` (:func:`~certgrid.fusion.parts.windows`).
 
     A batch is one ``window`` of seconds counted from the build's first reading, so every
-    inner cut moves to the batch boundary nearest it, and each part reads :data:`CUT_MARGIN`
-    past its cuts (a reading on a boundary belongs to the batch ``floor`` puts it in) and keeps
-    only the batches between its cuts: no cut splits a batch.  The reader counts start/end from
-    the log's start, here the pose track's first time (less ``start`` where the reader cut the
-    track to it, as :func:`~certgrid.fusion.parts.log_end` counts, and then read one pose interval
-    further past each cut: the cut track keeps the pose before ``start``).  The readings read
-    past a cut are dropped before they are counted (:meth:`Moravec.owned_readings`).  ``window`` 0 (one time stamp a
-    batch) needs nothing: a reader's window never splits a time stamp.
+    inner cut moves to the batch boundary nearest it, and each part keeps only the batches
+    between its cuts: no cut splits a batch.  The reader counts start/end from the log's start,
+    which the build does not know exactly: here the pose track's first time (less ``start``
+    where the reader cut the track to it, as :func:`~certgrid.fusion.parts.log_end` counts; the
+    cut track keeps the pose before ``start``, one pose interval less sure), or with a
+    ``poses_from`` track the log's first reading.  So each part reads one batch and
+    :data:`CUT_MARGIN` (and that interval) past its cuts; the readings read past a cut are
+    dropped before they are counted (:meth:`Moravec.owned_readings`), and :func:`parts_complete`
+    tells whether every part did read past its cuts.  ``window`` 0 (one time stamp a batch)
+    needs nothing: a reader's window never splits a time stamp.
     """
     from .pipeline import method_params, placed_readings
 
-    o = prepared.options
+    o, log = prepared.options, prepared.log
     w = method_params(Moravec, prepared.sensors, prepared.given, prepared.config_path or "config")[0]["window"]
     first = None
-    if w > 0 and len(spans) > 1 and len(prepared.log.poses):
-        readings = placed_readings(prepared.log, prepared.sensors, o.max_pose_gap)
+    if w > 0 and len(spans) > 1 and len(log.poses):
+        readings = placed_readings(log, prepared.sensors, o.max_pose_gap)
         first = next((b for b in readings if len(b)), None)
         readings.close()
     if first is None:
         return [(s, None) for s in spans]
     t0 = float(first.time[0])
-    cut = o.start is not None and not o.poses_from
-    track = prepared.log.poses.time
-    base = float(track[0]) - (max(o.start, 0.0) if cut else 0.0)
-    # a track cut to the window keeps the pose before its start: the log's start lies up to one
-    # pose interval later, which the parts read past their cuts too
-    unsure = float(track[1] - track[0]) if cut and len(track) > 1 else 0.0
+    base, unsure = _log_start(log, o)
     bins = np.maximum.accumulate([round((base + s[1] - t0) / w) for s in spans[:-1]]).tolist()
     edges = [t0 + b * w - base for b in bins]
-    margin = min(CUT_MARGIN, w / 4) + unsure
+    margin = w + CUT_MARGIN + unsure
     last = len(spans) - 1
     return [
         (
@@ -353,3 +360,34 @@ def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
         )
         for k, (lo, hi) in enumerate(spans)
     ]
+
+
+def _log_start(log, options) -> tuple[float, float]:
+    """The time start/end count from, as far as the build knows it, and how much later it may be."""
+    track = log.poses.time
+    if options.poses_from:  # the track is another log's: the log's own first reading
+        chunks = log.chunks()
+        first = next((c for c in chunks if len(c)), None)
+        chunks.close()
+        t = float(track[0]) if first is None else float(first.time[0])
+        return t - max(options.start or 0.0, 0.0), 0.0
+    if options.start is None:
+        return float(track[0]), 0.0
+    return float(track[0]) - max(options.start, 0.0), float(track[1] - track[0]) if len(track) > 1 else 0.0
+
+
+def parts_complete(results: list, reads: list[tuple]) -> bool:
+    """Whether every part of :func:`part_windows` read past each of its cuts, into the batches
+    beside its own (``batches_read`` of its map), so that it read all of its own: batches follow
+    time, and a part reads one unbroken window.  False where a part gave no map, or the log's
+    start was further off than a part read past (or the log has a gap of readings at a cut)."""
+    for res, (_, owned) in zip(results, reads):
+        if owned is None or owned[1:] == (None, None):
+            continue
+        if not isinstance(res, MapResult) or res.info.get("batches_read") is None:
+            return False
+        first, last = res.info["batches_read"]
+        lo, hi = owned[1:]
+        if (lo is not None and first >= lo) or (hi is not None and last < hi):
+            return False
+    return True

@@ -202,6 +202,9 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     spans = [w for w, _ in reads]
     with _parent(prepared):  # before the workers fork: they inherit it
         results = run([(prepared.log_path, o, w, owned) for w, owned in reads], o)
+    complete = getattr(calculus, "parts_complete", None)
+    if complete is not None and not complete(results, reads):  # moravec: a part missed batches
+        return _in_one_part(prepared, time.perf_counter() - t0)
     maps = [r for r in results if isinstance(r, MapResult)]
     counted = [r.info["readings"] if isinstance(r, MapResult) else r.readings for r in results]
     if not maps:
@@ -215,6 +218,22 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
         "parts_with_readings": len(maps),
         "scheduler": o.scheduler,
         "windows": [list(w) for w in spans],
+    }
+    return result
+
+
+def _in_one_part(prepared: PreparedBuild, wall: float) -> MapResult:
+    """The build in one process, after parts that could not be merged exactly (``wall``: their
+    seconds); its ``engine`` says so."""
+    o = prepared.options
+    result = build_prepared(prepared)
+    result.info["engine"] = {
+        "name": "local",
+        "parts": 1,
+        "parts_with_readings": 1,
+        "scheduler": None,
+        "windows": [[o.start, o.end]],
+        "parts_discarded_s": wall,
     }
     return result
 
