@@ -58,8 +58,8 @@ F32 = np.float32
 #: batch after the last owned; None: open), so that its batches are the one-process build's.
 _OWNED: contextvars.ContextVar = contextvars.ContextVar("certgrid_moravec_owned", default=None)
 
-#: Seconds a part reads past each of its cuts beyond one batch, so that it reaches into the
-#: batches beside its own though start/end count from a time a little off the readings'.
+#: Seconds a part reads past each of its cuts, so that it reads all of its batches though
+#: start/end count from a time a little off the readings' (:func:`parts_complete` checks).
 CUT_MARGIN = 1.0
 
 
@@ -143,7 +143,7 @@ class Moravec(Calculus):
         self.pending: Beams | None = None
         self.t0: float | None = None
         self.owned: tuple | None = None
-        self.read: tuple | None = None  # a part's first and last batch read (owned or not)
+        self.read: dict | None = None  # what a part read past its cuts (:meth:`_note_read`)
         if self.composing:  # a part of a log: what its updates do to a cell is C := scale C + shift
             self.scale = np.ones(frame.size, np.float64)
             self.shift = np.zeros(frame.size, np.float64)
@@ -174,10 +174,23 @@ class Moravec(Calculus):
         if self.owned is None or not len(chunk):
             return chunk
         batch = self.batches(chunk.time)
-        lo, hi = int(batch.min()), int(batch.max())
-        self.read = (lo, hi) if self.read is None else (min(self.read[0], lo), max(self.read[1], hi))
         keep = self._owns(batch)
+        self._note_read(chunk.time, batch)
         return chunk if keep.all() else chunk.take(keep)
+
+    def _note_read(self, time: np.ndarray, batch: np.ndarray) -> None:
+        """Keep the first and last time read, the last read before the first batch owned
+        (``below``), the first read from the batch after the last owned (``above``)."""
+        lo, hi = self.owned
+        r = self.read or {"first": math.inf, "last": -math.inf, "below": None, "above": None}
+        r["first"], r["last"] = min(r["first"], float(time.min())), max(r["last"], float(time.max()))
+        if lo is not None and (batch < lo).any():
+            below = float(time[batch < lo].max())
+            r["below"] = below if r["below"] is None else max(r["below"], below)
+        if hi is not None and (batch >= hi).any():
+            above = float(time[batch >= hi].min())
+            r["above"] = above if r["above"] is None else min(r["above"], above)
+        self.read = r
 
     def _owns(self, batch: np.ndarray) -> np.ndarray:
         """Which of these batches this part owns (:func:`owned_batches`)."""
@@ -285,7 +298,7 @@ class Moravec(Calculus):
         out = self._map(self.frame.grid, crop(self.certainty), crop(self.touched))
         if self.composing:
             out.layers.update(affine_scale=crop(self.scale), affine_shift=crop(self.shift))
-            out.info["batches_read"] = None if self.read is None else list(self.read)
+            out.info["read_past_cuts"] = self.read
         return out
 
     @classmethod
@@ -330,10 +343,10 @@ def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
     which the build does not know exactly: here the pose track's first time (less ``start``
     where the reader cut the track to it, as :func:`~certgrid.fusion.parts.log_end` counts; the
     cut track keeps the pose before ``start``, one pose interval less sure), or with a
-    ``poses_from`` track the log's first reading.  So each part reads one batch and
-    :data:`CUT_MARGIN` (and that interval) past its cuts; the readings read past a cut are
-    dropped before they are counted (:meth:`Moravec.owned_readings`), and :func:`parts_complete`
-    tells whether every part did read past its cuts.  ``window`` 0 (one time stamp a batch)
+    ``poses_from`` track the log's first reading.  So each part reads :data:`CUT_MARGIN` (and
+    that interval) past its cuts; the readings read past a cut are dropped before they are
+    counted (:meth:`Moravec.owned_readings`), and :func:`parts_complete` tells whether every
+    part read all of its own.  ``window`` 0 (one time stamp a batch)
     needs nothing: a reader's window never splits a time stamp.
     """
     from .pipeline import method_params, placed_readings
@@ -351,7 +364,7 @@ def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
     base, unsure = _log_start(log, o)
     bins = np.maximum.accumulate([round((base + s[1] - t0) / w) for s in spans[:-1]]).tolist()
     edges = [t0 + b * w - base for b in bins]
-    margin = w + CUT_MARGIN + unsure
+    margin = CUT_MARGIN + unsure
     last = len(spans) - 1
     return [
         (
@@ -377,17 +390,21 @@ def _log_start(log, options) -> tuple[float, float]:
 
 
 def parts_complete(results: list, reads: list[tuple]) -> bool:
-    """Whether every part of :func:`part_windows` read past each of its cuts, into the batches
-    beside its own (``batches_read`` of its map), so that it read all of its own: batches follow
-    time, and a part reads one unbroken window.  False where a part gave no map, or the log's
-    start was further off than a part read past (or the log has a gap of readings at a cut)."""
-    for res, (_, owned) in zip(results, reads):
-        if owned is None or owned[1:] == (None, None):
-            continue
-        if not isinstance(res, MapResult) or res.info.get("batches_read") is None:
+    """Whether each part of :func:`part_windows` read all of its batches.  Two neighbours read
+    one unbroken stretch of the log between them, overlapping at their cut, so a reading its
+    owner missed was read by the other part only, past the owner's last (or before its first)
+    reading.  So every reading the later part read before its first batch must be no later than
+    the earlier part's last reading, and every reading the earlier part read from the later
+    part's first batch no earlier than the later part's first (``read_past_cuts`` of their
+    maps).  False, too, where a part gave no map (what it read is not known)."""
+    if all(owned is None for _, owned in reads):
+        return True
+    if not all(isinstance(r, MapResult) and r.info.get("read_past_cuts") for r in results):
+        return False
+    read = [r.info["read_past_cuts"] for r in results]
+    for before, after in zip(read, read[1:]):
+        if after["below"] is not None and after["below"] > before["last"]:
             return False
-        first, last = res.info["batches_read"]
-        lo, hi = owned[1:]
-        if (lo is not None and first >= lo) or (hi is not None and last < hi):
+        if before["above"] is not None and before["above"] < after["first"]:
             return False
     return True

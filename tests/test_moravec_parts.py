@@ -100,24 +100,26 @@ def test_laser_parts_equal_one_build(laser_log):
     through other cells."""
     bounds = (0.5, 1.0, 27.0, 5.0)
     whole, split = whole_and_parts(laser_log, 3, 2, bounds=bounds)
+    assert split.info["engine"]["parts"] == 3
     assert_same(whole, split, atol=float32_rounding(whole))
 
 
 @pytest.mark.skipif(not INTEL.exists(), reason="the Intel Research Lab log is not in /work/shared/realdata")
 def test_intel_laser_log_in_parts_equals_one_build():
     whole, split = whole_and_parts(INTEL, 4, 2)
+    assert split.info["engine"]["parts"] == 4  # its scans 3 s apart: no cut is taken for a missed batch
     assert_same(whole, split, atol=float32_rounding(whole))
 
 
 def test_a_cut_inside_a_batch_moves_to_its_boundary(monkeypatch):
     """Batches of 1 s from the first reading (t = 0): the cut at 20.8 s would split the batch
-    [20, 21); it moves to 21 s, each part reading a batch and 1 s past its cuts.  Cut at 20.8
+    [20, 21); it moves to 21 s, each part reading 1 s past its cuts.  Cut at 20.8
     with the same bins (only the batch split), the map differs by 0.03."""
     sets = ("method.moravec.window=1.0",)
     whole, split = whole_and_parts(CORRIDOR, 3, sets=sets)
     windows = split.info["engine"]["windows"]
     assert split.info["engine"]["parts"] == 3
-    assert windows[0][1] == pytest.approx(21 + 2) and windows[1][0] == pytest.approx(21 - 2)
+    assert windows[0][1] == pytest.approx(21 + 1) and windows[1][0] == pytest.approx(21 - 1)
     assert_same(whole, split, atol=float32_rounding(whole))
 
     plan = moravec.part_windows
@@ -156,8 +158,9 @@ def test_parts_of_a_start_end_window_read_past_the_kept_pose():
 
 
 def test_parts_that_missed_batches_give_way_to_one_build(monkeypatch):
-    """A log start 5 s off what start/end count from: the parts read 1.2 s past their cuts, miss
-    batches, and say so (no batch beside their own read), so the build runs in one process."""
+    """A log start 5 s off what start/end count from: the parts read 1 s past their cuts and miss
+    batches, which the later part of a cut read after the earlier part's last reading, so the
+    build runs in one process."""
     start = moravec._log_start
     monkeypatch.setattr(moravec, "_log_start", lambda log, options: (start(log, options)[0] - 5.0, 0.0))
     whole, split = whole_and_parts(CORRIDOR, 3)
@@ -166,13 +169,14 @@ def test_parts_that_missed_batches_give_way_to_one_build(monkeypatch):
     assert split.info["readings"] == whole.info["readings"]
 
 
-def test_a_gap_of_readings_at_a_cut_gives_way_to_one_build(tmp_path):
-    """No reading from 17 s to 25 s: the parts cannot tell they read all of their batches."""
+def test_a_gap_of_readings_at_a_cut_is_no_missed_batch(tmp_path):
+    """No reading from 17 s to 25 s, about the first cut (21 s): neither part reads a batch of
+    the other's there, and none is missed (a sparse log, as the Intel log's scans 3 s apart)."""
     lines = CORRIDOR.read_text().splitlines()
     kept = [row for row in lines[1:] if not (row.split(",")[4] and 17.0 <= float(row.split(",")[0]) < 25.0)]
     log = tmp_path / "gap.csv"
     log.write_text("\n".join([lines[0], *kept]) + "\n")
     (tmp_path / "gap.toml").write_text(CORRIDOR.with_suffix(".toml").read_text())
     whole, split = whole_and_parts(log, 3)
-    assert split.info["engine"]["parts"] == 1
-    np.testing.assert_array_equal(split.layers["certainty"], whole.layers["certainty"])
+    assert split.info["engine"]["parts"] == 3
+    assert_same(whole, split, atol=float32_rounding(whole))
