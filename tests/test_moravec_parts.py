@@ -180,3 +180,12 @@ def test_a_gap_of_readings_at_a_cut_is_no_missed_batch(tmp_path):
     whole, split = whole_and_parts(log, 3)
     assert split.info["engine"]["parts"] == 3
     assert_same(whole, split, atol=float32_rounding(whole))
+
+
+def test_moravec_parts_on_a_local_dask_cluster_equal_one_build():
+    """The owned batches travel to the Dask workers with each part."""
+    pytest.importorskip("dask.distributed", reason="the dask extra is not installed")
+    whole, _ = whole_and_parts(CORRIDOR, 1)
+    split = build_log(str(CORRIDOR), BuildOptions(method="moravec", sets=GATE_OFF, parts=4, jobs=2, engine="dask"))
+    assert split.info["engine"]["name"] == "dask" and split.info["engine"]["parts"] == 4
+    assert_same(whole, split, atol=float32_rounding(whole))
