@@ -1,13 +1,14 @@
 """One log built as time windows in parallel, then merged: the unit of distribution.
 
     log -> windows [t_k, t_k+1) -> one map per window (processes or a Dask cluster)
-        -> merge_parts (in time order: bayes composed exactly, the others by their
-           map-combining rule) -> one map
+        -> merge_parts (in time order: bayes, borenstein and moravec composed exactly,
+           the others by their map-combining rule) -> one map
 
 Each worker opens the log itself, so every worker must see the log's path
 (a shared filesystem on a cluster).  For bayes (laser scans, clamped after
 each scan, included: a part keeps each cell's updates as one clamped add,
-:func:`~certgrid.fusion.calculus.composable_parts`), dempster and fuzzy the
+:func:`~certgrid.fusion.calculus.composable_parts`), dempster, fuzzy, borenstein and
+moravec (its cuts on batch boundaries: :func:`~certgrid.fusion.moravec.part_windows`) the
 merged map equals the one-process map to rounding, provided the pose-change
 gate is off or no cut falls where it would skip a reading (a part does not
 inherit the gate's last pose).
