@@ -161,6 +161,8 @@ class Moravec(Calculus):
         """Apply every complete batch; the last one waits for the next chunk."""
         if self.t0 is None and len(beams):
             self.t0 = float(beams.time[0])
+        if self.read is not None and self.read["fed"] is None and len(beams):
+            self.read["fed"] = float(beams.time[0])  # the bins' origin, if this part has the first reading
         beams = Beams.joined(self.pending, beams)
         batch = self.batches(beams.time)
         done = batch < batch[-1]
@@ -180,9 +182,10 @@ class Moravec(Calculus):
 
     def _note_read(self, time: np.ndarray, batch: np.ndarray) -> None:
         """Keep the first and last time read, the last read before the first batch owned
-        (``below``), the first read from the batch after the last owned (``above``)."""
+        (``below``), the first read from the batch after the last owned (``above``); ``fed``:
+        the first reading integrated (:meth:`integrate`)."""
         lo, hi = self.owned
-        r = self.read or {"first": math.inf, "last": -math.inf, "below": None, "above": None}
+        r = self.read or {"first": math.inf, "last": -math.inf, "below": None, "above": None, "fed": None}
         r["first"], r["last"] = min(r["first"], float(time.min())), max(r["last"], float(time.max()))
         if lo is not None and (batch < lo).any():
             below = float(time[batch < lo].max())
@@ -346,8 +349,8 @@ def part_windows(prepared, spans: list[tuple]) -> list[tuple]:
     ``poses_from`` track the log's first reading.  So each part reads :data:`CUT_MARGIN` (and
     that interval) past its cuts; the readings read past a cut are dropped before they are
     counted (:meth:`Moravec.owned_readings`), and :func:`parts_complete` tells whether every
-    part read all of its own.  ``window`` 0 (one time stamp a batch)
-    needs nothing: a reader's window never splits a time stamp.
+    part read all of its own.  ``window`` 0 (one time stamp a batch) needs nothing: a reader's
+    window never splits a time stamp.
     """
     from .pipeline import method_params, placed_readings
 
@@ -396,12 +399,17 @@ def parts_complete(results: list, reads: list[tuple]) -> bool:
     reading.  So every reading the later part read before its first batch must be no later than
     the earlier part's last reading, and every reading the earlier part read from the later
     part's first batch no earlier than the later part's first (``read_past_cuts`` of their
-    maps).  False, too, where a part gave no map (what it read is not known)."""
+    maps).  False, too, where a part gave no map (what it read is not known), or where the
+    first reading integrated is not the one the bins count from (a reading the build drops
+    later, e.g. a sensor outside the grid's bounds)."""
     if all(owned is None for _, owned in reads):
         return True
     if not all(isinstance(r, MapResult) and r.info.get("read_past_cuts") for r in results):
         return False
     read = [r.info["read_past_cuts"] for r in results]
+    fed = next((r["fed"] for r in read if r["fed"] is not None), None)
+    if fed != reads[0][1][0]:
+        return False
     for before, after in zip(read, read[1:]):
         if after["below"] is not None and after["below"] > before["last"]:
             return False

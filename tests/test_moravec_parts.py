@@ -189,3 +189,13 @@ def test_moravec_parts_on_a_local_dask_cluster_equal_one_build():
     split = build_log(str(CORRIDOR), BuildOptions(method="moravec", sets=GATE_OFF, parts=4, jobs=2, engine="dask"))
     assert split.info["engine"]["name"] == "dask" and split.info["engine"]["parts"] == 4
     assert_same(whole, split, atol=float32_rounding(whole))
+
+
+def test_bins_counted_from_a_reading_the_build_drops_give_way_to_one_build():
+    """Bounds leaving out the run's start: its first readings come from sensors outside the grid
+    and are dropped, so the bins count from a later reading than the one the parts were given
+    (the parts differed by 0.012); the build runs in one process."""
+    whole, split = whole_and_parts(CORRIDOR, 3, bounds=(12.0, 1.0, 30.0, 6.0))
+    assert whole.info["readings"]["discarded"]["sensor outside the grid"] > 0
+    assert split.info["engine"]["parts"] == 1
+    np.testing.assert_array_equal(split.layers["certainty"], whole.layers["certainty"])
