@@ -199,3 +199,16 @@ def test_bins_counted_from_a_reading_the_build_drops_give_way_to_one_build():
     assert whole.info["readings"]["discarded"]["sensor outside the grid"] > 0
     assert split.info["engine"]["parts"] == 1
     np.testing.assert_array_equal(split.layers["certainty"], whole.layers["certainty"])
+
+
+def test_moravec_maps_built_apart_are_still_not_combined(tmp_path, run):
+    """Parts compose only while they are built (the affine layers stay inside the merge): maps
+    built apart, or by sensor group, have no combining rule in [Moravec88]."""
+    res = run("build", CORRIDOR, "-m", "moravec", "--fusion", "sensor", "-o", f"{tmp_path}/s/")
+    one_line_error(res, "moravec maps cannot be combined")
+    res = run("build", CORRIDOR, "-m", "moravec", "-f", "npz", "-q", "-o", f"{tmp_path}/a")
+    assert res.exit_code == 0 and sorted(np.load(tmp_path / "a.npz")) == sorted(
+        ["certainty", "method", "observed", "occupancy", "origin", "parameters", "resolution"]
+    )
+    res = run("fuse", tmp_path / "a.npz", tmp_path / "a.npz", "-o", tmp_path / "b")
+    one_line_error(res, "moravec maps cannot be combined")
