@@ -138,7 +138,8 @@ class Moravec(Calculus):
         p = params_by_sensor[0] if params_by_sensor else {"background": 0.125, "window": 0.2}
         self.background = F32(p["background"])
         self.window = float(p["window"])
-        self.certainty = np.full(frame.size, self.background, F32)
+        # float64 while built (a part's merge then equals one pass to 1e-9), float32 in the map
+        self.certainty = np.full(frame.size, float(p["background"]), np.float64)
         self.touched = np.zeros(frame.size, bool)
         self.pending: Beams | None = None
         self.t0: float | None = None
@@ -268,7 +269,7 @@ class Moravec(Calculus):
         c = -np.expm1(not_hit)
         seg_cell = key[start] // (int(b[-1]) + 1)
         cells, a, c = fold_runs(seg_cell, (a, c), compose_affine)
-        self.certainty[cells] = (a * self.certainty[cells] + c).astype(F32)
+        self.certainty[cells] = a * self.certainty[cells] + c
         if self.composing:  # a (S C + T) + c
             self.scale[cells] *= a
             self.shift[cells] = a * self.shift[cells] + c
@@ -285,7 +286,7 @@ class Moravec(Calculus):
             return  # a pose read past a cut: the neighbouring part's
         padded = self.frame.padded(cells)
         keep = F32(1) - F32(self.ray_params()["k_e"])
-        self.certainty[padded] = (self.certainty[padded] * keep).astype(F32)
+        self.certainty[padded] = self.certainty[padded] * keep
         if self.composing:
             self.scale[padded] *= keep
             self.shift[padded] *= keep
@@ -298,7 +299,7 @@ class Moravec(Calculus):
             self._apply(self.pending, self.batches(self.pending.time))
             self.pending = None
         crop = lambda a: np.ascontiguousarray(self.frame.crop(a))  # noqa: E731
-        out = self._map(self.frame.grid, crop(self.certainty), crop(self.touched))
+        out = self._map(self.frame.grid, crop(self.certainty).astype(F32), crop(self.touched))
         if self.composing:
             out.layers.update(affine_scale=crop(self.scale), affine_shift=crop(self.shift))
             out.info["read_past_cuts"] = self.read
@@ -329,7 +330,7 @@ class Moravec(Calculus):
         """Consecutive parts of one log, in time order, merged exactly: each part's updates of a cell
         are one affine map ([Moravec88]'s no-hit C (1 - E) and hit C + P - C P, folded), applied
         in turn to the background C_b, C := A C + B: the map of one pass over the log."""
-        c = np.full(maps[0].occupancy.shape, np.float32(params["background"]), np.float64)
+        c = np.full(maps[0].occupancy.shape, float(params["background"]), np.float64)
         for m in maps:
             c = m.layers["affine_scale"] * c + m.layers["affine_shift"]
         observed = np.logical_or.reduce([m.observed for m in maps])
