@@ -4,8 +4,9 @@
         -> merge_parts (in time order: bayes, borenstein and moravec composed exactly,
            the others by their map-combining rule) -> one map
 
-Each worker opens the log itself, so every worker must see the log's path
-(a shared filesystem on a cluster).  For bayes (laser scans, clamped after
+Each worker opens the log itself (a local worker from the build's own reading of it, where
+the reader can: ``Log.reopen``), so every worker must see the log's path (a shared filesystem
+on a cluster); every part is built on the grid one build plans (:func:`part_seen`).  For bayes (laser scans, clamped after
 each scan, included: a part keeps each cell's updates as one clamped add,
 :func:`~certgrid.fusion.calculus.composable_parts`), dempster, fuzzy, borenstein and
 moravec (its cuts on batch boundaries: :func:`~certgrid.fusion.moravec.part_windows`) the
@@ -38,7 +39,7 @@ from .calculus import composable_parts
 from .mapfusion import merge_parts
 from .moravec import owned_batches
 from .options import BuildOptions
-from .pipeline import NoReadings, why_no_map
+from .pipeline import NoReadings, log_seen_box, why_no_map
 from .prepare import PreparedBuild, build_prepared, prepare_build, prepare_log
 from .types import MapResult
 
@@ -78,17 +79,41 @@ def log_end(log, options: BuildOptions) -> float:
     return (max(options.start, 0.0) if cut else 0.0) + (p1 - p0)
 
 
-def part_map(log_path: str, options: BuildOptions, window: tuple, owned=None) -> MapResult | NoReadings:
+def _one(options: BuildOptions, window: tuple) -> BuildOptions:
+    return dataclasses.replace(options, start=window[0], end=window[1], parts=1, engine="local", scheduler=None)
+
+
+def part_map(
+    log_path: str, options: BuildOptions, window: tuple, owned=None, seen: tuple | None = None
+) -> MapResult | NoReadings:
     """The map of one window, or the :class:`NoReadings` of a window that holds no usable
     reading (its counts still go into the merged report, its problem into the error);
-    ``owned``: the batches a moravec part keeps (:func:`~certgrid.fusion.moravec.part_windows`)."""
+    ``owned``: the batches a moravec part keeps (:func:`~certgrid.fusion.moravec.part_windows`);
+    ``seen``: what the whole log saw (:func:`part_seen` of every part), for one build's grid."""
     keep_freed_memory()  # a Dask worker is not started by certgrid's command line
-    one = dataclasses.replace(options, start=window[0], end=window[1], parts=1, engine="local", scheduler=None)
     try:
         with composable_parts(), owned_batches(owned):
-            return build_prepared(_part_prepared(log_path, one))
+            return build_prepared(_part_prepared(log_path, _one(options, window)), seen=seen)
     except NoReadings as empty:
         return empty
+
+
+def part_seen(log_path: str, options: BuildOptions, window: tuple, owned=None) -> tuple | None:
+    """What one window's readings saw (:func:`~certgrid.fusion.pipeline.seen_box`), None for a
+    window without poses: the parts' boxes together are the whole log's, so every part is built
+    on the grid one build plans (a ray through a cell corner crosses cells that depend on the
+    grid's origin: parts on grids of their own would differ there)."""
+    keep_freed_memory()
+    prepared = _part_prepared(log_path, _one(options, window))
+    where = prepared.config_path or "config"
+    return log_seen_box(prepared.log, prepared.sensors, METHODS[options.method], prepared.given, where)
+
+
+def _union(boxes: list) -> tuple | None:
+    boxes = [b for b in boxes if b is not None]
+    if not boxes:
+        return None
+    return (min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes), max(b[3] for b in boxes))
 
 
 #: The build whose parts this process (or the workers it forks) makes: a part opens its window
@@ -114,16 +139,18 @@ def _parent(prepared: PreparedBuild):
         _PARENT = None
 
 
-def run(tasks: list[tuple], options: BuildOptions) -> list:
-    """``part_map`` of every task, in order: on a Dask cluster, in processes, or here."""
+def run(tasks: list[tuple], options: BuildOptions, work=None) -> list:
+    """``work`` (default ``part_map``) of every task, in order: on a Dask cluster, in processes,
+    or here."""
+    work = work or part_map  # looked up when called: a test may wrap it
     if options.engine == "dask":
         with contextlib.ExitStack() as here:
             client = _dask_client(options, here)
-            return client.gather([client.submit(part_map, *task, pure=False) for task in tasks])
+            return client.gather([client.submit(work, *task, pure=False) for task in tasks])
     if options.jobs > 1:
         with worker_pool(options.jobs) as pool:
-            return list(pool.map(part_map, *zip(*tasks)))
-    return [part_map(*task) for task in tasks]
+            return list(pool.map(work, *zip(*tasks)))
+    return [work(*task) for task in tasks]
 
 
 #: The clients of a :func:`shared_dask_clients` block: (its exit stack, clients by key).
@@ -201,8 +228,10 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     plan = getattr(calculus, "part_windows", None)  # moravec: cuts on batch boundaries
     reads = plan(prepared, spans) if plan else [(w, None) for w in spans]
     spans = [w for w, _ in reads]
+    tasks = [(prepared.log_path, o, w, owned) for w, owned in reads]
     with _parent(prepared):  # before the workers fork: they inherit it
-        results = run([(prepared.log_path, o, w, owned) for w, owned in reads], o)
+        seen = None if (o.bounds or prepared.config.bounds) else _union(run(tasks, o, part_seen))
+        results = run([(*task, seen) for task in tasks], o)
     complete = getattr(calculus, "parts_complete", None)
     if complete is not None and not complete(results, reads):  # moravec: a part missed batches
         return _in_one_part(prepared, time.perf_counter() - t0)

@@ -151,6 +151,9 @@ def why_no_map(readings: dict, span: tuple[float, float], poses, skipped: dict) 
 class GridSpec:
     resolution: float = 0.1
     bounds: tuple[float, float, float, float] | None = None
+    #: What the readings saw (:func:`seen_box`), when it is known already (the parts of a log:
+    #: the union of theirs), so that the grid is the one a single build plans.
+    seen: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -369,6 +372,14 @@ def seen_box(log: Log, sensors: list[Sensor], margins: list[float] | None = None
     return box[0], box[1], box[2], box[3]
 
 
+def log_seen_box(log: Log, sensors: list[Sensor], calculus, given: dict, where: str = "config"):
+    """:func:`seen_box` with the margins ``calculus`` gives these sensors (None: no poses)."""
+    if not len(log.poses):
+        return None
+    params = method_params(calculus, sensors, given, where)
+    return seen_box(log, sensors, [calculus.margin(s, p) for s, p in zip(sensors, params)])
+
+
 def plan_grid(
     log: Log,
     sensors: list[Sensor],
@@ -393,7 +404,7 @@ def plan_grid(
     if spec.bounds is not None:
         box = spec.bounds
     else:
-        seen = seen_box(log, sensors, margins)
+        seen = spec.seen if spec.seen is not None else seen_box(log, sensors, margins)
         r = spec.resolution
         box = (seen[0] - r, seen[1] - r, seen[2] + r, seen[3] + r)
     with np.errstate(over="ignore", invalid="ignore"):

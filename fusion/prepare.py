@@ -163,10 +163,12 @@ def robot_footprint(options: BuildOptions, cfg: Config) -> Footprint | None:
     return None
 
 
-def build_prepared(prepared: PreparedBuild, progress=None) -> MapResult:
+def build_prepared(prepared: PreparedBuild, progress=None, seen: tuple | None = None) -> MapResult:
     """The map of a prepared build, integrated here in one pass (``progress(n)`` after each
-    chunk of ``n`` readings).  Its ``info`` holds what :func:`~certgrid.fusion.pipeline.build_map`
-    reports; :func:`certgrid.fusion.build.report_info` completes it."""
+    chunk of ``n`` readings; ``seen``: what its readings saw, when known, see
+    :class:`~certgrid.fusion.pipeline.GridSpec`).  Its ``info`` holds what
+    :func:`~certgrid.fusion.pipeline.build_map` reports; :func:`certgrid.fusion.build.report_info`
+    completes it."""
     o, cfg = prepared.options, prepared.config
     groups = sensor_groups(prepared.sensors, o.groups) if o.fusion == "sensor" else None
     return build_map(
@@ -174,7 +176,7 @@ def build_prepared(prepared: PreparedBuild, progress=None) -> MapResult:
         prepared.sensors,
         METHODS[o.method],
         prepared.given,
-        grid=GridSpec(o.resolution or cfg.resolution, o.bounds or cfg.bounds),
+        grid=GridSpec(o.resolution or cfg.resolution, o.bounds or cfg.bounds, seen),
         gate=GateSpec(cfg.min_translation, cfg.min_rotation_deg, o.max_pose_gap),
         where=prepared.config_path or "config",
         groups=groups,

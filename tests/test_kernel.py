@@ -93,11 +93,16 @@ def test_simulated_laser_both_ways(laser_log, method):
 @needs_compiled
 @pytest.mark.parametrize("method", ("bayes", "borenstein"))
 def test_parts_both_ways(laser_log, method):
-    """A part of a log keeps its clamp bounds (bayes in one fused pass with the compiled kernel)."""
-    numpy_map, compiled = both_ways(laser_log, method, parts=3)
+    """A part of a log keeps its clamp bounds (bayes in one fused pass with the compiled kernel), on
+    the grid one build plans: the simulated robot drives along a cell edge, where the cells a ray
+    crosses depend on the grid's origin."""
+    gate_off = ("robot.min_translation=0", "robot.min_rotation_deg=0")
+    numpy_map, compiled = both_ways(laser_log, method, parts=3, sets=gate_off)
     assert numpy_map.info["engine"]["parts"] == 3 and compiled.info["kernel"] == "compiled"
+    one = build_log(str(laser_log), BuildOptions(method=method, sets=gate_off))
     for name in ("occupancy", "observed"):
         assert np.array_equal(getattr(numpy_map, name), getattr(compiled, name)), name
+        assert np.array_equal(getattr(one, name), getattr(compiled, name)), name  # on one build's grid
 
 
 @needs_compiled

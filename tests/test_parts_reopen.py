@@ -49,7 +49,7 @@ def test_parts_read_the_first_pass_once_and_give_the_same_map(carmen_log, counte
     assert counted["scans"] == 1
     monkeypatch.setattr(parts, "_part_prepared", prepare_build)  # each part opens the log afresh
     fresh = build_log(str(carmen_log), options)
-    assert counted["scans"] == 1 + 1 + 3
+    assert counted["scans"] == 1 + 1 + 2 * 3  # the parent, then each part for its box and its map
     assert np.array_equal(reused.occupancy, fresh.occupancy)
     assert reused.info["readings"] == fresh.info["readings"]
 
