@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 from collections.abc import Iterator
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,6 +46,28 @@ def composable_parts():
 
 
 F32 = np.float32
+
+
+class ScanGroup(NamedTuple):
+    """Consecutive scans' once-per-scan cells: scan ``k`` (of sensor ``sensor[k]``, weighted by
+    ``weight[k]``, all 1 if None) hits ``hit[hoff[k]:hoff[k + 1]]`` and passes through
+    ``free[foff[k]:foff[k + 1]]``; ``strength``, if not None, is the hits' strength (a single scan
+    of a point sensor that spreads its hit, :meth:`Calculus.point_cells`)."""
+
+    sensor: np.ndarray
+    weight: np.ndarray | None
+    hit: np.ndarray
+    hoff: np.ndarray
+    free: np.ndarray
+    foff: np.ndarray
+    strength: np.ndarray | None = None
+
+
+def _joined(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The arrays one after the other, and where each starts (and the end)."""
+    starts = np.zeros(len(parts) + 1, np.int64)
+    np.cumsum([len(p) for p in parts], out=starts[1:])
+    return (np.concatenate(parts) if parts else np.zeros(0, np.int64)), starts
 
 
 def lobe_model(sensor: Sensor, params: dict) -> str | None:
@@ -295,57 +318,96 @@ class Calculus:
     def scan_updates(self, beams: Beams, weight: np.ndarray | None = None):
         """``(sensor, hit, free, strength, weight)`` per scan (the beams of one sensor at one time
         stamp: a laser scan, a point cloud), in time order; a laser hits its end cell, a point
-        sensor spreads its hit (:meth:`point_cells`).
+        sensor spreads its hit (:meth:`point_cells`).  The scans of :meth:`scan_groups`, one by one."""
+        for group in self.scan_groups(beams, weight):
+            sensor, w, hoff, foff = group.sensor.tolist(), group.weight, group.hoff.tolist(), group.foff.tolist()
+            for k, s in enumerate(sensor):
+                hit, free = group.hit[hoff[k] : hoff[k + 1]], group.free[foff[k] : foff[k + 1]]
+                yield s, hit, free, group.strength, None if w is None else float(w[k])
+
+    def scan_groups(self, beams: Beams, weight: np.ndarray | None = None) -> Iterator[ScanGroup]:
+        """The scans as :class:`ScanGroup` runs of consecutive scans, in time order.
 
         The rays of consecutive scans are traversed in one :func:`ray_cells` call per batch
         (:data:`RAY_PAIRS`), then each scan is reduced on its own (:meth:`once_per_scan`); with
         the compiled kernel (:mod:`~certgrid.fusion.kernel`), a batch without a spreading point
-        sensor is traversed and reduced in one call, to the same cells in the same order.
+        sensor is traversed and reduced in one call, to the same cells in the same order.  A
+        scan of a point sensor that spreads its hit is a group of its own.
         """
         starts, ends, ex, ey = self.scans(beams)
         spread = self.spreads(beams.sensor[starts])
         for s0, s1 in self.scan_batches(beams, starts, ex, ey, self.RAY_PAIRS):
             a, b = int(starts[s0]), int(ends[s1 - 1])
+            first = starts[s0:s1]
+            sensor = beams.sensor[first].astype(np.int64)
+            w = None if weight is None else weight[first].astype(np.float64)
+            bounds = np.r_[first, b] - a  # the scans' beams in the batch
             if kernel.compiled() and not spread[s0:s1].any():
                 hit, hoff, free, foff = kernel.scans(
-                    self.frame,
-                    self.stamps(),
-                    beams.x[a:b],
-                    beams.y[a:b],
-                    ex[a:b],
-                    ey[a:b],
-                    beams.occupied[a:b],
-                    np.r_[starts[s0:s1], b] - a,
+                    self.frame, self.stamps(), beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], beams.occupied[a:b], bounds
                 )
-                hoff, foff = hoff.tolist(), foff.tolist()
-                for k, s in enumerate(range(s0, s1)):
-                    first = int(starts[s])
-                    w = None if weight is None else float(weight[first])
-                    yield int(beams.sensor[first]), hit[hoff[k] : hoff[k + 1]], free[foff[k] : foff[k + 1]], None, w
+                yield ScanGroup(sensor, w, hit, hoff, free, foff)
                 continue
             ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
+            if not spread[s0:s1].any():
+                yield ScanGroup(sensor, w, *self.batch_once_per_scan(ray, cell, last, beams.occupied[a:b], bounds))
+                continue
             hit = last & beams.occupied[a:b][ray]
-            bounds = np.searchsorted(ray, np.r_[starts[s0:s1], b] - a).tolist()
+            pairs = np.searchsorted(ray, bounds).tolist()
             for k, s in enumerate(range(s0, s1)):
-                lo, hi = bounds[k], bounds[k + 1]  # the scan's pairs
-                first, end = int(starts[s]), int(ends[s])  # its beams
-                sensor = int(beams.sensor[first])
-                w = None if weight is None else float(weight[first])
+                lo, hi = pairs[k], pairs[k + 1]  # the scan's pairs
+                one, end = int(starts[s]), int(ends[s])  # its beams
                 if spread[s]:
-                    yield (
-                        sensor,
-                        *self.point_cells(
-                            beams.take(slice(first, end)),
-                            ex[first:end],
-                            ey[first:end],
-                            ray[lo:hi] - (first - a),
-                            cell[lo:hi],
-                            hit[lo:hi],
-                        ),
-                        w,
+                    h, f, strength = self.point_cells(
+                        beams.take(slice(one, end)),
+                        ex[one:end],
+                        ey[one:end],
+                        ray[lo:hi] - (one - a),
+                        cell[lo:hi],
+                        hit[lo:hi],
                     )
                 else:
-                    yield (sensor, *self.once_per_scan(cell[lo:hi], hit[lo:hi]), None, w)
+                    (h, f), strength = self.once_per_scan(cell[lo:hi], hit[lo:hi]), None
+                yield ScanGroup(
+                    sensor[k : k + 1],
+                    None if w is None else w[k : k + 1],
+                    h,
+                    np.r_[0, len(h)],
+                    f,
+                    np.r_[0, len(f)],
+                    strength,
+                )
+
+    def batch_once_per_scan(
+        self, ray: np.ndarray, cell: np.ndarray, last: np.ndarray, occupied: np.ndarray, bounds: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`once_per_scan` for every scan of a batch: ``(hit, hit_starts, free, free_starts)``.
+
+        ``(ray, cell, last)`` is the batch's walk (:func:`ray_cells`), ``occupied`` whether each of its
+        beams has a return and ``bounds`` (n_scans + 1) the scans' first beams and the number of beams.
+        Each scan's cells are :meth:`once_per_scan`'s, in its order: the hits (a walk's end cell, of a beam
+        with a return) are found once for the batch, and a pair's mark is its place in the batch.
+        """
+        if not hasattr(self, "_owner"):
+            self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
+        owner = self._owner
+        ended = np.flatnonzero(last)  # at most one pair a beam
+        ended = ended.take(np.flatnonzero(occupied.take(ray.take(ended))))
+        pairs = np.searchsorted(ray, bounds)
+        at = np.searchsorted(ended, pairs).tolist()
+        pairs = pairs.tolist()
+        order = np.arange(len(cell), dtype=np.int32)
+        mark = -1 - order[: len(ended)]  # negative: no free pair matches a hit cell's mark
+        hits, frees = [], []
+        for k in range(len(pairs) - 1):
+            lo, hi = pairs[k], pairs[k + 1]
+            cells, own = cell[lo:hi], order[lo:hi]
+            hit_cells, hit_mark = cell.take(ended[at[k] : at[k + 1]]), mark[at[k] : at[k + 1]]
+            owner[cells] = own
+            owner[hit_cells] = hit_mark
+            hits.append(hit_cells.compress(owner.take(hit_cells) == hit_mark))
+            frees.append(cells.compress(owner.take(cells) == own))
+        return (*_joined(hits), *_joined(frees))
 
     def point_cells(
         self, beams: Beams, ex: np.ndarray, ey: np.ndarray, ray: np.ndarray, cells: np.ndarray, hit: np.ndarray

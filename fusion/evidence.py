@@ -140,6 +140,26 @@ class Evidence(Calculus):
         m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
         self._scatter(blk.cell, m_o, m_e, weight)  # the cells after the model (see ConeBlock)
 
+    def add_rays(self, beams, weight=None) -> None:
+        """Ray readings a group of scans at a time (:meth:`~Calculus.scan_groups`): every scan's hits
+        and free cells in one :meth:`_scatter`.  Each layer gains, per cell, the same terms in the same
+        (scan) order as scan by scan: a cell is once in a scan, and ``np.add.at`` adds in order."""
+        k_o = np.array([p["k_o"] for p in self.params], np.float64)
+        k_e = np.array([p["k_e"] for p in self.params], np.float64)
+        for group in self.scan_groups(beams, weight):
+            if group.strength is not None:  # a point sensor's spread hit: its own scan
+                w = None if group.weight is None else float(group.weight[0])
+                self.add_scan(self.params[int(group.sensor[0])], group.hit, group.free, w, group.strength)
+                continue
+            n_hit, n_free = np.diff(group.hoff), np.diff(group.foff)
+            cells = np.concatenate([group.hit, group.free])
+            occupied = np.zeros(len(cells))
+            occupied[: len(group.hit)] = np.repeat(k_o[group.sensor], n_hit)
+            empty = np.zeros(len(cells))
+            empty[len(group.hit) :] = np.repeat(k_e[group.sensor], n_free)
+            w = None if group.weight is None else np.r_[np.repeat(group.weight, n_hit), np.repeat(group.weight, n_free)]
+            self._scatter(cells, occupied, empty, w)
+
     def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         """The end cell gets the peak k_O (times a point's Gaussian ``strength``), the cells crossed k_E."""
         cells = np.concatenate([hit, free])

@@ -354,29 +354,42 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     places = steps + 2
     offset = np.cumsum(places) - places
     total = int(places.sum())
-    k = np.arange(total) - np.repeat(offset, places)
+    # cell arithmetic in 32 bits where every index and place number fits (half the memory traffic)
+    it = np.int32 if max(total, (H + 2 * pad + 2) * (width + 2)) < 2**31 else np.int64
+    k = np.arange(total, dtype=it)
+    k -= np.repeat(offset.astype(it), places)
     # the rows (other coordinates) are >= 0 inside the clipped segment, so truncation is floor
-    other = (np.repeat(intercept, places) + k * np.repeat(d * slope, places)).astype(np.int64)
+    row = np.repeat(d * slope, places)
+    row *= k
+    row += np.repeat(intercept, places)
+    other = row.astype(it)
     first, end = offset[ok], (offset + places - 1)[ok]
-    other[first] = np.floor(a_other[ok]).astype(np.int64)  # the start cell's row
-    other[end] = np.floor(b_other[ok]).astype(np.int64)  # the end cell's row
-    step = np.repeat(d * main_stride, places)  # from a column to the next
-    entry = other * np.repeat(other_stride, places)
-    entry += k * step
-    entry += np.repeat(base, places)
-    change = entry[1:] - step[:-1]  # a column's cell in the row it leaves by: the next column's entry, one back
-    walk = np.empty(2 * total, np.int64)  # per column: its entry cell, then its row change
-    walk[0::2] = entry
-    walk[1:-1:2] = change
-    keep = np.ones(2 * total, bool)
-    keep[1:-1:2] = change != entry[:-1]  # no row change in the column: an empty slot
-    keep[-1:] = False
-    keep[2 * end] = False  # a segment's end row is no column
-    keep[2 * end + 1] = False
-    kept = np.flatnonzero(keep)
-    cell = walk.take(kept)
+    other[first] = np.floor(a_other[ok])  # the start cell's row
+    other[end] = np.floor(b_other[ok])  # the end cell's row
+    step = np.repeat((d * main_stride).astype(it), places)  # from a column to the next
+    entry = np.repeat(other_stride.astype(it), places)
+    entry *= other
+    k *= step
+    entry += k
+    entry += np.repeat(base.astype(it), places)
+    # per column: its entry cell, then the cell of its row change if the next place's row differs
+    # (the next column's entry, one column back); a segment's end place holds no cell, its row being
+    # the last column's change
+    change = np.empty(total, bool)
+    np.not_equal(other[1:], other[:-1], out=change[:-1])
+    change[end] = False
+    walk = np.empty((total, 2), it)  # per place: its entry cell, then its row change's
+    walk[:, 0] = entry
+    entry -= step
+    walk[:-1, 1] = entry[1:]  # the next column's entry, one column back
+    keep = np.empty((total, 2), bool)
+    keep[:, 0] = True
+    keep[end, 0] = False
+    keep[:, 1] = change
+    cell = np.compress(keep.ravel(), walk.ravel()).astype(np.int64)
     count = np.zeros(n, np.int64)
-    count[ok] = np.diff(np.searchsorted(kept, np.append(2 * first, 2 * total)))  # kept slots a segment
+    if len(first):  # cells a segment: its columns and its row changes
+        count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (places[ok] - 1)
     ray = np.repeat(np.arange(n), count)
     last = np.zeros(len(ray), bool)
     walked = count > 0
