@@ -366,16 +366,43 @@ class Bayes(Calculus):
         self.cell_updates += len(cells)
         self.footprint_cells += len(cells)
 
+    def scan_table(self) -> np.ndarray:
+        """Per sensor, :func:`scan_log_odds`: (hit, miss, clamp_min, clamp_max) log-odds, (n_sensors, 4)."""
+        return np.array(
+            [scan_log_odds(p["p_hit"], p["p_miss"], p["clamp_min"], p["clamp_max"]) for p in self.params], np.float64
+        ).reshape(-1, 4)
+
+    def add_groups(self, beams, weight=None) -> None:
+        """Numpy's path: :meth:`add_scan`'s clamped update scan by scan, over the groups of
+        :meth:`~Calculus.scan_groups` (each scan's log-odds looked up once for its group)."""
+        table, acc = self.scan_table(), self.acc
+        for g in self.scan_groups(beams, weight):
+            if g.strength is not None:  # a point sensor's spread hit: its own scan
+                w = None if g.weight is None else float(g.weight[0])
+                self.add_scan(self.params[int(g.sensor[0])], g.hit, g.free, w, g.strength)
+                continue
+            t = table[g.sensor]
+            w = 1.0 if g.weight is None else g.weight
+            values = zip((w * t[:, 0]).tolist(), (w * t[:, 1]).tolist(), t[:, 2].tolist(), t[:, 3].tolist())
+            hoff, foff = g.hoff.tolist(), g.foff.tolist()
+            for k, (l_hit, l_miss, lo, hi) in enumerate(values):
+                for cells, value in ((g.hit[hoff[k] : hoff[k + 1]], l_hit), (g.free[foff[k] : foff[k + 1]], l_miss)):
+                    x = acc.take(cells)
+                    x += value
+                    acc[cells] = np.clip(x, lo, hi, out=x)
+            self.cell_updates += len(g.hit) + len(g.free)
+            self.footprint_cells += len(g.hit) + len(g.free)
+
     def add_rays(self, beams, weight=None) -> None:
         """With the compiled kernel, the whole run in one call: each scan's rays walked, its cells
         kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass."""
         starts, _ends, ex, ey = self.scans(beams)
         sensor = beams.sensor[starts]
-        if not kernel.compiled() or self.spreads(sensor).any() or self.composing:
+        if self.composing:
             return super().add_rays(beams, weight)
-        table = np.array(
-            [scan_log_odds(p["p_hit"], p["p_miss"], p["clamp_min"], p["clamp_max"]) for p in self.params], np.float64
-        ).reshape(-1, 4)[sensor]
+        if not kernel.compiled() or self.spreads(sensor).any():
+            return self.add_groups(beams, weight)
+        table = self.scan_table()[sensor]
         w = np.ones(len(starts)) if weight is None else weight[starts].astype(np.float64)
         pairs = kernel.bayes_scans(
             self.frame,

@@ -24,7 +24,7 @@ import numpy as np
 from certgrid.readers.base import CONE_KINDS, Sensor, wrap_angle
 
 from . import kernel, stereo
-from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths
+from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths, walk_counts
 from .types import Beams, MapResult, Param
 
 __all__ = ["Calculus", "lobe_model", "composable_parts"]
@@ -63,11 +63,11 @@ class ScanGroup(NamedTuple):
     strength: np.ndarray | None = None
 
 
-def _joined(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """The arrays one after the other, and where each starts (and the end)."""
-    starts = np.zeros(len(parts) + 1, np.int64)
-    np.cumsum([len(p) for p in parts], out=starts[1:])
-    return (np.concatenate(parts) if parts else np.zeros(0, np.int64)), starts
+def _kept(values: np.ndarray, keep: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ``values`` kept, and where the kept ones of each run ``bounds[k]:bounds[k + 1]`` start (and the end)."""
+    kept = np.zeros(len(keep) + 1, np.int64)
+    np.cumsum(keep, out=kept[1:])
+    return values.compress(keep), kept.take(bounds)
 
 
 def lobe_model(sensor: Sensor, params: dict) -> str | None:
@@ -348,10 +348,11 @@ class Calculus:
                 )
                 yield ScanGroup(sensor, w, hit, hoff, free, foff)
                 continue
-            ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
             if not spread[s0:s1].any():
-                yield ScanGroup(sensor, w, *self.batch_once_per_scan(ray, cell, last, beams.occupied[a:b], bounds))
+                walk = walk_counts(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
+                yield ScanGroup(sensor, w, *self.batch_once_per_scan(*walk, beams.occupied[a:b], bounds))
                 continue
+            ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
             hit = last & beams.occupied[a:b][ray]
             pairs = np.searchsorted(ray, bounds).tolist()
             for k, s in enumerate(range(s0, s1)):
@@ -378,36 +379,59 @@ class Calculus:
                     strength,
                 )
 
+    #: Scratch for the once-per-scan marks of several scans at once (:meth:`batch_once_per_scan`): as
+    #: many frame-sized int32 mark arrays as fit in this many bytes, one a scan of a wave (at least one).
+    MARK_BYTES = 16 << 20
+
+    def marks(self, ways: int) -> np.ndarray:
+        """``ways`` frame-sized int32 scratch arrays, end to end (not map state)."""
+        size = self.frame.size * ways
+        if getattr(self, "_marks", None) is None or len(self._marks) < size:
+            self._marks = np.zeros(size, np.int32)
+        return self._marks
+
     def batch_once_per_scan(
-        self, ray: np.ndarray, cell: np.ndarray, last: np.ndarray, occupied: np.ndarray, bounds: np.ndarray
+        self, count: np.ndarray, cell: np.ndarray, end_inside: np.ndarray, occupied: np.ndarray, bounds: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`once_per_scan` for every scan of a batch: ``(hit, hit_starts, free, free_starts)``.
 
-        ``(ray, cell, last)`` is the batch's walk (:func:`ray_cells`), ``occupied`` whether each of its
-        beams has a return and ``bounds`` (n_scans + 1) the scans' first beams and the number of beams.
-        Each scan's cells are :meth:`once_per_scan`'s, in its order: the hits (a walk's end cell, of a beam
-        with a return) are found once for the batch, and a pair's mark is its place in the batch.
+        ``(count, cell, end_inside)`` is the batch's walk (:func:`~certgrid.fusion.geometry.walk_counts`),
+        ``occupied`` whether each of its beams has a return and ``bounds`` (n_scans + 1) the scans' first
+        beams and the number of beams.  Each scan's cells are :meth:`once_per_scan`'s, in its order.  The
+        scans are reduced a wave at a time: each scan of a wave writes its marks into its own frame-sized
+        array (:data:`MARK_BYTES`), so a wave is one scatter and one gather whatever its number of scans;
+        a pair's mark is its place in the batch, a hit's (a walk's end cell, of a beam with a return) a
+        negative one.
         """
-        if not hasattr(self, "_owner"):
-            self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
-        owner = self._owner
-        ended = np.flatnonzero(last)  # at most one pair a beam
-        ended = ended.take(np.flatnonzero(occupied.take(ray.take(ended))))
-        pairs = np.searchsorted(ray, bounds)
-        at = np.searchsorted(ended, pairs).tolist()
-        pairs = pairs.tolist()
+        size = self.frame.size
+        n_scans = len(bounds) - 1
+        ways = max(1, min(n_scans, self.MARK_BYTES // (4 * size)))
+        owner = self.marks(ways)
+        walked = np.zeros(len(count) + 1, np.int64)
+        np.cumsum(count, out=walked[1:])  # each beam's first pair, and the end
+        pairs = walked.take(bounds)
+        hit = (count > 0) & end_inside & occupied
+        ended = walked[1:].compress(hit) - 1  # the hits' pairs, one a beam at most
+        at = np.zeros(len(hit) + 1, np.int64)
+        np.cumsum(hit, out=at[1:])
+        at = at.take(bounds)  # each scan's first hit
+        key = cell
+        if ways > 1:
+            key = np.repeat((np.arange(n_scans, dtype=np.int64) % ways) * size, np.diff(pairs))
+            key += cell  # the pair's cell in its scan's mark array
+        hit_key = key.take(ended)
         order = np.arange(len(cell), dtype=np.int32)
-        mark = -1 - order[: len(ended)]  # negative: no free pair matches a hit cell's mark
-        hits, frees = [], []
-        for k in range(len(pairs) - 1):
-            lo, hi = pairs[k], pairs[k + 1]
-            cells, own = cell[lo:hi], order[lo:hi]
-            hit_cells, hit_mark = cell.take(ended[at[k] : at[k + 1]]), mark[at[k] : at[k + 1]]
-            owner[cells] = own
-            owner[hit_cells] = hit_mark
-            hits.append(hit_cells.compress(owner.take(hit_cells) == hit_mark))
-            frees.append(cells.compress(owner.take(cells) == own))
-        return (*_joined(hits), *_joined(frees))
+        mark = -1 - np.arange(len(ended), dtype=np.int32)  # negative: no free pair matches a hit cell's mark
+        keep_hit = np.empty(len(ended), bool)
+        keep_free = np.empty(len(cell), bool)
+        for w in range(0, n_scans, ways):
+            lo, hi = int(pairs[w]), int(pairs[min(w + ways, n_scans)])
+            h_lo, h_hi = int(at[w]), int(at[min(w + ways, n_scans)])
+            owner[key[lo:hi]] = order[lo:hi]
+            owner[hit_key[h_lo:h_hi]] = mark[h_lo:h_hi]
+            np.equal(owner.take(hit_key[h_lo:h_hi]), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi])
+            np.equal(owner.take(key[lo:hi]), order[lo:hi], out=keep_free[lo:hi])
+        return (*_kept(cell.take(ended), keep_hit, at), *_kept(cell, keep_free, pairs))
 
     def point_cells(
         self, beams: Beams, ex: np.ndarray, ey: np.ndarray, ray: np.ndarray, cells: np.ndarray, hit: np.ndarray

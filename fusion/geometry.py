@@ -26,7 +26,17 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["Grid", "Frame", "ConeBlock", "cone_blocks", "ray_cells", "ray_lengths", "batches", "HEADING_CLASSES"]
+__all__ = [
+    "Grid",
+    "Frame",
+    "ConeBlock",
+    "cone_blocks",
+    "ray_cells",
+    "walk_counts",
+    "ray_lengths",
+    "batches",
+    "HEADING_CLASSES",
+]
 
 #: Heading classes of the cone templates (360 / 64 = 5.625 degrees each).
 HEADING_CLASSES = 64
@@ -321,6 +331,18 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
 
     if kernel.compiled():
         return kernel.walk(grid, x0, y0, x1, y1, frame)
+    count, cell, end_inside = walk_counts(grid, x0, y0, x1, y1, frame)
+    ray = np.repeat(np.arange(len(count)), count)
+    last = np.zeros(len(ray), bool)
+    walked = count > 0
+    last[(np.cumsum(count) - 1)[walked]] = end_inside[walked]
+    return ray, cell, last
+
+
+def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s walk in numpy, as ``(count, cell, end_inside)``: each segment's number of
+    cells (its cells follow the previous segments'), the cells, and whether each segment's end point
+    lies inside the grid (its last cell, if it has cells, is then the end point's)."""
     res = grid.resolution
     eps = 1e-9
     W, H = grid.width, grid.height
@@ -390,11 +412,7 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     count = np.zeros(n, np.int64)
     if len(first):  # cells a segment: its columns and its row changes
         count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (places[ok] - 1)
-    ray = np.repeat(np.arange(n), count)
-    last = np.zeros(len(ray), bool)
-    walked = count > 0
-    last[(np.cumsum(count) - 1)[walked]] = end_inside[walked]
-    return ray, cell, last
+    return count, cell, end_inside
 
 
 def ray_lengths(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray) -> np.ndarray:
