@@ -27,7 +27,7 @@ from certgrid.readers.base import Sensor
 
 from .calculus import Calculus
 from .folds import compose_clamped_add, fold_runs, stable_order
-from .geometry import Frame, batches, ray_cells, ray_lengths
+from .geometry import Frame, batches, ray_hits, ray_lengths
 from .types import Beams, MapResult
 
 START, HIT, MISS, CAP = 5, 3, -1, 15  # [Ivanjko09] eq 28-29
@@ -72,10 +72,12 @@ class Borenstein(Calculus):
             self._add_rays(beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], beams.occupied[a:b])
 
     def _add_rays(self, x0, y0, x1, y1, occupied) -> None:
-        ray, cell, last = ray_cells(self.frame.grid, x0, y0, x1, y1)
+        cell, hit = ray_hits(self.frame.grid, x0, y0, x1, y1, occupied)
         order = stable_order(cell)  # by cell, time order kept within a cell
         cell_sorted = cell[order]
-        step = np.where(last & occupied[ray], HIT, MISS).astype(np.int32)[order]
+        step = np.full(len(cell), MISS, np.int32)
+        step[hit] = HIT
+        step = step[order]
         # k equal steps in a row are one clamped add of k times the step
         same = np.ones(len(step), bool)
         same[1:] = (cell_sorted[1:] != cell_sorted[:-1]) | (step[1:] != step[:-1])

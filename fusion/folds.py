@@ -26,15 +26,14 @@ def stable_order(key: np.ndarray) -> np.ndarray:
     a time, low digits first, each pass stable.
     """
     key = np.asarray(key, np.int64)
-    order = np.arange(len(key))
     top = int(key.max()) if len(key) else 0
-    shift = 0
-    while True:
-        digit = ((key[order] >> shift) & 0xFFFF).astype(np.uint16)
-        order = order[np.argsort(digit, kind="stable")]
+    order = np.argsort(key.astype(np.uint16), kind="stable")  # the low digit: no gather yet
+    shift = 16
+    while top >> shift:
+        digit = (key.take(order) >> shift).astype(np.uint16)  # uint16 keeps the digit's 16 bits
+        order = order.take(np.argsort(digit, kind="stable"))
         shift += 16
-        if top >> shift == 0:
-            return order
+    return order
 
 
 def fold_runs(cell: np.ndarray, maps: tuple[np.ndarray, ...], compose: Callable) -> tuple:

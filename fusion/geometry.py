@@ -339,6 +339,20 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     return ray, cell, last
 
 
+def ray_hits(grid: Grid, x0, y0, x1, y1, occupied: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s cells and, instead of ``ray`` and ``last``, the places of the hit pairs
+    (ascending): each segment's end cell, where its end lies inside the grid and ``occupied``
+    (one a segment) says the reading has a return."""
+    from . import kernel
+
+    if kernel.compiled():
+        ray, cell, last = kernel.walk(grid, x0, y0, x1, y1, frame)
+        return cell, np.flatnonzero(last & occupied[ray])
+    count, cell, end_inside = walk_counts(grid, x0, y0, x1, y1, frame)
+    ends = np.cumsum(count) - 1
+    return cell, ends.compress((count > 0) & end_inside & occupied)
+
+
 def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
     """:func:`ray_cells`'s walk in numpy, as ``(count, cell, end_inside)``: each segment's number of
     cells (its cells follow the previous segments'), the cells, and whether each segment's end point
@@ -400,7 +414,7 @@ def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: 
     change = np.empty(total, bool)
     np.not_equal(other[1:], other[:-1], out=change[:-1])
     change[end] = False
-    walk = np.empty((total, 2), it)  # per place: its entry cell, then its row change's
+    walk = np.empty((total, 2), np.int64)  # per place: its entry cell, then its row change's
     walk[:, 0] = entry
     entry -= step
     walk[:-1, 1] = entry[1:]  # the next column's entry, one column back
@@ -408,7 +422,7 @@ def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: 
     keep[:, 0] = True
     keep[end, 0] = False
     keep[:, 1] = change
-    cell = np.compress(keep.ravel(), walk.ravel()).astype(np.int64)
+    cell = np.compress(keep.ravel(), walk.ravel())
     count = np.zeros(n, np.int64)
     if len(first):  # cells a segment: its columns and its row changes
         count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (places[ok] - 1)
