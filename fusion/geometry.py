@@ -44,6 +44,8 @@ HEADING_CLASSES = 64
 RADIUS_STEP = 4
 #: Broadcast blocks are cut to about this many (reading, cell) pairs.
 BLOCK_PAIRS = 1 << 15
+#: :func:`ray_cells` walks its segments in pieces of about this many (segment, cell) pairs.
+WALK_PAIRS = 1 << 16
 _HALF_DIAGONAL = math.sqrt(0.5)
 
 
@@ -125,8 +127,12 @@ class Frame:
 
     def padded(self, cell: np.ndarray) -> np.ndarray:
         """Flat grid cell indices (row * width + col) as flat indices into the padded frame."""
-        w = self.grid.width
-        return (cell // w + self.pad) * self.shape[1] + (cell % w + self.pad)
+        row, col = np.divmod(cell, self.grid.width)  # one integer division for both
+        row += self.pad
+        row *= self.shape[1]
+        row += col
+        row += self.pad
+        return row
 
 
 @dataclass(frozen=True)
@@ -331,7 +337,12 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
 
     if kernel.compiled():
         return kernel.walk(grid, x0, y0, x1, y1, frame)
-    count, cell, end_inside = walk_counts(grid, x0, y0, x1, y1, frame)
+    pieces = batches(ray_lengths(grid, x0, y0, x1, y1), WALK_PAIRS)  # the walk's arrays stay in the cache
+    if len(pieces) > 1:
+        walks = [walk_counts(grid, x0[a:b], y0[a:b], x1[a:b], y1[a:b], frame) for a, b in pieces]
+        count, cell, end_inside = (np.concatenate(parts) for parts in zip(*walks))
+    else:
+        count, cell, end_inside = walk_counts(grid, x0, y0, x1, y1, frame)
     ray = np.repeat(np.arange(len(count)), count)
     last = np.zeros(len(ray), bool)
     walked = count > 0
