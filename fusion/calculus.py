@@ -379,17 +379,6 @@ class Calculus:
                     strength,
                 )
 
-    #: Scratch for the once-per-scan marks of several scans at once (:meth:`batch_once_per_scan`): as
-    #: many frame-sized int32 mark arrays as fit in this many bytes, one a scan of a wave (at least one).
-    MARK_BYTES = 16 << 20
-
-    def marks(self, ways: int) -> np.ndarray:
-        """``ways`` frame-sized int32 scratch arrays, end to end (not map state)."""
-        size = self.frame.size * ways
-        if getattr(self, "_marks", None) is None or len(self._marks) < size:
-            self._marks = np.zeros(size, np.int32)
-        return self._marks
-
     def batch_once_per_scan(
         self, count: np.ndarray, cell: np.ndarray, end_inside: np.ndarray, occupied: np.ndarray, bounds: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -397,16 +386,14 @@ class Calculus:
 
         ``(count, cell, end_inside)`` is the batch's walk (:func:`~certgrid.fusion.geometry.walk_counts`),
         ``occupied`` whether each of its beams has a return and ``bounds`` (n_scans + 1) the scans' first
-        beams and the number of beams.  Each scan's cells are :meth:`once_per_scan`'s, in its order.  The
-        scans are reduced a wave at a time: each scan of a wave writes its marks into its own frame-sized
-        array (:data:`MARK_BYTES`), so a wave is one scatter and one gather whatever its number of scans;
-        a pair's mark is its place in the batch, a hit's (a walk's end cell, of a beam with a return) a
-        negative one.
+        beams and the number of beams.  Each scan's cells are :meth:`once_per_scan`'s, in its order; what
+        does not depend on the scan is done once for the batch: the hits (a walk's end cell, of a beam
+        with a return) are found together, a pair's mark is its place in the batch (a hit's a negative
+        one) and the kept cells are cut out of the batch's arrays at the end.
         """
-        size = self.frame.size
-        n_scans = len(bounds) - 1
-        ways = max(1, min(n_scans, self.MARK_BYTES // (4 * size)))
-        owner = self.marks(ways)
+        if not hasattr(self, "_owner"):
+            self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
+        owner = self._owner
         walked = np.zeros(len(count) + 1, np.int64)
         np.cumsum(count, out=walked[1:])  # each beam's first pair, and the end
         pairs = walked.take(bounds)
@@ -415,23 +402,17 @@ class Calculus:
         at = np.zeros(len(hit) + 1, np.int64)
         np.cumsum(hit, out=at[1:])
         at = at.take(bounds)  # each scan's first hit
-        key = cell
-        if ways > 1:
-            key = np.repeat((np.arange(n_scans, dtype=np.int64) % ways) * size, np.diff(pairs))
-            key += cell  # the pair's cell in its scan's mark array
-        hit_key = key.take(ended)
+        hit_cell = cell.take(ended)
         order = np.arange(len(cell), dtype=np.int32)
         mark = -1 - np.arange(len(ended), dtype=np.int32)  # negative: no free pair matches a hit cell's mark
         keep_hit = np.empty(len(ended), bool)
         keep_free = np.empty(len(cell), bool)
-        for w in range(0, n_scans, ways):
-            lo, hi = int(pairs[w]), int(pairs[min(w + ways, n_scans)])
-            h_lo, h_hi = int(at[w]), int(at[min(w + ways, n_scans)])
-            owner[key[lo:hi]] = order[lo:hi]
-            owner[hit_key[h_lo:h_hi]] = mark[h_lo:h_hi]
-            np.equal(owner.take(hit_key[h_lo:h_hi]), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi])
-            np.equal(owner.take(key[lo:hi]), order[lo:hi], out=keep_free[lo:hi])
-        return (*_kept(cell.take(ended), keep_hit, at), *_kept(cell, keep_free, pairs))
+        for lo, hi, h_lo, h_hi in zip(pairs[:-1].tolist(), pairs[1:].tolist(), at[:-1].tolist(), at[1:].tolist()):
+            owner[cell[lo:hi]] = order[lo:hi]
+            owner[hit_cell[h_lo:h_hi]] = mark[h_lo:h_hi]
+            np.equal(owner.take(hit_cell[h_lo:h_hi]), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi])
+            np.equal(owner.take(cell[lo:hi]), order[lo:hi], out=keep_free[lo:hi])
+        return (*_kept(hit_cell, keep_hit, at), *_kept(cell, keep_free, pairs))
 
     def point_cells(
         self, beams: Beams, ex: np.ndarray, ey: np.ndarray, ray: np.ndarray, cells: np.ndarray, hit: np.ndarray

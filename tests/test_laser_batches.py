@@ -1,7 +1,7 @@
 """Numpy's laser path a batch of scans at a time gives what it gives scan by scan, exactly.
 
 The rays of a batch are walked once (:func:`walk_counts`, :func:`ray_hits`), its scans are reduced
-to their once-per-scan cells in waves (:meth:`Calculus.batch_once_per_scan`), dempster and fuzzy
+to their once-per-scan cells together (:meth:`Calculus.batch_once_per_scan`), dempster and fuzzy
 scatter a whole group of scans at once and bayes looks each scan's log-odds up once a group; each
 is compared with the scan-by-scan rule on crafted scans whose cells repeat within and across scans.
 """
@@ -60,12 +60,10 @@ def test_walk_counts_and_ray_hits_are_ray_cells():
     assert (~end_inside).any() and hit.size < walked.sum()  # some ends outside, some without a return
 
 
-@pytest.mark.parametrize("ways", [1, 2, 3, 7])
-def test_batch_once_per_scan_is_once_per_scan_scan_by_scan(ways):
+def test_batch_once_per_scan_is_once_per_scan_scan_by_scan():
     beams = crafted_scans()
     ex, ey = ends(beams)
     calc = Calculus(FRAME, SENSORS, [{}])
-    calc.MARK_BYTES = 4 * FRAME.size * ways  # so many scans a wave
     bounds = np.r_[np.flatnonzero(np.r_[True, beams.time[1:] != beams.time[:-1]]), len(beams)]
     with kernel.numpy_only(True):
         ray, cell, last = ray_cells(GRID, beams.x, beams.y, ex, ey, FRAME)
