@@ -104,6 +104,14 @@ class Dempster(Evidence):
         np.add.at(self.q_e, cells, weighted_log1m(m_o, weight))
         np.add.at(self.q_oe_over_o, cells, weighted_log1m(m_o / (1.0 - m_e.astype(np.float64)), weight))
 
+    def add_group(self, group, k_o, k_e) -> None:
+        """:meth:`accumulate` of a group of scans: the free cells' w log(1 - k_E) into log Q(O); the
+        hits' w log(1 - k_O) into log Q(E) and, since m(E) = 0 there, into log Q(O,E) / Q(O)."""
+        hit, l_hit, free, l_free = self.group_terms(group, k_o, k_e)
+        np.add.at(self.q_o, free, l_free)
+        np.add.at(self.q_e, hit, l_hit)
+        np.add.at(self.q_oe_over_o, hit, l_hit)
+
     def result(self) -> MapResult:
         crop = self.frame.crop
         q_o, q_e = crop(self.q_o), crop(self.q_e)

@@ -151,14 +151,39 @@ class Evidence(Calculus):
                 w = None if group.weight is None else float(group.weight[0])
                 self.add_scan(self.params[int(group.sensor[0])], group.hit, group.free, w, group.strength)
                 continue
-            n_hit, n_free = np.diff(group.hoff), np.diff(group.foff)
-            cells = np.concatenate([group.hit, group.free])
-            occupied = np.zeros(len(cells))
-            occupied[: len(group.hit)] = np.repeat(k_o[group.sensor], n_hit)
-            empty = np.zeros(len(cells))
-            empty[len(group.hit) :] = np.repeat(k_e[group.sensor], n_free)
-            w = None if group.weight is None else np.r_[np.repeat(group.weight, n_hit), np.repeat(group.weight, n_free)]
-            self._scatter(cells, occupied, empty, w)
+            self.add_group(group, k_o, k_e)
+
+    def add_group(self, group, k_o: np.ndarray, k_e: np.ndarray) -> None:
+        """A group of scans' hits at their sensor's ``k_o`` and free cells at its ``k_e`` (one a
+        sensor), in one :meth:`_scatter`; a calculus may add the group's :meth:`group_terms` itself."""
+        n_hit, n_free = np.diff(group.hoff), np.diff(group.foff)
+        cells = np.concatenate([group.hit, group.free])
+        occupied = np.zeros(len(cells))
+        occupied[: len(group.hit)] = np.repeat(k_o[group.sensor], n_hit)
+        empty = np.zeros(len(cells))
+        empty[len(group.hit) :] = np.repeat(k_e[group.sensor], n_free)
+        w = None if group.weight is None else np.r_[np.repeat(group.weight, n_hit), np.repeat(group.weight, n_free)]
+        self._scatter(cells, occupied, empty, w)
+
+    def group_terms(self, group, k_o: np.ndarray, k_e: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(hit cells, w log(1 - k_O) a hit, free cells, w log(1 - k_E) a free cell)`` of a group of
+        scans, the pairs without evidence (a mass of 0) left out, as :meth:`_scatter` leaves them; the
+        terms are computed once a scan (``log1p`` gives an element the same value wherever it lies in
+        its array) and the update counts added.  A hit's empty mass and a free cell's occupied mass
+        are 0, so their terms, log(1 - 0) = -0.0, change no sum and are not returned."""
+        w = 1.0 if group.weight is None else group.weight
+        ko, ke = k_o[group.sensor], k_e[group.sensor]
+        out = []
+        for cells, starts, mass in ((group.hit, group.hoff, ko), (group.free, group.foff, ke)):
+            n = np.diff(starts)
+            terms = np.repeat(weighted_log1m(mass, w), n)
+            if not (mass > 0).all():
+                keep = np.repeat(mass > 0, n)
+                cells, terms = cells.compress(keep), terms.compress(keep)
+            out += [cells, terms]
+        self.cell_updates += len(group.hit) + len(group.free)
+        self.footprint_cells += len(out[0]) + len(out[2])
+        return tuple(out)
 
     def add_scan(self, p, hit, free, weight=None, strength=None) -> None:
         """The end cell gets the peak k_O (times a point's Gaussian ``strength``), the cells crossed k_E."""

@@ -108,6 +108,13 @@ class Fuzzy(Evidence):
         c, w, m = picked(mu_o > 0, cells, weight, mu_o)  # mu_O is nonzero near the range only
         np.add.at(self.not_o, c, weighted_log1m(m, w))
 
+    def add_group(self, group, k_o, k_e) -> None:
+        """:meth:`accumulate` of a group of scans: the free cells' w log(1 - k_E) into the sum for
+        mu(E), the hits' w log(1 - k_O) into the sum for mu(O)."""
+        hit, l_hit, free, l_free = self.group_terms(group, k_o, k_e)
+        np.add.at(self.not_e, free, l_free)
+        np.add.at(self.not_o, hit, l_hit)
+
     def result(self) -> MapResult:
         not_o, not_e = self.frame.crop(self.not_o), self.frame.crop(self.not_e)
         observed = (not_o != 0) | (not_e != 0)

@@ -92,14 +92,18 @@ def test_stable_order_is_a_stable_argsort(top):
     assert np.array_equal(stable_order(key), np.argsort(key, kind="stable"))
 
 
-@pytest.mark.parametrize("method", ["bayes", "dempster", "fuzzy"])
+@pytest.mark.parametrize(
+    "method, given",
+    [("bayes", {}), ("dempster", {}), ("fuzzy", {}), ("dempster", {"k_o": 0.0}), ("fuzzy", {"k_e": 0.0})],
+)
 @pytest.mark.parametrize("decay", [False, True])
-def test_groups_of_scans_give_the_scan_by_scan_map(method, decay):
-    """The calculus's own add_rays (groups of scans) against the base's scan-by-scan add_scan."""
+def test_groups_of_scans_give_the_scan_by_scan_map(method, given, decay):
+    """The calculus's own add_rays (groups of scans) against the base's scan-by-scan add_scan; a
+    mass of 0 (k_o or k_e) gives its cells no evidence and no count."""
     beams = crafted_scans(12)
     weight = np.exp(-0.3 * (beams.time[-1] - beams.time)) if decay else None
     cls = METHODS[method]
-    params = method_params(cls, SENSORS, {}, "test")
+    params = method_params(cls, SENSORS, given, "test")
     maps = []
     with kernel.numpy_only(True):
         for add_rays in (cls.add_rays, Calculus.add_rays):
@@ -110,7 +114,7 @@ def test_groups_of_scans_give_the_scan_by_scan_map(method, decay):
             add_rays(calc, beams, weight)
             maps.append((calc.result(), calc.cell_updates, calc.footprint_cells))
     (a, ua, fa), (b, ub, fb) = maps
-    assert (ua, fa) == (ub, fb) and ua > 0
+    assert (ua, fa) == (ub, fb) and ua > 0 and (fa < ua) == bool(given)
     for k in a.layers:
         assert np.array_equal(a.layers[k], b.layers[k], equal_nan=True), k
     assert np.array_equal(a.occupancy, b.occupancy) and np.array_equal(a.observed, b.observed)
