@@ -395,7 +395,8 @@ class Bayes(Calculus):
 
     def add_rays(self, beams, weight=None) -> None:
         """With the compiled kernel, the whole run in one call: each scan's rays walked, its cells
-        kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass."""
+        kept once (a hit winning) and updated as :meth:`add_scan` does, in one pass; else (numpy, or a
+        point sensor that spreads its hit) :meth:`add_groups`, and scan by scan within a part of a log."""
         starts, _ends, ex, ey = self.scans(beams)
         sensor = beams.sensor[starts]
         if self.composing:
