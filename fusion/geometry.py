@@ -26,7 +26,17 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["Grid", "Frame", "ConeBlock", "cone_blocks", "ray_cells", "ray_lengths", "batches", "HEADING_CLASSES"]
+__all__ = [
+    "Grid",
+    "Frame",
+    "ConeBlock",
+    "cone_blocks",
+    "ray_cells",
+    "walk_counts",
+    "ray_lengths",
+    "batches",
+    "HEADING_CLASSES",
+]
 
 #: Heading classes of the cone templates (360 / 64 = 5.625 degrees each).
 HEADING_CLASSES = 64
@@ -34,6 +44,8 @@ HEADING_CLASSES = 64
 RADIUS_STEP = 4
 #: Broadcast blocks are cut to about this many (reading, cell) pairs.
 BLOCK_PAIRS = 1 << 15
+#: :func:`ray_cells` walks its segments in pieces of about this many (segment, cell) pairs.
+WALK_PAIRS = 1 << 16
 _HALF_DIAGONAL = math.sqrt(0.5)
 
 
@@ -115,8 +127,12 @@ class Frame:
 
     def padded(self, cell: np.ndarray) -> np.ndarray:
         """Flat grid cell indices (row * width + col) as flat indices into the padded frame."""
-        w = self.grid.width
-        return (cell // w + self.pad) * self.shape[1] + (cell % w + self.pad)
+        row, col = np.divmod(cell, self.grid.width)  # one integer division for both
+        row += self.pad
+        row *= self.shape[1]
+        row += col
+        row += self.pad
+        return row
 
 
 @dataclass(frozen=True)
@@ -321,6 +337,37 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
 
     if kernel.compiled():
         return kernel.walk(grid, x0, y0, x1, y1, frame)
+    pieces = batches(ray_lengths(grid, x0, y0, x1, y1), WALK_PAIRS)  # the walk's arrays stay in the cache
+    if len(pieces) > 1:
+        walks = [walk_counts(grid, x0[a:b], y0[a:b], x1[a:b], y1[a:b], frame) for a, b in pieces]
+        count, cell, end_inside = (np.concatenate(parts) for parts in zip(*walks))
+    else:
+        count, cell, end_inside = walk_counts(grid, x0, y0, x1, y1, frame)
+    ray = np.repeat(np.arange(len(count)), count)
+    last = np.zeros(len(ray), bool)
+    walked = count > 0
+    last[(np.cumsum(count) - 1)[walked]] = end_inside[walked]
+    return ray, cell, last
+
+
+def ray_hits(grid: Grid, x0, y0, x1, y1, occupied: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s cells and, instead of ``ray`` and ``last``, the places of the hit pairs
+    (ascending): each segment's end cell, where its end lies inside the grid and ``occupied``
+    (one a segment) says the reading has a return."""
+    from . import kernel
+
+    if kernel.compiled():
+        ray, cell, last = kernel.walk(grid, x0, y0, x1, y1, frame)
+        return cell, np.flatnonzero(last & occupied[ray])
+    count, cell, end_inside = walk_counts(grid, x0, y0, x1, y1, frame)
+    ends = np.cumsum(count) - 1
+    return cell, ends.compress((count > 0) & end_inside & occupied)
+
+
+def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s walk in numpy, as ``(count, cell, end_inside)``: each segment's number of
+    cells (its cells follow the previous segments'), the cells, and whether each segment's end point
+    lies inside the grid (its last cell, if it has cells, is then the end point's)."""
     res = grid.resolution
     eps = 1e-9
     W, H = grid.width, grid.height
@@ -354,34 +401,43 @@ def ray_cells(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np
     places = steps + 2
     offset = np.cumsum(places) - places
     total = int(places.sum())
-    k = np.arange(total) - np.repeat(offset, places)
+    # cell arithmetic in 32 bits where every index and place number fits (half the memory traffic)
+    it = np.int32 if max(total, (H + 2 * pad + 2) * (width + 2)) < 2**31 else np.int64
+    k = np.arange(total, dtype=it)
+    k -= np.repeat(offset.astype(it), places)
     # the rows (other coordinates) are >= 0 inside the clipped segment, so truncation is floor
-    other = (np.repeat(intercept, places) + k * np.repeat(d * slope, places)).astype(np.int64)
+    row = np.repeat(d * slope, places)
+    row *= k
+    row += np.repeat(intercept, places)
+    other = row.astype(it)
     first, end = offset[ok], (offset + places - 1)[ok]
-    other[first] = np.floor(a_other[ok]).astype(np.int64)  # the start cell's row
-    other[end] = np.floor(b_other[ok]).astype(np.int64)  # the end cell's row
-    step = np.repeat(d * main_stride, places)  # from a column to the next
-    entry = other * np.repeat(other_stride, places)
-    entry += k * step
-    entry += np.repeat(base, places)
-    change = entry[1:] - step[:-1]  # a column's cell in the row it leaves by: the next column's entry, one back
-    walk = np.empty(2 * total, np.int64)  # per column: its entry cell, then its row change
-    walk[0::2] = entry
-    walk[1:-1:2] = change
-    keep = np.ones(2 * total, bool)
-    keep[1:-1:2] = change != entry[:-1]  # no row change in the column: an empty slot
-    keep[-1:] = False
-    keep[2 * end] = False  # a segment's end row is no column
-    keep[2 * end + 1] = False
-    kept = np.flatnonzero(keep)
-    cell = walk.take(kept)
+    other[first] = np.floor(a_other[ok])  # the start cell's row
+    other[end] = np.floor(b_other[ok])  # the end cell's row
+    step = np.repeat((d * main_stride).astype(it), places)  # from a column to the next
+    entry = np.repeat(other_stride.astype(it), places)
+    entry *= other
+    k *= step
+    entry += k
+    entry += np.repeat(base.astype(it), places)
+    # per column: its entry cell, then the cell of its row change if the next place's row differs
+    # (the next column's entry, one column back); a segment's end place holds no cell, its row being
+    # the last column's change
+    change = np.empty(total, bool)
+    np.not_equal(other[1:], other[:-1], out=change[:-1])
+    change[end] = False
+    walk = np.empty((total, 2), np.int64)  # per place: its entry cell, then its row change's
+    walk[:, 0] = entry
+    entry -= step
+    walk[:-1, 1] = entry[1:]  # the next column's entry, one column back
+    keep = np.empty((total, 2), bool)
+    keep[:, 0] = True
+    keep[end, 0] = False
+    keep[:, 1] = change
+    cell = np.compress(keep.ravel(), walk.ravel())
     count = np.zeros(n, np.int64)
-    count[ok] = np.diff(np.searchsorted(kept, np.append(2 * first, 2 * total)))  # kept slots a segment
-    ray = np.repeat(np.arange(n), count)
-    last = np.zeros(len(ray), bool)
-    walked = count > 0
-    last[(np.cumsum(count) - 1)[walked]] = end_inside[walked]
-    return ray, cell, last
+    if len(first):  # cells a segment: its columns and its row changes
+        count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (places[ok] - 1)
+    return count, cell, end_inside
 
 
 def ray_lengths(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray) -> np.ndarray:

@@ -6,8 +6,8 @@
 
 Each worker opens the log itself (a local worker from the build's own reading of it, where
 the reader can: ``Log.reopen``), so every worker must see the log's path (a shared filesystem
-on a cluster); every part is built on the grid one build plans (:func:`part_seen`).  For bayes (laser scans, clamped after
-each scan, included: a part keeps each cell's updates as one clamped add,
+on a cluster); every part is built on the grid one build plans (:func:`part_seen`).  For
+bayes (laser scans, clamped after each scan, included: a part keeps each cell's updates as one clamped add,
 :func:`~certgrid.fusion.calculus.composable_parts`), dempster, fuzzy, borenstein and
 moravec (its cuts on batch boundaries: :func:`~certgrid.fusion.moravec.part_windows`) the
 merged map equals the one-process map to rounding, provided the pose-change
