@@ -8,16 +8,40 @@ nothing of file formats.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, MutableMapping
 
 __all__ = ["METHODS", "PRESETS"]
 
 
-class _Methods(Mapping):
+class _Methods(MutableMapping):
     """Method name -> calculus class, each calculus's module imported when first asked for (a
-    bayes build does not import the other six)."""
+    bayes build does not import the other six).  A calculus can be added or replaced as in a dict."""
 
-    CLASSES = {
+    def __init__(self, where: dict[str, tuple[str, str]]):
+        self._classes: dict[str, object] = dict(where)  # a class, or (module, class name) not imported yet
+
+    def __getitem__(self, name: str):
+        found = self._classes[name]
+        if isinstance(found, tuple):
+            module, cls = found
+            found = self._classes[name] = getattr(importlib.import_module(f".{module}", __name__), cls)
+        return found
+
+    def __setitem__(self, name: str, calculus) -> None:
+        self._classes[name] = calculus
+
+    def __delitem__(self, name: str) -> None:
+        del self._classes[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._classes)
+
+    def __len__(self) -> int:
+        return len(self._classes)
+
+
+METHODS = _Methods(
+    {
         "bayes": ("bayes", "Bayes"),
         "dempster": ("dempster", "Dempster"),
         "fuzzy": ("fuzzy", "Fuzzy"),
@@ -26,18 +50,6 @@ class _Methods(Mapping):
         "muriel": ("muriel", "Muriel"),
         "tbf": ("tbf", "TBF"),
     }
-
-    def __getitem__(self, name: str):
-        module, cls = self.CLASSES[name]
-        return getattr(importlib.import_module(f".{module}", __name__), cls)
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.CLASSES)
-
-    def __len__(self) -> int:
-        return len(self.CLASSES)
-
-
-METHODS = _Methods()
+)
 #: Parameter presets any calculus may define (``BuildOptions.preset``); absent: [Ivanjko09]'s values.
 PRESETS = ("ribo-pinz",)
