@@ -1,6 +1,8 @@
 import json
 import math
 import os
+import subprocess
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -118,3 +120,21 @@ def one_line_error(result, *words, code=1):
 def no_temporaries(folder: Path) -> None:
     """No staged (dot-named) file is left in ``folder``."""
     assert [n for n in os.listdir(folder) if n.startswith(".")] == []
+
+
+LASER_TOML = (
+    '[grid]\nresolution = 0.1\n[sensors.front]\nkind = "laser"\nx = 0.1\ny = 0.0\nyaw_deg = 0.0\nmax_range = 6.0\n'
+)
+
+
+@pytest.fixture(scope="module")
+def laser_log(tmp_path_factory):
+    """A simulated laser run down the sample corridor (91 beams, 6 m), its config beside it."""
+    folder = tmp_path_factory.mktemp("laser")
+    (folder / "laser.toml").write_text(LASER_TOML)
+    run = [sys.executable, "-m", "certgrid.cli.main", "simulate", str(SAMPLES / "corridor_world.yaml")]
+    run += ["--path", str(SAMPLES / "corridor_path.csv"), "-c", str(folder / "laser.toml"), "--laser-beams", "91"]
+    run += ["--rate", "2", "--seed", "0", "-q", "-o", str(folder / "laser.csv")]
+    r = subprocess.run(run, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return folder / "laser.csv"

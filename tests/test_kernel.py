@@ -9,12 +9,10 @@ outside the grid, zero length) and on random ones.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import CORRIDOR, REALDATA, SAMPLES, STEREO
+from conftest import CORRIDOR, REALDATA, STEREO
 
 from certgrid.fusion import METHODS, kernel
 from certgrid.fusion.build import BuildOptions, build_log
@@ -29,10 +27,6 @@ SCAN_UPDATES = tuple(m for m, c in METHODS.items() if "integrate" not in vars(c)
 
 INTEL = REALDATA / "radish-intel" / "intel-corrected.log.gz"
 RADISH = sorted((REALDATA / "radish").glob("*.log.gz")) if (REALDATA / "radish").is_dir() else []
-
-LASER_TOML = (
-    '[grid]\nresolution = 0.1\n[sensors.front]\nkind = "laser"\nx = 0.1\ny = 0.0\nyaw_deg = 0.0\nmax_range = 6.0\n'
-)
 
 
 def both_ways(log, method: str, **options):
@@ -60,19 +54,6 @@ def assert_same_map(a, b) -> None:
         assert not differ.any(), f"{name}: {int(differ.sum())} cells differ"
     assert a.info["cell_updates"] == b.info["cell_updates"]
     assert a.info["footprint_cells"] == b.info["footprint_cells"]
-
-
-@pytest.fixture(scope="module")
-def laser_log(tmp_path_factory):
-    """A simulated laser run down the sample corridor (91 beams, 6 m), its config beside it."""
-    folder = tmp_path_factory.mktemp("laser")
-    (folder / "laser.toml").write_text(LASER_TOML)
-    run = [sys.executable, "-m", "certgrid.cli.main", "simulate", str(SAMPLES / "corridor_world.yaml")]
-    run += ["--path", str(SAMPLES / "corridor_path.csv"), "-c", str(folder / "laser.toml"), "--laser-beams", "91"]
-    run += ["--rate", "2", "--seed", "0", "-q", "-o", str(folder / "laser.csv")]
-    r = subprocess.run(run, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    return folder / "laser.csv"
 
 
 # -- maps ------------------------------------------------------------------------------------

@@ -6,13 +6,11 @@ The one-process map keeps C as float32, rounded after each chunk's batches; the 
 round once.  So the maps agree to a float32 rounding (one unit in the last place), and, with the
 grid kept in float64 (``moravec.F32`` patched), to 1e-9: what the parts compose is exact."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CORRIDOR, REALDATA, SAMPLES, one_line_error
+from conftest import CORRIDOR, REALDATA, one_line_error
 
 from certgrid.fusion import moravec
 from certgrid.fusion.build import BuildOptions, build_log
@@ -22,23 +20,7 @@ from certgrid.fusion.types import MapResult
 GATE_OFF = ("robot.min_translation=0", "robot.min_rotation_deg=0")
 INTEL_LOG = Path("radish-intel", "intel-corrected.log.gz")
 #: The Intel Research Lab log, beside the checkout or in the shared real-data folder.
-INTEL = next((d / INTEL_LOG for d in (REALDATA, Path("/work/shared/realdata")) if (d / INTEL_LOG).exists()), REALDATA)
-LASER_TOML = (
-    '[grid]\nresolution = 0.1\n[sensors.front]\nkind = "laser"\nx = 0.1\ny = 0.0\nyaw_deg = 0.0\nmax_range = 6.0\n'
-)
-
-
-@pytest.fixture(scope="module")
-def laser_log(tmp_path_factory):
-    """A simulated laser run down the sample corridor (91 beams, 2 scans a second)."""
-    folder = tmp_path_factory.mktemp("laser")
-    (folder / "laser.toml").write_text(LASER_TOML)
-    run = [sys.executable, "-m", "certgrid.cli.main", "simulate", str(SAMPLES / "corridor_world.yaml")]
-    run += ["--path", str(SAMPLES / "corridor_path.csv"), "-c", str(folder / "laser.toml"), "--laser-beams", "91"]
-    run += ["--rate", "2", "--seed", "0", "-q", "-o", str(folder / "laser.csv")]
-    r = subprocess.run(run, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    return folder / "laser.csv"
+INTEL = REALDATA / INTEL_LOG
 
 
 def whole_and_parts(log, parts: int, jobs: int = 1, sets: tuple = (), **options):
@@ -104,7 +86,7 @@ def test_laser_parts_equal_one_build(laser_log):
     assert_same(whole, split, atol=float32_rounding(whole))
 
 
-@pytest.mark.skipif(not INTEL.exists(), reason="the Intel Research Lab log is not in /work/shared/realdata")
+@pytest.mark.skipif(not INTEL.exists(), reason=f"the Intel Research Lab log is not in {REALDATA}")
 def test_intel_laser_log_in_parts_equals_one_build():
     whole, split = whole_and_parts(INTEL, 4, 2)
     assert split.info["engine"]["parts"] == 4  # its scans 3 s apart: no cut is taken for a missed batch
