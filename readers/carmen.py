@@ -592,6 +592,7 @@ class _Scan:
         self.param_conflicts: dict[str, list[tuple[int, str]]] = {}  # a PARAM given again, otherwise
         self.reading_times: list[tuple[float, str, int]] = []  # (time, keyword, valid readings)
         self.dropped: dict[str, int] = {}
+        self.repaired: dict | None = None  # the time stamps' repair (:func:`_repair_stamps`), once made
         self.kept: _Kept | None = _Kept()  # the reading lines (_reading), while under KEEP_BYTES
         kept_bytes = 0
         odom = _OdomLines(path)
@@ -1009,6 +1010,8 @@ def _repair_stamps(scan: _Scan, pose_key: str | None) -> dict | None:
     """If the pose source is a laser whose time stamps cannot order its scans, each scan keeps its
     own pose, in file order: reading line k (and the pose it carries) is given time
     ``k * FILE_ORDER_STEP`` in ``scan``.  What was done (``problem``, ``repair``), or None."""
+    if scan.repaired is not None:  # a log opened again (Log.reopen): repaired once, when first opened
+        return scan.repaired
     if pose_key not in LASERS:
         return None
     problem = stamp_problem([row[0] for row in scan.poses[pose_key]])
@@ -1017,13 +1020,14 @@ def _repair_stamps(scan: _Scan, pose_key: str | None) -> dict | None:
     step = FILE_ORDER_STEP
     scan.poses[pose_key] = [(k * step, *row[1:]) for k, row in zip(scan.pose_lines[pose_key], scan.poses[pose_key])]
     scan.reading_times = [(k * step, key, n) for k, (_t, key, n) in enumerate(scan.reading_times)]
-    return {
+    scan.repaired = {
         "usable": False,
         "problem": problem,
         "repair": "each scan at its own pose, in file order (reading line k at time "
         + ("k s)" if step == 1 else f"{step:g} k s)"),
         "scans": len(scan.pose_lines[pose_key]),
     }
+    return scan.repaired
 
 
 def _param_warnings(conflicts: dict[str, list[tuple[int, str]]], sensors) -> list[str]:

@@ -4,6 +4,8 @@ parsing only the lines inside it.  The maps are the maps of opening each part af
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import ros_recording as rr
@@ -12,6 +14,8 @@ from certgrid.fusion import parts
 from certgrid.fusion.build import BuildOptions, build_log
 from certgrid.fusion.prepare import prepare_build
 from certgrid.readers import carmen
+
+GATE_OFF = ("robot.min_translation=0", "robot.min_rotation_deg=0")
 
 
 @pytest.fixture
@@ -68,3 +72,24 @@ def test_a_window_read_again_parses_only_its_lines(carmen_log, counted, monkeypa
     assert 0 < counted["parsed"] < lines / 2  # the lines after the window are not even read
     assert np.array_equal(got, np.concatenate([c.time for c in whole])[: len(got)])
     assert got.max() < whole[0].time.min() + span / 4
+
+
+def test_a_log_with_unusable_stamps_in_parts_is_its_one_build(tmp_path):
+    """Its stamps repaired (scan k at k s) once, when first opened: each part's window is cut on
+    the repaired times, as one build's is."""
+    lines = []
+    for line in rr.carmen_lines():
+        tokens = line.split()
+        if tokens[0] == "ODOM":
+            continue  # the laser lines carry the poses
+        if tokens[0] in carmen.READING_LINES:
+            tokens[-1] = tokens[-3] = "7.5"  # one stamp for every line
+        lines.append(" ".join(tokens))
+    path = tmp_path / "still.log"
+    path.write_text("\n".join(lines) + "\n")
+    options = BuildOptions(method="bayes", max_range=10.0, resolution=0.1, sets=GATE_OFF)
+    one = build_log(str(path), options)
+    assert one.info["time_stamps"]["usable"] is False
+    split = build_log(str(path), dataclasses.replace(options, parts=3))
+    assert np.array_equal(one.occupancy, split.occupancy)
+    assert one.info["readings"]["used"] == split.info["readings"]["used"] > 0
