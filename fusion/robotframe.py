@@ -30,8 +30,10 @@ half a cell) is not blurred.
 As [Moravec88] keeps the grid, the bands are folded in oldest first, the grid so far blurred by
 the variance the moves between two bands add (:func:`accumulate`); a blur is the cell's value
 marginalised over the pose error, taken in probability for log-odds layers (:func:`blurred_map`).
-The readers keep no pose covariance (nav_msgs/Odometry's), so the drift rates always come from
-the config (or its defaults).
+Where the log's poses carry their odometry's covariance (nav_msgs/Odometry,
+PoseWithCovarianceStamped: dead reckoning's accumulated variance), the uncertainty between two
+times is the variance gained between them; else it comes from the config's drift rates (or their
+defaults).
 """
 
 from __future__ import annotations
@@ -133,6 +135,8 @@ def to_robot_frame(track: PoseTrack, x0: float, y0: float, yaw0: float) -> PoseT
         (c * dx + s * dy).astype(np.float64),
         (-s * dx + c * dy).astype(np.float64),
         wrap_angle(track.yaw - yaw0).astype(np.float64),
+        track.var_xy,  # the variances of an isotropic position error and of the heading: unchanged
+        track.var_yaw,
     )
 
 
@@ -154,13 +158,21 @@ def uncertainty(track: PoseTrack, t: np.ndarray, t_ref: float, drift: Drift) -> 
     drift_deg_per_turn^2 a / 2 pi, ``d`` and ``a`` the metres and radians between ``t`` and
     ``t_ref`` along the track (interpolated between poses).
 
+    Where the track has its odometry's variances (:attr:`PoseTrack.var_xy`), the variance
+    gained between ``t`` and ``t_ref`` is taken instead: dead reckoning's covariance only grows,
+    and the part of it both poses share moves the map and the robot alike.
+
     Returns
     -------
     sigma_xy, sigma_yaw : float64 arrays
         Metres and radians, 0 at ``t_ref``.
     """
-    dist, turn = travelled(track)
     t = np.asarray(t, np.float64)
+    known = track.variance_at(np.r_[t_ref, t])
+    if known is not None:
+        gained = [np.sqrt(np.abs(v[1:] - v[0])) for v in known]
+        return gained[0], gained[1]
+    dist, turn = travelled(track)
     d = np.abs(np.interp(t_ref, track.time, dist) - np.interp(t, track.time, dist))
     a = np.abs(np.interp(t_ref, track.time, turn) - np.interp(t, track.time, turn))
     sigma_yaw = math.radians(drift.deg_per_turn) * np.sqrt(a / (2 * math.pi))
@@ -453,6 +465,7 @@ def build_robot_map(prepared, progress=None) -> MapResult:
                 "world_pose": [float(x0[0]), float(y0[0]), float(yaw0[0])],
                 "window_s": window,
                 "before_window": before[0],
+                "uncertainty": "odometry covariance" if track.var_xy is not None else "drift rates",
                 "drift_per_metre": drift.per_metre,
                 "drift_deg_per_turn": drift.deg_per_turn,
                 "bands": said,

@@ -249,9 +249,21 @@ class PoseTrack:
     x: np.ndarray
     y: np.ndarray
     yaw: np.ndarray
+    #: The odometry's own uncertainty where the log gives it (nav_msgs/Odometry covariance): the
+    #: variance of the position (m^2, the mean of x's and y's) and of the heading (rad^2) at each
+    #: pose, as dead reckoning accumulates it; None where the log gives none.
+    var_xy: np.ndarray | None = None
+    var_yaw: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time)
+
+    def variance_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(var_xy, var_yaw)`` at times ``t``, linear between poses (None: no covariance)."""
+        if self.var_xy is None or self.var_yaw is None or not len(self.time):
+            return None
+        t = np.asarray(t, dtype=np.float64)
+        return np.interp(t, self.time, self.var_xy), np.interp(t, self.time, self.var_yaw)
 
     @property
     def span(self) -> tuple[float, float]:
@@ -292,7 +304,8 @@ class PoseTrack:
             return self
         i = max(int(np.searchsorted(self.time, lo, side="left")) - 1, 0)
         j = min(int(np.searchsorted(self.time, hi, side="right")) + 1, len(self))
-        return PoseTrack(*(a[i:j].copy() for a in (self.time, self.x, self.y, self.yaw)))
+        part = [None if a is None else a[i:j].copy() for a in (self.var_xy, self.var_yaw)]
+        return PoseTrack(*(a[i:j].copy() for a in (self.time, self.x, self.y, self.yaw)), *part)
 
     def gap(self, t: np.ndarray) -> np.ndarray:
         """Length (s) of the pose interval each time falls in; 0 at a pose's own time."""

@@ -308,7 +308,11 @@ def _bulk_pose(p: Packed, msgtype: str, encoding: str):
         num, den = 2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)  # yaw_from_quaternion's
     # math.atan2, not np.arctan2: numpy's SIMD arctan2 can differ by an ulp from the per-message decoder
     yaw = np.fromiter(map(math.atan2, num.tolist(), den.tolist()), dtype=np.float64, count=len(num))
-    return stamp, x, y, yaw, child, frames[frame[0]] if len(frame) else ""
+    var_xy = var_yaw = None
+    if msgtype in (ODOMETRY, POSE_COV):  # the covariance follows the pose: float64[36], row major
+        cov = pos + 56
+        var_xy, var_yaw = (p.f64(cov) + p.f64(cov + 8 * 7)) / 2, p.f64(cov + 8 * 35)
+    return stamp, x, y, yaw, child, frames[frame[0]] if len(frame) else "", var_xy, var_yaw
 
 
 def bulk_decoder_for(msgtype: str, encoding: str, typestore) -> Callable[[Packed], object | None] | None:

@@ -18,6 +18,7 @@ Pose source
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from .base import InputError, PoseTrack
@@ -25,7 +26,7 @@ from .rossource import Topic
 from .rostf import tf_track, yaw_from_quaternion
 from .rostypes import ODOMETRY, POSE_COV, POSE_TYPES, type_name
 
-__all__ = ["pose_of", "Candidate", "pose_candidates", "choose_pose"]
+__all__ = ["pose_of", "pose_variance", "Candidate", "pose_candidates", "choose_pose"]
 
 
 def pose_of(msgtype: str, m) -> tuple[float, float, float]:
@@ -33,6 +34,16 @@ def pose_of(msgtype: str, m) -> tuple[float, float, float]:
     pose = m.pose.pose if msgtype in (ODOMETRY, POSE_COV) else m.pose
     p, q = pose.position, pose.orientation
     return float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w)
+
+
+def pose_variance(msgtype: str, m) -> tuple[float, float]:
+    """``(var_xy, var_yaw)`` of an Odometry or PoseWithCovarianceStamped message's covariance (row
+    major x, y, z, roll, pitch, yaw: the mean of entries 0 and 7, and entry 35); NaN for a
+    message without one."""
+    c = getattr(m.pose, "covariance", None) if msgtype in (ODOMETRY, POSE_COV) else None
+    if c is None or len(c) != 36:  # a Foxglove Odometry read as ROS's has none
+        return math.nan, math.nan
+    return (float(c[0]) + float(c[7])) / 2, float(c[35])
 
 
 class Candidate(NamedTuple):

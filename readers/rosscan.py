@@ -22,7 +22,7 @@ import numpy as np
 from .base import MAX_COORD, InputError, PoseTrack, coord_problem
 from .rosdecode import decode_readings, deserialize_all, unexpected_content
 from .rospacked import Packed
-from .rosposes import pose_of
+from .rosposes import pose_of, pose_variance
 from .rossource import Block, Source, Topic, batches, topic_where
 from .rostf import constant_links, frame_name, yaw_from_quaternion
 from .rostypes import ODOMETRY, RANGE, ns_to_seconds, stamp_seconds
@@ -31,29 +31,37 @@ __all__ = ["Series", "FirstPass", "add_counts"]
 
 
 class Series:
-    """Growing float64 columns (time, x, y, yaw)."""
+    """Growing float64 columns (time, x, y, yaw, and the pose's variances where a message gives
+    them: NaN where not)."""
 
     def __init__(self):
-        self.cols = tuple(array("d") for _ in range(4))
+        self.cols = tuple(array("d") for _ in range(6))
 
-    def add(self, t, x, y, yaw):
+    def add(self, t, x, y, yaw, var_xy=math.nan, var_yaw=math.nan):
         """Append one pose."""
-        for col, v in zip(self.cols, (t, x, y, yaw)):
+        for col, v in zip(self.cols, (t, x, y, yaw, var_xy, var_yaw)):
             col.append(v)
 
-    def extend(self, t, x, y, yaw):
+    def extend(self, t, x, y, yaw, var_xy=None, var_yaw=None):
         """Append arrays."""
-        for col, v in zip(self.cols, (t, x, y, yaw)):
+        nan = np.full(len(t), math.nan)
+        for col, v in zip(
+            self.cols, (t, x, y, yaw, nan if var_xy is None else var_xy, nan if var_yaw is None else var_yaw)
+        ):
             col.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
 
     def __len__(self):
         return len(self.cols[0])
 
     def track(self) -> PoseTrack:
-        """The poses as a :class:`~certgrid.readers.base.PoseTrack`, sorted by time (stable)."""
+        """The poses as a :class:`~certgrid.readers.base.PoseTrack`, sorted by time (stable); their
+        variances kept where every pose has them and they are not all 0 (an unset covariance)."""
         a = [np.frombuffer(c, dtype=np.float64).copy() if len(c) else np.zeros(0) for c in self.cols]
         order = np.argsort(a[0], kind="stable")
-        return PoseTrack(*(v[order] for v in a))
+        a = [v[order] for v in a]
+        var = a[4:]
+        known = len(a[0]) and all(np.isfinite(v).all() and (v >= 0).all() for v in var) and any(v.any() for v in var)
+        return PoseTrack(*a[:4], *(var if known else (None, None)))
 
 
 def add_counts(counts: dict, more: dict) -> None:
@@ -184,6 +192,8 @@ class FirstPass:
         yaw: np.ndarray,
         child: str,
         fixed: str,
+        var_xy: np.ndarray | None = None,
+        var_yaw: np.ndarray | None = None,
     ) -> None:
         """:meth:`_pose` for a block's columns."""
         zero = stamp == 0
@@ -195,7 +205,8 @@ class FirstPass:
         if not ok.all():
             add_counts(self.dropped, {"poses or transforms with a NaN, infinite or far-off value": int((~ok).sum())})
         if ok.any():
-            self.pose_series.setdefault(topic.name, Series()).extend(t[ok], x[ok], y[ok], yaw[ok])
+            var = [None if v is None else v[ok] for v in (var_xy, var_yaw)]
+            self.pose_series.setdefault(topic.name, Series()).extend(t[ok], x[ok], y[ok], yaw[ok], *var)
         if topic.name not in self.pose_frame and len(t):
             self.pose_frame[topic.name] = frame_name(child)
             self.fixed_frame[topic.name] = frame_name(fixed)
@@ -204,7 +215,7 @@ class FirstPass:
         t = self._time(topic, m.header, log_s)
         pose = pose_of(topic.msgtype, m)
         if self._finite(pose):
-            self.pose_series.setdefault(topic.name, Series()).add(t, *pose)
+            self.pose_series.setdefault(topic.name, Series()).add(t, *pose, *pose_variance(topic.msgtype, m))
         if topic.name not in self.pose_frame:
             child = getattr(m, "child_frame_id", "") if topic.msgtype == ODOMETRY else ""
             self.pose_frame[topic.name] = frame_name(child)
