@@ -37,6 +37,7 @@ _EXPORTS = {
     "diff_maps": "certgrid.analysis.diff",
     "explore": "certgrid.analysis.explore",
     "simulate": "certgrid.readers.simulate",
+    "calibrate": "certgrid.analysis.calibrate",
 }
 
 __all__ = [  # every name in _EXPORTS (a test checks)
@@ -59,6 +60,7 @@ __all__ = [  # every name in _EXPORTS (a test checks)
     "diff_maps",
     "explore",
     "simulate",
+    "calibrate",
 ]
 
 
