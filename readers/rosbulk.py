@@ -242,6 +242,19 @@ class ScanColumns:
     time_increment: np.ndarray  # float32 seconds between beams
 
 
+def header_stamps(p: Packed, encoding: str) -> np.ndarray | None:
+    """The ``header.stamp`` (float64 s) of messages that open with a std_msgs/Header (Range,
+    LaserScan, PointCloud2), read without decoding the rest; None where the bulk layout does not
+    apply (the caller then decodes)."""
+    if encoding not in ("cdr", "ros1"):
+        return None
+    try:
+        head = _bulk_header(p, encoding)
+    except (CorruptMessage, UnicodeDecodeError):
+        return None
+    return None if head is None else head[0]
+
+
 def _bulk_range(p: Packed, encoding: str) -> RangeColumns | None:
     head = _bulk_header(p, encoding)
     if head is None:

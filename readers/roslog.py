@@ -50,13 +50,14 @@ from .base import (
     scan_cuts,
     sorted_chunks,
 )
+from .rosbulk import header_stamps
 from .rosdecode import Decoded, decode_readings
 from .rosposes import choose_pose, pose_candidates
 from .rosscan import FirstPass, add_counts
 from .rossensors import make_sensors
 from .rossource import Source, Topic, batches, topic_where
 from .rostf import constant_links, frame_name
-from .rostypes import POSE_TYPES, READING_TYPES, TF_STATIC_TOPICS, TF_TYPES, type_name
+from .rostypes import POSE_TYPES, READING_TYPES, TF_STATIC_TOPICS, TF_TYPES, ns_to_seconds, type_name
 
 __all__ = ["build_log"]
 
@@ -127,6 +128,23 @@ def _readings_of(d: Decoded, topic: Topic, index: dict, lo: float, hi: float) ->
         None if d.offset is None else d.offset[keep],
         z=None if d.z is None else d.z[keep],
     )
+
+
+#: A block is skipped only if its readings' times lie this far (s) outside the window: its stamps
+#: are read here in bulk, and the decoder's own might round otherwise.
+WINDOW_SLACK = 1e-6
+
+
+def _may_hold(topic: Topic, packed, log_ns, lo: float, hi: float) -> bool:
+    """Whether a block of reading messages may hold readings in [lo, hi): False only where their
+    header stamps (the log time where a stamp is 0, as the decoder takes it) all lie outside."""
+    if lo == -math.inf and hi == math.inf or topic.msgtype not in READING_TYPES:
+        return True
+    stamp = header_stamps(packed, topic.encoding)
+    if stamp is None:
+        return True
+    t = np.where(stamp == 0, ns_to_seconds(log_ns), stamp)
+    return bool(((t >= lo - WINDOW_SLACK) & (t < hi + WINDOW_SLACK)).any())
 
 
 def _time_sorted(r: Readings) -> Readings:
@@ -252,6 +270,8 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
             stream = source.blocks(readings)
             for batch in batches(stream, chunk_size, lambda b: per_msg[b.topic.name] * len(b)):
                 for topic, packed, log_ns in batch:
+                    if not drop and not _may_hold(topic, packed, log_ns, lo, hi):
+                        continue  # a window's part of the log: a block wholly outside is not decoded
                     d = decode_readings(path, topic, packed, log_ns)
                     if drop:
                         d = d.take(~d.after_jump(topic.name, latest))

@@ -5,6 +5,7 @@ parsing only the lines inside it.  The maps are the maps of opening each part af
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -93,3 +94,33 @@ def test_a_log_with_unusable_stamps_in_parts_is_its_one_build(tmp_path):
     split = build_log(str(path), dataclasses.replace(options, parts=3))
     assert np.array_equal(one.occupancy, split.occupancy)
     assert one.info["readings"]["used"] == split.info["readings"]["used"] > 0
+
+
+@pytest.mark.parametrize("name", ["corridor.bag", "corridor_ros2"])  # the sample MCAP is one chunk
+def test_a_ros_window_decodes_only_the_blocks_it_may_hold(name, monkeypatch):
+    """Reading a window of a ROS log (a part), blocks whose header stamps all lie outside it are
+    not decoded; the readings are those of decoding every block."""
+    from certgrid.readers import ReadOptions, open_log, roslog
+
+    path = str(Path(__file__).resolve().parents[1] / "sample_logs" / name)
+    whole = open_log(path)
+    calls = {"decoded": 0}
+    decode = roslog.decode_readings
+
+    def counting(*args, **kwargs):
+        calls["decoded"] += len(args[2])
+        return decode(*args, **kwargs)
+
+    monkeypatch.setattr(roslog, "decode_readings", counting)
+    window = whole.reopen(ReadOptions(start=10.0, end=20.0))
+    got = [c for c in window.chunks()]
+    skipped = calls["decoded"]
+    calls["decoded"] = 0
+    monkeypatch.setattr(roslog, "_may_hold", lambda *a: True)  # every block decoded
+    every = [c for c in window.chunks()]
+    assert 0 < skipped < calls["decoded"]
+    for field in ("time", "sensor", "range", "bearing"):
+        a = np.concatenate([getattr(c, field) for c in got])
+        b = np.concatenate([getattr(c, field) for c in every])
+        assert np.array_equal(a, b), field
+    assert len(a) > 0
