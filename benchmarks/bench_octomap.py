@@ -61,6 +61,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_LOG = ROOT.parent / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz"
+#: The whole command against OctoMap's whole process, on the Intel log.
+WHOLE_TARGET = 5.0
 
 
 def load_rays(path: str, resolution: float, max_range: float):
@@ -198,6 +200,33 @@ def profile_build(build_args: list[str], top: int = 14) -> None:
             print("  " + line.replace(str(ROOT) + "/", "").replace(sys.prefix, "<python>"))
 
 
+#: OctoMap's whole process, as a user of octomap-python would write it: read the CARMEN log's
+#: FLASER lines (180 beams over 180 degrees, the laser pose after the ranges), insert each scan
+#: from its laser pose (no-returns cleared to the max range), write the tree (.bt).
+OCTOMAP_PROCESS = """
+import gzip, math, sys
+import numpy as np
+import octomap
+log, out, res, max_range = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
+tree = octomap.OcTree(res)
+opener = gzip.open if log.endswith(".gz") else open
+with opener(log, "rt") as f:
+    for line in f:
+        if not line.startswith("FLASER "):
+            continue
+        t = line.split()
+        n = int(t[1])
+        r = np.array(t[2 : 2 + n], dtype=np.float64)
+        x, y, th = (float(v) for v in t[2 + n : 5 + n])
+        a = th - math.pi / 2 + np.arange(n) * (math.pi / (n - 1 if n > 1 else 1))
+        r = np.where(r >= max_range, 2 * max_range, r)
+        pts = np.stack([x + r * np.cos(a), y + r * np.sin(a), np.zeros(n)], axis=1)
+        tree.insertPointCloud(pts, np.array([x, y, 0.0]), maxrange=max_range, lazy_eval=True)
+tree.updateInnerOccupancy()
+tree.writeBinary(out.encode())
+"""
+
+
 def _timed_run(cmd: list[str]) -> tuple[float, int]:
     t0 = time.perf_counter()
     code = subprocess.run(cmd, capture_output=True).returncode
@@ -323,12 +352,20 @@ def main() -> None:
             str(Path(tmp) / "intel"),
         ]
         cmd += [a for k, v in given.items() for a in ("--set", f"method.bayes.{k}={v}")]
-        for _ in range(args.repeat):
+        octo_cmd = [sys.executable, "-c", OCTOMAP_PROCESS, args.log, str(Path(tmp) / "intel.bt"), str(res)]
+        octo_cmd.append(str(max_range))
+        octo_whole = math.inf
+        for _ in range(args.repeat):  # the two whole processes interleaved
             t0 = time.perf_counter()
             proc = subprocess.run(cmd, capture_output=True, text=True)
             cli = min(cli, time.perf_counter() - t0)
             if proc.returncode:
                 sys.exit(f"certgrid build failed: {' '.join(cmd)}\n{proc.stderr}")
+            t0 = time.perf_counter()
+            proc = subprocess.run(octo_cmd, capture_output=True, text=True)
+            octo_whole = min(octo_whole, time.perf_counter() - t0)
+            if proc.returncode:
+                sys.exit(f"OctoMap's process failed:\n{proc.stderr}")
     startup, _ = min(_timed_run([sys.executable, "-c", "import certgrid.cli.main"]) for _ in range(3))
     shown = " ".join(a if " " not in a else repr(a) for a in ["certgrid"] + cmd[3:])
 
@@ -351,6 +388,10 @@ def main() -> None:
         f"{best['octomap']:.3f} s"
     )
     print(f"  OctoMap insertPointCloud, lazy_eval=True + one updateInnerOccupancy(): {best['octomap_lazy']:.3f} s")
+    print(
+        f"  OctoMap's whole process in a subprocess (start-up, read the FLASER lines, insert lazily, write .bt): "
+        f"{octo_whole:.3f} s"
+    )
     fastest = min(best["octomap"], best["octomap_lazy"])
     ratios = [
         (
@@ -374,6 +415,11 @@ def main() -> None:
             f"  {what}: {ratio:.2f} (target > 1, certgrid faster; OctoMap casts 3-D rays): "
             f"{'met' if ratio > 1 else 'NOT met'}"
         )
+    whole = octo_whole / cli
+    print(
+        f"  OctoMap's whole process / the whole certgrid build command: {whole:.2f} (target >= {WHOLE_TARGET:g}): "
+        f"{'met' if whole >= WHOLE_TARGET else 'NOT met'}"
+    )
 
     rule05, nav2, n_leaves, in_grid = octomap_classes(tree, grid)
     print(
