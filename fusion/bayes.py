@@ -33,7 +33,7 @@ from certgrid.readers.base import CONE_KINDS, InputError, ParamName, Sensor
 
 from . import kernel, models
 from .calculus import Calculus, lobe_model
-from .evidence import CHAVEZ, chavez_sigma
+from .evidence import CHAVEZ, chavez_lobe
 from .geometry import Frame, cone_blocks
 from .types import MapResult, Param
 
@@ -136,10 +136,7 @@ def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
             rho,
             theta,
             R,
-            u=sensor.min_range or 0.0,
-            eps=p["delta_r"],
-            sigma=chavez_sigma(sensor),
-            half_angle=sensor.half_angle,
+            **chavez_lobe(sensor, p),
             p_e=p["p_e"],
             p_o=p["p_o"],
             occupied=occupied,

@@ -74,6 +74,17 @@ def chavez_sigma(sensor: Sensor) -> float:
     return SIGMA_PER_OMEGA * 2.0 * sensor.half_angle
 
 
+def chavez_lobe(sensor: Sensor, p: dict) -> dict:
+    """The chavez-bendtsen lobe of a sensor: the minimal measurement u (its min range), eps
+    (``delta_r``), A_n's sigma and the cone's half-angle ([ChavezBendtsen] eq 1-3)."""
+    return {
+        "u": sensor.min_range or 0.0,
+        "eps": p["delta_r"],
+        "sigma": chavez_sigma(sensor),
+        "half_angle": sensor.half_angle,
+    }
+
+
 def cone_evidence(sensor: Sensor, p: dict, blk, R, occupied):
     """(occupied, empty) evidence of a block of cone readings ([Ivanjko09] eq 17-20; chavez-bendtsen:
     m(O) = k_O P_O, m(E) = k_E P_E, [ChavezBendtsen] eq 1-3)."""
@@ -82,10 +93,7 @@ def cone_evidence(sensor: Sensor, p: dict, blk, R, occupied):
             blk.rho,
             blk.theta,
             R,
-            u=sensor.min_range or 0.0,
-            eps=p["delta_r"],
-            sigma=chavez_sigma(sensor),
-            half_angle=sensor.half_angle,
+            **chavez_lobe(sensor, p),
             k_o=p["k_o"],
             k_e=p["k_e"],
             occupied=occupied,

@@ -416,10 +416,10 @@ class _OdomLines:
         self.numbers.append(n)
         self.texts.append(text)
 
-    def poses(self) -> list[tuple[float, float, float, float]]:
-        """``(time, x, y, theta)`` of every line, in file order."""
+    def poses(self) -> np.ndarray:
+        """``(time, x, y, theta)`` of every line, in file order: float64, shape (n, 4)."""
         if not self.texts:
-            return []
+            return np.zeros((0, 4))
         tokens = " ".join(self.texts).split()
         columns = None
         if len(tokens) == 10 * len(self.texts):  # ODOM x y theta tv rv accel time host logger_time
@@ -433,12 +433,12 @@ class _OdomLines:
             good = (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD) & (np.abs(th) < MAX_ANGLE)
             good &= np.abs(t) <= MAX_TIME  # NaN fails every test
             if good.all():
-                return list(map(tuple, columns.tolist()))
+                return columns
         out = []
         for n, text in zip(self.numbers, self.texts):  # a line the bulk parse could not take: its own error
             line = parse_line(f"{self.path}: line {n}", text.split())
             out.append((line.time, *line.pose))
-        return out
+        return np.array(out, np.float64).reshape(-1, 4)
 
 
 def _parsed(
@@ -583,7 +583,7 @@ class _Scan:
         self.counts: dict[str, int] = {}
         self.first_line: dict[str, int] = {}
         self.first: dict[str, object] = {}
-        self.poses: dict[str, list] = {k: [] for k in POSE_SOURCES}
+        self.poses: dict[str, list | np.ndarray] = {k: [] for k in POSE_SOURCES}  # ODOM's: an array
         self.pose_lines: dict[str, list[int]] = {k: [] for k in LASERS}  # each laser pose's reading-line index
         self.same_poses: dict[str, bool] = {k: True for k in LASERS}  # laser pose == odom pose on every line
         self.histogram: dict[str, np.ndarray] = {}  # a laser's ranges by decimetre, under HISTOGRAM_TOP m
@@ -627,7 +627,7 @@ class _Scan:
             self.counts["ODOM"] = len(odom.texts)
             self.first_line["ODOM"] = odom.numbers[0]
             self.poses["ODOM"] = odom.poses()
-            t, x, y, th = self.poses["ODOM"][0]
+            t, x, y, th = self.poses["ODOM"][0].tolist()
             self.first["ODOM"] = OdomLine(t, (x, y, th))
 
 
@@ -731,7 +731,7 @@ def _track(rows: list) -> PoseTrack:
 
 
 def _choose_pose(path: str, scan: _Scan, wanted: str | None) -> str | None:
-    present = [k for k in POSE_SOURCES if scan.poses[k]]
+    present = [k for k in POSE_SOURCES if len(scan.poses[k])]
     if wanted is None:
         return present[0] if present else None
     key = wanted.upper()
