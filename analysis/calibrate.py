@@ -326,20 +326,11 @@ def _readings(logs: Sequence[str], options: BuildOptions) -> tuple[list[Sensor],
                 chunks.setdefault(kind, []).append(beams.take(kinds == kind))
     pooled = {}
     for kind, parts in chunks.items():
-        beams = _joined(parts)
+        beams = Beams.joined(parts)
         if len(beams) > MAX_FIT_READINGS:
             beams = beams.take(np.linspace(0, len(beams) - 1, MAX_FIT_READINGS).astype(np.int64))
         pooled[kind] = beams
     return names, pooled, config
-
-
-def _joined(parts: list[Beams]) -> Beams:
-    """Chunks of beams as one (an optional column kept where every chunk has it)."""
-    out = {}
-    for f in dataclasses.fields(Beams):
-        columns = [getattr(p, f.name) for p in parts]
-        out[f.name] = None if any(c is None for c in columns) else np.concatenate(columns)
-    return Beams(**out)
 
 
 # --- model parameters -------------------------------------------------------------------------

@@ -164,7 +164,7 @@ class Moravec(Calculus):
             self.t0 = float(beams.time[0])
         if self.read is not None and self.read["fed"] is None and len(beams):
             self.read["fed"] = float(beams.time[0])  # the bins' origin, if this part has the first reading
-        beams = Beams.joined(self.pending, beams)
+        beams = Beams.joined([self.pending, beams])
         batch = self.batches(beams.time)
         done = batch < batch[-1]
         self.pending = beams.take(~done)

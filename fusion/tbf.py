@@ -283,7 +283,7 @@ class TBF(Calculus):
     # -- readings into scans ---------------------------------------------------------
     def integrate(self, beams: Beams) -> None:
         """Complete scans are triangulated; the last scan of a chunk waits for the next chunk."""
-        beams = Beams.joined(self.state["pending"], beams)
+        beams = Beams.joined([self.state["pending"], beams])
         if not len(beams):
             return
         scan = scan_numbers(beams.time, beams.sensor)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,21 +51,22 @@ class Beams:
         )
 
     @staticmethod
-    def joined(a: Beams | None, b: Beams) -> Beams:
-        """``a`` then ``b`` (``a`` may be None or empty: nothing pending)."""
-        if a is None or not len(a):
-            return b
+    def joined(parts: Sequence[Beams | None]) -> Beams:
+        """The beams of ``parts`` one after the other (None or empty parts: nothing pending; the last
+        part given when all are); an optional column where any part has it, NaN in the others."""
+        given = [p for p in parts if p is not None]
+        full = [p for p in given if len(p)]
+        if len(full) <= 1:
+            return full[0] if full else given[-1]
         sigma = None
-        if a.sigma is not None or b.sigma is not None:
-            sigma = np.concatenate(
-                [np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma for c in (a, b)]
-            )
+        if any(c.sigma is not None for c in full):
+            sigma = np.concatenate([np.full(len(c), np.nan, np.float32) if c.sigma is None else c.sigma for c in full])
         axis = None
-        if a.axis is not None or b.axis is not None:
-            axis = np.concatenate([np.full(len(c), np.nan) if c.axis is None else c.axis for c in (a, b)])
+        if any(c.axis is not None for c in full):
+            axis = np.concatenate([np.full(len(c), np.nan) if c.axis is None else c.axis for c in full])
         return Beams(
             *(
-                np.concatenate([getattr(a, f), getattr(b, f)])
+                np.concatenate([getattr(c, f) for c in full])
                 for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied")
             ),
             sigma,
