@@ -11,7 +11,7 @@ from certgrid.readers.base import InputError
 
 from .geometry import Grid
 
-__all__ = ["Beams", "MapResult", "Param", "resolve_params"]
+__all__ = ["Beams", "Rays3D", "MapResult", "VoxelMap", "Param", "resolve_params"]
 
 
 @dataclass(frozen=True)
@@ -74,6 +74,31 @@ class Beams:
         )
 
 
+@dataclass(frozen=True)
+class Rays3D:
+    """Readings placed in 3-D, in the map frame, ready for a voxel grid (time order).
+
+    Ray ``k`` runs from the sensor origin ``origin[k]`` to ``end[k]``: the return's point, or
+    for a no-return (``hit`` False) the point at the sensor's max range, which only clears.
+    ``scan`` numbers the sweeps (a cloud, a depth image, one LaserScan): nondecreasing, and
+    within one scan each voxel is updated once, a hit winning over a pass ([OccGridSlides]'s
+    once-per-scan rule, as OctoMap inserts a cloud).
+    """
+
+    time: np.ndarray  # float64
+    sensor: np.ndarray  # int32, index into the resolved sensors
+    scan: np.ndarray  # int64, nondecreasing
+    origin: np.ndarray  # float64 (n, 3)
+    end: np.ndarray  # float64 (n, 3)
+    hit: np.ndarray  # bool
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    def take(self, keep) -> Rays3D:
+        return Rays3D(*(getattr(self, f)[keep] for f in ("time", "sensor", "scan", "origin", "end", "hit")))
+
+
 @dataclass
 class MapResult:
     """A finished map: what every writer sees, and all it sees.
@@ -95,6 +120,27 @@ class MapResult:
     ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
     groups: dict[str, MapResult] = field(default_factory=dict)  # per sensor group, fusion="sensor"
     snapshots: list[tuple[float, MapResult]] = field(default_factory=list)  # (time, map), snapshot_every
+
+
+@dataclass
+class VoxelMap:
+    """A finished 3-D map, stored sparsely: only the voxels some reading observed.
+
+    Voxel ``(i, j, k)`` is the cube ``[i, i + 1) x [j, j + 1) x [k, k + 1)`` times ``resolution``
+    metres: the lattice is anchored at the map frame's origin, as OctoMap's keys are (its key is
+    ``index + 32768``).  ``index`` (m, 3) int32 lists the observed voxels in C order of
+    ``(k, j, i)`` (by height, then row, then column); ``occupancy`` (m,) float32 in [0, 1] is each
+    one's probability, ``layers`` the calculus's own per-voxel values (same order), ``info`` the
+    report.  ``allocated`` counts the voxels the store held (its blocks), observed or not.
+    """
+
+    resolution: float
+    method: str
+    index: np.ndarray  # int32 (m, 3): i (x), j (y), k (z)
+    occupancy: np.ndarray  # float32 (m,)
+    layers: dict[str, np.ndarray] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+    allocated: int = 0
 
 
 @dataclass(frozen=True)
