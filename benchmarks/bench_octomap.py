@@ -60,7 +60,12 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_LOG = ROOT.parent / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz"
+#: ``../shared/realdata`` of the checkout (or of the folder above it: a worktree's).
+REALDATA = next(
+    (p / "shared" / "realdata" for p in ROOT.parents if (p / "shared" / "realdata").is_dir()),
+    ROOT.parent / "shared" / "realdata",
+)
+DEFAULT_LOG = REALDATA / "radish-intel" / "intel-corrected.log.gz"
 #: The whole command against OctoMap's whole process, on the Intel log.
 WHOLE_TARGET = 5.0
 
@@ -201,14 +206,19 @@ def profile_build(build_args: list[str], top: int = 14) -> None:
 
 
 #: OctoMap's whole process, as a user of octomap-python would write it: read the CARMEN log's
-#: FLASER lines (180 beams over 180 degrees, the laser pose after the ranges), insert each scan
-#: from its laser pose (no-returns cleared to the max range), write the tree (.bt).
+#: FLASER lines, insert each scan from its laser pose (no-returns cleared to the max range), write
+#: the tree (.bt).  The rays are certgrid's: CARMEN's beam layout (180 beams one degree apart from
+#: -90 degrees, another count spread over 180 degrees, ends included), the laser mounted ``mount_x``
+#: ahead of the line's pose, ranges at or beyond ``max_range`` no-returns, every scan at the pose on
+#: its own line in file order (what certgrid does where stamps are unusable; a log whose stamps
+#: order the scans has them in file order already).  It prints the number of rays it inserted.
 OCTOMAP_PROCESS = """
 import gzip, math, sys
 import numpy as np
 import octomap
-log, out, res, max_range = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
+log, out, res, max_range, mount_x = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
 tree = octomap.OcTree(res)
+rays = 0
 opener = gzip.open if log.endswith(".gz") else open
 with opener(log, "rt") as f:
     for line in f:
@@ -218,62 +228,167 @@ with opener(log, "rt") as f:
         n = int(t[1])
         r = np.array(t[2 : 2 + n], dtype=np.float64)
         x, y, th = (float(v) for v in t[2 + n : 5 + n])
-        a = th - math.pi / 2 + np.arange(n) * (math.pi / (n - 1 if n > 1 else 1))
+        x, y = x + mount_x * math.cos(th), y + mount_x * math.sin(th)
+        step = math.pi / 180 if n == 180 else math.pi / (n - 1)
+        a = th - math.pi / 2 + np.arange(n) * step
         r = np.where(r >= max_range, 2 * max_range, r)
         pts = np.stack([x + r * np.cos(a), y + r * np.sin(a), np.zeros(n)], axis=1)
         tree.insertPointCloud(pts, np.array([x, y, 0.0]), maxrange=max_range, lazy_eval=True)
+        rays += n
 tree.updateInnerOccupancy()
 tree.writeBinary(out.encode())
+print(rays)
 """
+
+
+def child_env() -> dict[str, str]:
+    """The environment of the timed processes: Python's bytecode cached (in a folder of its own,
+    :data:`PYCACHE`), as for an installed package (pip compiles it), even where the shell says
+    ``PYTHONDONTWRITEBYTECODE``; otherwise every certgrid module would be compiled at every start."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(PYCACHE)
+    return env
+
+
+#: Where the timed processes keep their bytecode (see :func:`child_env`).
+PYCACHE = Path(tempfile.gettempdir()) / "certgrid-bench-pycache"
 
 
 def _timed_run(cmd: list[str]) -> tuple[float, int]:
     t0 = time.perf_counter()
-    code = subprocess.run(cmd, capture_output=True).returncode
+    code = subprocess.run(cmd, capture_output=True, env=child_env()).returncode
     return time.perf_counter() - t0, code
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--log", default=str(DEFAULT_LOG), help="the Intel CARMEN log (default: %(default)s)")
-    ap.add_argument("-r", "--resolution", type=float, default=0.05)
-    ap.add_argument("--max-range", type=float, default=20.0)
-    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
-    ap.add_argument(
-        "--profile",
-        action="store_true",
-        help="cProfile the certgrid build command (in this process) and print the top functions",
+#: The whole command against OctoMap's whole process, on the other Radish logs.
+WHOLE_TARGET_OTHERS = 4.0
+#: The shared Radish logs (beside the Intel log).
+RADISH = REALDATA / "radish"
+
+
+def certgrid_command(log: str, out: str, res: float, max_range: float, given: dict) -> list[str]:
+    """The ``certgrid build`` command: bayes with OctoMap's sensor model, no-returns cleared, NPZ."""
+    cmd = [sys.executable, "-m", "certgrid.cli.main", "build", log, "--method", "bayes", "-r", str(res)]
+    cmd += ["--max-range", str(max_range), "--set", "sensors.flaser.no_return=clear"]
+    cmd += ["-f", "npz", "-q", "--overwrite", "-o", out]
+    return cmd + [a for k, v in given.items() for a in ("--set", f"method.bayes.{k}={v}")]
+
+
+def octomap_command(log: str, out: str, res: float, max_range: float, mount_x: float) -> list[str]:
+    """OctoMap's whole process (:data:`OCTOMAP_PROCESS`) on ``log``."""
+    return [sys.executable, "-c", OCTOMAP_PROCESS, log, out, str(res), str(max_range), repr(float(mount_x))]
+
+
+def _run(cmd: list[str], what: str) -> tuple[float, float, str]:
+    """Wall time, CPU time (user + system of the child) and stdout of one run of ``cmd``."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=child_env())
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode:
+        sys.exit(f"bench_octomap: {what} failed: {' '.join(cmd[:5])} ...\n{proc.stderr}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, proc.stdout
+
+
+def compare_whole(cmd: list[str], octo_cmd: list[str], repeat: int) -> dict:
+    """Both whole processes, interleaved, best of ``repeat``: ``{"certgrid": (wall, cpu),
+    "octomap": (wall, cpu), "octomap_rays": n}`` (each best taken on its own)."""
+    best = {"certgrid": (math.inf, math.inf), "octomap": (math.inf, math.inf)}
+    rays = -1
+    _run(cmd, "certgrid build")  # a warm-up: bytecode compiled and cached, the log in the page cache
+    for _ in range(repeat):
+        for name, c in (("certgrid", cmd), ("octomap", octo_cmd)):
+            wall, cpu, out = _run(c, "certgrid build" if name == "certgrid" else "OctoMap's process")
+            best[name] = (min(best[name][0], wall), min(best[name][1], cpu))
+            if name == "octomap":
+                rays = int(out.split()[-1])
+    return {**best, "octomap_rays": rays}
+
+
+def shared_logs() -> dict[str, Path]:
+    """Every shared Radish log by its short name (``intel``, ``freiburg-079``, ...), the Intel log first."""
+    logs = {"intel": DEFAULT_LOG}
+    for path in sorted(RADISH.glob("*.log.gz")):
+        logs[path.name.removesuffix(".log.gz").removesuffix("-corrected")] = path
+    return {k: v for k, v in logs.items() if v.exists()}
+
+
+def pick_logs(wanted: list[str] | None) -> dict[str, Path]:
+    """The logs ``--logs`` names (short names or paths); all shared logs without it."""
+    logs = shared_logs()
+    if not wanted:
+        return logs
+    out = {}
+    for w in wanted:
+        if w in logs:
+            out[w] = logs[w]
+        elif Path(w).exists():
+            out[Path(w).name.removesuffix(".gz").removesuffix(".log").removesuffix("-corrected")] = Path(w)
+        else:
+            sys.exit(f"bench_octomap: --logs {w}: neither a shared log ({', '.join(logs)}) nor a file")
+    return out
+
+
+def certgrid_rays(path: str, res: float, max_range: float) -> tuple[int, float]:
+    """certgrid's rays of ``path`` (placed beams) and its laser's forward mount; the log must hold
+    one FLASER laser mounted on the robot's axis, as OctoMap's process reads it."""
+    log, sensors, _grid, _frame, beams, _counts, _t = load_rays(path, res, max_range)
+    (s,) = sensors
+    if s.topic != "FLASER" or s.y or s.yaw or s.min_range > 0 or s.gate or s.max_range != max_range:
+        sys.exit(f"bench_octomap: {path}: OctoMap's process reads one FLASER laser on the axis; this log has {s}")
+    return len(beams), s.x
+
+
+def whole_table(logs: dict[str, Path], repeat: int, res: float, max_range: float, given: dict) -> bool:
+    """The whole ``certgrid build`` against OctoMap's whole process, log by log: print the table,
+    True if every target is met."""
+    import os
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, path in logs.items():
+            rays, mount_x = certgrid_rays(str(path), res, max_range)
+            cmd = certgrid_command(str(path), str(Path(tmp) / name), res, max_range, given)
+            octo_cmd = octomap_command(str(path), str(Path(tmp) / f"{name}.bt"), res, max_range, mount_x)
+            got = compare_whole(cmd, octo_cmd, repeat)
+            if got["octomap_rays"] != rays:
+                sys.exit(
+                    f"bench_octomap: {name}: OctoMap's process inserted {got['octomap_rays']:,} rays, "
+                    f"certgrid places {rays:,}: not the same rays"
+                )
+            target = WHOLE_TARGET if name == "intel" else WHOLE_TARGET_OTHERS
+            rows.append((name, rays, got["certgrid"], got["octomap"], target))
+            print(f"  {name}: done (load average {os.getloadavg()[0]:.2f})", flush=True)
+    print(
+        f"\nthe whole certgrid build command against OctoMap's whole process, best of {repeat}, interleaved "
+        f"(load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}):"
     )
-    args = ap.parse_args()
-    from certgrid.fusion.parts import keep_freed_memory
-
-    keep_freed_memory()  # as the certgrid command does: the in-process times measure what it runs
-    try:
-        import octomap
-    except ImportError:
-        sys.exit(
-            'bench_octomap: octomap-python is not installed: pip install octomap-python (or pip install ".[bench]")'
+    print("| log | rays (both) | certgrid s (CPU s) | OctoMap s (CPU s) | OctoMap / certgrid (CPU) | target |")
+    print("|---|---|---|---|---|---|")
+    ok = True
+    for name, rays, (cw, cc), (ow, oc), target in rows:
+        met = ow / cw >= target
+        ok &= met
+        print(
+            f"| {name} | {rays:,} | {cw:.2f} ({cc:.2f}) | {ow:.2f} ({oc:.2f}) | {ow / cw:.2f} ({oc / cc:.2f}) | "
+            f">= {target:g}: {'met' if met else '**not met**'} |"
         )
-    if not Path(args.log).exists():
-        sys.exit(
-            f"bench_octomap: the Intel CARMEN log is not there: {args.log} "
-            f"(Radish's intel-corrected.log.gz under ../shared/realdata/radish-intel/; or pass --log)"
-        )
+    return ok
 
+
+def intel_detail(args, octomap, given: dict) -> None:
+    """The Intel log: insertion times of the same placed rays, build_map, the whole command, agreement."""
     from certgrid.fusion import METHODS
     from certgrid.fusion.pipeline import GridSpec, build_map, method_params
     from certgrid.writers.mapserver import Thresholds, classify
 
     res, max_range = args.resolution, args.max_range
-    probe = octomap.OcTree(res)
-    octo = {
-        "p_hit": probe.getProbHit(),
-        "p_miss": probe.getProbMiss(),
-        "clamp_min": probe.getClampingThresMin(),
-        "clamp_max": probe.getClampingThresMax(),
-    }
-    given = {k: float(f"{v:.6g}") for k, v in octo.items()}
-
     log, sensors, grid, frame, beams, counts, t_read = load_rays(args.log, res, max_range)
     t0 = time.perf_counter()
     scans = octomap_scans(beams, max_range)
@@ -328,44 +443,11 @@ def main() -> None:
             build_info = m.info["timings"]
         del m
 
-    cli = math.inf
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [
-            sys.executable,
-            "-m",
-            "certgrid.cli.main",
-            "build",
-            args.log,
-            "--method",
-            "bayes",
-            "-r",
-            str(res),
-            "--max-range",
-            str(max_range),
-            "--set",
-            "sensors.flaser.no_return=clear",
-            "-f",
-            "npz",
-            "-q",
-            "--overwrite",
-            "-o",
-            str(Path(tmp) / "intel"),
-        ]
-        cmd += [a for k, v in given.items() for a in ("--set", f"method.bayes.{k}={v}")]
-        octo_cmd = [sys.executable, "-c", OCTOMAP_PROCESS, args.log, str(Path(tmp) / "intel.bt"), str(res)]
-        octo_cmd.append(str(max_range))
-        octo_whole = math.inf
-        for _ in range(args.repeat):  # the two whole processes interleaved
-            t0 = time.perf_counter()
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            cli = min(cli, time.perf_counter() - t0)
-            if proc.returncode:
-                sys.exit(f"certgrid build failed: {' '.join(cmd)}\n{proc.stderr}")
-            t0 = time.perf_counter()
-            proc = subprocess.run(octo_cmd, capture_output=True, text=True)
-            octo_whole = min(octo_whole, time.perf_counter() - t0)
-            if proc.returncode:
-                sys.exit(f"OctoMap's process failed:\n{proc.stderr}")
+        cmd = certgrid_command(args.log, str(Path(tmp) / "intel"), res, max_range, given)
+        octo_cmd = octomap_command(args.log, str(Path(tmp) / "intel.bt"), res, max_range, sensors[0].x)
+        whole = compare_whole(cmd, octo_cmd, args.repeat)
+    cli, octo_whole = whole["certgrid"][0], whole["octomap"][0]
     startup, _ = min(_timed_run([sys.executable, "-c", "import certgrid.cli.main"]) for _ in range(3))
     shown = " ".join(a if " " not in a else repr(a) for a in ["certgrid"] + cmd[3:])
 
@@ -436,6 +518,62 @@ def main() -> None:
     )
     if args.profile:
         profile_build(cmd[4:])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--log", default=str(DEFAULT_LOG), help="the Intel CARMEN log (default: %(default)s)")
+    ap.add_argument("-r", "--resolution", type=float, default=0.05)
+    ap.add_argument("--max-range", type=float, default=20.0)
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
+    ap.add_argument(
+        "--logs",
+        nargs="+",
+        metavar="LOG",
+        help="the logs of the whole-process table: short names (intel, freiburg-079, ...) or paths "
+        "(default: every shared Radish log and the Intel log)",
+    )
+    ap.add_argument(
+        "--table-only",
+        action="store_true",
+        help="only the whole-process table (not the Intel log's insertion times and agreement)",
+    )
+    ap.add_argument(
+        "--profile",
+        action="store_true",
+        help="cProfile the certgrid build command (in this process) and print the top functions",
+    )
+    args = ap.parse_args()
+    from certgrid.fusion.parts import keep_freed_memory
+
+    keep_freed_memory()  # as the certgrid command does: the in-process times measure what it runs
+    try:
+        import octomap
+    except ImportError:
+        sys.exit(
+            'bench_octomap: octomap-python is not installed: pip install octomap-python (or pip install ".[bench]")'
+        )
+    if not args.table_only and not Path(args.log).exists():
+        sys.exit(
+            f"bench_octomap: the Intel CARMEN log is not there: {args.log} "
+            f"(Radish's intel-corrected.log.gz under ../shared/realdata/radish-intel/; or pass --log)"
+        )
+
+    res, max_range = args.resolution, args.max_range
+    probe = octomap.OcTree(res)
+    octo = {
+        "p_hit": probe.getProbHit(),
+        "p_miss": probe.getProbMiss(),
+        "clamp_min": probe.getClampingThresMin(),
+        "clamp_max": probe.getClampingThresMax(),
+    }
+    given = {k: float(f"{v:.6g}") for k, v in octo.items()}
+
+    if not args.table_only:
+        intel_detail(args, octomap, given)
+    print()
+    if not whole_table(pick_logs(args.logs), args.repeat, res, max_range, given):
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -29,8 +29,6 @@ import math
 import signal
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 
 from certgrid.readers.base import InputError, ParamName
 
@@ -374,6 +372,9 @@ def worker_pool(jobs: int):
     SIGTERM), pending work is cancelled and the workers are stopped at once, not waited for;
     a worker the system killed (out of memory, most often) is an InputError, not a traceback.
     The workers start here, with signals held while they are forked (none is lost)."""
+    from concurrent.futures import ProcessPoolExecutor  # here: a build in one process never loads it
+    from concurrent.futures.process import BrokenProcessPool
+
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
     try:
         with _signals_held():
@@ -395,7 +396,7 @@ def worker_pool(jobs: int):
 STOP_TIMEOUT = 5
 
 
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
+def _stop_pool(pool) -> None:
     """Cancel ``pool``'s pending work and kill its workers, leaving no thread that blocks exit.
 
     A worker killed while it sends a result back leaves the executor's manager thread

@@ -51,6 +51,16 @@ class SuspectMap(InputError):
         return type(self), (self.where, self.warnings), {"param": self.param}
 
 
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D float array, the same value (the two middle values' mean
+    for an even count), without the import of numpy.ma its first call makes."""
+    n, k = len(a), len(a) // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    part = np.partition(a, [k - 1, k])
+    return float((part[k - 1] + part[k]) / 2)
+
+
 def track_warnings(poses: PoseTrack) -> list[str]:
     """Warnings about a pose track: one distinct pose or one time stamp for many poses, jumps.
 
@@ -68,10 +78,12 @@ def track_warnings(poses: PoseTrack) -> list[str]:
     out = []
     if n < 2:
         return out
-    distinct = len(np.unique(np.column_stack([poses.x, poses.y, poses.yaw]), axis=0))
-    if n >= MANY and distinct == 1:
+    # counted without np.unique, whose first call imports numpy.ma (some 12 ms of a build's start)
+    one_pose = all(bool((v == v[0]).all()) for v in (poses.x, poses.y, poses.yaw))
+    if n >= MANY and one_pose:
         out.append(f"one distinct pose for {n:,} poses: the map is seen from one place")
-    times = len(np.unique(poses.time))
+    ordered = np.sort(poses.time)
+    times = 1 + int(np.count_nonzero(ordered[1:] != ordered[:-1]))
     if n >= MANY and times <= 2:
         out.append(
             f"{times} distinct time stamp{'s' if times != 1 else ''} for {n:,} poses: "
@@ -80,7 +92,7 @@ def track_warnings(poses: PoseTrack) -> list[str]:
     step = np.hypot(np.diff(poses.x), np.diff(poses.y))
     moving = step[step > 0]
     if len(moving):
-        limit = max(JUMP_M, JUMP_FACTOR * float(np.median(moving)))
+        limit = max(JUMP_M, JUMP_FACTOR * _median(moving))
         jumps = np.flatnonzero(step > limit)
         if len(jumps):
             k = int(jumps[np.argmax(step[jumps])])

@@ -115,8 +115,45 @@ def file_digest(path: str) -> dict:
     return {"sha256": h.hexdigest(), "bytes": size}
 
 
+def _metadata_version(entry: str) -> str | None:
+    """The version in the metadata of the certgrid distribution in folder ``entry`` of ``sys.path``
+    (a ``certgrid-*.dist-info`` before a ``certgrid*.egg-info``, as :mod:`importlib.metadata` looks),
+    ``""`` where there is none, None where that cannot be told without :mod:`importlib.metadata`."""
+    try:
+        names = os.listdir(entry or ".")
+    except OSError:
+        return None if os.path.isfile(entry) else ""  # a zip archive; or no such folder
+    for suffix, meta in ((".dist-info", "METADATA"), (".egg-info", "PKG-INFO")):
+        for name in names:
+            stem = name[: -len(suffix)] if name.endswith(suffix) else None
+            if stem is None or stem.partition("-")[0].lower().replace(".", "_").replace("-", "_") != "certgrid":
+                continue
+            try:
+                with open(os.path.join(entry or ".", name, meta), encoding="utf-8") as f:
+                    for line in f:
+                        if not line.strip():
+                            break
+                        if line.startswith("Version:"):
+                            return line[len("Version:") :].strip()
+            except (OSError, UnicodeDecodeError):
+                pass
+            return None  # found, but not read here
+    return ""
+
+
 def certgrid_version() -> str:
-    """The installed certgrid's version, ``"unknown"`` in a source tree that is not installed."""
+    """The installed certgrid's version, ``"unknown"`` in a source tree that is not installed.
+
+    Read from the distribution's metadata file on ``sys.path`` (some 20 ms quicker than importing
+    :mod:`importlib.metadata`, which is asked where the file cannot be read here)."""
+    import sys
+
+    for entry in sys.path:
+        found = _metadata_version(entry)
+        if found:
+            return found
+        if found is None:
+            break
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -536,7 +573,8 @@ def scan_cuts(time: np.ndarray, chunk_size: int) -> list[int]:
     whole: a scan cut in two would be two scans, each cell updated twice)."""
     n = len(time)
     nominal = np.arange(max(1, chunk_size), n, max(1, chunk_size))
-    cuts = np.unique(np.searchsorted(time, time[nominal - 1], side="right"))
+    cuts = np.searchsorted(time, time[nominal - 1], side="right")  # non-decreasing: repeats are neighbours
+    cuts = cuts[np.r_[True, cuts[1:] != cuts[:-1]]] if len(cuts) else cuts  # np.unique without numpy.ma
     return [0, *cuts[cuts < n].tolist(), n] if n else [0]
 
 

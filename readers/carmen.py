@@ -715,7 +715,8 @@ def stamp_problem(times: list[float]) -> str | None:
     if n < 2:
         return None
     t = np.asarray(times, dtype=np.float64)
-    distinct = len(np.unique(t))
+    ordered = np.sort(t)  # np.unique's count, without the import of numpy.ma its first call makes
+    distinct = 1 + int(np.count_nonzero(ordered[1:] != ordered[:-1]))
     if n - distinct >= UNUSABLE_SHARE * n:
         return f"{distinct:,} distinct value{'s' if distinct != 1 else ''} for {n:,} scans"
     back = int((np.diff(t) < 0).sum())

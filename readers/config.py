@@ -28,11 +28,6 @@ import re
 import sys
 from dataclasses import dataclass, field
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 from certgrid.readers import angle_problem, not_regular
 from certgrid.readers.base import MIN_HALF_ANGLE, SENSOR_KINDS, InputError, ParamName, Sensor, coord_problem
 
@@ -241,7 +236,32 @@ def _check_nesting(where, text: str) -> None:
         raise InputError(where, f"arrays or inline tables nested {depth} deep (at most {MAX_NESTING})")
 
 
+def _toml():
+    """The TOML parser, imported when first needed (a build with no config file and only plain
+    ``--set`` values never needs it)."""
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    return tomllib
+
+
+#: ``--set`` values that parse without the TOML parser, as it would parse them: decimal integers and
+#: floats (a fraction, an optional exponent), and bare words, which TOML refuses (then the text is
+#: the value) unless they start like one of its keywords.
+_PLAIN_INT = re.compile(r"[+-]?(?:0|[1-9][0-9]*)")
+_PLAIN_FLOAT = re.compile(r"[+-]?(?:0|[1-9][0-9]*)\.[0-9]+(?:[eE][+-]?[0-9]+)?")
+_PLAIN_WORD = re.compile(r"(?!true|false|inf|nan)[A-Za-z_][A-Za-z0-9_-]*")
+
+
 def _parse_value(text: str):
+    if _PLAIN_INT.fullmatch(text):
+        return int(text)
+    if _PLAIN_FLOAT.fullmatch(text):
+        return float(text)
+    if _PLAIN_WORD.fullmatch(text):
+        return text
+    tomllib = _toml()
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -445,6 +465,7 @@ def load_config(path: str | None, sets: list[str] = (), robot: str | None = None
             raise InputError(path, f"cannot read config ({err.strerror})") from None
         if len(raw) > MAX_CONFIG_BYTES:
             raise InputError(path, f"config is larger than {MAX_CONFIG_BYTES >> 20} MB (the most read)")
+        tomllib = _toml()
         try:
             text = raw.decode("utf-8")
             _check_nesting(path, text)

@@ -78,6 +78,51 @@ def test_a_picture_imports_pillow_and_an_mcap_its_reader(tmp_path):
     assert "certgrid.readers.carmen" not in modules
 
 
+#: What a one-process build of a CARMEN log needs none of: the worker pool's libraries, the TOML
+#: parser (no config file; plain ``--set`` values), importlib.metadata (the version is read from
+#: the metadata file), numpy.ma (first loaded by np.unique and np.median).
+ONE_PROCESS_UNNEEDED = ("concurrent.futures", "multiprocessing", "tomllib", "importlib.metadata", "numpy.ma")
+
+
+def flaser_log(path: Path) -> Path:
+    """A corrected-pose CARMEN laser log as Radish's are: FLASER lines of 180 beams, and ODOM lines."""
+    lines = []
+    for k in range(40):
+        x, t = 0.1 * k, 100.0 + 0.2 * k
+        ranges = " ".join(f"{2.0 + (i % 7) * 0.25:.2f}" for i in range(180))
+        lines.append(f"ODOM {x:.3f} 0 0 0.5 0 0 {t - 0.1:.3f} host {t - 0.1:.3f}")
+        lines.append(f"FLASER 180 {ranges} {x:.3f} 0 0 {x:.3f} 0 0 {t:.3f} host {t:.3f}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_laser_log_build_with_plain_settings_imports_no_pool_toml_metadata_or_masked_arrays(tmp_path):
+    log = flaser_log(tmp_path / "laser.log")
+    modules = imported(
+        *("build", log, "--method", "bayes", "--max-range", "20", "--set", "sensors.flaser.no_return=clear"),
+        *("--set", "method.bayes.clamp_min=0.1192", "-o", f"{tmp_path}/", "-f", "npz,json", "-q", "--overwrite"),
+    )
+    assert "certgrid.readers.carmen" in modules
+    assert [m for m in ONE_PROCESS_UNNEEDED if m in modules] == []
+
+
+def test_plain_set_values_parse_as_toml_parses_them():
+    import math
+
+    import tomllib
+
+    from certgrid.readers.config import _parse_value
+
+    for text in ["0.1192", "1", "-3", "01", "1.", "1e5", "+0.5", "clear", "true", "inf", "nan", "trueish",
+                 '"x"', "[1, 2]", "1_000", "0x10", "a-b", "1.0E+2", "x y", "-0.0", "2020-01-01"]:  # fmt: skip
+        try:
+            want = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            want = text
+        got = _parse_value(text)
+        assert type(got) is type(want) and (got == want or (math.isnan(got) and math.isnan(want))), text
+
+
 def test_sniffing_a_carmen_log_imports_only_its_reader(carmen_log):
     code = (
         "import sys; from certgrid.readers import sniff; print(sniff(sys.argv[1]).name); "
