@@ -957,6 +957,9 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
     def file_order() -> Iterator[Readings]:
         """Chunks in file order, each sorted by time; without the lines after a clock jump back
         when those are dropped."""
+        if kept is not None:
+            yield from kept_chunks()
+            return
         buf: list[tuple] = []
         held = 0
         latest: dict[str, float] = {}
@@ -988,6 +991,20 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
                 buf, held = [], 0
         if held:
             yield _merge(buf)
+
+    def kept_chunks() -> Iterator[Readings]:
+        """:func:`file_order` of the lines the first pass kept: the same chunks, each made by a few
+        whole-chunk numpy passes over the kept columns (no numpy call per line)."""
+        lines = _kept_lines(kept, line_times, index, lo, hi, drop)
+        counts = [n for _t, _k, n in scan.reading_times]
+        held, first = 0, 0
+        for j, k in enumerate(lines):
+            held += counts[k]
+            if held >= chunk_size:
+                yield _kept_chunk(kept, lines[first : j + 1], line_times, index)
+                held, first = 0, j + 1
+        if held:
+            yield _kept_chunk(kept, lines[first:], line_times, index)
 
     return Log(
         path=path,
@@ -1046,6 +1063,51 @@ def _param_warnings(conflicts: dict[str, list[tuple[int, str]]], sensors) -> lis
 
 def _stamp_warning(stamps: dict) -> str:
     return f"time stamps unusable ({stamps['problem']}): each scan at its own pose, in file order"
+
+
+def _kept_lines(kept: _Kept, line_times: np.ndarray, index: dict, lo: float, hi: float, drop: bool) -> list[int]:
+    """The kept reading lines a chunk stream takes, in file order: of a selected line type, inside
+    the window ``[lo, hi)``, and (``drop``) not behind the latest time of its line type."""
+    keys = [READING_LINES[k] in index for k in range(len(READING_LINES))]
+    latest = [-math.inf] * len(READING_LINES)
+    out = []
+    for k, (key, t) in enumerate(zip(kept.keys, line_times.tolist())):
+        if not keys[key]:
+            continue
+        if drop:
+            if t < latest[key]:
+                continue
+            latest[key] = t
+        if lo <= t < hi:
+            out.append(k)
+    return out
+
+
+def _kept_chunk(kept: _Kept, lines: list[int], line_times: np.ndarray, index: dict) -> Readings:
+    """The readings of kept reading lines ``lines`` (in file order) as one chunk sorted by time:
+    what :func:`_merge` makes of their lines one by one (the same values, in the same order)."""
+    ends = np.frombuffer(kept.ends, dtype=np.int64)
+    at = np.asarray(lines, dtype=np.int64)
+    stop = ends[at]
+    begin = np.where(at > 0, ends[np.maximum(at - 1, 0)], 0)
+    sizes = stop - begin
+    line = np.repeat(np.arange(len(at)), sizes)  # each reading's line, within ``lines``
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    beam = np.arange(len(line), dtype=np.int64) - first  # each reading's index within its line
+    ranges = np.frombuffer(kept.ranges, dtype=np.float32)
+    r = ranges[np.repeat(begin, sizes) + beam]
+    starts = np.frombuffer(kept.starts, dtype=np.float64)[at]
+    steps = np.frombuffer(kept.steps, dtype=np.float64)[at]
+    base = np.array([index[READING_LINES[k]] for k in np.frombuffer(kept.keys, dtype=np.int8)[at].tolist()], np.int32)
+    laser = ~np.isnan(starts)  # a SONAR line: one sensor per range, each at bearing 0
+    sensor = base[line] + np.where(laser[line], 0, beam).astype(np.int32)
+    starts, steps = np.where(laser, starts, 0.0), np.where(laser, steps, 0.0)
+    # a laser's bearings as _bearings computes them: start + k * step in float64, then _angle32
+    bearing = _angle32(starts[line] + beam.astype(np.float64) * steps[line])
+    keep = _drop_mask(r, {})
+    time = line_times[at][line]
+    r = Readings(time[keep], sensor[keep], r[keep], bearing[keep])
+    return r.take(np.argsort(r.time, kind="stable"))
 
 
 def _merge(buf: list[tuple]) -> Readings:

@@ -248,3 +248,27 @@ def test_each_scan_gets_the_bearings_of_its_own_beam_layout(tmp_path):
         -np.pi / 2 + np.arange(180) * np.pi / 180,
     ]
     np.testing.assert_array_equal(bearing, np.concatenate(want).astype(np.float32))
+
+
+#: The shared Radish logs (``../shared/realdata/radish``, or the folder above a worktree's).
+RADISH = next(
+    (p / "shared" / "realdata" / "radish" for p in Path(__file__).parents if (p / "shared" / "realdata").is_dir()),
+    Path(__file__).parents[1] / ".." / "shared" / "realdata" / "radish",
+)
+REAL_LOGS = sorted(RADISH.glob("*.log.gz")) + [RADISH.parent / "radish-intel" / "intel-corrected.log.gz"]
+
+
+@pytest.mark.parametrize(
+    "options",
+    [ReadOptions(), ReadOptions(chunk_size=1), ReadOptions(start=5.0, end=60.0, extra={"clock_jumps": "drop"})],
+    ids=["default", "one-scan-chunks", "window-drop"],
+)
+@pytest.mark.parametrize("path", REAL_LOGS, ids=lambda p: p.name.split("-corrected")[0])
+def test_the_kept_lines_give_the_chunks_a_second_read_gives(path, options):
+    """The chunks made from the first pass's kept columns (whole-chunk numpy passes) are those
+    of the line-by-line second read, on the real logs (unusable stamps and mount offsets included)."""
+    if not path.exists():
+        pytest.skip(f"real data {path} not present")
+    kept = outcome(path, options)
+    with mock.patch.object(carmen, "KEEP_BYTES", -1):
+        assert_same(outcome(path, options), kept)
