@@ -162,6 +162,32 @@ def test_npz_members_are_deflated_at_the_measured_level_and_read_back_the_same()
     assert npz.COMPRESS_LEVEL == 1 and npz.render(result) == data  # the same bytes every time
 
 
+def test_a_large_member_deflated_from_the_array_gives_the_bytes_writestr_gives():
+    """Members of STREAM_BYTES or more are deflated straight from the array: the archive is byte for
+    byte the one ``writestr`` of each member's .npy bytes makes."""
+    import io
+    import zipfile
+
+    import numpy as np
+
+    from certgrid.writers import npz
+
+    rng = np.random.default_rng(3)
+    grid = np.zeros((700, 900))
+    grid[100:400, 200:700] = rng.normal(size=(300, 500)).round(2)
+    named = {"log_odds": grid, "occupancy": grid.astype(np.float32), "observed": grid != 0, "method": np.array("x")}
+    assert grid.nbytes >= npz.STREAM_BYTES
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, array in named.items():
+            info = zipfile.ZipInfo(name + ".npy", date_time=npz._EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            data = io.BytesIO()
+            np.lib.format.write_array(data, array, allow_pickle=False)
+            zf.writestr(info, data.getvalue(), compresslevel=npz.COMPRESS_LEVEL)
+    assert npz.npz_bytes(named) == buf.getvalue()
+
+
 # --- CSV logs parsed once -------------------------------------------------------------------------
 
 

@@ -48,6 +48,36 @@ def arrays(result: MapResult) -> dict[str, np.ndarray]:
     return out
 
 
+#: Members of at least this many bytes are deflated straight from the array's memory (no copy of
+#: the .npy bytes); smaller ones go through ``np.lib.format.write_array``.
+STREAM_BYTES = 1 << 20
+
+
+def _npy_header(array: np.ndarray) -> bytes:
+    """The .npy header ``np.lib.format.write_array`` writes before a C-contiguous array's bytes."""
+    out = io.BytesIO()
+    np.lib.format.write_array_header_1_0(out, np.lib.format.header_data_from_array_1_0(array))
+    return out.getvalue()
+
+
+def _write_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, array: np.ndarray) -> None:
+    """One ``.npy`` member: what ``zf.writestr(info, npy bytes, compresslevel=COMPRESS_LEVEL)`` writes,
+    a large C-contiguous numeric array deflated from its own memory, in pieces."""
+    if array.nbytes < STREAM_BYTES or not array.flags.c_contiguous or array.dtype.hasobject:
+        data = io.BytesIO()
+        np.lib.format.write_array(data, array, allow_pickle=False)
+        zf.writestr(info, data.getvalue(), compresslevel=COMPRESS_LEVEL)
+        return
+    header = _npy_header(array)
+    raw = array.reshape(-1).view(np.uint8)
+    info.file_size = len(header) + raw.nbytes  # as writestr sets it: zip64 decided the same way
+    info._compresslevel = COMPRESS_LEVEL  # what writestr(compresslevel=) sets
+    with zf.open(info, mode="w") as member:
+        member.write(header)
+        for at in range(0, raw.nbytes, STREAM_BYTES * 4):
+            member.write(memoryview(raw[at : at + STREAM_BYTES * 4]))
+
+
 def npz_bytes(named: dict[str, np.ndarray]) -> bytes:
     """The archive of ``named`` arrays (``name.npy`` members, deflated at :data:`COMPRESS_LEVEL`,
     in the given order, with a fixed timestamp)."""
@@ -56,9 +86,7 @@ def npz_bytes(named: dict[str, np.ndarray]) -> bytes:
         for name, array in named.items():
             info = zipfile.ZipInfo(name + ".npy", date_time=_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
-            data = io.BytesIO()
-            np.lib.format.write_array(data, np.asarray(array), allow_pickle=False)
-            zf.writestr(info, data.getvalue(), compresslevel=COMPRESS_LEVEL)
+            _write_member(zf, info, np.asarray(array))
     return buf.getvalue()
 
 
