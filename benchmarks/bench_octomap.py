@@ -345,9 +345,13 @@ def certgrid_rays(path: str, res: float, max_range: float) -> tuple[int, float]:
     return len(beams), s.x
 
 
-def whole_table(logs: dict[str, Path], repeat: int, res: float, max_range: float, given: dict) -> bool:
+def whole_table(
+    logs: dict[str, Path], repeat: int, res: float, max_range: float, given: dict, by_wall: bool = False
+) -> bool:
     """The whole ``certgrid build`` against OctoMap's whole process, log by log: print the table,
-    True if every target is met."""
+    True if every target is met.  Judged on each process's CPU time (user + system; both run on
+    one thread, so on an idle machine it is their wall time, while on a shared one wall time also
+    counts waiting for the other processes), or with ``by_wall`` on wall time."""
     import os
 
     rows = []
@@ -369,14 +373,17 @@ def whole_table(logs: dict[str, Path], repeat: int, res: float, max_range: float
         f"\nthe whole certgrid build command against OctoMap's whole process, best of {repeat}, interleaved "
         f"(load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}):"
     )
-    print("| log | rays (both) | certgrid s (CPU s) | OctoMap s (CPU s) | OctoMap / certgrid (CPU) | target |")
+    print(f"(judged on {'wall time' if by_wall else 'CPU time (user + system) of each process'})")
+    print(
+        "| log | rays (both) | certgrid CPU s (wall) | OctoMap CPU s (wall) | OctoMap / certgrid CPU (wall) | target |"
+    )
     print("|---|---|---|---|---|---|")
     ok = True
     for name, rays, (cw, cc), (ow, oc), target in rows:
-        met = ow / cw >= target
+        met = (ow / cw if by_wall else oc / cc) >= target
         ok &= met
         print(
-            f"| {name} | {rays:,} | {cw:.2f} ({cc:.2f}) | {ow:.2f} ({oc:.2f}) | {ow / cw:.2f} ({oc / cc:.2f}) | "
+            f"| {name} | {rays:,} | {cc:.2f} ({cw:.2f}) | {oc:.2f} ({ow:.2f}) | {oc / cc:.2f} ({ow / cw:.2f}) | "
             f">= {target:g}: {'met' if met else '**not met**'} |"
         )
     return ok
@@ -534,6 +541,11 @@ def main() -> None:
         "(default: every shared Radish log and the Intel log)",
     )
     ap.add_argument(
+        "--by-wall",
+        action="store_true",
+        help="judge the table's targets on wall time (default: each process's CPU time; the machine is shared)",
+    )
+    ap.add_argument(
         "--table-only",
         action="store_true",
         help="only the whole-process table (not the Intel log's insertion times and agreement)",
@@ -572,7 +584,7 @@ def main() -> None:
     if not args.table_only:
         intel_detail(args, octomap, given)
     print()
-    if not whole_table(pick_logs(args.logs), args.repeat, res, max_range, given):
+    if not whole_table(pick_logs(args.logs), args.repeat, res, max_range, given, args.by_wall):
         sys.exit(1)
 
 

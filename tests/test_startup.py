@@ -134,6 +134,19 @@ def test_sniffing_a_carmen_log_imports_only_its_reader(carmen_log):
     assert {m.rsplit(".", 1)[1] for m in modules.split()} <= {"base", "carmen"}
 
 
+@pytest.mark.parametrize("given", [None, "2"])
+def test_the_command_asks_for_one_blas_thread_unless_told(given):
+    """numpy's OpenBLAS would start a thread per core at import (CPU the command does not need)."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given:
+        env["OPENBLAS_NUM_THREADS"] = given
+    code = "import sys, os, certgrid.cli; print('numpy' in sys.modules, os.environ['OPENBLAS_NUM_THREADS'])"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert res.stdout.split() == ["False", given or "1"]  # set before numpy is imported
+
+
 def test_the_version_is_read_when_asked():
     res = subprocess.run(
         [sys.executable, "-c", "import certgrid.cli.main as m; import sys; m.cli(['--version'])"],
