@@ -140,6 +140,8 @@ def _open_text(path: str):
 
 #: The longest line read (characters): a 1,000-beam laser line is some 10 kB.
 MAX_LINE = 1 << 20
+#: Characters of text read at a time.
+READ_BLOCK = 1 << 18
 
 
 def _lines(path: str, most: int = MAX_LINE) -> Iterator[tuple[int, str]]:
@@ -147,13 +149,23 @@ def _lines(path: str, most: int = MAX_LINE) -> Iterator[tuple[int, str]]:
     longer than ``most`` characters, found while reading (never held whole)."""
     f = _open_text(path)
     n = 0
+    rest = ""  # the start of a line the last block ended inside
     try:
         with f:
-            while line := f.readline(most + 1):
-                n += 1
-                if len(line) > most and not line.endswith("\n"):
-                    raise InputError(path, f"line {n}: longer than {most >> 20} MB (the longest line read)")
-                yield n, line
+            # blocks of text (newlines translated, as readline does) split into lines: quicker than
+            # a readline a line (each asks the gzip file whether it is closed)
+            while block := f.read(READ_BLOCK):
+                lines = (rest + block).split("\n")
+                rest = lines.pop()
+                for line in lines:
+                    n += 1
+                    if len(line) > most:
+                        raise InputError(path, f"line {n}: longer than {most >> 20} MB (the longest line read)")
+                    yield n, line + "\n"
+                if len(rest) > most:
+                    raise InputError(path, f"line {n + 1}: longer than {most >> 20} MB (the longest line read)")
+            if rest:
+                yield n + 1, rest
     except (OSError, EOFError, zlib.error) as err:  # gzip.BadGzipFile is an OSError
         raise InputError(path, f"line {n + 1}: corrupt or truncated gzip data ({err})") from None
 
@@ -447,9 +459,11 @@ def _parsed(
     """``(line number, keyword, parsed)``; parsed is None for skipped lines and for known
     lines whose keyword is not in ``keys`` (not parsed: the first pass checked them).  With
     ``odom``, the ODOM lines go to it as text, not through here."""
+    numbers, texts = (odom.numbers, odom.texts) if odom is not None else (None, None)
     for n, text in _lines(path):
-        if odom is not None and text.startswith("ODOM") and text[4:5].isspace():
-            odom.add(n, text)
+        if numbers is not None and text.startswith("ODOM") and text[4:5].isspace():
+            numbers.append(n)  # odom.add, without a call a line
+            texts.append(text)
             continue
         if text.startswith("#"):  # comments are counted, never split
             yield n, "#", None

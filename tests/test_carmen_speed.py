@@ -272,3 +272,25 @@ def test_the_kept_lines_give_the_chunks_a_second_read_gives(path, options):
     kept = outcome(path, options)
     with mock.patch.object(carmen, "KEEP_BYTES", -1):
         assert_same(outcome(path, options), kept)
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"A 1\r\nB 2\r\n\r\nC",
+        b"A\rB\r\rC\r",
+        b"",
+        b"\n\n",
+        b"A\x0cB\x0bC\x1cD\n",  # separators str.splitlines would split at; readline does not
+        b"A \xe9 B\n",
+        b"x" * (carmen.READ_BLOCK - 1) + b"\r\nnext\n",  # a CR LF across two blocks
+        b"y" * (2 * carmen.READ_BLOCK + 5) + b"\nlast",  # a line over several blocks, no final newline
+    ],
+    ids=["crlf", "cr", "empty", "blank", "form-feed", "non-ascii", "crlf-across-blocks", "long-line"],
+)
+def test_lines_read_in_blocks_are_the_lines_readline_gives(tmp_path, data):
+    path = tmp_path / "run.log"
+    path.write_bytes(data)
+    with carmen._open_text(str(path)) as f:
+        want = list(enumerate(iter(f.readline, ""), 1))
+    assert list(carmen._lines(str(path))) == want
