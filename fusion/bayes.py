@@ -126,8 +126,13 @@ def prior_log_odds(prior: float) -> float:
 
 
 def logistic(log_odds: np.ndarray) -> np.ndarray:
-    """p = 1 / (1 + exp(-L)), as float32 occupancy."""
-    return (0.5 + 0.5 * np.tanh(0.5 * log_odds)).astype(F32)
+    """p = 1 / (1 + exp(-L)), as float32 occupancy: 0.5 + 0.5 tanh(L / 2), computed in
+    one temporary (the same operations in the same order, so the same values)."""
+    p = np.multiply(log_odds, 0.5)
+    np.tanh(p, out=p)
+    p *= 0.5
+    p += 0.5
+    return p.astype(F32)
 
 
 def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):
