@@ -343,6 +343,8 @@ def seen_box(log: Log, sensors: list[Sensor], margins: list[float] | None = None
     spread = np.sin(np.array([s.half_angle or 0.0 for s in sensors], np.float64))
     margin = np.zeros(len(sensors)) if margins is None else np.asarray(margins, np.float64)
     clears = np.array([s.no_return == "clear" for s in sensors])  # a no-return that clears sees to max_range
+    # rays of finite reach and no spread or margin (lasers): the end points themselves, exactly
+    bare = not spread.any() and not margin.any() and bool(np.isfinite(rmax).all())
     for chunk in log.chunks():
         if not len(chunk):
             continue
@@ -355,6 +357,8 @@ def seen_box(log: Log, sensors: list[Sensor], margins: list[float] | None = None
         idx = np.flatnonzero(ok)
         if not len(idx):
             continue
+        if len(idx) == len(ok):
+            idx = slice(None)  # every reading: views, not gathers
         k, rx, ry, ryaw = k[idx], rx[idx], ry[idx], ryaw[idx]
         if planar is None:
             rng, bearing = np.minimum(r[idx], rmax[k]).astype(np.float64), chunk.bearing[idx].astype(np.float64)
@@ -363,12 +367,16 @@ def seen_box(log: Log, sensors: list[Sensor], margins: list[float] | None = None
         c, sn = np.cos(ryaw), np.sin(ryaw)
         sx, sy = rx + c * mx[k] - sn * my[k], ry + sn * mx[k] + c * my[k]
         yaw = ryaw + myaw[k] + bearing
-        grow = rng * spread[k] + margin[k]
         ex, ey = sx + rng * np.cos(yaw), sy + rng * np.sin(yaw)
-        box[0] = min(box[0], float((ex - grow).min()), float(sx.min()))
-        box[1] = min(box[1], float((ey - grow).min()), float(sy.min()))
-        box[2] = max(box[2], float((ex + grow).max()), float(sx.max()))
-        box[3] = max(box[3], float((ey + grow).max()), float(sy.max()))
+        if bare:  # grow would be 0 everywhere (a finite range times 0, plus 0): x -/+ 0 is x
+            lo_x, lo_y, hi_x, hi_y = ex, ey, ex, ey
+        else:
+            grow = rng * spread[k] + margin[k]
+            lo_x, lo_y, hi_x, hi_y = ex - grow, ey - grow, ex + grow, ey + grow
+        box[0] = min(box[0], float(lo_x.min()), float(sx.min()))
+        box[1] = min(box[1], float(lo_y.min()), float(sy.min()))
+        box[2] = max(box[2], float(hi_x.max()), float(sx.max()))
+        box[3] = max(box[3], float(hi_y.max()), float(sy.max()))
     return box[0], box[1], box[2], box[3]
 
 

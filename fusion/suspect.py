@@ -121,8 +121,8 @@ def map_warnings(info: dict, occupancy: np.ndarray, observed: np.ndarray) -> lis
         no_returns = int((r.get("discarded") or {}).get(NO_RETURN, 0))
     if total and no_returns > NO_RETURN_SHARE * total:
         out.append(f"most readings are no-returns ({no_returns:,} of {total:,}): check max_range")
-    seen = int(observed.sum())
-    occupied = int((observed & (occupancy >= OCCUPIED)).sum())
+    seen = int(np.count_nonzero(observed))  # count_nonzero: several times quicker than a bool sum
+    occupied = int(np.count_nonzero(observed & (occupancy >= OCCUPIED)))
     if seen and (occupied < MANY or occupied < OCCUPIED_SHARE * seen):
         out.append(f"almost no occupied cells ({occupied:,} of {seen:,} observed)")
     return out
