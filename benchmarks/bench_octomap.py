@@ -39,11 +39,26 @@ leaf: unknown).  Two rules, each applied to both maps:
 * nav2's 0.65 / 0.25 (certgrid's ``classify`` default, OctoMap's
   ``getOccupancy()`` likewise).
 
+Then the whole processes, log by log, over every shared Radish log (``../shared/realdata/radish``)
+and the Intel log (``--logs`` picks some, by short name or path): the ``certgrid build``
+command (bayes, OctoMap's sensor model, no-returns cleared, NPZ) against OctoMap's whole
+process (:data:`OCTOMAP_PROCESS`: read the FLASER lines, insert each scan lazily, write the
+``.bt``), interleaved, best of ``--repeat``, after one warm-up run.  Both get the same rays:
+CARMEN's beam layout, the laser's mount offset from the log's PARAM lines, every scan at the
+pose on its own line in file order (certgrid's repair of unusable stamps), and the benchmark
+checks that OctoMap's process inserts as many rays as certgrid places.  Both run with Python's
+bytecode cached, as installed packages are.  The targets (the Intel log 5x, the others 4x) are
+judged on each process's CPU time (user + system: both run on one thread, and on a shared
+machine wall time also counts waiting for other processes); ``--by-wall`` judges wall time.
+Exit status 1 when a target is missed.
+
 Run from the repository root (``pip install ".[bench]"`` installs octomap-python)::
 
-    python benchmarks/bench_octomap.py [--log PATH] [--repeat 3] [--profile]
+    python benchmarks/bench_octomap.py [--log PATH] [--repeat 3] [--profile] [--logs intel orebro ...]
+    python benchmarks/bench_octomap.py --table-only      # the per-log table alone
 
-About a minute on the 2-core development machine (``--repeat 3``).
+About a minute on the 2-core development machine for the Intel part (``--repeat 3``), five for the
+table (freiburg-079: OctoMap takes some 30 s a run).
 """
 
 from __future__ import annotations
