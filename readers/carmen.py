@@ -404,41 +404,70 @@ def parse_line(where: str, tokens: list[str]):
 
 class _OdomLines:
     """ODOM lines held as text and parsed together (a log holds many: 16 for each laser line of
-    the Intel log), with the checks :func:`_odom` makes; a line that fails them is parsed alone
-    for the one-line error naming it."""
+    the Intel log), :data:`BATCH` lines at a time, with the checks :func:`_odom` makes; a batch
+    that fails them is kept as text and parsed line by line at the end (:meth:`poses`), for the
+    one-line error naming its first bad line.  So the text held is one batch, not the log's."""
+
+    BATCH = 1 << 13  # lines
 
     def __init__(self, path: str):
         self.path = path
         self.numbers = array("q")
         self.texts: list[str] = []
+        self.count = 0
+        self.first = 0  # the first line's number
+        self.parsed: list[np.ndarray] = []  # (time, x, y, theta) of each batch parsed
+        self.failed: list[tuple[array, list[str]]] = []  # a batch the bulk parse refused
 
     def add(self, n: int, text: str) -> None:
+        if not self.count:
+            self.first = n
+        self.count += 1
         self.numbers.append(n)
         self.texts.append(text)
+        if len(self.texts) >= self.BATCH:
+            self._batch()
+
+    def _batch(self) -> None:
+        if not self.texts:
+            return
+        columns = None if self.failed else _odom_columns(self.texts)
+        if columns is None:  # after a refused batch every later one waits too (errors in file order)
+            self.failed.append((self.numbers, self.texts))
+        else:
+            self.parsed.append(columns)
+        self.numbers, self.texts = array("q"), []
 
     def poses(self) -> np.ndarray:
         """``(time, x, y, theta)`` of every line, in file order: float64, shape (n, 4)."""
-        if not self.texts:
+        self._batch()
+        for numbers, texts in self.failed:  # a line the bulk parse could not take: its own error
+            out = []
+            for n, text in zip(numbers, texts):
+                line = parse_line(f"{self.path}: line {n}", text.split())
+                out.append((line.time, *line.pose))
+            self.parsed.append(np.array(out, np.float64).reshape(-1, 4))
+        self.failed = []
+        if not self.parsed:
             return np.zeros((0, 4))
-        tokens = " ".join(self.texts).split()
-        columns = None
-        if len(tokens) == 10 * len(self.texts):  # ODOM x y theta tv rv accel time host logger_time
-            table = np.array(tokens, dtype=object).reshape(-1, 10)
-            try:
-                columns = table[:, [7, 1, 2, 3]].astype(np.float64)
-            except ValueError:
-                columns = None
-        if columns is not None:
-            t, x, y, th = columns.T
-            good = (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD) & (np.abs(th) < MAX_ANGLE)
-            good &= np.abs(t) <= MAX_TIME  # NaN fails every test
-            if good.all():
-                return columns
-        out = []
-        for n, text in zip(self.numbers, self.texts):  # a line the bulk parse could not take: its own error
-            line = parse_line(f"{self.path}: line {n}", text.split())
-            out.append((line.time, *line.pose))
-        return np.array(out, np.float64).reshape(-1, 4)
+        return self.parsed[0] if len(self.parsed) == 1 else np.concatenate(self.parsed)
+
+
+def _odom_columns(texts: list[str]) -> np.ndarray | None:
+    """``(time, x, y, theta)`` of well-formed ODOM lines parsed in bulk (float64, (n, 4)), or
+    None if one of them fails :func:`_odom`'s checks."""
+    tokens = " ".join(texts).split()
+    if len(tokens) != 10 * len(texts):  # ODOM x y theta tv rv accel time host logger_time
+        return None
+    table = np.array(tokens, dtype=object).reshape(-1, 10)
+    try:
+        columns = table[:, [7, 1, 2, 3]].astype(np.float64)
+    except ValueError:
+        return None
+    t, x, y, th = columns.T
+    good = (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD) & (np.abs(th) < MAX_ANGLE)
+    good &= np.abs(t) <= MAX_TIME  # NaN fails every test
+    return columns if good.all() else None
 
 
 def _parsed(
@@ -554,7 +583,7 @@ class _RangeTally:
     more than the counting): the lasers' range histograms (:func:`_count_ranges`) and the NaN and
     negative ranges of every reading line (:func:`_drop_mask`)."""
 
-    BATCH = 1 << 20  # ranges
+    BATCH = 1 << 16  # ranges: some 2 MB held a batch (float64 with its temporaries), and as few numpy calls
 
     def __init__(self, histogram: dict, dropped: dict):
         self.histogram, self.dropped = histogram, dropped
@@ -623,9 +652,9 @@ class _Scan:
                     history.append((n, value))
                 self.params[name], self.param_lines[name] = value, n
         tally.flush()
-        if odom.texts:
-            self.counts["ODOM"] = len(odom.texts)
-            self.first_line["ODOM"] = odom.numbers[0]
+        if odom.count:
+            self.counts["ODOM"] = odom.count
+            self.first_line["ODOM"] = odom.first
             self.poses["ODOM"] = odom.poses()
             t, x, y, th = self.poses["ODOM"][0].tolist()
             self.first["ODOM"] = OdomLine(t, (x, y, th))
