@@ -32,7 +32,15 @@ import numpy as np
 from bench_laser import cpu_model  # beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
-INTEL = ROOT.parent / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz"
+#: The real logs beside the checkout (``../shared``), or beside a worktree's parent.
+INTEL = next(
+    (
+        p
+        for p in (r / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz" for r in ROOT.parents[:2])
+        if p.exists()
+    ),
+    ROOT.parent / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz",
+)
 TARGET = 1.6
 LASER = '[grid]\nresolution = 0.05\n[sensors.front]\nkind = "laser"\nx = 0.1\ny = 0.0\nyaw_deg = 0.0\nmax_range = 8.0\n'
 
@@ -67,18 +75,23 @@ def simulated_mcap(work: Path, trips: int) -> Path:
     return out
 
 
-def timed(cmd: list[str]) -> float:
+def timed(cmd: list[str]) -> tuple[float, float]:
+    """Wall seconds and the CPU seconds of the whole process tree (the command and its workers)."""
+    before = os.times()
     t = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    after = os.times()
+    return wall, after.children_user + after.children_system - before.children_user - before.children_system
 
 
-def bench(log: Path, out: Path, repeat: int, extra: list[str]) -> tuple[float, float, float]:
-    """(one process s, parts s, max |occupancy difference|)."""
+def bench(log: Path, out: Path, repeat: int, extra: list[str]) -> tuple[tuple, tuple, float]:
+    """((one process s, its CPU s), (parts s, their CPU s), max |occupancy difference|), each the
+    run of least wall time."""
     base = ["certgrid", "build", str(log), "-f", "npz", "--overwrite", "-q", *extra]
     one = [*base, "-o", str(out / "one") + "/"]
     parts = [*base, "--parts", "2", "--jobs", "2", "-o", str(out / "parts") + "/"]
-    t_one = t_parts = float("inf")
+    t_one = t_parts = (float("inf"), 0.0)
     for _ in range(repeat):
         t_one = min(t_one, timed(one))
         t_parts = min(t_parts, timed(parts))
@@ -98,6 +111,7 @@ def main() -> None:
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     print(f"machine: {cpu_model()}, {os.cpu_count()} cores; certgrid build (bayes) wall time, best of {args.repeat}")
+    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     logs = []
     if args.log.exists():
         carmen = args.work / f"intel-x{args.repeat_log}.log"
@@ -111,18 +125,20 @@ def main() -> None:
         simulated_mcap(args.work, args.trips)
     logs.append((mcap, []))
     ok = True
-    print("| log | size | one process | --parts 2 --jobs 2 | ratio | target | max map difference |")
+    print("| log | size | one process (CPU) | --parts 2 --jobs 2 (CPU) | ratio | target | max map difference |")
     print("|---|---|---|---|---|---|---|")
     for log, extra in logs:
         one, parts, diff = bench(log, args.work / "maps", args.repeat, extra)
-        ratio = one / parts
+        ratio = one[0] / parts[0]
         met = ratio >= TARGET and diff <= 1e-6
         ok &= met
         size = f"{log.stat().st_size / 1e6:.1f} MB"
         verdict = "met" if met else "**not met**"
         print(
-            f"| {log.name} | {size} | {one:.2f} s | {parts:.2f} s | {ratio:.2f} | {TARGET} ({verdict}) | {diff:.2g} |"
+            f"| {log.name} | {size} | {one[0]:.2f} s ({one[1]:.2f}) | {parts[0]:.2f} s ({parts[1]:.2f}) | {ratio:.2f} "
+            f"| {TARGET} ({verdict}) | {diff:.2g} |"
         )
+    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     sys.exit(0 if ok else 1)
 
 

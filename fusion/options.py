@@ -183,6 +183,7 @@ class BuildOptions:
                 **({"max_chunk_bytes": self.max_chunk_bytes} if self.max_chunk_bytes else {}),
                 **({"max_stdin_bytes": self.max_stdin_bytes} if self.max_stdin_bytes else {}),
                 **{k: getattr(self, k) for k in FRAME_FIELDS if getattr(self, k) is not None},
+                **({"scan_jobs": self.jobs} if self.parts > 1 and self.jobs > 1 and self.engine == "local" else {}),
             },
         )
 

@@ -471,12 +471,13 @@ def _odom_columns(texts: list[str]) -> np.ndarray | None:
 
 
 def _parsed(
-    path: str, keys: tuple[str, ...] = KNOWN, odom: _OdomLines | None = None
+    path: str, keys: tuple[str, ...] = KNOWN, odom: _OdomLines | None = None, lines: Iterator | None = None
 ) -> Iterator[tuple[int, str, object]]:
     """``(line number, keyword, parsed)``; parsed is None for skipped lines and for known
     lines whose keyword is not in ``keys`` (not parsed: the first pass checked them).  With
-    ``odom``, the ODOM lines go to it as text, not through here."""
-    for n, text in _lines(path):
+    ``odom``, the ODOM lines go to it as text, not through here; ``lines``: ``(number, text)``
+    to read instead of the file's (:func:`_lines`)."""
+    for n, text in _lines(path) if lines is None else lines:
         if odom is not None and text.startswith("ODOM") and text[4:5].isspace():
             odom.add(n, text)
             continue
@@ -608,7 +609,7 @@ class _RangeTally:
 class _Scan:
     """Counts, poses, sensor geometry and validation, before any reading is streamed."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, lines: Iterator | None = None):
         self.counts: dict[str, int] = {}
         self.first_line: dict[str, int] = {}
         self.first: dict[str, object] = {}
@@ -626,7 +627,7 @@ class _Scan:
         kept_bytes = 0
         odom = _OdomLines(path)
         tally = _RangeTally(self.histogram, self.dropped)
-        for n, key, line in _parsed(path, odom=odom):
+        for n, key, line in _parsed(path, odom=odom, lines=lines):
             self.counts[key] = self.counts.get(key, 0) + 1
             self.first_line.setdefault(key, n)
             if line is None:
@@ -658,6 +659,188 @@ class _Scan:
             self.poses["ODOM"] = odom.poses()
             t, x, y, th = self.poses["ODOM"][0].tolist()
             self.first["ODOM"] = OdomLine(t, (x, y, th))
+
+
+# ----------------------------------------------------------------------------
+# The first pass in parallel
+
+#: A log of less text than this (bytes) has its first pass made in one process (forking and
+#: joining would cost more than they save).
+SPLIT_BYTES = 4 << 20
+
+#: The decompressed text of a gzip log whose first pass is made in stretches (the forked
+#: processes read their stretch from it: the log is decompressed once).
+_TEXT: bytes | None = None
+
+
+def scan_in_ranges(path: str, jobs: int) -> _Scan | None:
+    """The first pass of ``path`` made by ``jobs`` processes, each over one stretch of its text
+    (cut at line ends), joined in file order: the same :class:`_Scan` one pass makes.
+
+    None where it cannot be made so (the caller then makes one pass): no ``fork`` on this
+    system, a log under :data:`SPLIT_BYTES`, a carriage return in the text (line ends the
+    stretches would cut differently), a stretch that is bad input (the one pass names the line),
+    or PARAM lines that a later stretch gives again with another value.  A gzip log is
+    decompressed once, here, and the stretches read from that text.
+    """
+    global _TEXT
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    if jobs < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    try:
+        with open(path, "rb") as f:
+            gz = f.read(2) == GZIP_MAGIC
+            f.seek(0)
+            text = gzip.decompress(f.read()) if gz else None
+            size = len(text) if gz else f.seek(0, 2)
+            if size < SPLIT_BYTES:
+                return None
+            cuts = _line_cuts(f if text is None else None, text, size, jobs)
+    except (OSError, EOFError, zlib.error):  # unreadable or corrupt: the one pass says where
+        return None
+    ranges = [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    _TEXT = text
+    try:
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(len(ranges) - 1, mp_context=context, initializer=_quiet_worker) as pool:
+            later = [pool.submit(_range_scan, path, a, b) for a, b in ranges[1:]]
+            parts = [_range_scan(path, *ranges[0])] + [f.result() for f in later]
+    except Exception:  # a process that could not start or was killed: the one pass instead
+        return None
+    finally:
+        _TEXT = None
+    if any(p is None for p in parts):
+        return None
+    scan, lines = parts[0]
+    for part, n in parts[1:]:
+        if not _join_scans(scan, part, lines):
+            return None
+        lines += n
+    return scan
+
+
+def _quiet_worker() -> None:
+    """A stretch's process leaves Ctrl-C to the process that started it."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _line_cuts(f, text: bytes | None, size: int, parts: int) -> list[int]:
+    """``[0, ..., size]``: ``parts`` stretches of about equal size, each cut just after a line end."""
+    cuts = [0]
+    for k in range(1, parts):
+        at = max(cuts[-1], size * k // parts)
+        while at < size:
+            if text is not None:
+                block = text[at : at + (1 << 16)]
+            else:
+                f.seek(at)
+                block = f.read(1 << 16)
+            if not block:
+                at = size
+                break
+            i = block.find(b"\n")
+            if i >= 0:
+                at += i + 1
+                break
+            at += len(block)
+        cuts.append(min(at, size))
+    return [*cuts, size]
+
+
+def _range_scan(path: str, a: int, b: int) -> tuple[_Scan, int] | None:
+    """The first pass over the bytes ``[a, b)`` of the log's text (whole lines), its line numbers
+    counted from the stretch's start, and the lines it holds; None if the stretch holds a
+    carriage return or is bad input."""
+    import io
+
+    try:
+        if _TEXT is not None:
+            f = io.TextIOWrapper(io.BytesIO(_TEXT[a:b]), encoding="ascii", errors="replace", newline="")
+        else:
+            f = open(path, encoding="ascii", errors="replace", newline="")
+            f.seek(a)  # ascii decodes byte for byte: a text position is the byte offset
+        counter = [0]
+        with f:
+            scan = _Scan(path, _stretch_lines(path, f, b - a, counter))
+        return scan, counter[0]
+    except (InputError, OSError, _CarriageReturn):
+        return None
+
+
+class _CarriageReturn(Exception):
+    """A line of a stretch ends in a carriage return (its line ends could be cut otherwise)."""
+
+
+def _stretch_lines(path: str, f, size: int, counter: list[int], most: int = MAX_LINE) -> Iterator[tuple[int, str]]:
+    """``(line number, text)`` of the ``size`` characters of ``f`` from where it stands (an ascii
+    text read without newline translation: a character a byte), as :func:`_lines` reads a file;
+    ``counter[0]``: the lines read."""
+    n = 0
+    while size > 0 and (line := f.readline(min(most + 1, size))):
+        n += 1
+        counter[0] = n
+        size -= len(line)
+        if "\r" in line:
+            raise _CarriageReturn
+        if len(line) > most and not line.endswith("\n"):
+            raise InputError(path, f"line {n}: longer than {most >> 20} MB (the longest line read)")
+        yield n, line
+
+
+def _join_scans(scan: _Scan, later: _Scan, lines: int) -> bool:
+    """Append the first pass of a later stretch of the log (``lines``: the lines before it) to
+    ``scan``, as one pass over both would have made it; False where that cannot be known (a
+    PARAM given again with another value)."""
+    for name, value in later.params.items():
+        if name in later.param_conflicts or scan.params.get(name, value) != value:
+            return False
+    for name, value in later.params.items():
+        scan.params[name], scan.param_lines[name] = value, later.param_lines[name] + lines
+    before = len(scan.reading_times)
+    counts = {k: n for k, n in scan.counts.items() if k != "ODOM"}
+    for k, n in later.counts.items():
+        if k != "ODOM":
+            counts[k] = counts.get(k, 0) + n
+    if odom := scan.counts.get("ODOM", 0) + later.counts.get("ODOM", 0):
+        counts["ODOM"] = odom  # one pass counts the ODOM lines last
+    scan.counts = counts
+    for k, n in later.first_line.items():
+        scan.first_line.setdefault(k, n + lines)
+    for k, line in later.first.items():
+        scan.first.setdefault(k, line)
+    for k in LASERS:
+        scan.poses[k] = list(scan.poses[k]) + list(later.poses[k])
+        scan.pose_lines[k] = scan.pose_lines[k] + [i + before for i in later.pose_lines[k]]
+        scan.same_poses[k] &= later.same_poses[k]
+    odom_a, odom_b = scan.poses["ODOM"], later.poses["ODOM"]
+    if len(odom_b):
+        scan.poses["ODOM"] = np.concatenate([odom_a, odom_b]) if len(odom_a) else odom_b
+    for k, h in later.histogram.items():
+        scan.histogram[k] = h if k not in scan.histogram else scan.histogram[k] + h
+    for why, n in later.dropped.items():
+        scan.dropped[why] = scan.dropped.get(why, 0) + n
+    scan.reading_times.extend(later.reading_times)
+    scan.kept = _joined_kept(scan.kept, later.kept)
+    return True
+
+
+def _joined_kept(a: _Kept | None, b: _Kept | None) -> _Kept | None:
+    """``a``'s kept lines then ``b``'s, None if either was not kept or both take more than
+    :data:`KEEP_BYTES` (as one pass keeps them)."""
+    if a is None or b is None:
+        return None
+    if 4 * (len(a.ranges) + len(b.ranges)) + LINE_BYTES * (len(a.ends) + len(b.ends)) > KEEP_BYTES:
+        return None
+    base = len(a.ranges)
+    a.ranges.extend(b.ranges)
+    a.ends.frombytes((np.frombuffer(b.ends, np.int64) + base).tobytes() if len(b.ends) else b"")
+    for name in ("keys", "times", "starts", "steps"):
+        getattr(a, name).extend(getattr(b, name))
+    return a
 
 
 #: Ranges at or beyond this many metres are a SICK scanner's "no return" codes (80, 80.99, 81.83,
@@ -883,8 +1066,11 @@ def _topics(scan: _Scan, selected, pose_key) -> list[dict]:
 
 
 def open_carmen(path: str, options: ReadOptions) -> Log:
-    """Open a CARMEN log (plain text or gzip)."""
-    return _open_scanned(path, _Scan(path), options)
+    """Open a CARMEN log (plain text or gzip); ``options.extra["scan_jobs"]`` > 1: its first pass
+    made by that many processes, each over its own stretch of the text (:func:`scan_in_ranges`)."""
+    jobs = int((options.extra or {}).get("scan_jobs", 1) or 1)
+    scan = scan_in_ranges(path, jobs) if jobs > 1 else None
+    return _open_scanned(path, scan or _Scan(path), options)
 
 
 def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
