@@ -75,7 +75,7 @@ from .foxglove import FoxgloveTopic, foxglove_topic, is_foxglove
 from .roslog import build_log
 from .rospacked import PAD, Packed, gather
 from .rossource import Block, Topic, blocks_of, messages_of, topic_where
-from .rostypes import normalize_type, type_name
+from .rostypes import normalize_type, ns_to_seconds, type_name
 
 __all__ = ["MAGIC", "MAX_CHUNK_BYTES", "chunk_budget", "accepts", "open_mcap", "McapSource", "typestore_for_schema"]
 
@@ -272,7 +272,13 @@ class McapSource:
             topics[channel.topic] = Topic(channel.topic, msgtype, encoding, count, store, problem)
         return list(topics.values())
 
-    def blocks(self, topics: list[Topic]) -> Iterator[list[Block]]:
+    def blocks_near(self, topics: list[Topic], lo: float, hi: float) -> Iterator[list[Block]]:
+        """:meth:`blocks`, but of the chunks whose messages' log times (the chunk index's
+        ``message_start_time`` / ``message_end_time``, s) reach into [lo, hi); every chunk where
+        the file has no chunk index or its chunks overlap in time."""
+        return self.blocks(topics, near=(lo, hi))
+
+    def blocks(self, topics: list[Topic], near: tuple[float, float] | None = None) -> Iterator[list[Block]]:
         wanted = {t.name: t for t in topics}
         by_channel = {cid: wanted[c.topic] for cid, c in self.channels.items() if c.topic in wanted}
         with self._open() as f:
@@ -291,7 +297,7 @@ class McapSource:
                         for _s, c, m in reader.iter_messages(topics=list(wanted), log_time_order=True)
                     )
                 elif summary is not None and summary.chunk_indexes:
-                    yield from _indexed_blocks(f, summary, by_channel, self._inflate)
+                    yield from _indexed_blocks(f, summary, by_channel, self._inflate, near)
                 else:
                     # No summary or no chunk index: stream the records, never in log-time order
                     # (which would load the whole file).
@@ -516,7 +522,7 @@ def _wanted_indexes(summary, by_channel: dict) -> list:
     ]
 
 
-def _indexed_blocks(f, summary, by_channel: dict, inflate) -> Iterator[list[Block]]:
+def _indexed_blocks(f, summary, by_channel: dict, inflate, near: tuple | None = None) -> Iterator[list[Block]]:
     """The blocks of the wanted channels (``by_channel``: channel id -> topic), one chunk in memory
     at a time, in file order.
 
@@ -527,13 +533,21 @@ def _indexed_blocks(f, summary, by_channel: dict, inflate) -> Iterator[list[Bloc
     the chunk index lists for the wanted channels, as the library does, but
     hands over each chunk's blocks (:func:`_chunk_blocks`) before reading the
     next, finding its messages through the chunk's message indexes
-    (:func:`_listed_offsets`) where they are there.
+    (:func:`_listed_offsets`) where they are there; with ``near`` (lo, hi s), only the chunks
+    whose messages' log times reach into [lo, hi) (:func:`_reaches`).
     """
     file_size = os.fstat(f.fileno()).st_size
     for index in _wanted_indexes(summary, by_channel):
+        if near is not None and not _reaches(index, *near):
+            continue
         listed = _listed_offsets(f, index, file_size)
         f.seek(index.chunk_start_offset + 1 + 8)  # opcode and record length
         yield _chunk_blocks(inflate(Chunk.read(ReadDataStream(f))), by_channel, listed)
+
+
+def _reaches(index, lo: float, hi: float) -> bool:
+    """Whether a chunk's messages' log times (its chunk index's, ns) reach into [lo, hi) s."""
+    return float(ns_to_seconds(index.message_end_time)) >= lo and float(ns_to_seconds(index.message_start_time)) < hi
 
 
 def _listed_offsets(f, index, file_size: int) -> np.ndarray | None:

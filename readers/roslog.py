@@ -147,6 +147,25 @@ def _may_hold(topic: Topic, packed, log_ns, lo: float, hi: float) -> bool:
     return bool(((t >= lo - WINDOW_SLACK) & (t < hi + WINDOW_SLACK)).any())
 
 
+#: Seconds added on either side of the log-time window a part reads (:func:`_blocks_near`), beyond
+#: :data:`WINDOW_SLACK`: float rounding of the skew between log times and stamps.
+SKEW_SLACK = 1e-3
+
+
+def _blocks_near(source: Source, topics: list[Topic], skew, lo: float, hi: float, drop: bool):
+    """The blocks of ``topics`` a window [lo, hi) of reading times may draw on: where the source
+    can pass over its stored blocks by log time (MCAP's chunk index, ``blocks_near``) and the
+    first pass knows how far the readings' stamps lie from their log times (``skew``: least,
+    most), only the blocks within [lo - most, hi - least) of log time, slack included (every
+    block left out is one :func:`_may_hold` would leave out); else every block.  With
+    ``drop`` every block is read: a reading before the window decides what is dropped in it."""
+    near = getattr(source, "blocks_near", None)
+    if drop or near is None or skew is None or not math.isfinite(skew[0]) or (lo == -math.inf and hi == math.inf):
+        return source.blocks(topics)
+    margin = WINDOW_SLACK + SKEW_SLACK
+    return near(topics, lo - skew[1] - margin, hi - skew[0] + margin)
+
+
 def _time_sorted(r: Readings) -> Readings:
     """``r`` sorted by time (stable); as it is if it already is (a log in time order: no copy)."""
     if np.all(r.time[1:] >= r.time[:-1]):
@@ -267,7 +286,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
             carry: list[Readings] = []
             held = 0
             latest: dict[tuple[str, str], float] = {}
-            stream = source.blocks(readings)
+            stream = _blocks_near(source, readings, scan.stamp_skew, lo, hi, drop)
             for batch in batches(stream, chunk_size, lambda b: per_msg[b.topic.name] * len(b)):
                 for topic, packed, log_ns in batch:
                     if not drop and not _may_hold(topic, packed, log_ns, lo, hi):

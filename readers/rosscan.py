@@ -20,6 +20,7 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from .base import MAX_COORD, InputError, PoseTrack, coord_problem
+from .rosbulk import header_stamps
 from .rosdecode import decode_readings, deserialize_all, unexpected_content
 from .rospacked import Packed
 from .rosposes import pose_of, pose_variance
@@ -106,6 +107,9 @@ class FirstPass:
         self.total = 0
         self.latest: dict[tuple[str, str], float] = {}  # each sensor's latest reading time so far
         self.back_times = array("d")  # readings after a clock jump back
+        #: How far the reading messages' times (header stamps; the log time where 0) lie from
+        #: their log times, (least, most) s; None where a block's stamps are not read in bulk.
+        self.stamp_skew: tuple[float, float] | None = (math.inf, -math.inf)
         self.pose_series: dict[str, Series] = {}
         self.pose_frame: dict[str, str] = {}  # pose topic -> its poses' base frame
         self.fixed_frame: dict[str, str] = {}  # pose topic -> the frame its poses are in (header.frame_id)
@@ -241,6 +245,7 @@ class FirstPass:
 
     def _readings(self, topic: Topic, packed: Packed, log_ns: np.ndarray) -> None:
         d = decode_readings(self.path, topic, packed, log_ns)
+        self._skew(topic, packed, log_ns)
         for i, frame in enumerate(d.frames):
             if d.first[i]:
                 self.params.setdefault((topic.name, frame_name(frame)), d.first[i])
@@ -256,6 +261,21 @@ class FirstPass:
                 self.time_counts.append(np.unique(d.time, return_counts=True))
             self.first_time = min(self.first_time, float(d.time.min()))
             self.total += len(d.time)
+
+    def _skew(self, topic: Topic, packed: Packed, log_ns: np.ndarray) -> None:
+        """Widen :attr:`stamp_skew` by a block's messages (their time as a window reads it)."""
+        if self.stamp_skew is None or not len(log_ns):
+            return
+        stamp = header_stamps(packed, topic.encoding)
+        if stamp is None:
+            self.stamp_skew = None
+            return
+        log_s = ns_to_seconds(log_ns)
+        skew = np.where(stamp == 0, log_s, stamp) - log_s
+        if not np.isfinite(skew).all():
+            self.stamp_skew = None
+            return
+        self.stamp_skew = (min(self.stamp_skew[0], float(skew.min())), max(self.stamp_skew[1], float(skew.max())))
 
     def reading_times(self) -> tuple[np.ndarray, np.ndarray]:
         """Reading times and the readings at each; without a window, the earliest time and the total."""
