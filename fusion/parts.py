@@ -121,36 +121,58 @@ def _union(boxes: list) -> tuple | None:
 _PARENT: PreparedBuild | None = None
 
 
+#: The windows a process of this build has opened (``Log.reopen``), by window: the first
+#: round (:func:`part_seen`) opens a window, the second (:func:`part_map`) builds from it if the
+#: same process builds that window, without opening it again; reset by each build.
+_OPENED: dict = {}
+
+
 def _part_prepared(log_path: str, one: BuildOptions) -> PreparedBuild:
     parent = _PARENT
     if parent is None or parent.log_path != log_path or parent.log.reopen is None or one.poses_from:
         return prepare_build(log_path, one)  # on a Dask worker, or a reader with no shortcut
+    key = (one.start, one.end)
+    if key in _OPENED:
+        return _OPENED.pop(key)
     log = parent.log.reopen(one.read_options())
-    return prepare_log(log, log_path, one, parent.config, parent.config_path, parent.given)
+    _OPENED[key] = prepared = prepare_log(log, log_path, one, parent.config, parent.config_path, parent.given)
+    return prepared
 
 
 @contextlib.contextmanager
 def _parent(prepared: PreparedBuild):
     global _PARENT
     _PARENT = prepared
+    _OPENED.clear()
     try:
         yield
     finally:
         _PARENT = None
+        _OPENED.clear()
 
 
-def run(tasks: list[tuple], options: BuildOptions, work=None) -> list:
-    """``work`` (default ``part_map``) of every task, in order: on a Dask cluster, in processes,
-    or here."""
+def run(tasks: list[tuple], options: BuildOptions, work=None, pool=None) -> list:
+    """``work`` (default ``part_map``) of every task, in order: on a Dask cluster, in processes
+    (``pool``, a :func:`worker_pool`, else one of their own), or here."""
     work = work or part_map  # looked up when called: a test may wrap it
     if options.engine == "dask":
         with contextlib.ExitStack() as here:
             client = _dask_client(options, here)
             return client.gather([client.submit(work, *task, pure=False) for task in tasks])
+    if pool is not None:
+        return list(pool.map(work, *zip(*tasks)))
     if options.jobs > 1:
         with worker_pool(options.jobs) as pool:
             return list(pool.map(work, *zip(*tasks)))
     return [work(*task) for task in tasks]
+
+
+def _local_pool(options: BuildOptions):
+    """One :func:`worker_pool` for both rounds of a build's parts (what they saw, their maps),
+    where they run in local processes; else nothing."""
+    if options.engine == "dask" or options.jobs <= 1:
+        return contextlib.nullcontext(None)
+    return worker_pool(options.jobs)
 
 
 #: The clients of a :func:`shared_dask_clients` block: (its exit stack, clients by key).
@@ -229,9 +251,9 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     reads = plan(prepared, spans) if plan else [(w, None) for w in spans]
     spans = [w for w, _ in reads]
     tasks = [(prepared.log_path, o, w, owned) for w, owned in reads]
-    with _parent(prepared):  # before the workers fork: they inherit it
-        seen = None if (o.bounds or prepared.config.bounds) else _union(run(tasks, o, part_seen))
-        results = run([(*task, seen) for task in tasks], o)
+    with _parent(prepared), _local_pool(o) as pool:  # the workers fork after: they inherit it
+        seen = None if (o.bounds or prepared.config.bounds) else _union(run(tasks, o, part_seen, pool))
+        results = run([(*task, seen) for task in tasks], o, pool=pool)
     complete = getattr(calculus, "parts_complete", None)
     if complete is not None and not complete(results, reads):  # moravec: a part missed batches
         return _in_one_part(prepared, time.perf_counter() - t0)

@@ -124,3 +124,20 @@ def test_a_ros_window_decodes_only_the_blocks_it_may_hold(name, monkeypatch):
         b = np.concatenate([getattr(c, field) for c in every])
         assert np.array_equal(a, b), field
     assert len(a) > 0
+
+
+def test_a_window_is_opened_once_for_its_box_and_its_map(carmen_log, monkeypatch):
+    """Both rounds of a part (what it saw, its map) build from one opening of its window where
+    the same process makes both (here: all of them), and the map is the map of opening it twice."""
+    opened = []
+    real = carmen._open_scanned
+    monkeypatch.setattr(carmen, "_open_scanned", lambda *a: opened.append(a[2]) or real(*a))
+    options = BuildOptions(method="bayes", parts=3, max_range=10.0, resolution=0.1)
+    once = build_log(str(carmen_log), options)
+    assert len(opened) == 1 + 3  # the build, then each window once
+    assert parts._OPENED == {}  # nothing kept past the build
+    monkeypatch.setattr(parts, "_OPENED", type("Forgetful", (dict,), {"__setitem__": lambda *a: None})())
+    twice = build_log(str(carmen_log), options)
+    assert len(opened) == 4 + 1 + 2 * 3
+    assert np.array_equal(once.occupancy, twice.occupancy)
+    assert once.info["readings"] == twice.info["readings"]
