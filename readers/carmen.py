@@ -440,6 +440,13 @@ class _OdomLines:
 
     def poses(self) -> np.ndarray:
         """``(time, x, y, theta)`` of every line, in file order: float64, shape (n, 4)."""
+        parts = self.batches()
+        if not parts:
+            return np.zeros((0, 4))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def batches(self) -> list[np.ndarray]:
+        """:meth:`poses` in the batches they were parsed in (none concatenated: no copy)."""
         self._batch()
         for numbers, texts in self.failed:  # a line the bulk parse could not take: its own error
             out = []
@@ -448,9 +455,27 @@ class _OdomLines:
                 out.append((line.time, *line.pose))
             self.parsed.append(np.array(out, np.float64).reshape(-1, 4))
         self.failed = []
-        if not self.parsed:
-            return np.zeros((0, 4))
-        return self.parsed[0] if len(self.parsed) == 1 else np.concatenate(self.parsed)
+        return [p for p in self.parsed if len(p)]
+
+
+class _PoseBatches:
+    """A pose track's ``(time, x, y, theta)`` rows held in the batches they were parsed in: one
+    array (``np.asarray``) only when asked for."""
+
+    def __init__(self, parts: list[np.ndarray]):
+        self.parts = parts
+
+    def __len__(self) -> int:
+        return sum(len(p) for p in self.parts)
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        a = np.concatenate(self.parts) if self.parts else np.zeros((0, 4))
+        return a if dtype is None else a.astype(dtype, copy=False)
+
+    def joined(self, later) -> _PoseBatches:
+        """These rows, then ``later``'s (a :class:`_PoseBatches`, an array or an empty list)."""
+        more = later.parts if isinstance(later, _PoseBatches) else [np.asarray(later)] if len(later) else []
+        return _PoseBatches([*self.parts, *more])
 
 
 def _odom_columns(texts: list[str]) -> np.ndarray | None:
@@ -535,38 +560,89 @@ LINE_BYTES = 40
 
 class _Kept:
     """The reading lines the chunks need (:func:`_reading`), column by column: every line's float32
-    ranges end to end in one buffer, its keyword, time and beam layout in arrays (33 bytes a line,
-    where a tuple of Python objects takes some 300)."""
+    ranges end to end, its keyword, time and beam layout in arrays (33 bytes a line, where a tuple
+    of Python objects takes some 300).
+
+    The ranges are sealed in blocks of whole lines (:data:`BLOCK` ranges or more); a block whose
+    ranges are all whole centimetres under 655.36 m (a log printed to two decimals, as CARMEN
+    writes them) is held as uint16 centimetres, half the bytes, and given back as the same float32
+    values (``float32(cm / 100)``, checked for every range when sealed)."""
+
+    BLOCK = 1 << 16  # ranges
 
     def __init__(self):
-        self.ranges = array("f")
-        self.ends = array("q")  # where each line's ranges end in ``ranges``
+        self.ranges = array("f")  # the ranges not sealed yet
+        self.blocks: list[np.ndarray] = []  # sealed: float32 ranges, or uint16 centimetres
+        self.sealed = 0  # the ranges in ``blocks``
+        self.ends = array("q")  # where each line's ranges end, counting every kept range
         self.keys = array("b")  # index in READING_LINES
         self.times = array("d")
         self.starts = array("d")  # a laser's first bearing; NaN for a SONAR line
         self.steps = array("d")
 
+    def __len__(self) -> int:
+        """The ranges kept."""
+        return self.sealed + len(self.ranges)
+
     def add(self, reading: tuple) -> int:
-        """Keep one reading line; the bytes it takes (counting :data:`LINE_BYTES` for its columns)."""
+        """Keep one reading line; the bytes it takes (counting :data:`LINE_BYTES` for its columns,
+        and its ranges as float32)."""
         key, t, r, start, step = reading
         self.ranges.frombytes(r.tobytes())
-        self.ends.append(len(self.ranges))
+        self.ends.append(len(self))
         self.keys.append(READING_LINES.index(key))
         self.times.append(t)
         self.starts.append(math.nan if start is None else start)
         self.steps.append(math.nan if step is None else step)
+        if len(self.ranges) >= self.BLOCK:
+            self.seal()
         return r.nbytes + LINE_BYTES
+
+    def seal(self) -> None:
+        """Seal the ranges not sealed yet into a block (uint16 centimetres where exact)."""
+        if not len(self.ranges):
+            return
+        r = np.frombuffer(self.ranges, dtype=np.float32)
+        self.blocks.append(_centimetres(r))
+        self.sealed += len(r)
+        self.ranges = array("f")
 
     def __iter__(self) -> Iterator[tuple[int, tuple]]:
         """``(k, reading)`` for every kept line, as :func:`_reading` gave it (ranges as views)."""
-        ranges = np.frombuffer(self.ranges, dtype=np.float32) if len(self.ranges) else np.empty(0, np.float32)
+        tail = np.frombuffer(self.ranges, dtype=np.float32) if len(self.ranges) else np.empty(0, np.float32)
+        blocks = iter([*self.blocks, tail])
+        ranges, offset = np.empty(0, np.float32), 0  # the block being read, and its first range's index
         begin = 0
         for k, end in enumerate(self.ends):
+            while end > offset + len(ranges):  # lines never straddle blocks
+                offset += len(ranges)
+                ranges = _float32_ranges(next(blocks))
             start = self.starts[k]
             laser = not math.isnan(start)
             key = READING_LINES[self.keys[k]]
-            yield k, (key, self.times[k], ranges[begin:end], start if laser else None, self.steps[k] if laser else None)
+            r = ranges[begin - offset : end - offset]
+            yield k, (key, self.times[k], r, start if laser else None, self.steps[k] if laser else None)
             begin = end
+
+
+def _centimetres(r: np.ndarray) -> np.ndarray:
+    """float32 ranges as uint16 centimetres where every one is ``float32(cm / 100)`` of a whole
+    ``cm`` in [0, 65535]; else a float32 copy."""
+    with np.errstate(invalid="ignore"):
+        cm = np.rint(r.astype(np.float64) * 100.0)
+        ok = bool(np.all((cm >= 0) & (cm <= 65535)))  # False for NaN and inf
+    if ok:
+        coded = cm.astype(np.uint16)
+        if np.array_equal(_float32_ranges(coded), r):
+            return coded
+    return r.copy()
+
+
+def _float32_ranges(block: np.ndarray) -> np.ndarray:
+    """A sealed block's ranges as float32 (uint16 centimetres decoded: float64 cm / 100, then float32)."""
+    if block.dtype == np.uint16:
+        return (block / 100.0).astype(np.float32)
+    return block
 
 
 def _drop_mask(r: np.ndarray, skipped: dict) -> np.ndarray:
@@ -606,6 +682,66 @@ class _RangeTally:
         self.pending, self.held = {}, 0
 
 
+class _Rows:
+    """Rows of ``width`` float64 values, appended one at a time and held end to end (8 bytes a
+    value, where a list of tuples takes some 40): a laser's pose rows ``(time, x, y, theta)``."""
+
+    def __init__(self, width: int = 4):
+        self.width = width
+        self.values = array("d")
+
+    def append(self, row: tuple) -> None:
+        self.values.extend(row)
+
+    def __len__(self) -> int:
+        return len(self.values) // self.width
+
+    def __iter__(self) -> Iterator[tuple]:
+        w, v = self.width, self.values
+        return (tuple(v[i : i + w]) for i in range(0, len(v), w))
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        a = np.frombuffer(self.values, np.float64).reshape(-1, self.width).copy()
+        return a if dtype is None else a.astype(dtype, copy=False)
+
+    def extend(self, rows) -> None:
+        self.values.extend(rows.values if isinstance(rows, _Rows) else [x for row in rows for x in row])
+
+
+class _LineTimes:
+    """The reading lines' ``(time, keyword, valid readings)`` in file order, column by column (17
+    bytes a line, where a list of tuples takes some 120)."""
+
+    def __init__(self):
+        self.times = array("d")
+        self.keys = array("b")  # index in READING_LINES
+        self.valid = array("q")
+
+    def append(self, row: tuple) -> None:
+        t, key, n = row
+        self.times.append(t)
+        self.keys.append(READING_LINES.index(key))
+        self.valid.append(n)
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def __iter__(self) -> Iterator[tuple[float, str, int]]:
+        return ((t, READING_LINES[k], n) for t, k, n in zip(self.times, self.keys, self.valid))
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other)
+
+    def extend(self, rows) -> None:
+        if isinstance(rows, _LineTimes):
+            self.times.extend(rows.times)
+            self.keys.extend(rows.keys)
+            self.valid.extend(rows.valid)
+        else:
+            for row in rows:
+                self.append(row)
+
+
 class _Scan:
     """Counts, poses, sensor geometry and validation, before any reading is streamed."""
 
@@ -613,14 +749,15 @@ class _Scan:
         self.counts: dict[str, int] = {}
         self.first_line: dict[str, int] = {}
         self.first: dict[str, object] = {}
-        self.poses: dict[str, list | np.ndarray] = {k: [] for k in POSE_SOURCES}  # ODOM's: an array
-        self.pose_lines: dict[str, list[int]] = {k: [] for k in LASERS}  # each laser pose's reading-line index
+        self.poses: dict[str, object] = {k: _Rows() for k in LASERS}  # ODOM's: _PoseBatches
+        self.poses["ODOM"] = []
+        self.pose_lines: dict[str, array] = {k: array("q") for k in LASERS}  # each laser pose's reading-line index
         self.same_poses: dict[str, bool] = {k: True for k in LASERS}  # laser pose == odom pose on every line
         self.histogram: dict[str, np.ndarray] = {}  # a laser's ranges by decimetre, under HISTOGRAM_TOP m
         self.params: dict[str, str] = {}
         self.param_lines: dict[str, int] = {}
         self.param_conflicts: dict[str, list[tuple[int, str]]] = {}  # a PARAM given again, otherwise
-        self.reading_times: list[tuple[float, str, int]] = []  # (time, keyword, valid readings)
+        self.reading_times = _LineTimes()  # (time, keyword, valid readings)
         self.dropped: dict[str, int] = {}
         self.repaired: dict | None = None  # the time stamps' repair (:func:`_repair_stamps`), once made
         self.kept: _Kept | None = _Kept()  # the reading lines (_reading), while under KEEP_BYTES
@@ -656,8 +793,8 @@ class _Scan:
         if odom.count:
             self.counts["ODOM"] = odom.count
             self.first_line["ODOM"] = odom.first
-            self.poses["ODOM"] = odom.poses()
-            t, x, y, th = self.poses["ODOM"][0].tolist()
+            self.poses["ODOM"] = batches = _PoseBatches(odom.batches())
+            t, x, y, th = batches.parts[0][0].tolist()
             self.first["ODOM"] = OdomLine(t, (x, y, th))
 
 
@@ -813,12 +950,11 @@ def _join_scans(scan: _Scan, later: _Scan, lines: int) -> bool:
     for k, line in later.first.items():
         scan.first.setdefault(k, line)
     for k in LASERS:
-        scan.poses[k] = list(scan.poses[k]) + list(later.poses[k])
-        scan.pose_lines[k] = scan.pose_lines[k] + [i + before for i in later.pose_lines[k]]
+        scan.poses[k].extend(later.poses[k])
+        scan.pose_lines[k].extend(array("q", (i + before for i in later.pose_lines[k])))
         scan.same_poses[k] &= later.same_poses[k]
-    odom_a, odom_b = scan.poses["ODOM"], later.poses["ODOM"]
-    if len(odom_b):
-        scan.poses["ODOM"] = np.concatenate([odom_a, odom_b]) if len(odom_a) else odom_b
+    if len(later.poses["ODOM"]):
+        scan.poses["ODOM"] = _PoseBatches([]).joined(scan.poses["ODOM"]).joined(later.poses["ODOM"])
     for k, h in later.histogram.items():
         scan.histogram[k] = h if k not in scan.histogram else scan.histogram[k] + h
     for why, n in later.dropped.items():
@@ -833,10 +969,13 @@ def _joined_kept(a: _Kept | None, b: _Kept | None) -> _Kept | None:
     :data:`KEEP_BYTES` (as one pass keeps them)."""
     if a is None or b is None:
         return None
-    if 4 * (len(a.ranges) + len(b.ranges)) + LINE_BYTES * (len(a.ends) + len(b.ends)) > KEEP_BYTES:
+    if 4 * (len(a) + len(b)) + LINE_BYTES * (len(a.ends) + len(b.ends)) > KEEP_BYTES:
         return None
-    base = len(a.ranges)
-    a.ranges.extend(b.ranges)
+    base = len(a)
+    a.seal()
+    b.seal()
+    a.blocks.extend(b.blocks)
+    a.sealed += b.sealed
     a.ends.frombytes((np.frombuffer(b.ends, np.int64) + base).tobytes() if len(b.ends) else b"")
     for name in ("keys", "times", "starts", "steps"):
         getattr(a, name).extend(getattr(b, name))
@@ -1069,8 +1208,32 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
     """Open a CARMEN log (plain text or gzip); ``options.extra["scan_jobs"]`` > 1: its first pass
     made by that many processes, each over its own stretch of the text (:func:`scan_in_ranges`)."""
     jobs = int((options.extra or {}).get("scan_jobs", 1) or 1)
-    scan = scan_in_ranges(path, jobs) if jobs > 1 else None
-    return _open_scanned(path, scan or _Scan(path), options)
+    scan = (scan_in_ranges(path, jobs) if jobs > 1 else None) or _Scan(path)
+    log = _open_scanned(path, scan, options)
+    odom = scan.poses["ODOM"]
+    if _choose_pose(path, scan, options.pose_source) != "ODOM" and len(odom) and not isinstance(odom, _OdomUnread):
+        scan.poses["ODOM"] = _OdomUnread(path, len(scan.poses["ODOM"]))  # memory: not held for nothing
+    return log
+
+
+class _OdomUnread:
+    """A first pass's ODOM poses let go of, the log's pose source being another (so that its
+    memory does not grow by 32 bytes an ODOM line for nothing): read again if a window of the
+    log is opened with ODOM as its pose source (:func:`_open_scanned`)."""
+
+    def __init__(self, path: str, count: int):
+        self.path, self.count = path, count
+
+    def __len__(self) -> int:
+        return self.count
+
+    def read(self) -> np.ndarray:
+        """``(time, x, y, theta)`` of the ODOM lines, as the first pass parsed them."""
+        odom = _OdomLines(self.path)
+        for n, text in _lines(self.path):
+            if text.startswith("ODOM") and text[4:5].isspace():
+                odom.add(n, text)
+        return odom.poses()
 
 
 def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
@@ -1079,6 +1242,8 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
     selected = _select(path, scan, options.topics)
     pose_key = _choose_pose(path, scan, options.pose_source)
     stamps = _repair_stamps(scan, pose_key)
+    if isinstance(scan.poses.get(pose_key), _OdomUnread):
+        scan.poses[pose_key] = scan.poses[pose_key].read()
     track = _track(scan.poses[pose_key]) if pose_key else _track([])
 
     sensors: list[Sensor] = []
@@ -1091,7 +1256,7 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
         index["SONAR"] = len(sensors)
         sensors.extend(_sonar_sensors(scan.first["SONAR"], scan.first_line["SONAR"]))
 
-    times = [t for t, _k, _n in scan.reading_times] + list(track.time[:1])
+    times = list(_line_times(scan)) + list(track.time[:1])
     t0 = min(times) if times else 0.0
     lo = -math.inf if options.start is None else t0 + float(options.start)
     hi = math.inf if options.end is None else t0 + float(options.end)
@@ -1136,7 +1301,7 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
         return reread()
 
     repaired = stamps is not None
-    line_times = np.array([t for t, _k, _n in scan.reading_times], np.float64)
+    line_times = _line_times(scan)
     if repaired:
         line_times = np.arange(len(line_times)) * FILE_ORDER_STEP
     line_keys = np.array([k in index for _t, k, _n in scan.reading_times], bool)
@@ -1219,6 +1384,14 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
         params=dict(scan.params),
         reopen=lambda other: _open_scanned(path, scan, other),
     )
+
+
+def _line_times(scan: _Scan) -> np.ndarray:
+    """The reading lines' times (float64), in file order."""
+    rows = scan.reading_times
+    if isinstance(rows, _LineTimes):
+        return np.frombuffer(rows.times, np.float64).copy() if len(rows) else np.zeros(0)
+    return np.array([t for t, _k, _n in rows], np.float64)
 
 
 def _repair_stamps(scan: _Scan, pose_key: str | None) -> dict | None:

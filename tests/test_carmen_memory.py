@@ -33,7 +33,7 @@ def test_odom_lines_parsed_in_batches(tmp_path, monkeypatch):
     monkeypatch.setattr(carmen._OdomLines, "add", watched)
     scan = carmen._Scan(_odom_log(tmp_path / "a.log", 50))
     assert max(held) < 7  # never a whole log's text: one batch at most
-    p = scan.poses["ODOM"]
+    p = np.asarray(scan.poses["ODOM"])
     assert p.shape == (50, 4) and p.dtype == np.float64
     np.testing.assert_array_equal(p[:, 0], [float(f"{k * 0.1:.3f}") for k in range(50)])
     np.testing.assert_array_equal(p[:, 1], [float(f"{k * 0.01:.3f}") for k in range(50)])

@@ -41,8 +41,10 @@ def _state(scan: carmen._Scan) -> dict:
     """Every field of a first pass, comparable with ==."""
     d = dict(vars(scan))
     kept = d.pop("kept")
-    names = ("ranges", "ends", "keys", "times", "starts", "steps")
+    names = ("ends", "keys", "times", "starts", "steps")
     d["kept"] = None if kept is None else {n: bytes(getattr(kept, n)) for n in names}
+    if kept is not None:
+        d["kept"]["ranges"] = b"".join(reading[2].tobytes() for _k, reading in kept)
     d["poses"] = {k: np.asarray(v).tolist() for k, v in d["poses"].items()}
     d["histogram"] = {k: v.tolist() for k, v in d["histogram"].items()}
     d["first"] = repr(d["first"])
