@@ -70,3 +70,49 @@ def test_range_counts_in_small_batches_count_the_same(tmp_path, monkeypatch):
     batched = carmen._Scan(str(path))
     assert batched.dropped == whole.dropped == {"NaN range": 40, "negative range": 40}
     np.testing.assert_array_equal(batched.histogram["FLASER"], whole.histogram["FLASER"])
+
+
+@pytest.mark.parametrize(
+    "ranges, coded",
+    [
+        ([0.0, 1.0, 2.37, 655.35, 12.5], True),  # whole centimetres: uint16
+        ([1.234, 2.0], False),  # a millimetre: float32
+        ([1.0, float("nan")], False),
+        ([1.0, float("inf")], False),
+        ([1.0, -0.5], False),
+        ([655.36], False),  # past uint16
+    ],
+)
+def test_kept_ranges_in_centimetres_only_where_exact(ranges, coded, monkeypatch):
+    monkeypatch.setattr(carmen._Kept, "BLOCK", 1)  # each line a block of its own
+    kept = carmen._Kept()
+    lines = [np.array(ranges, np.float64).astype(np.float32), np.array([3.5, 0.01, 7.0], np.float32)]
+    for k, r in enumerate(lines):
+        kept.add(("FLASER", float(k), r, -1.5, 0.5))
+    kept.seal()
+    assert len(kept.blocks) == 2 and (kept.blocks[0].dtype == np.uint16) == coded
+    assert kept.blocks[1].dtype == np.uint16
+    got = [reading for _k, reading in kept]
+    for (key, _t, r, start, step), want in zip(got, lines):
+        assert r.dtype == np.float32 and r.tobytes() == want.tobytes()  # the same float32 bits (NaN too)
+        assert (key, start, step) == ("FLASER", -1.5, 0.5)
+
+
+def test_two_decimal_text_ranges_come_back_as_parsed(tmp_path, monkeypatch):
+    """Every 2-decimal range text to 655.35 m: float32(float(text)) == float32(cm / 100)."""
+    cm = np.arange(65536)
+    texts = [f"{c // 100}.{c % 100:02d}" for c in cm]
+    parsed = np.array([float(t) for t in texts]).astype(np.float32)
+    assert carmen._centimetres(parsed).dtype == np.uint16
+    assert carmen._float32_ranges(carmen._centimetres(parsed)).tobytes() == parsed.tobytes()
+
+
+def test_odom_poses_let_go_of_and_read_again(tmp_path):
+    path = _odom_log(tmp_path / "e.log", 30)
+    log = carmen.open_carmen(path, ReadOptions())
+    assert log.pose_source.startswith("FLASER")
+    odom = carmen.open_carmen(path, ReadOptions(pose_source="odom"))
+    again = log.reopen(ReadOptions(pose_source="odom"))  # from the first pass, ODOM read again
+    np.testing.assert_array_equal(again.poses.time, odom.poses.time)
+    np.testing.assert_array_equal(again.poses.x, odom.poses.x)
+    assert len(odom.poses.time) == 30
