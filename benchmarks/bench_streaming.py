@@ -21,10 +21,16 @@ in a fresh Python subprocess; its peak RSS is the ``ru_maxrss`` that
 held in memory as certgrid arrays (20 bytes a reading).  Run from the
 repository root::
 
-    python benchmarks/bench_streaming.py [--loops 15] [--factor 10] [--formats csv,mcap]
+    python benchmarks/bench_streaming.py [--loops 15] [--factor 10] [--formats csv,mcap,carmen-jumps]
 
 About 50 s on the 2-core development machine (mostly writing the long MCAP
 and parsing the long logs).  Exit status 1 if a ratio misses the target.
+With clock jumps (``--formats carmen-jumps``, on by default where the real log is there): the
+Intel Research Lab CARMEN log (``../shared/realdata``), whose clock jumps back four times (720
+readings put back in time order), against the same log driven 16 times one after the other
+(``bench_parts.repeated_carmen``: 64 jumps, 11,520 readings re-sorted; 30 MB of text), each built
+with ``certgrid build LOG -f json`` (its own sensors and poses); the same target.
+
 The long log is long enough to tell: a reader holding its readings as
 certgrid arrays would add 29 MB (ratio about 1.3), one holding Python
 objects far more.
@@ -40,6 +46,7 @@ poses held as Python tuples, 190 bytes each; now float64 arrays).
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import struct
 import subprocess
@@ -56,6 +63,15 @@ from certgrid.readers.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 WORLD = ROOT / "sample_logs" / "corridor_world.yaml"
+#: The Intel Research Lab log beside the checkout (``../shared``), or beside a worktree's parent.
+INTEL = next(
+    (
+        p
+        for p in (r / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz" for r in ROOT.parents[:2])
+        if p.exists()
+    ),
+    ROOT.parent / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz",
+)
 RATE = 5.0  # Hz, every sonar at every step
 SENSOR_RANGE = 5.0
 FIRING = 1.0 / RATE / 16  # MCAP: sonar j of a step is stamped j * FIRING after the step's pose
@@ -216,24 +232,13 @@ print(usage.ru_maxrss, os.waitstatus_to_exitcode(status), usage.ru_utime + usage
 """
 
 
-def build(log: Path, out: Path) -> tuple[float, float, dict]:
+#: The build options of the simulated logs (a Pioneer's sonar ring) and of the CARMEN log (its own).
+SONAR_OPTIONS = ("--robot", "pioneer3dx", "-r", "0.1")
+
+
+def build(log: Path, out: Path, options: tuple = SONAR_OPTIONS) -> tuple[float, float, dict]:
     """Peak RSS (MiB) and wall time of ``certgrid build`` in a fresh subprocess, and its report."""
-    args = [
-        "-m",
-        "certgrid.cli.main",
-        "build",
-        str(log),
-        "--robot",
-        "pioneer3dx",
-        "-r",
-        "0.1",
-        "-f",
-        "json",
-        "-q",
-        "--overwrite",
-        "-o",
-        str(out),
-    ]
+    args = ["-m", "certgrid.cli.main", "build", str(log), *options, "-f", "json", "-q", "--overwrite", "-o", str(out)]
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", LAUNCHER, *args], capture_output=True, text=True)
     wall = time.perf_counter() - t
@@ -244,19 +249,56 @@ def build(log: Path, out: Path) -> tuple[float, float, dict]:
     return maxrss_kib / 1024, wall, json.loads(out.with_suffix(".json").read_text())
 
 
+def clock_jumps(intel: Path, tmp: Path) -> bool:
+    """The Intel log (its clock jumps back 4 times) against it driven 16 times: peak RSS within
+    the target?  True (and says so) if the log is absent."""
+    if not intel.exists():
+        print(f"carmen-jumps: skipped, {intel} is absent")
+        return True
+    from bench_parts import repeated_carmen  # beside this script
+
+    short = tmp / "intel.log"
+    short.write_bytes(gzip.decompress(intel.read_bytes()) if intel.suffix == ".gz" else intel.read_bytes())
+    long_ = repeated_carmen(intel, tmp / "intel-x16.log", 16)
+    rows = []
+    for label, log in (("short", short), ("long", long_)):
+        rss, wall, report = build(log, tmp / f"{label}-carmen", ())
+        rows.append((rss, report))
+        print(
+            f"carmen {label:5s}: {report['readings']['total']:>9,} readings, "
+            f"{report['inputs'][0]['bytes'] / 1e6:6.1f} MB file, {report['reader']['reordered']:,} readings after "
+            "a clock jump back (sorted), grid "
+            f"{report['grid']['width']} x {report['grid']['height']}; built in {wall:.1f} s, peak RSS {rss:.1f} MB",
+            flush=True,
+        )
+    (rss_short, short_rep), (rss_long, long_rep) = rows
+    assert short_rep["grid"] == long_rep["grid"], "the long log must cover the same area"
+    ratio = rss_long / rss_short
+    ok = ratio <= TARGET
+    print(
+        f"carmen (clock jumps) peak RSS long / short = {rss_long:.1f} / {rss_short:.1f} MB = {ratio:.3f} "
+        f"(target <= {TARGET}: {'ok' if ok else 'MISSED'})"
+    )
+    return ok
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loops", type=int, default=15, help="loops in the short log (about 10,000 readings each)")
     ap.add_argument("--factor", type=int, default=10, help="the long log is this many times longer")
-    ap.add_argument("--formats", default="csv,mcap")
+    ap.add_argument("--formats", default="csv,mcap,carmen-jumps")
+    ap.add_argument("--intel", type=Path, default=INTEL, help="the Intel CARMEN log (carmen-jumps)")
     args = ap.parse_args()
     writers = {"csv": (".csv", write_csv), "mcap": (".mcap", write_mcap)}
     formats = [f.strip() for f in args.formats.split(",") if f.strip()]
-    loop = one_loop()
+    loop = one_loop() if set(formats) & set(writers) else None
     failed = False
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for fmt in formats:
+            if fmt == "carmen-jumps":
+                failed |= not clock_jumps(args.intel, tmp)
+                continue
             suffix, write = writers[fmt]
             rows = []
             for label, n in (("short", args.loops), ("long", args.loops * args.factor)):
