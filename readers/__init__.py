@@ -89,7 +89,8 @@ class ReadOptions:
     ``extra`` holds reader options: ``clock_jumps`` (``"sort"``, the default, or
     ``"drop"``: readings earlier than their sensor's latest before them in the
     log are sorted into time order, counted in ``Log.reordered``, or dropped,
-    counted in ``Log.skipped``), ``max_chunk_bytes`` (MCAP and bags), ``max_stdin_bytes`` (standard input).
+    counted in ``Log.skipped``), ``max_chunk_bytes`` (MCAP and bags), ``max_stdin_bytes`` (standard input),
+    ``scan_jobs`` (CARMEN: the processes its first pass may be made by; a build in parts sets it).
     """
 
     topics: tuple[str, ...] = ()
