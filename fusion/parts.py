@@ -122,7 +122,7 @@ _PARENT: PreparedBuild | None = None
 
 
 #: The windows a process of this build has opened (``Log.reopen``), by window: the first
-#: round (:func:`part_seen`) opens a window, the second (:func:`part_map`) builds from it if the
+#: pass (:func:`part_seen`) opens a window, the second (:func:`part_map`) builds from it if the
 #: same process builds that window, without opening it again; reset by each build.
 _OPENED: dict = {}
 
@@ -168,7 +168,7 @@ def run(tasks: list[tuple], options: BuildOptions, work=None, pool=None) -> list
 
 
 def _local_pool(options: BuildOptions):
-    """One :func:`worker_pool` for both rounds of a build's parts (what they saw, their maps),
+    """One :func:`worker_pool` for both passes of a build's parts (what they saw, their maps),
     where they run in local processes; else nothing."""
     if options.engine == "dask" or options.jobs <= 1:
         return contextlib.nullcontext(None)
