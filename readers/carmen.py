@@ -65,9 +65,14 @@ Passes
 ------
 Opening reads the whole log once and checks every known line (counts, poses,
 sensors, the reading count); the chunks then come from the reading lines that
-pass kept, column by column (:class:`_Kept`: float32 ranges end to end, some 40
-bytes a line beside them, while under :data:`KEEP_BYTES`), or, for a longer log,
-from a second read that parses only the line types it streams.  Well-formed
+pass kept, column by column (:class:`_Kept`: float32 ranges end to end, as uint16
+centimetres where that gives each back exactly, some 40 bytes a line beside them,
+while under :data:`KEEP_BYTES`), or, for a longer log, from a second read that
+parses only the line types it streams.  ODOM lines are parsed a batch at a time
+and their poses let go of when another line type is the pose source.  With
+``ReadOptions.extra["scan_jobs"]`` (``--parts N --jobs N``) the first pass is made
+by that many processes over stretches of the text and joined
+(:func:`scan_in_ranges`).  Well-formed
 ODOM lines and pose fields take a quick path (``float()``, which parses text as
 numpy does); a field it refuses goes through the checked path, which names it.
 """
@@ -416,54 +421,107 @@ def parse_line(where: str, tokens: list[str]):
 
 class _OdomLines:
     """ODOM lines held as text and parsed together (a log holds many: 16 for each laser line of
-    the Intel log), with the checks :func:`_odom` makes; a line that fails them is parsed alone
-    for the one-line error naming it."""
+    the Intel log), :data:`BATCH` lines at a time, with the checks :func:`_odom` makes; a batch
+    that fails them is kept as text and parsed line by line at the end (:meth:`poses`), for the
+    one-line error naming its first bad line.  So the text held is one batch, not the log's."""
+
+    BATCH = 1 << 13  # lines
 
     def __init__(self, path: str):
         self.path = path
         self.numbers = array("q")
         self.texts: list[str] = []
+        self.count = 0
+        self.first = 0  # the first line's number
+        self.parsed: list[np.ndarray] = []  # (time, x, y, theta) of each batch parsed
+        self.failed: list[tuple[array, list[str]]] = []  # a batch the bulk parse refused
 
     def add(self, n: int, text: str) -> None:
+        if not self.count:
+            self.first = n
+        self.count += 1
         self.numbers.append(n)
         self.texts.append(text)
+        if len(self.texts) >= self.BATCH:
+            self._batch()
+
+    def _batch(self) -> None:
+        if not self.texts:
+            return
+        columns = None if self.failed else _odom_columns(self.texts)
+        if columns is None:  # after a refused batch every later one waits too (errors in file order)
+            self.failed.append((self.numbers, self.texts))
+        else:
+            self.parsed.append(columns)
+        self.numbers, self.texts = array("q"), []
 
     def poses(self) -> np.ndarray:
         """``(time, x, y, theta)`` of every line, in file order: float64, shape (n, 4)."""
-        if not self.texts:
+        parts = self.batches()
+        if not parts:
             return np.zeros((0, 4))
-        tokens = " ".join(self.texts).split()
-        columns = None
-        if len(tokens) == 10 * len(self.texts):  # ODOM x y theta tv rv accel time host logger_time
-            table = np.array(tokens, dtype=object).reshape(-1, 10)
-            try:
-                columns = table[:, [7, 1, 2, 3]].astype(np.float64)
-            except ValueError:
-                columns = None
-        if columns is not None:
-            t, x, y, th = columns.T
-            good = (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD) & (np.abs(th) < MAX_ANGLE)
-            good &= np.abs(t) <= MAX_TIME  # NaN fails every test
-            if good.all():
-                return columns
-        out = []
-        for n, text in zip(self.numbers, self.texts):  # a line the bulk parse could not take: its own error
-            line = parse_line(f"{self.path}: line {n}", text.split())
-            out.append((line.time, *line.pose))
-        return np.array(out, np.float64).reshape(-1, 4)
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def batches(self) -> list[np.ndarray]:
+        """:meth:`poses` in the batches they were parsed in (none concatenated: no copy)."""
+        self._batch()
+        for numbers, texts in self.failed:  # a line the bulk parse could not take: its own error
+            out = []
+            for n, text in zip(numbers, texts):
+                line = parse_line(f"{self.path}: line {n}", text.split())
+                out.append((line.time, *line.pose))
+            self.parsed.append(np.array(out, np.float64).reshape(-1, 4))
+        self.failed = []
+        return [p for p in self.parsed if len(p)]
+
+
+class _PoseBatches:
+    """A pose track's ``(time, x, y, theta)`` rows held in the batches they were parsed in: one
+    array (``np.asarray``) only when asked for."""
+
+    def __init__(self, parts: list[np.ndarray]):
+        self.parts = parts
+
+    def __len__(self) -> int:
+        return sum(len(p) for p in self.parts)
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        a = np.concatenate(self.parts) if self.parts else np.zeros((0, 4))
+        return a if dtype is None else a.astype(dtype, copy=False)
+
+    def joined(self, later) -> _PoseBatches:
+        """These rows, then ``later``'s (a :class:`_PoseBatches`, an array or an empty list)."""
+        more = later.parts if isinstance(later, _PoseBatches) else [np.asarray(later)] if len(later) else []
+        return _PoseBatches([*self.parts, *more])
+
+
+def _odom_columns(texts: list[str]) -> np.ndarray | None:
+    """``(time, x, y, theta)`` of well-formed ODOM lines parsed in bulk (float64, (n, 4)), or
+    None if one of them fails :func:`_odom`'s checks."""
+    tokens = " ".join(texts).split()
+    if len(tokens) != 10 * len(texts):  # ODOM x y theta tv rv accel time host logger_time
+        return None
+    table = np.array(tokens, dtype=object).reshape(-1, 10)
+    try:
+        columns = table[:, [7, 1, 2, 3]].astype(np.float64)
+    except ValueError:
+        return None
+    t, x, y, th = columns.T
+    good = (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD) & (np.abs(th) < MAX_ANGLE)
+    good &= np.abs(t) <= MAX_TIME  # NaN fails every test
+    return columns if good.all() else None
 
 
 def _parsed(
-    path: str, keys: tuple[str, ...] = KNOWN, odom: _OdomLines | None = None
+    path: str, keys: tuple[str, ...] = KNOWN, odom: _OdomLines | None = None, lines: Iterator | None = None
 ) -> Iterator[tuple[int, str, object]]:
     """``(line number, keyword, parsed)``; parsed is None for skipped lines and for known
     lines whose keyword is not in ``keys`` (not parsed: the first pass checked them).  With
-    ``odom``, the ODOM lines go to it as text, not through here."""
-    numbers, texts = (odom.numbers, odom.texts) if odom is not None else (None, None)
-    for n, text in _lines(path):
-        if numbers is not None and text.startswith("ODOM") and text[4:5].isspace():
-            numbers.append(n)  # odom.add, without a call a line
-            texts.append(text)
+    ``odom``, the ODOM lines go to it as text, not through here; ``lines``: ``(number, text)``
+    to read instead of the file's (:func:`_lines`)."""
+    for n, text in _lines(path) if lines is None else lines:
+        if odom is not None and text.startswith("ODOM") and text[4:5].isspace():
+            odom.add(n, text)
             continue
         if text.startswith("#"):  # comments are counted, never split
             yield n, "#", None
@@ -519,38 +577,89 @@ LINE_BYTES = 40
 
 class _Kept:
     """The reading lines the chunks need (:func:`_reading`), column by column: every line's float32
-    ranges end to end in one buffer, its keyword, time and beam layout in arrays (33 bytes a line,
-    where a tuple of Python objects takes some 300)."""
+    ranges end to end, its keyword, time and beam layout in arrays (33 bytes a line, where a tuple
+    of Python objects takes some 300).
+
+    The ranges are sealed in blocks of whole lines (:data:`BLOCK` ranges or more); a block whose
+    ranges are all whole centimetres under 655.36 m (a log printed to two decimals, as CARMEN
+    writes them) is held as uint16 centimetres, half the bytes, and given back as the same float32
+    values (``float32(cm / 100)``, checked for every range when sealed)."""
+
+    BLOCK = 1 << 16  # ranges
 
     def __init__(self):
-        self.ranges = array("f")
-        self.ends = array("q")  # where each line's ranges end in ``ranges``
+        self.ranges = array("f")  # the ranges not sealed yet
+        self.blocks: list[np.ndarray] = []  # sealed: float32 ranges, or uint16 centimetres
+        self.sealed = 0  # the ranges in ``blocks``
+        self.ends = array("q")  # where each line's ranges end, counting every kept range
         self.keys = array("b")  # index in READING_LINES
         self.times = array("d")
         self.starts = array("d")  # a laser's first bearing; NaN for a SONAR line
         self.steps = array("d")
 
+    def __len__(self) -> int:
+        """The ranges kept."""
+        return self.sealed + len(self.ranges)
+
     def add(self, reading: tuple) -> int:
-        """Keep one reading line; the bytes it takes (counting :data:`LINE_BYTES` for its columns)."""
+        """Keep one reading line; the bytes it takes (counting :data:`LINE_BYTES` for its columns,
+        and its ranges as float32)."""
         key, t, r, start, step = reading
         self.ranges.frombytes(r.tobytes())
-        self.ends.append(len(self.ranges))
+        self.ends.append(len(self))
         self.keys.append(READING_LINES.index(key))
         self.times.append(t)
         self.starts.append(math.nan if start is None else start)
         self.steps.append(math.nan if step is None else step)
+        if len(self.ranges) >= self.BLOCK:
+            self.seal()
         return r.nbytes + LINE_BYTES
+
+    def seal(self) -> None:
+        """Seal the ranges not sealed yet into a block (uint16 centimetres where exact)."""
+        if not len(self.ranges):
+            return
+        r = np.frombuffer(self.ranges, dtype=np.float32)
+        self.blocks.append(_centimetres(r))
+        self.sealed += len(r)
+        self.ranges = array("f")
 
     def __iter__(self) -> Iterator[tuple[int, tuple]]:
         """``(k, reading)`` for every kept line, as :func:`_reading` gave it (ranges as views)."""
-        ranges = np.frombuffer(self.ranges, dtype=np.float32) if len(self.ranges) else np.empty(0, np.float32)
+        tail = np.frombuffer(self.ranges, dtype=np.float32) if len(self.ranges) else np.empty(0, np.float32)
+        blocks = iter([*self.blocks, tail])
+        ranges, offset = np.empty(0, np.float32), 0  # the block being read, and its first range's index
         begin = 0
         for k, end in enumerate(self.ends):
+            while end > offset + len(ranges):  # lines never straddle blocks
+                offset += len(ranges)
+                ranges = _float32_ranges(next(blocks))
             start = self.starts[k]
             laser = not math.isnan(start)
             key = READING_LINES[self.keys[k]]
-            yield k, (key, self.times[k], ranges[begin:end], start if laser else None, self.steps[k] if laser else None)
+            r = ranges[begin - offset : end - offset]
+            yield k, (key, self.times[k], r, start if laser else None, self.steps[k] if laser else None)
             begin = end
+
+
+def _centimetres(r: np.ndarray) -> np.ndarray:
+    """float32 ranges as uint16 centimetres where every one is ``float32(cm / 100)`` of a whole
+    ``cm`` in [0, 65535]; else a float32 copy."""
+    with np.errstate(invalid="ignore"):
+        cm = np.rint(r.astype(np.float64) * 100.0)
+        ok = bool(np.all((cm >= 0) & (cm <= 65535)))  # False for NaN and inf
+    if ok:
+        coded = cm.astype(np.uint16)
+        if np.array_equal(_float32_ranges(coded), r):
+            return coded
+    return r.copy()
+
+
+def _float32_ranges(block: np.ndarray) -> np.ndarray:
+    """A sealed block's ranges as float32 (uint16 centimetres decoded: float64 cm / 100, then float32)."""
+    if block.dtype == np.uint16:
+        return (block / 100.0).astype(np.float32)
+    return block
 
 
 def _drop_mask(r: np.ndarray, skipped: dict) -> np.ndarray:
@@ -568,7 +677,7 @@ class _RangeTally:
     more than the counting): the lasers' range histograms (:func:`_count_ranges`) and the NaN and
     negative ranges of every reading line (:func:`_drop_mask`)."""
 
-    BATCH = 1 << 20  # ranges
+    BATCH = 1 << 16  # ranges: some 2 MB held a batch (float64 with its temporaries), and as few numpy calls
 
     def __init__(self, histogram: dict, dropped: dict):
         self.histogram, self.dropped = histogram, dropped
@@ -590,28 +699,89 @@ class _RangeTally:
         self.pending, self.held = {}, 0
 
 
+class _Rows:
+    """Rows of ``width`` float64 values, appended one at a time and held end to end (8 bytes a
+    value, where a list of tuples takes some 40): a laser's pose rows ``(time, x, y, theta)``."""
+
+    def __init__(self, width: int = 4):
+        self.width = width
+        self.values = array("d")
+
+    def append(self, row: tuple) -> None:
+        self.values.extend(row)
+
+    def __len__(self) -> int:
+        return len(self.values) // self.width
+
+    def __iter__(self) -> Iterator[tuple]:
+        w, v = self.width, self.values
+        return (tuple(v[i : i + w]) for i in range(0, len(v), w))
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        a = np.frombuffer(self.values, np.float64).reshape(-1, self.width).copy()
+        return a if dtype is None else a.astype(dtype, copy=False)
+
+    def extend(self, rows) -> None:
+        self.values.extend(rows.values if isinstance(rows, _Rows) else [x for row in rows for x in row])
+
+
+class _LineTimes:
+    """The reading lines' ``(time, keyword, valid readings)`` in file order, column by column (17
+    bytes a line, where a list of tuples takes some 120)."""
+
+    def __init__(self):
+        self.times = array("d")
+        self.keys = array("b")  # index in READING_LINES
+        self.valid = array("q")
+
+    def append(self, row: tuple) -> None:
+        t, key, n = row
+        self.times.append(t)
+        self.keys.append(READING_LINES.index(key))
+        self.valid.append(n)
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def __iter__(self) -> Iterator[tuple[float, str, int]]:
+        return ((t, READING_LINES[k], n) for t, k, n in zip(self.times, self.keys, self.valid))
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other)
+
+    def extend(self, rows) -> None:
+        if isinstance(rows, _LineTimes):
+            self.times.extend(rows.times)
+            self.keys.extend(rows.keys)
+            self.valid.extend(rows.valid)
+        else:
+            for row in rows:
+                self.append(row)
+
+
 class _Scan:
     """Counts, poses, sensor geometry and validation, before any reading is streamed."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, lines: Iterator | None = None):
         self.counts: dict[str, int] = {}
         self.first_line: dict[str, int] = {}
         self.first: dict[str, object] = {}
-        self.poses: dict[str, list | np.ndarray] = {k: [] for k in POSE_SOURCES}  # ODOM's: an array
-        self.pose_lines: dict[str, list[int]] = {k: [] for k in LASERS}  # each laser pose's reading-line index
+        self.poses: dict[str, object] = {k: _Rows() for k in LASERS}  # ODOM's: _PoseBatches
+        self.poses["ODOM"] = []
+        self.pose_lines: dict[str, array] = {k: array("q") for k in LASERS}  # each laser pose's reading-line index
         self.same_poses: dict[str, bool] = {k: True for k in LASERS}  # laser pose == odom pose on every line
         self.histogram: dict[str, np.ndarray] = {}  # a laser's ranges by decimetre, under HISTOGRAM_TOP m
         self.params: dict[str, str] = {}
         self.param_lines: dict[str, int] = {}
         self.param_conflicts: dict[str, list[tuple[int, str]]] = {}  # a PARAM given again, otherwise
-        self.reading_times: list[tuple[float, str, int]] = []  # (time, keyword, valid readings)
+        self.reading_times = _LineTimes()  # (time, keyword, valid readings)
         self.dropped: dict[str, int] = {}
         self.repaired: dict | None = None  # the time stamps' repair (:func:`_repair_stamps`), once made
         self.kept: _Kept | None = _Kept()  # the reading lines (_reading), while under KEEP_BYTES
         kept_bytes = 0
         odom = _OdomLines(path)
         tally = _RangeTally(self.histogram, self.dropped)
-        for n, key, line in _parsed(path, odom=odom):
+        for n, key, line in _parsed(path, odom=odom, lines=lines):
             self.counts[key] = self.counts.get(key, 0) + 1
             self.first_line.setdefault(key, n)
             if line is None:
@@ -637,12 +807,196 @@ class _Scan:
                     history.append((n, value))
                 self.params[name], self.param_lines[name] = value, n
         tally.flush()
-        if odom.texts:
-            self.counts["ODOM"] = len(odom.texts)
-            self.first_line["ODOM"] = odom.numbers[0]
-            self.poses["ODOM"] = odom.poses()
-            t, x, y, th = self.poses["ODOM"][0].tolist()
+        if odom.count:
+            self.counts["ODOM"] = odom.count
+            self.first_line["ODOM"] = odom.first
+            self.poses["ODOM"] = batches = _PoseBatches(odom.batches())
+            t, x, y, th = batches.parts[0][0].tolist()
             self.first["ODOM"] = OdomLine(t, (x, y, th))
+
+
+# ----------------------------------------------------------------------------
+# The first pass in parallel
+
+#: A log of less text than this (bytes) has its first pass made in one process (forking and
+#: joining would cost more than they save).
+SPLIT_BYTES = 4 << 20
+
+#: The decompressed text of a gzip log whose first pass is made in stretches (the forked
+#: processes read their stretch from it: the log is decompressed once).
+_TEXT: bytes | None = None
+
+
+def scan_in_ranges(path: str, jobs: int) -> _Scan | None:
+    """The first pass of ``path`` made by ``jobs`` processes, each over one stretch of its text
+    (cut at line ends), joined in file order: the same :class:`_Scan` one pass makes.
+
+    None where it cannot be made so (the caller then makes one pass): no ``fork`` on this
+    system, a log under :data:`SPLIT_BYTES`, a carriage return in the text (line ends the
+    stretches would cut differently), a stretch that is bad input (the one pass names the line),
+    or PARAM lines that a later stretch gives again with another value.  A gzip log is
+    decompressed once, here, and the stretches read from that text.
+    """
+    global _TEXT
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    if jobs < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    try:
+        with open(path, "rb") as f:
+            gz = f.read(2) == GZIP_MAGIC
+            f.seek(0)
+            text = gzip.decompress(f.read()) if gz else None
+            size = len(text) if gz else f.seek(0, 2)
+            if size < SPLIT_BYTES:
+                return None
+            cuts = _line_cuts(f if text is None else None, text, size, jobs)
+    except (OSError, EOFError, zlib.error):  # unreadable or corrupt: the one pass says where
+        return None
+    ranges = [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    _TEXT = text
+    try:
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(len(ranges) - 1, mp_context=context, initializer=_quiet_worker) as pool:
+            later = [pool.submit(_range_scan, path, a, b) for a, b in ranges[1:]]
+            parts = [_range_scan(path, *ranges[0])] + [f.result() for f in later]
+    except Exception:  # a process that could not start or was killed: the one pass instead
+        return None
+    finally:
+        _TEXT = None
+    if any(p is None for p in parts):
+        return None
+    scan, lines = parts[0]
+    for part, n in parts[1:]:
+        if not _join_scans(scan, part, lines):
+            return None
+        lines += n
+    return scan
+
+
+def _quiet_worker() -> None:
+    """A stretch's process leaves Ctrl-C to the process that started it."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _line_cuts(f, text: bytes | None, size: int, parts: int) -> list[int]:
+    """``[0, ..., size]``: ``parts`` stretches of about equal size, each cut just after a line end."""
+    cuts = [0]
+    for k in range(1, parts):
+        at = max(cuts[-1], size * k // parts)
+        while at < size:
+            if text is not None:
+                block = text[at : at + (1 << 16)]
+            else:
+                f.seek(at)
+                block = f.read(1 << 16)
+            if not block:
+                at = size
+                break
+            i = block.find(b"\n")
+            if i >= 0:
+                at += i + 1
+                break
+            at += len(block)
+        cuts.append(min(at, size))
+    return [*cuts, size]
+
+
+def _range_scan(path: str, a: int, b: int) -> tuple[_Scan, int] | None:
+    """The first pass over the bytes ``[a, b)`` of the log's text (whole lines), its line numbers
+    counted from the stretch's start, and the lines it holds; None if the stretch holds a
+    carriage return or is bad input."""
+    import io
+
+    try:
+        if _TEXT is not None:
+            f = io.TextIOWrapper(io.BytesIO(_TEXT[a:b]), encoding="ascii", errors="replace", newline="")
+        else:
+            f = open(path, encoding="ascii", errors="replace", newline="")
+            f.seek(a)  # ascii decodes byte for byte: a text position is the byte offset
+        counter = [0]
+        with f:
+            scan = _Scan(path, _stretch_lines(path, f, b - a, counter))
+        return scan, counter[0]
+    except (InputError, OSError, _CarriageReturn):
+        return None
+
+
+class _CarriageReturn(Exception):
+    """A line of a stretch ends in a carriage return (its line ends could be cut otherwise)."""
+
+
+def _stretch_lines(path: str, f, size: int, counter: list[int], most: int = MAX_LINE) -> Iterator[tuple[int, str]]:
+    """``(line number, text)`` of the ``size`` characters of ``f`` from where it stands (an ascii
+    text read without newline translation: a character a byte), as :func:`_lines` reads a file;
+    ``counter[0]``: the lines read."""
+    n = 0
+    while size > 0 and (line := f.readline(min(most + 1, size))):
+        n += 1
+        counter[0] = n
+        size -= len(line)
+        if "\r" in line:
+            raise _CarriageReturn
+        if len(line) > most and not line.endswith("\n"):
+            raise InputError(path, f"line {n}: longer than {most >> 20} MB (the longest line read)")
+        yield n, line
+
+
+def _join_scans(scan: _Scan, later: _Scan, lines: int) -> bool:
+    """Append the first pass of a later stretch of the log (``lines``: the lines before it) to
+    ``scan``, as one pass over both would have made it; False where that cannot be known (a
+    PARAM given again with another value)."""
+    for name, value in later.params.items():
+        if name in later.param_conflicts or scan.params.get(name, value) != value:
+            return False
+    for name, value in later.params.items():
+        scan.params[name], scan.param_lines[name] = value, later.param_lines[name] + lines
+    before = len(scan.reading_times)
+    counts = {k: n for k, n in scan.counts.items() if k != "ODOM"}
+    for k, n in later.counts.items():
+        if k != "ODOM":
+            counts[k] = counts.get(k, 0) + n
+    if odom := scan.counts.get("ODOM", 0) + later.counts.get("ODOM", 0):
+        counts["ODOM"] = odom  # one pass counts the ODOM lines last
+    scan.counts = counts
+    for k, n in later.first_line.items():
+        scan.first_line.setdefault(k, n + lines)
+    for k, line in later.first.items():
+        scan.first.setdefault(k, line)
+    for k in LASERS:
+        scan.poses[k].extend(later.poses[k])
+        scan.pose_lines[k].extend(array("q", (i + before for i in later.pose_lines[k])))
+        scan.same_poses[k] &= later.same_poses[k]
+    if len(later.poses["ODOM"]):
+        scan.poses["ODOM"] = _PoseBatches([]).joined(scan.poses["ODOM"]).joined(later.poses["ODOM"])
+    for k, h in later.histogram.items():
+        scan.histogram[k] = h if k not in scan.histogram else scan.histogram[k] + h
+    for why, n in later.dropped.items():
+        scan.dropped[why] = scan.dropped.get(why, 0) + n
+    scan.reading_times.extend(later.reading_times)
+    scan.kept = _joined_kept(scan.kept, later.kept)
+    return True
+
+
+def _joined_kept(a: _Kept | None, b: _Kept | None) -> _Kept | None:
+    """``a``'s kept lines then ``b``'s, None if either was not kept or both take more than
+    :data:`KEEP_BYTES` (as one pass keeps them)."""
+    if a is None or b is None:
+        return None
+    if 4 * (len(a) + len(b)) + LINE_BYTES * (len(a.ends) + len(b.ends)) > KEEP_BYTES:
+        return None
+    base = len(a)
+    a.seal()
+    b.seal()
+    a.blocks.extend(b.blocks)
+    a.sealed += b.sealed
+    a.ends.frombytes((np.frombuffer(b.ends, np.int64) + base).tobytes() if len(b.ends) else b"")
+    for name in ("keys", "times", "starts", "steps"):
+        getattr(a, name).extend(getattr(b, name))
+    return a
 
 
 #: Ranges at or beyond this many metres are a SICK scanner's "no return" codes (80, 80.99, 81.83,
@@ -869,8 +1223,35 @@ def _topics(scan: _Scan, selected, pose_key) -> list[dict]:
 
 
 def open_carmen(path: str, options: ReadOptions) -> Log:
-    """Open a CARMEN log (plain text or gzip)."""
-    return _open_scanned(path, _Scan(path), options)
+    """Open a CARMEN log (plain text or gzip); ``options.extra["scan_jobs"]`` > 1: its first pass
+    made by that many processes, each over its own stretch of the text (:func:`scan_in_ranges`)."""
+    jobs = int((options.extra or {}).get("scan_jobs", 1) or 1)
+    scan = (scan_in_ranges(path, jobs) if jobs > 1 else None) or _Scan(path)
+    log = _open_scanned(path, scan, options)
+    odom = scan.poses["ODOM"]
+    if _choose_pose(path, scan, options.pose_source) != "ODOM" and len(odom) and not isinstance(odom, _OdomUnread):
+        scan.poses["ODOM"] = _OdomUnread(path, len(scan.poses["ODOM"]))  # memory: not held for nothing
+    return log
+
+
+class _OdomUnread:
+    """A first pass's ODOM poses let go of, the log's pose source being another (so that its
+    memory does not grow by 32 bytes an ODOM line for nothing): read again if a window of the
+    log is opened with ODOM as its pose source (:func:`_open_scanned`)."""
+
+    def __init__(self, path: str, count: int):
+        self.path, self.count = path, count
+
+    def __len__(self) -> int:
+        return self.count
+
+    def read(self) -> np.ndarray:
+        """``(time, x, y, theta)`` of the ODOM lines, as the first pass parsed them."""
+        odom = _OdomLines(self.path)
+        for n, text in _lines(self.path):
+            if text.startswith("ODOM") and text[4:5].isspace():
+                odom.add(n, text)
+        return odom.poses()
 
 
 def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
@@ -879,6 +1260,8 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
     selected = _select(path, scan, options.topics)
     pose_key = _choose_pose(path, scan, options.pose_source)
     stamps = _repair_stamps(scan, pose_key)
+    if isinstance(scan.poses.get(pose_key), _OdomUnread):
+        scan.poses[pose_key] = scan.poses[pose_key].read()
     track = _track(scan.poses[pose_key]) if pose_key else _track([])
 
     sensors: list[Sensor] = []
@@ -891,7 +1274,7 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
         index["SONAR"] = len(sensors)
         sensors.extend(_sonar_sensors(scan.first["SONAR"], scan.first_line["SONAR"]))
 
-    times = [t for t, _k, _n in scan.reading_times] + list(track.time[:1])
+    times = list(_line_times(scan)) + list(track.time[:1])
     t0 = min(times) if times else 0.0
     lo = -math.inf if options.start is None else t0 + float(options.start)
     hi = math.inf if options.end is None else t0 + float(options.end)
@@ -936,7 +1319,7 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
         return reread()
 
     repaired = stamps is not None
-    line_times = np.array([t for t, _k, _n in scan.reading_times], np.float64)
+    line_times = _line_times(scan)
     if repaired:
         line_times = np.arange(len(line_times)) * FILE_ORDER_STEP
     line_keys = np.array([k in index for _t, k, _n in scan.reading_times], bool)
@@ -1036,6 +1419,14 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
         params=dict(scan.params),
         reopen=lambda other: _open_scanned(path, scan, other),
     )
+
+
+def _line_times(scan: _Scan) -> np.ndarray:
+    """The reading lines' times (float64), in file order."""
+    rows = scan.reading_times
+    if isinstance(rows, _LineTimes):
+        return np.frombuffer(rows.times, np.float64).copy() if len(rows) else np.zeros(0)
+    return np.array([t for t, _k, _n in rows], np.float64)
 
 
 def _repair_stamps(scan: _Scan, pose_key: str | None) -> dict | None:
