@@ -624,6 +624,19 @@ class _Kept:
         self.sealed += len(r)
         self.ranges = array("f")
 
+    def take(self, at: np.ndarray) -> np.ndarray:
+        """The kept ranges at positions ``at`` (int64, counting every kept range) as float32."""
+        tail = np.frombuffer(self.ranges, dtype=np.float32)
+        blocks = [*self.blocks, tail]
+        starts = np.cumsum([0] + [len(b) for b in blocks])
+        which = np.searchsorted(starts, at, side="right") - 1
+        out = np.empty(len(at), np.float32)
+        for b in range(int(which.min(initial=0)), int(which.max(initial=-1)) + 1):
+            rows = np.flatnonzero(which == b)
+            if len(rows):
+                out[rows] = _float32_ranges(blocks[b])[at[rows] - starts[b]]
+        return out
+
     def __iter__(self) -> Iterator[tuple[int, tuple]]:
         """``(k, reading)`` for every kept line, as :func:`_reading` gave it (ranges as views)."""
         tail = np.frombuffer(self.ranges, dtype=np.float32) if len(self.ranges) else np.empty(0, np.float32)
@@ -1499,8 +1512,7 @@ def _kept_chunk(kept: _Kept, lines: list[int], line_times: np.ndarray, index: di
     line = np.repeat(np.arange(len(at)), sizes)  # each reading's line, within ``lines``
     first = np.repeat(np.cumsum(sizes) - sizes, sizes)
     beam = np.arange(len(line), dtype=np.int64) - first  # each reading's index within its line
-    ranges = np.frombuffer(kept.ranges, dtype=np.float32)
-    r = ranges[np.repeat(begin, sizes) + beam]
+    r = kept.take(np.repeat(begin, sizes) + beam)
     starts = np.frombuffer(kept.starts, dtype=np.float64)[at]
     steps = np.frombuffer(kept.steps, dtype=np.float64)[at]
     base = np.array([index[READING_LINES[k]] for k in np.frombuffer(kept.keys, dtype=np.int8)[at].tolist()], np.int32)
