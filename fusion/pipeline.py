@@ -473,17 +473,11 @@ class _Gate:
         return keep
 
 
-def _place(
-    log: Log,
-    sensors: list[Sensor],
-    chunk,
-    frame: Frame | None,
-    gate: _Gate,
-    counts: _Counts,
-    max_pose_gap: float | None = None,
-) -> Beams | None:
-    """One chunk of readings as map-frame beams, with the drops counted (``frame``: the grid a
-    sensor must be near to touch, None for no such limit)."""
+def _checked(log: Log, sensors: list[Sensor], chunk, r: np.ndarray, counts: _Counts, max_pose_gap: float | None):
+    """The robot pose at each reading's measured time and which readings of a chunk pass the
+    pose and range checks (``r``: the range each is checked by), with the drops counted: returns
+    ``(rx, ry, ryaw, rmax, beyond, keep)`` (``rmax`` float32, ``beyond`` the no-returns, at or
+    beyond max range) or None for an empty chunk.  The 2-D and the 3-D placement share it."""
     n = len(chunk)
     counts.total += n
     if not n:
@@ -497,19 +491,37 @@ def _place(
         across = inside & (log.poses.gap(measured) > max_pose_gap)
         counts.drop(POSE_GAP, int(across.sum()))
         inside &= ~across
-    mx = np.array([s.x for s in sensors])[chunk.sensor]
-    my = np.array([s.y for s in sensors])[chunk.sensor]
-    myaw = np.array([s.yaw for s in sensors])[chunk.sensor]
     rmin = np.array([s.min_range for s in sensors], np.float32)[chunk.sensor]
     rmax = np.array([s.max_range for s in sensors], np.float32)[chunk.sensor]
     clear = np.array([s.no_return == "clear" for s in sensors])[chunk.sensor]
-    r = chunk.range
     below = inside & (r < rmin)
     counts.drop("below min range", int(below.sum()))
     beyond = inside & ~below & (r >= rmax)
     counts.no_returns += int(beyond.sum())
     counts.drop("no return (at or beyond max range)", int((beyond & ~clear).sum()))
     keep = inside & ~below & ~(beyond & ~clear)
+    return rx, ry, ryaw, rmax, beyond, keep
+
+
+def _place(
+    log: Log,
+    sensors: list[Sensor],
+    chunk,
+    frame: Frame | None,
+    gate: _Gate,
+    counts: _Counts,
+    max_pose_gap: float | None = None,
+) -> Beams | None:
+    """One chunk of readings as map-frame beams, with the drops counted (``frame``: the grid a
+    sensor must be near to touch, None for no such limit)."""
+    checked = _checked(log, sensors, chunk, chunk.range, counts, max_pose_gap)
+    if checked is None:
+        return None
+    rx, ry, ryaw, rmax, beyond, keep = checked
+    mx = np.array([s.x for s in sensors])[chunk.sensor]
+    my = np.array([s.y for s in sensors])[chunk.sensor]
+    myaw = np.array([s.yaw for s in sensors])[chunk.sensor]
+    r = chunk.range
     planar = _projected(sensors, chunk, np.where(beyond, rmax, r), beyond)
     if planar is not None:
         reach, bearing, outside = planar
