@@ -1,4 +1,5 @@
-"""The optional compiled laser kernel (certgrid.fusion._raykernel); everything else is in pyproject.toml.
+"""The optional compiled kernels (certgrid.fusion._raykernel, laser; _voxelkernel, voxels); the rest is in
+pyproject.toml.
 
 Built where a C compiler exists; where none does (or the build fails), the install goes on
 without it and certgrid runs its numpy path, which gives the same maps (docs/install.md).
@@ -13,6 +14,7 @@ FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-con
 
 setup(
     ext_modules=[
-        Extension("certgrid.fusion._raykernel", ["fusion/_raykernel.c"], extra_compile_args=FLAGS, optional=True)
+        Extension("certgrid.fusion._raykernel", ["fusion/_raykernel.c"], extra_compile_args=FLAGS, optional=True),
+        Extension("certgrid.fusion._voxelkernel", ["fusion/_voxelkernel.c"], extra_compile_args=FLAGS, optional=True),
     ]
 )

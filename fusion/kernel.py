@@ -23,7 +23,7 @@ try:
 except ImportError:  # no compiler at install: the numpy path
     _raykernel = None
 
-__all__ = ["name", "compiled", "available", "numpy_only", "Stamps", "walk", "scans", "bayes_scans"]
+__all__ = ["name", "enabled", "compiled", "available", "numpy_only", "Stamps", "walk", "scans", "bayes_scans"]
 
 #: The environment variable that makes certgrid run its numpy path.
 ENV = "CERTGRID_NUMPY"
@@ -36,13 +36,16 @@ def available() -> bool:
     return _raykernel is not None
 
 
-def compiled() -> bool:
-    """Whether the compiled kernel runs now (available, not turned off)."""
-    if _raykernel is None:
-        return False
+def enabled() -> bool:
+    """Whether compiled kernels may run now (not turned off by ``CERTGRID_NUMPY`` or :func:`numpy_only`)."""
     if _forced is not None:
         return not _forced
     return os.environ.get(ENV, "") != "1"
+
+
+def compiled() -> bool:
+    """Whether the compiled kernel runs now (available, not turned off)."""
+    return _raykernel is not None and enabled()
 
 
 def name() -> str:
