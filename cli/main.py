@@ -25,6 +25,7 @@ from certgrid.fusion.jobs import Job, Outcome, run_jobs
 from certgrid.fusion.options import ENGINES, FRAMES, FUSION_ORDERS, MAX_PARTS, BuildOptions
 from certgrid.fusion.parts import keep_freed_memory
 from certgrid.readers.base import SENSOR_KINDS, InputError, certgrid_version  # noqa: F401 - tests import it here
+from certgrid.writers import render3d
 from certgrid.writers.report import SCHEMA
 
 from . import options
@@ -202,6 +203,7 @@ def parse_methods(ctx, param, value) -> tuple[str, ...]:
     help="A map with warnings (time stamps unusable, one pose or time for many scans, most readings "
     "no-returns, almost no occupied cells, poses that jump) is an error: not written, exit 1.",
 )
+@click.option("--3d", "three_d", is_flag=True, help="A 3-D voxel grid instead: .npz/.bt/.pgm/.png/-slices.png/.json.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")
 def build(
     logs,
@@ -224,6 +226,7 @@ def build(
       certgrid build run.mcap --method dempster --preset ribo-pinz --png-style layers -o maps/
       certgrid build logs/*.bag --method bayes,dempster,fuzzy --jobs 2 -o maps/
     """
+    three_d = settings.pop("three_d")
     try:
         options = BuildOptions(method=methods[0], **settings)
     except InputError as err:  # a value no build can use (--scheduler without --engine dask, ...)
@@ -261,6 +264,9 @@ def build(
     with readable_errors():  # every output checked before any work; missing folders are made as maps are written
         for job in todo:
             writers.check_outputs(_planned_paths(job, options, formats, png_style), overwrite)
+        while three_d and todo:  # a voxel grid a log, built and written by the library: no 2-D job left
+            line = render3d.build_3d(todo.pop(0), options, overwrite, **render.keywords)
+            click.echo(line, err=True) if not quiet else None
     bar = _progress_bar if not quiet and options.jobs == 1 and not options.in_parts else None
     # readable: a worker the system killed; closed: an interrupt stops the workers at once
     with readable_errors(), contextlib.closing(run_jobs(todo, options, render, progress=bar)) as outcomes:

@@ -1,0 +1,81 @@
+"""A log's voxel grid: ``build_log_3d`` and ``certgrid build --3d`` on the sample stereo log."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import STEREO
+
+from certgrid.fusion import kernel
+from certgrid.fusion.build3d import build_log_3d
+from certgrid.fusion.options import BuildOptions
+from certgrid.readers.base import InputError
+
+
+def test_build_log_3d_reports_what_it_did():
+    vmap = build_log_3d(str(STEREO), BuildOptions(resolution=0.1))
+    info = vmap.info
+    assert info["method"] == "bayes" and info["kernel"] in ("compiled", "numpy")
+    r, c = info["readings"], info["counts"]
+    assert r["used"] + sum(r["discarded"].values()) == r["total"]
+    assert c["rays"] == r["used"] and c["voxels"] == len(vmap.index) > 1000
+    assert c["allocated"] == vmap.allocated == info["allocated"] and vmap.allocated % 512 == 0
+    assert info["parameters"]["p_hit"] == 0.7 and info["inputs"][0]["sha256"]
+    assert set(info["timings"]) >= {"read_s", "integrate_s", "build_s"}
+    # the stereo points are returns: some voxels are surely occupied, many surely free
+    assert (vmap.occupancy > 0.65).sum() > 100 and (vmap.occupancy < 0.25).sum() > 1000
+
+
+def test_build_log_3d_both_kernels_give_the_same_map():
+    maps = []
+    for numpy_path in (True, False):
+        with kernel.numpy_only(numpy_path):
+            maps.append(build_log_3d(str(STEREO), BuildOptions(method="dempster", resolution=0.1)))
+    assert np.array_equal(maps[0].index, maps[1].index)
+    assert np.array_equal(maps[0].occupancy, maps[1].occupancy)
+
+
+@pytest.mark.parametrize("method", ["moravec", "borenstein", "muriel", "tbf"])
+def test_order_dependent_calculi_are_refused(method):
+    with pytest.raises(InputError, match="3-D grid") as err:
+        build_log_3d(str(STEREO), BuildOptions(method=method))
+    assert err.value.param == "method"
+
+
+def test_options_a_voxel_grid_does_not_take_are_refused():
+    with pytest.raises(InputError, match="not available for 3-D") as err:
+        build_log_3d(str(STEREO), BuildOptions(bounds=(0, 0, 1, 1)))
+    assert err.value.param == "bounds"
+
+
+def certgrid(*args):
+    return subprocess.run([sys.executable, "-m", "certgrid.cli.main", *args], capture_output=True, text=True)
+
+
+def test_build_3d_command_writes_the_voxel_files(tmp_path):
+    from certgrid.writers.voxels import read_voxel_npz
+
+    run = certgrid("build", str(STEREO), "--3d", "-r", "0.1", "-o", str(tmp_path) + "/")
+    assert run.returncode == 0, run.stderr
+    stem = tmp_path / "corridor_stereo"
+    for suffix in (".npz", ".bt", ".pgm", ".yaml", ".png", "-slices.png", ".json"):
+        assert (tmp_path / f"corridor_stereo{suffix}").is_file(), suffix
+    assert "3-D grid" in run.stderr and "voxels observed" in run.stderr
+    back = read_voxel_npz(str(stem) + ".npz")
+    direct = build_log_3d(str(STEREO), BuildOptions(resolution=0.1))
+    assert np.array_equal(back.index, direct.index) and np.array_equal(back.occupancy, direct.occupancy)
+    report = json.loads((tmp_path / "corridor_stereo.json").read_text())
+    assert report["kind"] == "voxels" and report["voxels"]["observed"] == len(direct.index)
+    assert str(stem) + ".bt" in report["outputs"]
+
+
+def test_build_3d_command_errors_are_one_line(tmp_path):
+    run = certgrid("build", str(STEREO), "--3d", "-m", "tbf", "-o", str(tmp_path) + "/")
+    assert run.returncode == 1 and run.stderr.count("\n") == 1 and "--method" in run.stderr
+    run = certgrid("build", str(STEREO), "--3d", "--max-cells", "1000", "-o", str(tmp_path) + "/")
+    assert run.returncode == 1 and run.stderr.count("\n") == 1 and "--max-cells" in run.stderr
+    assert not list(tmp_path.iterdir())  # nothing written
