@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from certgrid.readers import ReadOptions
 from certgrid.readers.base import CLOCK_JUMPS, InputError, ParamName
 from certgrid.readers.config import MAX_FOOTPRINT_M
+from certgrid.readers.rosdepth import DEPTH_STRIDES
 
 from . import METHODS, PRESETS
 from .pipeline import MAX_CELLS
@@ -191,6 +192,9 @@ class BuildOptions:
         give none (a :class:`~certgrid.readers.config.Config`)."""
         given = {k: getattr(cfg, k, None) for k in FRAME_FIELDS if getattr(self, k) is None}
         given = {k: v for k, v in given.items() if v is not None}
+        strides = tuple((s.name, s.topic, s.frame_id, s.stride) for s in cfg.sensors if s.stride is not None)
+        if strides:  # a depth image's stride is the reader's to apply
+            given["reader_extra"] = {**self.reader_extra, DEPTH_STRIDES: strides}
         return dataclasses.replace(self, **given) if given else self
 
 

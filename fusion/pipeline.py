@@ -82,6 +82,7 @@ CONFIGURABLE = (
     "baseline",
     "focal_px",
     "pixel_sigma",
+    "stride",
 )
 #: What readings whose end point lies below ``z_min`` or above ``z_max`` (robot frame) are counted as.
 OUTSIDE_BAND = "end point outside the height band (z_min/z_max)"

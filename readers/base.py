@@ -161,6 +161,7 @@ class Sensor:
     baseline: float | None = None  # stereo: distance (m) between the two cameras
     focal_px: float | None = None  # stereo: focal length in pixels
     pixel_sigma: float | None = None  # stereo: std. dev. (px) of an image point
+    stride: int | None = None  # depth images: every stride-th row and column is read (readers/rosdepth.py)
     source: dict = field(default_factory=dict, compare=False)
 
     def merged(self, known: dict, source) -> Sensor:

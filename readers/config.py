@@ -35,6 +35,7 @@ else:  # pragma: no cover
 
 from certgrid.readers import angle_problem, not_regular
 from certgrid.readers.base import MIN_HALF_ANGLE, SENSOR_KINDS, InputError, ParamName, Sensor, coord_problem
+from certgrid.readers.rosdepth import stride_problem
 
 from .presets import ROBOTS
 
@@ -102,6 +103,7 @@ SENSOR_KEYS = {
     "baseline": float,
     "focal_px": float,
     "pixel_sigma": float,
+    "stride": float,
 }
 #: The values of a sensor's ``covariance`` key: a point's spread is isotropic (``sigma``) or
 #: its stereo triangulation covariance plus that ([ChavezBendtsen] eq 4-6).
@@ -338,6 +340,8 @@ def _sensor(name: str, table: dict, at) -> Sensor:
             raise InputError(
                 at(f"sensors.{name}", key), f"'sensors.{name}.{key}' = {values[key]:g} must be above 0 and at most 1e6"
             )
+    if "stride" in values and (why := stride_problem(values["stride"])):
+        raise InputError(at(f"sensors.{name}", "stride"), f"'sensors.{name}.stride' = {values['stride']:g} {why}")
     nr = values.get("no_return")
     if nr is not None and nr not in ("discard", "clear"):
         raise InputError(
@@ -376,6 +380,7 @@ def _sensor(name: str, table: dict, at) -> Sensor:
         baseline=values.get("baseline"),
         focal_px=values.get("focal_px"),
         pixel_sigma=values.get("pixel_sigma"),
+        stride=int(values["stride"]) if "stride" in values else None,
     )
     return Sensor(name, **fields, source={k: "config" for k, v in fields.items() if v is not None})
 

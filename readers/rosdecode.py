@@ -31,6 +31,9 @@ Message semantics
     pipeline places them through the sensor's 3-D mount and keeps those in the
     sensor's ``z_min`` / ``z_max`` band, heights in the robot's base frame.
     Points with a NaN coordinate are dropped and counted here.
+``sensor_msgs/Image`` (16UC1, 32FC1 depth, with its ``sensor_msgs/CameraInfo``)
+    Each pixel read (every ``stride``-th row and column) is a point of its optical frame,
+    then a reading as a PointCloud2 point is (:mod:`certgrid.readers.rosdepth`).
 Times
     ``header.stamp``, or the message's log time when the stamp is zero.
 """
@@ -45,10 +48,11 @@ import numpy as np
 
 from .base import InputError, after_jump, wrap_angle
 from .rosbulk import RangeColumns, ScanColumns
+from .rosdepth import depth_points
 from .rospacked import CorruptMessage, Packed
 from .rossensors import cloud_fields, range_fields, scan_fields
 from .rossource import Topic, topic_where
-from .rostypes import CLOUD, RANGE, SCAN, ns_to_seconds, stamp_seconds
+from .rostypes import CLOUD, IMAGE, RANGE, SCAN, ns_to_seconds, stamp_seconds
 
 __all__ = ["Decoded", "decode_readings", "deserialize_all", "unexpected_content"]
 
@@ -249,19 +253,24 @@ def _cloud_points(m) -> np.ndarray | None:
     return np.stack([pts[c].astype(np.float64) for c in "xyz"], axis=1)
 
 
-def _cloud_decoded(msgs: list, log_s: np.ndarray) -> Decoded:
+def _cloud_decoded(msgs: list, log_s: np.ndarray, points: Callable | None = None) -> Decoded:
+    """Point readings of PointCloud2 messages, or with ``points(m, t, dropped)`` of other
+    messages of points (depth images: None for one that holds none, counted in ``dropped``)."""
     frames, frame_of_msg = _frame_index(m.header.frame_id for m in msgs)
     stamp = np.array([stamp_seconds(m.header) for m in msgs], np.float64)
     time_of_msg, zero = _msg_times(stamp, log_s)
     times, frame, rng, bearing, height = [], [], [], [], []
     dropped: dict[str, int] = {}
+    kept = np.zeros(len(msgs), bool)
     for j, m in enumerate(msgs):
-        pts = _cloud_points(m)
+        pts = _cloud_points(m) if points is None else points(m, float(time_of_msg[j]), dropped)
         if pts is None:
-            dropped["PointCloud2 without float x, y, z fields"] = (
-                dropped.get("PointCloud2 without float x, y, z fields", 0) + 1
-            )
+            if points is None:
+                dropped["PointCloud2 without float x, y, z fields"] = (
+                    dropped.get("PointCloud2 without float x, y, z fields", 0) + 1
+                )
             continue
+        kept[j] = True
         nan = np.isnan(pts).any(axis=1)
         if nan.any():
             dropped["NaN point"] = dropped.get("NaN point", 0) + int(nan.sum())
@@ -278,6 +287,8 @@ def _cloud_decoded(msgs: list, log_s: np.ndarray) -> Decoded:
         return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 
     first = _first_params(frame_of_msg, frames, lambda j: cloud_fields())
+    if points is not None:  # a sensor only where some message held points (a colour camera's images: none)
+        first = [f if kept[frame_of_msg == i].any() else {} for i, f in enumerate(first)]
     return Decoded(
         frames,
         first,
@@ -349,10 +360,13 @@ def decode_readings(path: str, topic: Topic, raws, log_ns, *, bulk: bool = True)
             except (AttributeError, TypeError, ValueError) as err:
                 raise InputError(where, unexpected_content(topic, log_s, err)) from None
         return _range_decoded(cols, log_s) if topic.msgtype == RANGE else _scan_decoded(cols, log_s, where)
-    if topic.msgtype == CLOUD:
+    if topic.msgtype in (CLOUD, IMAGE):
         msgs = deserialize_all(path, topic, packed, log_s)
+        points = None
+        if topic.msgtype == IMAGE:
+            points = lambda m, t, dropped: depth_points(m, topic.camera, topic.name, where, t, dropped)  # noqa: E731
         try:
-            return _cloud_decoded(msgs, log_s)
+            return _cloud_decoded(msgs, log_s, points)
         except ValueError as err:
             raise InputError(where, str(err)) from None
         except (AttributeError, TypeError) as err:

@@ -52,12 +52,22 @@ from .base import (
 )
 from .rosbulk import header_stamps
 from .rosdecode import Decoded, decode_readings
+from .rosdepth import DEPTH_STRIDES, DepthCamera, info_topic_for, read_intrinsics
 from .rosposes import choose_pose, pose_candidates
 from .rosscan import FirstPass, add_counts
 from .rossensors import make_sensors
 from .rossource import Source, Topic, batches, topic_where
 from .rostf import constant_links, frame_name
-from .rostypes import POSE_TYPES, READING_TYPES, TF_STATIC_TOPICS, TF_TYPES, ns_to_seconds, type_name
+from .rostypes import (
+    CAMERA_INFO,
+    IMAGE,
+    POSE_TYPES,
+    READING_TYPES,
+    TF_STATIC_TOPICS,
+    TF_TYPES,
+    ns_to_seconds,
+    type_name,
+)
 
 __all__ = ["build_log"]
 
@@ -70,6 +80,8 @@ def _role(topic: Topic) -> str:
         return "poses"
     if topic.msgtype in TF_TYPES:
         return "mounts" if topic.name in TF_STATIC_TOPICS else "tf"
+    if topic.msgtype == CAMERA_INFO:
+        return "intrinsics"
     return "unused"
 
 
@@ -154,6 +166,21 @@ def _time_sorted(r: Readings) -> Readings:
     return r.take(np.argsort(r.time, kind="stable"))
 
 
+def _cameras(source: Source, readings: list[Topic], infos: list[Topic], options) -> None:
+    """Each depth image topic's camera: the intrinsics of its CameraInfo topic's first message
+    (:func:`~certgrid.readers.rosdepth.info_topic_for`) and the config's strides."""
+    names = [t.name for t in infos]
+    strides = tuple(options.extra.get(DEPTH_STRIDES, ()))
+    for t in readings:
+        if t.msgtype != IMAGE:
+            continue
+        name = info_topic_for(t.name, names)
+        info = next((i for i in infos if i.name == name), None)
+        intrinsics = None if info is None else read_intrinsics(source.path, source, info)
+        expected = name or f"{t.name.rsplit('/', 1)[0] or ''}/camera_info"
+        t.camera = DepthCamera(intrinsics, expected, strides)
+
+
 def build_log(source: Source, options, *, fmt: str) -> Log:
     """Read a ROS log's topics into a :class:`Log` (first pass now, readings on demand).
 
@@ -178,6 +205,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     pose_topics = [t for t in chosen("poses") if not poses_sel or t in poses_sel]
     tf_topics = [t for t in chosen("tf") if not poses_sel or t in poses_sel]
     mounts = chosen("mounts")
+    _cameras(source, readings, chosen("intrinsics"), options)
     # every /tf topic is read: a link on it that never changes is a mount
     scan = FirstPass(source, options, readings, pose_topics, chosen("tf"), mounts)
     base, fixed = (frame_option(source.path, options, key) for key in FRAME_OPTIONS)
@@ -239,6 +267,8 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
                     entry.update(used_as="skipped", why=why_not.get(t.name, f"pose source is {pose_name}"))
             elif role == "mounts":
                 entry.update(used_as="mounts")
+            elif role == "intrinsics":
+                entry.update(used_as="intrinsics")
             else:
                 entry.update(used_as="skipped", why=f"{type_name(t.msgtype)} is not a message type certgrid reads")
             if scan.stamp_zero.get(t.name):

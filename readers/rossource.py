@@ -67,6 +67,8 @@ class Topic:
     count: int | None = None
     typestore: object | None = None
     problem: str | None = None
+    #: A depth image topic's camera (:class:`~certgrid.readers.rosdepth.DepthCamera`), set by the log reader.
+    camera: object | None = None
     _decoder: Callable | None = field(default=None, repr=False)
     _asked: bool = field(default=False, repr=False)
 

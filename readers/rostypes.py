@@ -15,6 +15,8 @@ __all__ = [
     "RANGE",
     "SCAN",
     "CLOUD",
+    "IMAGE",
+    "CAMERA_INFO",
     "ODOMETRY",
     "POSE",
     "POSE_COV",
@@ -33,6 +35,9 @@ __all__ = [
 RANGE = "sensor_msgs/msg/Range"
 SCAN = "sensor_msgs/msg/LaserScan"
 CLOUD = "sensor_msgs/msg/PointCloud2"
+#: Depth images (16UC1, 32FC1) and the camera intrinsics they need (:mod:`certgrid.readers.rosdepth`).
+IMAGE = "sensor_msgs/msg/Image"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE = "geometry_msgs/msg/PoseStamped"
 POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
@@ -41,7 +46,7 @@ TF = "tf2_msgs/msg/TFMessage"
 TF1 = "tf/msg/tfMessage"
 #: Transform message types (``/tf``, ``/tf_static``).
 TF_TYPES = (TF, TF1)
-READING_TYPES = (RANGE, SCAN, CLOUD)
+READING_TYPES = (RANGE, SCAN, CLOUD, IMAGE)
 #: Pose message types, in the default order of preference (after /tf).
 POSE_TYPES = (ODOMETRY, POSE_COV, POSE)
 #: Topics whose transforms are mounts, not poses.
