@@ -36,7 +36,9 @@ config).  A LaserScan's beam ``k`` is at ``angle_min + k angle_increment``
 (float32 fields, the bearings the CSV writes); no return is ``+inf``
 (REP 117).  A PointCloud2 holds float64 ``x, y, z`` (z = 0) in the sensor
 frame: float64 so that ``hypot(x, y)`` and ``atan2(y, x)`` read back to the
-CSV's float32 range and bearing exactly.
+CSV's float32 range and bearing exactly.  A 3-D run's cloud
+(:mod:`certgrid.readers.world3d`) holds float32 ``x, y, z`` in the sensor
+frame, and ``/tf_static`` carries each mount's height, roll and pitch.
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ __all__ = [
     "BASE_FRAME",
     "ODOM_FRAME",
     "DIGITS",
+    "NO_HEIGHTS",
     "frame_of",
     "topic_of",
     "to_ns",
@@ -85,6 +88,8 @@ __all__ = [
 LOG_FORMATS = {"csv": ".csv", "mcap": ".mcap", "ros1": ".bag", "ros2": ""}
 #: Digits after the point in the CSV log (0.1 mm, 0.0001 s, 0.0001 rad); every format stores these values.
 DIGITS = 4
+#: Why a 3-D run (a :class:`Recording` with ``z``) has no CSV log.
+NO_HEIGHTS = "a CSV log holds no point heights: write a 3-D run as .mcap, .bag or a ROS 2 bag"
 #: Default topic of each sensor kind.
 TOPICS = {"sonar": "/sonar", "infrared": "/infrared", "laser": "/scan", "points": "/points"}
 ODOM_TOPIC = "/odom"
@@ -95,6 +100,7 @@ RADIATION = {"sonar": 0, "infrared": 1}
 RANGE, SCAN, CLOUD = "sensor_msgs/msg/Range", "sensor_msgs/msg/LaserScan", "sensor_msgs/msg/PointCloud2"
 ODOMETRY, TF = "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage"
 FLOAT64 = 8  # sensor_msgs/PointField.FLOAT64
+FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
 
 
 @dataclass(frozen=True)
@@ -125,6 +131,10 @@ class Recording:
     scans : dict
         ``{sensor index: (angle_min, angle_increment)}`` (float32 values) of
         each laser.
+    z : ndarray of float64, shape (steps, columns), or None
+        A 3-D run's point heights in the sensor frame (the point is
+        ``(range cos bearing, range sin bearing, z)``); its clouds are float32
+        ``x, y, z``, and it has no CSV form.  None: a planar run.
     """
 
     sensors: list[Sensor]
@@ -136,6 +146,7 @@ class Recording:
     emit: np.ndarray
     truth: np.ndarray | None
     scans: dict
+    z: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time)
@@ -214,7 +225,16 @@ class _Messages:
     def vector(self, name: str, x: float, y: float, z: float = 0.0):
         return self.T[name](x=float(x), y=float(y), z=float(z))
 
-    def quaternion(self, yaw: float):
+    def quaternion(self, yaw: float, roll: float = 0.0, pitch: float = 0.0):
+        if roll or pitch:  # a 3-D mount: Rz(yaw) Ry(pitch) Rx(roll) as a quaternion
+            cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+            cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+            return self.T["geometry_msgs/msg/Quaternion"](
+                x=sr * cp * cy - cr * sp * sy,
+                y=cr * sp * cy + sr * cp * sy,
+                z=cr * cp * sy - sr * sp * cy,
+                w=cr * cp * cy + sr * sp * sy,
+            )
         return self.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
 
     def tf_static(self, ns: int, sensors: Sequence[Sensor]):
@@ -224,7 +244,8 @@ class _Messages:
                 header=self.header(ns, BASE_FRAME),
                 child_frame_id=frame_of(s),
                 transform=T["geometry_msgs/msg/Transform"](
-                    translation=self.vector("geometry_msgs/msg/Vector3", s.x, s.y), rotation=self.quaternion(s.yaw)
+                    translation=self.vector("geometry_msgs/msg/Vector3", s.x, s.y, s.z or 0.0),
+                    rotation=self.quaternion(s.yaw, s.roll or 0.0, s.pitch or 0.0),
                 ),
             )
             for s in sensors
@@ -271,12 +292,14 @@ class _Messages:
             intensities=np.zeros(0, np.float32),
         )
 
-    def cloud(self, ns: int, seq: int, s: Sensor, r: np.ndarray, bearing: np.ndarray):
+    def cloud(self, ns: int, seq: int, s: Sensor, r: np.ndarray, bearing: np.ndarray, z: np.ndarray | None = None):
         T = self.T
         b = bearing.astype(np.float64)
-        xyz = np.stack([r * np.cos(b), r * np.sin(b), np.zeros(len(r))], axis=1).astype("<f8")
+        height = np.zeros(len(r)) if z is None else z
+        dtype, size, kind = ("<f8", 8, FLOAT64) if z is None else ("<f4", 4, FLOAT32)
+        xyz = np.stack([r * np.cos(b), r * np.sin(b), height], axis=1).astype(dtype)
         fields = [
-            T["sensor_msgs/msg/PointField"](name=c, offset=8 * i, datatype=FLOAT64, count=1)
+            T["sensor_msgs/msg/PointField"](name=c, offset=size * i, datatype=kind, count=1)
             for i, c in enumerate("xyz")
         ]
         return T[CLOUD](
@@ -285,8 +308,8 @@ class _Messages:
             width=len(r),
             fields=fields,
             is_bigendian=False,
-            point_step=24,
-            row_step=24 * len(r),
+            point_step=3 * size,
+            row_step=3 * size * len(r),
             data=np.frombuffer(xyz.tobytes(), np.uint8),
             is_dense=True,
         )
@@ -316,7 +339,8 @@ def ros_records(rec: Recording, store, *, ros1: bool) -> Iterator[tuple[str, str
                 yield topic, SCAN, t, m.scan(t, k, s, angle_min, inc, rec.range[k, c])
             else:
                 keep = c[rec.emit[k, c]]
-                yield topic, CLOUD, t, m.cloud(t, k, s, rec.range[k, keep], rec.column_bearing[keep])
+                z = None if rec.z is None else rec.z[k, keep]
+                yield topic, CLOUD, t, m.cloud(t, k, s, rec.range[k, keep], rec.column_bearing[keep], z)
 
 
 def _serialize(store, msg, msgtype: str, ros1: bool) -> bytes:
@@ -583,6 +607,7 @@ def write_log(
     storage: str = "sqlite3",
     compress: bool = False,
     overwrite: bool = False,
+    also: Sequence[tuple[str, atomic.Content]] = (),
 ) -> list[str]:
     """Write a recording as a log, and its true path beside it if it has one, all or none.
 
@@ -601,11 +626,13 @@ def write_log(
         sqlite3: the whole file).  MCAP files always have zstd chunks.
     overwrite : bool
         Replace existing outputs (as :func:`check_log` allows).
+    also : sequence of (path, content)
+        More files written with the log, all or none (a 3-D run's truth voxels).
 
     Returns
     -------
     list of str
-        The outputs written: the log, then ``STEM.truth.csv`` when ``rec.truth`` is set.
+        The outputs written: the log, then ``STEM.truth.csv`` when ``rec.truth`` is set, then ``also``.
 
     Raises
     ------
@@ -620,6 +647,8 @@ def write_log(
             path, "cannot tell the log format from the name (.csv, .mcap, .bag, or a folder name for a ROS 2 bag)"
         )
     _check_format(path, fmt)
+    if fmt == "csv" and rec.z is not None:
+        raise InputError(path, NO_HEIGHTS)
     if storage not in ("sqlite3", "mcap"):
         raise InputError(path, f"unknown ROS 2 bag storage {storage!r} (known: sqlite3, mcap)")
     writers = {
@@ -632,5 +661,8 @@ def write_log(
     if rec.truth is not None:
         outputs.append((truth_path(path, fmt), format_poses(rec.time, rec.truth).encode("utf-8")))
     check_log(path, fmt, overwrite=overwrite, truth=rec.truth is not None)
+    for target, content in also:
+        atomic.check_target(target, overwrite=overwrite)
+        outputs.append((target, content))
     atomic.write_outputs(outputs, overwrite=overwrite, replaceable=bag_folder_problem, errors=_write_errors())
     return [p for p, _ in outputs]
