@@ -10,6 +10,7 @@ import numpy as np
 
 from certgrid import writers
 from certgrid.analysis.compare import compare_maps, compare_picture
+from certgrid.analysis.compare3d import compare3d_paths, is_voxel_npz, table3d
 from certgrid.readers.base import InputError
 from certgrid.readers.mapfile import LatticeError, load_map
 
@@ -87,6 +88,13 @@ def compare(
       certgrid compare maps/bayes/run.npz maps/fuzzy/run.npz --truth world.yaml
       certgrid compare out/corridor.npz --truth sample_logs/corridor_world.yaml --truth-resample --json
     """
+    if any(is_voxel_npz(p) for p in (truth_path, *maps)):  # 3-D: voxel maps against voxel truth
+        with mapcli.map_errors(truth_path):
+            rows = compare3d_paths(maps, truth_path, occupied_thresh=occupied_thresh, free_thresh=free_thresh)
+        if picture:
+            raise click.UsageError("--picture draws 2-D maps; these are voxel maps")
+        click.echo(json.dumps({"truth": truth_path, "maps": rows}, indent=2) if as_json else table3d(rows))
+        return
     with mapcli.map_errors(truth_path):
         if picture:
             writers.check_outputs([picture], overwrite)

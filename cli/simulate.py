@@ -12,12 +12,14 @@ import os
 
 import click
 
+from certgrid.analysis.simulate3d import simulate3d_log
 from certgrid.readers.base import MAX_COORD
 from certgrid.readers.effects import EFFECTS, Drift, Effects
 from certgrid.readers.presets import ROBOTS
 from certgrid.readers.recording import LOG_FORMATS, check_log, log_format, write_log
 from certgrid.readers.simulate import LaserSpec, StereoSpec
 from certgrid.readers.simulate import simulate as simulate_run
+from certgrid.readers.world3d import SENSORS3D
 
 from .common import Finite, readable_errors
 
@@ -56,7 +58,9 @@ def output_format(path: str, fmt: str | None) -> str:
 
 
 @click.command("simulate")
-@click.argument("world", metavar="WORLD.yaml", type=click.Path(dir_okay=False))
+@click.argument("world", metavar="WORLD.yaml", type=click.Path(dir_okay=False), required=False)
+@click.option("--world3d", metavar="NAME", help="A 3-D world instead: room, building, or a map .yaml extruded.")
+@click.option("--sensor3d", type=click.Choice(list(SENSORS3D)), default="depth", help="--world3d: its sensor (depth).")
 @click.option(
     "--path",
     "path_csv",
@@ -223,6 +227,8 @@ def output_format(path: str, fmt: str | None) -> str:
 def simulate(
     ctx,
     world,
+    world3d,
+    sensor3d,
     path_csv,
     loop,
     clearance,
@@ -276,41 +282,54 @@ def simulate(
     def given(name: str) -> bool:  # set on the command line, not left at its default
         return ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE
 
-    if loop == bool(path_csv):
-        raise click.UsageError("give either --path PATH.csv or --loop")
-    for name, effect in EFFECT_OPTIONS.items():
-        if effect not in effects and given(name):
-            raise click.UsageError(f"--{name.replace('_', '-')} needs {effect} in --effects")
-    if given("clearance") and not loop:
-        raise click.UsageError("--clearance needs --loop")
-    fmt = output_format(output, fmt)
-    if given("storage") and fmt != "ros2":
-        raise click.UsageError(f"--storage is the storage of a ROS 2 bag; {output} is a {fmt} output")
-    chosen = Effects(
-        specular=math.radians(specular_angle) if "specular" in effects else None,
-        outliers=outlier_rate if "outliers" in effects else None,
-        crosstalk=crosstalk_rate if "crosstalk" in effects else None,
-        drift=Drift(drift_scale, math.radians(drift_turn), math.radians(drift_noise)) if "drift" in effects else None,
-    )
-    with readable_errors():  # a missing output folder is made when the log is written
-        check_log(output, fmt, overwrite=overwrite, truth=chosen.drift is not None)
-        rec = simulate_run(
-            world,
-            path=path_csv,
-            loop=loop,
-            clearance=clearance,
-            config=config,
-            robot=robot,
-            speed=speed,
-            rate=rate,
-            noise=noise,
-            sensor_range=sensor_range,
-            effects=chosen,
-            laser=LaserSpec(laser_beams, math.radians(laser_fov)),
-            stereo=StereoSpec(stereo_rays, math.radians(stereo_fov), texture_period),
-            seed=seed,
+    if bool(world) == bool(world3d):
+        raise click.UsageError("give either WORLD.yaml or --world3d NAME")
+    if world3d:  # a depth camera's or lidar's clouds, and the world's voxels beside them (OUT-truth.npz)
+        if planar := [n for n in ("robot", "config", "effects", "laser_beams", "stereo_rays") if given(n)]:
+            raise click.UsageError(f"--{planar[0].replace('_', '-')} is for a 2-D world, not --world3d")
+        run = {k: ctx.params[k] for k in "loop clearance speed rate noise seed storage compress overwrite".split()}
+        run.update(sensor=sensor3d, path=path_csv)
+        with readable_errors():
+            rec, _, written = simulate3d_log(world3d, output, output_format(output, fmt), **run)
+        world = world3d
+    else:
+        if loop == bool(path_csv):
+            raise click.UsageError("give either --path PATH.csv or --loop")
+        for name, effect in EFFECT_OPTIONS.items():
+            if effect not in effects and given(name):
+                raise click.UsageError(f"--{name.replace('_', '-')} needs {effect} in --effects")
+        if given("clearance") and not loop:
+            raise click.UsageError("--clearance needs --loop")
+        fmt = output_format(output, fmt)
+        if given("storage") and fmt != "ros2":
+            raise click.UsageError(f"--storage is the storage of a ROS 2 bag; {output} is a {fmt} output")
+        chosen = Effects(
+            specular=math.radians(specular_angle) if "specular" in effects else None,
+            outliers=outlier_rate if "outliers" in effects else None,
+            crosstalk=crosstalk_rate if "crosstalk" in effects else None,
+            drift=Drift(drift_scale, math.radians(drift_turn), math.radians(drift_noise))
+            if "drift" in effects
+            else None,
         )
-        written = write_log(rec, output, fmt, storage=storage, compress=compress, overwrite=overwrite)
+        with readable_errors():  # a missing output folder is made when the log is written
+            check_log(output, fmt, overwrite=overwrite, truth=chosen.drift is not None)
+            rec = simulate_run(
+                world,
+                path=path_csv,
+                loop=loop,
+                clearance=clearance,
+                config=config,
+                robot=robot,
+                speed=speed,
+                rate=rate,
+                noise=noise,
+                sensor_range=sensor_range,
+                effects=chosen,
+                laser=LaserSpec(laser_beams, math.radians(laser_fov)),
+                stereo=StereoSpec(stereo_rays, math.radians(stereo_fov), texture_period),
+                seed=seed,
+            )
+            written = write_log(rec, output, fmt, storage=storage, compress=compress, overwrite=overwrite)
     if not quiet:
         shown = [p + os.sep if os.path.isdir(p) else p for p in written]  # a ROS 2 bag is a folder
         click.echo(
