@@ -17,6 +17,9 @@ free F), TP = map occupied on W, TN = map free on F, FP = map occupied on F, FN 
 - ``voxels``: the counts behind them, and ``confusion``: for each truth class the voxels of
   each map class (``occupied``, ``free``, ``unknown``).
 
+A map a whole factor k finer than the truth meets it with each truth voxel split in k^3
+(``truth_split``).
+
 The 2-D compare's wall distances and [ChavezBendtsen] Mahalanobis figures are not computed.
 Undefined values (a zero denominator, one class only) are ``None``.
 """
@@ -124,23 +127,37 @@ def _ratio(num: int, den: int) -> float | None:
     return None if den == 0 else float(num) / float(den)
 
 
-def compare3d(map: VoxelMap, truth: VoxelMap, *, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> dict:  # noqa: A002 - the name the API documents
+def compare3d(
+    map: VoxelMap,  # noqa: A002 - the name the API documents
+    truth: VoxelMap,
+    *,
+    occupied_thresh: float = 0.65,
+    free_thresh: float = 0.25,
+) -> dict:
     """The scores of ``map`` against ``truth`` (see the module's description).
+
+    A map whose voxels are a whole factor k finer than the truth's is scored on the truth's
+    voxels split in k^3 (each takes its parent's class; exact where the truth's boxes lie on its
+    own voxel edges, as the built-in worlds do): ``truth_split`` is k, and the truth's counts are
+    of split voxels.
 
     Raises
     ------
     InputError
-        The two have different resolutions (different lattices), or thresholds the wrong way round.
+        The map is coarser than the truth, or not a whole factor finer (another lattice), or the
+        thresholds are the wrong way round.
     """
     if not free_thresh < occupied_thresh:
         raise InputError(ParamName("free_thresh"), f"{free_thresh:g} must be below occupied_thresh {occupied_thresh:g}")
-    if not math.isclose(map.resolution, truth.resolution, rel_tol=1e-9):
+    ratio = truth.resolution / map.resolution
+    split = round(ratio)
+    if split < 1 or abs(ratio - split) > 1e-9 * ratio:
         raise InputError(
             ParamName("resolution"),
             f"the map's voxels are {map.resolution:g} m and the truth's {truth.resolution:g} m: "
-            "voxel maps compare on one lattice only",
+            "a map compares with a truth of its own voxels or of a whole multiple of them",
         )
-    tk, mk = voxel_keys(truth.index), voxel_keys(map.index)
+    tk, mk = voxel_keys(truth.index), voxel_keys(np.floor_divide(map.index, split))
     order = np.argsort(tk, kind="stable")
     tk = tk[order]
     t_cls = _classes(np.asarray(truth.occupancy)[order], occupied_thresh, free_thresh)
@@ -151,7 +168,7 @@ def compare3d(map: VoxelMap, truth: VoxelMap, *, occupied_thresh: float = 0.65, 
     tc = np.where(listed, t_cls[at] if len(tk) else 2, 2)  # truth class of each map voxel
     confusion = {t: {m: 0 for m in CLASSES} for t in CLASSES}
     pairs = np.bincount(tc.astype(np.int64) * 3 + m_cls, minlength=9).reshape(3, 3)
-    truth_counts = np.bincount(t_cls, minlength=3)
+    truth_counts = np.bincount(t_cls, minlength=3) * split**3
     for a, t in enumerate(CLASSES):
         for b, m in enumerate(CLASSES):
             confusion[t][m] = int(pairs[a, b])
@@ -166,6 +183,7 @@ def compare3d(map: VoxelMap, truth: VoxelMap, *, occupied_thresh: float = 0.65, 
     return {
         "method": map.method,
         "resolution": map.resolution,
+        "truth_split": split,
         "accuracy": _ratio(tp + tn, both),
         "coverage": _ratio(both, n_walls + n_free),
         "precision": _ratio(tp, tp + fp),

@@ -69,8 +69,20 @@ def test_undefined_scores_are_none():
 
 
 def test_another_lattice_is_refused():
-    with pytest.raises(InputError, match="resolution"):
-        compare3d(vmap(MAP, resolution=0.05), TRUTH)
+    for coarse_or_off in (0.2, 0.03):
+        with pytest.raises(InputError, match="resolution"):
+            compare3d(vmap(MAP, resolution=coarse_or_off), TRUTH)
+
+
+def test_a_finer_map_meets_the_truth_split():
+    world = box_world([[0, 0, 0, 0.3, 0.2, 0.1]])  # faces on the 0.1 m voxel edges
+    box = ([-0.1, -0.1, -0.1], [0.4, 0.3, 0.2])
+    truth, fine = truth_voxels(world, 0.1, box), truth_voxels(world, 0.05, box)
+    s = compare3d(fine, truth)
+    assert s["truth_split"] == 2 and (s["accuracy"], s["coverage"], s["auc"]) == (1.0, 1.0, 1.0)
+    assert (s["voxels"]["truth_occupied"], s["voxels"]["truth_free"]) == (6 * 8, 54 * 8)
+    half = VoxelMap(0.05, "bayes", fine.index[fine.index[:, 0] < 3], fine.occupancy[fine.index[:, 0] < 3])
+    assert compare3d(half, truth)["coverage"] == pytest.approx(len(half.index) / 480)
 
 
 def test_files_and_the_command_line(tmp_path, run):
