@@ -84,6 +84,14 @@ def test_truth_voxels_of_one_box_by_hand():
     assert t.index[0].tolist() == [-1, -1, -1] and t.index[1].tolist() == [0, -1, -1]
 
 
+@pytest.mark.parametrize("name, resolution", [("room", 0.1), ("building", 1.0)])
+def test_truth_voxels_are_the_centres_inside_a_box(name, resolution):
+    w = named_world(name)
+    t = truth_voxels(w, resolution)
+    np.testing.assert_array_equal(t.occupancy == 1, w.inside((t.index + 0.5) * resolution))
+    assert 0 < t.occupancy.mean() < 1
+
+
 def test_truth_refuses_too_many_voxels():
     with pytest.raises(InputError, match="max_voxels"):
         truth_voxels(box_world([[0, 0, 0, 10, 10, 10]]), 0.01, max_voxels=1000)
