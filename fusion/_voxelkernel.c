@@ -299,7 +299,14 @@ static PyObject *integrate(PyObject *self, PyObject *args) {
     return Py_BuildValue("LL", (long long)nh, (long long)nf);
 }
 
-/* export(store) -> (index int32 (m, 3) bytes, values float64 (m, layers) bytes) of the updated voxels. */
+static int by_key(const void *a, const void *b) {
+    int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
+    return (x > y) - (x < y);
+}
+
+/* export(store) -> (index int32 (m, 3) bytes, values float64 (m, layers) bytes) of the updated voxels,
+ * in C order of (k, j, i): the blocks sorted by key (bk, bj, bi), then k = 8 bk + lk, j = 8 bj + lj,
+ * i = 8 bi + li taken in the order (bk, lk, bj, lj, bi, li). */
 static PyObject *export(PyObject *self, PyObject *args) {
     PyObject *cap;
     if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
@@ -307,24 +314,48 @@ static PyObject *export(PyObject *self, PyObject *args) {
     if (!s) return NULL;
     int64_t m = 0, total = s->nblocks * BLOCK_VOXELS;
     for (int64_t v = 0; v < total; v++) m += s->stamp[v] != 0;
+    int64_t *order = malloc((size_t)(2 * s->nblocks + 1) * sizeof(int64_t)); /* (key, slot) pairs */
+    if (!order) return PyErr_NoMemory();
+    for (int64_t b = 0; b < s->nblocks; b++) order[2 * b] = s->block_key[b], order[2 * b + 1] = b;
+    qsort(order, (size_t)s->nblocks, 2 * sizeof(int64_t), by_key);
     PyObject *index = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)(m * 12));
     PyObject *values = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)(m * 8 * s->layers));
     if (!index || !values) {
+        free(order);
         Py_XDECREF(index), Py_XDECREF(values);
         return NULL;
     }
     int32_t *ix = (int32_t *)PyBytes_AS_STRING(index);
     double *vx = (double *)PyBytes_AS_STRING(values);
     int64_t q = 0;
-    for (int64_t v = 0; v < total; v++) {
-        if (!s->stamp[v]) continue;
-        int64_t key = s->block_key[v / BLOCK_VOXELS], off = v % BLOCK_VOXELS;
-        ix[3 * q + 0] = (int32_t)(((key & 0x3FFFF) << 3) + off % BLOCK - LIMIT);
-        ix[3 * q + 1] = (int32_t)((((key >> 18) & 0x3FFFF) << 3) + (off / BLOCK) % BLOCK - LIMIT);
-        ix[3 * q + 2] = (int32_t)(((key >> 36) << 3) + off / (BLOCK * BLOCK) - LIMIT);
-        for (int l = 0; l < s->layers; l++) vx[q * s->layers + l] = s->values[v * s->layers + l];
-        q++;
+    for (int64_t a = 0; a < s->nblocks;) { /* blocks [a, b): one bk */
+        int64_t bk = order[2 * a] >> 36, b = a;
+        while (b < s->nblocks && (order[2 * b] >> 36) == bk) b++;
+        for (int lk = 0; lk < BLOCK; lk++) {
+            for (int64_t c = a; c < b;) { /* blocks [c, d): one bj */
+                int64_t bj = (order[2 * c] >> 18) & 0x3FFFF, d = c;
+                while (d < b && ((order[2 * d] >> 18) & 0x3FFFF) == bj) d++;
+                for (int lj = 0; lj < BLOCK; lj++) {
+                    for (int64_t e = c; e < d; e++) {
+                        int64_t key = order[2 * e], slot = order[2 * e + 1];
+                        int64_t base = slot * BLOCK_VOXELS + (lk * BLOCK + lj) * BLOCK;
+                        for (int li = 0; li < BLOCK; li++) {
+                            int64_t v = base + li;
+                            if (!s->stamp[v]) continue;
+                            ix[3 * q + 0] = (int32_t)(((key & 0x3FFFF) << 3) + li - LIMIT);
+                            ix[3 * q + 1] = (int32_t)((bj << 3) + lj - LIMIT);
+                            ix[3 * q + 2] = (int32_t)((bk << 3) + lk - LIMIT);
+                            for (int l = 0; l < s->layers; l++) vx[q * s->layers + l] = s->values[v * s->layers + l];
+                            q++;
+                        }
+                    }
+                }
+                c = d;
+            }
+        }
+        a = b;
     }
+    free(order);
     return Py_BuildValue("NN", index, values);
 }
 

@@ -359,11 +359,9 @@ class CompiledStore:
         return result
 
     def observed(self) -> tuple[np.ndarray, np.ndarray]:
+        """In C order of (k, j, i) already."""
         index, values = _voxelkernel.export(self.handle)
-        return (
-            np.frombuffer(index, np.int32).reshape(-1, 3).astype(np.int64),
-            np.frombuffer(values, np.float64).reshape(-1, self.layers),
-        )
+        return np.frombuffer(index, np.int32).reshape(-1, 3), np.frombuffer(values, np.float64).reshape(-1, self.layers)
 
 
 def integrate_rays(
@@ -431,7 +429,7 @@ def integrate_rays(
         counts["free_voxels"] += f
     t1 = _time.perf_counter()
     index, values = store.observed()
-    vmap = voxel_map(method, resolved[0], float(resolution), index, values)
+    vmap = voxel_map(method, resolved[0], float(resolution), index, values, ordered=use_c)
     vmap.allocated = store.allocated
     vmap.info.update(
         {
@@ -446,11 +444,22 @@ def integrate_rays(
     return vmap
 
 
-def voxel_map(method: str, p: dict, resolution: float, index: np.ndarray, values: np.ndarray) -> VoxelMap:
-    """The finished map of the observed voxels ``index`` with their store ``values``: sorted in C
-    order of (k, j, i), occupancy and the calculus's layers as its 2-D map has them."""
-    order = np.lexsort((index[:, 0], index[:, 1], index[:, 2]))
-    index, values = index[order].astype(np.int32), values[order]
+def packed_keys(index: np.ndarray) -> np.ndarray:
+    """int64 keys of voxels ``index`` (m, 3) whose order is C order of (k, j, i): 21 bits an axis."""
+    u = index.astype(np.int64) + LIMIT
+    return (u[:, 2] << 42) | (u[:, 1] << 21) | u[:, 0]
+
+
+def voxel_map(
+    method: str, p: dict, resolution: float, index: np.ndarray, values: np.ndarray, ordered: bool = False
+) -> VoxelMap:
+    """The finished map of the observed voxels ``index`` with their store ``values`` (``ordered``:
+    already in C order of (k, j, i), else sorted so), occupancy and the calculus's layers as its
+    2-D map has them."""
+    if not ordered:
+        order = np.argsort(packed_keys(index), kind="stable")
+        index, values = index[order], values[order]
+    index = index.astype(np.int32)
     if method == "bayes":
         L = values[:, 0].copy()
         return VoxelMap(resolution, method, index, logistic(L), {"log_odds": L})
