@@ -101,8 +101,11 @@ def truth_voxels(
         z = np.minimum(np.floor(world.hi[b] / resolution - 0.5).astype(np.int64) - first + 1, size)
         if (z > a).all():
             dense[a[2] : z[2], a[1] : z[1], a[0] : z[0]] = 1.0
-    k, j, i = np.indices(size[::-1], dtype=np.int32).reshape(3, -1)
-    index = np.stack([i, j, k], axis=1) + first.astype(np.int32)
+    ni, nj, nk = (int(n) for n in size)
+    index = np.empty((total, 3), np.int32)  # filled column by column: no (3, m) temporaries
+    index[:, 0] = np.tile(np.arange(ni, dtype=np.int32) + np.int32(first[0]), nj * nk)
+    index[:, 1] = np.tile(np.repeat(np.arange(nj, dtype=np.int32) + np.int32(first[1]), ni), nk)
+    index[:, 2] = np.repeat(np.arange(nk, dtype=np.int32) + np.int32(first[2]), nj * ni)
     info = {"world": world.name, "box": [lo.tolist(), hi.tolist()], "voxels": total}
     return VoxelMap(float(resolution), "truth", index, dense.ravel(), {}, info, total)
 
