@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import InputError
-from .rostypes import CAMERA_INFO, IMAGE, stamp_seconds
+from .rostypes import CAMERA_INFO, IMAGE
 
 __all__ = [
     "DEFAULT_STRIDE",
@@ -124,8 +124,9 @@ def stride_for(strides, topic: str, frame: str) -> int:
     return DEFAULT_STRIDE
 
 
-def _pixels(m, where: str, t: float) -> np.ndarray | None:
-    """The image's depths (rows, cols) in metres, float64, or None for a non-depth encoding."""
+def _pixels(m, where: str, t: float) -> tuple[np.ndarray, float] | None:
+    """The image's raw depths (rows, cols; a view of its data) and the metres of one unit, or
+    None for a non-depth encoding."""
     enc = str(m.encoding)
     if enc not in ENCODINGS:
         return None
@@ -136,19 +137,19 @@ def _pixels(m, where: str, t: float) -> np.ndarray | None:
     if step < w * size or len(data) != step * h:
         raise InputError(
             where,
-            f"{IMAGE} at {t:.6f} s ({enc}, {w} x {h}, step {step}) holds {len(data):,} bytes; "
+            f"{IMAGE.replace('/msg/', '/')} at {t:.6f} s ({enc}, {w} x {h}, step {step}) holds {len(data):,} bytes; "
             f"it needs step at least {w * size} and step x height = {step * h:,} bytes",
         )
     dtype = np.dtype(kind).newbyteorder(">" if m.is_bigendian else "<")
     rows = data.reshape(h, step)[:, : w * size]
-    return np.ascontiguousarray(rows).view(dtype).astype(np.float64) * unit
+    return np.ascontiguousarray(rows).view(dtype), unit
 
 
 def depth_points(m, camera: DepthCamera, topic: str, where: str, t: float, dropped: dict) -> np.ndarray | None:
     """One depth image's points, float64 (n, 3) in its optical frame (see the module docstring);
     None for an image that is not a depth image (counted in ``dropped``)."""
-    depth = _pixels(m, where, t)
-    if depth is None:
+    raw = _pixels(m, where, t)
+    if raw is None:
         reason = f"{IMAGE.replace('/msg/', '/')} of encoding {str(m.encoding)[:20]!r} (not a depth image)"
         dropped[reason] = dropped.get(reason, 0) + 1
         return None
@@ -156,22 +157,17 @@ def depth_points(m, camera: DepthCamera, topic: str, where: str, t: float, dropp
     if k is None:
         expected = camera.expected if camera else "camera_info"
         raise InputError(where, f"depth image ({m.encoding}) has no sensor_msgs/CameraInfo (expected on {expected})")
-    h, w = depth.shape
+    h, w = raw[0].shape
     if (k.width and k.width != w) or (k.height and k.height != h):
         raise InputError(where, f"depth image is {w} x {h} but its CameraInfo on {k.topic} is {k.width} x {k.height}")
     s = stride_for(camera.strides if camera else (), topic, str(m.header.frame_id))
     v, u = np.mgrid[0:h:s, 0:w:s]
-    d = depth[::s, ::s]
+    d = raw[0][::s, ::s].astype(np.float64) * raw[1]  # only the pixels read are converted
     ok = np.isfinite(d) & (d > 0)
     if (~ok).any():
         dropped[NO_DATA] = dropped.get(NO_DATA, 0) + int((~ok).sum())
     d, u, v = d[ok], u[ok].astype(np.float64), v[ok].astype(np.float64)
     return np.stack([(u - k.cx) * d / k.fx, (v - k.cy) * d / k.fy, d], axis=1)
-
-
-def image_times(msgs: list) -> np.ndarray:
-    """float64 ``header.stamp`` of each message (0 where unset: the caller takes the log time)."""
-    return np.array([stamp_seconds(m.header) for m in msgs], np.float64)
 
 
 def stride_problem(value) -> str | None:
