@@ -3,8 +3,10 @@
 :func:`simulate3d_log` is ``certgrid simulate --world3d``:
 :func:`~certgrid.readers.world3d.simulate3d` drives the sensor through the world,
 :func:`~certgrid.readers.recording.write_log` writes the clouds (MCAP, ROS 1 or ROS 2 bag),
-and the world's :func:`~certgrid.analysis.compare3d.truth_voxels` go to ``STEM-truth.npz``
-(a voxel NPZ, :mod:`certgrid.writers.voxels`), all or none.
+the world's :func:`~certgrid.analysis.compare3d.truth_voxels` go to ``STEM-truth.npz``
+(a voxel NPZ, :mod:`certgrid.writers.voxels`) and the sensor's max range and 2-D height band to
+``STEM.toml`` (:func:`~certgrid.readers.world3d.sensor_config`, the config ``certgrid build``
+reads beside a log), all or none.
 """
 
 from __future__ import annotations
@@ -15,20 +17,29 @@ from certgrid.fusion.types import VoxelMap
 from certgrid.readers import atomic
 from certgrid.readers.base import InputError
 from certgrid.readers.recording import NO_HEIGHTS, Recording, check_log, log_format, log_target, write_log
-from certgrid.readers.world3d import World3D, named_world, simulate3d
+from certgrid.readers.world3d import World3D, named_world, sensor_config, simulate3d
 
 from .compare3d import truth_voxels
 
-__all__ = ["TRUTH_RESOLUTION", "truth_file", "simulate3d_log"]
+__all__ = ["TRUTH_RESOLUTION", "truth_file", "config_file", "simulate3d_log"]
 
 #: Voxel edge (m) of the truth written beside a log: the build's default resolution.
 TRUTH_RESOLUTION = 0.1
 
 
+def _stem(path: str, fmt: str) -> str:
+    base = log_target(path, fmt)
+    return base if fmt == "ros2" else os.path.splitext(base)[0]
+
+
 def truth_file(path: str, fmt: str) -> str:
     """``run-truth.npz`` beside ``run.mcap``, ``run.bag`` or the ROS 2 bag folder ``run/``."""
-    base = log_target(path, fmt)
-    return (base if fmt == "ros2" else os.path.splitext(base)[0]) + "-truth.npz"
+    return _stem(path, fmt) + "-truth.npz"
+
+
+def config_file(path: str, fmt: str) -> str:
+    """``run.toml`` beside the log: the config ``certgrid build`` reads by itself."""
+    return _stem(path, fmt) + ".toml"
 
 
 def simulate3d_log(
@@ -50,23 +61,22 @@ def simulate3d_log(
     -------
     (Recording, VoxelMap, list of str)
         The run, its truth (:func:`truth_voxels` over the world's bounds at
-        ``truth_resolution``), and the files written: the log, then the truth.
+        ``truth_resolution``), and the files written: the log, the truth, the config.
     """
     from certgrid.writers.npz import npz_bytes
     from certgrid.writers.voxels import voxel_arrays
 
     fmt = fmt if fmt is not None else log_format(output)
     world = named_world(world) if isinstance(world, str) else world
-    truth_path = truth_file(output, fmt or "")
+    truth_path, config_path = truth_file(output, fmt or ""), config_file(output, fmt or "")
     if fmt == "csv":
         raise InputError(output, NO_HEIGHTS)
     if fmt is not None:
         check_log(output, fmt, overwrite=overwrite)
-        atomic.check_target(truth_path, overwrite=overwrite)
+        for target in (truth_path, config_path):
+            atomic.check_target(target, overwrite=overwrite)
     rec = simulate3d(world, sensor, **run)
     truth = truth_voxels(world, truth_resolution)
-    truth_bytes = npz_bytes(voxel_arrays(truth))
-    written = write_log(
-        rec, output, fmt, storage=storage, compress=compress, overwrite=overwrite, also=[(truth_path, truth_bytes)]
-    )
+    also = [(truth_path, npz_bytes(voxel_arrays(truth))), (config_path, sensor_config(rec.sensors[0]).encode())]
+    written = write_log(rec, output, fmt, storage=storage, compress=compress, overwrite=overwrite, also=also)
     return rec, truth, written

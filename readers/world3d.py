@@ -55,6 +55,8 @@ __all__ = [
     "LidarSpec",
     "SENSORS3D",
     "sensor_directions",
+    "BAND",
+    "sensor_config",
     "simulate3d",
 ]
 
@@ -409,6 +411,19 @@ def _mount(spec) -> Sensor:
         pitch=spec.pitch,
         half_angle=0.0,
         max_range=spec.max_range,
+    )
+
+
+#: Heights (m, robot frame) of the points a 2-D map of a 3-D run keeps: above the floor, below the doors' lintels.
+BAND = (0.1, 2.0)
+
+
+def sensor_config(sensor: Sensor, band: tuple[float, float] = BAND) -> str:
+    """The TOML table ``certgrid build`` reads beside a simulated log: the sensor's max range,
+    which a PointCloud2 cannot carry, and the height band a 2-D map keeps (docs/config.md)."""
+    return (
+        "# The simulated sensor's range, which PointCloud2 has no field for, and the heights a 2-D map keeps.\n"
+        f"[sensors.{sensor.name}]\nmax_range = {sensor.max_range!r}\nz_min = {band[0]!r}\nz_max = {band[1]!r}\n"
     )
 
 

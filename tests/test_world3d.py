@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 from conftest import one_line_error
 
-from certgrid.analysis.compare3d import truth_voxels, voxel_keys
+from certgrid.analysis.compare3d import compare3d, truth_voxels, voxel_keys
 from certgrid.analysis.simulate3d import simulate3d_log
+from certgrid.fusion.build3d import build_log_3d
 from certgrid.readers import open_log
 from certgrid.readers.base import InputError, Readings
+from certgrid.readers.config import load_config
 from certgrid.readers.driving import check_path
 from certgrid.readers.mapfile import Map
 from certgrid.readers.recording import write_log
@@ -199,13 +201,24 @@ def test_no_csv_for_a_3d_run(tmp_path):
         write_log(rec, str(tmp_path / "run.csv"))
 
 
-def test_simulate3d_log_writes_the_truth_beside_the_log(tmp_path):
+def test_simulate3d_log_writes_the_truth_and_a_config_beside_the_log(tmp_path):
     rec, truth, written = simulate3d_log("room", str(tmp_path / "run.mcap"), sensor="lidar")
-    assert written == [str(tmp_path / "run.mcap"), str(tmp_path / "run-truth.npz")]
+    assert written == [str(tmp_path / n) for n in ("run.mcap", "run-truth.npz", "run.toml")]
     back = read_voxel_npz(written[1])
     np.testing.assert_array_equal(back.index, truth.index)
     np.testing.assert_array_equal(back.occupancy, truth.occupancy)
     assert back.method == "truth" and back.resolution == 0.1
+    (s,) = load_config(written[2], ()).sensors
+    assert (s.name, s.max_range, s.z_min, s.z_max) == ("lidar", 10.0, 0.1, 2.0)
+
+
+def test_a_noise_free_run_builds_the_truth(tmp_path):
+    """Simulated, built in 3-D (the config beside the log gives the range), compared: the returns
+    fall in the voxels the truth calls occupied, and the rays clear only free voxels."""
+    _, truth, written = simulate3d_log("room", str(tmp_path / "run.mcap"), sensor="depth", noise=0.0)
+    s = compare3d(build_log_3d(written[0]), truth)
+    assert s["precision"] == 1.0 and s["accuracy"] > 0.999 and s["auc"] > 0.999
+    assert s["voxels"]["true_occupied"] > 1000 and s["voxels"]["true_free"] > 5000
 
 
 def test_the_command_line(run, tmp_path):
