@@ -7,7 +7,7 @@ cells are extruded to a wall height (:func:`extruded_world`), or by name (:data:
 corridors, doors with lintels, tables and cabinets; their faces lie just inside the voxels
 the truth calls occupied, :data:`SHRINK`).
 
-Ray casting is exact: the slab method (Kay and Kajiya's ray / box intersection), vectorised
+Ray casting is exact: the slab method (a ray meets a box where it is inside all three slabs), vectorised
 over rays x boxes and chunked so that at most :data:`CHUNK` ray-box pairs are held at once
 (:func:`cast_boxes`).  A ray that starts inside a box hits it at distance 0.
 
@@ -397,6 +397,10 @@ def _check_spec(spec: DepthSpec | LidarSpec) -> None:
         number = isinstance(v, (int, float)) and not isinstance(v, bool)
         if v is not None and not (number and 0 < v <= high):
             raise InputError(ParamName(f"sensor.{name}"), f"must be a number in (0, {high:g}], not {v!r}")
+    for name in ("x", "y", "z", "roll", "pitch", "yaw"):
+        v = getattr(spec, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not abs(v) <= MAX_COORD:
+            raise InputError(ParamName(f"sensor.{name}"), f"must be a finite number within {MAX_COORD:g}, not {v!r}")
 
 
 def _mount(spec) -> Sensor:

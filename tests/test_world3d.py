@@ -237,6 +237,8 @@ def test_the_command_line(run, tmp_path):
 def test_sensor_options_are_checked():
     with pytest.raises(InputError, match="sensor.width"):
         simulate3d("room", DepthSpec(width=0))
+    with pytest.raises(InputError, match="sensor.pitch"):
+        simulate3d("room", DepthSpec(pitch=float("nan")))
     with pytest.raises(InputError, match="sensor3d"):
         simulate3d("room", "sonar")
     with pytest.raises(InputError, match="runs into a wall"):
