@@ -304,7 +304,7 @@ static int by_key(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
-/* export(store) -> (index int32 (m, 3) bytes, values float64 (m, layers) bytes) of the updated voxels,
+/* export(store) -> (index int32 (m, 3), values float64 (m, layers)) bytearrays of the updated voxels,
  * in C order of (k, j, i): the blocks sorted by key (bk, bj, bi), then k = 8 bk + lk, j = 8 bj + lj,
  * i = 8 bi + li taken in the order (bk, lk, bj, lj, bi, li). */
 static PyObject *export(PyObject *self, PyObject *args) {
@@ -318,15 +318,15 @@ static PyObject *export(PyObject *self, PyObject *args) {
     if (!order) return PyErr_NoMemory();
     for (int64_t b = 0; b < s->nblocks; b++) order[2 * b] = s->block_key[b], order[2 * b + 1] = b;
     qsort(order, (size_t)s->nblocks, 2 * sizeof(int64_t), by_key);
-    PyObject *index = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)(m * 12));
-    PyObject *values = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)(m * 8 * s->layers));
+    PyObject *index = PyByteArray_FromStringAndSize(NULL, (Py_ssize_t)(m * 12));
+    PyObject *values = PyByteArray_FromStringAndSize(NULL, (Py_ssize_t)(m * 8 * s->layers));
     if (!index || !values) {
         free(order);
         Py_XDECREF(index), Py_XDECREF(values);
         return NULL;
     }
-    int32_t *ix = (int32_t *)PyBytes_AS_STRING(index);
-    double *vx = (double *)PyBytes_AS_STRING(values);
+    int32_t *ix = (int32_t *)PyByteArray_AS_STRING(index);
+    double *vx = (double *)PyByteArray_AS_STRING(values);
     int64_t q = 0;
     for (int64_t a = 0; a < s->nblocks;) { /* blocks [a, b): one bk */
         int64_t bk = order[2 * a] >> 36, b = a;
@@ -409,7 +409,7 @@ static PyMethodDef methods[] = {
     {"integrate", integrate, METH_VARARGS,
      "integrate(store, method, n, origin, end, hit, scan, sensor, table, resolution, max_cells) -> (hits, frees) "
      "or None over max_cells"},
-    {"export", export, METH_VARARGS, "export(store) -> (index, values) bytes of the updated voxels"},
+    {"export", export, METH_VARARGS, "export(store) -> (index, values) bytearrays of the updated voxels, in C order of (k, j, i)"},
     {"walk", walk, METH_VARARGS, "walk(n, origin, end, resolution) -> (ray, index, last) bytes"},
     {NULL, NULL, 0, NULL},
 };

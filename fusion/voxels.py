@@ -68,6 +68,8 @@ BLOCK_VOXELS = BLOCK**3
 LIMIT = 1 << 20
 #: Voxel visits a numpy walk holds at once (the rest of a scan walks in further pieces).
 WALK_VISITS = 1 << 21
+#: Voxels whose occupancy is computed at once when the map is finished.
+FINISH_BLOCK = 1 << 20
 #: The calculi a voxel grid builds: their per-scan terms commute with each other but for bayes's
 #: clamp, which OctoMap applies in scan order as the 2-D laser update does.
 METHODS_3D = {"bayes": BAYES_PARAMS, "dempster": DEMPSTER_PARAMS, "fuzzy": FUZZY_PARAMS}
@@ -429,8 +431,10 @@ def integrate_rays(
         counts["free_voxels"] += f
     t1 = _time.perf_counter()
     index, values = store.observed()
+    allocated = store.allocated
+    del store  # its memory back before the map's arrays are made
     vmap = voxel_map(method, resolved[0], float(resolution), index, values, ordered=use_c)
-    vmap.allocated = store.allocated
+    vmap.allocated = allocated
     vmap.info.update(
         {
             "method": method,
@@ -459,10 +463,13 @@ def voxel_map(
     if not ordered:
         order = np.argsort(packed_keys(index), kind="stable")
         index, values = index[order], values[order]
-    index = index.astype(np.int32)
+    index = np.ascontiguousarray(index, np.int32)
     if method == "bayes":
-        L = values[:, 0].copy()
-        return VoxelMap(resolution, method, index, logistic(L), {"log_odds": L})
+        L = np.ascontiguousarray(values[:, 0])
+        occupancy = np.empty(len(L), np.float32)
+        for a in range(0, len(L), FINISH_BLOCK):  # logistic's temporaries a block at a time
+            occupancy[a : a + FINISH_BLOCK] = logistic(L[a : a + FINISH_BLOCK])
+        return VoxelMap(resolution, method, index, occupancy, {"log_odds": L})
     hit, free = values[:, 0].copy(), values[:, 1].copy()
     if method == "dempster":  # log Q(O) = the free terms, log Q(E) = the hit terms, log Q(O,E) both
         m_o, m_e, m_u = masses(free, hit, free + hit)
