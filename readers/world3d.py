@@ -38,7 +38,7 @@ import numpy as np
 from certgrid.readers.base import MAX_COORD, InputError, ParamName, PoseTrack, Sensor, rotation_rpy
 from certgrid.readers.driving import as_waypoints, check_path, drive, load_waypoints, loop_waypoints, path_duration
 from certgrid.readers.mapfile import FREE, OCCUPIED, Map, load_map
-from certgrid.readers.recording import Recording, quantize
+from certgrid.readers.recording import DIGITS, Recording, quantize
 
 __all__ = [
     "CHUNK",
@@ -49,6 +49,7 @@ __all__ = [
     "named_world",
     "WORLDS",
     "cast_boxes",
+    "cast_from",
     "cast_world",
     "footprint",
     "DepthSpec",
@@ -275,6 +276,45 @@ def cast_boxes(lo: np.ndarray, hi: np.ndarray, origin: np.ndarray, direction: np
     return out
 
 
+def cast_from(lo: np.ndarray, hi: np.ndarray, point: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """:func:`cast_boxes` for rays that share one origin ``point`` (3,), as a sensor's rays of one
+    scan do: the slab offsets ``lo - point``, ``hi - point`` are worked out once per box, and each
+    ray-box pair costs two products with ``1 / d``.  An offset of exactly 0 (the origin on a face)
+    is taken as a hair inside the box, so ``0 x inf`` never arises (``d + 0.0`` makes ``-0.0``
+    +0: an axis with ``d = 0`` has ``1 / d = +inf``); the distances are those of
+    :func:`cast_boxes`."""
+    p = np.asarray(point, np.float64).reshape(3)
+    d = np.asarray(direction, np.float64).reshape(-1, 3)
+    out = np.full(len(d), np.inf)
+    if not len(lo):
+        return out
+    near, far = np.asarray(lo, np.float64) - p, np.asarray(hi, np.float64) - p
+    near[near == 0] = -_HAIR
+    far[far == 0] = _HAIR
+    with np.errstate(divide="ignore"):
+        inv = 1.0 / (d + 0.0)
+    step = max(1, CHUNK // len(near))
+    for a in range(0, len(d), step):
+        enter = leave = None
+        for k in range(3):  # axis by axis on contiguous (rays, boxes) arrays
+            t1, t2 = (
+                np.multiply.outer(inv[a : a + step, k], near[:, k]),
+                np.multiply.outer(inv[a : a + step, k], far[:, k]),
+            )
+            lo_k, hi_k = np.minimum(t1, t2), np.maximum(t1, t2, out=t2)
+            enter = lo_k if enter is None else np.maximum(enter, lo_k, out=enter)
+            leave = hi_k if leave is None else np.minimum(leave, hi_k, out=leave)
+        hit = (enter <= leave) & (leave >= 0)
+        np.maximum(enter, 0.0, out=enter)
+        enter[~hit] = np.inf
+        out[a : a + step] = enter.min(axis=1)
+    return out
+
+
+#: The offset (m) standing in for a slab offset of exactly 0 in :func:`cast_from`.
+_HAIR = 1e-300
+
+
 def _near(world: World3D, point: np.ndarray, reach: float) -> np.ndarray:
     """Indices of the boxes within ``reach`` of ``point`` (3,): the only ones its rays can meet."""
     gap = np.maximum(np.maximum(world.lo - point, point - world.hi), 0.0)
@@ -290,7 +330,10 @@ def cast_world(world: World3D, origin, direction, max_range: float = np.inf) -> 
     if math.isfinite(max_range) and len(o):
         centre, spread = (o.min(axis=0) + o.max(axis=0)) / 2, float(np.ptp(o, axis=0).max(initial=0.0))
         keep = _near(world, centre, max_range + spread)
-    d = cast_boxes(world.lo[keep], world.hi[keep], o, direction)
+    if len(o) and (o == o[0]).all():
+        d = cast_from(world.lo[keep], world.hi[keep], o[0], direction)
+    else:
+        d = cast_boxes(world.lo[keep], world.hi[keep], o, direction)
     return np.where(d <= max_range, d, np.inf)
 
 
@@ -478,7 +521,8 @@ def simulate3d(
     -------
     Recording
         One column per ray: ``range`` the horizontal distance ``hypot(x, y)`` and ``z`` the
-        height of the point in the sensor frame, ``column_bearing`` ``atan2(y, x)``, all
+        height of the point in the sensor frame, rounded to 0.1 mm (``numpy.round``: a 3-D run
+        has no CSV text to agree with), ``column_bearing`` ``atan2(y, x)``; times and poses
         quantised as the 2-D recordings are; ``emit`` False for no-returns.
 
     Raises
@@ -518,9 +562,9 @@ def simulate3d(
         pose,
         np.zeros(len(dirs), np.int64),
         np.arctan2(dirs[:, 1], dirs[:, 0]).astype(np.float32),
-        quantize(dist * flat),
+        np.round(dist * flat, DIGITS),
         hit,
         None,
         {},
-        z=quantize(dist * dirs[:, 2]),
+        z=np.round(dist * dirs[:, 2], DIGITS),
     )

@@ -21,6 +21,7 @@ from certgrid.readers.world3d import (
     LidarSpec,
     box_world,
     cast_boxes,
+    cast_from,
     cast_world,
     extruded_world,
     footprint,
@@ -64,6 +65,21 @@ def test_the_nearest_of_several_boxes_and_chunks(monkeypatch):
     assert cast_boxes(lo, hi, [[0, 0, 0], [0, 0, 0]], [[1, 0, 0], [-1, 0, 0]]).tolist() == [2.0, 3.0]
     monkeypatch.setattr("certgrid.readers.world3d.CHUNK", 7)  # two rays a chunk
     np.testing.assert_array_equal(cast_boxes(lo, hi, origin, direction), whole)
+
+
+@pytest.mark.parametrize("origin", [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.5, 1.0, 0.0], [1.5, 0.3, -1.0]])
+def test_casting_from_one_origin_agrees_with_the_general_cast(origin, monkeypatch):
+    """Outside, on a face, on an edge, inside: the same distances, also along the axes (d = 0, -0.0)."""
+    lo = np.array([[1.0, -1, -1], [3.0, -2, -2], [-2.0, 0.5, -1]])
+    hi = lo + [1, 2, 2]
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(400, 3))
+    axes = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1], [-0.0, 1, -0.0]], float)
+    d = np.vstack([d / np.linalg.norm(d, axis=1, keepdims=True), axes])
+    monkeypatch.setattr("certgrid.readers.world3d.CHUNK", 64)
+    general = cast_boxes(lo, hi, np.broadcast_to(origin, d.shape), d)
+    np.testing.assert_array_equal(cast_from(lo, hi, np.array(origin), d), general)
+    assert np.isfinite(general).sum() > 50
 
 
 def test_max_range_cuts_returns():
