@@ -34,7 +34,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from certgrid.fusion.types import VoxelMap
-from certgrid.readers.base import InputError, ParamName
+from certgrid.readers.base import MAX_CELLS, InputError, ParamName
 from certgrid.readers.world3d import World3D
 
 from .compare import roc_auc
@@ -229,10 +229,15 @@ def is_voxel_npz(path: str | os.PathLike) -> bool:
 
 
 def compare3d_paths(
-    maps: Sequence[str], truth: str, *, occupied_thresh: float = 0.65, free_thresh: float = 0.25
+    maps: Sequence[str],
+    truth: str,
+    *,
+    occupied_thresh: float = 0.65,
+    free_thresh: float = 0.25,
+    max_cells: int = MAX_CELLS,
 ) -> list[dict]:
     """:func:`compare3d` of every voxel NPZ in ``maps`` against the voxel NPZ ``truth``, each
-    dict with its ``map`` and ``truth`` paths first.
+    dict with its ``map`` and ``truth`` paths first (each file read within ``max_cells`` voxels).
 
     Raises
     ------
@@ -248,11 +253,12 @@ def compare3d_paths(
         odd = paths[kinds.index(False)]
         three = paths[kinds.index(True)]
         raise InputError(odd, f"is not a 3-D voxel map ({VOXEL_FORMAT}) but {three} is: compare 3-D maps with 3-D")
-    t = read_voxel_npz(truth)
+    t = read_voxel_npz(truth, max_cells=max_cells)
     out = []
     for p in maps:
         try:
-            scores = compare3d(read_voxel_npz(p), t, occupied_thresh=occupied_thresh, free_thresh=free_thresh)
+            m = read_voxel_npz(p, max_cells=max_cells)
+            scores = compare3d(m, t, occupied_thresh=occupied_thresh, free_thresh=free_thresh)
         except InputError as err:
             raise InputError(p, err.problem) from None
         out.append({"map": p, "truth": truth, **scores})

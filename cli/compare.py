@@ -90,7 +90,8 @@ def compare(
     """
     if any(is_voxel_npz(p) for p in (truth_path, *maps)):  # 3-D: voxel maps against voxel truth
         with mapcli.map_errors(truth_path):
-            rows = compare3d_paths(maps, truth_path, occupied_thresh=occupied_thresh, free_thresh=free_thresh)
+            bounds = dict(occupied_thresh=occupied_thresh, free_thresh=free_thresh, max_cells=max_cells)
+            rows = compare3d_paths(maps, truth_path, **bounds)
         if picture:
             raise click.UsageError("--picture draws 2-D maps; these are voxel maps")
         click.echo(json.dumps({"truth": truth_path, "maps": rows}, indent=2) if as_json else table3d(rows))

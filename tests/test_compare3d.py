@@ -100,5 +100,6 @@ def test_files_and_the_command_line(tmp_path, run):
     assert "0.667" in result.stdout and "0.750" in result.stdout  # accuracy, coverage
     doc = json.loads(run("compare", good, "--truth", truth, "--json").stdout)
     assert doc["maps"][0]["auc"] == pytest.approx(0.5)
+    one_line_error(run("compare", good, "--truth", truth, "--max-cells", 5), "truth.npz", "--max-cells")
     one_line_error(run("compare", flat, "--truth", truth), str(flat), "3-D")
     one_line_error(run("compare", good, "--truth", flat), str(flat), "3-D")
