@@ -60,9 +60,16 @@ for pts, origin in scans:
     tree.insertPointCloud(pts, origin, maxrange=max_range, lazy_eval=True)
 tree.updateInnerOccupancy()
 wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-rows = [(*leaf.getCoordinate(), leaf.getSize(), tree.isNodeOccupied(leaf)) for leaf in tree.begin_leafs()]
-np.save(out, np.array(rows, np.float64).reshape(-1, 5))
-print(json.dumps({"wall": wall, "cpu": cpu, "leaves": len(rows), "tree_bytes": tree.memoryUsage()}))
+with open("/proc/self/status") as f:  # the peak so far: the clouds and the tree, before the leaves are listed
+    peak = next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:"))
+rows = np.empty((tree.getNumLeafNodes(), 5), np.float64)
+n = 0
+for leaf in tree.begin_leafs():
+    rows[n] = (*leaf.getCoordinate(), leaf.getSize(), tree.isNodeOccupied(leaf))
+    n += 1
+np.save(out, rows[:n])
+info = {"wall": wall, "cpu": cpu, "leaves": n, "tree_bytes": tree.memoryUsage(), "peak": peak}
+print(json.dumps(info))
 """
 
 
@@ -182,12 +189,13 @@ def main() -> None:
             wall, cpu, rss, _ = measured(cmd)
             best["certgrid"] = min(best["certgrid"], (cpu, wall, rss))
             print(f"  run {k + 1}: certgrid command {wall:.2f} s wall, {cpu:.2f} s CPU, {rss / 2**20:.0f} MiB peak")
-            wall, cpu_all, rss, out = measured(octo)
+            wall, _, _, out = measured(octo)
             octo_info = json.loads(out)
+            rss = octo_info["peak"]
             best["octomap"] = min(best["octomap"], (octo_info["cpu"], octo_info["wall"], rss))
             print(
                 f"  run {k + 1}: OctoMap insertion {octo_info['wall']:.2f} s wall, {octo_info['cpu']:.2f} s CPU "
-                f"(its process {wall:.2f} s, {rss / 2**20:.0f} MiB peak); load average {load:.2f}"
+                f"({rss / 2**20:.0f} MiB peak with its clouds; its process {wall:.2f} s); load average {load:.2f}"
             )
         ours = read_voxel_npz(stem + ".npz", max_cells=1 << 40)
         theirs_keys, theirs_occ = octomap_voxels(np.load(leaves_path), res)
@@ -211,7 +219,10 @@ def main() -> None:
         f"OctoMap only {agree['theirs_only']:,}); classes agree on {agree['share']:.4%} of them (target >= "
         f"{AGREEMENT_TARGET:.1%}): {'met' if agree['share'] >= AGREEMENT_TARGET else 'NOT met'}"
     )
-    print(f"  peak memory: certgrid command {c_rss / 2**20:.0f} MiB, OctoMap's process {o_rss / 2**20:.0f} MiB")
+    print(
+        f"  peak memory: certgrid command {c_rss / 2**20:.0f} MiB; OctoMap's process after insertion "
+        f"{o_rss / 2**20:.0f} MiB, of which its clouds {(points.nbytes + origins.nbytes) / 2**20:.0f} MiB"
+    )
 
 
 if __name__ == "__main__":

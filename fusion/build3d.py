@@ -50,7 +50,7 @@ def check_options(options: BuildOptions) -> None:
         )
     for name, unset in UNSUPPORTED.items():
         if getattr(options, name) != unset:
-            raise InputError(ParamName(name), "is not available for 3-D grids", params=(name,))
+            raise InputError(ParamName(name), "is for 2-D maps, not 3-D grids", params=(name,))
 
 
 def _timed(rays: Iterator[Rays3D], clock: list[float]) -> Iterator[Rays3D]:

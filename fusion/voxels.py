@@ -118,7 +118,7 @@ def scan_table(method: str, params: list[dict]) -> np.ndarray:
 def voxel_walk(origin: np.ndarray, end: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every voxel each segment passes, in order from the origin's voxel to the end's.
 
-    An exact 3-D traversal ([Amanatides and Woo]'s, vectorised): in lattice units
+    An exact 3-D traversal (Amanatides and Woo's, 1987, vectorised): in lattice units
     ``u = p / resolution`` the segment crosses the plane ``x_a = c`` at
     ``t = (c - u0_a) / (u1_a - u0_a)``; its voxels are the origin's ``floor(u0)`` and one axis step
     at each crossing in the order of ``t``, a tie stepping the higher axis first (z, y, x, as

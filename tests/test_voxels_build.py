@@ -47,7 +47,7 @@ def test_order_dependent_calculi_are_refused(method):
 
 
 def test_options_a_voxel_grid_does_not_take_are_refused():
-    with pytest.raises(InputError, match="not available for 3-D") as err:
+    with pytest.raises(InputError, match="is for 2-D maps, not 3-D grids") as err:
         build_log_3d(str(STEREO), BuildOptions(bounds=(0, 0, 1, 1)))
     assert err.value.param == "bounds"
 
