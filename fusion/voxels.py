@@ -34,7 +34,7 @@ from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from certgrid.readers.base import InputError, ParamName
+from certgrid.readers.base import MAX_CELLS, InputError, ParamName
 
 from . import kernel
 from .bayes import PARAMS as BAYES_PARAMS
@@ -371,7 +371,7 @@ def integrate_rays(
     method: str = "bayes",
     params: dict | Sequence[dict] | None = None,
     resolution: float = 0.1,
-    max_cells: int = 200_000_000,
+    max_cells: int = MAX_CELLS,
 ) -> VoxelMap:
     """The voxel grid of placed rays (see the module docstring).
 
