@@ -25,7 +25,6 @@ from certgrid.fusion.jobs import Job, Outcome, run_jobs
 from certgrid.fusion.options import ENGINES, FRAMES, FUSION_ORDERS, MAX_PARTS, BuildOptions
 from certgrid.fusion.parts import keep_freed_memory
 from certgrid.readers.base import SENSOR_KINDS, InputError, certgrid_version  # noqa: F401 - tests import it here
-from certgrid.writers import render3d
 from certgrid.writers.report import SCHEMA
 
 from . import options
@@ -265,6 +264,8 @@ def build(
         for job in todo:
             writers.check_outputs(_planned_paths(job, options, formats, png_style), overwrite)
         while three_d and todo:  # a voxel grid a log, built and written by the library: no 2-D job left
+            from certgrid.writers import render3d  # only a 3-D build loads it
+
             line = render3d.build_3d(todo.pop(0), options, overwrite, **render.keywords)
             click.echo(line, err=True) if not quiet else None
     bar = _progress_bar if not quiet and options.jobs == 1 and not options.in_parts else None
