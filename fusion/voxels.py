@@ -185,7 +185,8 @@ def too_many_voxels(max_cells: int, resolution: float) -> InputError:
 class NumpyStore:
     """Blocks of voxels in numpy: sorted block keys, each block's slot, per-voxel values and stamps.
 
-    ``values`` (capacity, layers) float64; ``stamp`` (capacity,) uint32 the once-per-scan marks:
+    ``values`` (capacity, layers) float64 (the first ``allocated`` rows in use, the rest at the
+    initial value); ``stamp`` (capacity,) uint32 the once-per-scan marks:
     0 for a voxel never updated, else the hit (odd) or free (even) mark of the last scan that
     touched it, so ``stamp != 0`` is the observed mask.
     """
@@ -227,13 +228,18 @@ class NumpyStore:
         slots = np.concatenate([self.slots, np.arange(first, first + len(new), dtype=np.int64)])
         order = np.argsort(keys, kind="stable")
         self.keys, self.slots = keys[order], slots[order]
-        grow = len(new) * BLOCK_VOXELS
-        self.values = np.concatenate([self.values, np.full((grow, self.layers), self.initial, np.float64)])
-        self.stamp = np.concatenate([self.stamp, np.zeros(grow, np.uint32)])
+        need = self.allocated
+        if need > len(self.stamp):  # capacity doubled: no copy of the whole store a scan
+            size = max(need, 2 * len(self.stamp))
+            values = np.full((size, self.layers), self.initial, np.float64)
+            values[: len(self.values)] = self.values
+            stamp = np.zeros(size, np.uint32)
+            stamp[: len(self.stamp)] = self.stamp
+            self.values, self.stamp = values, stamp
 
     def observed(self) -> tuple[np.ndarray, np.ndarray]:
         """(index (m, 3) int64, values (m, layers)) of the voxels some scan updated."""
-        v = np.flatnonzero(self.stamp)
+        v = np.flatnonzero(self.stamp[: self.allocated])
         block = self.block_of_slot[v // BLOCK_VOXELS]
         b = np.stack([block & 0x3FFFF, (block >> 18) & 0x3FFFF, block >> 36], axis=1)
         off = v % BLOCK_VOXELS
