@@ -13,6 +13,12 @@ FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-con
 
 setup(
     ext_modules=[
-        Extension("certgrid.fusion._raykernel", ["fusion/_raykernel.c"], extra_compile_args=FLAGS, optional=True)
+        Extension(
+            "certgrid.fusion._raykernel",
+            ["fusion/_raykernel.c"],
+            extra_compile_args=FLAGS,
+            libraries=[] if sys.platform == "win32" else ["m"],  # cos, sin
+            optional=True,
+        )
     ]
 )

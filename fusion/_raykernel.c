@@ -108,6 +108,13 @@ static inline int64_t seg_last(const seg_t *s) { return s->end_other * s->os + s
 
 static inline int64_t seg_room(const seg_t *s) { return s->ok > 0 ? 2 * (s->steps + 1) : 0; }
 
+#define PREFETCH_CELLS (1 << 18) /* 2 MB of float64 */
+#if defined(__GNUC__) || defined(__clang__)
+#define PREFETCH(p) __builtin_prefetch((p), 1, 3)
+#else
+#define PREFETCH(p) ((void)0)
+#endif
+
 /* -- argument helpers --------------------------------------------------------------------- */
 
 typedef struct {
@@ -197,25 +204,63 @@ fail_out:
     return NULL;
 }
 
+/* -- ends: each beam's end point ---------------------------------------------------------------- */
+
+/* ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw), as numpy
+ * computes them (libm's cos and sin, then a product and a sum, each rounded). */
+static PyObject *ends(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *o[6];
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "nOOOOOO", &n, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5])) return NULL;
+    buffers_t bs = {.n = 0};
+    const double *x = get(&bs, o[0], n, 8, 0, "x"), *y = x ? get(&bs, o[1], n, 8, 0, "y") : NULL;
+    const double *r = y ? get(&bs, o[2], n, 8, 0, "range") : NULL, *yaw = r ? get(&bs, o[3], n, 8, 0, "yaw") : NULL;
+    double *ex = yaw ? get(&bs, o[4], n, 8, 1, "ex") : NULL, *ey = ex ? get(&bs, o[5], n, 8, 1, "ey") : NULL;
+    if (!ey) {
+        release(&bs);
+        return NULL;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double c = r[i] * cos(yaw[i]), s = r[i] * sin(yaw[i]);
+        ex[i] = x[i] + c, ey[i] = y[i] + s;
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    Py_RETURN_NONE;
+}
+
 /* -- scans: once per scan ---------------------------------------------------------------------- */
 
 /* Shared by scans() and bayes(): for each scan, its hit cells and its free cells, each once (a hit
  * winning), in the order once_per_scan gives (each cell at its last traversal).  A cell is marked
- * in stamp[] with the scan's hit or free stamp; the cells are found walking the scan backwards, so
- * the first one seen is the last traversed, and each list is reversed afterwards. */
+ * in stamp[] with the scan's mark (one byte a cell, so the marks of a large grid stay in cache; the
+ * byte after the frame holds the last scan's mark, and every 255 scans the marks are cleared); the
+ * cells are found walking the scan backwards, so the first one seen is the last traversed, and each
+ * list is reversed afterwards. */
 typedef struct {
     const grid_t *g;
     const double *x0, *y0, *x1, *y1;
     const uint8_t *occupied;
     const int64_t *starts; /* n_scans + 1 beam offsets */
     Py_ssize_t n_scans;
-    uint32_t *stamp;
+    uint8_t *stamp; /* frame_size marks, then the last scan's mark */
     Py_ssize_t frame_size;
-    uint32_t stamp0;
     seg_t *segs;
     int64_t *tmp; /* one ray's cells */
     int64_t tmp_room;
+    int32_t *rows;  /* bayes: one ray's rows, column by column */
+    int64_t *fresh; /* bayes: one ray's cells not yet updated in its scan */
 } scan_ctx;
+
+/* The scan's mark: a fresh one (the marks cleared once every 255 scans). */
+static inline uint8_t next_mark(scan_ctx *cx) {
+    uint8_t m = cx->stamp[cx->frame_size];
+    if (m == 255) memset(cx->stamp, 0, cx->frame_size), m = 0;
+    cx->stamp[cx->frame_size] = ++m;
+    return m;
+}
 
 static void reverse(int64_t *a, int64_t n) {
     for (int64_t i = 0, j = n - 1; i < j; i++, j--) {
@@ -248,20 +293,19 @@ static int64_t scan_setup(scan_ctx *cx, Py_ssize_t s) {
 /* The scan's hit cells into hit, its free cells into free; their counts. */
 static void scan_cells(scan_ctx *cx, Py_ssize_t s, int64_t *hit, int64_t *nhit, int64_t *free_, int64_t *nfree) {
     int64_t a = cx->starts[s], b = cx->starts[s + 1], h = 0, f = 0;
-    uint32_t hs = cx->stamp0 + 2 * (uint32_t)s + 1, fs = hs + 1;
+    uint8_t mark = next_mark(cx), *stamp = cx->stamp;
     seg_t *segs = cx->segs - cx->starts[0];
     for (int64_t i = b - 1; i >= a; i--) {
         if (!(segs[i].ok > 0 && segs[i].end_inside && cx->occupied[i])) continue;
         int64_t c = seg_last(&segs[i]);
-        if (cx->stamp[c] != hs) cx->stamp[c] = hs, hit[h++] = c;
+        if (stamp[c] != mark) stamp[c] = mark, hit[h++] = c;
     }
     for (int64_t i = b - 1; i >= a; i--) {
         if (segs[i].ok <= 0) continue;
         int64_t k = seg_walk(&segs[i], cx->tmp);
         for (int64_t j = k - 1; j >= 0; j--) {
             int64_t c = cx->tmp[j];
-            uint32_t m = cx->stamp[c];
-            if (m != hs && m != fs) cx->stamp[c] = fs, free_[f++] = c;
+            if (stamp[c] != mark) stamp[c] = mark, free_[f++] = c;
         }
     }
     reverse(hit, h);
@@ -269,30 +313,26 @@ static void scan_cells(scan_ctx *cx, Py_ssize_t s, int64_t *hit, int64_t *nhit, 
     *nhit = h, *nfree = f;
 }
 
-/* Parses (n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0) from args[0:11]; room for
+/* Parses (n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp) from args[0:10]; room for
  * the segments of all beams (all_beams) or of the largest scan. */
 static int scan_args(PyObject *args, int all_beams, scan_ctx *cx, grid_t *g, buffers_t *bs) {
-    PyObject *o[9];
+    PyObject *o[8];
     Py_ssize_t n, ns;
-    unsigned long stamp0;
-    if (PyTuple_GET_SIZE(args) < 11) {
+    if (PyTuple_GET_SIZE(args) < 10) {
         PyErr_SetString(PyExc_TypeError, "too few arguments");
         return 0;
     }
     n = PyLong_AsSsize_t(PyTuple_GET_ITEM(args, 0));
     ns = PyLong_AsSsize_t(PyTuple_GET_ITEM(args, 1));
     if (PyErr_Occurred()) return 0;
-    for (int i = 0; i < 9; i++) o[i] = PyTuple_GET_ITEM(args, 2 + i);
+    for (int i = 0; i < 8; i++) o[i] = PyTuple_GET_ITEM(args, 2 + i);
     if (!parse_grid(o[6], g)) return 0;
-    stamp0 = PyLong_AsUnsignedLong(o[8]);
-    if (PyErr_Occurred()) return 0;
-    if (ns < 0 || n < 0 || stamp0 + 2 * (unsigned long)ns + 2 > UINT32_MAX) {
-        PyErr_SetString(PyExc_ValueError, "bad counts or stamp");
+    if (ns < 0 || n < 0) {
+        PyErr_SetString(PyExc_ValueError, "bad counts");
         return 0;
     }
     cx->g = g;
     cx->n_scans = ns;
-    cx->stamp0 = (uint32_t)stamp0;
     if (!(cx->x0 = get(bs, o[0], n, 8, 0, "x0")) || !(cx->y0 = get(bs, o[1], n, 8, 0, "y0")) ||
         !(cx->x1 = get(bs, o[2], n, 8, 0, "x1")) || !(cx->y1 = get(bs, o[3], n, 8, 0, "y1")) ||
         !(cx->occupied = get(bs, o[4], n, 1, 0, "occupied")) || !(cx->starts = get(bs, o[5], ns + 1, 8, 0, "starts")))
@@ -301,7 +341,7 @@ static int scan_args(PyObject *args, int all_beams, scan_ctx *cx, grid_t *g, buf
     if (PyObject_GetBuffer(o[7], sb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return 0;
     bs->n++;
     cx->stamp = sb->buf;
-    cx->frame_size = sb->len / 4;
+    cx->frame_size = sb->len - 1; /* the last byte: the last scan's mark */
     if (cx->starts[0] != 0 || cx->starts[ns] != n) {
         PyErr_SetString(PyExc_ValueError, "starts must run from 0 to the number of beams");
         return 0;
@@ -314,7 +354,7 @@ static int scan_args(PyObject *args, int all_beams, scan_ctx *cx, grid_t *g, buf
     /* every cell index must fall inside the stamp and log-odds arrays: a walk stays in the grid's
      * columns and rows (its ends are clipped to W - 1e-9 and H - 1e-9, below W and H) but for the
      * row at a grid line, one off at most, so a margin of one cell holds every walk */
-    if (g->pad < 1 || g->W < 1 || g->H < 1 || g->width < g->W + 2 * g->pad ||
+    if (g->pad < 1 || g->W < 1 || g->H < 1 || g->W > (1 << 30) || g->H > (1 << 30) || g->width < g->W + 2 * g->pad ||
         cx->frame_size < (g->H + 2 * g->pad) * g->width || !((double)g->W - 1e-9 < (double)g->W) ||
         !((double)g->H - 1e-9 < (double)g->H)) {
         PyErr_SetString(PyExc_ValueError, "stamp is smaller than the frame, or the frame has no margin");
@@ -327,7 +367,11 @@ static int scan_args(PyObject *args, int all_beams, scan_ctx *cx, grid_t *g, buf
     }
     cx->segs = PyMem_Malloc((room ? room : 1) * sizeof(seg_t));
     cx->tmp = NULL, cx->tmp_room = 0;
-    if (!cx->segs) {
+    /* a walk has at most max(W, H) + 1 columns (its ends are clipped into the grid), two cells each */
+    int64_t columns = (g->W > g->H ? g->W : g->H) + 2;
+    cx->rows = PyMem_Malloc(columns * sizeof(int32_t));
+    cx->fresh = PyMem_Malloc(2 * columns * sizeof(int64_t));
+    if (!cx->segs || !cx->rows || !cx->fresh) {
         PyErr_NoMemory();
         return 0;
     }
@@ -337,9 +381,11 @@ static int scan_args(PyObject *args, int all_beams, scan_ctx *cx, grid_t *g, buf
 static void scan_free(scan_ctx *cx) {
     PyMem_Free(cx->segs);
     PyMem_Free(cx->tmp);
+    PyMem_Free(cx->rows);
+    PyMem_Free(cx->fresh);
 }
 
-/* scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0)
+/* scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp)
  *   -> (hit, hit_starts, free, free_starts): int64 bytearrays, the cells of scan s at
  *      hit[hit_starts[s]:hit_starts[s + 1]] and free[free_starts[s]:free_starts[s + 1]]. */
 static PyObject *scans(PyObject *self, PyObject *args) {
@@ -413,43 +459,93 @@ static inline int64_t bayes_cell(double *acc, double *low, double *high, int64_t
     return 1;
 }
 
+/* One ray's cells not yet marked in its scan (its segment set up by scan_segments), into cx->fresh, each
+ * then marked; their count.  The ray's rows are computed first, in a loop of their own (the float64
+ * expression of seg_walk, column by column); the walk then marks its cells without a branch, listing
+ * those not yet marked (a mark's test, taken or not at random where rays overlap, is no branch to
+ * mispredict).  acc: the array the cells will be updated in; where it is larger than a core's cache
+ * (PREFETCH_CELLS), its lines are fetched ahead during the walk (in a small one that costs more than it saves). */
+static inline int64_t ray_fresh(scan_ctx *cx, const seg_t *sg, uint8_t mark, const double *acc) {
+    if (cx->frame_size < PREFETCH_CELLS) acc = NULL;
+    uint8_t *stamp = cx->stamp;
+    int32_t *rows = cx->rows;
+    int64_t *fresh = cx->fresh;
+    int64_t steps = sg->steps, os = sg->os, step = sg->step;
+    double intercept = sg->intercept, dslope = sg->dslope;
+    /* the row at the grid line after column k, (double)(k + 1) exactly (32-bit k: the loop vectorises;
+     * scan_args keeps steps below 2^30) */
+    for (int32_t k = 0, ks = (int32_t)steps; k < ks; k++) rows[k] = (int32_t)(intercept + (double)(k + 1) * dslope);
+    rows[steps] = (int32_t)sg->end_other;
+    int64_t col = sg->base, entry = sg->first_other * os + col, n = 0; /* col: the column's cell in row 0 */
+    for (int64_t k = 0; k <= steps; k++) {
+        col += step;
+        int64_t next = (int64_t)rows[k] * os + col, change = next - step;
+        /* entry, then the cell where the row changes (entry again if it does not: then marked) */
+        if (acc) PREFETCH(&acc[entry]);
+        int fresh_entry = stamp[entry] != mark;
+        stamp[entry] = mark, fresh[n] = entry, n += fresh_entry;
+        int fresh_change = stamp[change] != mark;
+        stamp[change] = mark, fresh[n] = change, n += fresh_change;
+        entry = next;
+    }
+    return n;
+}
+
 /* One scan's bayes update, fused (its segments set up by scan_segments): its hit cells updated (each once),
  * then its rays walked and each cell neither hit nor yet freed in this scan updated as free.  The
  * order of the cells does not matter here: each is updated once, by its own value. */
 static int64_t bayes_scan(scan_ctx *cx, Py_ssize_t s, double *acc, double *low, double *high, double vh, double vm,
                           double lo, double hi) {
     int64_t a = cx->starts[s], b = cx->starts[s + 1], pairs = 0;
-    uint32_t hs = cx->stamp0 + 2 * (uint32_t)s + 1, fs = hs + 1;
-    uint32_t *stamp = cx->stamp;
+    uint8_t mark = next_mark(cx), *stamp = cx->stamp;
+    const int64_t *fresh = cx->fresh;
     seg_t *segs = cx->segs;
     for (int64_t i = a; i < b; i++) {
         const seg_t *sg = &segs[i - a];
         if (!(sg->ok > 0 && sg->end_inside && cx->occupied[i])) continue;
         int64_t c = seg_last(sg);
-        if (stamp[c] != hs) stamp[c] = hs, pairs += bayes_cell(acc, low, high, c, vh, lo, hi);
+        if (stamp[c] != mark) stamp[c] = mark, pairs += bayes_cell(acc, low, high, c, vh, lo, hi);
     }
     for (int64_t i = a; i < b; i++) {
-        const seg_t *sg = &segs[i - a];
-        if (sg->ok <= 0) continue;
-        int64_t steps = sg->steps, os = sg->os, step = sg->step;
-        int64_t col = sg->base, entry = sg->first_other * os + col; /* col: the column's cell in row 0 */
-        double kd = 0.0, intercept = sg->intercept, dslope = sg->dslope;
-        for (int64_t k = 1; k <= steps + 1; k++) {
-            kd += 1.0; /* (double)k, exactly */
-            int64_t other = k <= steps ? (int64_t)(intercept + kd * dslope) : sg->end_other;
-            col += step;
-            int64_t next = other * os + col, change = next - step;
-            if ((uint32_t)(stamp[entry] - hs) >= 2u) /* neither hit nor freed yet in this scan */
-                stamp[entry] = fs, pairs += bayes_cell(acc, low, high, entry, vm, lo, hi);
-            if (change != entry && (uint32_t)(stamp[change] - hs) >= 2u)
-                stamp[change] = fs, pairs += bayes_cell(acc, low, high, change, vm, lo, hi);
-            entry = next;
-        }
+        if (segs[i - a].ok <= 0) continue;
+        int64_t n = ray_fresh(cx, &segs[i - a], mark, acc);
+        for (int64_t j = 0; j < n; j++) bayes_cell(acc, low, high, fresh[j], vm, lo, hi);
+        pairs += n;
     }
     return pairs;
 }
 
-/* bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value,
+/* One scan's update of sums (dempster's, fuzzy's): its hit cells (each once) gain vh in hit1 (and hit2),
+ * then its cells neither hit nor yet freed gain vf in free_; the counts of both into nh, nf.  A value
+ * of 0 adds nothing (a term of a mass of 0, log(1 - 0) = -0.0: numpy leaves those pairs out). */
+static void sums_scan(scan_ctx *cx, Py_ssize_t s, double *free_, double vf, double *hit1, double *hit2, double vh,
+                      int64_t *nh, int64_t *nf) {
+    int64_t a = cx->starts[s], b = cx->starts[s + 1], h = 0, f = 0;
+    uint8_t mark = next_mark(cx), *stamp = cx->stamp;
+    const int64_t *fresh = cx->fresh;
+    seg_t *segs = cx->segs;
+    for (int64_t i = a; i < b; i++) {
+        const seg_t *sg = &segs[i - a];
+        if (!(sg->ok > 0 && sg->end_inside && cx->occupied[i])) continue;
+        int64_t c = seg_last(sg);
+        if (stamp[c] == mark) continue;
+        stamp[c] = mark, h++;
+        if (vh != 0.0) {
+            hit1[c] += vh;
+            if (hit2) hit2[c] += vh;
+        }
+    }
+    for (int64_t i = a; i < b; i++) {
+        if (segs[i - a].ok <= 0) continue;
+        int64_t n = ray_fresh(cx, &segs[i - a], mark, free_);
+        if (vf != 0.0)
+            for (int64_t j = 0; j < n; j++) free_[fresh[j]] += vf;
+        f += n;
+    }
+    *nh = h, *nf = f;
+}
+
+/* bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, acc, hit_value,
  *       miss_value, lo, hi[, low, high]) -> pairs: each scan's hit cells get acc = clip(acc + hit_value, lo, hi),
  *       its free cells acc = clip(acc + miss_value, lo, hi), per scan (the values are per scan:
  *       weight times log-odds); the number of cells updated.  With low and high (a part of a log):
@@ -461,22 +557,22 @@ static PyObject *bayes(PyObject *self, PyObject *args) {
     buffers_t bs = {.n = 0};
     int64_t pairs = 0;
     Py_ssize_t nargs = PyTuple_GET_SIZE(args);
-    if (nargs != 16 && nargs != 18) {
-        PyErr_SetString(PyExc_TypeError, "bayes takes 16 or 18 arguments");
+    if (nargs != 15 && nargs != 17) {
+        PyErr_SetString(PyExc_TypeError, "bayes takes 15 or 17 arguments");
         return NULL;
     }
     if (!scan_args(args, 0, &cx, &g, &bs)) goto fail;
     Py_ssize_t ns = cx.n_scans;
-    double *acc = get(&bs, PyTuple_GET_ITEM(args, 11), cx.frame_size, 8, 1, "acc");
-    const double *vh = acc ? get(&bs, PyTuple_GET_ITEM(args, 12), ns, 8, 0, "hit_value") : NULL;
-    const double *vm = vh ? get(&bs, PyTuple_GET_ITEM(args, 13), ns, 8, 0, "miss_value") : NULL;
-    const double *lo = vm ? get(&bs, PyTuple_GET_ITEM(args, 14), ns, 8, 0, "lo") : NULL;
-    const double *hi = lo ? get(&bs, PyTuple_GET_ITEM(args, 15), ns, 8, 0, "hi") : NULL;
+    double *acc = get(&bs, PyTuple_GET_ITEM(args, 10), cx.frame_size, 8, 1, "acc");
+    const double *vh = acc ? get(&bs, PyTuple_GET_ITEM(args, 11), ns, 8, 0, "hit_value") : NULL;
+    const double *vm = vh ? get(&bs, PyTuple_GET_ITEM(args, 12), ns, 8, 0, "miss_value") : NULL;
+    const double *lo = vm ? get(&bs, PyTuple_GET_ITEM(args, 13), ns, 8, 0, "lo") : NULL;
+    const double *hi = lo ? get(&bs, PyTuple_GET_ITEM(args, 14), ns, 8, 0, "hi") : NULL;
     if (!hi) goto fail;
     double *low = NULL, *high = NULL;
-    if (nargs == 18) {
-        low = get(&bs, PyTuple_GET_ITEM(args, 16), cx.frame_size, 8, 1, "low");
-        high = low ? get(&bs, PyTuple_GET_ITEM(args, 17), cx.frame_size, 8, 1, "high") : NULL;
+    if (nargs == 17) {
+        low = get(&bs, PyTuple_GET_ITEM(args, 15), cx.frame_size, 8, 1, "low");
+        high = low ? get(&bs, PyTuple_GET_ITEM(args, 16), cx.frame_size, 8, 1, "high") : NULL;
         if (!high) goto fail;
     }
     Py_ssize_t bad = -1;
@@ -502,14 +598,66 @@ fail:
     return NULL;
 }
 
+/* sums(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, free_sum, free_value, hit_sum, hit_value,
+ *      hit_count, free_count[, hit_sum2]): each scan's hit cells gain hit_value in hit_sum (and hit_sum2), its free
+ *      cells free_value in free_sum, scan by scan (the values one a scan); each scan's numbers of hit and free
+ *      cells into hit_count and free_count (int64, one a scan). */
+static PyObject *sums(PyObject *self, PyObject *args) {
+    (void)self;
+    scan_ctx cx = {0};
+    grid_t g;
+    buffers_t bs = {.n = 0};
+    Py_ssize_t nargs = PyTuple_GET_SIZE(args);
+    if (nargs != 16 && nargs != 17) {
+        PyErr_SetString(PyExc_TypeError, "sums takes 16 or 17 arguments");
+        return NULL;
+    }
+    if (!scan_args(args, 0, &cx, &g, &bs)) goto fail;
+    Py_ssize_t ns = cx.n_scans;
+    double *free_ = get(&bs, PyTuple_GET_ITEM(args, 10), cx.frame_size, 8, 1, "free_sum");
+    const double *vf = free_ ? get(&bs, PyTuple_GET_ITEM(args, 11), ns, 8, 0, "free_value") : NULL;
+    double *hit1 = vf ? get(&bs, PyTuple_GET_ITEM(args, 12), cx.frame_size, 8, 1, "hit_sum") : NULL;
+    const double *vh = hit1 ? get(&bs, PyTuple_GET_ITEM(args, 13), ns, 8, 0, "hit_value") : NULL;
+    int64_t *nh = vh ? get(&bs, PyTuple_GET_ITEM(args, 14), ns, 8, 1, "hit_count") : NULL;
+    int64_t *nf = nh ? get(&bs, PyTuple_GET_ITEM(args, 15), ns, 8, 1, "free_count") : NULL;
+    if (!nf) goto fail;
+    double *hit2 = NULL;
+    if (nargs == 17 && !(hit2 = get(&bs, PyTuple_GET_ITEM(args, 16), cx.frame_size, 8, 1, "hit_sum2"))) goto fail;
+    Py_ssize_t bad = -1;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t s = 0; s < ns; s++) {
+        if (scan_segments(&cx, s) < 0) {
+            bad = s;
+            break;
+        }
+        sums_scan(&cx, s, free_, vf[s], hit1, hit2, vh[s], &nh[s], &nf[s]);
+    }
+    Py_END_ALLOW_THREADS
+    if (bad >= 0) {
+        PyErr_Format(PyExc_ValueError, "scan %zd: a ray's end is not a finite number", bad);
+        goto fail;
+    }
+    scan_free(&cx);
+    release(&bs);
+    Py_RETURN_NONE;
+fail:
+    scan_free(&cx);
+    release(&bs);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"walk", walk, METH_VARARGS, "walk(n, x0, y0, x1, y1, grid) -> (ray, cell, last) bytearrays"},
+    {"ends", ends, METH_VARARGS, "ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw)"},
     {"scans", scans, METH_VARARGS,
-     "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0) -> (hit, hit_starts, free, "
+     "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp) -> (hit, hit_starts, free, "
      "free_starts)"},
     {"bayes", bayes, METH_VARARGS,
-     "bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, stamp0, acc, hit_value, miss_value, lo, hi"
+     "bayes(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, acc, hit_value, miss_value, lo, hi"
      "[, low, high]) -> cells updated"},
+    {"sums", sums, METH_VARARGS,
+     "sums(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp, free_sum, free_value, hit_sum, hit_value, "
+     "hit_count, free_count[, hit_sum2])"},
     {NULL, NULL, 0, NULL},
 };
 

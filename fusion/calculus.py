@@ -294,8 +294,7 @@ class Calculus:
         new_scan[1:] = (beams.time[1:] != beams.time[:-1]) | (beams.sensor[1:] != beams.sensor[:-1])
         starts = np.flatnonzero(new_scan)
         ends = np.r_[starts[1:], len(beams)]
-        ex = beams.x + beams.range * np.cos(beams.yaw)
-        ey = beams.y + beams.range * np.sin(beams.yaw)
+        ex, ey = kernel.ends(beams.x, beams.y, beams.range, beams.yaw)  # compiled or numpy: the same floats
         return starts, ends, ex, ey
 
     def spreads(self, sensor: np.ndarray) -> np.ndarray:

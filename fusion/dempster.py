@@ -104,6 +104,10 @@ class Dempster(Evidence):
         np.add.at(self.q_e, cells, weighted_log1m(m_o, weight))
         np.add.at(self.q_oe_over_o, cells, weighted_log1m(m_o / (1.0 - m_e.astype(np.float64)), weight))
 
+    def ray_sums(self):
+        """Free cells into log Q(O); hits into log Q(E) and log Q(O,E) / Q(O) (:meth:`add_group`)."""
+        return self.q_o, (self.q_e, self.q_oe_over_o)
+
     def add_group(self, group, k_o, k_e) -> None:
         """:meth:`accumulate` of a group of scans: the free cells' w log(1 - k_E) into log Q(O); the
         hits' w log(1 - k_O) into log Q(E) and, since m(E) = 0 there, into log Q(O,E) / Q(O)."""

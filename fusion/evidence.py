@@ -15,7 +15,7 @@ import numpy as np
 
 from certgrid.readers.base import Sensor
 
-from . import models
+from . import kernel, models
 from .calculus import Calculus, lobe_model
 from .types import Param
 
@@ -148,18 +148,46 @@ class Evidence(Calculus):
         m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
         self._scatter(blk.cell, m_o, m_e, weight)  # the cells after the model (see ConeBlock)
 
+    def ray_sums(self) -> tuple | None:
+        """``(free sum, hit sums)``: the float64 layers a ray's free cells (one) and its hit (one or two)
+        add their w log(1 - k) to, for the compiled kernel (:meth:`add_group`'s layers); None: none."""
+        return None
+
     def add_rays(self, beams, weight=None) -> None:
         """Ray readings a group of scans at a time (:meth:`~Calculus.scan_groups`): every scan's hits
         and free cells in one :meth:`_scatter`.  Each layer gains, per cell, the same terms in the same
-        (scan) order as scan by scan: a cell is once in a scan, and ``np.add.at`` adds in order."""
+        (scan) order as scan by scan: a cell is once in a scan, and ``np.add.at`` adds in order.  With
+        the compiled kernel, each scan's terms are added as its rays are walked (:meth:`ray_sums`)."""
         k_o = np.array([p["k_o"] for p in self.params], np.float64)
         k_e = np.array([p["k_e"] for p in self.params], np.float64)
+        if self.compiled_rays(beams, k_o, k_e, weight):
+            return
         for group in self.scan_groups(beams, weight):
             if group.strength is not None:  # a point sensor's spread hit: its own scan
                 w = None if group.weight is None else float(group.weight[0])
                 self.add_scan(self.params[int(group.sensor[0])], group.hit, group.free, w, group.strength)
                 continue
             self.add_group(group, k_o, k_e)
+
+    def compiled_rays(self, beams, k_o: np.ndarray, k_e: np.ndarray, weight) -> bool:
+        """The run's scans through the compiled kernel (:func:`~certgrid.fusion.kernel.sum_scans`), if it
+        runs, the calculus names its :meth:`ray_sums` and no point sensor spreads its hit; whether it ran.
+        Each scan's terms w log(1 - k) are computed once a scan, as :meth:`group_terms` does."""
+        layers = self.ray_sums()
+        starts, _ends, ex, ey = self.scans(beams)
+        sensor = beams.sensor[starts].astype(np.int64)
+        if layers is None or not kernel.compiled() or self.spreads(sensor).any():
+            return False
+        w = 1.0 if weight is None else weight[starts].astype(np.float64)
+        ko, ke = k_o[sensor], k_e[sensor]
+        l_hit = np.where(ko > 0, weighted_log1m(ko, w), 0.0)  # a mass of 0: no term (numpy leaves it out)
+        l_free = np.where(ke > 0, weighted_log1m(ke, w), 0.0)
+        rays = (beams.x, beams.y, ex, ey, beams.occupied, np.r_[starts, len(beams)])
+        free, hits = layers
+        n_hit, n_free = kernel.sum_scans(self.frame, self.stamps(), free, hits, *rays, l_free, l_hit)
+        self.cell_updates += int(n_hit.sum() + n_free.sum())
+        self.footprint_cells += int(n_hit[ko > 0].sum() + n_free[ke > 0].sum())
+        return True
 
     def add_group(self, group, k_o: np.ndarray, k_e: np.ndarray) -> None:
         """A group of scans' hits at their sensor's ``k_o`` and free cells at its ``k_e`` (one a

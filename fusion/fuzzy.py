@@ -108,6 +108,10 @@ class Fuzzy(Evidence):
         c, w, m = picked(mu_o > 0, cells, weight, mu_o)  # mu_O is nonzero near the range only
         np.add.at(self.not_o, c, weighted_log1m(m, w))
 
+    def ray_sums(self):
+        """Free cells into the sum for mu(E), hits into the sum for mu(O) (:meth:`add_group`)."""
+        return self.not_e, (self.not_o,)
+
     def add_group(self, group, k_o, k_e) -> None:
         """:meth:`accumulate` of a group of scans: the free cells' w log(1 - k_E) into the sum for
         mu(E), the hits' w log(1 - k_O) into the sum for mu(O)."""

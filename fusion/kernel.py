@@ -23,7 +23,7 @@ try:
 except ImportError:  # no compiler at install: the numpy path
     _raykernel = None
 
-__all__ = ["name", "compiled", "available", "numpy_only", "Stamps", "walk", "scans", "bayes_scans"]
+__all__ = ["name", "compiled", "available", "numpy_only", "Stamps", "walk", "ends", "scans", "bayes_scans", "sum_scans"]
 
 #: The environment variable that makes certgrid run its numpy path.
 ENV = "CERTGRID_NUMPY"
@@ -80,24 +80,45 @@ def walk(grid, x0, y0, x1, y1, frame=None) -> tuple[np.ndarray, np.ndarray, np.n
     return np.frombuffer(ray, np.int64), np.frombuffer(cell, np.int64), np.frombuffer(last, np.bool_)
 
 
-class Stamps:
-    """Scratch marks for the once-per-scan rule: one uint32 a frame cell (not map state).
+_same_trig: bool | None = None  # whether the C library's cos and sin are numpy's (checked once)
 
-    Each scan takes two fresh stamp values (its hit and free marks), so no pass clears the
-    array between scans; it is cleared once every two billion scans.
+
+def same_trig() -> bool:
+    """Whether the compiled kernel's cos and sin (the C library's) give numpy's float64 values: checked
+    once a process on 65,536 angles over [-7, 7] and a few far ones (numpy may have its own loops)."""
+    global _same_trig
+    if _same_trig is None:
+        yaw = np.r_[np.linspace(-7.0, 7.0, 65536), 1e3, -1e5, 1e-300, 0.0, np.pi / 2, np.pi]
+        one = np.ones_like(yaw)
+        ex, ey = _ends(one, one, one, yaw)
+        _same_trig = bool(np.array_equal(ex, one + one * np.cos(yaw)) and np.array_equal(ey, one + one * np.sin(yaw)))
+    return _same_trig
+
+
+def _ends(x, y, r, yaw) -> tuple[np.ndarray, np.ndarray]:
+    x, y, r, yaw = (_f64(a) for a in (x, y, r, yaw))
+    ex, ey = np.empty_like(x), np.empty_like(x)
+    _raykernel.ends(len(x), x, y, r, yaw, ex, ey)
+    return ex, ey
+
+
+def ends(x, y, r, yaw) -> tuple[np.ndarray, np.ndarray]:
+    """Each beam's end point ``(x + r cos(yaw), y + r sin(yaw))``: compiled where the C library's
+    cos and sin are numpy's (:func:`same_trig`), else numpy's; the same floats either way."""
+    if compiled() and same_trig():
+        return _ends(x, y, r, yaw)
+    return x + r * np.cos(yaw), y + r * np.sin(yaw)
+
+
+class Stamps:
+    """Scratch marks for the once-per-scan rule: one byte a frame cell (not map state).
+
+    The kernel marks a scan's cells with the scan's own mark, kept in the byte after the frame's;
+    it clears the marks once every 255 scans, so no pass clears them between scans.
     """
 
     def __init__(self, size: int):
-        self.array = np.zeros(size, np.uint32)
-        self.next = 0
-
-    def take(self, scans: int) -> int:
-        """The first stamp of ``scans`` scans (the kernel uses 2 per scan from it)."""
-        if self.next + 2 * scans + 2 > 0xFFFFFFFF:
-            self.array[:] = 0
-            self.next = 0
-        first, self.next = self.next, self.next + 2 * scans
-        return first
+        self.array = np.zeros(size + 1, np.uint8)
 
 
 def _scan_args(frame, stamps: Stamps, x0, y0, x1, y1, occupied, starts) -> tuple:
@@ -105,8 +126,7 @@ def _scan_args(frame, stamps: Stamps, x0, y0, x1, y1, occupied, starts) -> tuple
     n_scans = len(starts) - 1
     x0, y0, x1, y1 = (_f64(a) for a in (x0, y0, x1, y1))
     occ = np.ascontiguousarray(occupied, dtype=np.uint8)
-    first = stamps.take(n_scans)
-    return (len(x0), n_scans, x0, y0, x1, y1, occ, starts, _grid(frame.grid, frame), stamps.array, first)
+    return (len(x0), n_scans, x0, y0, x1, y1, occ, starts, _grid(frame.grid, frame), stamps.array)
 
 
 def scans(frame, stamps: Stamps, x0, y0, x1, y1, occupied, starts) -> tuple[np.ndarray, ...]:
@@ -147,3 +167,32 @@ def bayes_scans(
     values = tuple(_f64(v) for v in (hit_value, miss_value, lo, hi))
     extra = () if bounds is None else tuple(bounds)
     return _raykernel.bayes(*_scan_args(frame, stamps, x0, y0, x1, y1, occupied, starts), acc, *values, *extra)
+
+
+def sum_scans(
+    frame,
+    stamps: Stamps,
+    free_sum: np.ndarray,
+    hit_sums: tuple,
+    x0,
+    y0,
+    x1,
+    y1,
+    occupied,
+    starts,
+    free_value,
+    hit_value,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each scan's terms added to sums (float64, in place; dempster's and fuzzy's log sums): its free
+    cells ``free_value`` into ``free_sum``, its hit cells ``hit_value`` into each of ``hit_sums`` (one
+    or two), scan by scan (the values arrays, one a scan; a value of 0 adds nothing), the cells as
+    :func:`scans` gives them.  Returns each scan's numbers of hit and of free cells."""
+    arrays = (free_sum, *hit_sums)
+    if not 1 <= len(hit_sums) <= 2 or any(
+        a.dtype != np.float64 or not a.flags.c_contiguous or a.size != frame.size for a in arrays
+    ):
+        raise ValueError("the sums must be one or two hit sums and the frame's contiguous float64 arrays")
+    args = _scan_args(frame, stamps, x0, y0, x1, y1, occupied, starts)
+    n_hit, n_free = np.zeros(args[1], np.int64), np.zeros(args[1], np.int64)
+    _raykernel.sums(*args, free_sum, _f64(free_value), hit_sums[0], _f64(hit_value), n_hit, n_free, *hit_sums[1:])
+    return n_hit, n_free

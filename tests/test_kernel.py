@@ -87,9 +87,45 @@ def test_parts_both_ways(laser_log, method):
 
 
 @needs_compiled
-@pytest.mark.parametrize("method", ("bayes", "dempster"))
+@pytest.mark.parametrize("method", ("bayes", "dempster", "fuzzy"))
 def test_decay_weights_both_ways(laser_log, method):
     assert_same_map(*both_ways(laser_log, method, decay=0.05))
+
+
+@needs_compiled
+@pytest.mark.parametrize("method", ("dempster", "fuzzy"))
+@pytest.mark.parametrize("zero", ("k_o", "k_e"))
+def test_a_mass_of_zero_both_ways(laser_log, method, zero):
+    """A mass of 0 adds no term: the compiled sums skip its cells as numpy leaves them out (and the
+    footprint count, which counts only the pairs with evidence, agrees)."""
+    numpy_map, compiled = both_ways(laser_log, method, sets=(f"method.{method}.{zero}=0",))
+    assert_same_map(numpy_map, compiled)
+    assert compiled.info["footprint_cells"] < compiled.info["cell_updates"]
+
+
+@needs_compiled
+@pytest.mark.parametrize("method", ("dempster", "fuzzy"))
+def test_evidence_calculi_add_their_scans_in_the_kernel(laser_log, method, monkeypatch):
+    """dempster and fuzzy add each scan's terms as the kernel walks it (kernel.sum_scans), not from
+    the hit and free cells kernel.scans hands to numpy."""
+    calls = []
+    monkeypatch.setattr(kernel, "scans", lambda *a: pytest.fail("kernel.scans ran"))
+    sum_scans = kernel.sum_scans
+    monkeypatch.setattr(kernel, "sum_scans", lambda *a: calls.append(1) or sum_scans(*a))
+    with kernel.numpy_only(False):
+        out = build_log(str(laser_log), BuildOptions(method=method))
+    assert calls and out.info["kernel"] == "compiled"
+
+
+@needs_compiled
+def test_end_points_are_numpy_s():
+    """The compiled end points x + r cos(yaw), y + r sin(yaw) are numpy's, float for float."""
+    assert kernel.same_trig()  # the C library's cos and sin are numpy's here
+    rng = np.random.default_rng(3)
+    x, y, yaw = rng.uniform(-50, 50, 10000), rng.uniform(-50, 50, 10000), rng.uniform(-9, 9, 10000)
+    r = rng.uniform(0, 30, 10000).astype(np.float32)  # ranges are float32
+    ex, ey = kernel.ends(x, y, r, yaw)
+    assert np.array_equal(ex, x + r * np.cos(yaw)) and np.array_equal(ey, y + r * np.sin(yaw))
 
 
 @needs_compiled
@@ -244,10 +280,31 @@ def test_scans_keep_each_cell_once_as_numpy_does(seed):
 
 @needs_compiled
 def test_stamps_wrap_around():
-    stamps = kernel.Stamps(10)
-    stamps.next = 0xFFFFFFFF - 5
-    stamps.array[:] = 7
-    assert stamps.take(10) == 0 and not stamps.array.any() and stamps.next == 20
+    """The one-byte marks run out after 255 scans: the kernel clears them and goes on, so a cell
+    marked 255 scans before is not taken for one of this scan's (the scans alternate two rays)."""
+    calc = Calculus(FRAME, [], [])
+    stamps = kernel.Stamps(FRAME.size)
+    stamps.array[-1] = 250  # the last scan's mark
+    n = 20
+    x0, y0 = np.full(n, 0.05), np.tile([0.05, 0.8], n // 2)
+    x1, y1, starts, occupied = x0 + 0.9, y0 + 0.3, np.arange(n + 1), np.ones(n, bool)
+    hit, hoff, free, foff = kernel.scans(FRAME, stamps, x0, y0, x1, y1, occupied, starts)
+    assert stamps.array[-1] == 15 and set(np.unique(stamps.array[:-1]).tolist()) <= {0, 14, 15}
+    with kernel.numpy_only(True):
+        for s in range(n):
+            ray, cell, last = ray_cells(GRID, x0[s : s + 1], y0[s : s + 1], x1[s : s + 1], y1[s : s + 1], FRAME)
+            want_hit, want_free = calc.once_per_scan(cell, last)
+            assert len(want_free) > 0
+            assert np.array_equal(hit[hoff[s] : hoff[s + 1]], want_hit)
+            assert np.array_equal(free[foff[s] : foff[s + 1]], want_free)
+    acc, inf = np.zeros(FRAME.size), np.full(n, np.inf)
+    kernel.bayes_scans(
+        FRAME, stamps, acc, x0, y0, x1, y1, occupied, starts, np.full(n, 2.0), np.full(n, -1.0), -inf, inf
+    )
+    want = np.zeros(FRAME.size)
+    np.add.at(want, hit, 2.0)
+    np.add.at(want, free, -1.0)
+    assert stamps.array[-1] == 35 and np.array_equal(acc, want)
 
 
 @needs_compiled
