@@ -48,6 +48,135 @@ BLOCK_PAIRS = 1 << 15
 WALK_PAIRS = 1 << 16
 _HALF_DIAGONAL = math.sqrt(0.5)
 
+#: atan(t) / t = P(t^2) on [0, 1], degree 7: float32 coefficients (a weighted least-squares fit, max
+#: error 3.8e-8 rad; 1.4e-7 rad, about 2 ulp of pi/4, evaluated in float32 by :func:`arctan2_f32`).
+ATAN_COEFFS = tuple(
+    np.float32(c)
+    for c in (
+        0.9999993443489075,
+        -0.33329859375953674,
+        0.19946566224098206,
+        -0.1390863060951233,
+        0.0964219719171524,
+        -0.055912308394908905,
+        0.02186293713748455,
+        -0.0040545593947172165,
+    )
+)
+
+#: Which float32 arctangent the sonar footprints use: ``"auto"`` (numpy's ``np.arctan2`` where it is
+#: a vectorised loop, else :func:`arctan2_f32`), ``"numpy"`` or ``"polynomial"``.
+ARCTAN = "auto"
+
+
+def numpy_arctan2_vectorised() -> bool:
+    """Whether numpy's float32 ``arctan2`` runs as a vectorised loop here: numpy builds one (SVML's)
+    only for Linux on x86-64 with AVX-512 (its dispatch target ``X86_V4``, ``AVX512_SKX`` before
+    numpy 2.4); elsewhere it calls the C library's ``atan2f`` element by element (about 27 ns an
+    element on an AVX2 machine, against 1 ns)."""
+    import platform
+    import sys
+
+    if not sys.platform.startswith("linux") or platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+    except ImportError:  # numpy 1.x
+        try:
+            from numpy.core._multiarray_umath import __cpu_features__ as features
+        except ImportError:
+            return True  # unknown: numpy's own, as before
+    return bool(features.get("X86_V4") or features.get("AVX512_SKX"))
+
+
+def use_polynomial_arctan() -> bool:
+    """Whether :func:`cone_blocks` computes its angles with :func:`arctan2_f32` (see :data:`ARCTAN`)."""
+    if ARCTAN == "auto":
+        return not _NUMPY_ARCTAN2_VECTORISED
+    return ARCTAN == "polynomial"
+
+
+def arctan2_f32(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """float32 arctangent of y / x in (-pi, pi], quadrant by quadrant as ``np.arctan2``, from +, -, *,
+    / and comparisons only (so any implementation doing them in this order gets the same floats).
+
+    With t = min(|x|, |y|) / max(|x|, |y|) in [0, 1], atan(t) = t P(t^2) (:data:`ATAN_COEFFS`,
+    Horner's rule), then pi/2 - r where |y| > |x|, pi - r where x < 0, and y's sign.  Max error
+    about 1.5e-7 rad against float64's arctan2.  About 25 array passes: several times numpy's
+    vectorised ``arctan2`` where it has one, a third of its element-by-element one elsewhere.
+    """
+    x, y = np.broadcast_arrays(np.asarray(x, np.float32), np.asarray(y, np.float32))
+    ax, ay = np.abs(x), np.abs(y)
+    t = np.maximum(ax, ay)
+    np.maximum(t, np.float32(1e-30), out=t)  # 0 / 0 at the origin: atan2(0, 0) = 0
+    steep = ay > ax
+    np.minimum(ax, ay, out=ax)
+    t = np.divide(ax, t, out=t)
+    s = np.multiply(t, t, out=ay)
+    r = np.multiply(s, ATAN_COEFFS[-1], out=ax)
+    for c in ATAN_COEFFS[-2:0:-1]:
+        r += c
+        r *= s
+    r += ATAN_COEFFS[0]
+    r *= t
+    _reflect(r, steep, np.float32(np.pi / 2), t)  # pi/2 - r where |y| > |x|
+    _reflect(r, np.less(x, 0, out=steep), np.float32(np.pi), t)  # pi - r where x < 0
+    sign = np.bitwise_and(y.view(np.uint32), np.uint32(0x80000000), out=t.view(np.uint32))
+    bits = r.view(np.uint32)
+    np.bitwise_or(bits, sign, out=bits)  # y's sign (copysign, an array pass faster)
+    return r
+
+
+def _reflect(r: np.ndarray, where: np.ndarray, c: np.float32, scratch: np.ndarray) -> None:
+    """r := c - r where ``where`` is set, in place, branch-free: r (+-1) + (c or 0), which rounds
+    as c - r does (and leaves r >= 0 unchanged)."""
+    np.multiply(where, np.float32(-2), out=scratch)
+    scratch += np.float32(1)
+    r *= scratch
+    np.multiply(where, c, out=scratch)
+    r += scratch
+
+
+#: atan(q) / q = P(q^2) for |q| <= 1/2, degree 4: float32 coefficients (a weighted least-squares fit on
+#: [0, 1/2], max error 2.3e-8 rad; 6.4e-8 rad, about 1 ulp, evaluated in float32 by :func:`cone_arctan_f32`).
+CONE_ATAN_COEFFS = tuple(
+    np.float32(c)
+    for c in (0.999999463558197, -0.33329036831855774, 0.1989930123090744, -0.13301150500774384, 0.06646094471216202)
+)
+#: The largest |dy / dx| :func:`cone_arctan_f32` resolves: angles beyond atan(1/2) (26.6 deg) come out as it.
+CONE_ATAN_LIMIT = np.float32(0.5)
+
+
+def cone_arctan_f32(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """float32 angle of (x, y) from the +x axis where it lies within atan(1/2) = 26.6 deg of it; else
+    any angle of that size or more with y's sign (a lobe cut off at a smaller half angle ignores it).
+
+    q = y / max(x, |y|) is y / x near the axis and +-1 elsewhere (behind the sensor too); clipped to
+    +-1/2, atan(q) = q P(q^2) (:data:`CONE_ATAN_COEFFS`, Horner's rule).  Max error about 7e-8 rad
+    within the limit; about 15 array passes, from +, -, *, / and comparisons only.
+    """
+    d = np.maximum(x, np.abs(y))
+    np.maximum(d, np.float32(1e-30), out=d)  # the origin: q = 0
+    q = np.divide(y, d, out=d)
+    np.clip(q, -CONE_ATAN_LIMIT, CONE_ATAN_LIMIT, out=q)
+    s = np.multiply(q, q)
+    r = np.multiply(s, CONE_ATAN_COEFFS[-1])
+    for c in CONE_ATAN_COEFFS[-2:0:-1]:
+        r += c
+        r *= s
+    r += CONE_ATAN_COEFFS[0]
+    r *= q
+    return r
+
+
+def cone_arctan_covers(half_angle: float) -> bool:
+    """Whether :func:`cone_arctan_f32` resolves every angle a lobe of ``half_angle`` uses in
+    :func:`cone_blocks` (the half angle plus a heading class's half width, 1 mrad to spare)."""
+    return half_angle + math.pi / HEADING_CLASSES + 1e-3 < math.atan(float(CONE_ATAN_LIMIT))
+
+
+_NUMPY_ARCTAN2_VECTORISED = numpy_arctan2_vectorised()
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -210,7 +339,10 @@ def cone_blocks(
     axis is the angle in the class frame minus the reading's heading
     within its class.  It is therefore unwrapped: ``theta`` lies in
     (-pi - w/2, pi + w/2] for a class width w, past +-pi only behind the
-    sensor, where no lobe reaches.
+    sensor, where no lobe reaches.  Where numpy has no vectorised float32
+    ``arctan2`` (:data:`ARCTAN`), the angle comes from :func:`cone_arctan_f32`
+    for a half angle it covers: exact to float32 rounding within atan(1/2) of
+    the class axis, and beyond the half angle (not the true angle) elsewhere.
     """
     g = frame.grid
     res = g.resolution
@@ -234,6 +366,9 @@ def cone_blocks(
     py = (fy * cos - fx * sin).astype(np.float32)
     order = _class_then_reach(heading, cells)
     heading, cells = heading[order], cells[order]
+    angle = np.arctan2  # numpy's, or a polynomial where numpy has no vectorised one (ARCTAN)
+    if use_polynomial_arctan():
+        angle = cone_arctan_f32 if cone_arctan_covers(float(half_angle)) else arctan2_f32
     keys, starts = np.unique(heading, return_index=True)
     ends = np.append(starts[1:], len(order))
     # per-reading values in block order, once: a block takes slices (views), not gathers
@@ -247,7 +382,7 @@ def cone_blocks(
             r = slice(a + lo, a + hi)
             dx = np.subtract(ox[:m], px[r])
             dy = np.subtract(oy[:m], py[r])
-            theta = np.arctan2(dy, dx)
+            theta = angle(dy, dx)
             theta -= within[r]
             rho = np.multiply(dx, dx, out=dx)
             rho += np.multiply(dy, dy, out=dy)
