@@ -28,6 +28,7 @@ import numpy as np
 
 from certgrid.fusion import METHODS, geometry
 from certgrid.fusion.bench import CORRIDOR_BOUNDS, machine, synthetic_sonar_log
+from certgrid.fusion.parts import keep_freed_memory
 from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map
 
 
@@ -54,6 +55,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--methods", default="bayes,dempster,fuzzy")
     args = ap.parse_args()
+    keep_freed_memory()  # as the certgrid command does: numpy's temporaries reuse freed memory
     m = machine()
     flags = " ".join(m.get("cpu_flags") or [])
     print(f"CPU: {m.get('cpu', '?')}; vector flags {flags}; load average {os.getloadavg()[0]:.2f}")

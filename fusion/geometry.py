@@ -137,42 +137,64 @@ def _reflect(r: np.ndarray, where: np.ndarray, c: np.float32, scratch: np.ndarra
     r += scratch
 
 
-#: atan(q) / q = P(q^2) for |q| <= 1/2, degree 4: float32 coefficients (a weighted least-squares fit on
-#: [0, 1/2], max error 2.3e-8 rad; 6.4e-8 rad, about 1 ulp, evaluated in float32 by :func:`cone_arctan_f32`).
-CONE_ATAN_COEFFS = tuple(
-    np.float32(c)
-    for c in (0.999999463558197, -0.33329036831855774, 0.1989930123090744, -0.13301150500774384, 0.06646094471216202)
-)
+#: atan(q) / q = P(q^2) for |q| up to a limit: {limit: float32 coefficients} (weighted least-squares fits;
+#: evaluated in float32 by :func:`cone_arctan_f32`, max error 6.2e-8 rad up to 0.36 with degree 3, 6.4e-8
+#: rad up to 1/2 with degree 4: about 1 ulp).  The smallest limit that covers a lobe is used.
+CONE_ATAN_COEFFS = {
+    np.float32(0.36): tuple(
+        np.float32(c) for c in (0.9999991655349731, -0.3332444131374359, 0.19745104014873505, -0.11511445790529251)
+    ),
+    np.float32(0.5): tuple(
+        np.float32(c)
+        for c in (
+            0.999999463558197,
+            -0.33329036831855774,
+            0.1989930123090744,
+            -0.13301150500774384,
+            0.06646094471216202,
+        )
+    ),
+}
 #: The largest |dy / dx| :func:`cone_arctan_f32` resolves: angles beyond atan(1/2) (26.6 deg) come out as it.
 CONE_ATAN_LIMIT = np.float32(0.5)
 
 
-def cone_arctan_f32(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """float32 angle of (x, y) from the +x axis where it lies within atan(1/2) = 26.6 deg of it; else
-    any angle of that size or more with y's sign (a lobe cut off at a smaller half angle ignores it).
+def cone_arctan_f32(y: np.ndarray, x: np.ndarray, limit: np.float32 = CONE_ATAN_LIMIT) -> np.ndarray:
+    """float32 angle of (x, y) from the +x axis where it lies within atan(``limit``) of it (26.6 deg for
+    1/2, 19.8 deg for 0.36); else any angle of that size or more with y's sign (a lobe cut off at a
+    smaller half angle ignores it).
 
     q = y / max(x, |y|) is y / x near the axis and +-1 elsewhere (behind the sensor too); clipped to
-    +-1/2, atan(q) = q P(q^2) (:data:`CONE_ATAN_COEFFS`, Horner's rule).  Max error about 7e-8 rad
-    within the limit; about 15 array passes, from +, -, *, / and comparisons only.
+    +-``limit``, atan(q) = q P(q^2) (:data:`CONE_ATAN_COEFFS` of that limit, Horner's rule).  Max error
+    about 7e-8 rad within the limit; 13 to 15 array passes, from +, -, *, / and comparisons only.
     """
+    coeffs = CONE_ATAN_COEFFS[np.float32(limit)]
     d = np.maximum(x, np.abs(y))
     np.maximum(d, np.float32(1e-30), out=d)  # the origin: q = 0
     q = np.divide(y, d, out=d)
-    np.clip(q, -CONE_ATAN_LIMIT, CONE_ATAN_LIMIT, out=q)
+    np.clip(q, -np.float32(limit), np.float32(limit), out=q)
     s = np.multiply(q, q)
-    r = np.multiply(s, CONE_ATAN_COEFFS[-1])
-    for c in CONE_ATAN_COEFFS[-2:0:-1]:
+    r = np.multiply(s, coeffs[-1])
+    for c in coeffs[-2:0:-1]:
         r += c
         r *= s
-    r += CONE_ATAN_COEFFS[0]
+    r += coeffs[0]
     r *= q
     return r
 
 
+def cone_arctan_limit(half_angle: float) -> np.float32 | None:
+    """The smallest limit of :func:`cone_arctan_f32` that resolves every angle a lobe of ``half_angle``
+    uses in :func:`cone_blocks` (the half angle plus a heading class's half width, 1 mrad to spare);
+    None if none does."""
+    need = half_angle + math.pi / HEADING_CLASSES + 1e-3
+    fits = [q for q in CONE_ATAN_COEFFS if need < math.atan(float(q))]
+    return min(fits) if fits else None
+
+
 def cone_arctan_covers(half_angle: float) -> bool:
-    """Whether :func:`cone_arctan_f32` resolves every angle a lobe of ``half_angle`` uses in
-    :func:`cone_blocks` (the half angle plus a heading class's half width, 1 mrad to spare)."""
-    return half_angle + math.pi / HEADING_CLASSES + 1e-3 < math.atan(float(CONE_ATAN_LIMIT))
+    """Whether :func:`cone_arctan_f32` resolves a lobe of ``half_angle`` (:func:`cone_arctan_limit`)."""
+    return cone_arctan_limit(half_angle) is not None
 
 
 _NUMPY_ARCTAN2_VECTORISED = numpy_arctan2_vectorised()
@@ -368,7 +390,8 @@ def cone_blocks(
     heading, cells = heading[order], cells[order]
     angle = np.arctan2  # numpy's, or a polynomial where numpy has no vectorised one (ARCTAN)
     if use_polynomial_arctan():
-        angle = cone_arctan_f32 if cone_arctan_covers(float(half_angle)) else arctan2_f32
+        limit = cone_arctan_limit(float(half_angle))
+        angle = arctan2_f32 if limit is None else (lambda y, x: cone_arctan_f32(y, x, limit))
     keys, starts = np.unique(heading, return_index=True)
     ends = np.append(starts[1:], len(order))
     # per-reading values in block order, once: a block takes slices (views), not gathers

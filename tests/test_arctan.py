@@ -15,7 +15,15 @@ from conftest import CORRIDOR
 
 from certgrid.fusion import geometry
 from certgrid.fusion.build import BuildOptions, build_log
-from certgrid.fusion.geometry import Frame, Grid, arctan2_f32, cone_arctan_covers, cone_arctan_f32, cone_blocks
+from certgrid.fusion.geometry import (
+    Frame,
+    Grid,
+    arctan2_f32,
+    cone_arctan_covers,
+    cone_arctan_f32,
+    cone_arctan_limit,
+    cone_blocks,
+)
 
 F32 = np.float32
 
@@ -46,31 +54,33 @@ def test_arctan2_f32_is_arctan2_in_every_quadrant():
     assert np.signbit(arctan2_f32(y, x)).tolist() == np.signbit(want).tolist()
 
 
-def test_cone_arctan_is_exact_within_its_limit_and_large_outside():
+@pytest.mark.parametrize("limit", [0.36, 0.5])
+def test_cone_arctan_is_exact_within_its_limit_and_large_outside(limit):
     rng = np.random.default_rng(1)
     angle = rng.uniform(-math.pi, math.pi, 200_000)
     radius = rng.uniform(0.05, 5.0, angle.size)
     x, y = (radius * np.cos(angle)).astype(F32), (radius * np.sin(angle)).astype(F32)
     true = np.arctan2(y.astype(np.float64), x.astype(np.float64))
-    got = cone_arctan_f32(y, x)
-    near = np.abs(true) <= math.atan(0.5)
+    got = cone_arctan_f32(y, x, F32(limit))
+    near = np.abs(true) <= math.atan(limit)
     assert np.abs(got[near] - true[near]).max() < 1.5e-7  # [Ivanjko09] eq 1 reads theta there
     # beyond the limit (behind the sensor too): at least the limit, with y's sign
-    limit = math.atan(0.5) - 1e-6
-    assert (np.abs(got[~near]) >= limit).all()
+    assert (np.abs(got[~near]) >= math.atan(limit) - 1e-6).all()
     assert (np.sign(got[~near & (y != 0)]) == np.sign(y[~near & (y != 0)])).all()
     assert cone_arctan_f32(np.zeros(1, F32), np.zeros(1, F32))[0] == 0  # the origin, as arctan2(0, 0)
 
 
 def test_cone_arctan_covers_sonar_lobes_only():
-    assert cone_arctan_covers(math.radians(15)) and cone_arctan_covers(math.radians(22))
-    assert not cone_arctan_covers(math.radians(25))  # + 2.8 deg of heading class: beyond atan(1/2)
+    assert cone_arctan_limit(math.radians(15)) == F32(0.36)  # 15 + 2.8 deg of heading class < 19.8
+    assert cone_arctan_limit(math.radians(22)) == F32(0.5)
+    assert cone_arctan_covers(math.radians(22)) and not cone_arctan_covers(math.radians(25))
 
 
-@pytest.mark.parametrize("half_deg", [15.0, 30.0])
+@pytest.mark.parametrize("half_deg", [15.0, 20.0, 30.0])
 def test_cone_blocks_angles_agree_with_numpy_s_inside_the_lobe(arctan, half_deg):
-    """The footprint angles with the polynomial (the cone one at 15 deg, the full one at 30) are
-    numpy's arctan2 where a lobe reads them, and beyond the half angle where it does not."""
+    """The footprint angles with the polynomial are
+    numpy's arctan2 where a lobe reads them, and beyond the half angle where it does not (the cone
+    polynomials at 15 and 20 deg, the full one at 30)."""
     frame = Frame(Grid(0.0, 0.0, 0.1, 60, 40), 30)
     rng = np.random.default_rng(2)
     n = 200
