@@ -89,9 +89,9 @@ def same_trig() -> bool:
     global _same_trig
     if _same_trig is None:
         yaw = np.r_[np.linspace(-7.0, 7.0, 65536), 1e3, -1e5, 1e-300, 0.0, np.pi / 2, np.pi]
-        one = np.ones_like(yaw)
-        ex, ey = _ends(one, one, one, yaw)
-        _same_trig = bool(np.array_equal(ex, one + one * np.cos(yaw)) and np.array_equal(ey, one + one * np.sin(yaw)))
+        zero, one = np.zeros_like(yaw), np.ones_like(yaw)
+        ex, ey = _ends(zero, zero, one, yaw)  # 0 + 1 cos(yaw): the cosine itself, to the last bit
+        _same_trig = bool(np.array_equal(ex, np.cos(yaw)) and np.array_equal(ey, np.sin(yaw)))
     return _same_trig
 
 
