@@ -8,8 +8,10 @@ import sys
 
 from setuptools import Extension, setup
 
-# -ffp-contract=off: no fused multiply-add, so the kernel rounds as numpy does (bit-identical maps)
-FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-contract=off"]
+# -ffp-contract=off: no fused multiply-add, so the kernel rounds as numpy does (bit-identical maps);
+# -fno-trapping-math: no floating-point trap is relied on, so loops with comparisons (clips) vectorise
+# (every operation still rounds as IEEE 754 says: the same floats)
+FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-contract=off", "-fno-trapping-math"]
 
 setup(
     ext_modules=[

@@ -147,7 +147,7 @@ def main() -> None:
     flags = [f for f in sysconfig.get_config_var("CFLAGS").split() if f.startswith(("-O", "-f", "-m"))]
     print(f"CPU: {cpu_model()}; {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f}")
     print(f"Python {platform.python_version()}, numpy {np.__version__}, compiler {sysconfig.get_config_var('CC')}")
-    print(f"kernel flags: Python's {' '.join(flags)}, then setup.py's -O3 -ffp-contract=off")
+    print(f"kernel flags: Python's {' '.join(flags)}, then setup.py's -O3 -ffp-contract=off -fno-trapping-math")
     ok = True
     if Path(args.log).exists():
         _log, sensors, _grid, frame, beams, _counts, _t = load_rays(args.log, 0.05, 20.0)

@@ -646,8 +646,137 @@ fail:
     return NULL;
 }
 
+/* -- sonar cones: bayes's quadratic lobe, between numpy's arctan2, tanh and log -------------------- */
+
+static inline float clip01(float v) {
+    v = v < 0.0f ? 0.0f : v;
+    return v > 1.0f ? 1.0f : v;
+}
+
+/* quadratic_odds(rows, m, rho, theta, tanh, R, bo, a, inv_dr, inv_theta0, clip, lo, hi, out): the odds
+ * P / (1 - P) of [Ivanjko09] eq 7-10 as certgrid.fusion.models.p_quadratic and logit compute them, every
+ * float32 operation in their order (numpy's tanh of 2 rho - 2 rho_v given: its own vector loop), P clipped
+ * to [lo, hi] first if clip.  rho, theta, tanh, out: rows x m; R, bo (b times occupied): one a row. */
+static PyObject *quadratic_odds(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t rows, m;
+    PyObject *o[6];
+    double a_, inv_dr_, inv_t0_, lo_, hi_;
+    int clip;
+    if (!PyArg_ParseTuple(args, "nnOOOOOdddpddO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &o[4], &a_, &inv_dr_,
+                          &inv_t0_, &clip, &lo_, &hi_, &o[5]))
+        return NULL;
+    if (rows < 0 || m < 0) {
+        PyErr_SetString(PyExc_ValueError, "bad counts");
+        return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    Py_ssize_t n = rows * m;
+    const float *rho = get(&bs, o[0], n, 4, 0, "rho"), *theta = rho ? get(&bs, o[1], n, 4, 0, "theta") : NULL;
+    const float *th = theta ? get(&bs, o[2], n, 4, 0, "tanh") : NULL, *R = th ? get(&bs, o[3], rows, 4, 0, "R") : NULL;
+    const float *bo = R ? get(&bs, o[4], rows, 4, 0, "bo") : NULL;
+    float *out = bo ? get(&bs, o[5], n, 4, 1, "out") : NULL;
+    if (!out) {
+        release(&bs);
+        return NULL;
+    }
+    const float a = (float)a_, na = -a, inv_dr = (float)inv_dr_, inv_t0 = (float)inv_t0_;
+    const float lo = clip ? (float)lo_ : -INFINITY, hi = clip ? (float)hi_ : INFINITY;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t r = 0; r < rows; r++) {
+        const float Rr = R[r], b = bo[r];
+        const Py_ssize_t o0 = r * m;
+        for (Py_ssize_t j = 0; j < m; j++) {
+            Py_ssize_t i = o0 + j;
+            float g = rho[i] - Rr;
+            g *= inv_dr;
+            float free_ = clip01(g + 2.0f);
+            free_ = free_ * free_;
+            free_ *= na;
+            free_ += a;
+            float occ = g * g;
+            occ = clip01(1.0f - occ);
+            occ *= b;
+            free_ += occ;
+            float t = theta[i] * inv_t0;
+            t = t * t;
+            float w = clip01(1.0f - t);
+            w *= 1.0f - th[i];
+            free_ *= w;
+            free_ += 0.5f;
+            free_ = free_ < lo ? lo : free_; /* no clip: the bounds are -inf and inf */
+            free_ = free_ > hi ? hi : free_;
+            float odds = 1.0f - free_;
+            out[i] = free_ / odds;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    Py_RETURN_NONE;
+}
+
+/* cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero: acc[base[r] + offset[j]] +=
+ * (double)L[r, j] (times weight[r]), in row order as np.add.at adds them (and into low and high, a part of
+ * a log); the number of L's that are not 0. */
+static PyObject *cone_scatter(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t rows, m;
+    PyObject *o[4], *ow = Py_None, *olow = Py_None, *ohigh = Py_None;
+    if (!PyArg_ParseTuple(args, "nnOOOO|OOO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &ow, &olow, &ohigh)) return NULL;
+    if (rows < 0 || m < 0) {
+        PyErr_SetString(PyExc_ValueError, "bad counts");
+        return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    const float *L = get(&bs, o[0], rows * m, 4, 0, "L");
+    const int64_t *base = L ? get(&bs, o[1], rows, 8, 0, "base") : NULL;
+    const int64_t *offset = base ? get(&bs, o[2], m, 8, 0, "offset") : NULL;
+    Py_buffer *ab = &bs.b[bs.n];
+    double *acc = NULL, *low = NULL, *high = NULL;
+    const double *w = NULL;
+    if (offset && PyObject_GetBuffer(o[3], ab, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) == 0) bs.n++, acc = ab->buf;
+    if (!acc) goto fail;
+    Py_ssize_t size = ab->len / 8;
+    if (ow != Py_None && !(w = get(&bs, ow, rows, 8, 0, "weight"))) goto fail;
+    if (olow != Py_None) {
+        low = get(&bs, olow, size, 8, 1, "low");
+        high = low ? get(&bs, ohigh, size, 8, 1, "high") : NULL;
+        if (!high) goto fail;
+    }
+    /* every cell index inside acc */
+    int64_t omin = 0, omax = 0;
+    for (Py_ssize_t j = 0; j < m; j++) omin = offset[j] < omin ? offset[j] : omin, omax = offset[j] > omax ? offset[j] : omax;
+    for (Py_ssize_t r = 0; r < rows; r++)
+        if (m && (base[r] + omin < 0 || base[r] + omax >= size)) {
+            PyErr_SetString(PyExc_ValueError, "a cone's cell lies outside the grid's frame");
+            goto fail;
+        }
+    int64_t nonzero = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t r = 0; r < rows; r++) {
+        const float *Lr = L + r * m;
+        double *ar = acc + base[r], wr = w ? w[r] : 1.0;
+        for (Py_ssize_t j = 0; j < m; j++) {
+            double v = (double)Lr[j];
+            nonzero += Lr[j] != 0.0f;
+            if (w) v *= wr;
+            ar[offset[j]] += v;
+            if (low) low[base[r] + offset[j]] += v, high[base[r] + offset[j]] += v;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    return PyLong_FromLongLong(nonzero);
+fail:
+    release(&bs);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"walk", walk, METH_VARARGS, "walk(n, x0, y0, x1, y1, grid) -> (ray, cell, last) bytearrays"},
+    {"quadratic_odds", quadratic_odds, METH_VARARGS,
+     "quadratic_odds(rows, m, rho, theta, tanh, R, bo, a, inv_dr, inv_theta0, clip, lo, hi, out)"},
+    {"cone_scatter", cone_scatter, METH_VARARGS, "cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero"},
     {"ends", ends, METH_VARARGS, "ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw)"},
     {"scans", scans, METH_VARARGS,
      "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp) -> (hit, hit_starts, free, "

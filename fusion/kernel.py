@@ -23,7 +23,19 @@ try:
 except ImportError:  # no compiler at install: the numpy path
     _raykernel = None
 
-__all__ = ["name", "compiled", "available", "numpy_only", "Stamps", "walk", "ends", "scans", "bayes_scans", "sum_scans"]
+__all__ = [
+    "name",
+    "compiled",
+    "available",
+    "numpy_only",
+    "Stamps",
+    "walk",
+    "ends",
+    "scans",
+    "bayes_scans",
+    "sum_scans",
+    "quadratic_log_odds",
+]
 
 #: The environment variable that makes certgrid run its numpy path.
 ENV = "CERTGRID_NUMPY"
@@ -196,3 +208,40 @@ def sum_scans(
     n_hit, n_free = np.zeros(args[1], np.int64), np.zeros(args[1], np.int64)
     _raykernel.sums(*args, free_sum, _f64(free_value), hit_sums[0], _f64(hit_value), n_hit, n_free, *hit_sums[1:])
     return n_hit, n_free
+
+
+def _column(a, rows: int, dtype) -> np.ndarray:
+    """A scalar or an (rows, 1) column as a contiguous (rows,) array of ``dtype`` (values unchanged)."""
+    a = np.asarray(a, dtype)
+    return np.full(rows, a, dtype) if a.size == 1 and rows != 1 else np.ascontiguousarray(a.reshape(rows))
+
+
+def quadratic_log_odds(
+    acc: np.ndarray, blk, R, occupied, *, theta0, p_e, p_o, delta_r, rho_v, clip, weight=None, bounds=None
+) -> int:
+    """Bayes's update of ``acc`` by a block of cone readings with the quadratic lobe ([Ivanjko09] eq 7-10):
+    :func:`~certgrid.fusion.models.p_quadratic`, :func:`~certgrid.fusion.models.logit` and the
+    ``np.add.at`` of :meth:`Bayes.add_cone <certgrid.fusion.bayes.Bayes.add_cone>`, to the same floats.
+    numpy computes the ``tanh`` and the ``log`` (its own vector loops); C the rest, in two passes (the
+    model's float32 operations in their order, then the scatter in ``np.add.at``'s order).  Returns the
+    number of pairs with a nonzero log-odds.  ``bounds``: a part of a log's ``(low, high)``, which gain the
+    same values."""
+    F32 = np.float32
+    rho, theta = blk.rho, blk.theta
+    rows, m = rho.shape
+    th = rho * F32(2)  # models._twice_radial's tanh(2 (rho - rho_v)), as it computes it
+    th -= F32(2 * rho_v)
+    np.tanh(th, out=th)
+    bo = _column(F32((p_o - 0.5) / 2) * occupied, rows, F32)
+    R32 = _column(R, rows, F32)
+    odds = np.empty((rows, m), F32)
+    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
+    rho, theta = np.ascontiguousarray(rho), np.ascontiguousarray(theta)
+    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
+    _raykernel.quadratic_odds(rows, m, rho, theta, th, R32, bo, a, inv_dr, inv_t0, bool(clip), lo, hi, odds)
+    np.log(odds, out=odds)
+    w = None if weight is None else _column(weight, rows, np.float64)
+    base = np.ascontiguousarray(blk.base, dtype=np.int64)
+    offset = np.ascontiguousarray(blk.offset, dtype=np.int64)
+    extra = () if bounds is None else tuple(bounds)
+    return _raykernel.cone_scatter(rows, m, odds, base, offset, acc, w, *extra)

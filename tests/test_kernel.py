@@ -93,6 +93,37 @@ def test_decay_weights_both_ways(laser_log, method):
 
 
 @needs_compiled
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"decay": 0.05}, {"parts": 3}, {"sets": ("method.bayes.p_o=0.9999999",)}],
+    ids=["plain", "decay", "parts", "clipped"],
+)
+def test_sonar_bayes_quadratic_both_ways(options):
+    """Bayes's quadratic sonar lobe, compiled between numpy's tanh and log (kernel.quadratic_log_odds):
+    the numpy path's map, float for float (a part of a log with its clamp bounds; P clipped to
+    [1e-6, 1 - 1e-6] where p_o reaches past it)."""
+    out = []
+    for numpy_path in (True, False):
+        with kernel.numpy_only(numpy_path):
+            out.append(build_log(str(CORRIDOR), BuildOptions(method="bayes", **options)))
+    numpy_map, compiled = out
+    assert np.array_equal(numpy_map.occupancy, compiled.occupancy)
+    assert np.array_equal(numpy_map.layers["log_odds"], compiled.layers["log_odds"])
+    assert numpy_map.info["footprint_cells"] == compiled.info["footprint_cells"] > 0
+    assert numpy_map.info["cell_updates"] == compiled.info["cell_updates"]
+
+
+@needs_compiled
+def test_sonar_bayes_quadratic_runs_compiled(monkeypatch):
+    calls = []
+    quadratic = kernel.quadratic_log_odds
+    monkeypatch.setattr(kernel, "quadratic_log_odds", lambda *a, **k: calls.append(1) or quadratic(*a, **k))
+    with kernel.numpy_only(False):
+        build_log(str(CORRIDOR), BuildOptions(method="bayes"))
+    assert calls
+
+
+@needs_compiled
 @pytest.mark.parametrize("method", ("dempster", "fuzzy"))
 @pytest.mark.parametrize("zero", ("k_o", "k_e"))
 def test_a_mass_of_zero_both_ways(laser_log, method, zero):
