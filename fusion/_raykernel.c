@@ -715,6 +715,62 @@ static PyObject *quadratic_odds(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* quadratic_masses(rows, m, rho, theta, tanh, R, fo, s, inv_dr, inv_theta0, m_o, m_e): the evidence pair
+ * of [Ivanjko09] eq 17-20 (lobe alpha, eq 1) as certgrid.fusion.models.evidence computes it, every float32
+ * operation in its order (numpy's tanh of 2 rho - 2 rho_v given).  fo: k_o / 2 times occupied, one a row. */
+static PyObject *quadratic_masses(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t rows, m;
+    PyObject *o[7];
+    double s_, inv_dr_, inv_t0_;
+    if (!PyArg_ParseTuple(args, "nnOOOOOdddOO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &o[4], &s_, &inv_dr_, &inv_t0_,
+                          &o[5], &o[6]))
+        return NULL;
+    if (rows < 0 || m < 0) {
+        PyErr_SetString(PyExc_ValueError, "bad counts");
+        return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    Py_ssize_t n = rows * m;
+    const float *rho = get(&bs, o[0], n, 4, 0, "rho"), *theta = rho ? get(&bs, o[1], n, 4, 0, "theta") : NULL;
+    const float *th = theta ? get(&bs, o[2], n, 4, 0, "tanh") : NULL, *R = th ? get(&bs, o[3], rows, 4, 0, "R") : NULL;
+    const float *fo = R ? get(&bs, o[4], rows, 4, 0, "fo") : NULL;
+    float *mo = fo ? get(&bs, o[5], n, 4, 1, "m_o") : NULL, *me = mo ? get(&bs, o[6], n, 4, 1, "m_e") : NULL;
+    if (!me) {
+        release(&bs);
+        return NULL;
+    }
+    const float sq = (float)s_, nsq = -sq, inv_dr = (float)inv_dr_, inv_t0 = (float)inv_t0_;
+    const Py_ssize_t nrows = rows, ncols = m; /* not address-taken: the byte stores cannot alias them */
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t r = 0; r < nrows; r++) {
+        const float Rr = R[r], f = fo[r];
+        const Py_ssize_t o0 = r * ncols;
+        for (Py_ssize_t j = 0; j < ncols; j++) {
+            Py_ssize_t i = o0 + j;
+            float g = rho[i] - Rr;
+            g *= inv_dr;
+            float f_e = g * nsq;
+            f_e = f_e < 0.0f ? 0.0f : f_e; /* np.clip(f_e, 0, s) */
+            f_e = f_e > sq ? sq : f_e;
+            f_e = f_e * f_e;
+            float f_o = g * g;
+            f_o = clip01(1.0f - f_o);
+            f_o *= f;
+            float t = theta[i] * inv_t0;
+            t = t * t;
+            float w = clip01(1.0f - t);
+            w *= 1.0f - th[i];
+            f_o *= w;
+            f_e *= w;
+            mo[i] = f_o, me[i] = f_e;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    Py_RETURN_NONE;
+}
+
 /* cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero: acc[base[r] + offset[j]] +=
  * (double)L[r, j] (times weight[r]), in row order as np.add.at adds them (and into low and high, a part of
  * a log); the number of L's that are not 0. */
@@ -776,6 +832,8 @@ static PyMethodDef methods[] = {
     {"walk", walk, METH_VARARGS, "walk(n, x0, y0, x1, y1, grid) -> (ray, cell, last) bytearrays"},
     {"quadratic_odds", quadratic_odds, METH_VARARGS,
      "quadratic_odds(rows, m, rho, theta, tanh, R, bo, a, inv_dr, inv_theta0, clip, lo, hi, out)"},
+    {"quadratic_masses", quadratic_masses, METH_VARARGS,
+     "quadratic_masses(rows, m, rho, theta, tanh, R, fo, s, inv_dr, inv_theta0, m_o, m_e)"},
     {"cone_scatter", cone_scatter, METH_VARARGS, "cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero"},
     {"ends", ends, METH_VARARGS, "ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw)"},
     {"scans", scans, METH_VARARGS,

@@ -245,3 +245,20 @@ def quadratic_log_odds(
     offset = np.ascontiguousarray(blk.offset, dtype=np.int64)
     extra = () if bounds is None else tuple(bounds)
     return _raykernel.cone_scatter(rows, m, odds, base, offset, acc, w, *extra)
+
+
+def quadratic_masses(blk, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v) -> tuple[np.ndarray, np.ndarray]:
+    """``(m_o, m_e)`` of a block of cone readings with [Ivanjko09]'s lobe (eq 17-20, alpha of eq 1):
+    :func:`~certgrid.fusion.models.evidence` to the same floats (numpy computes the ``tanh``, C the
+    rest in one pass)."""
+    F32 = np.float32
+    rho, theta = np.ascontiguousarray(blk.rho), np.ascontiguousarray(blk.theta)
+    rows, m = rho.shape
+    th = rho * F32(2)  # models._twice_radial's tanh(2 (rho - rho_v)), as it computes it
+    th -= F32(2 * rho_v)
+    np.tanh(th, out=th)
+    fo = _column(F32(k_o / 2) * occupied, rows, F32)
+    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
+    m_o, m_e = np.empty((rows, m), F32), np.empty((rows, m), F32)
+    _raykernel.quadratic_masses(rows, m, rho, theta, th, _column(R, rows, F32), fo, s, inv_dr, inv_t0, m_o, m_e)
+    return m_o, m_e

@@ -114,13 +114,32 @@ def test_sonar_bayes_quadratic_both_ways(options):
 
 
 @needs_compiled
+@pytest.mark.parametrize("method", ("dempster", "fuzzy"))
+@pytest.mark.parametrize("options", [{}, {"decay": 0.05}, {"parts": 2}], ids=["plain", "decay", "parts"])
+def test_sonar_evidence_quadratic_both_ways(method, options):
+    """dempster's and fuzzy's [Ivanjko09] eq 17-20 masses computed in C (kernel.quadratic_masses): the
+    numpy path's maps, float for float."""
+    out = []
+    for numpy_path in (True, False):
+        with kernel.numpy_only(numpy_path):
+            out.append(build_log(str(CORRIDOR), BuildOptions(method=method, **options)))
+    numpy_map, compiled = out
+    assert np.array_equal(numpy_map.occupancy, compiled.occupancy)
+    for name in numpy_map.layers:
+        assert np.array_equal(numpy_map.layers[name], compiled.layers[name]), name
+    assert numpy_map.info["footprint_cells"] == compiled.info["footprint_cells"] > 0
+
+
+@needs_compiled
 def test_sonar_bayes_quadratic_runs_compiled(monkeypatch):
     calls = []
-    quadratic = kernel.quadratic_log_odds
-    monkeypatch.setattr(kernel, "quadratic_log_odds", lambda *a, **k: calls.append(1) or quadratic(*a, **k))
+    for name in ("quadratic_log_odds", "quadratic_masses"):
+        fn = getattr(kernel, name)
+        monkeypatch.setattr(kernel, name, lambda *a, fn=fn, name=name, **k: calls.append(name) or fn(*a, **k))
     with kernel.numpy_only(False):
-        build_log(str(CORRIDOR), BuildOptions(method="bayes"))
-    assert calls
+        for method in ("bayes", "dempster", "fuzzy"):
+            build_log(str(CORRIDOR), BuildOptions(method=method))
+    assert set(calls) == {"quadratic_log_odds", "quadratic_masses"}
 
 
 @needs_compiled
