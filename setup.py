@@ -9,12 +9,20 @@ import sys
 
 from setuptools import Extension, setup
 
-# -ffp-contract=off: no fused multiply-add, so the kernel rounds as numpy does (bit-identical maps)
-FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-contract=off"]
+# -ffp-contract=off: no fused multiply-add, so the kernel rounds as numpy does (bit-identical maps);
+# -fno-trapping-math: no floating-point trap is relied on, so loops with comparisons (clips) vectorise
+# (every operation still rounds as IEEE 754 says: the same floats)
+FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-contract=off", "-fno-trapping-math"]
 
 setup(
     ext_modules=[
-        Extension("certgrid.fusion._raykernel", ["fusion/_raykernel.c"], extra_compile_args=FLAGS, optional=True),
+        Extension(
+            "certgrid.fusion._raykernel",
+            ["fusion/_raykernel.c"],
+            extra_compile_args=FLAGS,
+            libraries=[] if sys.platform == "win32" else ["m"],  # cos, sin
+            optional=True,
+        ),
         Extension("certgrid.fusion._voxelkernel", ["fusion/_voxelkernel.c"], extra_compile_args=FLAGS, optional=True),
     ]
 )

@@ -23,7 +23,20 @@ try:
 except ImportError:  # no compiler at install: the numpy path
     _raykernel = None
 
-__all__ = ["name", "enabled", "compiled", "available", "numpy_only", "Stamps", "walk", "scans", "bayes_scans"]
+__all__ = [
+    "name",
+    "enabled",
+    "compiled",
+    "available",
+    "numpy_only",
+    "Stamps",
+    "walk",
+    "ends",
+    "scans",
+    "bayes_scans",
+    "sum_scans",
+    "quadratic_log_odds",
+]
 
 #: The environment variable that makes certgrid run its numpy path.
 ENV = "CERTGRID_NUMPY"
@@ -83,24 +96,45 @@ def walk(grid, x0, y0, x1, y1, frame=None) -> tuple[np.ndarray, np.ndarray, np.n
     return np.frombuffer(ray, np.int64), np.frombuffer(cell, np.int64), np.frombuffer(last, np.bool_)
 
 
-class Stamps:
-    """Scratch marks for the once-per-scan rule: one uint32 a frame cell (not map state).
+_same_trig: bool | None = None  # whether the C library's cos and sin are numpy's (checked once)
 
-    Each scan takes two fresh stamp values (its hit and free marks), so no pass clears the
-    array between scans; it is cleared once every two billion scans.
+
+def same_trig() -> bool:
+    """Whether the compiled kernel's cos and sin (the C library's) give numpy's float64 values: checked
+    once a process on 65,536 angles over [-7, 7] and a few far ones (numpy may have its own loops)."""
+    global _same_trig
+    if _same_trig is None:
+        yaw = np.r_[np.linspace(-7.0, 7.0, 65536), 1e3, -1e5, 1e-300, 0.0, np.pi / 2, np.pi]
+        zero, one = np.zeros_like(yaw), np.ones_like(yaw)
+        ex, ey = _ends(zero, zero, one, yaw)  # 0 + 1 cos(yaw): the cosine itself, to the last bit
+        _same_trig = bool(np.array_equal(ex, np.cos(yaw)) and np.array_equal(ey, np.sin(yaw)))
+    return _same_trig
+
+
+def _ends(x, y, r, yaw) -> tuple[np.ndarray, np.ndarray]:
+    x, y, r, yaw = (_f64(a) for a in (x, y, r, yaw))
+    ex, ey = np.empty_like(x), np.empty_like(x)
+    _raykernel.ends(len(x), x, y, r, yaw, ex, ey)
+    return ex, ey
+
+
+def ends(x, y, r, yaw) -> tuple[np.ndarray, np.ndarray]:
+    """Each beam's end point ``(x + r cos(yaw), y + r sin(yaw))``: compiled where the C library's
+    cos and sin are numpy's (:func:`same_trig`), else numpy's; the same floats either way."""
+    if compiled() and same_trig():
+        return _ends(x, y, r, yaw)
+    return x + r * np.cos(yaw), y + r * np.sin(yaw)
+
+
+class Stamps:
+    """Scratch marks for the once-per-scan rule: one byte a frame cell (not map state).
+
+    The kernel marks a scan's cells with the scan's own mark, kept in the byte after the frame's;
+    it clears the marks once every 255 scans, so no pass clears them between scans.
     """
 
     def __init__(self, size: int):
-        self.array = np.zeros(size, np.uint32)
-        self.next = 0
-
-    def take(self, scans: int) -> int:
-        """The first stamp of ``scans`` scans (the kernel uses 2 per scan from it)."""
-        if self.next + 2 * scans + 2 > 0xFFFFFFFF:
-            self.array[:] = 0
-            self.next = 0
-        first, self.next = self.next, self.next + 2 * scans
-        return first
+        self.array = np.zeros(size + 1, np.uint8)
 
 
 def _scan_args(frame, stamps: Stamps, x0, y0, x1, y1, occupied, starts) -> tuple:
@@ -108,8 +142,7 @@ def _scan_args(frame, stamps: Stamps, x0, y0, x1, y1, occupied, starts) -> tuple
     n_scans = len(starts) - 1
     x0, y0, x1, y1 = (_f64(a) for a in (x0, y0, x1, y1))
     occ = np.ascontiguousarray(occupied, dtype=np.uint8)
-    first = stamps.take(n_scans)
-    return (len(x0), n_scans, x0, y0, x1, y1, occ, starts, _grid(frame.grid, frame), stamps.array, first)
+    return (len(x0), n_scans, x0, y0, x1, y1, occ, starts, _grid(frame.grid, frame), stamps.array)
 
 
 def scans(frame, stamps: Stamps, x0, y0, x1, y1, occupied, starts) -> tuple[np.ndarray, ...]:
@@ -150,3 +183,86 @@ def bayes_scans(
     values = tuple(_f64(v) for v in (hit_value, miss_value, lo, hi))
     extra = () if bounds is None else tuple(bounds)
     return _raykernel.bayes(*_scan_args(frame, stamps, x0, y0, x1, y1, occupied, starts), acc, *values, *extra)
+
+
+def sum_scans(
+    frame,
+    stamps: Stamps,
+    free_sum: np.ndarray,
+    hit_sums: tuple,
+    x0,
+    y0,
+    x1,
+    y1,
+    occupied,
+    starts,
+    free_value,
+    hit_value,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each scan's terms added to sums (float64, in place; dempster's and fuzzy's log sums): its free
+    cells ``free_value`` into ``free_sum``, its hit cells ``hit_value`` into each of ``hit_sums`` (one
+    or two), scan by scan (the values arrays, one a scan; a value of 0 adds nothing), the cells as
+    :func:`scans` gives them.  Returns each scan's numbers of hit and of free cells."""
+    arrays = (free_sum, *hit_sums)
+    if not 1 <= len(hit_sums) <= 2 or any(
+        a.dtype != np.float64 or not a.flags.c_contiguous or a.size != frame.size for a in arrays
+    ):
+        raise ValueError("the sums must be one or two hit sums and the frame's contiguous float64 arrays")
+    args = _scan_args(frame, stamps, x0, y0, x1, y1, occupied, starts)
+    n_hit, n_free = np.zeros(args[1], np.int64), np.zeros(args[1], np.int64)
+    _raykernel.sums(*args, free_sum, _f64(free_value), hit_sums[0], _f64(hit_value), n_hit, n_free, *hit_sums[1:])
+    return n_hit, n_free
+
+
+def _column(a, rows: int, dtype) -> np.ndarray:
+    """A scalar or an (rows, 1) column as a contiguous (rows,) array of ``dtype`` (values unchanged)."""
+    a = np.asarray(a, dtype)
+    return np.full(rows, a, dtype) if a.size == 1 and rows != 1 else np.ascontiguousarray(a.reshape(rows))
+
+
+def quadratic_log_odds(
+    acc: np.ndarray, blk, R, occupied, *, theta0, p_e, p_o, delta_r, rho_v, clip, weight=None, bounds=None
+) -> int:
+    """Bayes's update of ``acc`` by a block of cone readings with the quadratic lobe ([Ivanjko09] eq 7-10):
+    :func:`~certgrid.fusion.models.p_quadratic`, :func:`~certgrid.fusion.models.logit` and the
+    ``np.add.at`` of :meth:`Bayes.add_cone <certgrid.fusion.bayes.Bayes.add_cone>`, to the same floats.
+    numpy computes the ``tanh`` and the ``log`` (its own vector loops); C the rest, in two passes (the
+    model's float32 operations in their order, then the scatter in ``np.add.at``'s order).  Returns the
+    number of pairs with a nonzero log-odds.  ``bounds``: a part of a log's ``(low, high)``, which gain the
+    same values."""
+    F32 = np.float32
+    rho, theta = blk.rho, blk.theta
+    rows, m = rho.shape
+    th = rho * F32(2)  # models._twice_radial's tanh(2 (rho - rho_v)), as it computes it
+    th -= F32(2 * rho_v)
+    np.tanh(th, out=th)
+    bo = _column(F32((p_o - 0.5) / 2) * occupied, rows, F32)
+    R32 = _column(R, rows, F32)
+    odds = np.empty((rows, m), F32)
+    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
+    rho, theta = np.ascontiguousarray(rho), np.ascontiguousarray(theta)
+    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
+    _raykernel.quadratic_odds(rows, m, rho, theta, th, R32, bo, a, inv_dr, inv_t0, bool(clip), lo, hi, odds)
+    np.log(odds, out=odds)
+    w = None if weight is None else _column(weight, rows, np.float64)
+    base = np.ascontiguousarray(blk.base, dtype=np.int64)
+    offset = np.ascontiguousarray(blk.offset, dtype=np.int64)
+    extra = () if bounds is None else tuple(bounds)
+    return _raykernel.cone_scatter(rows, m, odds, base, offset, acc, w, *extra)
+
+
+def quadratic_masses(blk, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v) -> tuple[np.ndarray, np.ndarray]:
+    """``(m_o, m_e)`` of a block of cone readings with [Ivanjko09]'s lobe (eq 17-20, alpha of eq 1):
+    :func:`~certgrid.fusion.models.evidence` to the same floats (numpy computes the ``tanh``, C the
+    rest in one pass)."""
+    F32 = np.float32
+    rho, theta = np.ascontiguousarray(blk.rho), np.ascontiguousarray(blk.theta)
+    rows, m = rho.shape
+    th = rho * F32(2)  # models._twice_radial's tanh(2 (rho - rho_v)), as it computes it
+    th -= F32(2 * rho_v)
+    np.tanh(th, out=th)
+    fo = _column(F32(k_o / 2) * occupied, rows, F32)
+    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
+    m_o, m_e = np.empty((rows, m), F32), np.empty((rows, m), F32)
+    _raykernel.quadratic_masses(rows, m, rho, theta, th, _column(R, rows, F32), fo, s, inv_dr, inv_t0, m_o, m_e)
+    return m_o, m_e
