@@ -22,7 +22,7 @@ from certgrid import writers
 from certgrid.fusion import METHODS, PRESETS
 from certgrid.fusion.build import report_summary
 from certgrid.fusion.jobs import Job, Outcome, run_jobs
-from certgrid.fusion.options import ENGINES, FRAMES, FUSION_ORDERS, MAX_PARTS, BuildOptions
+from certgrid.fusion.options import ENGINES, FRAMES, FUSION_ORDERS, MAX_PARTS, BuildOptions, check_3d
 from certgrid.fusion.parts import keep_freed_memory
 from certgrid.readers.base import SENSOR_KINDS, InputError, certgrid_version  # noqa: F401 - tests import it here
 from certgrid.writers.report import SCHEMA
@@ -228,6 +228,7 @@ def build(
     three_d = settings.pop("three_d")
     try:
         options = BuildOptions(method=methods[0], **settings)
+        check_3d(options, methods) if three_d else None
     except InputError as err:  # a value no build can use (--scheduler without --engine dask, ...)
         raise click.UsageError(flag_words(f"{err.where} {err.problem}", [err.param, *err.params])) from None
     if logs.count("-") > 1:

@@ -11,46 +11,19 @@ import os
 import time
 from collections.abc import Iterator
 
-from certgrid.readers.base import InputError, ParamName, certgrid_version, file_digest
+from certgrid.readers.base import certgrid_version, file_digest
 
 from . import METHODS
 from .build import peak_rss_bytes
-from .options import BuildOptions
+from .options import BuildOptions, check_3d
 from .pipeline import NoReadings, method_params, why_no_map
 from .pipeline3d import RayCounts, placed_rays, readings_report
 from .prepare import prepare_build
 from .suspect import SuspectMap, track_warnings
 from .types import Rays3D, VoxelMap
-from .voxels import METHODS_3D, integrate_rays
+from .voxels import integrate_rays
 
-__all__ = ["build_log_3d", "UNSUPPORTED"]
-
-#: Build options a 3-D grid does not take, with the value that means "not asked for".
-UNSUPPORTED = {
-    "bounds": None,
-    "decay": None,
-    "snapshot_every": None,
-    "parts": 1,
-    "engine": "local",
-    "frame": "world",
-    "fusion": "reading",
-    "footprint_radius": None,
-}
-
-
-def check_options(options: BuildOptions) -> None:
-    """Refuse, before any work, a calculus whose updates do not commute with the voxel update
-    (borenstein, moravec, muriel, tbf) and options a 3-D grid does not take."""
-    if options.method not in METHODS_3D:
-        raise InputError(
-            ParamName("method"),
-            f"a 3-D grid is built with {', '.join(METHODS_3D)}; {options.method} updates a cell from the map "
-            "built so far or by its own rule, not by OctoMap's per-scan update of a voxel",
-            params=("method",),
-        )
-    for name, unset in UNSUPPORTED.items():
-        if getattr(options, name) != unset:
-            raise InputError(ParamName(name), "is for 2-D maps, not 3-D grids", params=(name,))
+__all__ = ["build_log_3d"]
 
 
 def _timed(rays: Iterator[Rays3D], clock: list[float]) -> Iterator[Rays3D]:
@@ -92,8 +65,8 @@ def build_log_3d(log_path: str, options: BuildOptions = BuildOptions()) -> Voxel
         ``max_cells``.  With ``strict``, a map with warnings (:class:`SuspectMap`).
     """
     t_start = time.perf_counter()
-    check_options(options)
-    prepared = prepare_build(log_path, options)
+    check_3d(options)
+    prepared = prepare_build(log_path, options, planar=False)
     log, cfg = prepared.log, prepared.config
     where = prepared.config_path or "config"
     params = method_params(METHODS[options.method], prepared.sensors, prepared.given, where)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from certgrid.readers import ReadOptions
@@ -23,7 +23,18 @@ from . import METHODS, PRESETS
 from .pipeline import MAX_CELLS
 from .robotframe import FRAMES
 
-__all__ = ["BuildOptions", "FUSION_ORDERS", "ENGINES", "FRAMES", "FRAME_FIELDS", "MAX_PARTS", "MAX_SNAPSHOTS"]
+__all__ = [
+    "BuildOptions",
+    "FUSION_ORDERS",
+    "ENGINES",
+    "FRAMES",
+    "FRAME_FIELDS",
+    "MAX_PARTS",
+    "MAX_SNAPSHOTS",
+    "VOXEL_METHODS",
+    "NOT_3D",
+    "check_3d",
+]
 
 FUSION_ORDERS = ("reading", "sensor")
 ENGINES = ("local", "dask")
@@ -264,3 +275,35 @@ def _frame_problem(o: BuildOptions) -> tuple[str, str, tuple[str, ...]] | None:
             why = "builds one map of bands it blurs: not with decay, snapshot_every, parts or fusion='sensor'"
             return "frame='robot'", why, ("frame", "decay", "snapshot_every", "parts", "fusion")
     return None
+
+
+#: The calculi a 3-D grid is built with: those whose per-scan voxel update is a sum (bayes, dempster, fuzzy).
+VOXEL_METHODS = ("bayes", "dempster", "fuzzy")
+
+#: Build options a 3-D grid does not take, with the value that means "not asked for".
+NOT_3D = {
+    "bounds": None,
+    "decay": None,
+    "snapshot_every": None,
+    "parts": 1,
+    "engine": "local",
+    "frame": "world",
+    "fusion": "reading",
+    "footprint_radius": None,
+}
+
+
+def check_3d(o: BuildOptions, methods: Sequence[str] = ()) -> None:
+    """Refuse, before any work, a calculus (``o.method`` and ``methods``) whose updates do not commute
+    with the voxel update (borenstein, moravec, muriel, tbf) and options a 3-D grid does not take."""
+    for method in (o.method, *methods):
+        if method not in VOXEL_METHODS:
+            raise InputError(
+                ParamName("method"),
+                f"{method} cannot build a 3-D grid: its update is not a per-scan sum "
+                f"(use {', '.join(VOXEL_METHODS[:-1])} or {VOXEL_METHODS[-1]})",
+                params=("method",),
+            )
+    for name, unset in NOT_3D.items():
+        if getattr(o, name) != unset:
+            raise InputError(ParamName(name), "is for 2-D maps, not 3-D grids", params=(name,))

@@ -190,6 +190,7 @@ def resolve_sensors(
     config_name: str | None = None,
     shared: bool = False,
     band: tuple[float | None, float | None] = (None, None),
+    planar: bool = True,
 ) -> list[Sensor]:
     """The log's sensors completed from the config, which wins where it says something.
 
@@ -200,7 +201,9 @@ def resolve_sensors(
     config locates is an :class:`InputError` naming it, and so is a table of
     the user's config that matches no sensor of the log, unless the config is
     ``shared`` across logs (then :func:`table_warnings` says so); without
-    ``require`` (for ``certgrid info``) such sensors are returned incomplete.
+    ``require`` (for ``certgrid info``) such sensors are returned incomplete.  ``planar``: the
+    readings go into the map plane, so a scan plane too steep to project is refused (a 3-D grid
+    takes any mount).
     """
     out, unplaced = [], []
     for s in found:
@@ -223,7 +226,7 @@ def resolve_sensors(
             fill["half_angle"] = 0.0
         merged = merged.merged({k: v for k, v in fill.items() if getattr(merged, k) is None}, "default")
         if require:
-            if why := steep_mount(merged):
+            if planar and (why := steep_mount(merged)):
                 raise InputError(where, why)
             if merged.covariance == "stereo" and kind is not None and kind != "points":
                 raise InputError(

@@ -115,10 +115,17 @@ def load_build_config(log_path: str, options: BuildOptions) -> tuple[Config, str
 
 
 def prepare_log(
-    log: Log, log_path: str, options: BuildOptions, cfg: Config, cfg_path: str | None, given: dict | None = None
+    log: Log,
+    log_path: str,
+    options: BuildOptions,
+    cfg: Config,
+    cfg_path: str | None,
+    given: dict | None = None,
+    planar: bool = True,
 ) -> PreparedBuild:
     """An opened ``log`` made ready with the config ``cfg`` (read from ``cfg_path``; ``given``:
-    its values for the calculus, :func:`method_parameters`, worked out here if not given)."""
+    its values for the calculus, :func:`method_parameters`, worked out here if not given;
+    ``planar``: for a map in the plane, see :func:`~certgrid.fusion.pipeline.resolve_sensors`)."""
     if given is None:
         given = method_parameters(options.method, cfg, METHODS[options.method], options.preset)
     check_snapshots(log, options)
@@ -130,6 +137,7 @@ def prepare_log(
         config_name=cfg_path,
         shared=cfg.shared,
         band=(options.z_min, options.z_max),
+        planar=planar,
     )
     if cfg.shared and (unmatched := table_warnings(log.sensors, cfg.sensors)):
         # the log's warnings reach the report's (and strict's) with the other warnings
@@ -137,8 +145,9 @@ def prepare_log(
     return PreparedBuild(log_path, options, log, cfg, cfg_path, sensors, given)
 
 
-def prepare_build(log_path: str, options: BuildOptions = BuildOptions()) -> PreparedBuild:
-    """Read the config, open the log and resolve its sensors: every check before map work.
+def prepare_build(log_path: str, options: BuildOptions = BuildOptions(), planar: bool = True) -> PreparedBuild:
+    """Read the config, open the log and resolve its sensors: every check before map work
+    (``planar``: for a map in the plane; False for a 3-D grid).
 
     Bad input (an unreadable log or config, a sensor nothing places, too many snapshots) is an
     :class:`~certgrid.readers.base.InputError`.
@@ -148,7 +157,8 @@ def prepare_build(log_path: str, options: BuildOptions = BuildOptions()) -> Prep
     given = method_parameters(options.method, cfg, calculus, options.preset)  # before the log is opened
     if options.in_parts and calculus.combining is None and not hasattr(calculus, "compose"):
         raise InputError(log_path, f"{calculus.name} maps cannot be built in parts: {calculus.no_combining}")
-    return prepare_log(open_inputs(log_path, options.with_config(cfg)), log_path, options, cfg, cfg_path, given)
+    log = open_inputs(log_path, options.with_config(cfg))
+    return prepare_log(log, log_path, options, cfg, cfg_path, given, planar)
 
 
 def robot_footprint(options: BuildOptions, cfg: Config) -> Footprint | None:

@@ -11,6 +11,7 @@ import pytest
 from conftest import STEREO
 
 from certgrid.fusion import kernel
+from certgrid.fusion.build import build_log
 from certgrid.fusion.build3d import build_log_3d
 from certgrid.fusion.options import BuildOptions
 from certgrid.readers.base import InputError
@@ -74,8 +75,23 @@ def test_build_3d_command_writes_the_voxel_files(tmp_path):
 
 
 def test_build_3d_command_errors_are_one_line(tmp_path):
-    run = certgrid("build", str(STEREO), "--3d", "-m", "tbf", "-o", str(tmp_path) + "/")
-    assert run.returncode == 1 and run.stderr.count("\n") == 1 and "--method" in run.stderr
+    run = certgrid("build", str(STEREO), "--3d", "-m", "bayes,tbf", "-o", str(tmp_path) + "/")
+    assert run.returncode == 2 and "--method tbf cannot build a 3-D grid" in run.stderr  # a usage error
+    run = certgrid("build", str(STEREO), "--3d", "--fusion", "sensor", "-o", str(tmp_path) + "/")
+    assert run.returncode == 2 and "--fusion is for 2-D maps" in run.stderr
     run = certgrid("build", str(STEREO), "--3d", "--max-cells", "1000", "-o", str(tmp_path) + "/")
     assert run.returncode == 1 and run.stderr.count("\n") == 1 and "--max-cells" in run.stderr
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_a_scanner_too_steep_for_the_plane_builds_a_3d_grid(laser_log, tmp_path):
+    # the corridor's laser turned to scan a vertical plane (roll 90 deg): no map plane can take its
+    # rays, but a voxel grid can, and its rays then rise and fall around the sensor's height
+    config = tmp_path / "vertical.toml"
+    config.write_text((laser_log.parent / "laser.toml").read_text() + "z = 0.5\nroll_deg = 90.0\n")
+    options = BuildOptions(config_path=str(config), resolution=0.1)
+    with pytest.raises(InputError, match="cannot be projected into the map plane"):
+        build_log(str(laser_log), options)
+    vmap = build_log_3d(str(laser_log), options)
+    z = (vmap.index[:, 2] + 0.5) * vmap.resolution
+    assert z.min() < -1.0 and z.max() > 2.0  # beams 6 m long up to 45 deg from level and beyond
