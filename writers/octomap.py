@@ -32,17 +32,32 @@ DEPTH, KEY_OFFSET = 16, 32768
 #: A child's two bits: free leaf, occupied leaf, inner node.
 FREE, OCCUPIED, INNER = 1, 2, 3
 ALL_FREE, ALL_OCCUPIED = 0x5555, 0xAAAA  # eight children, all free or all occupied leaves
+#: How many children a node's 16 child bits name (two bits a child, nonzero: a child).
+_CHILDREN = np.array([sum((p >> (2 * c)) & 3 != 0 for c in range(8)) for p in range(1 << 16)], np.uint8)
 
 
-def morton(keys: np.ndarray) -> np.ndarray:
-    """uint64 codes of (m, 3) keys: level ``l``'s child digit ``x + 2 y + 4 z`` (the keys' bit
-    ``16 - l``) in bits ``3 (16 - l)`` to ``3 (16 - l) + 2``, so that ``code >> 3`` is the parent."""
-    keys = keys.astype(np.uint64)
-    code = np.zeros(len(keys), np.uint64)
-    for b in range(DEPTH):
-        for axis in range(3):
-            bit = (keys[:, axis] >> np.uint64(b)) & np.uint64(1)
-            code |= bit << np.uint64(3 * b + axis)
+#: Magic masks spreading a 16-bit key's bits three apart (bit b to bit 3 b): five shift-and-mask steps.
+_SPREAD = (
+    (32, 0x1F00000000FFFF),
+    (16, 0x1F0000FF0000FF),
+    (8, 0x100F00F00F00F00F),
+    (4, 0x10C30C30C30C30C3),
+    (2, 0x1249249249249249),
+)
+
+
+def morton(index: np.ndarray) -> np.ndarray:
+    """uint64 codes of (m, 3) voxel indices (keys ``index + KEY_OFFSET``): level ``l``'s child digit
+    ``x + 2 y + 4 z`` (the keys' bit ``16 - l``) in bits ``3 (16 - l)`` to ``3 (16 - l) + 2``, so
+    that ``code >> 3`` is the parent.  One axis at a time: two uint64 arrays, not (m, 3) of them."""
+    code = np.zeros(len(index), np.uint64)
+    for axis in range(3):
+        x = (index[:, axis].astype(np.int64) + KEY_OFFSET).astype(np.uint64)
+        for shift, mask in _SPREAD:
+            x |= x << np.uint64(shift)
+            x &= np.uint64(mask)
+        x <<= np.uint64(axis)
+        code |= x
     return code
 
 
@@ -53,47 +68,50 @@ def inner_nodes(codes: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.nd
     levels, nodes, patterns = [], [], []
     for level in range(DEPTH, 0, -1):
         parent = codes >> np.uint64(3)
-        child = (codes & np.uint64(7)).astype(np.int64)
+        child = (codes & np.uint64(7)).astype(np.int32)
         first = np.flatnonzero(np.r_[True, parent[1:] != parent[:-1]])
-        bits = state.astype(np.int64) << (2 * child)
-        pattern = np.add.reduceat(bits, first) if len(first) else np.zeros(0, np.int64)
+        bits = state.astype(np.int32) << (2 * child)  # 16 bits a node: int32 holds them
+        del child
+        pattern = np.add.reduceat(bits, first) if len(first) else np.zeros(0, np.int32)
+        del bits
         parent = parent[first]
         up = np.full(len(parent), INNER, np.int64)
         if level > 1:  # the root is never pruned: a tree has one
             up[pattern == ALL_FREE] = FREE
             up[pattern == ALL_OCCUPIED] = OCCUPIED
         inner = up == INNER
-        levels.append(np.full(int(inner.sum()), level - 1, np.int64))
+        levels.append(np.full(int(inner.sum()), level - 1, np.int8))
         nodes.append(parent[inner])
-        patterns.append(pattern[inner])
+        patterns.append(pattern[inner].astype(np.uint16))
         codes, state = parent, up
     return np.concatenate(levels), np.concatenate(nodes), np.concatenate(patterns)
 
 
 def bt_bytes(vmap: VoxelMap, occupied: float = 0.5, where: str = "3-D map") -> bytes:
     """The ``.bt`` file of ``vmap`` (see the module docstring)."""
-    keys = vmap.index.astype(np.int64) + KEY_OFFSET
-    if len(keys) and (keys.min() < 0 or keys.max() >= 2 * KEY_OFFSET):
+    index = vmap.index
+    if len(index) and (int(index.min()) < -KEY_OFFSET or int(index.max()) >= KEY_OFFSET):
         raise InputError(
             where, f"reaches beyond OctoMap's {KEY_OFFSET:,} voxels either side of the origin (a coarser resolution)"
         )
     data = b""
     size = 0
-    if len(keys):
-        codes = morton(keys)
+    if len(index):
+        codes = morton(index)
         order = np.argsort(codes, kind="stable")
-        state = np.where(vmap.occupancy[order] >= occupied, OCCUPIED, FREE)
-        level, code, pattern = inner_nodes(codes[order], state)
-        # depth first, children in order: by the code padded to the leaves' level, a node before its own
-        padded = code << (np.uint64(3) * (DEPTH - level).astype(np.uint64))
-        first = np.lexsort((level, padded))
-        pattern = pattern[first]
-        two = np.empty((len(pattern), 2), np.uint8)
-        two[:, 0] = pattern & 0xFF
-        two[:, 1] = pattern >> 8
-        data = two.tobytes()
-        bits = pattern[:, None] >> (2 * np.arange(8))[None, :] & 3
-        size = 1 + int((bits != 0).sum())  # the root and every child of an inner node
+        state = np.where(vmap.occupancy[order] >= occupied, np.uint8(OCCUPIED), np.uint8(FREE))
+        codes = codes[order]
+        del order
+        level, code, pattern = inner_nodes(codes, state)
+        # depth first, children in order: by the code padded to the leaves' level (48 bits), then the
+        # level (4 bits), so a node comes before its own children: one uint64 key
+        code <<= np.uint64(3) * (DEPTH - level).astype(np.uint64)
+        code <<= np.uint64(4)
+        code |= level.astype(np.uint64)
+        pattern = pattern[np.argsort(code)]
+        del code, level
+        data = pattern.astype("<u2").tobytes()  # the first byte children 0-3, the second 4-7
+        size = 1 + int(_CHILDREN[pattern].sum(dtype=np.int64))  # the root and every child of an inner node
     head = (
         f"{HEADER}\n# (feel free to add / change comments, but leave the first line as it is!)\n#\n"
         f"id OcTree\nsize {size}\nres {float(vmap.resolution)!r}\ndata\n"
