@@ -159,9 +159,9 @@ def _cell(cells, cols, column):
 
 
 #: The first pass keeps the readings' columns (time, sensor, range, bearing, sigma: 36 bytes a
-#: reading) while they take at most this many bytes (1.8 million readings); a longer log is read
-#: again to stream them.
-KEEP_BYTES = 64 << 20
+#: reading) while they take at most this many bytes (233,000 readings); a longer log is read
+#: again to stream them, so a long log's peak memory is its chunks', not its length's.
+KEEP_BYTES = 8 << 20
 READING_BYTES = 36
 
 
