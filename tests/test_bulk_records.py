@@ -199,10 +199,10 @@ def test_logs_read_in_blocks_equal_logs_read_message_by_message(tmp_path, monkey
     fast = open_log(path, options)
     real = McapSource.blocks
 
-    def one_by_one(self, topics):
+    def one_by_one(self, topics, near=None):
         return (
             [Block(b.topic, Packed.of([b.packed.raw(i)]), b.log_ns[i : i + 1])]
-            for g in real(self, topics)
+            for g in real(self, topics, near)
             for b in g
             for i in range(len(b))
         )
