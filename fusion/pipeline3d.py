@@ -8,7 +8,9 @@ own, linear in x, y and shortest arc in yaw, never extrapolated); the sensor's m
 is ``(r cos b, r sin b, z)`` in the sensor frame (:class:`~certgrid.readers.base.Readings`), so a
 planar scanner on a tilted mount gives 3-D rays and a cloud's points keep their height.  The
 pose and range checks and their counters are the 2-D pipeline's (:func:`fusion.pipeline._checked`),
-with the range taken as the point's 3-D distance ``hypot(r, z)``.
+with the range taken as the point's 3-D distance ``hypot(r, z)``.  A sensor on a moving mount
+(``Log.moving_mounts``: a nodding laser) is placed by its mount at each reading's measured time
+(:func:`_moved`); readings outside its mount track's span are dropped, never extrapolated.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from certgrid.readers.base import CONE_KINDS, Log, Sensor, rotation_rpy
+from certgrid.readers.mounttrack import MOUNT_SPAN
 
 from .pipeline import _checked, _Counts
 from .types import Rays3D
@@ -115,6 +118,8 @@ def placed_rays(
     counts = RayCounts() if counts is None else counts
     t_m, r_m = mounts(sensors)
     cone = np.array([s.kind in CONE_KINDS for s in sensors], bool)
+    moving = getattr(log, "moving_mounts", {}) or {}
+    tracks = {i: moving[s.name] for i, s in enumerate(sensors) if s.name in moving}
     next_scan = 0
     for chunk in log.chunks():
         if not len(chunk):
@@ -135,20 +140,42 @@ def placed_rays(
         idx = np.flatnonzero(keep & ~cone[chunk.sensor])
         if not len(idx):
             continue
-        counts.used += len(idx)
         k = chunk.sensor[idx]
+        tk, rk = t_m[k], r_m[k]
+        if tracks:
+            idx, k, tk, rk = _moved(tracks, chunk.measured[idx], idx, k, tk, rk, counts)
+            if not len(idx):
+                continue
+        counts.used += len(idx)
         q = sensor_points(chunk.range[idx], chunk.bearing[idx].astype(np.float64), z[idx], rmax[idx], beyond[idx])
-        local_end = t_m[k] + np.einsum("nij,nj->ni", r_m[k], q)
+        local_end = tk + np.einsum("nij,nj->ni", rk, q)
         c, s = np.cos(ryaw[idx]), np.sin(ryaw[idx])
         base = np.stack([rx[idx], ry[idx], np.zeros(len(idx))], axis=1)
         yield Rays3D(
             chunk.time[idx],
             k,
             scan[idx],
-            base + _turned(c, s, t_m[k]),
+            base + _turned(c, s, tk),
             base + _turned(c, s, local_end),
             ~beyond[idx],
         )
+
+
+def _moved(tracks: dict, measured: np.ndarray, idx, k, tk, rk, counts: RayCounts):
+    """The readings ``idx`` (sensors ``k``, mounts ``tk``, ``rk``) with each moving-mount
+    sensor's mount at its measured time (:meth:`~certgrid.readers.mounttrack.MountTrack.at`:
+    linear in translation, slerp in rotation); those outside its track's span dropped, counted
+    under :data:`~certgrid.readers.mounttrack.MOUNT_SPAN`."""
+    tk, rk = tk.copy(), rk.copy()
+    keep = np.ones(len(idx), bool)
+    for i, track in tracks.items():
+        mine = np.flatnonzero(k == i)
+        if not len(mine):
+            continue
+        tk[mine], rk[mine], inside = track.at(measured[mine])
+        keep[mine[~inside]] = False
+    counts.drop(MOUNT_SPAN, int((~keep).sum()))
+    return idx[keep], k[keep], tk[keep], rk[keep]
 
 
 def _turned(c: np.ndarray, s: np.ndarray, p: np.ndarray) -> np.ndarray:

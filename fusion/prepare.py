@@ -139,10 +139,27 @@ def prepare_log(
         band=(options.z_min, options.z_max),
         planar=planar,
     )
+    if planar:
+        refuse_moving(log, sensors)
     if cfg.shared and (unmatched := table_warnings(log.sensors, cfg.sensors)):
         # the log's warnings reach the report's (and strict's) with the other warnings
         log = dataclasses.replace(log, warnings=[*log.warnings, *unmatched])
     return PreparedBuild(log_path, options, log, cfg, cfg_path, sensors, given)
+
+
+def refuse_moving(log: Log, sensors: list[Sensor]) -> None:
+    """Refuse a map in the plane of a sensor on a moving mount (``Log.moving_mounts``): a 2-D
+    map takes one mount a sensor; its 3-D grid places each reading by the mount at its time."""
+    moving = getattr(log, "moving_mounts", {}) or {}
+    for s in sensors:
+        if s.name in moving:
+            links = ", ".join(moving[s.name].moving)
+            raise InputError(
+                log.path,
+                f"sensor '{s.name}' is on a moving mount (tf {links} changes over the log): a 2-D map "
+                f"takes fixed mounts; build a 3-D grid of it, or leave its topic {s.topic} out with topics",
+                params=("topics",),
+            )
 
 
 def prepare_build(log_path: str, options: BuildOptions = BuildOptions(), planar: bool = True) -> PreparedBuild:

@@ -474,6 +474,9 @@ class Log:
     #: ``start``/``end`` only), reusing what opening it read (its first pass); None where a reader
     #: has no such shortcut (open it again).
     reopen: Callable[[object], Log] | None = None
+    #: Moving mounts (:class:`~certgrid.readers.mounttrack.MountTrack`) by sensor name: a sensor
+    #: whose tf chain below the base frame changes over the log (a nodding laser).
+    moving_mounts: dict = field(default_factory=dict)
 
 
 #: Bounds on what a log may say, past which a number is corruption, not a measurement: float64

@@ -55,7 +55,7 @@ from .rosdecode import Decoded, decode_readings
 from .rosdepth import DEPTH_STRIDES, DepthCamera, info_topic_for, read_intrinsics
 from .rosposes import choose_pose, pose_candidates
 from .rosscan import FirstPass, add_counts
-from .rossensors import make_sensors
+from .rossensors import make_sensors, mount_bases, moving_mounts
 from .rossource import Source, Topic, batches, topic_where
 from .rostf import constant_links, frame_name
 from .rostypes import (
@@ -235,7 +235,11 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
     pose_name = choose_pose(source.path, candidates, why_not, options.pose_source)
     chosen_pose = candidates.get(pose_name)
     track, pose_desc, pose_frame = chosen_pose[:3] if chosen_pose else (_empty_track(), None, None)
-    sensors, index = make_sensors(scan.params, scan.static, pose_frame or base, scan.still_links())
+    still = scan.still_links()
+    sensors, index = make_sensors(scan.params, scan.static, pose_frame or base, still)
+    unplaced = {s.frame_id for s in sensors if s.x is None and s.frame_id}
+    turning = scan.moving_links(unplaced, mount_bases(pose_frame or base)) if unplaced else {}
+    sensors, moving = moving_mounts(sensors, scan.static, still, turning, pose_frame or base)
 
     times, counts = scan.reading_times()
     whole = track
@@ -351,6 +355,7 @@ def build_log(source: Source, options, *, fmt: str) -> Log:
             pose_source=pose_desc,
             frame=(chosen_pose.fixed or None) if chosen_pose else None,
             reopen=windowed,
+            moving_mounts=moving,
         )
 
     return windowed(options)

@@ -20,12 +20,14 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from .base import MAX_COORD, InputError, PoseTrack, coord_problem
+from .mounttrack import MountTrack, quat_yaw
 from .rosbulk import header_stamps
 from .rosdecode import decode_readings, deserialize_all, unexpected_content
 from .rospacked import Packed
 from .rosposes import pose_of, pose_variance
 from .rossource import Block, Source, Topic, batches, topic_where
-from .rostf import constant_links, frame_name, yaw_from_quaternion
+from .rostf import STILL, constant_links, frame_name, yaw_from_quaternion
+from .rostf import _still as _still_track
 from .rostypes import ODOMETRY, RANGE, ns_to_seconds, stamp_seconds
 
 __all__ = ["Series", "FirstPass", "add_counts"]
@@ -116,6 +118,9 @@ class FirstPass:
         self.dynamic: dict[str, dict[tuple[str, str], Series]] = {}
         self.static: dict[str, tuple] = {}
         self.solid: dict[tuple[str, str], tuple] = {}  # /tf link -> its first (z, qx, qy, qz, qw)
+        #: /tf link -> its (z, qx, qy, qz, qw) columns, in its Series' order: kept only for links
+        #: that tilt or rise over the log (a nodding laser's), from the first such message on.
+        self.turns: dict[tuple[str, str], tuple] = {}
         by_role = {
             t.name: r
             for r, ts in (
@@ -240,8 +245,19 @@ class FirstPass:
             if static:
                 self.static[child] = (parent, *pose, *solid)
             else:
-                self.solid.setdefault((parent, child), solid)
-                edges.setdefault((parent, child), Series()).add(self._time(topic, tr.header, log_s), *pose)
+                edge = (parent, child)
+                first = self.solid.setdefault(edge, solid)
+                series = edges.setdefault(edge, Series())
+                if edge in self.turns or _tilts(first, solid):
+                    self._turn(edge, len(series), first, solid)
+                series.add(self._time(topic, tr.header, log_s), *pose)
+
+    def _turn(self, edge: tuple[str, str], before: int, first: tuple, solid: tuple) -> None:
+        """Keep a link's 3-D part: its columns start with ``before`` copies of its first one."""
+        if edge not in self.turns:
+            self.turns[edge] = tuple(array("d", [v]) * before for v in first)
+        for col, v in zip(self.turns[edge], solid):
+            col.append(v)
 
     def _readings(self, topic: Topic, packed: Packed, log_ns: np.ndarray) -> None:
         d = decode_readings(self.path, topic, packed, log_ns)
@@ -298,5 +314,52 @@ class FirstPass:
         tf1 static publisher's, many drivers'): mounts, where /tf_static has none."""
         still: dict[str, tuple] = {}
         for edges in self.link_tracks().values():
-            still.update(constant_links(edges, self.solid))
+            still.update(constant_links({e: t for e, t in edges.items() if e not in self.turns}, self.solid))
         return still
+
+    def moving_links(self, frames: set[str], bases: tuple[str, ...]) -> dict[str, tuple]:
+        """``{child: (parent, MountTrack)}`` of the /tf links that change over the log (in x, y,
+        yaw, or in height, roll or pitch), in 3-D: a moving mount's links.  Only the links on the
+        chains from ``frames`` up to one of ``bases`` are made (memory for their messages only)."""
+        parents = {child: parent for child, (parent, *_rest) in self.static.items()}
+        for edges in self.dynamic.values():
+            parents.update({c: p for p, c in edges})
+        wanted = set()
+        for frame in frames:
+            f = frame
+            while f in parents and f not in bases and (parents[f], f) not in wanted:
+                wanted.add((parents[f], f))
+                f = parents[f]
+        out = {}
+        for edges in self.dynamic.values():
+            for edge, series in edges.items():
+                if edge not in wanted:
+                    continue
+                track = series.track()
+                if edge not in self.turns and _still_track(track):
+                    continue
+                order = np.argsort(np.frombuffer(series.cols[0], dtype=np.float64), kind="stable")
+                if edge in self.turns:
+                    z, *q = (np.frombuffer(c, dtype=np.float64)[order] for c in self.turns[edge])
+                    quat = np.stack(q, axis=1)
+                elif _level(self.solid[edge]):
+                    z, quat = np.full(len(track), self.solid[edge][0]), quat_yaw(track.yaw)
+                else:
+                    z, quat = np.full(len(track), self.solid[edge][0]), np.tile(self.solid[edge][1:], (len(track), 1))
+                xyz = np.stack([track.x, track.y, z], axis=1)
+                out[edge[1]] = (edge[0], MountTrack(track.time, xyz, quat, (f"{edge[0]} -> {edge[1]}",), edge[0]))
+        return out
+
+
+def _level(solid: tuple) -> bool:
+    """Whether a link's ``(z, qx, qy, qz, qw)`` turns about z only."""
+    return abs(solid[1]) <= 1e-12 and abs(solid[2]) <= 1e-12
+
+
+def _tilts(first: tuple, solid: tuple) -> bool:
+    """Whether a /tf link's ``(z, qx, qy, qz, qw)`` differs from its first in a way its planar
+    ``(x, y, yaw)`` does not tell: its height, roll or pitch (a level link turning about z only
+    does not)."""
+    if solid == first:
+        return False
+    return not (_level(first) and _level(solid) and abs(solid[0] - first[0]) <= STILL)

@@ -32,7 +32,8 @@ import math
 
 import numpy as np
 
-from .base import MAX_COORD, MIN_HALF_ANGLE, Sensor
+from .base import MAX_COORD, MIN_HALF_ANGLE, Sensor, rpy_of
+from .mounttrack import MountTrack, moving_mount, quat_matrices
 from .rostf import BASE_FRAMES, static_mount
 
 __all__ = [
@@ -43,6 +44,9 @@ __all__ = [
     "cloud_fields",
     "sensor_names",
     "make_sensors",
+    "moving_mounts",
+    "moving_label",
+    "mount_bases",
 ]
 
 RADIATION_KINDS = {0: "sonar", 1: "infrared"}
@@ -167,3 +171,44 @@ def make_sensors(
             source.update({k: via for k in solid})
         sensors.append(Sensor(name, topic=topic, frame_id=frame or None, source=source, **fields))
     return sensors, {key: i for i, key in enumerate(keys)}
+
+
+def mount_bases(pose_frame: str | None) -> tuple[str, ...]:
+    """The frames a mount's chain ends at: the pose source's base frame, else :data:`BASE_FRAMES`."""
+    return (pose_frame,) if pose_frame else BASE_FRAMES
+
+
+def moving_label(track: MountTrack, frame: str) -> str:
+    """Where a moving mount comes from, for ``certgrid info``: its chain, its moving links, its span."""
+    t0, t1 = track.span
+    links = ", ".join(track.moving)
+    return f"tf {track.base} -> {frame}, moving ({links}: {len(track)} transforms over {t0:.3f}..{t1:.3f} s)"
+
+
+def moving_mounts(
+    sensors: list[Sensor], static: dict, still: dict, moving: dict, pose_frame: str | None
+) -> tuple[list[Sensor], dict[str, MountTrack]]:
+    """The sensors with moving mounts placed, and their mount tracks by sensor name.
+
+    A sensor that no static chain places (``x`` unknown) but whose frame hangs below the base
+    frame by a chain with a /tf link that changes (``moving``: ``{child: (parent,
+    MountTrack)}``) gets a :class:`~certgrid.readers.mounttrack.MountTrack`
+    (:func:`~certgrid.readers.mounttrack.moving_mount`); its ``x, y, yaw, z, roll, pitch`` are
+    the mount at the track's first time (what a report shows), labelled as moving.
+    """
+    bases = mount_bases(pose_frame)
+    fixed = {**still, **static}
+    out, tracks = [], {}
+    for s in sensors:
+        track = (
+            None if s.x is not None or not s.frame_id or not moving else moving_mount(fixed, moving, s.frame_id, bases)
+        )
+        if track is None or not len(track):
+            out.append(s)
+            continue
+        roll, pitch, yaw = rpy_of(quat_matrices(track.quat[:1])[0])
+        x, y, z = (float(v) for v in track.xyz[0])
+        values = {"x": x, "y": y, "yaw": yaw, "z": z, "roll": roll, "pitch": pitch}
+        out.append(s.merged(values, moving_label(track, s.frame_id)))
+        tracks[s.name] = track
+    return out, tracks

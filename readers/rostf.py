@@ -131,6 +131,12 @@ def _named(frames: list[str], name: str) -> list[str]:
     return [f for f in frames if f == name or f.endswith("/" + name)]
 
 
+def _below_base(parents: dict, frame: str) -> bool:
+    """Whether ``frame`` hangs below a frame named as a base (:data:`BASE_NAMES`): a part of the
+    robot on a moving mount (a nodding laser), never the robot's own base."""
+    return any(_named([p], name) for p, _c in _chain(parents, frame) for name in BASE_NAMES)
+
+
 def find_base(parents: dict, moving: set) -> tuple[str | None, str]:
     """The base frame of a tree (``{child: parent}``) whose ``moving`` edges move: the first of
     :data:`BASE_NAMES` below a moving edge (alone or namespaced), else the one frame at the
@@ -143,7 +149,7 @@ def find_base(parents: dict, moving: set) -> tuple[str | None, str]:
         if found:
             return None, f"several base frames ({', '.join(found)}): base_frame chooses one"
     tops = {p for p, _c in moving}
-    bottoms = sorted({c for _p, c in moving if c not in tops})
+    bottoms = sorted({c for _p, c in moving if c not in tops and not _below_base(parents, c)})
     if len(bottoms) == 1:
         return bottoms[0], ""
     if bottoms:
