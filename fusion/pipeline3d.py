@@ -21,7 +21,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from certgrid.readers.base import CONE_KINDS, Log, Sensor, rotation_rpy
-from certgrid.readers.mounttrack import MOUNT_SPAN
+from certgrid.readers.mounttrack import MOUNT_SPAN, moving_track
 
 from .pipeline import _checked, _Counts
 from .types import Rays3D
@@ -118,8 +118,7 @@ def placed_rays(
     counts = RayCounts() if counts is None else counts
     t_m, r_m = mounts(sensors)
     cone = np.array([s.kind in CONE_KINDS for s in sensors], bool)
-    moving = getattr(log, "moving_mounts", {}) or {}
-    tracks = {i: moving[s.name] for i, s in enumerate(sensors) if s.name in moving}
+    tracks = {i: t for i, s in enumerate(sensors) if (t := moving_track(log, s)) is not None}
     next_scan = 0
     for chunk in log.chunks():
         if not len(chunk):

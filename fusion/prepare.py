@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import InputError, Log, ParamName, Sensor
 from certgrid.readers.config import Config, config_beside, load_config
+from certgrid.readers.mounttrack import moving_track
 
 from . import METHODS
 from .footprint import Footprint
@@ -149,11 +150,11 @@ def prepare_log(
 
 def refuse_moving(log: Log, sensors: list[Sensor]) -> None:
     """Refuse a map in the plane of a sensor on a moving mount (``Log.moving_mounts``): a 2-D
-    map takes one mount a sensor; its 3-D grid places each reading by the mount at its time."""
-    moving = getattr(log, "moving_mounts", {}) or {}
+    map takes one mount a sensor; its 3-D grid places each reading by the mount at its time.  A
+    config that sets the sensor's mount fixes it (:func:`~certgrid.readers.mounttrack.moving_track`)."""
     for s in sensors:
-        if s.name in moving:
-            links = ", ".join(moving[s.name].moving)
+        if (track := moving_track(log, s)) is not None:
+            links = ", ".join(track.moving)
             raise InputError(
                 log.path,
                 f"sensor '{s.name}' is on a moving mount (tf {links} changes over the log): a 2-D map "

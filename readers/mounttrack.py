@@ -15,10 +15,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MountTrack", "quat_mul", "quat_matrices", "quat_yaw", "slerp", "moving_mount", "MOUNT_SPAN"]
+__all__ = [
+    "moving_track",
+    "MOUNT_FIELDS",
+    "MountTrack",
+    "quat_mul",
+    "quat_matrices",
+    "quat_yaw",
+    "slerp",
+    "moving_mount",
+    "MOUNT_SPAN",
+]
 
 #: What readings of a moving-mount sensor outside its mount track's span are counted as.
 MOUNT_SPAN = "outside moving mount span"
+
+
+#: A sensor's mount fields: a config that sets any of them fixes the mount (no track is used).
+MOUNT_FIELDS = ("x", "y", "yaw", "z", "roll", "pitch")
+#: What the sources of a moving mount's fields say (:func:`~certgrid.readers.rossensors.moving_label`).
+MOVING = ", moving ("
+
+
+def moving_track(log, sensor):
+    """The :class:`MountTrack` placing ``sensor`` of ``log`` (``Log.moving_mounts``), or None: none
+    where the config gave any of its mount fields (a fixed mount the user chose wins)."""
+    track = (getattr(log, "moving_mounts", None) or {}).get(sensor.name)
+    if track is None or not all(MOVING in sensor.source.get(k, MOVING) for k in MOUNT_FIELDS):
+        return None
+    return track
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

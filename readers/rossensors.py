@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from .base import MAX_COORD, MIN_HALF_ANGLE, Sensor, rpy_of
-from .mounttrack import MountTrack, moving_mount, quat_matrices
+from .mounttrack import MOVING, MountTrack, moving_mount, quat_matrices
 from .rostf import BASE_FRAMES, static_mount
 
 __all__ = [
@@ -182,7 +182,7 @@ def moving_label(track: MountTrack, frame: str) -> str:
     """Where a moving mount comes from, for ``certgrid info``: its chain, its moving links, its span."""
     t0, t1 = track.span
     links = ", ".join(track.moving)
-    return f"tf {track.base} -> {frame}, moving ({links}: {len(track)} transforms over {t0:.3f}..{t1:.3f} s)"
+    return f"tf {track.base} -> {frame}{MOVING}{links}: {len(track)} transforms over {t0:.3f}..{t1:.3f} s)"
 
 
 def moving_mounts(

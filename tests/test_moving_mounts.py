@@ -21,7 +21,7 @@ from certgrid.fusion.pipeline3d import RayCounts, placed_rays, readings_report
 from certgrid.fusion.prepare import prepare_build
 from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import InputError, rotation_rpy
-from certgrid.readers.mounttrack import MOUNT_SPAN, MountTrack, quat_yaw, slerp
+from certgrid.readers.mounttrack import MOUNT_SPAN, MountTrack, moving_mount, quat_yaw, slerp
 
 T0 = 100.0
 #: The robot stands here all along (odometry): x, y, yaw.
@@ -104,8 +104,9 @@ def write(kind: str, path):
 KINDS = ["bag2", "mcap"]
 
 
-def placed(log_path: str):
-    prepared = prepare_build(log_path, BuildOptions(), planar=False)
+def placed(log_path: str, options: BuildOptions = BuildOptions()):
+    """The prepared 3-D build, its rays' columns joined, and their counts."""
+    prepared = prepare_build(log_path, options, planar=False)
     counts = RayCounts()
     got = list(placed_rays(prepared.log, prepared.sensors, counts=counts))
     cat = {k: np.concatenate([getattr(g, k) for g in got]) for k in ("time", "origin", "end", "hit")}
@@ -204,3 +205,43 @@ def test_info_shows_the_mount_as_moving(tmp_path):
         [sys.executable, "-m", "certgrid.cli.main", "info", path], capture_output=True, text=True, check=True
     ).stdout
     assert "moving (base_link -> laser: 17 transforms over 100.000..108.000 s)" in out
+
+
+def test_a_config_mount_fixes_a_moving_mount(tmp_path):
+    """A config that sets the sensor's mount wins: the track is not used, a 2-D map is built."""
+    path = str(write("bag2", tmp_path / "nod"))
+    options = BuildOptions(sets=("sensors.laser.pitch_deg=0",))
+    prepared, rays, counts = placed(path, options)
+    assert prepared.sensors[0].pitch == 0.0
+    assert np.allclose(rays["end"][:, 2], 1.0)  # every beam level at the first stamp's height
+    assert readings_report(counts)["discarded"] == {}  # no track, so no span to fall outside
+    result = build_log(path, options)
+    assert result.info["readings"]["used"] > 0
+
+
+def test_a_chain_composes_static_links_with_the_moving_one():
+    # base_link -> tilt_base (static: 0.1 ahead, 0.5 up, turned 90 deg), tilt_base -> laser
+    # (moving: 0.05 ahead, pitch 0 then 0.4 rad): (0.1, 0, 0.5) + Rz(90) (0.05, 0, 0) = (0.1, 0.05, 0.5),
+    # rotation Rz(90) Ry(p).
+    q = rr.quaternion_rpy(0.0, 0.0, math.pi / 2)
+    fixed = {"tilt_base": ("base_link", 0.1, 0.0, math.pi / 2, 0.5, *q)}
+    pitches = np.array([rr.quaternion_rpy(0.0, p, 0.0) for p in (0.0, 0.4)])
+    link = MountTrack(np.array([1.0, 2.0]), np.array([[0.05, 0.0, 0.0]] * 2), pitches)
+    track = moving_mount(fixed, {"laser": ("tilt_base", link)}, "laser", ("base_link",))
+    assert track.moving == ("tilt_base -> laser",) and track.base == "base_link"
+    xyz, rot, inside = track.at(np.array([1.5]))
+    assert xyz[0] == pytest.approx([0.1, 0.05, 0.5]) and inside.all()
+    assert rot[0] == pytest.approx(rotation_rpy(0.0, 0.2, math.pi / 2))
+    assert moving_mount(fixed, {"laser": ("tilt_base", link)}, "laser", ("base_footprint",)) is None
+
+
+def test_with_the_base_on_tf_too_the_pose_source_is_the_base_chain(tmp_path):
+    extra = []
+    for k in range(N_TF):
+        t = T0 + TF_STEP * k
+        link = rr.transform(rr.ROS2, t, "odom", "base_link", ROBOT[0], ROBOT[1], 0.1 * k)
+        extra.append(("/tf", "tf2_msgs/msg/TFMessage", int(t * 1e9) + 5, rr.tf_msg(rr.ROS2, [link])))
+    path = rr.write_mcap(tmp_path / "both.mcap", sorted(records(rr.ROS2) + extra, key=lambda r: r[2]))
+    log = open_log(str(path), ReadOptions())
+    assert log.pose_source == "/tf (odom -> base_link)"
+    assert log.moving_mounts["laser"].moving == ("base_link -> laser",)
