@@ -23,7 +23,9 @@ Mounts
     From ``/tf_static``: the static chain from the pose source's base frame to
     the sensor frame (:func:`~certgrid.readers.rostf.static_mount`), in 3-D: a
     height, roll or pitch that is not 0 is the sensor's ``z``, ``roll``, ``pitch``.  Without
-    it the mount is unknown (``None``) and comes from the config.
+    it the mount is unknown (``None``) and comes from the config, unless the chain has /tf
+    links that change over the log: a moving mount (:func:`moving_mounts`), its track in
+    ``Log.moving_mounts``.
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ outside a moving link's span are dropped, never extrapolated
 The base frame is the ``base_frame`` asked for, else found from the tree
 (:func:`find_base`): the first of :data:`BASE_NAMES` that hangs below a moving
 link, by name or after a namespace (``robot1/base_link``), else the one frame
-at the bottom of the moving links (``odom -> body``).
+at the bottom of the moving links (``odom -> body``) that hangs below no such frame (a nodding
+laser below ``base_link`` is a part of the robot, never its base).
 
 A sensor's mount is the chain of static links from the pose source's base
 frame to the sensor frame (:func:`static_mount`): ``/tf_static`` links, and
@@ -22,6 +23,8 @@ unknown (``None``) and comes from the config.  Mounts are 3-D: a link is
 a chain whose upper links are level is composed in SE(2) as the poses are (its
 height summed, the last link's roll and pitch kept), any other chain with
 rotation matrices; the mount then keeps its height, roll and pitch.
+A chain with a /tf link that changes is a moving mount
+(:func:`~certgrid.readers.mounttrack.moving_mount`): its transforms over time.
 
 Yaw is the rotation about z of the links' quaternions
 (:func:`yaw_from_quaternion`); frame names are compared without a leading
@@ -140,7 +143,7 @@ def _below_base(parents: dict, frame: str) -> bool:
 def find_base(parents: dict, moving: set) -> tuple[str | None, str]:
     """The base frame of a tree (``{child: parent}``) whose ``moving`` edges move: the first of
     :data:`BASE_NAMES` below a moving edge (alone or namespaced), else the one frame at the
-    bottom of the moving edges.  ``(frame, "")``, or ``(None, why)``."""
+    bottom of the moving edges below none of those.  ``(frame, "")``, or ``(None, why)``."""
     below = sorted(f for f in parents if any(e in moving for e in _chain(parents, f)))
     for name in BASE_NAMES:
         found = _named(below, name)
