@@ -171,8 +171,10 @@ def _moved(tracks: dict, measured: np.ndarray, idx, k, tk, rk, counts: RayCounts
         mine = np.flatnonzero(k == i)
         if not len(mine):
             continue
-        tk[mine], rk[mine], inside = track.at(measured[mine])
-        keep[mine[~inside]] = False
+        when, back = np.unique(measured[mine], return_inverse=True)  # a scan's beams share a time
+        xyz, rot, inside = track.at(when)
+        tk[mine], rk[mine] = xyz[back], rot[back]
+        keep[mine[~inside[back]]] = False
     counts.drop(MOUNT_SPAN, int((~keep).sum()))
     return idx[keep], k[keep], tk[keep], rk[keep]
 

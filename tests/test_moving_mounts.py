@@ -98,10 +98,12 @@ def records(store) -> list[tuple]:
 def write(kind: str, path):
     if kind == "bag2":
         return rr.write_bag2(path, records(rr.ROS2))
+    if kind == "bag1":
+        return rr.write_bag1(path.with_suffix(".bag"), records(rr.ROS1))
     return rr.write_mcap(path.with_suffix(".mcap"), records(rr.ROS2))
 
 
-KINDS = ["bag2", "mcap"]
+KINDS = ["bag2", "mcap", "bag1"]
 
 
 def placed(log_path: str, options: BuildOptions = BuildOptions()):
