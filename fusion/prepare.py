@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from certgrid.readers import ReadOptions, open_log
 from certgrid.readers.base import InputError, Log, ParamName, Sensor
 from certgrid.readers.config import Config, config_beside, load_config
+from certgrid.readers.mounttrack import moving_track
 
 from . import METHODS
 from .footprint import Footprint
@@ -139,10 +140,27 @@ def prepare_log(
         band=(options.z_min, options.z_max),
         planar=planar,
     )
+    if planar:
+        refuse_moving(log, sensors)
     if cfg.shared and (unmatched := table_warnings(log.sensors, cfg.sensors)):
         # the log's warnings reach the report's (and strict's) with the other warnings
         log = dataclasses.replace(log, warnings=[*log.warnings, *unmatched])
     return PreparedBuild(log_path, options, log, cfg, cfg_path, sensors, given)
+
+
+def refuse_moving(log: Log, sensors: list[Sensor]) -> None:
+    """Refuse a map in the plane of a sensor on a moving mount (``Log.moving_mounts``): a 2-D
+    map takes one mount a sensor; its 3-D grid places each reading by the mount at its time.  A
+    config that sets the sensor's mount fixes it (:func:`~certgrid.readers.mounttrack.moving_track`)."""
+    for s in sensors:
+        if (track := moving_track(log, s)) is not None:
+            links = ", ".join(track.moving)
+            raise InputError(
+                log.path,
+                f"sensor '{s.name}' is on a moving mount (tf {links} changes over the log): a 2-D map "
+                f"takes fixed mounts; build a 3-D grid of it, or leave its topic {s.topic} out with topics",
+                params=("topics",),
+            )
 
 
 def prepare_build(log_path: str, options: BuildOptions = BuildOptions(), planar: bool = True) -> PreparedBuild:

@@ -11,7 +11,8 @@ outside a moving link's span are dropped, never extrapolated
 The base frame is the ``base_frame`` asked for, else found from the tree
 (:func:`find_base`): the first of :data:`BASE_NAMES` that hangs below a moving
 link, by name or after a namespace (``robot1/base_link``), else the one frame
-at the bottom of the moving links (``odom -> body``).
+at the bottom of the moving links (``odom -> body``) that hangs below no such frame (a nodding
+laser below ``base_link`` is a part of the robot, never its base).
 
 A sensor's mount is the chain of static links from the pose source's base
 frame to the sensor frame (:func:`static_mount`): ``/tf_static`` links, and
@@ -22,6 +23,8 @@ unknown (``None``) and comes from the config.  Mounts are 3-D: a link is
 a chain whose upper links are level is composed in SE(2) as the poses are (its
 height summed, the last link's roll and pitch kept), any other chain with
 rotation matrices; the mount then keeps its height, roll and pitch.
+A chain with a /tf link that changes is a moving mount
+(:func:`~certgrid.readers.mounttrack.moving_mount`): its transforms over time.
 
 Yaw is the rotation about z of the links' quaternions
 (:func:`yaw_from_quaternion`); frame names are compared without a leading
@@ -131,10 +134,16 @@ def _named(frames: list[str], name: str) -> list[str]:
     return [f for f in frames if f == name or f.endswith("/" + name)]
 
 
+def _below_base(parents: dict, frame: str) -> bool:
+    """Whether ``frame`` hangs below a frame named as a base (:data:`BASE_NAMES`): a part of the
+    robot on a moving mount (a nodding laser), never the robot's own base."""
+    return any(_named([p], name) for p, _c in _chain(parents, frame) for name in BASE_NAMES)
+
+
 def find_base(parents: dict, moving: set) -> tuple[str | None, str]:
     """The base frame of a tree (``{child: parent}``) whose ``moving`` edges move: the first of
     :data:`BASE_NAMES` below a moving edge (alone or namespaced), else the one frame at the
-    bottom of the moving edges.  ``(frame, "")``, or ``(None, why)``."""
+    bottom of the moving edges below none of those.  ``(frame, "")``, or ``(None, why)``."""
     below = sorted(f for f in parents if any(e in moving for e in _chain(parents, f)))
     for name in BASE_NAMES:
         found = _named(below, name)
@@ -143,7 +152,7 @@ def find_base(parents: dict, moving: set) -> tuple[str | None, str]:
         if found:
             return None, f"several base frames ({', '.join(found)}): base_frame chooses one"
     tops = {p for p, _c in moving}
-    bottoms = sorted({c for _p, c in moving if c not in tops})
+    bottoms = sorted({c for _p, c in moving if c not in tops and not _below_base(parents, c)})
     if len(bottoms) == 1:
         return bottoms[0], ""
     if bottoms:
