@@ -21,11 +21,13 @@ in a fresh Python subprocess; its peak RSS is the ``ru_maxrss`` that
 held in memory as certgrid arrays (20 bytes a reading).  Run from the
 repository root::
 
-    python benchmarks/bench_streaming.py [--loops 15] [--factor 10] [--formats csv,mcap,carmen-jumps]
+    python benchmarks/bench_streaming.py [--loops 15] [--factor 10] [--formats csv,csv-jumps,mcap,carmen-jumps]
 
 About 50 s on the 2-core development machine (mostly writing the long MCAP
 and parsing the long logs).  Exit status 1 if a ratio misses the target.
-With clock jumps (``--formats carmen-jumps``, on by default where the real log is there): the
+``csv-jumps`` is the CSV log with every 50th step stamped 0.3 s early (a clock jump back each
+time: readings put back in time order).  With clock jumps (``--formats carmen-jumps``, on by
+default where the real log is there): the
 Intel Research Lab CARMEN log (``../shared/realdata``), whose clock jumps back four times (720
 readings put back in time order), against the same log driven 16 times one after the other
 (``bench_parts.repeated_carmen``: 64 jumps, 11,520 readings re-sorted; 30 MB of text), each built
@@ -53,6 +55,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -94,13 +97,17 @@ def tiled(loop, n: int) -> tuple[PoseTrack, np.ndarray]:
     return track, np.tile(ranges, (n, 1))
 
 
-def write_csv(path: Path, track: PoseTrack, ranges: np.ndarray) -> None:
-    """The CSV layout ``certgrid simulate`` writes: per step one pose row, then one row per sonar."""
+def write_csv(path: Path, track: PoseTrack, ranges: np.ndarray, jumps: bool = False) -> None:
+    """The CSV layout ``certgrid simulate`` writes: per step one pose row, then one row per sonar.
+    With ``jumps``, every 50th step is stamped 0.3 s early (its clock jumped back, then on)."""
     names = [s.name for s in pioneer3dx()]
+    time = track.time.copy()
+    if jumps:
+        time[50::50] -= 0.3
     with open(path, "w") as f:
         f.write("time,x,y,yaw,sensor,range\n")
         for t, x, y, yaw, row in zip(
-            track.time.tolist(), track.x.tolist(), track.y.tolist(), track.yaw.tolist(), ranges.tolist()
+            time.tolist(), track.x.tolist(), track.y.tolist(), track.yaw.tolist(), ranges.tolist()
         ):
             f.write(f"{t:.4f},{x:.4f},{y:.4f},{yaw:.4f},,\n")
             f.writelines(f"{t:.4f},,,,{name},{r:.4f}\n" for name, r in zip(names, row))
@@ -286,10 +293,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loops", type=int, default=15, help="loops in the short log (about 10,000 readings each)")
     ap.add_argument("--factor", type=int, default=10, help="the long log is this many times longer")
-    ap.add_argument("--formats", default="csv,mcap,carmen-jumps")
+    ap.add_argument("--formats", default="csv,csv-jumps,mcap,carmen-jumps")
     ap.add_argument("--intel", type=Path, default=INTEL, help="the Intel CARMEN log (carmen-jumps)")
     args = ap.parse_args()
-    writers = {"csv": (".csv", write_csv), "mcap": (".mcap", write_mcap)}
+    writers = {
+        "csv": (".csv", write_csv),
+        "csv-jumps": (".csv", partial(write_csv, jumps=True)),
+        "mcap": (".mcap", write_mcap),
+    }
     formats = [f.strip() for f in args.formats.split(",") if f.strip()]
     loop = one_loop() if set(formats) & set(writers) else None
     failed = False
@@ -310,7 +321,7 @@ def main() -> None:
                 rows.append((label, report, rss, wall))
                 path.unlink()
                 print(
-                    f"{fmt:4s} {label:5s}: {report['readings']['total']:>9,} readings "
+                    f"{fmt:9s} {label:5s}: {report['readings']['total']:>9,} readings "
                     f"({report['readings']['used']:,} used), {report['inputs'][0]['bytes'] / 1e6:6.1f} MB file, "
                     f"reader {report['inputs'][0]['format']}, grid {report['grid']['width']} x "
                     f"{report['grid']['height']}; written in {t_write:.1f} s, built in {wall:.1f} s, "

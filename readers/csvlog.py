@@ -8,9 +8,10 @@ position uncertainty).  A row may hold a pose, a reading or both; empty cells ar
 values.  Other columns are ignored.  Sensor geometry comes from the config.
 
 The first pass reads the poses, the sensor names and validates every row (so bad input
-fails before any map work), keeping the readings' columns while they fit
-:data:`KEEP_BYTES`: the chunks then come from those arrays, and the file is parsed once.  A
-longer log is read a second time to stream the readings, so memory stays bounded.
+fails before any map work), keeping the readings' columns as binary records (36 bytes a
+reading): in memory up to :attr:`_Kept.BLOCK` readings, the rest spilled to a temporary file a
+block at a time.  The chunks then come from those records, so the text is parsed once and
+memory stays bounded by a block and the clock's jumps, not by the log's length.
 A log on standard input (``-``) is first spooled to a temporary file (``max_stdin_bytes``).
 """
 
@@ -18,6 +19,8 @@ from __future__ import annotations
 
 import csv
 import math
+import os
+import tempfile
 from array import array
 from collections import Counter
 from collections.abc import Iterator
@@ -38,6 +41,7 @@ from .base import (
     after_jump,
     clock_jump_mode,
     coord_problem,
+    sorted_chunks,
     time_problem,
     wrap_angle,
 )
@@ -158,20 +162,21 @@ def _cell(cells, cols, column):
     return cells[i].strip() if i is not None and i < len(cells) else ""
 
 
-#: The first pass keeps the readings' columns (time, sensor, range, bearing, sigma: 36 bytes a
-#: reading) while they take at most this many bytes (233,000 readings); a longer log is read
-#: again to stream them, so a long log's peak memory is its chunks', not its length's.
-KEEP_BYTES = 8 << 20
-READING_BYTES = 36
+#: A kept reading's record: time, sensor (the first pass's index), range, bearing, sigma.
+RECORD = np.dtype([("time", "<f8"), ("sensor", "<i4"), ("range", "<f8"), ("bearing", "<f8"), ("sigma", "<f8")])
 
 
 class _Kept:
-    """The readings of the first pass, column by column, in file order (values as the second
-    pass would parse them: bearing 0 and sigma NaN where the cell is empty)."""
+    """The readings of the first pass as :data:`RECORD` records, in file order (values as a
+    parse of their rows gives them: bearing 0 and sigma NaN where the cell is empty): the
+    latest up to :attr:`BLOCK` in memory, every earlier block spilled to a temporary file."""
+
+    BLOCK = 1 << 16  # readings (2.4 MB)
 
     def __init__(self):
-        self.time, self.sensor = array("d"), array("i")
-        self.range, self.bearing, self.sigma = array("d"), array("d"), array("d")
+        self._clear()
+        self.spill = None  # a temporary file of whole blocks, made when the first one is full
+        self.spilled = 0  # readings in it
 
     def add(self, t: float, sensor: int, r: float, b: float, sg: float) -> None:
         self.time.append(t)
@@ -179,15 +184,42 @@ class _Kept:
         self.range.append(r)
         self.bearing.append(b)
         self.sigma.append(sg)
+        if len(self.time) >= self.BLOCK:
+            self._spill()
 
     def __len__(self) -> int:
-        return len(self.time)
+        return self.spilled + len(self.time)
 
-    def columns(self) -> tuple[np.ndarray, ...]:
-        """time, sensor (the first pass's index), range, bearing, sigma as arrays."""
-        kinds = ((self.time, np.float64), (self.sensor, np.int32), (self.range, np.float64))
-        kinds += ((self.bearing, np.float64), (self.sigma, np.float64))
-        return tuple(np.frombuffer(a, dtype=d) if len(a) else np.zeros(0, d) for a, d in kinds)
+    def _records(self) -> np.ndarray:
+        out = np.empty(len(self.time), RECORD)
+        for name in RECORD.names:
+            out[name] = np.frombuffer(getattr(self, name), dtype=RECORD[name])
+        return out
+
+    def _spill(self) -> None:
+        if self.spill is None:
+            self.spill = tempfile.TemporaryFile(prefix="certgrid-csv-")
+        self.spill.seek(0, os.SEEK_END)
+        self.spill.write(self._records().tobytes())
+        self.spilled += len(self.time)
+        self._clear()
+
+    def _clear(self) -> None:
+        self.time, self.sensor = array("d"), array("i")
+        self.range, self.bearing, self.sigma = array("d"), array("d"), array("d")
+
+    def blocks(self) -> Iterator[np.ndarray]:
+        """The kept records in file order, a block at a time (again from the start at each call)."""
+        if self.spill is not None:
+            self.spill.seek(0)
+            for _ in range(0, self.spilled, self.BLOCK):
+                yield np.frombuffer(self.spill.read(self.BLOCK * RECORD.itemsize), dtype=RECORD)
+        if len(self.time):
+            yield self._records()
+
+    def close(self) -> None:
+        if self.spill is not None:
+            self.spill.close()
 
 
 class _Scan:
@@ -208,7 +240,7 @@ class _Scan:
         latest: dict[str, float] = {}  # each sensor's latest reading time so far
         back: dict[str, int] = {}  # readings after a clock jump back, per sensor
         times, ids = array("d"), array("i")  # with a window: every reading's time and sensor, in file order
-        kept: _Kept | None = _Kept()  # every reading, while under KEEP_BYTES
+        kept = _Kept()  # every reading
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
@@ -248,10 +280,7 @@ class _Scan:
                 if s not in sensors:
                     sensors[s] = len(sensors)
                     first_line[s] = line
-                if kept is not None:
-                    kept.add(t, sensors[s], r, bv, sv)
-                    if len(kept) * READING_BYTES > KEEP_BYTES:
-                        kept = None
+                kept.add(t, sensors[s], r, bv, sv)
                 n_readings += 1
                 per_sensor[s] = per_sensor.get(s, 0) + 1
                 if t < latest.get(s, -math.inf):
@@ -354,36 +383,56 @@ def _chunk_cuts(time: np.ndarray, chunk_size: int) -> list[int]:
     return [*cuts, n] if n else []
 
 
-def _kept_readings(scan: _Scan, index: dict, t_first: float, options: ReadOptions, drop: bool) -> tuple:
-    """The first pass's readings the chunks hold, in stream order: those of the selected sensors
-    (``index``: first-pass sensor -> chunk sensor), with clock_jumps 'drop' not those earlier than
-    their sensor's latest before, within start/end; in time order if the log is not."""
-    time, sensor, rng, bearing, sigma = scan.kept.columns()
+def _kept_readings(scan: _Scan, index: dict, t_first: float, options: ReadOptions, drop: bool) -> Iterator[Readings]:
+    """The first pass's readings the chunks hold, in file order, a block at a time: those of the
+    selected sensors (``index``: first-pass sensor -> chunk sensor), with clock_jumps 'drop' not
+    those earlier than their sensor's latest before, within start/end."""
     to_index = np.full(len(scan.sensors), -1, np.int32)
     for s, i in index.items():
         to_index[scan.sensors[s]] = i
-    keep = to_index[sensor] >= 0 if len(sensor) else np.zeros(0, bool)
-    if drop:
-        for s in index:
-            mine = np.flatnonzero(sensor == scan.sensors[s])
-            keep[mine[after_jump(time[mine])[0]]] = False
-    if options.start is not None:
-        keep &= ~(time - t_first < options.start)
-    if options.end is not None:
-        keep &= ~(time - t_first >= options.end)
-    rows = np.flatnonzero(keep)
-    if not scan.sorted:  # a clock that jumps back, or sensors out of step: in time order
-        rows = rows[np.argsort(time[rows], kind="stable")]
-    return time[rows], to_index[sensor[rows]], rng[rows], bearing[rows], sigma[rows]
+    latest = {scan.sensors[s]: -math.inf for s in index}  # each sensor's latest time so far (drop)
+    for block in scan.kept.blocks():
+        time, sensor = block["time"], block["sensor"]
+        keep = to_index[sensor] >= 0
+        if drop:
+            for s, before in latest.items():
+                mine = np.flatnonzero(sensor == s)
+                jumped, latest[s] = after_jump(time[mine], before)
+                keep[mine[jumped]] = False
+        if options.start is not None:
+            keep &= ~(time - t_first < options.start)
+        if options.end is not None:
+            keep &= ~(time - t_first >= options.end)
+        rows = block[keep]
+        bearing = rows["bearing"]
+        bearing = np.where(np.abs(bearing) > math.pi, wrap_angle(bearing), bearing)  # fits float32
+        yield Readings.of(
+            rows["time"],
+            to_index[rows["sensor"]],
+            rows["range"],
+            bearing,
+            sigma=rows["sigma"] if scan.has_sigma else None,
+        )
 
 
-def _kept_chunks(kept: tuple, chunk_size: int, has_sigma: bool) -> Iterator[Readings]:
-    """The chunks of the readings :func:`_kept_readings` chose, as the second pass cuts them."""
-    time, sensor, rng, bearing, sigma = kept
-    cuts = _chunk_cuts(time, chunk_size)
-    for a, b in zip(cuts, cuts[1:]):
-        bear = np.where(np.abs(bearing[a:b]) > math.pi, wrap_angle(bearing[a:b]), bearing[a:b])  # fits float32
-        yield Readings.of(time[a:b], sensor[a:b], rng[a:b], bear, sigma=sigma[a:b] if has_sigma else None)
+def _kept_chunks(blocks: Iterator[Readings], chunk_size: int) -> Iterator[Readings]:
+    """Time-ordered ``blocks`` re-cut into chunks as :func:`_chunk_cuts` cuts the whole stream: a
+    chunk ends at the first change of time once it holds ``chunk_size`` readings."""
+    pending: list[Readings] = []
+    for block in blocks:
+        if not len(block):
+            continue
+        pending.append(block)
+        if sum(map(len, pending)) <= chunk_size:
+            continue
+        done = Readings.joined(pending)
+        cuts = _chunk_cuts(done.time, chunk_size)
+        yield from (done.take(slice(a, b)) for a, b in zip(cuts[:-2], cuts[1:-1]))
+        pending = [done.take(slice(cuts[-2], None))]  # the last piece may grow by the next block
+    if pending:
+        rest = Readings.joined(pending)
+        cuts = _chunk_cuts(rest.time, chunk_size)
+        yield from (rest.take(slice(a, b)) for a, b in zip(cuts[:-1], cuts[1:]))
 
 
 def open_csv(path: str, options: ReadOptions) -> Log:
@@ -411,60 +460,16 @@ def open_csv(path: str, options: ReadOptions) -> Log:
     drop = clock_jump_mode(options) == "drop"
     n_readings, reordered = _counts(scan, index, t_first, options, drop, skipped)
     scan.times = scan.ids = None
-    kept = None
-    if scan.kept is not None:  # parsed once: the file is done with
-        f.close()
-        kept = _kept_readings(scan, index, t_first, options, drop)
-        scan.kept = None
+    f.close()  # parsed once: the chunks come from the first pass's records
+
+    def in_order() -> Iterator[Readings]:
+        return _kept_readings(scan, index, t_first, options, drop)
 
     def chunks():
-        if kept is not None:
-            yield from _kept_chunks(kept, chunk_size, scan.has_sigma)
-            return
-        f.seek(0)
-        buf = []
-        has_sigma = False
-
-        def flush():
-            a = np.array(buf, dtype=np.float64).reshape(-1, 5)
-            buf.clear()
-            bearing = np.where(np.abs(a[:, 3]) > math.pi, wrap_angle(a[:, 3]), a[:, 3])  # fits float32
-            return Readings.of(a[:, 0], a[:, 1], a[:, 2], bearing, sigma=a[:, 4] if has_sigma else None)
-
-        def wanted():
-            """Reading rows of the selected sensors in the window, in file order; with
-            clock_jumps 'drop', not those earlier than their sensor's latest reading before."""
-            latest: dict[str, float] = {}
-            for row in _rows(f, name):
-                cols, _line, cells = row
-                s = _cell(cells, cols, "sensor") if cols.reading else ""
-                if s not in index:  # no reading, or a sensor not selected
-                    continue
-                t = float(_cell(cells, cols, "time"))
-                if drop:
-                    if t < latest.get(s, -math.inf):
-                        continue
-                    latest[s] = t
-                if options.start is not None and t - t_first < options.start:
-                    continue
-                if options.end is not None and t - t_first >= options.end:
-                    continue
-                yield t, s, row
-
-        rows = wanted()
-        if not scan.sorted:  # a clock that jumps back, or sensors out of step: stream in time order
-            rows = sorted(rows, key=lambda r: r[0])
-        for t, s, (cols, _line, cells) in rows:
-            if len(buf) >= chunk_size and t != buf[-1][0]:  # a chunk ends between scans (see scan_cuts)
-                yield flush()
-            has_sigma = "sigma" in cols.index
-            b = _cell(cells, cols, "bearing")
-            sg = _cell(cells, cols, "sigma")
-            buf.append(
-                (t, index[s], float(_cell(cells, cols, "range")), float(b) if b else 0.0, float(sg) if sg else math.nan)
-            )
-        if buf:
-            yield flush()
+        if scan.sorted:
+            return _kept_chunks(in_order(), chunk_size)
+        # a clock that jumps back, or sensors out of step: in time order, held only within the jumps' reach
+        return _kept_chunks(sorted_chunks(in_order, chunk_size), chunk_size)
 
     return Log(
         path=name,

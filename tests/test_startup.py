@@ -204,13 +204,14 @@ def test_a_large_member_deflated_from_the_array_gives_the_bytes_writestr_gives()
 # --- CSV logs parsed once -------------------------------------------------------------------------
 
 
-def csv_outcome(path: Path, options, reread: bool = False):
-    """Everything open_csv gives, the chunks streamed twice; with ``reread``, from a second read."""
+def csv_outcome(path: Path, options, block: int | None = None):
+    """Everything open_csv gives, the chunks streamed twice; with ``block``, the first pass's
+    readings spilled to its temporary file ``block`` readings at a time."""
     from unittest import mock
 
     from certgrid.readers import InputError, csvlog
 
-    with mock.patch.object(csvlog, "KEEP_BYTES", -1 if reread else csvlog.KEEP_BYTES):
+    with mock.patch.object(csvlog._Kept, "BLOCK", block or csvlog._Kept.BLOCK):
         try:
             log = csvlog.open_csv(str(path), options)
             runs = [[(c.time, c.sensor, c.range, c.bearing, c.sigma) for c in log.chunks()] for _ in range(2)]
@@ -269,7 +270,7 @@ JUMPY = "time,x,y,yaw,sensor,range,bearing,sigma\n0,1,3,0,,,,\n9,2,3,0,,,,\n" + 
     ids=repr,
 )
 @pytest.mark.parametrize("log", ["jumps", "corridor.csv", "corridor_stereo.csv", "corridor_effects.csv"])
-def test_a_csv_log_parsed_once_streams_what_a_second_read_streams(log, options, tmp_path):
+def test_a_csv_log_spilled_in_blocks_streams_what_one_block_streams(log, options, tmp_path):
     from certgrid.readers import ReadOptions
 
     path = SAMPLES / log if log != "jumps" else tmp_path / "jumps.csv"
@@ -280,7 +281,31 @@ def test_a_csv_log_parsed_once_streams_what_a_second_read_streams(log, options, 
     read = ReadOptions(**options)
     once = csv_outcome(path, read)
     assert not isinstance(once, str) and once[0][1] > 0
-    assert_same_outcome(once, csv_outcome(path, read, reread=True))
+    for block in (1, 3):
+        assert_same_outcome(once, csv_outcome(path, read, block))
+
+
+@pytest.mark.parametrize(
+    "options, times",
+    [
+        ({}, [1, 1.2, 1.5, 2, 2.5, 3, 3.9, 4, 4, 4]),  # in time order, equal times in file order
+        ({"extra": {"clock_jumps": "drop"}}, [1, 1.5, 3, 4, 4, 4]),  # a: 1, 3, 4; b: 1.5, 4, 4
+    ],
+    ids=["sorted", "dropped"],
+)
+def test_a_csv_log_whose_clock_jumps_streams_in_time_order(options, times, tmp_path):
+    # worked by hand from JUMPY's readings: a at 1, 3, 2, 2.5, 4, 3.9 and b at 1.5, 1.2, 4, 4
+    from certgrid.readers import ReadOptions
+
+    path = tmp_path / "jumps.csv"
+    path.write_text(JUMPY)
+    for block in (None, 1, 2):
+        head, _, runs = csv_outcome(path, ReadOptions(chunk_size=2, **options), block)
+        got = [float(t) for chunk in runs[0] for t in chunk[0]]
+        assert got == times
+        assert all(
+            len(set(chunk[0].tolist()) & set(later[0].tolist())) == 0 for chunk, later in zip(runs[0], runs[0][1:])
+        )
 
 
 def test_a_csv_log_that_fits_is_read_once(tmp_path):
