@@ -252,6 +252,8 @@ def compare3d_paths(
     if not all(kinds):
         odd = paths[kinds.index(False)]
         three = paths[kinds.index(True)]
+        if str(odd).lower().endswith(".npz") and not zipfile.is_zipfile(odd):
+            raise InputError(odd, "is not a readable NPZ archive (no zip header)")
         raise InputError(odd, f"is not a 3-D voxel map ({VOXEL_FORMAT}) but {three} is: compare 3-D maps with 3-D")
     t = read_voxel_npz(truth, max_cells=max_cells)
     out = []

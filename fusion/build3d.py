@@ -26,6 +26,16 @@ from .voxels import integrate_rays
 __all__ = ["build_log_3d"]
 
 
+def height_band(sensors) -> tuple[float | None, float | None]:
+    """The heights a 2-D projection of the grid keeps: from the lowest ``z_min`` to the highest
+    ``z_max`` the sensors have (``--z-min`` / ``--z-max`` or the config's; None: unbounded)."""
+    lows = [s.z_min for s in sensors]
+    highs = [s.z_max for s in sensors]
+    low = None if not lows or None in lows else min(lows)
+    high = None if not highs or None in highs else max(highs)
+    return low, high
+
+
 def _timed(rays: Iterator[Rays3D], clock: list[float]) -> Iterator[Rays3D]:
     """``rays``, the time spent making each chunk (reading and placing) added to ``clock[0]``."""
     while True:
@@ -104,6 +114,7 @@ def build_log_3d(log_path: str, options: BuildOptions = BuildOptions()) -> Voxel
             "memory": {"peak_rss_bytes": peak_rss_bytes()},
             "frame": log.frame,
             "pose_source": log.pose_source,
+            "band": height_band(prepared.sensors),
             "warnings": warnings,
         }
     )

@@ -778,6 +778,8 @@ def _read_npz(path: str, max_cells: int = MAX_CELLS) -> dict[str, np.ndarray]:
         with zipfile.ZipFile(path) as zf:
             members = check_members(path, max_cells, zf)
             missing = [k for k in NPZ_FIXED[:5] if k not in members]
+            if missing and "index" in members and "format" in members:  # the voxel NPZ's members
+                raise InputError(path, "is a 3-D voxel map: this takes 2-D maps (certgrid compare scores 3-D ones)")
             if missing:
                 raise InputError(path, f"is not a certgrid map (no '{missing[0]}' array)")
             shape = members["occupancy"].shape

@@ -95,3 +95,31 @@ def test_a_scanner_too_steep_for_the_plane_builds_a_3d_grid(laser_log, tmp_path)
     vmap = build_log_3d(str(laser_log), options)
     z = (vmap.index[:, 2] + 0.5) * vmap.resolution
     assert z.min() < -1.0 and z.max() > 2.0  # beams 6 m long up to 45 deg from level and beyond
+
+
+def test_the_projection_keeps_the_config_s_height_band_and_the_report_says_it(tmp_path):
+    # the simulated room's config keeps heights 0.1-2.0 m for 2-D maps: the floor (z < 0) is left out
+    from PIL import Image
+
+    assert certgrid("simulate", "--world3d", "room", "-q", "-o", str(tmp_path / "room.mcap")).returncode == 0
+    run = certgrid("build", str(tmp_path / "room.mcap"), "--3d", "-o", str(tmp_path / "out") + "/")
+    assert run.returncode == 0 and f"config {tmp_path / 'room.toml'}" in run.stderr
+    report = json.loads((tmp_path / "out" / "room.json").read_text())
+    assert report["band"] == [0.1, 2.0]
+    pgm = np.array(Image.open(tmp_path / "out" / "room.pgm"))
+    assert (pgm == 254).sum() > (pgm == 0).sum() > 0  # free floor space, walls and the box occupied
+    run = certgrid(
+        "build", str(tmp_path / "room.mcap"), "--3d", "--z-min", "-1", "-f", "pgm,json", "-o", f"{tmp_path}/all"
+    )
+    assert json.loads((tmp_path / "all.json").read_text())["band"] == [-1.0, 2.0]
+    floor = np.array(Image.open(tmp_path / "all.pgm"))
+    assert (floor == 0).sum() > (floor == 254).sum()  # the floor's voxels now in the band: all occupied
+
+
+def test_a_voxel_map_where_a_2d_map_is_wanted_and_a_corrupt_one_say_so(tmp_path):
+    assert certgrid("build", str(STEREO), "--3d", "-r", "0.2", "-f", "npz", "-o", f"{tmp_path}/v").returncode == 0
+    run = certgrid("diff", f"{tmp_path}/v.npz", f"{tmp_path}/v.npz")
+    assert run.returncode == 1 and "is a 3-D voxel map: this takes 2-D maps" in run.stderr
+    (tmp_path / "bad.npz").write_bytes(b"not a zip at all")
+    run = certgrid("compare", str(tmp_path / "bad.npz"), "--truth", f"{tmp_path}/v.npz")
+    assert run.returncode == 1 and "bad.npz: is not a readable NPZ archive" in run.stderr

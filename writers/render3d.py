@@ -103,13 +103,13 @@ def build_3d(
     stem = job.stem
     atomic.check_targets(output_paths_3d(stem, formats), overwrite=overwrite)
     vmap = build_log_3d(job.log, dataclasses.replace(options, method=job.method))
-    files = render_3d(
-        vmap, stem, formats, thresholds=thresholds, pgm_mode=pgm_mode, z_band=(options.z_min, options.z_max)
-    )
+    files = render_3d(vmap, stem, formats, thresholds=thresholds, pgm_mode=pgm_mode, z_band=vmap.info["band"])
     atomic.write_outputs(files, overwrite=overwrite)
     i, r = vmap.info, vmap.info["readings"]
+    config = f", config {i['config']['path']}" if i.get("config") else ""
     return (
-        f"{i['inputs'][0]['path']}: {vmap.method} 3-D grid at {vmap.resolution:g} m, {r['used']} of {r['total']} "
-        f"readings used, {len(vmap.index):,} voxels observed ({vmap.allocated:,} allocated, {i['kernel']} kernel); "
+        f"{i['inputs'][0]['path']}: {vmap.method} 3-D grid at {vmap.resolution:g} m{config}, "
+        f"{r['used']} of {r['total']} readings used, {len(vmap.index):,} voxels observed "
+        f"({vmap.allocated:,} allocated, {i['kernel']} kernel); "
         f"wrote {', '.join(files)}"
     )
