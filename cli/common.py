@@ -78,9 +78,9 @@ FLAGS = {
     **{
         name: "--" + name.replace("_", "-")
         for name in (
-            "method preset fusion robot resolution bounds max_range z_min z_max topics pose_source base_frame "
+            "method preset fusion robot resolution bounds max_range z_min z_max topics pose_source base_frame path "
             "fixed_frame start end clock_jumps max_pose_gap max_cells decay snapshot_every parts engine scheduler "
-            "jobs strict overwrite max_chunk_bytes max_stdin_bytes frame window footprint_radius world3d sensor3d"
+            "jobs strict overwrite max_chunk_bytes max_stdin_bytes frame window footprint_radius world3d sensor3d loop"
         ).split()
     },
     "groups": "--group",

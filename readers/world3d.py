@@ -482,7 +482,9 @@ def _waypoints(world: World3D, path, loop: bool, clearance: float):
         return (*load_waypoints(os.fspath(path)), os.fspath(path), "lines")
     points = world.path if path is None else as_waypoints(path, ParamName("path"))
     if points is None:
-        raise InputError(ParamName("path"), f"world {world.name} has no route of its own: give a path or loop=True")
+        raise InputError(
+            ParamName("path"), f"world {world.name} has no route of its own: give path or loop", params=("path", "loop")
+        )
     return points, list(range(1, len(points) + 1)), ParamName("path"), "waypoints"
 
 
