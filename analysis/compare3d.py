@@ -45,6 +45,7 @@ __all__ = [
     "truth_voxels",
     "voxel_keys",
     "compare3d",
+    "compare_voxels",
     "is_voxel_npz",
     "compare3d_paths",
     "table3d",
@@ -278,3 +279,14 @@ def table3d(rows: list[dict]) -> str:
         "  ".join(v.ljust(w) if i < 2 else v.rjust(w) for i, (v, w) in enumerate(zip(line, widths)))
         for line in [head, *body]
     )
+
+
+def compare_voxels(map, truth, *, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> dict:  # noqa: A002
+    """The scores of a voxel map against a voxel truth (each a :class:`VoxelMap` or a voxel NPZ's
+    path), as ``certgrid compare MAP.npz --truth TRUTH.npz``: :func:`compare3d`."""
+    from certgrid.writers.voxels import read_voxel_npz
+
+    def loaded(m):
+        return m if isinstance(m, VoxelMap) else read_voxel_npz(os.fspath(m))
+
+    return compare3d(loaded(map), loaded(truth), occupied_thresh=occupied_thresh, free_thresh=free_thresh)

@@ -38,6 +38,11 @@ _EXPORTS = {
     "explore": "certgrid.analysis.explore",
     "simulate": "certgrid.readers.simulate",
     "calibrate": "certgrid.analysis.calibrate",
+    "build_voxels": "certgrid._api",
+    "save_voxels": "certgrid._api",
+    "load_voxels": "certgrid.writers.voxels",
+    "compare_voxels": "certgrid.analysis.compare3d",
+    "VoxelMap": "certgrid.fusion.types",
 }
 
 __all__ = [  # every name in _EXPORTS (a test checks)
@@ -61,6 +66,11 @@ __all__ = [  # every name in _EXPORTS (a test checks)
     "explore",
     "simulate",
     "calibrate",
+    "build_voxels",
+    "save_voxels",
+    "load_voxels",
+    "compare_voxels",
+    "VoxelMap",
 ]
 
 
@@ -89,16 +99,18 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
-    from certgrid._api import build_map, build_map_from_arrays, fuse_maps
+    from certgrid._api import build_map, build_map_from_arrays, build_voxels, fuse_maps, save_voxels
     from certgrid.analysis.compare import compare_maps
+    from certgrid.analysis.compare3d import compare_voxels
     from certgrid.analysis.diff import diff_maps
     from certgrid.analysis.explore import explore
     from certgrid.analysis.match import match_maps
     from certgrid.analysis.plan import plan_path
     from certgrid.fusion import METHODS
     from certgrid.fusion.options import BuildOptions
-    from certgrid.fusion.types import MapResult
+    from certgrid.fusion.types import MapResult, VoxelMap
     from certgrid.readers.base import InputError, Sensor
     from certgrid.readers.mapfile import Map, load_map
     from certgrid.readers.simulate import simulate
     from certgrid.writers import Thresholds, save_map
+    from certgrid.writers.voxels import load_voxels

@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterable, Sequence
 from certgrid.analysis.fuse import fuse_files
 from certgrid.fusion.build import build_from_arrays, build_log
 from certgrid.fusion.options import BuildOptions
-from certgrid.fusion.types import MapResult
+from certgrid.fusion.types import MapResult, VoxelMap
 from certgrid.readers.base import Sensor
 from certgrid.readers.mapfile import Map
 
@@ -108,3 +108,28 @@ def fuse_maps(maps: Iterable[Map | MapResult | str | os.PathLike], **rule) -> Ma
         The fused map, on the grid covering every input.
     """
     return fuse_files(maps, **rule)
+
+
+def build_voxels(log: str | os.PathLike, *, options: BuildOptions | None = None, **settings) -> VoxelMap:
+    """The 3-D voxel grid of one log, as ``certgrid build LOG --3d`` makes it (bayes, dempster or
+    fuzzy; ``settings`` as for :func:`build_map`, ``resolution`` the voxel edge).  Its ``info``
+    is the report; an :class:`~certgrid.readers.base.InputError` for a log, setting or calculus a
+    voxel grid cannot use."""
+    from certgrid.fusion.build3d import build_log_3d
+
+    return build_log_3d(os.fspath(log), _options(options, settings))
+
+
+def save_voxels(
+    vmap: VoxelMap, stem: str | os.PathLike, formats: Sequence[str] = ("npz", "pgm", "png", "json"), *, overwrite=False
+) -> list[str]:
+    """Write a voxel grid's files at ``stem`` as ``certgrid build --3d`` does (``STEM.npz`` and
+    ``STEM.bt`` with npz, the 2-D projection over the report's height band with pgm, the
+    height map and slices with png, the report with json), all or none; the paths written."""
+    from certgrid.readers import atomic
+    from certgrid.writers.render3d import render_3d
+
+    stem = os.fspath(stem)
+    files = render_3d(vmap, stem, list(formats), z_band=tuple(vmap.info.get("band", (None, None))))
+    atomic.write_outputs(files, overwrite=overwrite)
+    return list(files)

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, SAMPLES
 
 import certgrid
 
@@ -82,3 +82,24 @@ def test_arrays_may_be_given_as_named_columns():
     assert named.observed.any()
     with pytest.raises(certgrid.InputError, match="poses: has no column 'yaw'"):
         certgrid.build_map_from_arrays({k: poses[k] for k in ("time", "x", "y")}, readings, robot="pioneer3dx")
+
+
+def test_voxel_grids_through_the_api(tmp_path):
+    # build, save, load and score a 3-D grid as build --3d and compare do
+    import numpy as np
+
+    from certgrid.fusion.build3d import build_log_3d
+    from certgrid.fusion.options import BuildOptions
+
+    vmap = certgrid.build_voxels(SAMPLES / "corridor_stereo.csv", resolution=0.2)
+    direct = build_log_3d(str(SAMPLES / "corridor_stereo.csv"), BuildOptions(resolution=0.2))
+    assert np.array_equal(vmap.index, direct.index) and np.array_equal(vmap.occupancy, direct.occupancy)
+    written = certgrid.save_voxels(vmap, tmp_path / "s", ("npz", "json"))
+    assert written == [str(tmp_path / f"s{x}") for x in (".npz", ".bt", ".json")]
+    back = certgrid.load_voxels(tmp_path / "s.npz")
+    assert np.array_equal(back.index, vmap.index) and np.array_equal(back.occupancy, vmap.occupancy)
+    assert certgrid.compare_voxels(back, tmp_path / "s.npz")["accuracy"] == 1.0
+    flipped = certgrid.VoxelMap(back.resolution, back.method, back.index, 1.0 - back.occupancy)
+    assert certgrid.compare_voxels(flipped, back)["accuracy"] < 0.1  # every known voxel's class inverted
+    with pytest.raises(certgrid.InputError, match="already exists"):
+        certgrid.save_voxels(vmap, tmp_path / "s", ("npz",))

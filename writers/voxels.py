@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import zipfile
 import zlib
 
@@ -34,6 +35,7 @@ __all__ = [
     "voxel_arrays",
     "write_voxel_npz",
     "read_voxel_npz",
+    "load_voxels",
     "project_2d",
     "slices_png",
     "height_png",
@@ -248,3 +250,8 @@ def write_slices_png(vmap: VoxelMap, path: str, *, overwrite: bool = False, colu
 def write_height_png(vmap: VoxelMap, path: str, *, overwrite: bool = False, occupied: float = 0.5) -> None:
     """Write :func:`height_png` (all or nothing)."""
     atomic.write_outputs({path: height_png(vmap, occupied=occupied)}, overwrite=overwrite)
+
+
+def load_voxels(path: str | os.PathLike, *, max_cells: int = MAX_CELLS) -> VoxelMap:
+    """A voxel NPZ (``certgrid build --3d``'s ``STEM.npz``) read back: :func:`read_voxel_npz`."""
+    return read_voxel_npz(os.fspath(path), max_cells=max_cells)
