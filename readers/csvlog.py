@@ -166,6 +166,10 @@ def _cell(cells, cols, column):
 RECORD = np.dtype([("time", "<f8"), ("sensor", "<i4"), ("range", "<f8"), ("bearing", "<f8"), ("sigma", "<f8")])
 
 
+#: Readings a piece of the time-sorted stream holds before it is cut into chunks.
+SORT_PIECE = 4096
+
+
 class _Kept:
     """The readings of the first pass as :data:`RECORD` records, in file order (values as a
     parse of their rows gives them: bearing 0 and sigma NaN where the cell is empty): the
@@ -469,7 +473,8 @@ def open_csv(path: str, options: ReadOptions) -> Log:
         if scan.sorted:
             return _kept_chunks(in_order(), chunk_size)
         # a clock that jumps back, or sensors out of step: in time order, held only within the jumps' reach
-        return _kept_chunks(sorted_chunks(in_order, chunk_size), chunk_size)
+        # (in small pieces: the stream is the same at any size, and only _kept_chunks holds a chunk)
+        return _kept_chunks(sorted_chunks(in_order, SORT_PIECE), chunk_size)
 
     return Log(
         path=name,
