@@ -46,6 +46,7 @@ __all__ = [
     "voxel_keys",
     "compare3d",
     "compare_voxels",
+    "merged_truth",
     "is_voxel_npz",
     "compare3d_paths",
     "table3d",
@@ -131,6 +132,18 @@ def _ratio(num: int, den: int) -> float | None:
     return None if den == 0 else float(num) / float(den)
 
 
+def merged_truth(truth: VoxelMap, k: int) -> VoxelMap:
+    """``truth`` on voxels ``k`` times its own: each the highest occupancy of the voxels it holds."""
+    index = np.floor_divide(truth.index, k)
+    keys = voxel_keys(index)
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]]) if len(keys) else np.zeros(0, np.int64)
+    occupancy = np.asarray(truth.occupancy, np.float32)[order]
+    merged = np.maximum.reduceat(occupancy, first) if len(first) else occupancy
+    return VoxelMap(truth.resolution * k, truth.method, index[order][first].astype(np.int32), merged, info=truth.info)
+
+
 def compare3d(
     map: VoxelMap,  # noqa: A002 - the name the API documents
     truth: VoxelMap,
@@ -143,23 +156,28 @@ def compare3d(
     A map whose voxels are a whole factor k finer than the truth's is scored on the truth's
     voxels split in k^3 (each takes its parent's class; exact where the truth's boxes lie on its
     own voxel edges, as the built-in worlds do): ``truth_split`` is k, and the truth's counts are
-    of split voxels.
+    of split voxels.  A map a whole factor k coarser is scored on the truth merged k^3 voxels
+    into one (:func:`merged_truth`: occupied where any of them is, as a voxel any return falls in
+    is): ``truth_merged`` is k.
 
     Raises
     ------
     InputError
-        The map is coarser than the truth, or not a whole factor finer (another lattice), or the
-        thresholds are the wrong way round.
+        The map's voxels are not a whole factor finer or coarser than the truth's (another
+        lattice), or the thresholds are the wrong way round.
     """
     if not free_thresh < occupied_thresh:
         raise InputError(ParamName("free_thresh"), f"{free_thresh:g} must be below occupied_thresh {occupied_thresh:g}")
     ratio = truth.resolution / map.resolution
+    merge = round(1.0 / ratio) if ratio < 1 else 1
+    if merge > 1 and abs(1.0 / ratio - merge) <= 1e-9 / ratio:  # a coarser map: the truth merged to its voxels
+        truth, ratio = merged_truth(truth, merge), 1.0
     split = round(ratio)
     if split < 1 or abs(ratio - split) > 1e-9 * ratio:
         raise InputError(
             ParamName("resolution"),
             f"the map's voxels are {map.resolution:g} m and the truth's {truth.resolution:g} m: "
-            "a map compares with a truth of its own voxels or of a whole multiple of them",
+            "a map compares with a truth whose voxels are its own, a whole multiple or a whole fraction of them",
         )
     tk, mk = voxel_keys(truth.index), voxel_keys(np.floor_divide(map.index, split))
     order = np.argsort(tk, kind="stable")
@@ -188,6 +206,7 @@ def compare3d(
         "method": map.method,
         "resolution": map.resolution,
         "truth_split": split,
+        "truth_merged": merge,
         "accuracy": _ratio(tp + tn, both),
         "coverage": _ratio(both, n_walls + n_free),
         "precision": _ratio(tp, tp + fp),

@@ -69,9 +69,20 @@ def test_undefined_scores_are_none():
 
 
 def test_another_lattice_is_refused():
-    for coarse_or_off in (0.2, 0.03):
+    for off in (0.15, 0.03):
         with pytest.raises(InputError, match="resolution"):
-            compare3d(vmap(MAP, resolution=coarse_or_off), TRUTH)
+            compare3d(vmap(MAP, resolution=off), TRUTH)
+
+
+def test_a_coarser_map_meets_the_truth_merged():
+    # at 0.2 m, TRUTH's A (0,0,0) and B (1,0,0) are one occupied voxel (0,0,0), C and D one free (1,0,0)
+    s = compare3d(vmap({(0, 0, 0): 0.9, (1, 0, 0): 0.9}, resolution=0.2), TRUTH)
+    assert s["truth_merged"] == 2 and s["voxels"]["truth_occupied"] == 1 and s["voxels"]["truth_free"] == 1
+    assert s["voxels"]["true_occupied"] == 1
+    assert s["false_occupied_free"] == 1 and s["accuracy"] == pytest.approx(1 / 2)
+    # one occupied fine voxel of eight makes its coarse voxel occupied, as a return anywhere in it would
+    truth = vmap({(i, j, k): float((i, j, k) == (1, 1, 1)) for i in range(2) for j in range(2) for k in range(2)})
+    assert compare3d(vmap({(0, 0, 0): 0.9}, resolution=0.2), truth)["accuracy"] == 1.0
 
 
 def test_a_finer_map_meets_the_truth_split():
