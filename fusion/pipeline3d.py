@@ -135,8 +135,9 @@ def placed_rays(
         if checked is None:
             continue
         rx, ry, ryaw, rmax, beyond, keep = checked
-        counts.drop(CONE_DROPPED, int((keep & cone[chunk.sensor]).sum()))
-        idx = np.flatnonzero(keep & ~cone[chunk.sensor])
+        is_cone = cone[chunk.sensor]
+        counts.drop(CONE_DROPPED, int((keep & is_cone).sum()))
+        idx = np.flatnonzero(keep & ~is_cone)
         if not len(idx):
             continue
         k = chunk.sensor[idx]
