@@ -265,13 +265,13 @@ def _numpy_scan(store: NumpyStore, method: str, rays: Rays3D, row: np.ndarray) -
         raise InputError("rays", "more than 2,147,483,646 scans in one voxel grid")
     h_mark, f_mark = np.uint32(2 * store.scans - 1), np.uint32(2 * store.scans)
     origin, end = rays.origin, rays.end
-    hit_idx = np.flatnonzero(rays.hit)
-    k1 = np.floor(end[hit_idx] / store.resolution).astype(np.int64)
+    end_voxel = np.floor(end / store.resolution)
+    k1 = end_voxel[np.flatnonzero(rays.hit)].astype(np.int64)
     hit_cells = np.unique(store.locate(k1)) if len(k1) else np.empty(0, np.int64)
     store.stamp[hit_cells] = h_mark
     _apply(store, method, hit_cells, row, True)
     n_free = 0
-    visits = np.abs(np.floor(end / store.resolution) - np.floor(origin / store.resolution)).sum(axis=1) + 1
+    visits = np.abs(end_voxel - np.floor(origin / store.resolution)).sum(axis=1) + 1
     for a, b in pieces(visits, WALK_VISITS):
         ray, index, last = voxel_walk(origin[a:b], end[a:b], store.resolution)
         keep = ~(last & rays.hit[a:b][ray])
