@@ -447,7 +447,7 @@ def integrate_rays(
             "resolution": float(resolution),
             "counts": {**counts, "voxels": len(vmap.index), "allocated": vmap.allocated},
             "allocated": vmap.allocated,
-            "kernel": kernel_name() if use_c else "numpy",
+            "kernel": "compiled" if use_c else "numpy",
             "timings": {"integrate_s": t1 - t0, "finish_s": _time.perf_counter() - t1},
         }
     )
