@@ -233,10 +233,11 @@ class _Scan:
     (earlier than the sensor's latest reading before them).  Every
     reading's time and sensor are kept only with ``window`` (start/end,
     counted from the first time, known at the end of the pass); without
-    one, memory stays flat with log length.
+    one, memory stays flat with log length.  The readings themselves go to
+    ``kept`` (a :class:`_Kept`; a new one if not given), which the caller closes.
     """
 
-    def __init__(self, f, name: str, window: bool = False):
+    def __init__(self, f, name: str, window: bool = False, kept: _Kept | None = None):
         pose_cols = tuple(array("d") for _ in range(4))  # time, x, y, yaw: 32 bytes a pose
         sensors, first_line = {}, {}
         n_readings, last_time, sorted_, first_time = 0, -math.inf, True, math.inf
@@ -244,7 +245,7 @@ class _Scan:
         latest: dict[str, float] = {}  # each sensor's latest reading time so far
         back: dict[str, int] = {}  # readings after a clock jump back, per sensor
         times, ids = array("d"), array("i")  # with a window: every reading's time and sensor, in file order
-        kept = _Kept()  # every reading
+        kept = _Kept() if kept is None else kept  # every reading
         cols = None
         for cols, line, cells in _rows(f, name):
             t = _number(name, line, "time", _cell(cells, cols, "time"))
@@ -445,10 +446,12 @@ def open_csv(path: str, options: ReadOptions) -> Log:
         path = _spool_stdin(stdin_budget(options.extra))
     f = _open_text(path, name)
     f.seek(0)
+    kept = _Kept()
     try:
-        scan = _Scan(f, name, window=options.start is not None or options.end is not None)
-    except BaseException:
+        scan = _Scan(f, name, window=options.start is not None or options.end is not None, kept=kept)
+    except BaseException:  # bad input: the log and any spilled readings closed at once
         f.close()
+        kept.close()
         raise
     poses = _pose_track(name, scan.poses)
     scan.poses = None  # the track holds them now
