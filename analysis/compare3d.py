@@ -36,6 +36,8 @@ import numpy as np
 from certgrid.fusion.types import VoxelMap
 from certgrid.readers.base import MAX_CELLS, InputError, ParamName
 from certgrid.readers.world3d import World3D
+from certgrid.writers.voxels import FORMAT as VOXEL_FORMAT
+from certgrid.writers.voxels import read_voxel_npz
 
 from .compare import roc_auc
 
@@ -52,8 +54,6 @@ __all__ = [
     "table3d",
 ]
 
-#: The ``format`` member of a voxel NPZ (docs/formats.md).
-VOXEL_FORMAT = "certgrid-voxels-1"
 #: Most voxels :func:`truth_voxels` makes (16 bytes each).
 MAX_TRUTH_VOXELS = 50_000_000
 #: Voxel keys pack (i, j, k) into 21 bits each, so indices must lie within +-2^20.
@@ -265,8 +265,6 @@ def compare3d_paths(
         Naming a file that is a 2-D map among 3-D ones (or one that is not a voxel NPZ), or a
         map on another lattice.
     """
-    from certgrid.writers.voxels import read_voxel_npz
-
     paths = [truth, *maps]
     kinds = [is_voxel_npz(p) for p in paths]
     if not all(kinds):
@@ -303,7 +301,6 @@ def table3d(rows: list[dict]) -> str:
 def compare_voxels(map, truth, *, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> dict:  # noqa: A002
     """The scores of a voxel map against a voxel truth (each a :class:`VoxelMap` or a voxel NPZ's
     path), as ``certgrid compare MAP.npz --truth TRUTH.npz``: :func:`compare3d`."""
-    from certgrid.writers.voxels import read_voxel_npz
 
     def loaded(m):
         return m if isinstance(m, VoxelMap) else read_voxel_npz(os.fspath(m))
