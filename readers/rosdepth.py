@@ -160,7 +160,7 @@ def depth_points(m, camera: DepthCamera, topic: str, where: str, t: float, dropp
     h, w = raw[0].shape
     if (k.width and k.width != w) or (k.height and k.height != h):
         raise InputError(where, f"depth image is {w} x {h} but its CameraInfo on {k.topic} is {k.width} x {k.height}")
-    s = stride_for(camera.strides if camera else (), topic, str(m.header.frame_id))
+    s = stride_for(camera.strides, topic, str(m.header.frame_id))
     v, u = np.mgrid[0:h:s, 0:w:s]
     d = raw[0][::s, ::s].astype(np.float64) * raw[1]  # only the pixels read are converted
     ok = np.isfinite(d) & (d > 0)
