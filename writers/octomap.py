@@ -33,7 +33,8 @@ DEPTH, KEY_OFFSET = 16, 32768
 FREE, OCCUPIED, INNER = 1, 2, 3
 ALL_FREE, ALL_OCCUPIED = 0x5555, 0xAAAA  # eight children, all free or all occupied leaves
 #: How many children a node's 16 child bits name (two bits a child, nonzero: a child).
-_CHILDREN = np.array([sum((p >> (2 * c)) & 3 != 0 for c in range(8)) for p in range(1 << 16)], np.uint8)
+_PATTERNS = np.arange(1 << 16, dtype=np.int64)
+_CHILDREN = sum((((_PATTERNS >> (2 * c)) & 3) != 0).astype(np.uint8) for c in range(8))
 
 
 #: Magic masks spreading a 16-bit key's bits three apart (bit b to bit 3 b): five shift-and-mask steps.
