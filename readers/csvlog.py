@@ -230,11 +230,10 @@ class _Scan:
     """First pass: poses, sensor names (in order of appearance), validation.
 
     Each sensor's readings are counted, and those after a clock jump back
-    (earlier than the sensor's latest reading before them).  Every
-    reading's time and sensor are kept only with ``window`` (start/end,
-    counted from the first time, known at the end of the pass); without
-    one, memory stays flat with log length.  The readings themselves go to
-    ``kept`` (a :class:`_Kept`; a new one if not given), which the caller closes.
+    (earlier than the sensor's latest reading before them).  The readings
+    go to ``kept`` (a :class:`_Kept`; a new one if not given), which the
+    caller closes; with ``window`` (start/end, counted from the first time,
+    known at the end of the pass) they are counted from it afterwards.
     """
 
     def __init__(self, f, name: str, window: bool = False, kept: _Kept | None = None):
@@ -244,7 +243,6 @@ class _Scan:
         per_sensor: dict[str, int] = {}
         latest: dict[str, float] = {}  # each sensor's latest reading time so far
         back: dict[str, int] = {}  # readings after a clock jump back, per sensor
-        times, ids = array("d"), array("i")  # with a window: every reading's time and sensor, in file order
         kept = _Kept() if kept is None else kept  # every reading
         cols = None
         for cols, line, cells in _rows(f, name):
@@ -292,9 +290,6 @@ class _Scan:
                     back[s] = back.get(s, 0) + 1
                 else:
                     latest[s] = t
-                if window:
-                    times.append(t)
-                    ids.append(sensors[s])
                 first_time = min(first_time, t)
                 sorted_ &= t >= last_time
                 last_time = t
@@ -311,7 +306,6 @@ class _Scan:
         self.per_sensor = per_sensor
         self.back = back
         self.window = window
-        self.times, self.ids = times, ids
         self.sorted = sorted_
         self.first_time = first_time
         self.kept = kept
@@ -353,23 +347,26 @@ def _counts(
             skipped[JUMP_DROPPED] = jumped
             return kept - jumped, 0
         return kept, jumped
-    times = np.frombuffer(scan.times, dtype=np.float64)
-    ids = np.frombuffer(scan.ids, dtype=np.int32)
-    chosen = np.isin(ids, [scan.sensors[s] for s in index])
-    rel = times - t_first
-    window = np.ones(len(times), bool)
-    if options.start is not None:
-        window &= rel >= options.start
-    if options.end is not None:
-        window &= rel < options.end
-    back = np.zeros(len(times), bool)
-    for i in np.unique(ids[chosen]):
-        mine = ids == i
-        back[mine] = after_jump(times[mine])[0]
-    if outside := int((chosen & ~window).sum()):
+    latest = {scan.sensors[s]: -math.inf for s in index}  # each chosen sensor's latest time so far
+    outside = jumped = kept = 0
+    for block in scan.kept.blocks():  # the first pass's records, in file order
+        times, ids = block["time"], block["sensor"]
+        chosen = np.isin(ids, list(latest))
+        rel = times - t_first
+        window = np.ones(len(times), bool)
+        if options.start is not None:
+            window &= rel >= options.start
+        if options.end is not None:
+            window &= rel < options.end
+        back = np.zeros(len(times), bool)
+        for i, before in latest.items():
+            mine = ids == i
+            back[mine], latest[i] = after_jump(times[mine], before)
+        outside += int((chosen & ~window).sum())
+        jumped += int((chosen & window & back).sum())
+        kept += int((chosen & window).sum())
+    if outside:
         skipped[OUTSIDE_WINDOW] = outside
-    jumped = int((chosen & window & back).sum())
-    kept = int((chosen & window).sum())
     if drop and jumped:
         skipped[JUMP_DROPPED] = jumped
         return kept - jumped, 0
@@ -466,7 +463,6 @@ def open_csv(path: str, options: ReadOptions) -> Log:
         )
     drop = clock_jump_mode(options) == "drop"
     n_readings, reordered = _counts(scan, index, t_first, options, drop, skipped)
-    scan.times = scan.ids = None
     f.close()  # parsed once: the chunks come from the first pass's records
 
     def in_order() -> Iterator[Readings]:
