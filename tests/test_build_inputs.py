@@ -171,10 +171,10 @@ def test_clock_jumps_are_sorted_or_dropped_and_reported(tmp_path, run, mode):
 
 
 @pytest.mark.parametrize("mode", ["sort", "drop"])
-def test_csv_first_pass_counts_jumps_without_keeping_reading_times(tmp_path, mode):
-    """Without --start/--end the CSV first pass counts each sensor's readings after a jump back as
-    it goes, keeping no per-reading arrays (memory flat with log length); a window covering the
-    whole log, which does keep them, counts the same."""
+def test_csv_first_pass_counts_jumps_holding_one_block_of_records(tmp_path, mode):
+    """The CSV first pass counts each sensor's readings after a jump back as it goes; a window
+    covering the whole log counts them from the kept records and gives the same counts.  Neither
+    holds more than one block of records in memory (the rest spill to a file, when there are more)."""
     from certgrid.readers import ReadOptions, csvlog, open_log
 
     rows = "time,x,y,yaw,sensor,range\n0,1,3,0,,\n9,2,3,0,,\n"
@@ -189,16 +189,17 @@ def test_csv_first_pass_counts_jumps_without_keeping_reading_times(tmp_path, mod
 
     def spy(*args, **kw):
         scan = real_scan(*args, **kw)
-        kept.append(len(scan.times))  # before open_csv lets go of them
+        kept.append((len(scan.kept.time), scan.kept.spilled))  # records in memory, records spilled
         return scan
 
-    csvlog._Scan = spy
+    csvlog._Scan, block = spy, csvlog._Kept.BLOCK
+    csvlog._Kept.BLOCK = 3  # blocks of 3 records: 6 of the 8 readings spill
     try:
         plain = open_log(str(log), ReadOptions(extra=extra))
         windowed = open_log(str(log), ReadOptions(start=0.0, end=100.0, extra=extra))
     finally:
-        csvlog._Scan = real_scan
-    assert kept == [0, 8]
+        csvlog._Scan, csvlog._Kept.BLOCK = real_scan, block
+    assert kept == [(2, 6), (2, 6)]
     for opened in (plain, windowed):
         assert opened.reading_count == (8 if mode == "sort" else 4)
         assert opened.reordered == (4 if mode == "sort" else 0)
