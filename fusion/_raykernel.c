@@ -653,6 +653,27 @@ static inline float clip01(float v) {
     return v > 1.0f ? 1.0f : v;
 }
 
+/* The inputs both quadratic lobes read: rho, theta and numpy's tanh (rows x m), R and one more value a
+ * row (named ``row``), from o[0..4]; 0 (an exception set, bs released) if a count or buffer is refused. */
+typedef struct {
+    const float *rho, *theta, *th, *R, *row;
+} cone_inputs_t;
+
+static int cone_inputs(buffers_t *bs, PyObject **o, Py_ssize_t rows, Py_ssize_t m, const char *row, cone_inputs_t *c) {
+    if (rows < 0 || m < 0) {
+        PyErr_SetString(PyExc_ValueError, "bad counts");
+        return 0;
+    }
+    Py_ssize_t n = rows * m;
+    c->rho = get(bs, o[0], n, 4, 0, "rho");
+    c->theta = c->rho ? get(bs, o[1], n, 4, 0, "theta") : NULL;
+    c->th = c->theta ? get(bs, o[2], n, 4, 0, "tanh") : NULL;
+    c->R = c->th ? get(bs, o[3], rows, 4, 0, "R") : NULL;
+    c->row = c->R ? get(bs, o[4], rows, 4, 0, row) : NULL;
+    if (!c->row) release(bs);
+    return c->row != NULL;
+}
+
 /* quadratic_odds(rows, m, rho, theta, tanh, R, bo, a, inv_dr, inv_theta0, clip, lo, hi, out): the odds
  * P / (1 - P) of [Ivanjko09] eq 7-10 as certgrid.fusion.models.p_quadratic and logit compute them, every
  * float32 operation in their order (numpy's tanh of 2 rho - 2 rho_v given: its own vector loop), P clipped
@@ -666,16 +687,12 @@ static PyObject *quadratic_odds(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "nnOOOOOdddpddO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &o[4], &a_, &inv_dr_,
                           &inv_t0_, &clip, &lo_, &hi_, &o[5]))
         return NULL;
-    if (rows < 0 || m < 0) {
-        PyErr_SetString(PyExc_ValueError, "bad counts");
-        return NULL;
-    }
     buffers_t bs = {.n = 0};
-    Py_ssize_t n = rows * m;
-    const float *rho = get(&bs, o[0], n, 4, 0, "rho"), *theta = rho ? get(&bs, o[1], n, 4, 0, "theta") : NULL;
-    const float *th = theta ? get(&bs, o[2], n, 4, 0, "tanh") : NULL, *R = th ? get(&bs, o[3], rows, 4, 0, "R") : NULL;
-    const float *bo = R ? get(&bs, o[4], rows, 4, 0, "bo") : NULL;
-    float *out = bo ? get(&bs, o[5], n, 4, 1, "out") : NULL;
+    cone_inputs_t c;
+    if (!cone_inputs(&bs, o, rows, m, "bo", &c)) return NULL;
+    const Py_ssize_t n = rows * m;
+    const float *rho = c.rho, *theta = c.theta, *th = c.th, *R = c.R, *bo = c.row;
+    float *out = get(&bs, o[5], n, 4, 1, "out");
     if (!out) {
         release(&bs);
         return NULL;
@@ -726,16 +743,12 @@ static PyObject *quadratic_masses(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "nnOOOOOdddOO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &o[4], &s_, &inv_dr_, &inv_t0_,
                           &o[5], &o[6]))
         return NULL;
-    if (rows < 0 || m < 0) {
-        PyErr_SetString(PyExc_ValueError, "bad counts");
-        return NULL;
-    }
     buffers_t bs = {.n = 0};
-    Py_ssize_t n = rows * m;
-    const float *rho = get(&bs, o[0], n, 4, 0, "rho"), *theta = rho ? get(&bs, o[1], n, 4, 0, "theta") : NULL;
-    const float *th = theta ? get(&bs, o[2], n, 4, 0, "tanh") : NULL, *R = th ? get(&bs, o[3], rows, 4, 0, "R") : NULL;
-    const float *fo = R ? get(&bs, o[4], rows, 4, 0, "fo") : NULL;
-    float *mo = fo ? get(&bs, o[5], n, 4, 1, "m_o") : NULL, *me = mo ? get(&bs, o[6], n, 4, 1, "m_e") : NULL;
+    cone_inputs_t c;
+    if (!cone_inputs(&bs, o, rows, m, "fo", &c)) return NULL;
+    const Py_ssize_t n = rows * m;
+    const float *rho = c.rho, *theta = c.theta, *th = c.th, *R = c.R, *fo = c.row;
+    float *mo = get(&bs, o[5], n, 4, 1, "m_o"), *me = mo ? get(&bs, o[6], n, 4, 1, "m_e") : NULL;
     if (!me) {
         release(&bs);
         return NULL;
