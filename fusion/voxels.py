@@ -56,7 +56,6 @@ __all__ = [
     "voxel_walk",
     "integrate_rays",
     "compiled",
-    "kernel_name",
     "scan_table",
     "method_params",
 ]
@@ -79,11 +78,6 @@ LAYERS = {"bayes": 1, "dempster": 2, "fuzzy": 2}
 def compiled() -> bool:
     """Whether the compiled voxel kernel runs now (built, and not turned off)."""
     return _voxelkernel is not None and kernel.enabled()
-
-
-def kernel_name() -> str:
-    """``"compiled"`` or ``"numpy"``: the voxel kernel that runs now (the report's ``kernel``)."""
-    return "compiled" if compiled() else "numpy"
 
 
 def method_params(method: str, given: dict | Sequence[dict], where: str = "config") -> list[dict]:
