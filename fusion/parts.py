@@ -25,10 +25,15 @@ import contextlib
 import contextvars
 import ctypes
 import dataclasses
+import functools
 import math
+import os
 import signal
+import tempfile
 import threading
 import time
+
+import numpy as np
 
 from certgrid.readers.base import InputError, ParamName
 
@@ -249,9 +254,9 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     reads = plan(prepared, spans) if plan else [(w, None) for w in spans]
     spans = [w for w, _ in reads]
     tasks = [(prepared.log_path, o, w, owned) for w, owned in reads]
-    with _parent(prepared), _local_pool(o) as pool:  # the workers fork after: they inherit it
+    with _parent(prepared), _local_pool(o) as pool, _shipping(pool) as work:  # the workers fork after
         seen = None if (o.bounds or prepared.config.bounds) else _union(run(tasks, o, part_seen, pool))
-        results = run([(*task, seen) for task in tasks], o, pool=pool)
+        results = [_received(r) for r in run([(*task, seen) for task in tasks], o, work, pool)]
     complete = getattr(calculus, "parts_complete", None)
     if complete is not None and not complete(results, reads):  # moravec: a part missed batches
         return _in_one_part(prepared, time.perf_counter() - t0)
@@ -270,6 +275,62 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
         "windows": [list(w) for w in spans],
     }
     return result
+
+
+#: A part's array of at least this many bytes goes from a local worker to the parent as a file.
+SHIP_BYTES = 1 << 16
+
+
+@contextlib.contextmanager
+def _shipping(pool):
+    """The work of a part's map: :func:`part_map`, or in a local ``pool`` :func:`_shipped` into a
+    folder of its own (removed on leaving).  Pickled through the pool's pipe, the two maps of a
+    5 cm building (four float64 layers each) took 0.3 s to reach the parent; written and read as
+    files (in the page cache), a tenth of that."""
+    if pool is None:
+        yield part_map
+        return
+    with tempfile.TemporaryDirectory(prefix="certgrid-parts-") as folder:
+        yield functools.partial(_shipped, folder)
+
+
+class _Shipped:
+    """An array left in a file by a worker (:func:`_shipped`), read once by the parent."""
+
+    def __init__(self, array: np.ndarray, folder: str):
+        fd, self.path = tempfile.mkstemp(".npy", dir=folder)
+        with os.fdopen(fd, "wb") as f:
+            np.save(f, array, allow_pickle=False)
+
+    def read(self) -> np.ndarray:
+        array = np.load(self.path, allow_pickle=False)
+        os.unlink(self.path)
+        return array
+
+
+def _shipped(folder: str, *task) -> MapResult | NoReadings:
+    """:func:`part_map` of ``task``, its large arrays left in ``folder`` (:func:`_received`)."""
+    ship = lambda a: _Shipped(a, folder) if isinstance(a, np.ndarray) and a.nbytes >= SHIP_BYTES else a  # noqa: E731
+    return _each_array(part_map(*task), ship)
+
+
+def _received(result):
+    """A part's map from :func:`_shipped` with its arrays read back (anything else as it is)."""
+    return _each_array(result, lambda a: a.read() if isinstance(a, _Shipped) else a)
+
+
+def _each_array(result, change):
+    """``result`` (a MapResult: its groups' and snapshots' too) with ``change`` applied to its arrays."""
+    if not isinstance(result, MapResult):
+        return result
+    return dataclasses.replace(
+        result,
+        occupancy=change(result.occupancy),
+        observed=change(result.observed),
+        layers={k: change(v) for k, v in result.layers.items()},
+        groups={k: _each_array(g, change) for k, g in result.groups.items()},
+        snapshots=[(t, _each_array(m, change)) for t, m in result.snapshots],
+    )
 
 
 def _in_one_part(prepared: PreparedBuild, wall: float) -> MapResult:

@@ -275,3 +275,21 @@ def test_an_unreachable_scheduler_is_one_line(tmp_path, run, monkeypatch):
     res = run("build", CORRIDOR, "--engine", "dask", "--scheduler", "nonsense", "-o", f"{tmp_path}/out/")
     assert res.exit_code == 1 and one_line(res).startswith("certgrid: nonsense: cannot connect")
     assert files_in(tmp_path) == []
+
+
+def test_parts_maps_reach_the_parent_as_files_then_none_is_left(tmp_path, monkeypatch):
+    """A local worker leaves its part's large arrays in a folder of the temporary directory;
+    the parent reads them back (the merged map is the one-process map) and removes them all."""
+    monkeypatch.setattr(fusion_parts.tempfile, "tempdir", str(tmp_path))  # the folder goes here
+    read = []
+    monkeypatch.setattr(
+        fusion_parts._Shipped,
+        "read",
+        lambda self, read_=fusion_parts._Shipped.read: read.append(self.path) or read_(self),
+    )
+    whole, _ = build_arrays(method="bayes")
+    parts, rep = build_arrays(method="bayes", parts=2, jobs=2)
+    assert rep["engine"]["parts_with_readings"] == 2
+    np.testing.assert_allclose(parts["log_odds"], whole["log_odds"], atol=1e-9, rtol=0)
+    assert len(read) >= 2 * 4 and all(p.startswith(str(tmp_path)) for p in read)  # each part's layers, as files
+    assert list(tmp_path.iterdir()) == []

@@ -141,8 +141,9 @@ def test_a_signal_stops_the_workers_and_nothing_is_written_after_it(tmp_path, si
         assert sum(f.startswith(f"c{k}.") for f in written) in (0, 5)
 
 
-#: certgrid with a part_map whose worker, sending its map back, stops halfway and signals
-#: certgrid: the executor's manager thread is left waiting for the rest of the message.
+#: certgrid with a part_map whose worker, sending its map back (its large arrays go as files, the
+#: rest through the pool's pipe), stops halfway and signals certgrid: the executor's manager
+#: thread is left waiting for the rest of the message.
 HALF_SENT = """\
 import functools, os, signal, sys, time
 from multiprocessing import connection
@@ -152,7 +153,7 @@ from certgrid.fusion import parts
 whole_send = connection.Connection._send
 
 def half_send(self, buf, write=os.write):
-    if len(buf) < 1 << 16:  # the length header (or a small message) goes as is
+    if len(buf) < 16:  # a length header alone goes as is
         return whole_send(self, buf)
     write(self._handle, bytes(buf[:len(buf) // 2]))
     os.kill(os.getppid(), signal.SIGTERM)
