@@ -315,6 +315,13 @@ class PoseTrack:
         and must be dropped by the caller).
         """
         t = np.asarray(t, dtype=np.float64)
+        runs = _runs(t)
+        if runs is not None:  # a scan's beams share one time: each run's pose once, then repeated
+            first, length = runs
+            return tuple(np.repeat(a, length) for a in self._at(t[first]))
+        return self._at(t)
+
+    def _at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t0, t1 = self.span
         inside = (t >= t0) & (t <= t1)
         if len(self.time) == 1:
@@ -354,6 +361,20 @@ class PoseTrack:
         exact = self.time[hi] == t
         exact |= self.time[hi - 1] == t
         return np.where(exact, 0.0, self.time[hi] - self.time[hi - 1])
+
+
+def _runs(t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(first index, length)`` of each run of equal consecutive times, where the runs are fewer
+    than half the times (else None: looking each time up is as quick)."""
+    if len(t) < 2:
+        return None
+    new = np.empty(len(t), bool)
+    new[0] = True
+    np.not_equal(t[1:], t[:-1], out=new[1:])  # NaN != NaN: a NaN time is a run of its own
+    first = np.flatnonzero(new)
+    if 2 * len(first) > len(t):
+        return None
+    return first, np.diff(np.append(first, len(t)))
 
 
 @dataclass(frozen=True)

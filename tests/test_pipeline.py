@@ -38,6 +38,23 @@ def build(log, gate=GateSpec(0.0, 0.0), sensors=None):
     return build_map(log, sensors, METHODS["bayes"], {}, grid=GridSpec(0.1), gate=gate)
 
 
+def test_pose_lookup_of_repeated_times_is_each_times_own():
+    """A scan's beams share one time: the track is looked up once a run of equal times and the
+    pose repeated, the same floats as looking up every time (outside the span, NaN, -0.0 too)."""
+    rng = np.random.default_rng(3)
+    track = PoseTrack(
+        np.cumsum(rng.uniform(0.05, 0.2, 50)), rng.normal(size=50), rng.normal(size=50), rng.uniform(-3, 3, 50)
+    )
+    times = np.repeat(np.r_[-1.0, -0.0, 0.0, np.sort(rng.uniform(0, 9, 40)), np.nan, 99.0], rng.integers(1, 200, 45))
+    assert len(times) > 2 * 45  # runs: looked up once each
+    for got, want in zip(track.at(times), track._at(times)):
+        np.testing.assert_array_equal(got, want)
+        assert got.dtype == want.dtype
+    one_each = np.sort(rng.uniform(0, 9, 100))  # no run: looked up one by one
+    for got, want in zip(track.at(one_each), track._at(one_each)):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_drops_are_counted_by_reason():
     log = sonar_log([1, 2, 3, 4, 11], [1.0, 0.1, 3.0, np.inf, 1.0])
     r = build(log).info["readings"]
