@@ -101,6 +101,38 @@ def bench(log: Path, out: Path, repeat: int, extra: list[str]) -> tuple[tuple, t
     return t_one, t_parts, float(np.abs(a.astype(np.float64) - b).max()) if a.shape == b.shape else float("inf")
 
 
+def _scatter(cells: int, seconds) -> None:
+    """``np.add.at`` of 20 M ones at random cells of a float64 grid of ``cells``; its CPU seconds into ``seconds``."""
+    grid = np.zeros(cells)
+    index = np.random.default_rng(0).integers(0, cells, 20_000_000)
+    t = time.process_time()
+    np.add.at(grid, index, 1.0)
+    seconds.put(time.process_time() - t)
+
+
+def two_at_once(cells: int, repeat: int = 3) -> tuple[float, float]:
+    """CPU seconds of one :func:`_scatter` alone and, the least of two run at once, best of ``repeat``:
+    how much two processes whose arrays do not fit the caches together slow each other here."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    alone = both = float("inf")
+    for _ in range(repeat):
+        for n in (1, 2):
+            procs = [ctx.Process(target=_scatter, args=(cells, queue)) for _ in range(n)]
+            for p in procs:
+                p.start()
+            times = [queue.get() for _ in procs]
+            for p in procs:
+                p.join()
+            if n == 1:
+                alone = min(alone, times[0])
+            else:
+                both = min(both, max(times))
+    return alone, both
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/certgrid-parts"))
@@ -137,6 +169,13 @@ def main() -> None:
         print(
             f"| {log.name} | {size} | {one[0]:.2f} s ({one[1]:.2f}) | {parts[0]:.2f} s ({parts[1]:.2f}) | {ratio:.2f} "
             f"| {TARGET} ({verdict}) | {diff:.2g} |"
+        )
+    # the grid of the Intel log at 5 cm (1.5 M cells, 12 MB a layer): what two parts' integrations meet
+    for cells, what in ((100_000, "0.8 MB grid"), (1_500_000, "12 MB grid")):
+        alone, both = two_at_once(cells)
+        print(
+            f"this machine: a scatter into a {what} takes {alone:.2f} s alone, "
+            f"{both:.2f} s with another at once ({both / alone:.2f}x)"
         )
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     sys.exit(0 if ok else 1)
