@@ -170,6 +170,13 @@ def test_quick_odom_takes_only_what_the_checked_parser_takes(fields):
     except InputError:
         checked = None
     assert carmen._quick_odom(tokens) == checked
+    # the bulk parse of a batch: the checked values, or None (the batch then goes line by line)
+    good = "ODOM 4 5 0.5 0 0 0 7 h 7"
+    bulk = carmen._odom_columns([good, " ".join(tokens), good])
+    if checked is None:
+        assert bulk is None
+    elif bulk is not None:
+        assert bulk[1].tolist() == [checked.time, *checked.pose] and bulk[0].tolist() == [7.0, 4.0, 5.0, 0.5]
 
 
 def test_a_small_log_is_read_once(tmp_path):
