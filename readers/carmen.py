@@ -550,7 +550,8 @@ def _ranges32(line) -> np.ndarray:
 
 def _angle32(a: np.ndarray) -> np.ndarray:
     """Angles as float32, wrapped to [-pi, pi) first where they lie outside [-pi, pi]."""
-    return np.where(np.abs(a) > math.pi, wrap_angle(a), a).astype(np.float32)
+    outside = np.abs(a) > math.pi
+    return (np.where(outside, wrap_angle(a), a) if outside.any() else a).astype(np.float32)
 
 
 def _reading(key: str, line) -> tuple:
@@ -623,16 +624,16 @@ class _Kept:
         self.ranges = array("f")
 
     def take(self, at: np.ndarray) -> np.ndarray:
-        """The kept ranges at positions ``at`` (int64, counting every kept range) as float32."""
+        """The kept ranges at positions ``at`` (int64, counting every kept range, nondecreasing)
+        as float32."""
         tail = np.frombuffer(self.ranges, dtype=np.float32)
         blocks = [*self.blocks, tail]
         starts = np.cumsum([0] + [len(b) for b in blocks])
-        which = np.searchsorted(starts, at, side="right") - 1
+        cuts = np.searchsorted(at, starts).tolist()  # ``at``'s rows in each block
         out = np.empty(len(at), np.float32)
-        for b in range(int(which.min(initial=0)), int(which.max(initial=-1)) + 1):
-            rows = np.flatnonzero(which == b)
-            if len(rows):
-                out[rows] = _float32_ranges(blocks[b])[at[rows] - starts[b]]
+        for b, (lo, hi) in enumerate(zip(cuts[:-1], cuts[1:])):
+            if hi > lo:
+                out[lo:hi] = _float32_ranges(blocks[b])[at[lo:hi] - starts[b]]
         return out
 
     def __iter__(self) -> Iterator[tuple[int, tuple]]:
@@ -1520,14 +1521,20 @@ def _kept_chunk(kept: _Kept, lines: list[int], line_times: np.ndarray, index: di
     # a laser's bearings as _bearings computes them: start + k * step in float64, then _angle32
     bearing = _angle32(starts[line] + beam.astype(np.float64) * steps[line])
     keep = _drop_mask(r, {})
-    time = line_times[at][line]
-    r = Readings(time[keep], sensor[keep], r[keep], bearing[keep])
-    return r.take(np.argsort(r.time, kind="stable"))
+    time = np.repeat(line_times[at], sizes)
+    r = Readings(time, sensor, r, bearing) if keep.all() else Readings(time[keep], sensor[keep], r[keep], bearing[keep])
+    return _time_sorted(r)
+
+
+def _time_sorted(r: Readings) -> Readings:
+    """``r`` in time order (a stable sort: readings of one time keep their order); as it is where it
+    is in order already (a log without clock jumps)."""
+    t = r.time
+    return r if bool(np.all(t[1:] >= t[:-1])) else r.take(np.argsort(t, kind="stable"))
 
 
 def _merge(buf: list[tuple]) -> Readings:
-    r = Readings(*(np.concatenate([b[i] for b in buf]) for i in range(4)))
-    return r.take(np.argsort(r.time, kind="stable"))
+    return _time_sorted(Readings(*(np.concatenate([b[i] for b in buf]) for i in range(4))))
 
 
 register(ReaderPlugin("carmen", accepts, open_carmen, "CARMEN logs (FLASER, RLASER, ROBOTLASER1, SONAR, ODOM)"))

@@ -98,6 +98,25 @@ def test_kept_ranges_in_centimetres_only_where_exact(ranges, coded, monkeypatch)
         assert (key, start, step) == ("FLASER", -1.5, 0.5)
 
 
+def test_kept_ranges_taken_across_blocks_are_the_ranges_kept(monkeypatch):
+    """Positions over several sealed blocks (centimetres and float32) and the unsealed tail."""
+    monkeypatch.setattr(carmen._Kept, "BLOCK", 5)
+    rng = np.random.default_rng(0)
+    kept, every = carmen._Kept(), []
+    for k in range(12):  # lines of 1 to 4 ranges: a block seals once it holds 5 or more
+        r = (rng.integers(0, 2000, rng.integers(1, 5)) / (100.0 if k % 3 else 1000.0)).astype(np.float32)
+        kept.add(("FLASER", float(k), r, -1.5, 0.5))
+        every.append(r)
+    every = np.concatenate(every)
+    assert (
+        len(kept.blocks) >= 3 and len(kept.ranges) > 0 and {b.dtype.name for b in kept.blocks} == {"uint16", "float32"}
+    )
+    at = np.sort(rng.integers(0, len(every), 40))  # repeats too
+    assert kept.take(at).tobytes() == every[at].tobytes()
+    assert kept.take(np.arange(len(every))).tobytes() == every.tobytes()
+    assert kept.take(np.zeros(0, np.int64)).size == 0
+
+
 def test_two_decimal_text_ranges_come_back_as_parsed(tmp_path, monkeypatch):
     """Every 2-decimal range text to 655.35 m: float32(float(text)) == float32(cm / 100)."""
     cm = np.arange(65536)
