@@ -1,5 +1,5 @@
-"""The optional compiled kernels (certgrid.fusion._raykernel, laser; _voxelkernel, voxels); the rest is in
-pyproject.toml.
+"""The optional compiled kernels (certgrid.fusion._raykernel, laser and sonar; _voxelkernel, voxels;
+certgrid.readers._textkernel, the decimal numbers of text logs); the rest is in pyproject.toml.
 
 Built where a C compiler exists; where none does (or the build fails), the install goes on
 without it and certgrid runs its numpy path, which gives the same maps (docs/install.md).
@@ -24,5 +24,6 @@ setup(
             optional=True,
         ),
         Extension("certgrid.fusion._voxelkernel", ["fusion/_voxelkernel.c"], extra_compile_args=FLAGS, optional=True),
+        Extension("certgrid.readers._textkernel", ["readers/_textkernel.c"], extra_compile_args=FLAGS, optional=True),
     ]
 )

@@ -12,11 +12,9 @@ The numpy path runs when the compiled kernel is not importable, when the environ
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterator
-from contextlib import contextmanager
-
 import numpy as np
+
+from certgrid.readers.compiled import ENV, enabled, numpy_only  # noqa: F401 - the switch, here as before
 
 try:
     from . import _raykernel
@@ -38,22 +36,10 @@ __all__ = [
     "quadratic_log_odds",
 ]
 
-#: The environment variable that makes certgrid run its numpy path.
-ENV = "CERTGRID_NUMPY"
-
-_forced: bool | None = None  # numpy_only's setting; None: the environment decides
-
 
 def available() -> bool:
     """Whether the compiled kernel was built and imports."""
     return _raykernel is not None
-
-
-def enabled() -> bool:
-    """Whether compiled kernels may run now (not turned off by ``CERTGRID_NUMPY`` or :func:`numpy_only`)."""
-    if _forced is not None:
-        return not _forced
-    return os.environ.get(ENV, "") != "1"
 
 
 def compiled() -> bool:
@@ -64,17 +50,6 @@ def compiled() -> bool:
 def name() -> str:
     """``"compiled"`` or ``"numpy"``: the kernel that runs now (the report's ``kernel``)."""
     return "compiled" if compiled() else "numpy"
-
-
-@contextmanager
-def numpy_only(on: bool = True) -> Iterator[None]:
-    """Run the numpy path (``on``) or the compiled one if available (not ``on``) inside the block."""
-    global _forced
-    before, _forced = _forced, bool(on)
-    try:
-        yield
-    finally:
-        _forced = before
 
 
 def _grid(frame_or_grid, frame=None) -> tuple:

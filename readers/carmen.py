@@ -109,6 +109,7 @@ from .base import (
     time_problem,
     wrap_angle,
 )
+from .compiled import decimals
 
 __all__ = ["accepts", "open_carmen", "parse_line", "flaser_bearings", "LaserLine", "SonarLine", "OdomLine"]
 
@@ -221,6 +222,9 @@ class _Fields:
 
     def floats(self, a: int, b: int, what: str, *, finite: bool = True) -> np.ndarray:
         """Fields ``a:b`` as float64; ``finite`` (all but ranges) refuses NaN and infinities."""
+        values = decimals(self.tokens, a, b)  # compiled, where every field is a plain decimal
+        if values is not None:
+            return values  # finite
         try:
             values = np.array(self.tokens[a:b], dtype=np.float64)
         except ValueError:
