@@ -33,6 +33,7 @@ from certgrid.readers.base import (
     Log,
     ParamName,
     Sensor,
+    equal_runs,
     is_level,
     rotation_rpy,
     wrap_angle,
@@ -40,6 +41,7 @@ from certgrid.readers.base import (
 from certgrid.readers.config import MAX_RESOLUTION, TABLE, toml_key
 from certgrid.readers.presets import ROBOTS
 
+from . import kernel
 from .footprint import Footprint, FootprintGate, cells_under
 from .geometry import Frame, Grid
 from .stereo import DEFAULT_BASELINE, DEFAULT_FOCAL_PX, DEFAULT_PIXEL_SIGMA
@@ -368,10 +370,10 @@ def seen_box(log: Log, sensors: list[Sensor], margins: list[float] | None = None
             rng, bearing = np.minimum(r[idx], rmax[k]).astype(np.float64), chunk.bearing[idx].astype(np.float64)
         else:
             rng, bearing = planar[0][idx].astype(np.float64), planar[1][idx]
-        c, sn = np.cos(ryaw), np.sin(ryaw)
+        c, sn = cos_sin(ryaw)
         sx, sy = rx + c * mx[k] - sn * my[k], ry + sn * mx[k] + c * my[k]
         yaw = ryaw + myaw[k] + bearing
-        ex, ey = sx + rng * np.cos(yaw), sy + rng * np.sin(yaw)
+        ex, ey = kernel.ends(sx, sy, rng, yaw)  # sx + rng cos(yaw), sy + rng sin(yaw)
         if bare:  # grow would be 0 everywhere (a finite range times 0, plus 0): x -/+ 0 is x
             lo_x, lo_y, hi_x, hi_y = ex, ey, ex, ey
         else:
@@ -382,6 +384,15 @@ def seen_box(log: Log, sensors: list[Sensor], margins: list[float] | None = None
         box[2] = max(box[2], float(hi_x.max()), float(sx.max()))
         box[3] = max(box[3], float(hi_y.max()), float(sy.max()))
     return box[0], box[1], box[2], box[3]
+
+
+def cos_sin(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``cos(a), sin(a)``, once for each run of equal values (a scan's beams share the robot's yaw)."""
+    runs = equal_runs(a)
+    if runs is None:
+        return np.cos(a), np.sin(a)
+    first, length = runs
+    return np.repeat(np.cos(a[first]), length), np.repeat(np.sin(a[first]), length)
 
 
 def log_seen_box(log: Log, sensors: list[Sensor], calculus, given: dict, where: str = "config"):
@@ -541,7 +552,7 @@ def _place(
         keep &= ~outside
     else:
         bearing = chunk.bearing.astype(np.float64)
-    c, s = np.cos(ryaw), np.sin(ryaw)
+    c, s = cos_sin(ryaw)
     sx = rx + c * mx - s * my
     sy = ry + s * mx + c * my
     if frame is not None:  # sensors too far outside the grid to touch it

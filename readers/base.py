@@ -315,7 +315,7 @@ class PoseTrack:
         and must be dropped by the caller).
         """
         t = np.asarray(t, dtype=np.float64)
-        runs = _runs(t)
+        runs = equal_runs(t)
         if runs is not None:  # a scan's beams share one time: each run's pose once, then repeated
             first, length = runs
             return tuple(np.repeat(a, length) for a in self._at(t[first]))
@@ -363,9 +363,10 @@ class PoseTrack:
         return np.where(exact, 0.0, self.time[hi] - self.time[hi - 1])
 
 
-def _runs(t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(first index, length)`` of each run of equal consecutive times, where the runs are fewer
-    than half the times (else None: looking each time up is as quick)."""
+def equal_runs(t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(first index, length)`` of each run of equal consecutive values of ``t`` (a scan's beams share
+    its time and pose), where the runs are fewer than half the values (else None: working on each
+    value is as quick as on each run, then repeating)."""
     if len(t) < 2:
         return None
     new = np.empty(len(t), bool)
