@@ -69,12 +69,14 @@ pass kept, column by column (:class:`_Kept`: float32 ranges end to end, as uint1
 centimetres where that gives each back exactly, some 40 bytes a line beside them,
 while under :data:`KEEP_BYTES`), or, for a longer log, from a second read that
 parses only the line types it streams.  ODOM lines are parsed a batch at a time
-and their poses let go of when another line type is the pose source.  With
+(``np.loadtxt``) and their poses let go of when another line type is the pose source.  With
 ``ReadOptions.extra["scan_jobs"]`` (``--parts N --jobs N``) the first pass is made
 by that many processes over stretches of the text and joined
 (:func:`scan_in_ranges`).  Well-formed
 ODOM lines and pose fields take a quick path (``float()``, which parses text as
-numpy does); a field it refuses goes through the checked path, which names it.
+numpy does), a line's ranges the compiled reader where it is built
+(:func:`~certgrid.readers.compiled.decimals`, the same floats); a field they refuse goes
+through the checked path, which names it.
 """
 
 from __future__ import annotations
