@@ -179,7 +179,11 @@ def report_summary(info: dict, method: str, *, reason: Callable[[str], str] = st
         f"{info['inputs'][0]['path']}: {method}, {r['used']} of {r['total']} readings used"
         + (f" (dropped: {dropped})" if dropped else "")
         + (f"; not read: {skipped}" if skipped else "")
-        + (f"; {reordered} put back in time order after clock jumps" if reordered else "")
+        + (
+            f"; {reordered} reading{'s' * (reordered != 1)} put back in time order after clock jumps"
+            if reordered
+            else ""
+        )
         + (f"; time stamps unusable ({stamps['problem']}): {stamps['repair']}" if stamps else "")
         + f"; config {config}"
     )

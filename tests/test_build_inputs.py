@@ -163,7 +163,7 @@ def test_clock_jumps_are_sorted_or_dropped_and_reported(tmp_path, run, mode):
     report = json.loads((tmp_path / "out" / "jump.json").read_text())
     if mode == "sort":
         assert report["readings"]["used"] == 4 and report["reader"]["reordered"] == 1
-        assert "1 put back in time order after clock jumps" in res.stderr
+        assert "1 reading put back in time order after clock jumps" in res.stderr
     else:
         assert report["readings"]["used"] == 3
         assert report["reader"]["skipped"] == {JUMP_DROPPED: 1} == {"clock jumped backwards (clock_jumps='drop')": 1}
