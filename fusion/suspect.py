@@ -2,8 +2,9 @@
 
 A map can come out of a build without an error and still be wrong: every scan at one pose or one
 time, most readings no-returns, almost nothing occupied, poses that jump farther than a robot
-moves between scans.  :func:`track_warnings` looks at a pose track (``certgrid info`` needs no
-map for it), :func:`map_warnings` at a built map and its counts.  ``strict=True`` turns them into
+moves between scans, parts of a log whose pose-change gates each start afresh.
+:func:`track_warnings` looks at a pose track (``certgrid info`` needs no map for it),
+:func:`map_warnings` at a built map and its counts.  ``strict=True`` turns them into
 an error (:class:`SuspectMap`).
 """
 
@@ -38,6 +39,7 @@ OCCUPIED_SHARE = 0.001
 #: The occupancy from which a cell counts as occupied (the PGM's occupied threshold).
 OCCUPIED = 0.65
 NO_RETURN = "no return (at or beyond max range)"
+GATE = "pose-change gate"
 
 
 class SuspectMap(InputError):
@@ -121,6 +123,14 @@ def map_warnings(info: dict, occupancy: np.ndarray, observed: np.ndarray) -> lis
         no_returns = int((r.get("discarded") or {}).get(NO_RETURN, 0))
     if total and no_returns > NO_RETURN_SHARE * total:
         out.append(f"most readings are no-returns ({no_returns:,} of {total:,}): check max_range")
+    gated = int((r.get("discarded") or {}).get(GATE, 0))
+    parts = int((info.get("engine") or {}).get("parts_with_readings") or 1)
+    if gated and parts > 1:  # a part does not inherit the gate's last pose from the part before
+        out.append(
+            f"built in {parts} parts with the pose-change gate on ({gated:,} readings skipped): each part's "
+            "gate starts afresh at its cut, so the map can differ from one build's (set robot.min_translation "
+            "and robot.min_rotation_deg to 0, or build in one part)"
+        )
     seen = int(np.count_nonzero(observed))  # count_nonzero: several times quicker than a bool sum
     occupied = int(np.count_nonzero(observed & (occupancy >= OCCUPIED)))
     if seen and (occupied < MANY or occupied < OCCUPIED_SHARE * seen):

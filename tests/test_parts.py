@@ -171,6 +171,7 @@ def test_dask_with_several_logs_is_quiet_even_with_port_8787_taken(tmp_path):
                 "-f",
                 "json",
                 "-q",
+                *GATE_OFF,  # with the gate on, parts warn that the map can differ from one build's
             ],
             capture_output=True,
             text=True,

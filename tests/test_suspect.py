@@ -92,3 +92,16 @@ def test_a_plausible_log_has_no_warning(tmp_path):
         lines.append(flaser_line(10.0 + 0.2 * k, ranges, pose=pose, odom=pose))
     result = build_log(str(rr.write_carmen(tmp_path / "ok.log", lines=lines)), BuildOptions(strict=True))
     assert result.info["warnings"] == [] and result.info["time_stamps"] is None
+
+
+@pytest.mark.parametrize("parts, gated, warned", [(2, 5, True), (1, 5, False), (2, 0, False)])
+def test_parts_with_the_gate_on_say_their_map_can_differ(parts, gated, warned):
+    info = {
+        "readings": {"total": 100, "discarded": {"pose-change gate": gated}},
+        "engine": {"parts_with_readings": parts},
+    }
+    occupancy, observed = np.full(100, 0.9, np.float32), np.ones(100, bool)  # enough occupied cells
+    said = [w for w in map_warnings(info, occupancy, observed) if "pose-change gate" in w]
+    assert bool(said) == warned
+    if warned:
+        assert said[0].startswith(f"built in {parts} parts with the pose-change gate on ({gated} readings skipped)")
