@@ -1244,12 +1244,34 @@ def open_carmen(path: str, options: ReadOptions) -> Log:
     """Open a CARMEN log (plain text or gzip); ``options.extra["scan_jobs"]`` > 1: its first pass
     made by that many processes, each over its own stretch of the text (:func:`scan_in_ranges`)."""
     jobs = int((options.extra or {}).get("scan_jobs", 1) or 1)
-    scan = (scan_in_ranges(path, jobs) if jobs > 1 else None) or _Scan(path)
+    try:
+        scan = (scan_in_ranges(path, jobs) if jobs > 1 else None) or _Scan(path)
+    except InputError as err:  # the text of a damaged gzip stream reads as bad lines
+        raise _gzip_damage(path, err) or err from None
     log = _open_scanned(path, scan, options)
     odom = scan.poses["ODOM"]
     if _choose_pose(path, scan, options.pose_source) != "ODOM" and len(odom) and not isinstance(odom, _OdomUnread):
         scan.poses["ODOM"] = _OdomUnread(path, len(scan.poses["ODOM"]))  # memory: not held for nothing
     return log
+
+
+def _gzip_damage(path: str, err: InputError) -> InputError | None:
+    """For a gzip log whose text ``err`` refused: an error saying the gzip data is damaged (its
+    check sum or length, read to the end of the stream, fails), else None (``err`` says so already,
+    or the stream is whole)."""
+    if "gzip data" in err.problem:
+        return None
+    try:
+        with open(path, "rb") as f:
+            if f.read(2) != GZIP_MAGIC:
+                return None
+        with gzip.open(path, "rb") as f:
+            while f.read(READ_BLOCK):
+                pass
+    except (OSError, EOFError, zlib.error) as damage:  # gzip.BadGzipFile is an OSError
+        at = err.where.removeprefix(path).lstrip(": ") or "a line"
+        return InputError(path, f"corrupt gzip data ({damage}); the text it gives fails at {at}")
+    return None
 
 
 class _OdomUnread:

@@ -104,6 +104,22 @@ def test_a_gzip_carmen_log_of_one_4_gb_line_is_refused_at_its_line(tmp_path):
     build(tmp_path, log, needs=(str(log), "line 2", "longer than 1 MB"))  # within the child's time limit
 
 
+def test_a_gzip_carmen_log_damaged_inside_says_its_gzip_data_is_corrupt(tmp_path):
+    """Bytes overwritten inside the deflate stream: the text it gives reads as a bad line, but the
+    error names the damage (the check sum at the stream's end), not the line's format."""
+    import ros_recording as rr
+
+    text = "\n".join(rr.carmen_lines() * 200) + "\n"  # 2 MB: read in blocks, the damage before the end
+    data = bytearray(gzip.compress(text.encode(), compresslevel=0, mtime=0))  # stored: the text as it is
+    at = data.index(b"ROBOTLASER1", len(data) // 4) + 14
+    data[at : at + 8] = b"x" * 8  # inside a line's numbers
+    log = tmp_path / "run.log.gz"
+    log.write_bytes(bytes(data))
+    with pytest.raises(OSError, match="CRC check failed"):  # the damage is real: gzip itself refuses it
+        gzip.decompress(bytes(data))
+    build(tmp_path, log, needs=(str(log), "corrupt gzip data", "the text it gives fails at line"))
+
+
 def test_a_plain_carmen_line_over_the_limit_is_refused(tmp_path):
     log = tmp_path / "run.log"
     with open(log, "w") as f:
