@@ -453,6 +453,10 @@ def too_many_cells(where: str, shape: tuple[int, int] | None, max_cells: int, by
     )
 
 
+#: Decimetre bins of the no-returns counted by sensor (200 m; one more for all beyond).
+BEYOND_BINS = 2000
+
+
 @dataclass
 class _Counts:
     total: int = 0
@@ -461,10 +465,39 @@ class _Counts:
     first: float = math.inf
     last: float = -math.inf
     no_returns: int = 0  # readings at or beyond max range, discarded or clearing
+    beyond: dict = field(default_factory=dict)  # by sensor: its finite no-returns by decimetre
 
     def drop(self, reason: str, n: int) -> None:
         if n:
             self.dropped[reason] = self.dropped.get(reason, 0) + int(n)
+
+    def beyond_max_range(self, sensor: np.ndarray, r: np.ndarray) -> None:
+        """Count finite readings at or beyond their sensor's max range by decimetre (to 200 m; one
+        bin past it), to tell a no-return code (one value) from real returns (spread out)."""
+        finite = np.isfinite(r)
+        sensor, r = sensor[finite], r[finite]
+        for s in np.unique(sensor).tolist():
+            bins = (np.minimum(r[sensor == s], BEYOND_BINS / 10) * 10).astype(np.int64)  # past 200 m: the last
+            counted = np.bincount(bins, minlength=BEYOND_BINS + 1)
+            self.beyond[s] = counted if s not in self.beyond else self.beyond[s] + counted
+
+    def spread_beyond(self, sensors: list[Sensor]) -> dict:
+        """By sensor name: its finite no-returns that are not one no-return code (the two fullest
+        neighbouring decimetres, and those past 200 m, left out), and the span they lie in (m)."""
+        out = {}
+        for s, bins in self.beyond.items():
+            spike = int(np.argmax(bins[:-1] + np.r_[bins[1:-1], 0]))  # the fullest two decimetres
+            rest = bins[:-1].copy()
+            rest[spike : spike + 2] = 0
+            if rest.any():
+                at = np.flatnonzero(rest)
+                out[sensors[s].name] = {
+                    "readings": int(rest.sum()),
+                    "from_m": at[0] / 10,
+                    "to_m": (at[-1] + 1) / 10,
+                    "max_range_m": float(sensors[s].max_range),
+                }
+        return out
 
 
 class _Gate:
@@ -521,6 +554,8 @@ def _checked(log: Log, sensors: list[Sensor], chunk, r: np.ndarray, counts: _Cou
     counts.drop("below min range", int(below.sum()))
     beyond = inside & ~below & (r >= rmax)
     counts.no_returns += int(beyond.sum())
+    if beyond.any():
+        counts.beyond_max_range(chunk.sensor[beyond], r[beyond])
     counts.drop("no return (at or beyond max range)", int((beyond & ~clear).sum()))
     keep = inside & ~below & ~(beyond & ~clear)
     return rx, ry, ryaw, rmax, beyond, keep
@@ -924,6 +959,7 @@ def build_map(
             else {s.name: p for s, p in zip(sensors, params)},
             "readings": readings,
             "no_returns": counts.no_returns,
+            "beyond_max_range": counts.spread_beyond(sensors),
             "cell_updates": int(sum(c.cell_updates for c in calcs)),
             "footprint_cells": int(sum(c.footprint_cells for c in calcs)),
             "timings": {"read_s": t_read, "integrate_s": t_integrate, "build_s": time.perf_counter() - t_start},

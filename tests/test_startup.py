@@ -131,7 +131,12 @@ def test_sniffing_a_carmen_log_imports_only_its_reader(carmen_log):
     res = subprocess.run([sys.executable, "-c", code, str(carmen_log)], capture_output=True, text=True, check=True)
     name, modules = res.stdout.splitlines()
     assert name == "carmen"
-    assert {m.rsplit(".", 1)[1] for m in modules.split()} <= {"base", "carmen"}
+    assert {m.rsplit(".", 1)[1] for m in modules.split()} <= {
+        "base",
+        "carmen",
+        "compiled",
+        "_textkernel",
+    }  # its own number reader
 
 
 @pytest.mark.parametrize("given", [None, "2"])

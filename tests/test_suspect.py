@@ -105,3 +105,26 @@ def test_parts_with_the_gate_on_say_their_map_can_differ(parts, gated, warned):
     assert bool(said) == warned
     if warned:
         assert said[0].startswith(f"built in {parts} parts with the pose-change gate on ({gated} readings skipped)")
+
+
+def test_no_returns_spread_over_many_ranges_are_said_to_look_like_returns():
+    """A laser whose max range is too short: its no-returns spread from it to 30 m (real walls),
+    against one whose no-returns are its code (one value, 81.83 m): only the first warns."""
+    from certgrid.fusion.pipeline import _Counts
+
+    sensors = [Sensor("short", "laser", max_range=10.0), Sensor("coded", "laser", max_range=20.0)]
+    counts = _Counts(total=1000)
+    rng = np.random.default_rng(0)
+    counts.beyond_max_range(np.zeros(300, np.int32), rng.uniform(10.0, 30.0, 300).astype(np.float32))
+    counts.beyond_max_range(np.ones(300, np.int32), np.full(300, 81.83, np.float32))
+    counts.beyond_max_range(np.ones(2, np.int32), np.array([np.inf, 1e30], np.float32))  # inf, and past 200 m
+    spread = counts.spread_beyond(sensors)
+    assert list(spread) == ["short"] and 250 < spread["short"]["readings"] <= 300
+    assert 10.0 <= spread["short"]["from_m"] < 10.5 and 29.5 < spread["short"]["to_m"] <= 30.0
+    info = {"readings": {"total": 1000}, "beyond_max_range": spread}
+    said = [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
+    assert (
+        len(said) == 1 and said[0].startswith("2") and "readings of short at or beyond its max range (10 m)" in said[0]
+    )
+    info["readings"]["total"] = 100_000  # a few hundred of 100,000: not worth a warning
+    assert not [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
