@@ -11,8 +11,13 @@ from setuptools import Extension, setup
 
 # -ffp-contract=off: no fused multiply-add, so the kernel rounds as numpy does (bit-identical maps);
 # -fno-trapping-math: no floating-point trap is relied on, so loops with comparisons (clips) vectorise
-# (every operation still rounds as IEEE 754 says: the same floats)
-FLAGS = ["/O2", "/fp:precise"] if sys.platform == "win32" else ["-O3", "-ffp-contract=off", "-fno-trapping-math"]
+# (every operation still rounds as IEEE 754 says: the same floats); -fno-math-errno: sqrt is one instruction
+# (the kernel reads no errno; the laser code compiles to the same instructions), so the cone loops vectorise
+FLAGS = (
+    ["/O2", "/fp:precise"]
+    if sys.platform == "win32"
+    else ["-O3", "-ffp-contract=off", "-fno-trapping-math", "-fno-math-errno"]
+)
 
 setup(
     ext_modules=[

@@ -118,7 +118,7 @@ static inline int64_t seg_room(const seg_t *s) { return s->ok > 0 ? 2 * (s->step
 /* -- argument helpers --------------------------------------------------------------------- */
 
 typedef struct {
-    Py_buffer b[16];
+    Py_buffer b[24];
     int n;
 } buffers_t;
 
@@ -841,6 +841,497 @@ fail:
     return NULL;
 }
 
+/* -- sonar cones, fused: a heading class's blocks in tiles, between numpy's own loops ------------ */
+
+/* Loops compiled for AVX-512, AVX2 and the baseline, chosen at load (the same IEEE operations in the
+ * same order at every width: the same floats). */
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && (!defined(__clang__) || __clang_major__ >= 14)
+#define CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#else
+#define CLONES
+#endif
+
+/* A tile's piece of one row: the row's template cells j0..j1 at tile positions o.. */
+typedef struct {
+    Py_ssize_t row, j0, j1, o;
+} piece_t;
+
+/* dx, dy, rho and 2 rho - 2 rho_v of a tile's pairs, as cone_blocks and models._twice_radial compute them. */
+CLONES static void tile_geometry(const piece_t *pc, int np_, const float *restrict ox, const float *restrict oy,
+                                 const float *restrict px, const float *restrict py, float two_rho_v,
+                                 float *restrict DX, float *restrict DY, float *restrict RHO, float *restrict TH) {
+    for (int k = 0; k < np_; k++) {
+        const float pxr = px[pc[k].row], pyr = py[pc[k].row];
+        const Py_ssize_t j0 = pc[k].j0, n = pc[k].j1 - j0, o = pc[k].o;
+        const float *restrict oxs = ox + j0, *restrict oys = oy + j0;
+        float *restrict dxs = DX + o, *restrict dys = DY + o, *restrict rhos = RHO + o, *restrict ths = TH + o;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            float dx = oxs[j] - pxr, dy = oys[j] - pyr;
+            dxs[j] = dx, dys[j] = dy;
+            float xx = dx * dx, yy = dy * dy;
+            float rho = sqrtf(xx + yy);
+            rhos[j] = rho;
+            float t = rho * 2.0f;
+            ths[j] = t - two_rho_v;
+        }
+    }
+}
+
+/* q = clip(y / max(x, |y|, 1e-30), -limit, limit): cone_arctan_f32's argument, in its order.  A NaN x is
+ * kept by the maxima as numpy keeps it; a NaN y makes q NaN either way. */
+static inline float cone_q(float x, float y, float lim) {
+    float ay = fabsf(y);
+    float d = x < ay ? ay : x;
+    d = d < 1e-30f ? 1e-30f : d;
+    float q = y / d;
+    q = q < -lim ? -lim : q; /* np.clip: a NaN stays NaN */
+    return q > lim ? lim : q;
+}
+
+/* geometry.cone_arctan_f32(y, x, limit) of n pairs, each float32 operation in its order: poly = [limit,
+ * c0 .. cK-1], Horner's rule from c[K-1] (degree 3 and 4 unrolled, so the loops vectorise). */
+CLONES static void tile_cone_arctan(Py_ssize_t n, const float *restrict X, const float *restrict Y,
+                                    const float *restrict poly, int K, float *restrict out) {
+    const float lim = poly[0], *c = poly + 1;
+    if (K == 4) {
+        const float c0 = c[0], c1 = c[1], c2 = c[2], c3 = c[3];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            float q = cone_q(X[i], Y[i], lim), s = q * q;
+            float r = s * c3;
+            r += c2, r *= s;
+            r += c1, r *= s;
+            r += c0;
+            out[i] = r * q;
+        }
+    } else if (K == 5) {
+        const float c0 = c[0], c1 = c[1], c2 = c[2], c3 = c[3], c4 = c[4];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            float q = cone_q(X[i], Y[i], lim), s = q * q;
+            float r = s * c4;
+            r += c3, r *= s;
+            r += c2, r *= s;
+            r += c1, r *= s;
+            r += c0;
+            out[i] = r * q;
+        }
+    } else {
+        for (Py_ssize_t i = 0; i < n; i++) {
+            float q = cone_q(X[i], Y[i], lim), s = q * q;
+            float r = s * c[K - 1];
+            for (int k = K - 2; k >= 1; k--) r += c[k], r *= s;
+            r += c[0];
+            out[i] = r * q;
+        }
+    }
+}
+
+/* The quadratic lobe's odds (quadratic_odds' operations) of a tile's pairs, into ODDS; theta is the
+ * class-frame angle, from which each row's heading within its class is taken first. */
+CLONES static void tile_odds(const piece_t *pc, int np_, const float *restrict RHO, const float *restrict THETA,
+                             const float *restrict TH, const float *restrict R, const float *restrict bo,
+                             const float *restrict within, float a, float inv_dr, float inv_t0, float lo, float hi,
+                             float *restrict ODDS) {
+    const float na = -a;
+    for (int k = 0; k < np_; k++) {
+        const Py_ssize_t r = pc[k].row, n = pc[k].j1 - pc[k].j0, o = pc[k].o;
+        const float Rr = R[r], b = bo[r], wr = within[r];
+        const float *restrict rho = RHO + o, *restrict theta = THETA + o, *restrict th = TH + o;
+        float *restrict out = ODDS + o;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            float g = rho[j] - Rr;
+            g *= inv_dr;
+            float free_ = clip01(g + 2.0f);
+            free_ = free_ * free_;
+            free_ *= na;
+            free_ += a;
+            float occ = g * g;
+            occ = clip01(1.0f - occ);
+            occ *= b;
+            free_ += occ;
+            float t = theta[j] - wr;
+            t *= inv_t0;
+            t = t * t;
+            float w = clip01(1.0f - t);
+            w *= 1.0f - th[j];
+            free_ *= w;
+            free_ += 0.5f;
+            free_ = free_ < lo ? lo : free_;
+            free_ = free_ > hi ? hi : free_;
+            float odds = 1.0f - free_;
+            out[j] = free_ / odds;
+        }
+    }
+}
+
+/* acc[base[r] + offset[j]] += (double)L (times w[r]), as cone_scatter; the number of L's not 0. */
+static int64_t tile_scatter_log_odds(const piece_t *pc, int np_, const float *L, const int64_t *base,
+                                     const int64_t *offset, const double *w, double *acc, double *low, double *high) {
+    int64_t nonzero = 0;
+    for (int k = 0; k < np_; k++) {
+        const Py_ssize_t r = pc[k].row, j0 = pc[k].j0, n = pc[k].j1 - j0;
+        const float *Lr = L + pc[k].o;
+        const int64_t *off = offset + j0;
+        double *ar = acc + base[r];
+        const double wr = w ? w[r] : 1.0;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double v = (double)Lr[j];
+            nonzero += Lr[j] != 0.0f;
+            if (w) v *= wr;
+            ar[off[j]] += v;
+            if (low) low[base[r] + off[j]] += v, high[base[r] + off[j]] += v;
+        }
+    }
+    return nonzero;
+}
+
+/* The evidence pair of [Ivanjko09] eq 17-20 of a tile's pairs, quadratic_masses' operations in their order
+ * (theta as in tile_odds), into MO and ME. */
+CLONES static void tile_masses(const piece_t *pc, int np_, const float *restrict RHO, const float *restrict THETA,
+                               const float *restrict TH, const float *restrict R, const float *restrict fo,
+                               const float *restrict within, float sq, float inv_dr, float inv_t0,
+                               float *restrict MO, float *restrict ME) {
+    const float nsq = -sq;
+    for (int k = 0; k < np_; k++) {
+        const Py_ssize_t r = pc[k].row, n = pc[k].j1 - pc[k].j0, o = pc[k].o;
+        const float Rr = R[r], f = fo[r], wr = within[r];
+        const float *restrict rho = RHO + o, *restrict theta = THETA + o, *restrict th = TH + o;
+        float *restrict mo = MO + o, *restrict me = ME + o;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            float g = rho[j] - Rr;
+            g *= inv_dr;
+            float f_e = g * nsq;
+            f_e = f_e < 0.0f ? 0.0f : f_e; /* np.clip(f_e, 0, s) */
+            f_e = f_e > sq ? sq : f_e;
+            f_e = f_e * f_e;
+            float f_o = g * g;
+            f_o = clip01(1.0f - f_o);
+            f_o *= f;
+            float t = theta[j] - wr;
+            t *= inv_t0;
+            t = t * t;
+            float a = clip01(1.0f - t);
+            a *= 1.0f - th[j];
+            f_o *= a;
+            f_e *= a;
+            mo[j] = f_o, me[j] = f_e;
+        }
+    }
+}
+
+/* A tile's evidence pairs kept as Evidence._scatter and the calculi's accumulate pick them: every pair
+ * with evidence (m_o + m_e > 0) gives its cell, -m_e (float64) and its row's weight (CA, LA, WA); every
+ * pair with m_o > 0 also its cell, -m_o and weight (CB, LB, WB) and for dempster -(m_o / (1 - m_e)) (LR).
+ * Branch-free: each slot is written, the count moves on where the pair is kept.  Returns the first
+ * count; *nb the second. */
+static Py_ssize_t tile_pick(const piece_t *pc, int np_, const float *restrict MO, const float *restrict ME,
+                            const int64_t *restrict base, const int64_t *restrict offset, const double *restrict w,
+                            int dempster, int64_t *restrict CA, double *restrict LA, double *restrict WA,
+                            int64_t *restrict CB, double *restrict LB, double *restrict LR, double *restrict WB,
+                            Py_ssize_t *nb) {
+    Py_ssize_t ka = 0, kb = 0;
+    for (int k = 0; k < np_; k++) {
+        const Py_ssize_t r = pc[k].row, j0 = pc[k].j0, n = pc[k].j1 - j0, o = pc[k].o;
+        const double wt = w ? w[r] : 1.0;
+        const int64_t *restrict cell = offset + j0;
+        const int64_t b0 = base[r];
+        const float *restrict mo = MO + o, *restrict me = ME + o;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            const float f_o = mo[j], f_e = me[j];
+            const int64_t c = b0 + cell[j];
+            CA[ka] = c, LA[ka] = -(double)f_e, WA[ka] = wt;
+            ka += f_o + f_e > 0.0f;
+            CB[kb] = c, LB[kb] = -(double)f_o, WB[kb] = wt;
+            if (dempster) LR[kb] = -((double)f_o / (1.0 - (double)f_e));
+            kb += f_o > 0.0f;
+        }
+    }
+    *nb = kb;
+    return ka;
+}
+
+/* s[c[k]] += l[k] (times w[k]), in order, as np.add.at adds. */
+static void add_at(double *s, const int64_t *c, const double *l, const double *w, Py_ssize_t n) {
+    if (w)
+        for (Py_ssize_t k = 0; k < n; k++) s[c[k]] += l[k] * w[k];
+    else
+        for (Py_ssize_t k = 0; k < n; k++) s[c[k]] += l[k];
+}
+
+/* f(args...) for its side effect (out= given): 0, or -1 with the exception set. */
+static int call(PyObject *f, PyObject **argv, size_t n) {
+    PyObject *r = PyObject_Vectorcall(f, argv, n, NULL);
+    if (!r) return -1;
+    Py_DECREF(r);
+    return 0;
+}
+
+/* a[:n] (a new reference), a itself (a new reference) if n is its length. */
+static PyObject *head(PyObject *a, Py_ssize_t n, Py_ssize_t len) {
+    if (n == len) {
+        Py_INCREF(a);
+        return a;
+    }
+    PyObject *stop = PyLong_FromSsize_t(n);
+    if (!stop) return NULL;
+    PyObject *sl = PySlice_New(NULL, stop, NULL);
+    Py_DECREF(stop);
+    if (!sl) return NULL;
+    PyObject *v = PyObject_GetItem(a, sl);
+    Py_DECREF(sl);
+    return v;
+}
+
+#ifdef CONE_PROFILE
+#include <time.h>
+static double prof_t[8];
+static double prof_now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+#define PROF(i) (t1 = prof_now(), prof_t[i] += t1 - t0, t0 = t1)
+static PyObject *cone_profile(PyObject *self, PyObject *args) {
+    (void)self, (void)args;
+    PyObject *r = Py_BuildValue("dddddddd", prof_t[0], prof_t[1], prof_t[2], prof_t[3], prof_t[4], prof_t[5], prof_t[6], prof_t[7]);
+    memset(prof_t, 0, sizeof prof_t);
+    return r;
+}
+#else
+#define PROF(i) ((void)0)
+#endif
+
+enum { CONE_BAYES = 0, CONE_DEMPSTER = 1, CONE_FUZZY = 2 };
+enum { ANGLE_UFUNC = 0, ANGLE_POLY = 1, ANGLE_CALL = 2 };
+
+/* cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums) -> count: see
+ * certgrid.fusion.kernel.cone_classes. */
+static PyObject *cones(PyObject *self, PyObject *args) {
+    (void)self;
+    int kind, angle;
+    PyObject *angle_fn, *tanh_fn, *log_fn, *tiles, *tmpl, *rowt, *oblocks, *params, *sums;
+    if (!PyArg_ParseTuple(args, "iiOOOO!O!O!OO!O!", &kind, &angle, &angle_fn, &tanh_fn, &log_fn, &PyTuple_Type, &tiles,
+                          &PyTuple_Type, &tmpl, &PyTuple_Type, &rowt, &oblocks, &PyTuple_Type, &params, &PyTuple_Type,
+                          &sums))
+        return NULL;
+    const Py_ssize_t nsums = PyTuple_GET_SIZE(sums);
+    const int sums_ok = kind == CONE_BAYES ? (nsums == 1 || nsums == 3) : nsums == (kind == CONE_DEMPSTER ? 3 : 2);
+    if (kind < 0 || kind > 2 || angle < 0 || angle > 2 || !sums_ok || PyTuple_GET_SIZE(tiles) != 5 ||
+        PyTuple_GET_SIZE(tmpl) != 3 || PyTuple_GET_SIZE(rowt) != 7 ||
+        PyTuple_GET_SIZE(params) != (kind == CONE_BAYES ? 7 : 4)) {
+        PyErr_SetString(PyExc_ValueError, "cones: bad kind, angle or tuple sizes");
+        return NULL;
+    }
+    double prm[7];
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(params); i++) {
+        prm[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(params, i));
+        if (prm[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    PyObject *views[5] = {NULL, NULL, NULL, NULL, NULL};
+    piece_t *pc = NULL;
+    float *RHO = NULL;
+    void *scratch = NULL;
+    int64_t count = 0;
+    /* tiles: dx, dy, theta, th (float32, T each) and lg (float64, 3 T: evidence's logs) */
+    PyObject **tl = &PyTuple_GET_ITEM(tiles, 0);
+    Py_buffer *b = &bs.b[bs.n];
+    if (PyObject_GetBuffer(tl[0], b, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t T = b->len / 4;
+    float *DX = b->buf;
+    float *DY = get(&bs, tl[1], T, 4, 1, "dy");
+    float *THETA = DY ? get(&bs, tl[2], T, 4, 1, "theta") : NULL;
+    float *TH = THETA ? get(&bs, tl[3], T, 4, 1, "th") : NULL;
+    double *LG = TH && kind != CONE_BAYES ? get(&bs, tl[4], 3 * T, 8, 1, "lg") : NULL;
+    if (!TH || (kind != CONE_BAYES && !LG)) goto fail;
+    if (T < 1) {
+        PyErr_SetString(PyExc_ValueError, "cones: empty tiles");
+        goto fail;
+    }
+    /* template: ox, oy (float32), offset (int64), M cells */
+    PyObject **tp = &PyTuple_GET_ITEM(tmpl, 0);
+    b = &bs.b[bs.n];
+    if (PyObject_GetBuffer(tp[0], b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
+    bs.n++;
+    const Py_ssize_t M = b->len / 4;
+    const float *ox = b->buf, *oy = get(&bs, tp[1], M, 4, 0, "oy");
+    const int64_t *offset = oy ? get(&bs, tp[2], M, 8, 0, "offset") : NULL;
+    if (!offset) goto fail;
+    /* rows: px, py, within, base, R, bo / fo, weight or None */
+    PyObject **rw = &PyTuple_GET_ITEM(rowt, 0);
+    b = &bs.b[bs.n];
+    if (PyObject_GetBuffer(rw[0], b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
+    bs.n++;
+    const Py_ssize_t rows = b->len / 4;
+    const float *px = b->buf, *py = get(&bs, rw[1], rows, 4, 0, "py");
+    const float *within = py ? get(&bs, rw[2], rows, 4, 0, "within") : NULL;
+    const int64_t *base = within ? get(&bs, rw[3], rows, 8, 0, "base") : NULL;
+    const float *R = base ? get(&bs, rw[4], rows, 4, 0, "R") : NULL;
+    const float *rowv = R ? get(&bs, rw[5], rows, 4, 0, "row value") : NULL;
+    if (!rowv) goto fail;
+    const double *w = NULL;
+    if (rw[6] != Py_None && !(w = get(&bs, rw[6], rows, 8, 0, "weight"))) goto fail;
+    b = &bs.b[bs.n];
+    if (PyObject_GetBuffer(oblocks, b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
+    bs.n++;
+    const Py_ssize_t nblocks = b->len / 24;
+    const int64_t *blocks = b->buf;
+    if (b->len % 24) {
+        PyErr_SetString(PyExc_ValueError, "cones: blocks must be (lo, hi, m) int64 triples");
+        goto fail;
+    }
+    /* sums: float64 accumulators of one size */
+    double *acc[3] = {NULL, NULL, NULL};
+    Py_ssize_t size = 0;
+    for (Py_ssize_t i = 0; i < nsums; i++) {
+        b = &bs.b[bs.n];
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(sums, i), b, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) goto fail;
+        bs.n++;
+        if (i == 0) size = b->len / 8;
+        if (b->len != size * 8) {
+            PyErr_SetString(PyExc_ValueError, "cones: the sums must be float64 arrays of one size");
+            goto fail;
+        }
+        acc[i] = b->buf;
+    }
+    /* every block inside the rows and the template, every cell inside the sums */
+    for (Py_ssize_t k = 0; k < nblocks; k++) {
+        const int64_t lo = blocks[3 * k], hi = blocks[3 * k + 1], m = blocks[3 * k + 2];
+        if (lo < 0 || hi < lo || hi > rows || m < 0 || m > M) {
+            PyErr_SetString(PyExc_ValueError, "cones: a block lies outside the rows or the template");
+            goto fail;
+        }
+        int64_t omin = 0, omax = 0;
+        for (int64_t j = 0; j < m; j++) omin = offset[j] < omin ? offset[j] : omin, omax = offset[j] > omax ? offset[j] : omax;
+        for (int64_t r = lo; r < hi && m; r++)
+            if (base[r] + omin < 0 || base[r] + omax >= size) {
+                PyErr_SetString(PyExc_ValueError, "a cone's cell lies outside the grid's frame");
+                goto fail;
+            }
+    }
+    int K = 0;
+    const float *poly = NULL;
+    if (angle == ANGLE_POLY) {
+        b = &bs.b[bs.n];
+        if (PyObject_GetBuffer(angle_fn, b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
+        bs.n++;
+        K = (int)(b->len / 4) - 1;
+        poly = b->buf;
+        if (K < 1 || K > 8) {
+            PyErr_SetString(PyExc_ValueError, "cones: the polynomial needs a limit and 1 to 8 coefficients");
+            goto fail;
+        }
+    }
+    pc = PyMem_Malloc((size_t)(T + 1) * sizeof(piece_t));
+    RHO = PyMem_Malloc((size_t)T * sizeof(float));
+    if (kind != CONE_BAYES) scratch = PyMem_Malloc((size_t)T * (2 * sizeof(int64_t) + 2 * sizeof(double)));
+    if (!pc || !RHO || (kind != CONE_BAYES && !scratch)) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    int64_t *CA = scratch, *CB = CA + (kind != CONE_BAYES ? T : 0);
+    double *WA = (double *)(CB + (kind != CONE_BAYES ? T : 0)), *WB = WA + (kind != CONE_BAYES ? T : 0);
+    const float two_rho_v = (float)prm[3], inv_dr = (float)prm[1], inv_t0 = (float)prm[2];
+    Py_ssize_t bi = 0, r = nblocks ? blocks[0] : 0, j = 0;
+#ifdef CONE_PROFILE
+    double t0 = prof_now(), t1;
+#endif
+    for (;;) {
+        /* the next tile: up to T pairs in block order */
+        int np_ = 0;
+        Py_ssize_t n = 0;
+        while (n < T && bi < nblocks) {
+            const Py_ssize_t hi = blocks[3 * bi + 1], m = blocks[3 * bi + 2];
+            if (r >= hi || m == 0) {
+                if (++bi < nblocks) r = blocks[3 * bi], j = 0;
+                continue;
+            }
+            Py_ssize_t take = m - j < T - n ? m - j : T - n;
+            pc[np_++] = (piece_t){r, j, j + take, n};
+            n += take, j += take;
+            if (j == m) j = 0, r++;
+        }
+        if (n == 0) break;
+        for (int v = 0; v < 4; v++)
+            if (!(views[v] = head(tl[v], n, T))) goto fail;
+        PROF(0);
+        tile_geometry(pc, np_, ox, oy, px, py, two_rho_v, DX, DY, RHO, TH);
+        PROF(1);
+        if (angle == ANGLE_POLY) {
+            tile_cone_arctan(n, DX, DY, poly, K, THETA);
+        } else if (angle == ANGLE_UFUNC) {
+            PyObject *av[3] = {views[1], views[0], views[2]}; /* arctan2(dy, dx, out=theta) */
+            if (call(angle_fn, av, 3) < 0) goto fail;
+        } else {
+            PyObject *av[2] = {views[1], views[0]};
+            PyObject *res = PyObject_Vectorcall(angle_fn, av, 2, NULL);
+            if (!res) goto fail;
+            Py_buffer rb;
+            int ok = PyObject_GetBuffer(res, &rb, PyBUF_C_CONTIGUOUS) == 0;
+            Py_DECREF(res);
+            if (!ok) goto fail;
+            if (rb.len != n * 4) {
+                PyBuffer_Release(&rb);
+                PyErr_SetString(PyExc_ValueError, "cones: the angle function gave the wrong size");
+                goto fail;
+            }
+            memcpy(THETA, rb.buf, (size_t)n * 4);
+            PyBuffer_Release(&rb);
+        }
+        PROF(2);
+        PyObject *tv[2] = {views[3], views[3]}; /* tanh(th, out=th) */
+        if (call(tanh_fn, tv, 2) < 0) goto fail;
+        PROF(3);
+        if (kind == CONE_BAYES) {
+            const int clip = prm[6] != 0.0;
+            const float lo = clip ? (float)prm[4] : -INFINITY, hi = clip ? (float)prm[5] : INFINITY;
+            tile_odds(pc, np_, RHO, THETA, TH, R, rowv, within, (float)prm[0], inv_dr, inv_t0, lo, hi, DX);
+            PROF(4);
+            PyObject *lv[2] = {views[0], views[0]}; /* log(odds, out=odds) */
+            if (call(log_fn, lv, 2) < 0) goto fail;
+            PROF(5);
+            count += tile_scatter_log_odds(pc, np_, DX, base, offset, w, acc[0], acc[1], acc[2]);
+            PROF(6);
+        } else {
+            Py_ssize_t nb = 0;
+            const int dempster = kind == CONE_DEMPSTER;
+            tile_masses(pc, np_, RHO, THETA, TH, R, rowv, within, (float)prm[0], inv_dr, inv_t0, DX, DY);
+            PROF(4);
+            Py_ssize_t na = tile_pick(pc, np_, DX, DY, base, offset, w, dempster, CA, LG, WA, CB, LG + T, LG + 2 * T,
+                                      WB, &nb);
+            PROF(7);
+            memmove(LG + na, LG + T, (size_t)nb * sizeof(double));
+            if (dempster) memmove(LG + na + nb, LG + 2 * T, (size_t)nb * sizeof(double));
+            Py_ssize_t nl = na + (dempster ? 2 : 1) * nb;
+            PyObject *lg = head(tl[4], nl, 3 * T);
+            if (!lg) goto fail;
+            PyObject *lv[2] = {lg, lg}; /* log1p(-m, out=...) */
+            int bad = call(log_fn, lv, 2);
+            Py_DECREF(lg);
+            if (bad < 0) goto fail;
+            PROF(5);
+            add_at(acc[0], CA, LG, w ? WA : NULL, na);
+            add_at(acc[1], CB, LG + na, w ? WB : NULL, nb);
+            if (dempster) add_at(acc[2], CB, LG + na + nb, w ? WB : NULL, nb);
+            count += na;
+            PROF(6);
+        }
+        for (int v = 0; v < 4; v++) Py_CLEAR(views[v]);
+    }
+    PyMem_Free(pc);
+    PyMem_Free(RHO);
+    PyMem_Free(scratch);
+    release(&bs);
+    return PyLong_FromLongLong(count);
+fail:
+    for (int v = 0; v < 5; v++) Py_XDECREF(views[v]);
+    PyMem_Free(pc);
+    PyMem_Free(RHO);
+    PyMem_Free(scratch);
+    release(&bs);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"walk", walk, METH_VARARGS, "walk(n, x0, y0, x1, y1, grid) -> (ray, cell, last) bytearrays"},
     {"quadratic_odds", quadratic_odds, METH_VARARGS,
@@ -848,6 +1339,11 @@ static PyMethodDef methods[] = {
     {"quadratic_masses", quadratic_masses, METH_VARARGS,
      "quadratic_masses(rows, m, rho, theta, tanh, R, fo, s, inv_dr, inv_theta0, m_o, m_e)"},
     {"cone_scatter", cone_scatter, METH_VARARGS, "cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero"},
+#ifdef CONE_PROFILE
+    {"cone_profile", cone_profile, METH_NOARGS, "seconds per stage since the last call"},
+#endif
+    {"cones", cones, METH_VARARGS,
+     "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums) -> count"},
     {"ends", ends, METH_VARARGS, "ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw)"},
     {"scans", scans, METH_VARARGS,
      "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp) -> (hit, hit_starts, free, "

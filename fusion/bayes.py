@@ -34,7 +34,7 @@ from certgrid.readers.base import CONE_KINDS, InputError, ParamName, Sensor
 from . import kernel, models
 from .calculus import Calculus, lobe_model
 from .evidence import CHAVEZ, chavez_lobe
-from .geometry import Frame, cone_blocks
+from .geometry import Frame, cone_blocks, cone_classes
 from .types import MapResult, Param
 
 F32 = np.float32
@@ -312,6 +312,33 @@ class Bayes(Calculus):
                     lo, hi = bounds[r], bounds[r + 1]
                     out[k] = (cells[lo:hi], arc[lo:hi], alpha[lo:hi])
         return out
+
+    def add_cone_classes(self, sensor, p, part, weight) -> bool:
+        """The quadratic lobe, compiled: a heading class's blocks in one call (:func:`kernel.cone_log_odds`)."""
+        model = lobe_model(sensor, p)
+        if model != "quadratic" or not kernel.compiled():
+            return False
+        bounds = (self.low, self.high) if self.composing else None
+        reach = self.cone_reach(sensor, p, part)
+        occupied = part.occupied.astype(np.float32)
+        for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
+            r = cls.reading
+            self.footprint_cells += kernel.cone_log_odds(
+                self.acc,
+                cls,
+                part.range[r],
+                occupied[r],
+                theta0=sensor.half_angle,
+                p_e=p["p_e"],
+                p_o=p["p_o"],
+                delta_r=p["delta_r"],
+                rho_v=p["rho_v"],
+                clip=not _inside(model, p),
+                weight=None if weight is None else weight[r],
+                bounds=bounds,
+            )
+            self.cell_updates += cls.pairs
+        return True
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         model = lobe_model(sensor, p)

@@ -134,10 +134,21 @@ class Calculus:
                 self.add_rays(part, w)
 
     def add_cones(self, beams: Beams, weight: np.ndarray | None = None) -> None:
-        """Add a time-ordered run of cone readings, in broadcast blocks (:meth:`cone_footprints`, :meth:`add_cone`)."""
-        for sensor, p, blk, R, occupied in self.cone_footprints(beams):
-            kw = {} if weight is None else {"weight": weight[blk.reading][:, None]}
-            self.add_cone(sensor, p, blk, R, occupied, **kw)
+        """Add a time-ordered run of cone readings, in broadcast blocks (:meth:`cone_footprints`, :meth:`add_cone`),
+        or a group's heading classes in compiled calls where the calculus has them (:meth:`add_cone_classes`)."""
+        for sensor, p, index in self.cone_groups(beams):
+            part = beams.take(index)
+            if self.add_cone_classes(sensor, p, part, None if weight is None else weight[index]):
+                continue
+            for _, _, blk, R, occupied in self.group_footprints(sensor, p, index, part):
+                kw = {} if weight is None else {"weight": weight[blk.reading][:, None]}
+                self.add_cone(sensor, p, blk, R, occupied, **kw)
+
+    def add_cone_classes(self, sensor: Sensor, p: dict, part: Beams, weight: np.ndarray | None) -> bool:
+        """Add a group's cone readings (``part``, of sensors with ``sensor``'s profile; ``weight`` one a
+        reading) a heading class at a time (:func:`~certgrid.fusion.geometry.cone_classes`), the same
+        floats as :meth:`add_cone` block by block; whether it did (False: no such path here)."""
+        return False
 
     def add_rays(self, beams: Beams, weight: np.ndarray | None = None) -> None:
         """Add a time-ordered run of ray readings, scan by scan (:meth:`scan_updates`, :meth:`add_scan`)."""
@@ -268,20 +279,27 @@ class Calculus:
         cheap pass, a column a broadcast).
         """
         for sensor, p, index in self.cone_groups(beams):
-            part = beams.take(index)
-            R = part.range
-            occupied = part.occupied.astype(F32)
-            reach = R.astype(np.float64) + self.margin(sensor, p)
-            for blk in cone_blocks(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
-                r = blk.reading
-                occ = occupied[r]
-                yield (
-                    sensor,
-                    p,
-                    ConeBlock(index[r], blk.base, blk.offset, blk.rho, blk.theta),
-                    R[r][:, None],
-                    F32(1) if occ.all() else occ[:, None],
-                )
+            yield from self.group_footprints(sensor, p, index, beams.take(index))
+
+    def group_footprints(self, sensor: Sensor, p: dict, index: np.ndarray, part: Beams):
+        """:meth:`cone_footprints` of one group: ``part`` is ``beams.take(index)``."""
+        R = part.range
+        occupied = part.occupied.astype(F32)
+        reach = self.cone_reach(sensor, p, part)
+        for blk in cone_blocks(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
+            r = blk.reading
+            occ = occupied[r]
+            yield (
+                sensor,
+                p,
+                ConeBlock(index[r], blk.base, blk.offset, blk.rho, blk.theta),
+                R[r][:, None],
+                F32(1) if occ.all() else occ[:, None],
+            )
+
+    def cone_reach(self, sensor: Sensor, p: dict, part: Beams) -> np.ndarray:
+        """Each reading's reach (m, float64): its range plus :meth:`margin`, as :meth:`cone_footprints` has it."""
+        return part.range.astype(np.float64) + self.margin(sensor, p)
 
     #: Consecutive scans are traversed together, in batches of about this many (beam, cell)
     #: pairs: numpy's per-call cost is shared by the batch, and its arrays stay in cache.

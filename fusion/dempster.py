@@ -104,6 +104,10 @@ class Dempster(Evidence):
         np.add.at(self.q_e, cells, weighted_log1m(m_o, weight))
         np.add.at(self.q_oe_over_o, cells, weighted_log1m(m_o / (1.0 - m_e.astype(np.float64)), weight))
 
+    def cone_sums(self):
+        """Log Q(O), log Q(E), log Q(O,E) / Q(O), as :meth:`accumulate` adds to them (the compiled cone path)."""
+        return "dempster", (self.q_o, self.q_e, self.q_oe_over_o)
+
     def ray_sums(self):
         """Free cells into log Q(O); hits into log Q(E) and log Q(O,E) / Q(O) (:meth:`add_group`)."""
         return self.q_o, (self.q_e, self.q_oe_over_o)

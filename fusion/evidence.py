@@ -17,6 +17,7 @@ from certgrid.readers.base import Sensor
 
 from . import kernel, models
 from .calculus import Calculus, lobe_model
+from .geometry import cone_classes
 from .types import Param
 
 MODELS = ("quadratic", "ribo-pinz")
@@ -143,6 +144,34 @@ class Evidence(Calculus):
         cells, w, occupied, empty = picked((occupied + empty) > 0, cells.ravel(), w, occupied, empty)
         self.footprint_cells += len(cells)  # template cells outside the lobe carry no evidence
         self.accumulate(cells, occupied, empty, w)
+
+    def cone_sums(self) -> tuple[str, tuple] | None:
+        """``(calculus, sums)`` for :func:`kernel.cone_sums` (its :meth:`accumulate` in C); None: none."""
+        return None
+
+    def add_cone_classes(self, sensor, p, part, weight) -> bool:
+        """The quadratic lobe, compiled: a heading class's blocks scattered in one call (:func:`kernel.cone_sums`)."""
+        layers = self.cone_sums()
+        if layers is None or lobe_model(sensor, p) != "quadratic" or not kernel.compiled():
+            return False
+        reach = self.cone_reach(sensor, p, part)
+        occupied = part.occupied.astype(np.float32)
+        for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
+            r = cls.reading
+            self.footprint_cells += kernel.cone_sums(
+                *layers,
+                cls,
+                part.range[r],
+                occupied[r],
+                theta0=sensor.half_angle,
+                k_o=p["k_o"],
+                k_e=p["k_e"],
+                delta_r=p["delta_r"],
+                rho_v=p["rho_v"],
+                weight=None if weight is None else weight[r],
+            )
+            self.cell_updates += cls.pairs
+        return True
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         if lobe_model(sensor, p) == "quadratic" and kernel.compiled():  # the same floats, the model in C

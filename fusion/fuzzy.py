@@ -108,6 +108,10 @@ class Fuzzy(Evidence):
         c, w, m = picked(mu_o > 0, cells, weight, mu_o)  # mu_O is nonzero near the range only
         np.add.at(self.not_o, c, weighted_log1m(m, w))
 
+    def cone_sums(self):
+        """The sums for mu(E) and for mu(O), as :meth:`accumulate` adds to them (the compiled cone path)."""
+        return "fuzzy", (self.not_e, self.not_o)
+
     def ray_sums(self):
         """Free cells into the sum for mu(E), hits into the sum for mu(O) (:meth:`add_group`)."""
         return self.not_e, (self.not_o,)

@@ -19,6 +19,7 @@ needs a bounds check; the margin is cut off when the map is finished.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -31,6 +32,10 @@ __all__ = [
     "Frame",
     "ConeBlock",
     "cone_blocks",
+    "ConeClass",
+    "cone_classes",
+    "cone_angle",
+    "cone_arctan_spec",
     "ray_cells",
     "walk_counts",
     "ray_lengths",
@@ -366,6 +371,77 @@ def cone_blocks(
     for a half angle it covers: exact to float32 rounding within atan(1/2) of
     the class axis, and beyond the half angle (not the true angle) elsewhere.
     """
+    angle = cone_angle(half_angle)
+    for c in cone_classes(frame, sx, sy, yaw, reach, half_angle):
+        px, py, within = c.px[:, None], c.py[:, None], c.within[:, None]
+        for lo, hi, m in c.blocks:
+            r = slice(lo, hi)
+            dx = np.subtract(c.ox[:m], px[r])
+            dy = np.subtract(c.oy[:m], py[r])
+            theta = angle(dy, dx)
+            theta -= within[r]
+            rho = np.multiply(dx, dx, out=dx)
+            rho += np.multiply(dy, dy, out=dy)
+            yield ConeBlock(c.reading[r], c.base[r], c.offset[:m], np.sqrt(rho, out=rho), theta)
+
+
+def cone_angle(half_angle: float):
+    """The float32 angle function ``f(y, x)`` of :func:`cone_blocks` for a lobe of ``half_angle``
+    (:func:`cone_arctan_spec`)."""
+    kind, arg = cone_arctan_spec(half_angle)
+    if kind == "lobe":
+        return functools.partial(cone_arctan_f32, limit=arg[0])
+    return arg
+
+
+def cone_arctan_spec(half_angle: float) -> tuple[str, object]:
+    """Which float32 angle :func:`cone_blocks` takes for a lobe of ``half_angle``: ``("numpy",
+    np.arctan2)``; where numpy has no vectorised one (:data:`ARCTAN`) ``("lobe", [limit, *coefficients])``
+    (float32: :func:`cone_arctan_f32` at :func:`cone_arctan_limit`, its :data:`CONE_ATAN_COEFFS`), or
+    ``("general", arctan2_f32)`` if no limit covers the lobe."""
+    if not use_polynomial_arctan():
+        return "numpy", np.arctan2
+    limit = cone_arctan_limit(float(half_angle))
+    if limit is None:
+        return "general", arctan2_f32
+    return "lobe", np.array([limit, *CONE_ATAN_COEFFS[np.float32(limit)]], np.float32)
+
+
+@dataclass(frozen=True)
+class ConeClass:
+    """One heading class's readings in :func:`cone_blocks`, before a block's array passes.
+
+    ``reading`` (n,) indexes the readings given to :func:`cone_classes`, in block order; ``base`` (n,)
+    is each one's cell (a flat index into the padded frame), ``px``, ``py`` (n,) float32 its sensor's
+    offset inside that cell in the class frame (m) and ``within`` (n,) float32 its heading from the
+    class's centre direction (rad).  ``offset``, ``ox``, ``oy`` (M,) are the class's template: flat
+    offsets and cell centres (float32, class frame, m).  ``blocks`` are :func:`cone_blocks`'s
+    ``(lo, hi, m)``: rows ``lo:hi`` of these arrays over the first ``m`` template cells.  A block's
+    pair (row r, cell j) has dx = ox[j] - px[r], dy = oy[j] - py[r] (float32), theta =
+    angle(dy, dx) - within[r] and rho = sqrt(dx dx + dy dy), the angle :func:`cone_arctan_spec`'s
+    ``arctan``."""
+
+    reading: np.ndarray
+    base: np.ndarray
+    px: np.ndarray
+    py: np.ndarray
+    within: np.ndarray
+    offset: np.ndarray
+    ox: np.ndarray
+    oy: np.ndarray
+    blocks: tuple[tuple[int, int, int], ...]
+    arctan: tuple[str, object]
+
+    @property
+    def pairs(self) -> int:
+        """The (reading, cell) pairs of all its blocks."""
+        return sum((hi - lo) * m for lo, hi, m in self.blocks)
+
+
+def cone_classes(
+    frame: Frame, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray, reach: np.ndarray, half_angle: float
+) -> Iterator[ConeClass]:
+    """The heading classes :func:`cone_blocks` cuts its blocks from, in its order (same parameters)."""
     g = frame.grid
     res = g.resolution
     wp = frame.shape[1]
@@ -388,28 +464,20 @@ def cone_blocks(
     py = (fy * cos - fx * sin).astype(np.float32)
     order = _class_then_reach(heading, cells)
     heading, cells = heading[order], cells[order]
-    angle = np.arctan2  # numpy's, or a polynomial where numpy has no vectorised one (ARCTAN)
-    if use_polynomial_arctan():
-        limit = cone_arctan_limit(float(half_angle))
-        angle = arctan2_f32 if limit is None else (lambda y, x: cone_arctan_f32(y, x, limit))
     keys, starts = np.unique(heading, return_index=True)
     ends = np.append(starts[1:], len(order))
-    # per-reading values in block order, once: a block takes slices (views), not gathers
-    base, px, py, within = base[order], px[order, None], py[order, None], within[order, None]
+    arctan = cone_arctan_spec(half_angle)
+    # per-reading values in block order, once: a class takes slices (views), not gathers
+    base, px, py, within = base[order], px[order], py[order], within[order]
     for k, a, b in zip(keys.tolist(), starts.tolist(), ends.tolist()):
         radius = -(-math.ceil(float(cells[a:b].max())) // RADIUS_STEP) * RADIUS_STEP  # the class's farthest reach
         offset, ox, oy, least = _class_offsets(float(half_angle), radius, k, wp, res)
         # template cells each reading needs: those no farther than its reach from its cell
         need = np.maximum.accumulate(np.searchsorted(least, cells[a:b], side="right"))
-        for lo, hi, m in _row_blocks(need, BLOCK_PAIRS):
-            r = slice(a + lo, a + hi)
-            dx = np.subtract(ox[:m], px[r])
-            dy = np.subtract(oy[:m], py[r])
-            theta = angle(dy, dx)
-            theta -= within[r]
-            rho = np.multiply(dx, dx, out=dx)
-            rho += np.multiply(dy, dy, out=dy)
-            yield ConeBlock(order[r], base[r], offset[:m], np.sqrt(rho, out=rho), theta)
+        r = slice(a, b)
+        yield ConeClass(
+            order[r], base[r], px[r], py[r], within[r], offset, ox, oy, tuple(_row_blocks(need, BLOCK_PAIRS)), arctan
+        )
 
 
 def _class_then_reach(heading: np.ndarray, cells: np.ndarray) -> np.ndarray:

@@ -36,6 +36,9 @@ __all__ = [
     "bayes_scans",
     "sum_scans",
     "quadratic_log_odds",
+    "quadratic_masses",
+    "cone_log_odds",
+    "cone_sums",
 ]
 
 #: The environment variable that makes certgrid run its numpy path.
@@ -266,3 +269,79 @@ def quadratic_masses(blk, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v) -> t
     m_o, m_e = np.empty((rows, m), F32), np.empty((rows, m), F32)
     _raykernel.quadratic_masses(rows, m, rho, theta, th, _column(R, rows, F32), fo, s, inv_dr, inv_t0, m_o, m_e)
     return m_o, m_e
+
+
+#: Pairs a fused cone call works on at a time (:func:`cone_log_odds`, :func:`cone_sums`): its float32
+#: tiles (16 kB each) stay in the first- and second-level caches between numpy's loops and C's.
+TILE_PAIRS = 4096
+
+_BAYES, _DEMPSTER, _FUZZY = 0, 1, 2
+#: How C gets a class's angles (``ConeClass.arctan``): numpy's ``arctan2`` called on each tile,
+#: ``cone_arctan_f32``'s operations in C (its limit and coefficients), or the function called on each tile.
+_ARCTAN = {"numpy": 0, "lobe": 1, "general": 2}
+
+
+def _tiles(evidence: bool) -> tuple:
+    """A fused call's tiles: dx, dy, theta, tanh's argument (float32) and evidence's logs (float64, 3 a pair)."""
+    t = TILE_PAIRS
+    return (*(np.empty(t, np.float32) for _ in range(4)), np.empty(3 * t if evidence else 1, np.float64))
+
+
+def _cone_rows(cls, R, value, weight) -> tuple:
+    f32 = np.float32
+    w = None if weight is None else np.ascontiguousarray(weight, np.float64)
+    cols = (cls.px, cls.py, cls.within)
+    return (
+        *(np.ascontiguousarray(a, f32) for a in cols),
+        np.ascontiguousarray(cls.base, np.int64),
+        np.ascontiguousarray(R, f32),
+        np.ascontiguousarray(value, f32),
+        w,
+    )
+
+
+def _cone_call(kind, log, cls, R, value, weight, params, sums) -> int:
+    mode, fn = cls.arctan
+    template = (
+        np.ascontiguousarray(cls.ox, np.float32),
+        np.ascontiguousarray(cls.oy, np.float32),
+        np.ascontiguousarray(cls.offset, np.int64),
+    )
+    blocks = np.array(cls.blocks, np.int64).reshape(-1, 3)
+    rows = _cone_rows(cls, R, value, weight)
+    return _raykernel.cones(
+        kind, _ARCTAN[mode], fn, np.tanh, log, _tiles(kind != _BAYES), template, rows, blocks, params, tuple(sums)
+    )
+
+
+def cone_log_odds(
+    acc: np.ndarray, cls, R, occupied, *, theta0, p_e, p_o, delta_r, rho_v, clip, weight=None, bounds=None
+) -> int:
+    """:func:`quadratic_log_odds` of every block of a heading class (a
+    :class:`~certgrid.fusion.geometry.ConeClass`) in one call, to the same floats: C computes each
+    tile's dx, dy, rho and the lobe's operations, numpy's own loops its ``arctan2`` (or C
+    :func:`~certgrid.fusion.geometry.cone_arctan_f32`'s operations, :data:`~certgrid.fusion.geometry.ARCTAN`),
+    ``tanh`` and ``log`` (elementwise: an element's value does not depend on where it lies in its
+    array), and C adds the log-odds in the blocks' order.  ``R``, ``occupied`` and ``weight``: one a
+    row of the class.  Returns the number of nonzero log-odds."""
+    F32 = np.float32
+    bo = F32((p_o - 0.5) / 2) * np.asarray(occupied, F32)
+    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
+    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
+    params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0)
+    sums = (acc,) if bounds is None else (acc, *bounds)
+    return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums)
+
+
+def cone_sums(calculus: str, sums: tuple, cls, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v, weight=None) -> int:
+    """The evidence pairs of every block of a heading class (:func:`quadratic_masses`) added to a
+    calculus's log sums as ``Evidence._scatter`` and its ``accumulate`` add them, to the same floats, in
+    one call (tiles as :func:`cone_log_odds`; numpy's ``log1p``).  ``calculus`` ``"dempster"``: ``sums``
+    (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``: (log(1 - mu_E), log(1 - mu_O)).  Returns
+    the number of pairs with evidence."""
+    F32 = np.float32
+    fo = F32(k_o / 2) * np.asarray(occupied, F32)
+    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
+    params = (s, inv_dr, inv_t0, float(F32(2 * rho_v)))
+    kind = {"dempster": _DEMPSTER, "fuzzy": _FUZZY}[calculus]
+    return _cone_call(kind, np.log1p, cls, R, fo, weight, params, sums)

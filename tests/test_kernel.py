@@ -133,13 +133,13 @@ def test_sonar_evidence_quadratic_both_ways(method, options):
 @needs_compiled
 def test_sonar_bayes_quadratic_runs_compiled(monkeypatch):
     calls = []
-    for name in ("quadratic_log_odds", "quadratic_masses"):
+    for name in ("cone_log_odds", "cone_sums"):
         fn = getattr(kernel, name)
         monkeypatch.setattr(kernel, name, lambda *a, fn=fn, name=name, **k: calls.append(name) or fn(*a, **k))
     with kernel.numpy_only(False):
         for method in ("bayes", "dempster", "fuzzy"):
             build_log(str(CORRIDOR), BuildOptions(method=method))
-    assert set(calls) == {"quadratic_log_odds", "quadratic_masses"}
+    assert set(calls) == {"cone_log_odds", "cone_sums"}
 
 
 @needs_compiled
