@@ -851,31 +851,131 @@ fail:
 #define CLONES
 #endif
 
-/* A tile's piece of one row: the row's template cells j0..j1 at tile positions o.. */
+/* A row's template cells j0..j1, whose flags start at KEEP[o] (a tile's raw pairs). */
 typedef struct {
     Py_ssize_t row, j0, j1, o;
 } piece_t;
 
-/* dx, dy, rho and 2 rho - 2 rho_v of a tile's pairs, as cone_blocks and models._twice_radial compute them. */
-CLONES static void tile_geometry(const piece_t *pc, int np_, const float *restrict ox, const float *restrict oy,
-                                 const float *restrict px, const float *restrict py, float two_rho_v,
-                                 float *restrict DX, float *restrict DY, float *restrict RHO, float *restrict TH) {
-    for (int k = 0; k < np_; k++) {
-        const float pxr = px[pc[k].row], pyr = py[pc[k].row];
-        const Py_ssize_t j0 = pc[k].j0, n = pc[k].j1 - j0, o = pc[k].o;
-        const float *restrict oxs = ox + j0, *restrict oys = oy + j0;
-        float *restrict dxs = DX + o, *restrict dys = DY + o, *restrict rhos = RHO + o, *restrict ths = TH + o;
-        for (Py_ssize_t j = 0; j < n; j++) {
-            float dx = oxs[j] - pxr, dy = oys[j] - pyr;
-            dxs[j] = dx, dys[j] = dy;
-            float xx = dx * dx, yy = dy * dy;
-            float rho = sqrtf(xx + yy);
-            rhos[j] = rho;
-            float t = rho * 2.0f;
-            ths[j] = t - two_rho_v;
-        }
+/* dx, dy, g = (rho - R) / dr and 2 rho - 2 rho_v of one row's template cells, as cone_blocks, models._band
+ * and models._twice_radial compute them (float32, their order), and whether the pair may change a sum:
+ * not (g >= 1, beyond the band, or, with lobe, surely outside the lobe: behind the sensor or |v| > u tanm
+ * in the frame of the reading's axis, cw = cos, sw = sin of its heading in the class).  A pair not kept
+ * gives the numpy path's log-odds 0 (P = 0.5) and no evidence: g >= 1 makes every band term 0, an angle
+ * past the half angle (tanm: tan of it and a margin far above float32's rounding) the lobe factor 0. */
+static inline __attribute__((always_inline)) void piece_geometry(Py_ssize_t n, const float *restrict ox, const float *restrict oy, float pxr,
+                                  float pyr, float Rr, float cw, float sw, int lobe, float tanm, float inv_dr,
+                                  float two_rho_v, float *restrict DX, float *restrict DY, float *restrict G,
+                                  float *restrict TH, int32_t *restrict KEEP) {
+    for (Py_ssize_t j = 0; j < n; j++) {
+        float dx = ox[j] - pxr, dy = oy[j] - pyr;
+        float xx = dx * dx, yy = dy * dy;
+        float rho = sqrtf(xx + yy);
+        float g = rho - Rr;
+        g *= inv_dr;
+        float t = rho * 2.0f;
+        t -= two_rho_v;
+        float u = dx * cw + dy * sw, v = dy * cw - dx * sw; /* a filter only: any rounding */
+        int out = (g >= 1.0f) | (lobe & ((u < 0.0f) | (fabsf(v) > u * tanm)));
+        DX[j] = dx, DY[j] = dy, G[j] = g, TH[j] = t;
+        KEEP[j] = !out;
     }
 }
+
+/* The kept pairs of a piece appended at k: dx, dy, g, tanh's argument and (cells not NULL) the cell;
+ * branch-free (a slot past the last one is written).  Returns the new count. */
+static inline __attribute__((always_inline)) Py_ssize_t piece_compact(Py_ssize_t n, const float *restrict DX, const float *restrict DY,
+                                const float *restrict G, const float *restrict TH, const int32_t *restrict KEEP,
+                                const int64_t *restrict off, int64_t b0, Py_ssize_t k, float *restrict DXc,
+                                float *restrict DYc, float *restrict Gc, float *restrict THc,
+                                int64_t *restrict CELLc) {
+    for (Py_ssize_t j = 0; j < n; j++) {
+        DXc[k] = DX[j], DYc[k] = DY[j], Gc[k] = G[j], THc[k] = TH[j];
+        if (CELLc) CELLc[k] = b0 + off[j];
+        k += KEEP[j];
+    }
+    return k;
+}
+
+#if defined(__GNUC__) && defined(__x86_64__) && (!defined(__clang__) || __clang_major__ >= 14)
+#include <immintrin.h>
+#define CONE_AVX512 1
+/* piece_compact with AVX-512: sixteen pairs at a time packed in registers and stored whole (16 slots to
+ * spare past the count; masked loads). */
+__attribute__((target("avx512f"), always_inline)) static inline Py_ssize_t piece_compact_avx512(
+    Py_ssize_t n, const float *restrict DX, const float *restrict DY, const float *restrict G,
+    const float *restrict TH, const int32_t *restrict KEEP, const int64_t *restrict off, int64_t b0, Py_ssize_t k,
+    float *restrict DXc, float *restrict DYc, float *restrict Gc, float *restrict THc, int64_t *restrict CELLc) {
+    const __m512i vb = _mm512_set1_epi64(b0);
+    for (Py_ssize_t j = 0; j < n; j += 16) {
+        const __mmask16 live = n - j >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - j)) - 1);
+        const __m512i flags = _mm512_maskz_loadu_epi32(live, KEEP + j);
+        const __mmask16 m = _mm512_mask_test_epi32_mask(live, flags, flags);
+        if (!m) continue;
+        _mm512_storeu_ps(DXc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, DX + j)));
+        _mm512_storeu_ps(DYc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, DY + j)));
+        _mm512_storeu_ps(Gc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, G + j)));
+        _mm512_storeu_ps(THc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, TH + j)));
+        if (CELLc) {
+            const __mmask8 m0 = (__mmask8)m, m1 = (__mmask8)(m >> 8);
+            const __m512i c0 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)live, off + j));
+            const __m512i c1 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)(live >> 8), off + j + 8));
+            _mm512_storeu_si512((void *)(CELLc + k), _mm512_maskz_compress_epi64(m0, c0));
+            _mm512_storeu_si512((void *)(CELLc + k + __builtin_popcount(m0)), _mm512_maskz_compress_epi64(m1, c1));
+        }
+        k += __builtin_popcount(m);
+    }
+    return k;
+}
+#endif
+
+/* A class's pairs being cut into batches: its arrays, the filter and where the next batch starts. */
+typedef struct {
+    const int64_t *blocks;
+    Py_ssize_t nblocks, bi, r, j; /* the next pair: block bi, row r, template cell j */
+    const float *ox, *oy, *px, *py, *R, *cw, *sw, *within, *rowv;
+    const int64_t *offset, *base;
+    const double *w;
+    int lobe, evidence;
+    float tanm, inv_dr, two_rho_v;
+    Py_ssize_t T, PMAX, RAWMAX;
+    float *DXr, *DYr, *Gr, *THr;                  /* a piece's raw pairs */
+    float *DXc, *DYc, *Gc, *THc, *WRc, *Bc;       /* the kept pairs */
+    int64_t *CELLc;                                /* their cells (evidence) */
+    double *Wc;                                    /* their weights (evidence with weights) */
+    int32_t *KEEP;                                 /* the batch's raw pairs' flags (0 or 1) */
+    piece_t *pc;
+    int np_;
+    Py_ssize_t nc, raw;
+} batch_t;
+
+/* The next batch: pieces of rows (at most PMAX pairs) in block order while T kept pairs still fit. */
+#define BATCH_FILL(COMPACT)                                                                                            \
+    b->np_ = 0, b->nc = 0, b->raw = 0;                                                                                 \
+    while (b->bi < b->nblocks && b->nc + b->PMAX + 16 <= b->T && b->raw + b->PMAX <= b->RAWMAX) {                     \
+        const Py_ssize_t hi = b->blocks[3 * b->bi + 1], m = b->blocks[3 * b->bi + 2], r = b->r, j = b->j;             \
+        if (r >= hi || m == 0) {                                                                                       \
+            if (++b->bi < b->nblocks) b->r = b->blocks[3 * b->bi], b->j = 0;                                           \
+            continue;                                                                                                  \
+        }                                                                                                              \
+        const Py_ssize_t take = m - j < b->PMAX ? m - j : b->PMAX, nc = b->nc;                                         \
+        b->pc[b->np_++] = (piece_t){r, j, j + take, b->raw};                                                           \
+        piece_geometry(take, b->ox + j, b->oy + j, b->px[r], b->py[r], b->R[r], b->cw[r], b->sw[r], b->lobe, b->tanm,  \
+                       b->inv_dr, b->two_rho_v, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw);                      \
+        const Py_ssize_t k1 = COMPACT(take, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw, b->offset + j, b->base[r], \
+                                      nc, b->DXc, b->DYc, b->Gc, b->THc, b->evidence ? b->CELLc : NULL);               \
+        const float wr = b->within[r], v = b->rowv[r];                                                                 \
+        for (Py_ssize_t i = nc; i < k1; i++) b->WRc[i] = wr, b->Bc[i] = v;                                             \
+        if (b->evidence && b->w)                                                                                       \
+            for (Py_ssize_t i = nc; i < k1; i++) b->Wc[i] = b->w[r];                                                   \
+        b->nc = k1, b->raw += take, b->j = j + take;                                                                   \
+        if (b->j == m) b->j = 0, b->r = r + 1;                                                                         \
+    }
+
+CLONES static void batch_fill(batch_t *b) { BATCH_FILL(piece_compact) }
+
+#ifdef CONE_AVX512
+__attribute__((target("avx512f"))) static void batch_fill_avx512(batch_t *b) { BATCH_FILL(piece_compact_avx512) }
+#endif
 
 /* q = clip(y / max(x, |y|, 1e-30), -limit, limit): cone_arctan_f32's argument, in its order.  A NaN x is
  * kept by the maxima as numpy keeps it; a NaN y makes q NaN either way. */
@@ -925,51 +1025,100 @@ CLONES static void tile_cone_arctan(Py_ssize_t n, const float *restrict X, const
     }
 }
 
-/* The quadratic lobe's odds (quadratic_odds' operations) of a tile's pairs, into ODDS; theta is the
- * class-frame angle, from which each row's heading within its class is taken first. */
-CLONES static void tile_odds(const piece_t *pc, int np_, const float *restrict RHO, const float *restrict THETA,
-                             const float *restrict TH, const float *restrict R, const float *restrict bo,
-                             const float *restrict within, float a, float inv_dr, float inv_t0, float lo, float hi,
-                             float *restrict ODDS) {
+/* The quadratic lobe's odds P / (1 - P) of n kept pairs (quadratic_odds' operations in their order): g,
+ * the class-frame angle, tanh, and per pair the reading's heading in its class (WR) and b (B). */
+CLONES static void flat_odds(Py_ssize_t n, const float *restrict G, const float *restrict THETA,
+                             const float *restrict TH, const float *restrict WR, const float *restrict B, float a,
+                             float inv_t0, float lo, float hi, float *restrict ODDS) {
     const float na = -a;
-    for (int k = 0; k < np_; k++) {
-        const Py_ssize_t r = pc[k].row, n = pc[k].j1 - pc[k].j0, o = pc[k].o;
-        const float Rr = R[r], b = bo[r], wr = within[r];
-        const float *restrict rho = RHO + o, *restrict theta = THETA + o, *restrict th = TH + o;
-        float *restrict out = ODDS + o;
-        for (Py_ssize_t j = 0; j < n; j++) {
-            float g = rho[j] - Rr;
-            g *= inv_dr;
-            float free_ = clip01(g + 2.0f);
-            free_ = free_ * free_;
-            free_ *= na;
-            free_ += a;
-            float occ = g * g;
-            occ = clip01(1.0f - occ);
-            occ *= b;
-            free_ += occ;
-            float t = theta[j] - wr;
-            t *= inv_t0;
-            t = t * t;
-            float w = clip01(1.0f - t);
-            w *= 1.0f - th[j];
-            free_ *= w;
-            free_ += 0.5f;
-            free_ = free_ < lo ? lo : free_;
-            free_ = free_ > hi ? hi : free_;
-            float odds = 1.0f - free_;
-            out[j] = free_ / odds;
-        }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        float g = G[i];
+        float free_ = clip01(g + 2.0f);
+        free_ = free_ * free_;
+        free_ *= na;
+        free_ += a;
+        float occ = g * g;
+        occ = clip01(1.0f - occ);
+        occ *= B[i];
+        free_ += occ;
+        float t = THETA[i] - WR[i];
+        t *= inv_t0;
+        t = t * t;
+        float w = clip01(1.0f - t);
+        w *= 1.0f - TH[i];
+        free_ *= w;
+        free_ += 0.5f;
+        free_ = free_ < lo ? lo : free_; /* no clip: the bounds are -inf and inf */
+        free_ = free_ > hi ? hi : free_;
+        float odds = 1.0f - free_;
+        ODDS[i] = free_ / odds;
     }
 }
 
-/* acc[base[r] + offset[j]] += (double)L (times w[r]), as cone_scatter; the number of L's not 0. */
-static int64_t tile_scatter_log_odds(const piece_t *pc, int np_, const float *L, const int64_t *base,
-                                     const int64_t *offset, const double *w, double *acc, double *low, double *high) {
+/* The evidence pair of [Ivanjko09] eq 17-20 of n kept pairs (quadratic_masses' operations in their
+ * order), f = k_o / 2 times occupied per pair (F), into MO and ME. */
+CLONES static void flat_masses(Py_ssize_t n, const float *restrict G, const float *restrict THETA,
+                               const float *restrict TH, const float *restrict WR, const float *restrict F,
+                               float sq, float inv_t0, float *restrict MO, float *restrict ME) {
+    const float nsq = -sq;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        float g = G[i];
+        float f_e = g * nsq;
+        f_e = f_e < 0.0f ? 0.0f : f_e; /* np.clip(f_e, 0, s) */
+        f_e = f_e > sq ? sq : f_e;
+        f_e = f_e * f_e;
+        float f_o = g * g;
+        f_o = clip01(1.0f - f_o);
+        f_o *= F[i];
+        float t = THETA[i] - WR[i];
+        t *= inv_t0;
+        t = t * t;
+        float a = clip01(1.0f - t);
+        a *= 1.0f - TH[i];
+        f_o *= a;
+        f_e *= a;
+        MO[i] = f_o, ME[i] = f_e;
+    }
+}
+
+/* acc[base[r] + offset[j]] += (double)L (times w[r]) for every raw pair of the pieces in block order, as
+ * np.add.at adds them (and into low and high): L the next kept pair's log-odds, 0 for a pair not kept
+ * (the numpy path's log(1)); the number of L's not 0. */
+static int64_t replay_log_odds(const piece_t *pc, int np_, const int32_t *KEEP, const float *L, const int64_t *base,
+                               const int64_t *offset, const double *w, double *acc, double *low, double *high) {
     int64_t nonzero = 0;
-    for (int k = 0; k < np_; k++) {
-        const Py_ssize_t r = pc[k].row, j0 = pc[k].j0, n = pc[k].j1 - j0;
-        const float *Lr = L + pc[k].o;
+    Py_ssize_t k = 0;
+    for (int p = 0; p < np_; p++) {
+        const Py_ssize_t r = pc[p].row, j0 = pc[p].j0, n = pc[p].j1 - j0;
+        const int32_t *keep = KEEP + pc[p].o;
+        const int64_t *off = offset + j0;
+        double *ar = acc + base[r];
+        const double wr = w ? w[r] : 1.0;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            uint32_t bits; /* L[k] or +0 by a mask, no branch: the flags follow the cells' angles */
+            memcpy(&bits, L + k, 4);
+            bits &= (uint32_t)0 - (uint32_t)keep[j];
+            float l;
+            memcpy(&l, &bits, 4);
+            k += keep[j];
+            double v = (double)l;
+            nonzero += l != 0.0f;
+            if (w) v *= wr;
+            ar[off[j]] += v;
+            if (low) low[base[r] + off[j]] += v, high[base[r] + off[j]] += v;
+        }
+    }
+    return nonzero;
+}
+
+/* acc[base[r] + offset[j]] += (double)L (times w[r]) for the raw pairs of the pieces, L in raw order (as
+ * expand_log_odds gives it), as cone_scatter adds; the number of L's not 0. */
+static int64_t scatter_log_odds(const piece_t *pc, int np_, const float *L, const int64_t *base, const int64_t *offset,
+                                const double *w, double *acc, double *low, double *high) {
+    int64_t nonzero = 0;
+    for (int p = 0; p < np_; p++) {
+        const Py_ssize_t r = pc[p].row, j0 = pc[p].j0, n = pc[p].j1 - j0;
+        const float *Lr = L + pc[p].o;
         const int64_t *off = offset + j0;
         double *ar = acc + base[r];
         const double wr = w ? w[r] : 1.0;
@@ -984,70 +1133,88 @@ static int64_t tile_scatter_log_odds(const piece_t *pc, int np_, const float *L,
     return nonzero;
 }
 
-/* The evidence pair of [Ivanjko09] eq 17-20 of a tile's pairs, quadratic_masses' operations in their order
- * (theta as in tile_odds), into MO and ME. */
-CLONES static void tile_masses(const piece_t *pc, int np_, const float *restrict RHO, const float *restrict THETA,
-                               const float *restrict TH, const float *restrict R, const float *restrict fo,
-                               const float *restrict within, float sq, float inv_dr, float inv_t0,
-                               float *restrict MO, float *restrict ME) {
-    const float nsq = -sq;
-    for (int k = 0; k < np_; k++) {
-        const Py_ssize_t r = pc[k].row, n = pc[k].j1 - pc[k].j0, o = pc[k].o;
-        const float Rr = R[r], f = fo[r], wr = within[r];
-        const float *restrict rho = RHO + o, *restrict theta = THETA + o, *restrict th = TH + o;
-        float *restrict mo = MO + o, *restrict me = ME + o;
-        for (Py_ssize_t j = 0; j < n; j++) {
-            float g = rho[j] - Rr;
-            g *= inv_dr;
-            float f_e = g * nsq;
-            f_e = f_e < 0.0f ? 0.0f : f_e; /* np.clip(f_e, 0, s) */
-            f_e = f_e > sq ? sq : f_e;
-            f_e = f_e * f_e;
-            float f_o = g * g;
-            f_o = clip01(1.0f - f_o);
-            f_o *= f;
-            float t = theta[j] - wr;
-            t *= inv_t0;
-            t = t * t;
-            float a = clip01(1.0f - t);
-            a *= 1.0f - th[j];
-            f_o *= a;
-            f_e *= a;
-            mo[j] = f_o, me[j] = f_e;
-        }
+#ifdef CONE_AVX512
+/* The kept pairs' log-odds L spread back to the batch's n raw pairs (0 where not kept: log(1)) in Lraw. */
+__attribute__((target("avx512f"))) static void expand_log_odds(Py_ssize_t n, const int32_t *restrict KEEP,
+                                                               const float *restrict L, float *restrict Lraw) {
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 0; i < n; i += 16) {
+        const __mmask16 live = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1);
+        const __m512i flags = _mm512_maskz_loadu_epi32(live, KEEP + i);
+        const __mmask16 m = _mm512_mask_test_epi32_mask(live, flags, flags);
+        const __m512 v = _mm512_loadu_ps(L + k); /* L has 16 slots to spare */
+        _mm512_mask_storeu_ps(Lraw + i, live, _mm512_maskz_expand_ps(m, v));
+        k += __builtin_popcount(m);
     }
 }
+#endif
 
-/* A tile's evidence pairs kept as Evidence._scatter and the calculi's accumulate pick them: every pair
- * with evidence (m_o + m_e > 0) gives its cell, -m_e (float64) and its row's weight (CA, LA, WA); every
- * pair with m_o > 0 also its cell, -m_o and weight (CB, LB, WB) and for dempster -(m_o / (1 - m_e)) (LR).
- * Branch-free: each slot is written, the count moves on where the pair is kept.  Returns the first
- * count; *nb the second. */
-static Py_ssize_t tile_pick(const piece_t *pc, int np_, const float *restrict MO, const float *restrict ME,
-                            const int64_t *restrict base, const int64_t *restrict offset, const double *restrict w,
-                            int dempster, int64_t *restrict CA, double *restrict LA, double *restrict WA,
-                            int64_t *restrict CB, double *restrict LB, double *restrict LR, double *restrict WB,
-                            Py_ssize_t *nb) {
+/* The kept pairs' evidence as Evidence._scatter and the calculi's accumulate pick it: every pair with
+ * evidence (m_o + m_e > 0) gives its cell, -m_e (float64) and weight (CA, LA, WA); every pair with m_o > 0
+ * also its cell, -m_o and weight (CB, LB, WB) and for dempster -(m_o / (1 - m_e)) (LR).  Branch-free (a
+ * slot past each count is written).  Returns the first count; *nb the second. */
+static Py_ssize_t flat_pick(Py_ssize_t n, const float *restrict MO, const float *restrict ME,
+                            const int64_t *restrict CELL, const double *restrict W, int dempster,
+                            int64_t *restrict CA, double *restrict LA, double *restrict WA, int64_t *restrict CB,
+                            double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb) {
     Py_ssize_t ka = 0, kb = 0;
-    for (int k = 0; k < np_; k++) {
-        const Py_ssize_t r = pc[k].row, j0 = pc[k].j0, n = pc[k].j1 - j0, o = pc[k].o;
-        const double wt = w ? w[r] : 1.0;
-        const int64_t *restrict cell = offset + j0;
-        const int64_t b0 = base[r];
-        const float *restrict mo = MO + o, *restrict me = ME + o;
-        for (Py_ssize_t j = 0; j < n; j++) {
-            const float f_o = mo[j], f_e = me[j];
-            const int64_t c = b0 + cell[j];
-            CA[ka] = c, LA[ka] = -(double)f_e, WA[ka] = wt;
-            ka += f_o + f_e > 0.0f;
-            CB[kb] = c, LB[kb] = -(double)f_o, WB[kb] = wt;
-            if (dempster) LR[kb] = -((double)f_o / (1.0 - (double)f_e));
-            kb += f_o > 0.0f;
-        }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const float f_o = MO[i], f_e = ME[i];
+        const int64_t c = CELL[i];
+        const double wt = W ? W[i] : 1.0;
+        CA[ka] = c, LA[ka] = -(double)f_e, WA[ka] = wt;
+        ka += f_o + f_e > 0.0f;
+        CB[kb] = c, LB[kb] = -(double)f_o, WB[kb] = wt;
+        if (dempster) LR[kb] = -((double)f_o / (1.0 - (double)f_e));
+        kb += f_o > 0.0f;
     }
     *nb = kb;
     return ka;
 }
+
+#ifdef CONE_AVX512
+/* flat_pick with AVX-512, eight pairs at a time (16 slots to spare past each count); the same values (a
+ * float's conversion, negation and the float64 division are exact IEEE operations at every width). */
+__attribute__((target("avx512f"))) static Py_ssize_t flat_pick_avx512(
+    Py_ssize_t n, const float *restrict MO, const float *restrict ME, const int64_t *restrict CELL,
+    const double *restrict W, int dempster, int64_t *restrict CA, double *restrict LA, double *restrict WA,
+    int64_t *restrict CB, double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb) {
+    Py_ssize_t ka = 0, kb = 0;
+    const __m512 zero = _mm512_setzero_ps();
+    const __m512d one = _mm512_set1_pd(1.0);
+    const __m512i sign = _mm512_set1_epi64((long long)0x8000000000000000ULL);
+    for (Py_ssize_t i = 0; i < n; i += 8) {
+        const __mmask8 live = n - i >= 8 ? (__mmask8)0xFF : (__mmask8)((1u << (n - i)) - 1);
+        const __m512 fo16 = _mm512_maskz_loadu_ps((__mmask16)live, MO + i);
+        const __m512 fe16 = _mm512_maskz_loadu_ps((__mmask16)live, ME + i);
+        /* m_o + m_e > 0 and m_o > 0 in float32, as numpy compares them */
+        const __mmask8 am = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, _mm512_add_ps(fo16, fe16), zero, _CMP_GT_OQ);
+        if (!am) continue; /* bm lies inside am */
+        const __mmask8 bm = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, fo16, zero, _CMP_GT_OQ);
+        const __m512d d = _mm512_cvtps_pd(_mm512_castps512_ps256(fo16)), e = _mm512_cvtps_pd(_mm512_castps512_ps256(fe16));
+        const __m512i c = _mm512_maskz_loadu_epi64(live, CELL + i);
+        const __m512d wt = W ? _mm512_maskz_loadu_pd(live, W + i) : one;
+        const __m512d ne = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(e), sign));
+        _mm512_storeu_si512((void *)(CA + ka), _mm512_maskz_compress_epi64(am, c));
+        _mm512_storeu_pd(LA + ka, _mm512_maskz_compress_pd(am, ne));
+        if (W) _mm512_storeu_pd(WA + ka, _mm512_maskz_compress_pd(am, wt));
+        ka += __builtin_popcount(am);
+        if (!bm) continue;
+        const __m512d nd = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(d), sign));
+        _mm512_storeu_si512((void *)(CB + kb), _mm512_maskz_compress_epi64(bm, c));
+        _mm512_storeu_pd(LB + kb, _mm512_maskz_compress_pd(bm, nd));
+        if (dempster) {
+            const __m512d q = _mm512_div_pd(d, _mm512_sub_pd(one, e));
+            const __m512d nq = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(q), sign));
+            _mm512_storeu_pd(LR + kb, _mm512_maskz_compress_pd(bm, nq));
+        }
+        if (W) _mm512_storeu_pd(WB + kb, _mm512_maskz_compress_pd(bm, wt));
+        kb += __builtin_popcount(bm);
+    }
+    *nb = kb;
+    return ka;
+}
+#endif
 
 /* s[c[k]] += l[k] (times w[k]), in order, as np.add.at adds. */
 static void add_at(double *s, const int64_t *c, const double *l, const double *w, Py_ssize_t n) {
@@ -1065,12 +1232,8 @@ static int call(PyObject *f, PyObject **argv, size_t n) {
     return 0;
 }
 
-/* a[:n] (a new reference), a itself (a new reference) if n is its length. */
-static PyObject *head(PyObject *a, Py_ssize_t n, Py_ssize_t len) {
-    if (n == len) {
-        Py_INCREF(a);
-        return a;
-    }
+/* a[:n] (a new reference). */
+static PyObject *head(PyObject *a, Py_ssize_t n) {
     PyObject *stop = PyLong_FromSsize_t(n);
     if (!stop) return NULL;
     PyObject *sl = PySlice_New(NULL, stop, NULL);
@@ -1086,13 +1249,14 @@ static PyObject *head(PyObject *a, Py_ssize_t n, Py_ssize_t len) {
 static double prof_t[8];
 static double prof_now(void) {
     struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
     return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 #define PROF(i) (t1 = prof_now(), prof_t[i] += t1 - t0, t0 = t1)
 static PyObject *cone_profile(PyObject *self, PyObject *args) {
     (void)self, (void)args;
-    PyObject *r = Py_BuildValue("dddddddd", prof_t[0], prof_t[1], prof_t[2], prof_t[3], prof_t[4], prof_t[5], prof_t[6], prof_t[7]);
+    PyObject *r = Py_BuildValue("dddddddd", prof_t[0], prof_t[1], prof_t[2], prof_t[3], prof_t[4], prof_t[5],
+                                prof_t[6], prof_t[7]);
     memset(prof_t, 0, sizeof prof_t);
     return r;
 }
@@ -1103,49 +1267,52 @@ static PyObject *cone_profile(PyObject *self, PyObject *args) {
 enum { CONE_BAYES = 0, CONE_DEMPSTER = 1, CONE_FUZZY = 2 };
 enum { ANGLE_UFUNC = 0, ANGLE_POLY = 1, ANGLE_CALL = 2 };
 
-/* cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums) -> count: see
- * certgrid.fusion.kernel.cone_classes. */
+/* cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums[, simd]) -> count: the blocks
+ * of a heading class (certgrid.fusion.kernel.cone_log_odds, cone_sums).  Its pairs go in block order, in
+ * batches of at most T kept pairs (T the tiles' length): C computes each pair's geometry and keeps the
+ * pairs that may change a sum; numpy's arctan2 (or the polynomial, in C), tanh and log / log1p run on the
+ * whole tiles (their unused tails hold harmless values); C computes the model and adds in block order. */
 static PyObject *cones(PyObject *self, PyObject *args) {
     (void)self;
     int kind, angle;
     PyObject *angle_fn, *tanh_fn, *log_fn, *tiles, *tmpl, *rowt, *oblocks, *params, *sums;
-    if (!PyArg_ParseTuple(args, "iiOOOO!O!O!OO!O!", &kind, &angle, &angle_fn, &tanh_fn, &log_fn, &PyTuple_Type, &tiles,
+    int simd = 1; /* 0: the portable loops only (tests) */
+    if (!PyArg_ParseTuple(args, "iiOOOO!O!O!OO!O!|p", &kind, &angle, &angle_fn, &tanh_fn, &log_fn, &PyTuple_Type, &tiles,
                           &PyTuple_Type, &tmpl, &PyTuple_Type, &rowt, &oblocks, &PyTuple_Type, &params, &PyTuple_Type,
-                          &sums))
+                          &sums, &simd))
         return NULL;
     const Py_ssize_t nsums = PyTuple_GET_SIZE(sums);
     const int sums_ok = kind == CONE_BAYES ? (nsums == 1 || nsums == 3) : nsums == (kind == CONE_DEMPSTER ? 3 : 2);
     if (kind < 0 || kind > 2 || angle < 0 || angle > 2 || !sums_ok || PyTuple_GET_SIZE(tiles) != 5 ||
-        PyTuple_GET_SIZE(tmpl) != 3 || PyTuple_GET_SIZE(rowt) != 7 ||
-        PyTuple_GET_SIZE(params) != (kind == CONE_BAYES ? 7 : 4)) {
+        PyTuple_GET_SIZE(tmpl) != 3 || PyTuple_GET_SIZE(rowt) != 9 ||
+        PyTuple_GET_SIZE(params) != (kind == CONE_BAYES ? 8 : 5)) {
         PyErr_SetString(PyExc_ValueError, "cones: bad kind, angle or tuple sizes");
         return NULL;
     }
-    double prm[7];
+    double prm[8];
     for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(params); i++) {
         prm[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(params, i));
         if (prm[i] == -1.0 && PyErr_Occurred()) return NULL;
     }
+    const int evidence = kind != CONE_BAYES;
     buffers_t bs = {.n = 0};
-    PyObject *views[5] = {NULL, NULL, NULL, NULL, NULL};
     piece_t *pc = NULL;
-    float *RHO = NULL;
     void *scratch = NULL;
     int64_t count = 0;
-    /* tiles: dx, dy, theta, th (float32, T each) and lg (float64, 3 T: evidence's logs) */
+    /* tiles: dx, dy, theta, th (float32, T each) and lg (float64, 3 T + 48: evidence's logs) */
     PyObject **tl = &PyTuple_GET_ITEM(tiles, 0);
     Py_buffer *b = &bs.b[bs.n];
     if (PyObject_GetBuffer(tl[0], b, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
     bs.n++;
     const Py_ssize_t T = b->len / 4;
-    float *DX = b->buf;
-    float *DY = get(&bs, tl[1], T, 4, 1, "dy");
-    float *THETA = DY ? get(&bs, tl[2], T, 4, 1, "theta") : NULL;
-    float *TH = THETA ? get(&bs, tl[3], T, 4, 1, "th") : NULL;
-    double *LG = TH && kind != CONE_BAYES ? get(&bs, tl[4], 3 * T, 8, 1, "lg") : NULL;
-    if (!TH || (kind != CONE_BAYES && !LG)) goto fail;
-    if (T < 1) {
-        PyErr_SetString(PyExc_ValueError, "cones: empty tiles");
+    float *DXc = b->buf;
+    float *DYc = get(&bs, tl[1], T, 4, 1, "dy");
+    float *THETAc = DYc ? get(&bs, tl[2], T, 4, 1, "theta") : NULL;
+    float *THc = THETAc ? get(&bs, tl[3], T, 4, 1, "th") : NULL;
+    double *LG = THc && evidence ? get(&bs, tl[4], 3 * T + 48, 8, 1, "lg") : NULL; /* 16 spare a list */
+    if (!THc || (evidence && !LG)) goto fail;
+    if (T < 64) {
+        PyErr_SetString(PyExc_ValueError, "cones: tiles of at least 64 pairs");
         goto fail;
     }
     /* template: ox, oy (float32), offset (int64), M cells */
@@ -1157,7 +1324,7 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     const float *ox = b->buf, *oy = get(&bs, tp[1], M, 4, 0, "oy");
     const int64_t *offset = oy ? get(&bs, tp[2], M, 8, 0, "offset") : NULL;
     if (!offset) goto fail;
-    /* rows: px, py, within, base, R, bo / fo, weight or None */
+    /* rows: px, py, within, base, R, bo / fo, weight or None, cos and sin of within */
     PyObject **rw = &PyTuple_GET_ITEM(rowt, 0);
     b = &bs.b[bs.n];
     if (PyObject_GetBuffer(rw[0], b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
@@ -1168,7 +1335,9 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     const int64_t *base = within ? get(&bs, rw[3], rows, 8, 0, "base") : NULL;
     const float *R = base ? get(&bs, rw[4], rows, 4, 0, "R") : NULL;
     const float *rowv = R ? get(&bs, rw[5], rows, 4, 0, "row value") : NULL;
-    if (!rowv) goto fail;
+    const float *cw = rowv ? get(&bs, rw[7], rows, 4, 0, "cos") : NULL;
+    const float *sw = cw ? get(&bs, rw[8], rows, 4, 0, "sin") : NULL;
+    if (!sw) goto fail;
     const double *w = NULL;
     if (rw[6] != Py_None && !(w = get(&bs, rw[6], rows, 8, 0, "weight"))) goto fail;
     b = &bs.b[bs.n];
@@ -1217,93 +1386,122 @@ static PyObject *cones(PyObject *self, PyObject *args) {
         bs.n++;
         K = (int)(b->len / 4) - 1;
         poly = b->buf;
-        if (K < 1 || K > 8) {
-            PyErr_SetString(PyExc_ValueError, "cones: the polynomial needs a limit and 1 to 8 coefficients");
+        if (K < 1) {
+            PyErr_SetString(PyExc_ValueError, "cones: the polynomial needs a limit and a coefficient");
             goto fail;
         }
     }
-    pc = PyMem_Malloc((size_t)(T + 1) * sizeof(piece_t));
-    RHO = PyMem_Malloc((size_t)T * sizeof(float));
-    if (kind != CONE_BAYES) scratch = PyMem_Malloc((size_t)T * (2 * sizeof(int64_t) + 2 * sizeof(double)));
-    if (!pc || !RHO || (kind != CONE_BAYES && !scratch)) {
+    /* scratch: a piece's raw pairs (PMAX), the batch's flags (RAWMAX) and pieces, the kept pairs' g, heading
+     * and row value (T), evidence's cells and weights (T) and its lists (T + 16 each) */
+    const Py_ssize_t PMAX = T / 4 < 512 ? T / 4 : 512, RAWMAX = 4 * T, T16 = evidence ? T + 16 : 0;
+    pc = PyMem_Malloc((size_t)(RAWMAX + 1) * sizeof(piece_t));
+    const size_t floats = 4 * (size_t)(PMAX + 16) + 3 * (size_t)T + (size_t)(RAWMAX + 16);
+    const size_t bytes = 4 * (size_t)(RAWMAX + PMAX + 32);
+    const size_t wide = evidence ? 2 * (size_t)T + 4 * (size_t)T16 : 0; /* 8-byte slots */
+    scratch = PyMem_Malloc(8 * wide + 4 * floats + bytes);
+    if (!pc || !scratch) {
         PyErr_NoMemory();
         goto fail;
     }
-    int64_t *CA = scratch, *CB = CA + (kind != CONE_BAYES ? T : 0);
-    double *WA = (double *)(CB + (kind != CONE_BAYES ? T : 0)), *WB = WA + (kind != CONE_BAYES ? T : 0);
+    int64_t *CELLc = scratch, *CA = CELLc + (evidence ? T : 0), *CB = CA + T16;
+    double *Wc = (double *)(CB + T16), *WA = Wc + (evidence ? T : 0), *WB = WA + T16;
+    float *DXr = (float *)(WB + T16), *DYr = DXr + PMAX + 16, *Gr = DYr + PMAX + 16, *THr = Gr + PMAX + 16;
+    float *Gc = THr + PMAX + 16, *WRc = Gc + T, *Bc = WRc + T;
+    float *Lraw = Bc + T; /* bayes's log-odds in raw order */
+    int32_t *KEEP = (int32_t *)(Lraw + RAWMAX + 16);
+    memset(KEEP, 0, bytes);
+#ifdef CONE_AVX512
+    const int avx512 = simd && __builtin_cpu_supports("avx512f");
+#else
+    const int avx512 = 0;
+    (void)simd;
+#endif
     const float two_rho_v = (float)prm[3], inv_dr = (float)prm[1], inv_t0 = (float)prm[2];
-    Py_ssize_t bi = 0, r = nblocks ? blocks[0] : 0, j = 0;
+    const double tanm_ = kind == CONE_BAYES ? prm[7] : prm[4];
+    const int lobe = tanm_ > 0.0;
+    const float tanm = (float)tanm_;
 #ifdef CONE_PROFILE
     double t0 = prof_now(), t1;
 #endif
+    batch_t bt = {.blocks = blocks, .nblocks = nblocks, .bi = 0, .r = nblocks ? blocks[0] : 0, .j = 0, .ox = ox,
+                  .oy = oy, .px = px, .py = py, .R = R, .cw = cw, .sw = sw, .within = within, .rowv = rowv,
+                  .offset = offset, .base = base, .w = w, .lobe = lobe, .evidence = evidence, .tanm = tanm,
+                  .inv_dr = inv_dr, .two_rho_v = two_rho_v, .T = T, .PMAX = PMAX, .RAWMAX = RAWMAX, .DXr = DXr,
+                  .DYr = DYr, .Gr = Gr, .THr = THr, .DXc = DXc, .DYc = DYc, .Gc = Gc, .THc = THc, .WRc = WRc,
+                  .Bc = Bc, .CELLc = CELLc, .Wc = Wc, .KEEP = KEEP, .pc = pc};
     for (;;) {
-        /* the next tile: up to T pairs in block order */
-        int np_ = 0;
-        Py_ssize_t n = 0;
-        while (n < T && bi < nblocks) {
-            const Py_ssize_t hi = blocks[3 * bi + 1], m = blocks[3 * bi + 2];
-            if (r >= hi || m == 0) {
-                if (++bi < nblocks) r = blocks[3 * bi], j = 0;
-                continue;
-            }
-            Py_ssize_t take = m - j < T - n ? m - j : T - n;
-            pc[np_++] = (piece_t){r, j, j + take, n};
-            n += take, j += take;
-            if (j == m) j = 0, r++;
-        }
-        if (n == 0) break;
-        for (int v = 0; v < 4; v++)
-            if (!(views[v] = head(tl[v], n, T))) goto fail;
+#ifdef CONE_AVX512
+        if (avx512)
+            batch_fill_avx512(&bt);
+        else
+#endif
+            batch_fill(&bt);
+        const int np_ = bt.np_;
+        const Py_ssize_t nc = bt.nc;
+        if (np_ == 0) break;
         PROF(0);
-        tile_geometry(pc, np_, ox, oy, px, py, two_rho_v, DX, DY, RHO, TH);
-        PROF(1);
-        if (angle == ANGLE_POLY) {
-            tile_cone_arctan(n, DX, DY, poly, K, THETA);
-        } else if (angle == ANGLE_UFUNC) {
-            PyObject *av[3] = {views[1], views[0], views[2]}; /* arctan2(dy, dx, out=theta) */
-            if (call(angle_fn, av, 3) < 0) goto fail;
-        } else {
-            PyObject *av[2] = {views[1], views[0]};
-            PyObject *res = PyObject_Vectorcall(angle_fn, av, 2, NULL);
-            if (!res) goto fail;
-            Py_buffer rb;
-            int ok = PyObject_GetBuffer(res, &rb, PyBUF_C_CONTIGUOUS) == 0;
-            Py_DECREF(res);
-            if (!ok) goto fail;
-            if (rb.len != n * 4) {
+        if (nc > 0) {
+            for (Py_ssize_t i = nc; i < T; i++) DXc[i] = 1.0f, DYc[i] = 0.0f, THc[i] = 0.0f; /* harmless tails */
+            if (angle == ANGLE_POLY) {
+                tile_cone_arctan(nc, DXc, DYc, poly, K, THETAc);
+            } else if (angle == ANGLE_UFUNC) {
+                PyObject *av[3] = {tl[1], tl[0], tl[2]}; /* arctan2(dy, dx, out=theta) */
+                if (call(angle_fn, av, 3) < 0) goto fail;
+            } else {
+                PyObject *av[2] = {tl[1], tl[0]};
+                PyObject *res = PyObject_Vectorcall(angle_fn, av, 2, NULL);
+                if (!res) goto fail;
+                Py_buffer rb;
+                int ok = PyObject_GetBuffer(res, &rb, PyBUF_C_CONTIGUOUS) == 0;
+                Py_DECREF(res);
+                if (!ok) goto fail;
+                if (rb.len != T * 4) {
+                    PyBuffer_Release(&rb);
+                    PyErr_SetString(PyExc_ValueError, "cones: the angle function gave the wrong size");
+                    goto fail;
+                }
+                memcpy(THETAc, rb.buf, (size_t)nc * 4);
                 PyBuffer_Release(&rb);
-                PyErr_SetString(PyExc_ValueError, "cones: the angle function gave the wrong size");
-                goto fail;
             }
-            memcpy(THETA, rb.buf, (size_t)n * 4);
-            PyBuffer_Release(&rb);
+            PROF(2);
+            PyObject *tv[2] = {tl[3], tl[3]}; /* tanh(th, out=th) */
+            if (call(tanh_fn, tv, 2) < 0) goto fail;
+            PROF(3);
         }
-        PROF(2);
-        PyObject *tv[2] = {views[3], views[3]}; /* tanh(th, out=th) */
-        if (call(tanh_fn, tv, 2) < 0) goto fail;
-        PROF(3);
         if (kind == CONE_BAYES) {
-            const int clip = prm[6] != 0.0;
-            const float lo = clip ? (float)prm[4] : -INFINITY, hi = clip ? (float)prm[5] : INFINITY;
-            tile_odds(pc, np_, RHO, THETA, TH, R, rowv, within, (float)prm[0], inv_dr, inv_t0, lo, hi, DX);
-            PROF(4);
-            PyObject *lv[2] = {views[0], views[0]}; /* log(odds, out=odds) */
-            if (call(log_fn, lv, 2) < 0) goto fail;
-            PROF(5);
-            count += tile_scatter_log_odds(pc, np_, DX, base, offset, w, acc[0], acc[1], acc[2]);
+            if (nc > 0) {
+                const int clip = prm[6] != 0.0;
+                const float lo = clip ? (float)prm[4] : -INFINITY, hi = clip ? (float)prm[5] : INFINITY;
+                flat_odds(nc, Gc, THETAc, THc, WRc, Bc, (float)prm[0], inv_t0, lo, hi, DXc); /* tail: 1 */
+                PROF(4);
+                PyObject *lv[2] = {tl[0], tl[0]}; /* log(odds, out=odds) */
+                if (call(log_fn, lv, 2) < 0) goto fail;
+                PROF(5);
+            }
+#ifdef CONE_AVX512
+            if (avx512) {
+                expand_log_odds(bt.raw, KEEP, DXc, Lraw);
+                count += scatter_log_odds(pc, np_, Lraw, base, offset, w, acc[0], acc[1], acc[2]);
+            } else
+#endif
+                count += replay_log_odds(pc, np_, KEEP, DXc, base, offset, w, acc[0], acc[1], acc[2]);
             PROF(6);
-        } else {
+        } else if (nc > 0) {
             Py_ssize_t nb = 0;
             const int dempster = kind == CONE_DEMPSTER;
-            tile_masses(pc, np_, RHO, THETA, TH, R, rowv, within, (float)prm[0], inv_dr, inv_t0, DX, DY);
+            flat_masses(nc, Gc, THETAc, THc, WRc, Bc, (float)prm[0], inv_t0, DXc, DYc);
             PROF(4);
-            Py_ssize_t na = tile_pick(pc, np_, DX, DY, base, offset, w, dempster, CA, LG, WA, CB, LG + T, LG + 2 * T,
-                                      WB, &nb);
+            Py_ssize_t na =
+#ifdef CONE_AVX512
+                avx512 ? flat_pick_avx512(nc, DXc, DYc, CELLc, w ? Wc : NULL, dempster, CA, LG, WA, CB, LG + T + 16,
+                                          LG + 2 * T + 32, WB, &nb) :
+#endif
+                       flat_pick(nc, DXc, DYc, CELLc, w ? Wc : NULL, dempster, CA, LG, WA, CB, LG + T + 16,
+                                 LG + 2 * T + 32, WB, &nb);
             PROF(7);
-            memmove(LG + na, LG + T, (size_t)nb * sizeof(double));
-            if (dempster) memmove(LG + na + nb, LG + 2 * T, (size_t)nb * sizeof(double));
-            Py_ssize_t nl = na + (dempster ? 2 : 1) * nb;
-            PyObject *lg = head(tl[4], nl, 3 * T);
+            memmove(LG + na, LG + T + 16, (size_t)nb * sizeof(double));
+            if (dempster) memmove(LG + na + nb, LG + 2 * T + 32, (size_t)nb * sizeof(double));
+            PyObject *lg = head(tl[4], na + (dempster ? 2 : 1) * nb);
             if (!lg) goto fail;
             PyObject *lv[2] = {lg, lg}; /* log1p(-m, out=...) */
             int bad = call(log_fn, lv, 2);
@@ -1316,17 +1514,13 @@ static PyObject *cones(PyObject *self, PyObject *args) {
             count += na;
             PROF(6);
         }
-        for (int v = 0; v < 4; v++) Py_CLEAR(views[v]);
     }
     PyMem_Free(pc);
-    PyMem_Free(RHO);
     PyMem_Free(scratch);
     release(&bs);
     return PyLong_FromLongLong(count);
 fail:
-    for (int v = 0; v < 5; v++) Py_XDECREF(views[v]);
     PyMem_Free(pc);
-    PyMem_Free(RHO);
     PyMem_Free(scratch);
     release(&bs);
     return NULL;
@@ -1343,7 +1537,7 @@ static PyMethodDef methods[] = {
     {"cone_profile", cone_profile, METH_NOARGS, "seconds per stage since the last call"},
 #endif
     {"cones", cones, METH_VARARGS,
-     "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums) -> count"},
+     "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums[, simd]) -> count"},
     {"ends", ends, METH_VARARGS, "ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw)"},
     {"scans", scans, METH_VARARGS,
      "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp) -> (hit, hit_starts, free, "

@@ -12,6 +12,7 @@ The numpy path runs when the compiled kernel is not importable, when the environ
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -275,6 +276,10 @@ def quadratic_masses(blk, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v) -> t
 #: tiles (16 kB each) stay in the first- and second-level caches between numpy's loops and C's.
 TILE_PAIRS = 4096
 
+#: Whether the fused cone path may take its AVX-512 loops where the CPU has them (False: its portable loops
+#: only, which give the same floats; tests run both).
+SIMD = True
+
 _BAYES, _DEMPSTER, _FUZZY = 0, 1, 2
 #: How C gets a class's angles (``ConeClass.arctan``): numpy's ``arctan2`` called on each tile,
 #: ``cone_arctan_f32``'s operations in C (its limit and coefficients), or the function called on each tile.
@@ -282,22 +287,37 @@ _ARCTAN = {"numpy": 0, "lobe": 1, "general": 2}
 
 
 def _tiles(evidence: bool) -> tuple:
-    """A fused call's tiles: dx, dy, theta, tanh's argument (float32) and evidence's logs (float64, 3 a pair)."""
+    """A fused call's tiles: dx, dy, theta, tanh's argument (float32) and evidence's logs (float64, 3 a pair
+    and 16 to spare for each of its three lists)."""
     t = TILE_PAIRS
-    return (*(np.empty(t, np.float32) for _ in range(4)), np.empty(3 * t if evidence else 1, np.float64))
+    return (*(np.empty(t, np.float32) for _ in range(4)), np.empty(3 * t + 48 if evidence else 1, np.float64))
 
 
 def _cone_rows(cls, R, value, weight) -> tuple:
     f32 = np.float32
     w = None if weight is None else np.ascontiguousarray(weight, np.float64)
     cols = (cls.px, cls.py, cls.within)
+    heading = np.asarray(cls.within, np.float64)  # the reading's axis in the class frame (a filter only)
     return (
         *(np.ascontiguousarray(a, f32) for a in cols),
         np.ascontiguousarray(cls.base, np.int64),
         np.ascontiguousarray(R, f32),
         np.ascontiguousarray(value, f32),
         w,
+        np.cos(heading).astype(f32),
+        np.sin(heading).astype(f32),
     )
+
+
+#: How far past the half angle (rad) a pair must lie for the compiled cone path to skip it (its lobe factor
+#: is 0: no log-odds, no evidence): far above float32's rounding of the angle (1e-7 rad).
+LOBE_MARGIN = 1e-3
+
+
+def _lobe_tan(theta0: float) -> float:
+    """tan(theta0 + LOBE_MARGIN), the C filter's bound on |v| / u; 0 (no filter) for lobes near 90 degrees."""
+    edge = theta0 + LOBE_MARGIN
+    return math.tan(edge) if edge < 1.5 else 0.0
 
 
 def _cone_call(kind, log, cls, R, value, weight, params, sums) -> int:
@@ -310,7 +330,7 @@ def _cone_call(kind, log, cls, R, value, weight, params, sums) -> int:
     blocks = np.array(cls.blocks, np.int64).reshape(-1, 3)
     rows = _cone_rows(cls, R, value, weight)
     return _raykernel.cones(
-        kind, _ARCTAN[mode], fn, np.tanh, log, _tiles(kind != _BAYES), template, rows, blocks, params, tuple(sums)
+        kind, _ARCTAN[mode], fn, np.tanh, log, _tiles(kind != _BAYES), template, rows, blocks, params, tuple(sums), SIMD
     )
 
 
@@ -328,7 +348,7 @@ def cone_log_odds(
     bo = F32((p_o - 0.5) / 2) * np.asarray(occupied, F32)
     lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
     a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
-    params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0)
+    params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0, _lobe_tan(theta0))
     sums = (acc,) if bounds is None else (acc, *bounds)
     return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums)
 
@@ -342,6 +362,6 @@ def cone_sums(calculus: str, sums: tuple, cls, R, occupied, *, theta0, k_o, k_e,
     F32 = np.float32
     fo = F32(k_o / 2) * np.asarray(occupied, F32)
     s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
-    params = (s, inv_dr, inv_t0, float(F32(2 * rho_v)))
+    params = (s, inv_dr, inv_t0, float(F32(2 * rho_v)), _lobe_tan(theta0))
     kind = {"dempster": _DEMPSTER, "fuzzy": _FUZZY}[calculus]
     return _cone_call(kind, np.log1p, cls, R, fo, weight, params, sums)

@@ -75,15 +75,18 @@ def test_readings_make_blocks_of_many_tiles_and_a_ragged_tail():
 
 
 @pytest.mark.parametrize("method", ["bayes", "dempster", "fuzzy"])
+@pytest.mark.parametrize("simd", [True, False], ids=["simd", "portable"])
 @pytest.mark.parametrize("tile", [777, kernel.TILE_PAIRS])
 @pytest.mark.parametrize("weighted", [False, True], ids=["plain", "weighted"])
 @pytest.mark.parametrize(
     "arctan,half_deg", [("numpy", 12.5), ("polynomial", 12.5), ("polynomial", 22.0), ("polynomial", 35.0)]
 )
-def test_tiles_give_the_numpy_path_s_sums(monkeypatch, method, tile, weighted, arctan, half_deg):
+def test_tiles_give_the_numpy_path_s_sums(monkeypatch, method, simd, tile, weighted, arctan, half_deg):
     """Tiles of 777 pairs cut rows (templates of a few hundred cells) and blocks; 12.5 and 22 deg take
-    cone_arctan_f32's two limits, 35 deg the general arctan2_f32 (called from C on each tile)."""
+    cone_arctan_f32's two limits, 35 deg the general arctan2_f32 (called from C on each tile); the
+    AVX-512 loops (where the CPU has them) and the portable ones."""
     monkeypatch.setattr(geometry, "ARCTAN", arctan)
+    monkeypatch.setattr(kernel, "SIMD", simd)
     monkeypatch.setattr(kernel, "TILE_PAIRS", tile)
     calls = []
     cones = kernel._raykernel.cones
@@ -96,12 +99,14 @@ def test_tiles_give_the_numpy_path_s_sums(monkeypatch, method, tile, weighted, a
     assert_same(ref, got)
 
 
+@pytest.mark.parametrize("simd", [True, False], ids=["simd", "portable"])
 @pytest.mark.parametrize("tile", [777, kernel.TILE_PAIRS])
 @pytest.mark.parametrize("weighted", [False, True], ids=["plain", "weighted"])
 @pytest.mark.parametrize("given", [{}, {"p_o": 0.9999999}], ids=["inside", "clipped"])
-def test_bayes_tiles_with_a_part_s_bounds(monkeypatch, tile, weighted, given):
+def test_bayes_tiles_with_a_part_s_bounds(monkeypatch, simd, tile, weighted, given):
     """A part of a log: its clamp bounds gain the same values; P clipped to [1e-6, 1 - 1e-6] too."""
     monkeypatch.setattr(kernel, "TILE_PAIRS", tile)
+    monkeypatch.setattr(kernel, "SIMD", simd)
     beams = readings(seed=11)
     w = np.exp(-0.05 * (beams.time[-1] - beams.time)) if weighted else None
     ref = build("bayes", beams, w, True, composing=True, **given)
