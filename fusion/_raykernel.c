@@ -899,43 +899,16 @@ static inline __attribute__((always_inline)) Py_ssize_t piece_compact(Py_ssize_t
 #if defined(__GNUC__) && defined(__x86_64__) && (!defined(__clang__) || __clang_major__ >= 14)
 #include <immintrin.h>
 #define CONE_AVX512 1
-/* piece_compact with AVX-512: sixteen pairs at a time packed in registers and stored whole (16 slots to
- * spare past the count; masked loads). */
-__attribute__((target("avx512f"), always_inline)) static inline Py_ssize_t piece_compact_avx512(
-    Py_ssize_t n, const float *restrict DX, const float *restrict DY, const float *restrict G,
-    const float *restrict TH, const int32_t *restrict KEEP, const int64_t *restrict off, int64_t b0, Py_ssize_t k,
-    float *restrict DXc, float *restrict DYc, float *restrict Gc, float *restrict THc, int64_t *restrict CELLc) {
-    const __m512i vb = _mm512_set1_epi64(b0);
-    for (Py_ssize_t j = 0; j < n; j += 16) {
-        const __mmask16 live = n - j >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - j)) - 1);
-        const __m512i flags = _mm512_maskz_loadu_epi32(live, KEEP + j);
-        const __mmask16 m = _mm512_mask_test_epi32_mask(live, flags, flags);
-        if (!m) continue;
-        _mm512_storeu_ps(DXc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, DX + j)));
-        _mm512_storeu_ps(DYc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, DY + j)));
-        _mm512_storeu_ps(Gc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, G + j)));
-        _mm512_storeu_ps(THc + k, _mm512_maskz_compress_ps(m, _mm512_maskz_loadu_ps(live, TH + j)));
-        if (CELLc) {
-            const __mmask8 m0 = (__mmask8)m, m1 = (__mmask8)(m >> 8);
-            const __m512i c0 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)live, off + j));
-            const __m512i c1 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)(live >> 8), off + j + 8));
-            _mm512_storeu_si512((void *)(CELLc + k), _mm512_maskz_compress_epi64(m0, c0));
-            _mm512_storeu_si512((void *)(CELLc + k + __builtin_popcount(m0)), _mm512_maskz_compress_epi64(m1, c1));
-        }
-        k += __builtin_popcount(m);
-    }
-    return k;
-}
 #endif
 
 /* A class's pairs being cut into batches: its arrays, the filter and where the next batch starts. */
 typedef struct {
     const int64_t *blocks;
     Py_ssize_t nblocks, bi, r, j; /* the next pair: block bi, row r, template cell j */
-    const float *ox, *oy, *px, *py, *R, *cw, *sw, *within, *rowv;
+    const float *ox, *oy, *px, *py, *R, *within, *rowv;
     const int64_t *offset, *base;
     const double *w;
-    int lobe, evidence;
+    int lobe, cells; /* cells: the kept pairs' cells and weights wanted */
     float tanm, inv_dr, two_rho_v;
     Py_ssize_t T, PMAX, RAWMAX;
     float *DXr, *DYr, *Gr, *THr;                  /* a piece's raw pairs */
@@ -949,7 +922,7 @@ typedef struct {
 } batch_t;
 
 /* The next batch: pieces of rows (at most PMAX pairs) in block order while T kept pairs still fit. */
-#define BATCH_FILL(COMPACT)                                                                                            \
+#define BATCH_FILL(PIECE)                                                                                            \
     b->np_ = 0, b->nc = 0, b->raw = 0;                                                                                 \
     while (b->bi < b->nblocks && b->nc + b->PMAX + 16 <= b->T && b->raw + b->PMAX <= b->RAWMAX) {                     \
         const Py_ssize_t hi = b->blocks[3 * b->bi + 1], m = b->blocks[3 * b->bi + 2], r = b->r, j = b->j;             \
@@ -959,22 +932,80 @@ typedef struct {
         }                                                                                                              \
         const Py_ssize_t take = m - j < b->PMAX ? m - j : b->PMAX, nc = b->nc;                                         \
         b->pc[b->np_++] = (piece_t){r, j, j + take, b->raw};                                                           \
-        piece_geometry(take, b->ox + j, b->oy + j, b->px[r], b->py[r], b->R[r], b->cw[r], b->sw[r], b->lobe, b->tanm,  \
-                       b->inv_dr, b->two_rho_v, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw);                      \
-        const Py_ssize_t k1 = COMPACT(take, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw, b->offset + j, b->base[r], \
-                                      nc, b->DXc, b->DYc, b->Gc, b->THc, b->evidence ? b->CELLc : NULL);               \
-        const float wr = b->within[r], v = b->rowv[r];                                                                 \
+        const float wr = b->within[r], w2 = wr * wr; /* cos and sin of |wr| <= pi/64: 1e-8 near, a filter only */ \
+        const int lobe = b->lobe && wr > -0.1f && wr < 0.1f;                                                           \
+        const float cw = 1.0f - 0.5f * w2, sw = wr * (1.0f - w2 * (1.0f / 6.0f));                                    \
+        const Py_ssize_t k1 = PIECE;                                                                                   \
+        const float v = b->rowv[r];                                                                                    \
         for (Py_ssize_t i = nc; i < k1; i++) b->WRc[i] = wr, b->Bc[i] = v;                                             \
-        if (b->evidence && b->w)                                                                                       \
+        if (b->cells && b->w)                                                                                          \
             for (Py_ssize_t i = nc; i < k1; i++) b->Wc[i] = b->w[r];                                                   \
         b->nc = k1, b->raw += take, b->j = j + take;                                                                   \
         if (b->j == m) b->j = 0, b->r = r + 1;                                                                         \
     }
 
-CLONES static void batch_fill(batch_t *b) { BATCH_FILL(piece_compact) }
+/* A piece's pairs: their geometry and flags, then the kept ones packed (portable loops). */
+static inline __attribute__((always_inline)) Py_ssize_t piece_portable(const batch_t *b, Py_ssize_t take, Py_ssize_t r,
+                                                                        Py_ssize_t j, float cw, float sw, int lobe,
+                                                                        Py_ssize_t nc) {
+    piece_geometry(take, b->ox + j, b->oy + j, b->px[r], b->py[r], b->R[r], cw, sw, lobe, b->tanm, b->inv_dr,
+                   b->two_rho_v, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw);
+    return piece_compact(take, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw, b->offset + j, b->base[r], nc, b->DXc,
+                         b->DYc, b->Gc, b->THc, b->cells ? b->CELLc : NULL);
+}
+
+CLONES static void batch_fill(batch_t *b) { BATCH_FILL(piece_portable(b, take, r, j, cw, sw, lobe, nc)) }
 
 #ifdef CONE_AVX512
-__attribute__((target("avx512f"))) static void batch_fill_avx512(batch_t *b) { BATCH_FILL(piece_compact_avx512) }
+/* piece_portable in AVX-512 registers, sixteen pairs at a time: piece_geometry's operations (the same IEEE
+ * operations, no fused multiply-add) and the kept pairs packed straight into the tiles. */
+__attribute__((target("avx512f"), always_inline)) static inline Py_ssize_t piece_avx512(
+    const batch_t *b, Py_ssize_t n, Py_ssize_t r, Py_ssize_t j0, float cw_, float sw_, int lobe, Py_ssize_t k) {
+    const float *ox = b->ox + j0, *oy = b->oy + j0;
+    const int64_t *off = b->offset + j0;
+    int32_t *KEEP = b->KEEP + b->raw;
+    const __m512 pxr = _mm512_set1_ps(b->px[r]), pyr = _mm512_set1_ps(b->py[r]), Rr = _mm512_set1_ps(b->R[r]);
+    const __m512 inv_dr = _mm512_set1_ps(b->inv_dr), trv = _mm512_set1_ps(b->two_rho_v), two = _mm512_set1_ps(2.0f);
+    const __m512 cw = _mm512_set1_ps(cw_), sw = _mm512_set1_ps(sw_), tanm = _mm512_set1_ps(b->tanm);
+    const __m512 one = _mm512_set1_ps(1.0f), zero = _mm512_setzero_ps();
+    const __m512i vb = _mm512_set1_epi64(b->base[r]), absmask = _mm512_set1_epi32(0x7fffffff);
+    const __m512i ones = _mm512_set1_epi32(1);
+    for (Py_ssize_t j = 0; j < n; j += 16) {
+        const __mmask16 live = n - j >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - j)) - 1);
+        const __m512 dx = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, ox + j), pxr);
+        const __m512 dy = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, oy + j), pyr);
+        const __m512 rho = _mm512_sqrt_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)));
+        const __m512 g = _mm512_mul_ps(_mm512_sub_ps(rho, Rr), inv_dr);
+        const __m512 t = _mm512_sub_ps(_mm512_mul_ps(rho, two), trv);
+        __mmask16 out = _mm512_cmp_ps_mask(g, one, _CMP_GE_OQ);
+        if (lobe) {
+            const __m512 u = _mm512_add_ps(_mm512_mul_ps(dx, cw), _mm512_mul_ps(dy, sw));
+            const __m512 v = _mm512_sub_ps(_mm512_mul_ps(dy, cw), _mm512_mul_ps(dx, sw));
+            const __m512 av = _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(v), absmask));
+            out |= _mm512_cmp_ps_mask(u, zero, _CMP_LT_OQ) | _mm512_cmp_ps_mask(av, _mm512_mul_ps(u, tanm), _CMP_GT_OQ);
+        }
+        const __mmask16 m = live & (__mmask16)~out;
+        _mm512_mask_storeu_epi32(KEEP + j, live, _mm512_maskz_mov_epi32(m, ones));
+        if (!m) continue;
+        _mm512_storeu_ps(b->DXc + k, _mm512_maskz_compress_ps(m, dx));
+        _mm512_storeu_ps(b->DYc + k, _mm512_maskz_compress_ps(m, dy));
+        _mm512_storeu_ps(b->Gc + k, _mm512_maskz_compress_ps(m, g));
+        _mm512_storeu_ps(b->THc + k, _mm512_maskz_compress_ps(m, t));
+        if (b->cells) {
+            const __mmask8 m0 = (__mmask8)m, m1 = (__mmask8)(m >> 8);
+            const __m512i c0 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)live, off + j));
+            const __m512i c1 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)(live >> 8), off + j + 8));
+            _mm512_storeu_si512((void *)(b->CELLc + k), _mm512_maskz_compress_epi64(m0, c0));
+            _mm512_storeu_si512((void *)(b->CELLc + k + __builtin_popcount(m0)), _mm512_maskz_compress_epi64(m1, c1));
+        }
+        k += __builtin_popcount(m);
+    }
+    return k;
+}
+
+__attribute__((target("avx512f"))) static void batch_fill_avx512(batch_t *b) {
+    BATCH_FILL(piece_avx512(b, take, r, j, cw, sw, lobe, nc))
+}
 #endif
 
 /* q = clip(y / max(x, |y|, 1e-30), -limit, limit): cone_arctan_f32's argument, in its order.  A NaN x is
@@ -1149,6 +1180,21 @@ __attribute__((target("avx512f"))) static void expand_log_odds(Py_ssize_t n, con
 }
 #endif
 
+/* acc[CELL[i]] += (double)L[i] (times W[i]) for the n kept pairs in block order (and into low and high);
+ * the number of L's not 0. */
+static int64_t scatter_kept_log_odds(Py_ssize_t n, const float *L, const int64_t *CELL, const double *W, double *acc,
+                                     double *low, double *high) {
+    int64_t nonzero = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double v = (double)L[i];
+        nonzero += L[i] != 0.0f;
+        if (W) v *= W[i];
+        acc[CELL[i]] += v;
+        if (low) low[CELL[i]] += v, high[CELL[i]] += v;
+    }
+    return nonzero;
+}
+
 /* The kept pairs' evidence as Evidence._scatter and the calculi's accumulate pick it: every pair with
  * evidence (m_o + m_e > 0) gives its cell, -m_e (float64) and weight (CA, LA, WA); every pair with m_o > 0
  * also its cell, -m_o and weight (CB, LB, WB) and for dempster -(m_o / (1 - m_e)) (LR).  Branch-free (a
@@ -1267,8 +1313,8 @@ static PyObject *cone_profile(PyObject *self, PyObject *args) {
 enum { CONE_BAYES = 0, CONE_DEMPSTER = 1, CONE_FUZZY = 2 };
 enum { ANGLE_UFUNC = 0, ANGLE_POLY = 1, ANGLE_CALL = 2 };
 
-/* cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums[, simd]) -> count: the blocks
- * of a heading class (certgrid.fusion.kernel.cone_log_odds, cone_sums).  Its pairs go in block order, in
+/* cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count,
+ * pairs): the blocks (geometry._row_blocks of need and pairs) of a heading class (certgrid.fusion.kernel.cone_log_odds, cone_sums).  Its pairs go in block order, in
  * batches of at most T kept pairs (T the tiles' length): C computes each pair's geometry and keeps the
  * pairs that may change a sum; numpy's arctan2 (or the polynomial, in C), tanh and log / log1p run on the
  * whole tiles (their unused tails hold harmless values); C computes the model and adds in block order. */
@@ -1276,15 +1322,15 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     (void)self;
     int kind, angle;
     PyObject *angle_fn, *tanh_fn, *log_fn, *tiles, *tmpl, *rowt, *oblocks, *params, *sums;
-    int simd = 1; /* 0: the portable loops only (tests) */
-    if (!PyArg_ParseTuple(args, "iiOOOO!O!O!OO!O!|p", &kind, &angle, &angle_fn, &tanh_fn, &log_fn, &PyTuple_Type, &tiles,
-                          &PyTuple_Type, &tmpl, &PyTuple_Type, &rowt, &oblocks, &PyTuple_Type, &params, &PyTuple_Type,
-                          &sums, &simd))
+    int simd = 1, zeros = 1; /* simd 0: the portable loops only (tests); zeros 0: the sums hold no -0 */
+    if (!PyArg_ParseTuple(args, "iiOOOO!O!O!OO!O!|pp", &kind, &angle, &angle_fn, &tanh_fn, &log_fn, &PyTuple_Type,
+                          &tiles, &PyTuple_Type, &tmpl, &PyTuple_Type, &rowt, &oblocks, &PyTuple_Type, &params,
+                          &PyTuple_Type, &sums, &simd, &zeros))
         return NULL;
     const Py_ssize_t nsums = PyTuple_GET_SIZE(sums);
     const int sums_ok = kind == CONE_BAYES ? (nsums == 1 || nsums == 3) : nsums == (kind == CONE_DEMPSTER ? 3 : 2);
     if (kind < 0 || kind > 2 || angle < 0 || angle > 2 || !sums_ok || PyTuple_GET_SIZE(tiles) != 5 ||
-        PyTuple_GET_SIZE(tmpl) != 3 || PyTuple_GET_SIZE(rowt) != 9 ||
+        PyTuple_GET_SIZE(tmpl) != 3 || PyTuple_GET_SIZE(rowt) != 7 ||
         PyTuple_GET_SIZE(params) != (kind == CONE_BAYES ? 8 : 5)) {
         PyErr_SetString(PyExc_ValueError, "cones: bad kind, angle or tuple sizes");
         return NULL;
@@ -1298,6 +1344,7 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     buffers_t bs = {.n = 0};
     piece_t *pc = NULL;
     void *scratch = NULL;
+    int64_t *blocks = NULL;
     int64_t count = 0;
     /* tiles: dx, dy, theta, th (float32, T each) and lg (float64, 3 T + 48: evidence's logs) */
     PyObject **tl = &PyTuple_GET_ITEM(tiles, 0);
@@ -1324,7 +1371,7 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     const float *ox = b->buf, *oy = get(&bs, tp[1], M, 4, 0, "oy");
     const int64_t *offset = oy ? get(&bs, tp[2], M, 8, 0, "offset") : NULL;
     if (!offset) goto fail;
-    /* rows: px, py, within, base, R, bo / fo, weight or None, cos and sin of within */
+    /* rows: px, py, within, base, R, bo / fo, weight or None */
     PyObject **rw = &PyTuple_GET_ITEM(rowt, 0);
     b = &bs.b[bs.n];
     if (PyObject_GetBuffer(rw[0], b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
@@ -1335,19 +1382,35 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     const int64_t *base = within ? get(&bs, rw[3], rows, 8, 0, "base") : NULL;
     const float *R = base ? get(&bs, rw[4], rows, 4, 0, "R") : NULL;
     const float *rowv = R ? get(&bs, rw[5], rows, 4, 0, "row value") : NULL;
-    const float *cw = rowv ? get(&bs, rw[7], rows, 4, 0, "cos") : NULL;
-    const float *sw = cw ? get(&bs, rw[8], rows, 4, 0, "sin") : NULL;
-    if (!sw) goto fail;
+    if (!rowv) goto fail;
     const double *w = NULL;
     if (rw[6] != Py_None && !(w = get(&bs, rw[6], rows, 8, 0, "weight"))) goto fail;
-    b = &bs.b[bs.n];
-    if (PyObject_GetBuffer(oblocks, b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
-    bs.n++;
-    const Py_ssize_t nblocks = b->len / 24;
-    const int64_t *blocks = b->buf;
-    if (b->len % 24) {
-        PyErr_SetString(PyExc_ValueError, "cones: blocks must be (lo, hi, m) int64 triples");
+    /* blocks: (need, pairs), cut as geometry._row_blocks cuts them */
+    Py_ssize_t block_pairs;
+    PyObject *oneed;
+    if (!PyArg_ParseTuple(oblocks, "On;blocks: (need, pairs)", &oneed, &block_pairs)) goto fail;
+    const int64_t *need = get(&bs, oneed, rows, 8, 0, "need");
+    if (!need) goto fail;
+    if (block_pairs < 1) {
+        PyErr_SetString(PyExc_ValueError, "cones: blocks of at least one pair");
         goto fail;
+    }
+    blocks = PyMem_Malloc((size_t)(rows + 1) * 3 * sizeof(int64_t));
+    if (!blocks) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    Py_ssize_t nblocks = 0;
+    int64_t total = 0;
+    for (Py_ssize_t lo = 0; lo < rows;) {
+        const int64_t n0 = need[lo] > 1 ? need[lo] : 1, q0 = block_pairs / n0;
+        Py_ssize_t hi = lo + (q0 > 1 ? q0 : 1);
+        hi = hi < rows ? hi : rows;
+        const int64_t n1 = need[hi - 1] > 1 ? need[hi - 1] : 1, q1 = block_pairs / n1;
+        hi = lo + (q1 > 1 ? q1 : 1) < hi ? lo + (q1 > 1 ? q1 : 1) : hi;
+        blocks[3 * nblocks] = lo, blocks[3 * nblocks + 1] = hi, blocks[3 * nblocks + 2] = need[hi - 1];
+        total += (hi - lo) * need[hi - 1];
+        nblocks++, lo = hi;
     }
     /* sums: float64 accumulators of one size */
     double *acc[3] = {NULL, NULL, NULL};
@@ -1391,20 +1454,20 @@ static PyObject *cones(PyObject *self, PyObject *args) {
             goto fail;
         }
     }
-    /* scratch: a piece's raw pairs (PMAX), the batch's flags (RAWMAX) and pieces, the kept pairs' g, heading
-     * and row value (T), evidence's cells and weights (T) and its lists (T + 16 each) */
+    /* scratch: a piece's raw pairs (PMAX), the batch's flags (RAWMAX) and pieces, the kept pairs' g, heading,
+     * row value, cells and weights (T) and evidence's lists (T + 16 each) */
     const Py_ssize_t PMAX = T / 4 < 512 ? T / 4 : 512, RAWMAX = 4 * T, T16 = evidence ? T + 16 : 0;
     pc = PyMem_Malloc((size_t)(RAWMAX + 1) * sizeof(piece_t));
     const size_t floats = 4 * (size_t)(PMAX + 16) + 3 * (size_t)T + (size_t)(RAWMAX + 16);
     const size_t bytes = 4 * (size_t)(RAWMAX + PMAX + 32);
-    const size_t wide = evidence ? 2 * (size_t)T + 4 * (size_t)T16 : 0; /* 8-byte slots */
+    const size_t wide = 2 * (size_t)T + 4 * (size_t)T16; /* 8-byte slots */
     scratch = PyMem_Malloc(8 * wide + 4 * floats + bytes);
     if (!pc || !scratch) {
         PyErr_NoMemory();
         goto fail;
     }
-    int64_t *CELLc = scratch, *CA = CELLc + (evidence ? T : 0), *CB = CA + T16;
-    double *Wc = (double *)(CB + T16), *WA = Wc + (evidence ? T : 0), *WB = WA + T16;
+    int64_t *CELLc = scratch, *CA = CELLc + T, *CB = CA + T16;
+    double *Wc = (double *)(CB + T16), *WA = Wc + T, *WB = WA + T16;
     float *DXr = (float *)(WB + T16), *DYr = DXr + PMAX + 16, *Gr = DYr + PMAX + 16, *THr = Gr + PMAX + 16;
     float *Gc = THr + PMAX + 16, *WRc = Gc + T, *Bc = WRc + T;
     float *Lraw = Bc + T; /* bayes's log-odds in raw order */
@@ -1420,12 +1483,15 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     const double tanm_ = kind == CONE_BAYES ? prm[7] : prm[4];
     const int lobe = tanm_ > 0.0;
     const float tanm = (float)tanm_;
+    /* Bayes: a pair not kept adds +0, which changes only a -0 (to +0); where the caller knows the sums hold
+     * no -0 (zeros 0; none can arise: x + y is -0 only for two -0s) those adds are left out */
+    const int negzero = kind == CONE_BAYES && zeros;
 #ifdef CONE_PROFILE
     double t0 = prof_now(), t1;
 #endif
     batch_t bt = {.blocks = blocks, .nblocks = nblocks, .bi = 0, .r = nblocks ? blocks[0] : 0, .j = 0, .ox = ox,
-                  .oy = oy, .px = px, .py = py, .R = R, .cw = cw, .sw = sw, .within = within, .rowv = rowv,
-                  .offset = offset, .base = base, .w = w, .lobe = lobe, .evidence = evidence, .tanm = tanm,
+                  .oy = oy, .px = px, .py = py, .R = R, .within = within, .rowv = rowv,
+                  .offset = offset, .base = base, .w = w, .lobe = lobe, .cells = evidence || !negzero, .tanm = tanm,
                   .inv_dr = inv_dr, .two_rho_v = two_rho_v, .T = T, .PMAX = PMAX, .RAWMAX = RAWMAX, .DXr = DXr,
                   .DYr = DYr, .Gr = Gr, .THr = THr, .DXc = DXc, .DYc = DYc, .Gc = Gc, .THc = THc, .WRc = WRc,
                   .Bc = Bc, .CELLc = CELLc, .Wc = Wc, .KEEP = KEEP, .pc = pc};
@@ -1478,6 +1544,9 @@ static PyObject *cones(PyObject *self, PyObject *args) {
                 if (call(log_fn, lv, 2) < 0) goto fail;
                 PROF(5);
             }
+            if (!negzero)
+                count += scatter_kept_log_odds(nc, DXc, CELLc, w ? Wc : NULL, acc[0], acc[1], acc[2]);
+            else
 #ifdef CONE_AVX512
             if (avx512) {
                 expand_log_odds(bt.raw, KEEP, DXc, Lraw);
@@ -1517,13 +1586,29 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     }
     PyMem_Free(pc);
     PyMem_Free(scratch);
+    PyMem_Free(blocks);
     release(&bs);
-    return PyLong_FromLongLong(count);
+    return Py_BuildValue("LL", (long long)count, (long long)total);
 fail:
     PyMem_Free(pc);
     PyMem_Free(scratch);
+    PyMem_Free(blocks);
     release(&bs);
     return NULL;
+}
+
+/* negative_zero(a, ...) -> whether any of the float64 buffers holds a -0. */
+static PyObject *negative_zero(PyObject *self, PyObject *args) {
+    (void)self;
+    int found = 0;
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(args) && !found; i++) {
+        Py_buffer b;
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(args, i), &b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+        const uint64_t *v = b.buf, neg = (uint64_t)1 << 63;
+        for (Py_ssize_t c = 0; c < b.len / 8; c++) found |= v[c] == neg;
+        PyBuffer_Release(&b);
+    }
+    return PyBool_FromLong(found);
 }
 
 static PyMethodDef methods[] = {
@@ -1537,7 +1622,9 @@ static PyMethodDef methods[] = {
     {"cone_profile", cone_profile, METH_NOARGS, "seconds per stage since the last call"},
 #endif
     {"cones", cones, METH_VARARGS,
-     "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, blocks, params, sums[, simd]) -> count"},
+     "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count, "
+     "pairs)"},
+    {"negative_zero", negative_zero, METH_VARARGS, "negative_zero(a, ...) -> whether a float64 buffer holds a -0"},
     {"ends", ends, METH_VARARGS, "ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw)"},
     {"scans", scans, METH_VARARGS,
      "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp) -> (hit, hit_starts, free, "

@@ -321,9 +321,11 @@ class Bayes(Calculus):
         bounds = (self.low, self.high) if self.composing else None
         reach = self.cone_reach(sensor, p, part)
         occupied = part.occupied.astype(np.float32)
+        clip = not _inside(model, p)
+        zeros = kernel.negative_zero(self.acc, *(bounds or ()))  # none: the +0.0 adds are left out
         for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
             r = cls.reading
-            self.footprint_cells += kernel.cone_log_odds(
+            changed, pairs = kernel.cone_log_odds(
                 self.acc,
                 cls,
                 part.range[r],
@@ -333,11 +335,13 @@ class Bayes(Calculus):
                 p_o=p["p_o"],
                 delta_r=p["delta_r"],
                 rho_v=p["rho_v"],
-                clip=not _inside(model, p),
+                clip=clip,
                 weight=None if weight is None else weight[r],
                 bounds=bounds,
+                zeros=zeros,
             )
-            self.cell_updates += cls.pairs
+            self.footprint_cells += changed
+            self.cell_updates += pairs
         return True
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:

@@ -158,7 +158,7 @@ class Evidence(Calculus):
         occupied = part.occupied.astype(np.float32)
         for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
             r = cls.reading
-            self.footprint_cells += kernel.cone_sums(
+            changed, pairs = kernel.cone_sums(
                 *layers,
                 cls,
                 part.range[r],
@@ -170,7 +170,8 @@ class Evidence(Calculus):
                 rho_v=p["rho_v"],
                 weight=None if weight is None else weight[r],
             )
-            self.cell_updates += cls.pairs
+            self.footprint_cells += changed
+            self.cell_updates += pairs
         return True
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:

@@ -415,8 +415,9 @@ class ConeClass:
     is each one's cell (a flat index into the padded frame), ``px``, ``py`` (n,) float32 its sensor's
     offset inside that cell in the class frame (m) and ``within`` (n,) float32 its heading from the
     class's centre direction (rad).  ``offset``, ``ox``, ``oy`` (M,) are the class's template: flat
-    offsets and cell centres (float32, class frame, m).  ``blocks`` are :func:`cone_blocks`'s
-    ``(lo, hi, m)``: rows ``lo:hi`` of these arrays over the first ``m`` template cells.  A block's
+    offsets and cell centres (float32, class frame, m).  ``need`` (n,) int64 are the template cells each
+    reading needs (nondecreasing) and :attr:`blocks` :func:`cone_blocks`'s ``(lo, hi, m)`` cut from it
+    (:func:`_row_blocks`, ``block_pairs``): rows ``lo:hi`` over the first ``m`` template cells.  A block's
     pair (row r, cell j) has dx = ox[j] - px[r], dy = oy[j] - py[r] (float32), theta =
     angle(dy, dx) - within[r] and rho = sqrt(dx dx + dy dy), the angle :func:`cone_arctan_spec`'s
     ``arctan``."""
@@ -429,8 +430,13 @@ class ConeClass:
     offset: np.ndarray
     ox: np.ndarray
     oy: np.ndarray
-    blocks: tuple[tuple[int, int, int], ...]
+    need: np.ndarray
+    block_pairs: int
     arctan: tuple[str, object]
+
+    @functools.cached_property
+    def blocks(self) -> tuple[tuple[int, int, int], ...]:
+        return tuple(_row_blocks(self.need, self.block_pairs))
 
     @property
     def pairs(self) -> int:
@@ -475,9 +481,7 @@ def cone_classes(
         # template cells each reading needs: those no farther than its reach from its cell
         need = np.maximum.accumulate(np.searchsorted(least, cells[a:b], side="right"))
         r = slice(a, b)
-        yield ConeClass(
-            order[r], base[r], px[r], py[r], within[r], offset, ox, oy, tuple(_row_blocks(need, BLOCK_PAIRS)), arctan
-        )
+        yield ConeClass(order[r], base[r], px[r], py[r], within[r], offset, ox, oy, need, BLOCK_PAIRS, arctan)
 
 
 def _class_then_reach(heading: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -495,12 +499,13 @@ def _row_blocks(need: np.ndarray, pairs: int) -> Iterator[tuple[int, int, int]]:
     a nondecreasing number ``need`` of cells: as many rows as ``pairs`` holds at the width of the
     block's first row, then as many as it holds at the width of the last of those (at least one
     row), so a block holds at most ``pairs`` pairs and its rows' needs differ little."""
+    need = np.asarray(need).tolist()  # Python ints: a block costs a few list reads, not numpy scalars
     n = len(need)
     lo = 0
     while lo < n:
-        hi = min(n, lo + max(1, pairs // max(1, int(need[lo]))))
-        hi = min(hi, lo + max(1, pairs // max(1, int(need[hi - 1]))))
-        yield lo, hi, int(need[hi - 1])
+        hi = min(n, lo + max(1, pairs // max(1, need[lo])))
+        hi = min(hi, lo + max(1, pairs // max(1, need[hi - 1])))
+        yield lo, hi, need[hi - 1]
         lo = hi
 
 

@@ -40,6 +40,7 @@ __all__ = [
     "quadratic_masses",
     "cone_log_odds",
     "cone_sums",
+    "negative_zero",
 ]
 
 #: The environment variable that makes certgrid run its numpy path.
@@ -273,8 +274,8 @@ def quadratic_masses(blk, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v) -> t
 
 
 #: Pairs a fused cone call works on at a time (:func:`cone_log_odds`, :func:`cone_sums`): its float32
-#: tiles (16 kB each) stay in the first- and second-level caches between numpy's loops and C's.
-TILE_PAIRS = 4096
+#: tiles (32 kB each) stay in the second-level cache between numpy's loops and C's.
+TILE_PAIRS = 8192
 
 #: Whether the fused cone path may take its AVX-512 loops where the CPU has them (False: its portable loops
 #: only, which give the same floats; tests run both).
@@ -297,15 +298,12 @@ def _cone_rows(cls, R, value, weight) -> tuple:
     f32 = np.float32
     w = None if weight is None else np.ascontiguousarray(weight, np.float64)
     cols = (cls.px, cls.py, cls.within)
-    heading = np.asarray(cls.within, np.float64)  # the reading's axis in the class frame (a filter only)
     return (
         *(np.ascontiguousarray(a, f32) for a in cols),
         np.ascontiguousarray(cls.base, np.int64),
         np.ascontiguousarray(R, f32),
         np.ascontiguousarray(value, f32),
         w,
-        np.cos(heading).astype(f32),
-        np.sin(heading).astype(f32),
     )
 
 
@@ -320,45 +318,79 @@ def _lobe_tan(theta0: float) -> float:
     return math.tan(edge) if edge < 1.5 else 0.0
 
 
-def _cone_call(kind, log, cls, R, value, weight, params, sums) -> int:
+def _cone_call(kind, log, cls, R, value, weight, params, sums, zeros=True) -> tuple[int, int]:
     mode, fn = cls.arctan
     template = (
         np.ascontiguousarray(cls.ox, np.float32),
         np.ascontiguousarray(cls.oy, np.float32),
         np.ascontiguousarray(cls.offset, np.int64),
     )
-    blocks = np.array(cls.blocks, np.int64).reshape(-1, 3)
+    blocks = (np.ascontiguousarray(cls.need, np.int64), int(cls.block_pairs))
     rows = _cone_rows(cls, R, value, weight)
     return _raykernel.cones(
-        kind, _ARCTAN[mode], fn, np.tanh, log, _tiles(kind != _BAYES), template, rows, blocks, params, tuple(sums), SIMD
+        kind,
+        _ARCTAN[mode],
+        fn,
+        np.tanh,
+        log,
+        _tiles(kind != _BAYES),
+        template,
+        rows,
+        blocks,
+        params,
+        tuple(sums),
+        SIMD,
+        zeros,
     )
 
 
+def negative_zero(*arrays: np.ndarray) -> bool:
+    """Whether any of the float64 arrays holds a -0.0 (for :func:`cone_log_odds`'s ``zeros``)."""
+    return bool(_raykernel.negative_zero(*(np.ascontiguousarray(a, np.float64) for a in arrays)))
+
+
 def cone_log_odds(
-    acc: np.ndarray, cls, R, occupied, *, theta0, p_e, p_o, delta_r, rho_v, clip, weight=None, bounds=None
-) -> int:
+    acc: np.ndarray,
+    cls,
+    R,
+    occupied,
+    *,
+    theta0,
+    p_e,
+    p_o,
+    delta_r,
+    rho_v,
+    clip,
+    weight=None,
+    bounds=None,
+    zeros=True,
+) -> tuple[int, int]:
     """:func:`quadratic_log_odds` of every block of a heading class (a
     :class:`~certgrid.fusion.geometry.ConeClass`) in one call, to the same floats: C computes each
     tile's dx, dy, rho and the lobe's operations, numpy's own loops its ``arctan2`` (or C
     :func:`~certgrid.fusion.geometry.cone_arctan_f32`'s operations, :data:`~certgrid.fusion.geometry.ARCTAN`),
     ``tanh`` and ``log`` (elementwise: an element's value does not depend on where it lies in its
     array), and C adds the log-odds in the blocks' order.  ``R``, ``occupied`` and ``weight``: one a
-    row of the class.  Returns the number of nonzero log-odds."""
+    row of the class.  ``zeros`` False: ``acc`` and ``bounds`` hold no -0.0 (:func:`negative_zero`), so the
+    +0.0 a pair outside the lobe adds changes nothing and is left out.  Returns the number of nonzero
+    log-odds and of pairs (the blocks' ``ConeClass.pairs``)."""
     F32 = np.float32
     bo = F32((p_o - 0.5) / 2) * np.asarray(occupied, F32)
     lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
     a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
     params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0, _lobe_tan(theta0))
     sums = (acc,) if bounds is None else (acc, *bounds)
-    return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums)
+    return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums, zeros)
 
 
-def cone_sums(calculus: str, sums: tuple, cls, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v, weight=None) -> int:
+def cone_sums(
+    calculus: str, sums: tuple, cls, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v, weight=None
+) -> tuple[int, int]:
     """The evidence pairs of every block of a heading class (:func:`quadratic_masses`) added to a
     calculus's log sums as ``Evidence._scatter`` and its ``accumulate`` add them, to the same floats, in
     one call (tiles as :func:`cone_log_odds`; numpy's ``log1p``).  ``calculus`` ``"dempster"``: ``sums``
     (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``: (log(1 - mu_E), log(1 - mu_O)).  Returns
-    the number of pairs with evidence."""
+    the number of pairs with evidence and of pairs."""
     F32 = np.float32
     fo = F32(k_o / 2) * np.asarray(occupied, F32)
     s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))

@@ -70,8 +70,9 @@ def test_readings_make_blocks_of_many_tiles_and_a_ragged_tail():
     classes = list(cone_classes(calc.frame, beams.x, beams.y, beams.yaw, reach, math.radians(12.5)))
     assert len(classes) == 1
     (cls,) = classes
-    assert max((hi - lo) * m for lo, hi, m in cls.blocks) > 4 * kernel.TILE_PAIRS
-    assert len(cls.blocks) > 3 and cls.pairs % kernel.TILE_PAIRS != 0 and cls.pairs % 777 != 0
+    assert max((hi - lo) * m for lo, hi, m in cls.blocks) > 2 * kernel.TILE_PAIRS
+    assert len(cls.blocks) > 3 and cls.pairs > 8 * kernel.TILE_PAIRS
+    assert cls.pairs % kernel.TILE_PAIRS != 0 and cls.pairs % 777 != 0
 
 
 @pytest.mark.parametrize("method", ["bayes", "dempster", "fuzzy"])
@@ -113,6 +114,32 @@ def test_bayes_tiles_with_a_part_s_bounds(monkeypatch, simd, tile, weighted, giv
     got = build("bayes", beams, w, False, composing=True, **given)
     assert {"low", "high"} <= sums(got).keys()
     assert_same(ref, got)
+
+
+@pytest.mark.parametrize("simd", [True, False], ids=["simd", "portable"])
+def test_bayes_adds_every_pair_where_a_sum_holds_minus_zero(monkeypatch, simd):
+    """The +0.0 a pair outside the lobe adds turns a -0.0 into +0.0, as np.add.at does: where the log-odds
+    hold a -0.0 the compiled path adds every pair (elsewhere it leaves those adds out)."""
+    monkeypatch.setattr(kernel, "SIMD", simd)
+    beams, out = readings(seed=5), []
+    for numpy_path in (True, False):
+        calc = make("bayes", 12.5)
+        calc.acc[:] = -0.0
+        assert kernel.negative_zero(calc.acc)
+        with kernel.numpy_only(numpy_path):
+            calc.add_cones(beams)
+        out.append(calc)
+    ref, got = out
+    zero = ref.acc[ref.acc == 0]
+    assert np.signbit(zero).any() and not np.signbit(zero).all()  # some cells untouched, some touched by a 0
+    assert_same(ref, got)
+
+
+def test_negative_zero():
+    a = np.zeros(1000)
+    assert not kernel.negative_zero(a, a.copy())
+    a[999] = -0.0
+    assert kernel.negative_zero(np.ones(3), a) and not kernel.negative_zero(np.abs(a))
 
 
 class _Spy:
