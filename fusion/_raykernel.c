@@ -6,6 +6,11 @@
  * the maps are bit-identical.  Plain C over the CPython buffer protocol: no numpy headers, no
  * build requirement beyond a C compiler.  The Python side (certgrid.fusion.kernel) checks dtypes
  * and contiguity; this module checks the buffer sizes.
+ *
+ * Sonar cones (cones): a heading class's blocks in one call, tile by tile.  C does the float32
+ * arithmetic of cone_blocks and the lobe models in numpy's order; the transcendental functions
+ * (arctan2, tanh, log, log1p), whose results differ between libm, numpy and CPUs, are numpy's own
+ * ufuncs called on the tiles (elementwise: a value does not depend on where it lies in its array).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -845,7 +850,7 @@ fail:
 
 /* Loops compiled for AVX-512, AVX2 and the baseline, chosen at load (the same IEEE operations in the
  * same order at every width: the same floats). */
-#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && (!defined(__clang__) || __clang_major__ >= 14)
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__GLIBC__) && (!defined(__clang__) || __clang_major__ >= 14)
 #define CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
 #else
 #define CLONES
@@ -1472,7 +1477,6 @@ static PyObject *cones(PyObject *self, PyObject *args) {
     float *Gc = THr + PMAX + 16, *WRc = Gc + T, *Bc = WRc + T;
     float *Lraw = Bc + T; /* bayes's log-odds in raw order */
     int32_t *KEEP = (int32_t *)(Lraw + RAWMAX + 16);
-    memset(KEEP, 0, bytes);
 #ifdef CONE_AVX512
     const int avx512 = simd && __builtin_cpu_supports("avx512f");
 #else

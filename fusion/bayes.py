@@ -322,7 +322,7 @@ class Bayes(Calculus):
         reach = self.cone_reach(sensor, p, part)
         occupied = part.occupied.astype(np.float32)
         clip = not _inside(model, p)
-        zeros = kernel.negative_zero(self.acc, *(bounds or ()))  # none: the +0.0 adds are left out
+        minus_zero = kernel.negative_zero(self.acc, *(bounds or ()))  # none: the +0.0 adds are left out
         for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
             r = cls.reading
             changed, pairs = kernel.cone_log_odds(
@@ -338,7 +338,7 @@ class Bayes(Calculus):
                 clip=clip,
                 weight=None if weight is None else weight[r],
                 bounds=bounds,
-                zeros=zeros,
+                minus_zero=minus_zero,
             )
             self.footprint_cells += changed
             self.cell_updates += pairs

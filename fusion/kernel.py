@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -287,11 +288,17 @@ _BAYES, _DEMPSTER, _FUZZY = 0, 1, 2
 _ARCTAN = {"numpy": 0, "lobe": 1, "general": 2}
 
 
-def _tiles(evidence: bool) -> tuple:
+_scratch = threading.local()  # each thread's tiles, kept between calls (scratch, not map state)
+
+
+def _tiles() -> tuple:
     """A fused call's tiles: dx, dy, theta, tanh's argument (float32) and evidence's logs (float64, 3 a pair
-    and 16 to spare for each of its three lists)."""
+    and 16 to spare for each of its three lists); the thread's own, allocated once for :data:`TILE_PAIRS`."""
     t = TILE_PAIRS
-    return (*(np.empty(t, np.float32) for _ in range(4)), np.empty(3 * t + 48 if evidence else 1, np.float64))
+    tiles = getattr(_scratch, "tiles", None)
+    if tiles is None or len(tiles[0]) != t:
+        tiles = _scratch.tiles = (*(np.empty(t, np.float32) for _ in range(4)), np.empty(3 * t + 48, np.float64))
+    return tiles
 
 
 def _cone_rows(cls, R, value, weight) -> tuple:
@@ -318,7 +325,7 @@ def _lobe_tan(theta0: float) -> float:
     return math.tan(edge) if edge < 1.5 else 0.0
 
 
-def _cone_call(kind, log, cls, R, value, weight, params, sums, zeros=True) -> tuple[int, int]:
+def _cone_call(kind, log, cls, R, value, weight, params, sums, minus_zero=True) -> tuple[int, int]:
     mode, fn = cls.arctan
     template = (
         np.ascontiguousarray(cls.ox, np.float32),
@@ -333,19 +340,19 @@ def _cone_call(kind, log, cls, R, value, weight, params, sums, zeros=True) -> tu
         fn,
         np.tanh,
         log,
-        _tiles(kind != _BAYES),
+        _tiles(),
         template,
         rows,
         blocks,
         params,
         tuple(sums),
         SIMD,
-        zeros,
+        minus_zero,
     )
 
 
 def negative_zero(*arrays: np.ndarray) -> bool:
-    """Whether any of the float64 arrays holds a -0.0 (for :func:`cone_log_odds`'s ``zeros``)."""
+    """Whether any of the float64 arrays holds a -0.0 (for :func:`cone_log_odds`'s ``minus_zero``)."""
     return bool(_raykernel.negative_zero(*(np.ascontiguousarray(a, np.float64) for a in arrays)))
 
 
@@ -363,24 +370,25 @@ def cone_log_odds(
     clip,
     weight=None,
     bounds=None,
-    zeros=True,
+    minus_zero=True,
 ) -> tuple[int, int]:
     """:func:`quadratic_log_odds` of every block of a heading class (a
-    :class:`~certgrid.fusion.geometry.ConeClass`) in one call, to the same floats: C computes each
-    tile's dx, dy, rho and the lobe's operations, numpy's own loops its ``arctan2`` (or C
-    :func:`~certgrid.fusion.geometry.cone_arctan_f32`'s operations, :data:`~certgrid.fusion.geometry.ARCTAN`),
-    ``tanh`` and ``log`` (elementwise: an element's value does not depend on where it lies in its
-    array), and C adds the log-odds in the blocks' order.  ``R``, ``occupied`` and ``weight``: one a
-    row of the class.  ``zeros`` False: ``acc`` and ``bounds`` hold no -0.0 (:func:`negative_zero`), so the
-    +0.0 a pair outside the lobe adds changes nothing and is left out.  Returns the number of nonzero
-    log-odds and of pairs (the blocks' ``ConeClass.pairs``)."""
+    :class:`~certgrid.fusion.geometry.ConeClass`) in one call, to the same floats.  C computes each pair's
+    dx, dy, rho and band and leaves out the numpy loops for a pair beyond the band or surely outside the lobe
+    (:data:`LOBE_MARGIN`): its log-odds is log(1) = 0 exactly.  The others go in tiles of :data:`TILE_PAIRS`
+    to numpy's own ``arctan2`` (or C does :func:`~certgrid.fusion.geometry.cone_arctan_f32`'s operations,
+    :data:`~certgrid.fusion.geometry.ARCTAN`), ``tanh`` and ``log`` (elementwise: an element's value does not
+    depend on where it lies in its array); C computes the lobe's operations and adds the log-odds in the
+    blocks' order.  ``R``, ``occupied`` and ``weight``: one a row of the class.  ``minus_zero`` False:
+    ``acc`` and ``bounds`` hold no -0.0 (:func:`negative_zero`), so the +0.0 of a pair left out changes no
+    sum and is not added.  Returns the number of nonzero log-odds and of pairs (``ConeClass.pairs``)."""
     F32 = np.float32
     bo = F32((p_o - 0.5) / 2) * np.asarray(occupied, F32)
     lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
     a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
     params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0, _lobe_tan(theta0))
     sums = (acc,) if bounds is None else (acc, *bounds)
-    return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums, zeros)
+    return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums, minus_zero)
 
 
 def cone_sums(
@@ -388,9 +396,9 @@ def cone_sums(
 ) -> tuple[int, int]:
     """The evidence pairs of every block of a heading class (:func:`quadratic_masses`) added to a
     calculus's log sums as ``Evidence._scatter`` and its ``accumulate`` add them, to the same floats, in
-    one call (tiles as :func:`cone_log_odds`; numpy's ``log1p``).  ``calculus`` ``"dempster"``: ``sums``
-    (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``: (log(1 - mu_E), log(1 - mu_O)).  Returns
-    the number of pairs with evidence and of pairs."""
+    one call (tiles as :func:`cone_log_odds`, the pairs left out giving no evidence; numpy's ``log1p``).
+    ``calculus`` ``"dempster"``: ``sums`` (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``:
+    (log(1 - mu_E), log(1 - mu_O)).  Returns the number of pairs with evidence and of pairs."""
     F32 = np.float32
     fo = F32(k_o / 2) * np.asarray(occupied, F32)
     s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
