@@ -6,6 +6,11 @@
  * the maps are bit-identical.  Plain C over the CPython buffer protocol: no numpy headers, no
  * build requirement beyond a C compiler.  The Python side (certgrid.fusion.kernel) checks dtypes
  * and contiguity; this module checks the buffer sizes.
+ *
+ * Sonar cones (cones): a heading class's blocks in one call, tile by tile.  C does the float32
+ * arithmetic of cone_blocks and the lobe models in numpy's order; the transcendental functions
+ * (arctan2, tanh, log, log1p), whose results differ between libm, numpy and CPUs, are numpy's own
+ * ufuncs called on the tiles (elementwise: a value does not depend on where it lies in its array).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -118,7 +123,7 @@ static inline int64_t seg_room(const seg_t *s) { return s->ok > 0 ? 2 * (s->step
 /* -- argument helpers --------------------------------------------------------------------- */
 
 typedef struct {
-    Py_buffer b[16];
+    Py_buffer b[24];
     int n;
 } buffers_t;
 
@@ -841,6 +846,775 @@ fail:
     return NULL;
 }
 
+/* -- sonar cones, fused: a heading class's blocks in tiles, between numpy's own loops ------------ */
+
+/* Loops compiled for AVX-512, AVX2 and the baseline, chosen at load (the same IEEE operations in the
+ * same order at every width: the same floats). */
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__GLIBC__) && (!defined(__clang__) || __clang_major__ >= 14)
+#define CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#else
+#define CLONES
+#endif
+
+/* A row's template cells j0..j1, whose flags start at KEEP[o] (a tile's raw pairs). */
+typedef struct {
+    Py_ssize_t row, j0, j1, o;
+} piece_t;
+
+/* dx, dy, g = (rho - R) / dr and 2 rho - 2 rho_v of one row's template cells, as cone_blocks, models._band
+ * and models._twice_radial compute them (float32, their order), and whether the pair may change a sum:
+ * not (g >= 1, beyond the band, or, with lobe, surely outside the lobe: behind the sensor or |v| > u tanm
+ * in the frame of the reading's axis, cw = cos, sw = sin of its heading in the class).  A pair not kept
+ * gives the numpy path's log-odds 0 (P = 0.5) and no evidence: g >= 1 makes every band term 0, an angle
+ * past the half angle (tanm: tan of it and a margin far above float32's rounding) the lobe factor 0. */
+static inline __attribute__((always_inline)) void piece_geometry(Py_ssize_t n, const float *restrict ox, const float *restrict oy, float pxr,
+                                  float pyr, float Rr, float cw, float sw, int lobe, float tanm, float inv_dr,
+                                  float two_rho_v, float *restrict DX, float *restrict DY, float *restrict G,
+                                  float *restrict TH, int32_t *restrict KEEP) {
+    for (Py_ssize_t j = 0; j < n; j++) {
+        float dx = ox[j] - pxr, dy = oy[j] - pyr;
+        float xx = dx * dx, yy = dy * dy;
+        float rho = sqrtf(xx + yy);
+        float g = rho - Rr;
+        g *= inv_dr;
+        float t = rho * 2.0f;
+        t -= two_rho_v;
+        float u = dx * cw + dy * sw, v = dy * cw - dx * sw; /* a filter only: any rounding */
+        int out = (g >= 1.0f) | (lobe & ((u < 0.0f) | (fabsf(v) > u * tanm)));
+        DX[j] = dx, DY[j] = dy, G[j] = g, TH[j] = t;
+        KEEP[j] = !out;
+    }
+}
+
+/* The kept pairs of a piece appended at k: dx, dy, g, tanh's argument and (cells not NULL) the cell;
+ * branch-free (a slot past the last one is written).  Returns the new count. */
+static inline __attribute__((always_inline)) Py_ssize_t piece_compact(Py_ssize_t n, const float *restrict DX, const float *restrict DY,
+                                const float *restrict G, const float *restrict TH, const int32_t *restrict KEEP,
+                                const int64_t *restrict off, int64_t b0, Py_ssize_t k, float *restrict DXc,
+                                float *restrict DYc, float *restrict Gc, float *restrict THc,
+                                int64_t *restrict CELLc) {
+    for (Py_ssize_t j = 0; j < n; j++) {
+        DXc[k] = DX[j], DYc[k] = DY[j], Gc[k] = G[j], THc[k] = TH[j];
+        if (CELLc) CELLc[k] = b0 + off[j];
+        k += KEEP[j];
+    }
+    return k;
+}
+
+#if defined(__GNUC__) && defined(__x86_64__) && (!defined(__clang__) || __clang_major__ >= 14)
+#include <immintrin.h>
+#define CONE_AVX512 1
+#endif
+
+/* A class's pairs being cut into batches: its arrays, the filter and where the next batch starts. */
+typedef struct {
+    const int64_t *blocks;
+    Py_ssize_t nblocks, bi, r, j; /* the next pair: block bi, row r, template cell j */
+    const float *ox, *oy, *px, *py, *R, *within, *rowv;
+    const int64_t *offset, *base;
+    const double *w;
+    int lobe, cells; /* cells: the kept pairs' cells and weights wanted */
+    float tanm, inv_dr, two_rho_v;
+    Py_ssize_t T, PMAX, RAWMAX;
+    float *DXr, *DYr, *Gr, *THr;                  /* a piece's raw pairs */
+    float *DXc, *DYc, *Gc, *THc, *WRc, *Bc;       /* the kept pairs */
+    int64_t *CELLc;                                /* their cells (evidence) */
+    double *Wc;                                    /* their weights (evidence with weights) */
+    int32_t *KEEP;                                 /* the batch's raw pairs' flags (0 or 1) */
+    piece_t *pc;
+    int np_;
+    Py_ssize_t nc, raw;
+} batch_t;
+
+/* The next batch: pieces of rows (at most PMAX pairs) in block order while T kept pairs still fit. */
+#define BATCH_FILL(PIECE)                                                                                            \
+    b->np_ = 0, b->nc = 0, b->raw = 0;                                                                                 \
+    while (b->bi < b->nblocks && b->nc + b->PMAX + 16 <= b->T && b->raw + b->PMAX <= b->RAWMAX) {                     \
+        const Py_ssize_t hi = b->blocks[3 * b->bi + 1], m = b->blocks[3 * b->bi + 2], r = b->r, j = b->j;             \
+        if (r >= hi || m == 0) {                                                                                       \
+            if (++b->bi < b->nblocks) b->r = b->blocks[3 * b->bi], b->j = 0;                                           \
+            continue;                                                                                                  \
+        }                                                                                                              \
+        const Py_ssize_t take = m - j < b->PMAX ? m - j : b->PMAX, nc = b->nc;                                         \
+        b->pc[b->np_++] = (piece_t){r, j, j + take, b->raw};                                                           \
+        const float wr = b->within[r], w2 = wr * wr; /* cos and sin of |wr| <= pi/64: 1e-8 near, a filter only */ \
+        const int lobe = b->lobe && wr > -0.1f && wr < 0.1f;                                                           \
+        const float cw = 1.0f - 0.5f * w2, sw = wr * (1.0f - w2 * (1.0f / 6.0f));                                    \
+        const Py_ssize_t k1 = PIECE;                                                                                   \
+        const float v = b->rowv[r];                                                                                    \
+        for (Py_ssize_t i = nc; i < k1; i++) b->WRc[i] = wr, b->Bc[i] = v;                                             \
+        if (b->cells && b->w)                                                                                          \
+            for (Py_ssize_t i = nc; i < k1; i++) b->Wc[i] = b->w[r];                                                   \
+        b->nc = k1, b->raw += take, b->j = j + take;                                                                   \
+        if (b->j == m) b->j = 0, b->r = r + 1;                                                                         \
+    }
+
+/* A piece's pairs: their geometry and flags, then the kept ones packed (portable loops). */
+static inline __attribute__((always_inline)) Py_ssize_t piece_portable(const batch_t *b, Py_ssize_t take, Py_ssize_t r,
+                                                                        Py_ssize_t j, float cw, float sw, int lobe,
+                                                                        Py_ssize_t nc) {
+    piece_geometry(take, b->ox + j, b->oy + j, b->px[r], b->py[r], b->R[r], cw, sw, lobe, b->tanm, b->inv_dr,
+                   b->two_rho_v, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw);
+    return piece_compact(take, b->DXr, b->DYr, b->Gr, b->THr, b->KEEP + b->raw, b->offset + j, b->base[r], nc, b->DXc,
+                         b->DYc, b->Gc, b->THc, b->cells ? b->CELLc : NULL);
+}
+
+CLONES static void batch_fill(batch_t *b) { BATCH_FILL(piece_portable(b, take, r, j, cw, sw, lobe, nc)) }
+
+#ifdef CONE_AVX512
+/* piece_portable in AVX-512 registers, sixteen pairs at a time: piece_geometry's operations (the same IEEE
+ * operations, no fused multiply-add) and the kept pairs packed straight into the tiles. */
+__attribute__((target("avx512f"), always_inline)) static inline Py_ssize_t piece_avx512(
+    const batch_t *b, Py_ssize_t n, Py_ssize_t r, Py_ssize_t j0, float cw_, float sw_, int lobe, Py_ssize_t k) {
+    const float *ox = b->ox + j0, *oy = b->oy + j0;
+    const int64_t *off = b->offset + j0;
+    int32_t *KEEP = b->KEEP + b->raw;
+    const __m512 pxr = _mm512_set1_ps(b->px[r]), pyr = _mm512_set1_ps(b->py[r]), Rr = _mm512_set1_ps(b->R[r]);
+    const __m512 inv_dr = _mm512_set1_ps(b->inv_dr), trv = _mm512_set1_ps(b->two_rho_v), two = _mm512_set1_ps(2.0f);
+    const __m512 cw = _mm512_set1_ps(cw_), sw = _mm512_set1_ps(sw_), tanm = _mm512_set1_ps(b->tanm);
+    const __m512 one = _mm512_set1_ps(1.0f), zero = _mm512_setzero_ps();
+    const __m512i vb = _mm512_set1_epi64(b->base[r]), absmask = _mm512_set1_epi32(0x7fffffff);
+    const __m512i ones = _mm512_set1_epi32(1);
+    for (Py_ssize_t j = 0; j < n; j += 16) {
+        const __mmask16 live = n - j >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - j)) - 1);
+        const __m512 dx = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, ox + j), pxr);
+        const __m512 dy = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, oy + j), pyr);
+        const __m512 rho = _mm512_sqrt_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)));
+        const __m512 g = _mm512_mul_ps(_mm512_sub_ps(rho, Rr), inv_dr);
+        const __m512 t = _mm512_sub_ps(_mm512_mul_ps(rho, two), trv);
+        __mmask16 out = _mm512_cmp_ps_mask(g, one, _CMP_GE_OQ);
+        if (lobe) {
+            const __m512 u = _mm512_add_ps(_mm512_mul_ps(dx, cw), _mm512_mul_ps(dy, sw));
+            const __m512 v = _mm512_sub_ps(_mm512_mul_ps(dy, cw), _mm512_mul_ps(dx, sw));
+            const __m512 av = _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(v), absmask));
+            out |= _mm512_cmp_ps_mask(u, zero, _CMP_LT_OQ) | _mm512_cmp_ps_mask(av, _mm512_mul_ps(u, tanm), _CMP_GT_OQ);
+        }
+        const __mmask16 m = live & (__mmask16)~out;
+        _mm512_mask_storeu_epi32(KEEP + j, live, _mm512_maskz_mov_epi32(m, ones));
+        if (!m) continue;
+        _mm512_storeu_ps(b->DXc + k, _mm512_maskz_compress_ps(m, dx));
+        _mm512_storeu_ps(b->DYc + k, _mm512_maskz_compress_ps(m, dy));
+        _mm512_storeu_ps(b->Gc + k, _mm512_maskz_compress_ps(m, g));
+        _mm512_storeu_ps(b->THc + k, _mm512_maskz_compress_ps(m, t));
+        if (b->cells) {
+            const __mmask8 m0 = (__mmask8)m, m1 = (__mmask8)(m >> 8);
+            const __m512i c0 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)live, off + j));
+            const __m512i c1 = _mm512_add_epi64(vb, _mm512_maskz_loadu_epi64((__mmask8)(live >> 8), off + j + 8));
+            _mm512_storeu_si512((void *)(b->CELLc + k), _mm512_maskz_compress_epi64(m0, c0));
+            _mm512_storeu_si512((void *)(b->CELLc + k + __builtin_popcount(m0)), _mm512_maskz_compress_epi64(m1, c1));
+        }
+        k += __builtin_popcount(m);
+    }
+    return k;
+}
+
+__attribute__((target("avx512f"))) static void batch_fill_avx512(batch_t *b) {
+    BATCH_FILL(piece_avx512(b, take, r, j, cw, sw, lobe, nc))
+}
+#endif
+
+/* q = clip(y / max(x, |y|, 1e-30), -limit, limit): cone_arctan_f32's argument, in its order.  A NaN x is
+ * kept by the maxima as numpy keeps it; a NaN y makes q NaN either way. */
+static inline float cone_q(float x, float y, float lim) {
+    float ay = fabsf(y);
+    float d = x < ay ? ay : x;
+    d = d < 1e-30f ? 1e-30f : d;
+    float q = y / d;
+    q = q < -lim ? -lim : q; /* np.clip: a NaN stays NaN */
+    return q > lim ? lim : q;
+}
+
+/* geometry.cone_arctan_f32(y, x, limit) of n pairs, each float32 operation in its order: poly = [limit,
+ * c0 .. cK-1], Horner's rule from c[K-1] (degree 3 and 4 unrolled, so the loops vectorise). */
+CLONES static void tile_cone_arctan(Py_ssize_t n, const float *restrict X, const float *restrict Y,
+                                    const float *restrict poly, int K, float *restrict out) {
+    const float lim = poly[0], *c = poly + 1;
+    if (K == 4) {
+        const float c0 = c[0], c1 = c[1], c2 = c[2], c3 = c[3];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            float q = cone_q(X[i], Y[i], lim), s = q * q;
+            float r = s * c3;
+            r += c2, r *= s;
+            r += c1, r *= s;
+            r += c0;
+            out[i] = r * q;
+        }
+    } else if (K == 5) {
+        const float c0 = c[0], c1 = c[1], c2 = c[2], c3 = c[3], c4 = c[4];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            float q = cone_q(X[i], Y[i], lim), s = q * q;
+            float r = s * c4;
+            r += c3, r *= s;
+            r += c2, r *= s;
+            r += c1, r *= s;
+            r += c0;
+            out[i] = r * q;
+        }
+    } else {
+        for (Py_ssize_t i = 0; i < n; i++) {
+            float q = cone_q(X[i], Y[i], lim), s = q * q;
+            float r = s * c[K - 1];
+            for (int k = K - 2; k >= 1; k--) r += c[k], r *= s;
+            r += c[0];
+            out[i] = r * q;
+        }
+    }
+}
+
+/* The quadratic lobe's odds P / (1 - P) of n kept pairs (quadratic_odds' operations in their order): g,
+ * the class-frame angle, tanh, and per pair the reading's heading in its class (WR) and b (B). */
+CLONES static void flat_odds(Py_ssize_t n, const float *restrict G, const float *restrict THETA,
+                             const float *restrict TH, const float *restrict WR, const float *restrict B, float a,
+                             float inv_t0, float lo, float hi, float *restrict ODDS) {
+    const float na = -a;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        float g = G[i];
+        float free_ = clip01(g + 2.0f);
+        free_ = free_ * free_;
+        free_ *= na;
+        free_ += a;
+        float occ = g * g;
+        occ = clip01(1.0f - occ);
+        occ *= B[i];
+        free_ += occ;
+        float t = THETA[i] - WR[i];
+        t *= inv_t0;
+        t = t * t;
+        float w = clip01(1.0f - t);
+        w *= 1.0f - TH[i];
+        free_ *= w;
+        free_ += 0.5f;
+        free_ = free_ < lo ? lo : free_; /* no clip: the bounds are -inf and inf */
+        free_ = free_ > hi ? hi : free_;
+        float odds = 1.0f - free_;
+        ODDS[i] = free_ / odds;
+    }
+}
+
+/* The evidence pair of [Ivanjko09] eq 17-20 of n kept pairs (quadratic_masses' operations in their
+ * order), f = k_o / 2 times occupied per pair (F), into MO and ME. */
+CLONES static void flat_masses(Py_ssize_t n, const float *restrict G, const float *restrict THETA,
+                               const float *restrict TH, const float *restrict WR, const float *restrict F,
+                               float sq, float inv_t0, float *restrict MO, float *restrict ME) {
+    const float nsq = -sq;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        float g = G[i];
+        float f_e = g * nsq;
+        f_e = f_e < 0.0f ? 0.0f : f_e; /* np.clip(f_e, 0, s) */
+        f_e = f_e > sq ? sq : f_e;
+        f_e = f_e * f_e;
+        float f_o = g * g;
+        f_o = clip01(1.0f - f_o);
+        f_o *= F[i];
+        float t = THETA[i] - WR[i];
+        t *= inv_t0;
+        t = t * t;
+        float a = clip01(1.0f - t);
+        a *= 1.0f - TH[i];
+        f_o *= a;
+        f_e *= a;
+        MO[i] = f_o, ME[i] = f_e;
+    }
+}
+
+/* acc[base[r] + offset[j]] += (double)L (times w[r]) for every raw pair of the pieces in block order, as
+ * np.add.at adds them (and into low and high): L the next kept pair's log-odds, 0 for a pair not kept
+ * (the numpy path's log(1)); the number of L's not 0. */
+static int64_t replay_log_odds(const piece_t *pc, int np_, const int32_t *KEEP, const float *L, const int64_t *base,
+                               const int64_t *offset, const double *w, double *acc, double *low, double *high) {
+    int64_t nonzero = 0;
+    Py_ssize_t k = 0;
+    for (int p = 0; p < np_; p++) {
+        const Py_ssize_t r = pc[p].row, j0 = pc[p].j0, n = pc[p].j1 - j0;
+        const int32_t *keep = KEEP + pc[p].o;
+        const int64_t *off = offset + j0;
+        double *ar = acc + base[r];
+        const double wr = w ? w[r] : 1.0;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            uint32_t bits; /* L[k] or +0 by a mask, no branch: the flags follow the cells' angles */
+            memcpy(&bits, L + k, 4);
+            bits &= (uint32_t)0 - (uint32_t)keep[j];
+            float l;
+            memcpy(&l, &bits, 4);
+            k += keep[j];
+            double v = (double)l;
+            nonzero += l != 0.0f;
+            if (w) v *= wr;
+            ar[off[j]] += v;
+            if (low) low[base[r] + off[j]] += v, high[base[r] + off[j]] += v;
+        }
+    }
+    return nonzero;
+}
+
+/* acc[base[r] + offset[j]] += (double)L (times w[r]) for the raw pairs of the pieces, L in raw order (as
+ * expand_log_odds gives it), as cone_scatter adds; the number of L's not 0. */
+static int64_t scatter_log_odds(const piece_t *pc, int np_, const float *L, const int64_t *base, const int64_t *offset,
+                                const double *w, double *acc, double *low, double *high) {
+    int64_t nonzero = 0;
+    for (int p = 0; p < np_; p++) {
+        const Py_ssize_t r = pc[p].row, j0 = pc[p].j0, n = pc[p].j1 - j0;
+        const float *Lr = L + pc[p].o;
+        const int64_t *off = offset + j0;
+        double *ar = acc + base[r];
+        const double wr = w ? w[r] : 1.0;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double v = (double)Lr[j];
+            nonzero += Lr[j] != 0.0f;
+            if (w) v *= wr;
+            ar[off[j]] += v;
+            if (low) low[base[r] + off[j]] += v, high[base[r] + off[j]] += v;
+        }
+    }
+    return nonzero;
+}
+
+#ifdef CONE_AVX512
+/* The kept pairs' log-odds L spread back to the batch's n raw pairs (0 where not kept: log(1)) in Lraw. */
+__attribute__((target("avx512f"))) static void expand_log_odds(Py_ssize_t n, const int32_t *restrict KEEP,
+                                                               const float *restrict L, float *restrict Lraw) {
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 0; i < n; i += 16) {
+        const __mmask16 live = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1);
+        const __m512i flags = _mm512_maskz_loadu_epi32(live, KEEP + i);
+        const __mmask16 m = _mm512_mask_test_epi32_mask(live, flags, flags);
+        const __m512 v = _mm512_loadu_ps(L + k); /* L has 16 slots to spare */
+        _mm512_mask_storeu_ps(Lraw + i, live, _mm512_maskz_expand_ps(m, v));
+        k += __builtin_popcount(m);
+    }
+}
+#endif
+
+/* acc[CELL[i]] += (double)L[i] (times W[i]) for the n kept pairs in block order (and into low and high);
+ * the number of L's not 0. */
+static int64_t scatter_kept_log_odds(Py_ssize_t n, const float *L, const int64_t *CELL, const double *W, double *acc,
+                                     double *low, double *high) {
+    int64_t nonzero = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double v = (double)L[i];
+        nonzero += L[i] != 0.0f;
+        if (W) v *= W[i];
+        acc[CELL[i]] += v;
+        if (low) low[CELL[i]] += v, high[CELL[i]] += v;
+    }
+    return nonzero;
+}
+
+/* The kept pairs' evidence as Evidence._scatter and the calculi's accumulate pick it: every pair with
+ * evidence (m_o + m_e > 0) gives its cell, -m_e (float64) and weight (CA, LA, WA); every pair with m_o > 0
+ * also its cell, -m_o and weight (CB, LB, WB) and for dempster -(m_o / (1 - m_e)) (LR).  Branch-free (a
+ * slot past each count is written).  Returns the first count; *nb the second. */
+static Py_ssize_t flat_pick(Py_ssize_t n, const float *restrict MO, const float *restrict ME,
+                            const int64_t *restrict CELL, const double *restrict W, int dempster,
+                            int64_t *restrict CA, double *restrict LA, double *restrict WA, int64_t *restrict CB,
+                            double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb) {
+    Py_ssize_t ka = 0, kb = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const float f_o = MO[i], f_e = ME[i];
+        const int64_t c = CELL[i];
+        const double wt = W ? W[i] : 1.0;
+        CA[ka] = c, LA[ka] = -(double)f_e, WA[ka] = wt;
+        ka += f_o + f_e > 0.0f;
+        CB[kb] = c, LB[kb] = -(double)f_o, WB[kb] = wt;
+        if (dempster) LR[kb] = -((double)f_o / (1.0 - (double)f_e));
+        kb += f_o > 0.0f;
+    }
+    *nb = kb;
+    return ka;
+}
+
+#ifdef CONE_AVX512
+/* flat_pick with AVX-512, eight pairs at a time (16 slots to spare past each count); the same values (a
+ * float's conversion, negation and the float64 division are exact IEEE operations at every width). */
+__attribute__((target("avx512f"))) static Py_ssize_t flat_pick_avx512(
+    Py_ssize_t n, const float *restrict MO, const float *restrict ME, const int64_t *restrict CELL,
+    const double *restrict W, int dempster, int64_t *restrict CA, double *restrict LA, double *restrict WA,
+    int64_t *restrict CB, double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb) {
+    Py_ssize_t ka = 0, kb = 0;
+    const __m512 zero = _mm512_setzero_ps();
+    const __m512d one = _mm512_set1_pd(1.0);
+    const __m512i sign = _mm512_set1_epi64((long long)0x8000000000000000ULL);
+    for (Py_ssize_t i = 0; i < n; i += 8) {
+        const __mmask8 live = n - i >= 8 ? (__mmask8)0xFF : (__mmask8)((1u << (n - i)) - 1);
+        const __m512 fo16 = _mm512_maskz_loadu_ps((__mmask16)live, MO + i);
+        const __m512 fe16 = _mm512_maskz_loadu_ps((__mmask16)live, ME + i);
+        /* m_o + m_e > 0 and m_o > 0 in float32, as numpy compares them */
+        const __mmask8 am = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, _mm512_add_ps(fo16, fe16), zero, _CMP_GT_OQ);
+        if (!am) continue; /* bm lies inside am */
+        const __mmask8 bm = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, fo16, zero, _CMP_GT_OQ);
+        const __m512d d = _mm512_cvtps_pd(_mm512_castps512_ps256(fo16)), e = _mm512_cvtps_pd(_mm512_castps512_ps256(fe16));
+        const __m512i c = _mm512_maskz_loadu_epi64(live, CELL + i);
+        const __m512d wt = W ? _mm512_maskz_loadu_pd(live, W + i) : one;
+        const __m512d ne = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(e), sign));
+        _mm512_storeu_si512((void *)(CA + ka), _mm512_maskz_compress_epi64(am, c));
+        _mm512_storeu_pd(LA + ka, _mm512_maskz_compress_pd(am, ne));
+        if (W) _mm512_storeu_pd(WA + ka, _mm512_maskz_compress_pd(am, wt));
+        ka += __builtin_popcount(am);
+        if (!bm) continue;
+        const __m512d nd = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(d), sign));
+        _mm512_storeu_si512((void *)(CB + kb), _mm512_maskz_compress_epi64(bm, c));
+        _mm512_storeu_pd(LB + kb, _mm512_maskz_compress_pd(bm, nd));
+        if (dempster) {
+            const __m512d q = _mm512_div_pd(d, _mm512_sub_pd(one, e));
+            const __m512d nq = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(q), sign));
+            _mm512_storeu_pd(LR + kb, _mm512_maskz_compress_pd(bm, nq));
+        }
+        if (W) _mm512_storeu_pd(WB + kb, _mm512_maskz_compress_pd(bm, wt));
+        kb += __builtin_popcount(bm);
+    }
+    *nb = kb;
+    return ka;
+}
+#endif
+
+/* s[c[k]] += l[k] (times w[k]), in order, as np.add.at adds. */
+static void add_at(double *s, const int64_t *c, const double *l, const double *w, Py_ssize_t n) {
+    if (w)
+        for (Py_ssize_t k = 0; k < n; k++) s[c[k]] += l[k] * w[k];
+    else
+        for (Py_ssize_t k = 0; k < n; k++) s[c[k]] += l[k];
+}
+
+/* f(args...) for its side effect (out= given): 0, or -1 with the exception set. */
+static int call(PyObject *f, PyObject **argv, size_t n) {
+    PyObject *r = PyObject_Vectorcall(f, argv, n, NULL);
+    if (!r) return -1;
+    Py_DECREF(r);
+    return 0;
+}
+
+/* a[:n] (a new reference). */
+static PyObject *head(PyObject *a, Py_ssize_t n) {
+    PyObject *stop = PyLong_FromSsize_t(n);
+    if (!stop) return NULL;
+    PyObject *sl = PySlice_New(NULL, stop, NULL);
+    Py_DECREF(stop);
+    if (!sl) return NULL;
+    PyObject *v = PyObject_GetItem(a, sl);
+    Py_DECREF(sl);
+    return v;
+}
+
+#ifdef CONE_PROFILE
+#include <time.h>
+static double prof_t[8];
+static double prof_now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+#define PROF(i) (t1 = prof_now(), prof_t[i] += t1 - t0, t0 = t1)
+static PyObject *cone_profile(PyObject *self, PyObject *args) {
+    (void)self, (void)args;
+    PyObject *r = Py_BuildValue("dddddddd", prof_t[0], prof_t[1], prof_t[2], prof_t[3], prof_t[4], prof_t[5],
+                                prof_t[6], prof_t[7]);
+    memset(prof_t, 0, sizeof prof_t);
+    return r;
+}
+#else
+#define PROF(i) ((void)0)
+#endif
+
+enum { CONE_BAYES = 0, CONE_DEMPSTER = 1, CONE_FUZZY = 2 };
+enum { ANGLE_UFUNC = 0, ANGLE_POLY = 1, ANGLE_CALL = 2 };
+
+/* cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count,
+ * pairs): the blocks (geometry._row_blocks of need and pairs) of a heading class (certgrid.fusion.kernel.cone_log_odds, cone_sums).  Its pairs go in block order, in
+ * batches of at most T kept pairs (T the tiles' length): C computes each pair's geometry and keeps the
+ * pairs that may change a sum; numpy's arctan2 (or the polynomial, in C), tanh and log / log1p run on the
+ * whole tiles (their unused tails hold harmless values); C computes the model and adds in block order. */
+static PyObject *cones(PyObject *self, PyObject *args) {
+    (void)self;
+    int kind, angle;
+    PyObject *angle_fn, *tanh_fn, *log_fn, *tiles, *tmpl, *rowt, *oblocks, *params, *sums;
+    int simd = 1, zeros = 1; /* simd 0: the portable loops only (tests); zeros 0: the sums hold no -0 */
+    if (!PyArg_ParseTuple(args, "iiOOOO!O!O!OO!O!|pp", &kind, &angle, &angle_fn, &tanh_fn, &log_fn, &PyTuple_Type,
+                          &tiles, &PyTuple_Type, &tmpl, &PyTuple_Type, &rowt, &oblocks, &PyTuple_Type, &params,
+                          &PyTuple_Type, &sums, &simd, &zeros))
+        return NULL;
+    const Py_ssize_t nsums = PyTuple_GET_SIZE(sums);
+    const int sums_ok = kind == CONE_BAYES ? (nsums == 1 || nsums == 3) : nsums == (kind == CONE_DEMPSTER ? 3 : 2);
+    if (kind < 0 || kind > 2 || angle < 0 || angle > 2 || !sums_ok || PyTuple_GET_SIZE(tiles) != 5 ||
+        PyTuple_GET_SIZE(tmpl) != 3 || PyTuple_GET_SIZE(rowt) != 7 ||
+        PyTuple_GET_SIZE(params) != (kind == CONE_BAYES ? 8 : 5)) {
+        PyErr_SetString(PyExc_ValueError, "cones: bad kind, angle or tuple sizes");
+        return NULL;
+    }
+    double prm[8];
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(params); i++) {
+        prm[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(params, i));
+        if (prm[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    const int evidence = kind != CONE_BAYES;
+    buffers_t bs = {.n = 0};
+    piece_t *pc = NULL;
+    void *scratch = NULL;
+    int64_t *blocks = NULL;
+    int64_t count = 0;
+    /* tiles: dx, dy, theta, th (float32, T each) and lg (float64, 3 T + 48: evidence's logs) */
+    PyObject **tl = &PyTuple_GET_ITEM(tiles, 0);
+    Py_buffer *b = &bs.b[bs.n];
+    if (PyObject_GetBuffer(tl[0], b, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t T = b->len / 4;
+    float *DXc = b->buf;
+    float *DYc = get(&bs, tl[1], T, 4, 1, "dy");
+    float *THETAc = DYc ? get(&bs, tl[2], T, 4, 1, "theta") : NULL;
+    float *THc = THETAc ? get(&bs, tl[3], T, 4, 1, "th") : NULL;
+    double *LG = THc && evidence ? get(&bs, tl[4], 3 * T + 48, 8, 1, "lg") : NULL; /* 16 spare a list */
+    if (!THc || (evidence && !LG)) goto fail;
+    if (T < 64) {
+        PyErr_SetString(PyExc_ValueError, "cones: tiles of at least 64 pairs");
+        goto fail;
+    }
+    /* template: ox, oy (float32), offset (int64), M cells */
+    PyObject **tp = &PyTuple_GET_ITEM(tmpl, 0);
+    b = &bs.b[bs.n];
+    if (PyObject_GetBuffer(tp[0], b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
+    bs.n++;
+    const Py_ssize_t M = b->len / 4;
+    const float *ox = b->buf, *oy = get(&bs, tp[1], M, 4, 0, "oy");
+    const int64_t *offset = oy ? get(&bs, tp[2], M, 8, 0, "offset") : NULL;
+    if (!offset) goto fail;
+    /* rows: px, py, within, base, R, bo / fo, weight or None */
+    PyObject **rw = &PyTuple_GET_ITEM(rowt, 0);
+    b = &bs.b[bs.n];
+    if (PyObject_GetBuffer(rw[0], b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
+    bs.n++;
+    const Py_ssize_t rows = b->len / 4;
+    const float *px = b->buf, *py = get(&bs, rw[1], rows, 4, 0, "py");
+    const float *within = py ? get(&bs, rw[2], rows, 4, 0, "within") : NULL;
+    const int64_t *base = within ? get(&bs, rw[3], rows, 8, 0, "base") : NULL;
+    const float *R = base ? get(&bs, rw[4], rows, 4, 0, "R") : NULL;
+    const float *rowv = R ? get(&bs, rw[5], rows, 4, 0, "row value") : NULL;
+    if (!rowv) goto fail;
+    const double *w = NULL;
+    if (rw[6] != Py_None && !(w = get(&bs, rw[6], rows, 8, 0, "weight"))) goto fail;
+    /* blocks: (need, pairs), cut as geometry._row_blocks cuts them */
+    Py_ssize_t block_pairs;
+    PyObject *oneed;
+    if (!PyArg_ParseTuple(oblocks, "On;blocks: (need, pairs)", &oneed, &block_pairs)) goto fail;
+    const int64_t *need = get(&bs, oneed, rows, 8, 0, "need");
+    if (!need) goto fail;
+    if (block_pairs < 1) {
+        PyErr_SetString(PyExc_ValueError, "cones: blocks of at least one pair");
+        goto fail;
+    }
+    blocks = PyMem_Malloc((size_t)(rows + 1) * 3 * sizeof(int64_t));
+    if (!blocks) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    Py_ssize_t nblocks = 0;
+    int64_t total = 0;
+    for (Py_ssize_t lo = 0; lo < rows;) {
+        const int64_t n0 = need[lo] > 1 ? need[lo] : 1, q0 = block_pairs / n0;
+        Py_ssize_t hi = lo + (q0 > 1 ? q0 : 1);
+        hi = hi < rows ? hi : rows;
+        const int64_t n1 = need[hi - 1] > 1 ? need[hi - 1] : 1, q1 = block_pairs / n1;
+        hi = lo + (q1 > 1 ? q1 : 1) < hi ? lo + (q1 > 1 ? q1 : 1) : hi;
+        blocks[3 * nblocks] = lo, blocks[3 * nblocks + 1] = hi, blocks[3 * nblocks + 2] = need[hi - 1];
+        total += (hi - lo) * need[hi - 1];
+        nblocks++, lo = hi;
+    }
+    /* sums: float64 accumulators of one size */
+    double *acc[3] = {NULL, NULL, NULL};
+    Py_ssize_t size = 0;
+    for (Py_ssize_t i = 0; i < nsums; i++) {
+        b = &bs.b[bs.n];
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(sums, i), b, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) goto fail;
+        bs.n++;
+        if (i == 0) size = b->len / 8;
+        if (b->len != size * 8) {
+            PyErr_SetString(PyExc_ValueError, "cones: the sums must be float64 arrays of one size");
+            goto fail;
+        }
+        acc[i] = b->buf;
+    }
+    /* every block inside the rows and the template, every cell inside the sums */
+    for (Py_ssize_t k = 0; k < nblocks; k++) {
+        const int64_t lo = blocks[3 * k], hi = blocks[3 * k + 1], m = blocks[3 * k + 2];
+        if (lo < 0 || hi < lo || hi > rows || m < 0 || m > M) {
+            PyErr_SetString(PyExc_ValueError, "cones: a block lies outside the rows or the template");
+            goto fail;
+        }
+        int64_t omin = 0, omax = 0;
+        for (int64_t j = 0; j < m; j++) omin = offset[j] < omin ? offset[j] : omin, omax = offset[j] > omax ? offset[j] : omax;
+        for (int64_t r = lo; r < hi && m; r++)
+            if (base[r] + omin < 0 || base[r] + omax >= size) {
+                PyErr_SetString(PyExc_ValueError, "a cone's cell lies outside the grid's frame");
+                goto fail;
+            }
+    }
+    int K = 0;
+    const float *poly = NULL;
+    if (angle == ANGLE_POLY) {
+        b = &bs.b[bs.n];
+        if (PyObject_GetBuffer(angle_fn, b, PyBUF_C_CONTIGUOUS) < 0) goto fail;
+        bs.n++;
+        K = (int)(b->len / 4) - 1;
+        poly = b->buf;
+        if (K < 1) {
+            PyErr_SetString(PyExc_ValueError, "cones: the polynomial needs a limit and a coefficient");
+            goto fail;
+        }
+    }
+    /* scratch: a piece's raw pairs (PMAX), the batch's flags (RAWMAX) and pieces, the kept pairs' g, heading,
+     * row value, cells and weights (T) and evidence's lists (T + 16 each) */
+    const Py_ssize_t PMAX = T / 4 < 512 ? T / 4 : 512, RAWMAX = 4 * T, T16 = evidence ? T + 16 : 0;
+    pc = PyMem_Malloc((size_t)(RAWMAX + 1) * sizeof(piece_t));
+    const size_t floats = 4 * (size_t)(PMAX + 16) + 3 * (size_t)T + (size_t)(RAWMAX + 16);
+    const size_t bytes = 4 * (size_t)(RAWMAX + PMAX + 32);
+    const size_t wide = 2 * (size_t)T + 4 * (size_t)T16; /* 8-byte slots */
+    scratch = PyMem_Malloc(8 * wide + 4 * floats + bytes);
+    if (!pc || !scratch) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    int64_t *CELLc = scratch, *CA = CELLc + T, *CB = CA + T16;
+    double *Wc = (double *)(CB + T16), *WA = Wc + T, *WB = WA + T16;
+    float *DXr = (float *)(WB + T16), *DYr = DXr + PMAX + 16, *Gr = DYr + PMAX + 16, *THr = Gr + PMAX + 16;
+    float *Gc = THr + PMAX + 16, *WRc = Gc + T, *Bc = WRc + T;
+    float *Lraw = Bc + T; /* bayes's log-odds in raw order */
+    int32_t *KEEP = (int32_t *)(Lraw + RAWMAX + 16);
+#ifdef CONE_AVX512
+    const int avx512 = simd && __builtin_cpu_supports("avx512f");
+#else
+    const int avx512 = 0;
+    (void)simd;
+#endif
+    const float two_rho_v = (float)prm[3], inv_dr = (float)prm[1], inv_t0 = (float)prm[2];
+    const double tanm_ = kind == CONE_BAYES ? prm[7] : prm[4];
+    const int lobe = tanm_ > 0.0;
+    const float tanm = (float)tanm_;
+    /* Bayes: a pair not kept adds +0, which changes only a -0 (to +0); where the caller knows the sums hold
+     * no -0 (zeros 0; none can arise: x + y is -0 only for two -0s) those adds are left out */
+    const int negzero = kind == CONE_BAYES && zeros;
+#ifdef CONE_PROFILE
+    double t0 = prof_now(), t1;
+#endif
+    batch_t bt = {.blocks = blocks, .nblocks = nblocks, .bi = 0, .r = nblocks ? blocks[0] : 0, .j = 0, .ox = ox,
+                  .oy = oy, .px = px, .py = py, .R = R, .within = within, .rowv = rowv,
+                  .offset = offset, .base = base, .w = w, .lobe = lobe, .cells = evidence || !negzero, .tanm = tanm,
+                  .inv_dr = inv_dr, .two_rho_v = two_rho_v, .T = T, .PMAX = PMAX, .RAWMAX = RAWMAX, .DXr = DXr,
+                  .DYr = DYr, .Gr = Gr, .THr = THr, .DXc = DXc, .DYc = DYc, .Gc = Gc, .THc = THc, .WRc = WRc,
+                  .Bc = Bc, .CELLc = CELLc, .Wc = Wc, .KEEP = KEEP, .pc = pc};
+    for (;;) {
+#ifdef CONE_AVX512
+        if (avx512)
+            batch_fill_avx512(&bt);
+        else
+#endif
+            batch_fill(&bt);
+        const int np_ = bt.np_;
+        const Py_ssize_t nc = bt.nc;
+        if (np_ == 0) break;
+        PROF(0);
+        if (nc > 0) {
+            for (Py_ssize_t i = nc; i < T; i++) DXc[i] = 1.0f, DYc[i] = 0.0f, THc[i] = 0.0f; /* harmless tails */
+            if (angle == ANGLE_POLY) {
+                tile_cone_arctan(nc, DXc, DYc, poly, K, THETAc);
+            } else if (angle == ANGLE_UFUNC) {
+                PyObject *av[3] = {tl[1], tl[0], tl[2]}; /* arctan2(dy, dx, out=theta) */
+                if (call(angle_fn, av, 3) < 0) goto fail;
+            } else {
+                PyObject *av[2] = {tl[1], tl[0]};
+                PyObject *res = PyObject_Vectorcall(angle_fn, av, 2, NULL);
+                if (!res) goto fail;
+                Py_buffer rb;
+                int ok = PyObject_GetBuffer(res, &rb, PyBUF_C_CONTIGUOUS) == 0;
+                Py_DECREF(res);
+                if (!ok) goto fail;
+                if (rb.len != T * 4) {
+                    PyBuffer_Release(&rb);
+                    PyErr_SetString(PyExc_ValueError, "cones: the angle function gave the wrong size");
+                    goto fail;
+                }
+                memcpy(THETAc, rb.buf, (size_t)nc * 4);
+                PyBuffer_Release(&rb);
+            }
+            PROF(2);
+            PyObject *tv[2] = {tl[3], tl[3]}; /* tanh(th, out=th) */
+            if (call(tanh_fn, tv, 2) < 0) goto fail;
+            PROF(3);
+        }
+        if (kind == CONE_BAYES) {
+            if (nc > 0) {
+                const int clip = prm[6] != 0.0;
+                const float lo = clip ? (float)prm[4] : -INFINITY, hi = clip ? (float)prm[5] : INFINITY;
+                flat_odds(nc, Gc, THETAc, THc, WRc, Bc, (float)prm[0], inv_t0, lo, hi, DXc); /* tail: 1 */
+                PROF(4);
+                PyObject *lv[2] = {tl[0], tl[0]}; /* log(odds, out=odds) */
+                if (call(log_fn, lv, 2) < 0) goto fail;
+                PROF(5);
+            }
+            if (!negzero)
+                count += scatter_kept_log_odds(nc, DXc, CELLc, w ? Wc : NULL, acc[0], acc[1], acc[2]);
+            else
+#ifdef CONE_AVX512
+            if (avx512) {
+                expand_log_odds(bt.raw, KEEP, DXc, Lraw);
+                count += scatter_log_odds(pc, np_, Lraw, base, offset, w, acc[0], acc[1], acc[2]);
+            } else
+#endif
+                count += replay_log_odds(pc, np_, KEEP, DXc, base, offset, w, acc[0], acc[1], acc[2]);
+            PROF(6);
+        } else if (nc > 0) {
+            Py_ssize_t nb = 0;
+            const int dempster = kind == CONE_DEMPSTER;
+            flat_masses(nc, Gc, THETAc, THc, WRc, Bc, (float)prm[0], inv_t0, DXc, DYc);
+            PROF(4);
+            Py_ssize_t na =
+#ifdef CONE_AVX512
+                avx512 ? flat_pick_avx512(nc, DXc, DYc, CELLc, w ? Wc : NULL, dempster, CA, LG, WA, CB, LG + T + 16,
+                                          LG + 2 * T + 32, WB, &nb) :
+#endif
+                       flat_pick(nc, DXc, DYc, CELLc, w ? Wc : NULL, dempster, CA, LG, WA, CB, LG + T + 16,
+                                 LG + 2 * T + 32, WB, &nb);
+            PROF(7);
+            memmove(LG + na, LG + T + 16, (size_t)nb * sizeof(double));
+            if (dempster) memmove(LG + na + nb, LG + 2 * T + 32, (size_t)nb * sizeof(double));
+            PyObject *lg = head(tl[4], na + (dempster ? 2 : 1) * nb);
+            if (!lg) goto fail;
+            PyObject *lv[2] = {lg, lg}; /* log1p(-m, out=...) */
+            int bad = call(log_fn, lv, 2);
+            Py_DECREF(lg);
+            if (bad < 0) goto fail;
+            PROF(5);
+            add_at(acc[0], CA, LG, w ? WA : NULL, na);
+            add_at(acc[1], CB, LG + na, w ? WB : NULL, nb);
+            if (dempster) add_at(acc[2], CB, LG + na + nb, w ? WB : NULL, nb);
+            count += na;
+            PROF(6);
+        }
+    }
+    PyMem_Free(pc);
+    PyMem_Free(scratch);
+    PyMem_Free(blocks);
+    release(&bs);
+    return Py_BuildValue("LL", (long long)count, (long long)total);
+fail:
+    PyMem_Free(pc);
+    PyMem_Free(scratch);
+    PyMem_Free(blocks);
+    release(&bs);
+    return NULL;
+}
+
+/* negative_zero(a, ...) -> whether any of the float64 buffers holds a -0. */
+static PyObject *negative_zero(PyObject *self, PyObject *args) {
+    (void)self;
+    int found = 0;
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(args) && !found; i++) {
+        Py_buffer b;
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(args, i), &b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+        const uint64_t *v = b.buf, neg = (uint64_t)1 << 63;
+        for (Py_ssize_t c = 0; c < b.len / 8; c++) found |= v[c] == neg;
+        PyBuffer_Release(&b);
+    }
+    return PyBool_FromLong(found);
+}
+
 static PyMethodDef methods[] = {
     {"walk", walk, METH_VARARGS, "walk(n, x0, y0, x1, y1, grid) -> (ray, cell, last) bytearrays"},
     {"quadratic_odds", quadratic_odds, METH_VARARGS,
@@ -848,6 +1622,13 @@ static PyMethodDef methods[] = {
     {"quadratic_masses", quadratic_masses, METH_VARARGS,
      "quadratic_masses(rows, m, rho, theta, tanh, R, fo, s, inv_dr, inv_theta0, m_o, m_e)"},
     {"cone_scatter", cone_scatter, METH_VARARGS, "cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero"},
+#ifdef CONE_PROFILE
+    {"cone_profile", cone_profile, METH_NOARGS, "seconds per stage since the last call"},
+#endif
+    {"cones", cones, METH_VARARGS,
+     "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count, "
+     "pairs)"},
+    {"negative_zero", negative_zero, METH_VARARGS, "negative_zero(a, ...) -> whether a float64 buffer holds a -0"},
     {"ends", ends, METH_VARARGS, "ends(n, x, y, range, yaw, ex, ey): ex = x + range cos(yaw), ey = y + range sin(yaw)"},
     {"scans", scans, METH_VARARGS,
      "scans(n, n_scans, x0, y0, x1, y1, occupied, starts, grid, stamp) -> (hit, hit_starts, free, "

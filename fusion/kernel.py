@@ -12,6 +12,9 @@ The numpy path runs when the compiled kernel is not importable, when the environ
 
 from __future__ import annotations
 
+import math
+import threading
+
 import numpy as np
 
 from certgrid.readers.compiled import ENV, enabled, numpy_only  # noqa: F401 - the switch, here as before
@@ -34,6 +37,10 @@ __all__ = [
     "bayes_scans",
     "sum_scans",
     "quadratic_log_odds",
+    "quadratic_masses",
+    "cone_log_odds",
+    "cone_sums",
+    "negative_zero",
 ]
 
 
@@ -241,3 +248,136 @@ def quadratic_masses(blk, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v) -> t
     m_o, m_e = np.empty((rows, m), F32), np.empty((rows, m), F32)
     _raykernel.quadratic_masses(rows, m, rho, theta, th, _column(R, rows, F32), fo, s, inv_dr, inv_t0, m_o, m_e)
     return m_o, m_e
+
+
+#: Pairs a fused cone call works on at a time (:func:`cone_log_odds`, :func:`cone_sums`): its float32
+#: tiles (32 kB each) stay in the second-level cache between numpy's loops and C's.
+TILE_PAIRS = 8192
+
+#: Whether the fused cone path may take its AVX-512 loops where the CPU has them (False: its portable loops
+#: only, which give the same floats; tests run both).
+SIMD = True
+
+_BAYES, _DEMPSTER, _FUZZY = 0, 1, 2
+#: How C gets a class's angles (``ConeClass.arctan``): numpy's ``arctan2`` called on each tile,
+#: ``cone_arctan_f32``'s operations in C (its limit and coefficients), or the function called on each tile.
+_ARCTAN = {"numpy": 0, "lobe": 1, "general": 2}
+
+
+_scratch = threading.local()  # each thread's tiles, kept between calls (scratch, not map state)
+
+
+def _tiles() -> tuple:
+    """A fused call's tiles: dx, dy, theta, tanh's argument (float32) and evidence's logs (float64, 3 a pair
+    and 16 to spare for each of its three lists); the thread's own, allocated once for :data:`TILE_PAIRS`."""
+    t = TILE_PAIRS
+    tiles = getattr(_scratch, "tiles", None)
+    if tiles is None or len(tiles[0]) != t:
+        tiles = _scratch.tiles = (*(np.empty(t, np.float32) for _ in range(4)), np.empty(3 * t + 48, np.float64))
+    return tiles
+
+
+def _cone_rows(cls, R, value, weight) -> tuple:
+    f32 = np.float32
+    w = None if weight is None else np.ascontiguousarray(weight, np.float64)
+    cols = (cls.px, cls.py, cls.within)
+    return (
+        *(np.ascontiguousarray(a, f32) for a in cols),
+        np.ascontiguousarray(cls.base, np.int64),
+        np.ascontiguousarray(R, f32),
+        np.ascontiguousarray(value, f32),
+        w,
+    )
+
+
+#: How far past the half angle (rad) a pair must lie for the compiled cone path to skip it (its lobe factor
+#: is 0: no log-odds, no evidence): far above float32's rounding of the angle (1e-7 rad).
+LOBE_MARGIN = 1e-3
+
+
+def _lobe_tan(theta0: float) -> float:
+    """tan(theta0 + LOBE_MARGIN), the C filter's bound on |v| / u; 0 (no filter) for lobes near 90 degrees."""
+    edge = theta0 + LOBE_MARGIN
+    return math.tan(edge) if edge < 1.5 else 0.0
+
+
+def _cone_call(kind, log, cls, R, value, weight, params, sums, minus_zero=True) -> tuple[int, int]:
+    mode, fn = cls.arctan
+    template = (
+        np.ascontiguousarray(cls.ox, np.float32),
+        np.ascontiguousarray(cls.oy, np.float32),
+        np.ascontiguousarray(cls.offset, np.int64),
+    )
+    blocks = (np.ascontiguousarray(cls.need, np.int64), int(cls.block_pairs))
+    rows = _cone_rows(cls, R, value, weight)
+    return _raykernel.cones(
+        kind,
+        _ARCTAN[mode],
+        fn,
+        np.tanh,
+        log,
+        _tiles(),
+        template,
+        rows,
+        blocks,
+        params,
+        tuple(sums),
+        SIMD,
+        minus_zero,
+    )
+
+
+def negative_zero(*arrays: np.ndarray) -> bool:
+    """Whether any of the float64 arrays holds a -0.0 (for :func:`cone_log_odds`'s ``minus_zero``)."""
+    return bool(_raykernel.negative_zero(*(np.ascontiguousarray(a, np.float64) for a in arrays)))
+
+
+def cone_log_odds(
+    acc: np.ndarray,
+    cls,
+    R,
+    occupied,
+    *,
+    theta0,
+    p_e,
+    p_o,
+    delta_r,
+    rho_v,
+    clip,
+    weight=None,
+    bounds=None,
+    minus_zero=True,
+) -> tuple[int, int]:
+    """:func:`quadratic_log_odds` of every block of a heading class (a
+    :class:`~certgrid.fusion.geometry.ConeClass`) in one call, to the same floats.  C computes each pair's
+    dx, dy, rho and band and leaves out the numpy loops for a pair beyond the band or surely outside the lobe
+    (:data:`LOBE_MARGIN`): its log-odds is log(1) = 0 exactly.  The others go in tiles of :data:`TILE_PAIRS`
+    to numpy's own ``arctan2`` (or C does :func:`~certgrid.fusion.geometry.cone_arctan_f32`'s operations,
+    :data:`~certgrid.fusion.geometry.ARCTAN`), ``tanh`` and ``log`` (elementwise: an element's value does not
+    depend on where it lies in its array); C computes the lobe's operations and adds the log-odds in the
+    blocks' order.  ``R``, ``occupied`` and ``weight``: one a row of the class.  ``minus_zero`` False:
+    ``acc`` and ``bounds`` hold no -0.0 (:func:`negative_zero`), so the +0.0 of a pair left out changes no
+    sum and is not added.  Returns the number of nonzero log-odds and of pairs (``ConeClass.pairs``)."""
+    F32 = np.float32
+    bo = F32((p_o - 0.5) / 2) * np.asarray(occupied, F32)
+    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
+    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
+    params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0, _lobe_tan(theta0))
+    sums = (acc,) if bounds is None else (acc, *bounds)
+    return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums, minus_zero)
+
+
+def cone_sums(
+    calculus: str, sums: tuple, cls, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v, weight=None
+) -> tuple[int, int]:
+    """The evidence pairs of every block of a heading class (:func:`quadratic_masses`) added to a
+    calculus's log sums as ``Evidence._scatter`` and its ``accumulate`` add them, to the same floats, in
+    one call (tiles as :func:`cone_log_odds`, the pairs left out giving no evidence; numpy's ``log1p``).
+    ``calculus`` ``"dempster"``: ``sums`` (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``:
+    (log(1 - mu_E), log(1 - mu_O)).  Returns the number of pairs with evidence and of pairs."""
+    F32 = np.float32
+    fo = F32(k_o / 2) * np.asarray(occupied, F32)
+    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
+    params = (s, inv_dr, inv_t0, float(F32(2 * rho_v)), _lobe_tan(theta0))
+    kind = {"dempster": _DEMPSTER, "fuzzy": _FUZZY}[calculus]
+    return _cone_call(kind, np.log1p, cls, R, fo, weight, params, sums)
