@@ -18,6 +18,13 @@
 #include <stdint.h>
 #include <string.h>
 
+#if defined(_MSC_VER) /* C99's restrict and GCC's always_inline, as MSVC spells them */
+#define restrict __restrict
+#define ALWAYS_INLINE __forceinline
+#else
+#define ALWAYS_INLINE inline __attribute__((always_inline))
+#endif
+
 typedef struct {
     double ox, oy, res;
     int64_t W, H;      /* grid columns and rows */
@@ -867,7 +874,7 @@ typedef struct {
  * in the frame of the reading's axis, cw = cos, sw = sin of its heading in the class).  A pair not kept
  * gives the numpy path's log-odds 0 (P = 0.5) and no evidence: g >= 1 makes every band term 0, an angle
  * past the half angle (tanm: tan of it and a margin far above float32's rounding) the lobe factor 0. */
-static inline __attribute__((always_inline)) void piece_geometry(Py_ssize_t n, const float *restrict ox, const float *restrict oy, float pxr,
+static ALWAYS_INLINE void piece_geometry(Py_ssize_t n, const float *restrict ox, const float *restrict oy, float pxr,
                                   float pyr, float Rr, float cw, float sw, int lobe, float tanm, float inv_dr,
                                   float two_rho_v, float *restrict DX, float *restrict DY, float *restrict G,
                                   float *restrict TH, int32_t *restrict KEEP) {
@@ -888,7 +895,7 @@ static inline __attribute__((always_inline)) void piece_geometry(Py_ssize_t n, c
 
 /* The kept pairs of a piece appended at k: dx, dy, g, tanh's argument and (cells not NULL) the cell;
  * branch-free (a slot past the last one is written).  Returns the new count. */
-static inline __attribute__((always_inline)) Py_ssize_t piece_compact(Py_ssize_t n, const float *restrict DX, const float *restrict DY,
+static ALWAYS_INLINE Py_ssize_t piece_compact(Py_ssize_t n, const float *restrict DX, const float *restrict DY,
                                 const float *restrict G, const float *restrict TH, const int32_t *restrict KEEP,
                                 const int64_t *restrict off, int64_t b0, Py_ssize_t k, float *restrict DXc,
                                 float *restrict DYc, float *restrict Gc, float *restrict THc,
@@ -950,7 +957,7 @@ typedef struct {
     }
 
 /* A piece's pairs: their geometry and flags, then the kept ones packed (portable loops). */
-static inline __attribute__((always_inline)) Py_ssize_t piece_portable(const batch_t *b, Py_ssize_t take, Py_ssize_t r,
+static ALWAYS_INLINE Py_ssize_t piece_portable(const batch_t *b, Py_ssize_t take, Py_ssize_t r,
                                                                         Py_ssize_t j, float cw, float sw, int lobe,
                                                                         Py_ssize_t nc) {
     piece_geometry(take, b->ox + j, b->oy + j, b->px[r], b->py[r], b->R[r], cw, sw, lobe, b->tanm, b->inv_dr,
