@@ -37,6 +37,11 @@ from .evidence import CHAVEZ, chavez_lobe
 from .geometry import Frame, cone_blocks
 from .types import MapResult, Param
 
+try:  # np.clip's ufunc, without np.clip's Python wrapper (its cost, once a scan, shows in the numpy path)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip
+
 F32 = np.float32
 
 MODELS = ("quadratic", "ribo-pinz", "murphy", CHAVEZ, "wedge")
@@ -405,12 +410,12 @@ class Bayes(Calculus):
             t = table[g.sensor]
             w = 1.0 if g.weight is None else g.weight
             values = zip((w * t[:, 0]).tolist(), (w * t[:, 1]).tolist(), t[:, 2].tolist(), t[:, 3].tolist())
-            hoff, foff = g.hoff.tolist(), g.foff.tolist()
+            hit, free, hoff, foff = g.hit, g.free, g.hoff.tolist(), g.foff.tolist()
             for k, (l_hit, l_miss, lo, hi) in enumerate(values):
-                for cells, value in ((g.hit[hoff[k] : hoff[k + 1]], l_hit), (g.free[foff[k] : foff[k + 1]], l_miss)):
+                for cells, value in ((hit[hoff[k] : hoff[k + 1]], l_hit), (free[foff[k] : foff[k + 1]], l_miss)):
                     x = acc.take(cells)
                     x += value
-                    acc[cells] = np.clip(x, lo, hi, out=x)
+                    acc[cells] = _clip(x, lo, hi, out=x)
             self.cell_updates += len(g.hit) + len(g.free)
             self.footprint_cells += len(g.hit) + len(g.free)
 

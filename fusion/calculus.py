@@ -24,7 +24,7 @@ import numpy as np
 from certgrid.readers.base import CONE_KINDS, Sensor, wrap_angle
 
 from . import kernel, stereo
-from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths, walk_counts
+from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths, walk_places, walk_setup
 from .types import Beams, MapResult, Param
 
 __all__ = ["Calculus", "lobe_model", "composable_parts"]
@@ -335,6 +335,7 @@ class Calculus:
         """
         starts, ends, ex, ey = self.scans(beams)
         spread = self.spreads(beams.sensor[starts])
+        walks = None  # numpy's walks, set up for every ray at once when a batch first needs them
         for s0, s1 in self.scan_batches(beams, starts, ex, ey, self.RAY_PAIRS):
             a, b = int(starts[s0]), int(ends[s1 - 1])
             first = starts[s0:s1]
@@ -348,7 +349,10 @@ class Calculus:
                 yield ScanGroup(sensor, w, hit, hoff, free, foff)
                 continue
             if not spread[s0:s1].any():
-                walk = walk_counts(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
+                if walks is None:
+                    walks = walk_setup(self.frame.grid, beams.x, beams.y, ex, ey, self.frame)
+                part = walks.part(a, b)
+                walk = (*walk_places(part), part.end_inside)
                 yield ScanGroup(sensor, w, *self.batch_once_per_scan(*walk, beams.occupied[a:b], bounds))
                 continue
             ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
@@ -406,12 +410,16 @@ class Calculus:
         mark = -1 - np.arange(len(ended), dtype=np.int32)  # negative: no free pair matches a hit cell's mark
         keep_hit = np.empty(len(ended), bool)
         keep_free = np.empty(len(cell), bool)
-        for lo, hi, h_lo, h_hi in zip(pairs[:-1].tolist(), pairs[1:].tolist(), at[:-1].tolist(), at[1:].tolist()):
-            owner[cell[lo:hi]] = order[lo:hi]
-            owner[hit_cell[h_lo:h_hi]] = mark[h_lo:h_hi]
-            np.equal(owner.take(hit_cell[h_lo:h_hi]), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi])
-            np.equal(owner.take(cell[lo:hi]), order[lo:hi], out=keep_free[lo:hi])
-        return (*_kept(hit_cell, keep_hit, at), *_kept(cell, keep_free, pairs))
+        n_hit = np.zeros(len(bounds), np.int64)  # each scan's kept cells, counted as found (no pass over the batch)
+        n_free = np.zeros(len(bounds), np.int64)
+        runs = zip(pairs[:-1].tolist(), pairs[1:].tolist(), at[:-1].tolist(), at[1:].tolist())
+        for k, (lo, hi, h_lo, h_hi) in enumerate(runs, 1):
+            cells, hits = cell[lo:hi], hit_cell[h_lo:h_hi]
+            owner[cells] = order[lo:hi]
+            owner[hits] = mark[h_lo:h_hi]
+            n_hit[k] = np.count_nonzero(np.equal(owner.take(hits), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi]))
+            n_free[k] = np.count_nonzero(np.equal(owner.take(cells), order[lo:hi], out=keep_free[lo:hi]))
+        return hit_cell.compress(keep_hit), n_hit.cumsum(), cell.compress(keep_free), n_free.cumsum()
 
     def point_cells(
         self, beams: Beams, ex: np.ndarray, ey: np.ndarray, ray: np.ndarray, cells: np.ndarray, hit: np.ndarray

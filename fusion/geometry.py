@@ -23,6 +23,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,9 @@ __all__ = [
     "cone_blocks",
     "ray_cells",
     "walk_counts",
+    "walk_setup",
+    "walk_places",
+    "Walks",
     "ray_lengths",
     "batches",
     "HEADING_CLASSES",
@@ -522,10 +526,32 @@ def ray_hits(grid: Grid, x0, y0, x1, y1, occupied: np.ndarray, frame: Frame | No
     return cell, ends.compress((count > 0) & end_inside & occupied)
 
 
-def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
-    """:func:`ray_cells`'s walk in numpy, as ``(count, cell, end_inside)``: each segment's number of
-    cells (its cells follow the previous segments'), the cells, and whether each segment's end point
-    lies inside the grid (its last cell, if it has cells, is then the end point's)."""
+class Walks(NamedTuple):
+    """Segments set up for their walks (:func:`walk_setup`), one value each: whether its end point lies in
+    the grid, its places (main-axis columns, then one for its end row; 0 if it misses the grid), the
+    row step a column ``d slope`` and the row at its first grid line ``intercept``, its cell step a
+    column, its row stride, its first column's cell at row 0, and its start and end rows.
+    ``cells_bound`` bounds every cell index (32-bit arithmetic where it and the places fit)."""
+
+    end_inside: np.ndarray
+    places: np.ndarray
+    dslope: np.ndarray
+    intercept: np.ndarray
+    step: np.ndarray
+    other_stride: np.ndarray
+    base: np.ndarray
+    start_row: np.ndarray
+    end_row: np.ndarray
+    cells_bound: int
+
+    def part(self, a: int, b: int) -> Walks:
+        """Segments ``a:b`` (views)."""
+        return self._replace(**{k: v[a:b] for k, v in self._asdict().items() if k != "cells_bound"})
+
+
+def walk_setup(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s walk set up for every segment (:class:`Walks`): what :func:`walk_places` needs
+    per segment, computed once for a whole run of segments (a few dozen passes over short arrays)."""
     res = grid.resolution
     eps = 1e-9
     W, H = grid.width, grid.height
@@ -557,26 +583,47 @@ def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: 
     base = (c_main + pad) * main_stride + pad * other_stride
     # per segment: its steps + 1 columns, then one place for the row its end lies in
     places = steps + 2
+    bound = (H + 2 * pad + 2) * (width + 2)
+    return Walks(
+        end_inside,
+        places,
+        d * slope,
+        intercept,
+        d * main_stride,
+        other_stride,
+        base,
+        np.floor(a_other),
+        np.floor(b_other),
+        bound,
+    )
+
+
+def walk_places(walks: Walks) -> tuple[np.ndarray, np.ndarray]:
+    """The set-up segments' walks (:func:`walk_setup`), as ``(count, cell)``: each segment's number of
+    cells (its cells follow the previous segments') and the cells (:func:`walk_counts`)."""
+    places = walks.places
+    n = len(places)
+    ok = places > 0
     offset = np.cumsum(places) - places
-    total = int(places.sum())
+    total = int(offset[-1] + places[-1]) if n else 0
     # cell arithmetic in 32 bits where every index and place number fits (half the memory traffic)
-    it = np.int32 if max(total, (H + 2 * pad + 2) * (width + 2)) < 2**31 else np.int64
+    it = np.int32 if max(total, walks.cells_bound) < 2**31 else np.int64
     k = np.arange(total, dtype=it)
     k -= np.repeat(offset.astype(it), places)
     # the rows (other coordinates) are >= 0 inside the clipped segment, so truncation is floor
-    row = np.repeat(d * slope, places)
+    row = np.repeat(walks.dslope, places)
     row *= k
-    row += np.repeat(intercept, places)
+    row += np.repeat(walks.intercept, places)
     other = row.astype(it)
     first, end = offset[ok], (offset + places - 1)[ok]
-    other[first] = np.floor(a_other[ok])  # the start cell's row
-    other[end] = np.floor(b_other[ok])  # the end cell's row
-    step = np.repeat((d * main_stride).astype(it), places)  # from a column to the next
-    entry = np.repeat(other_stride.astype(it), places)
+    other[first] = walks.start_row[ok]  # the start cell's row
+    other[end] = walks.end_row[ok]  # the end cell's row
+    step = np.repeat(walks.step.astype(it), places)  # from a column to the next
+    entry = np.repeat(walks.other_stride.astype(it), places)
     entry *= other
     k *= step
     entry += k
-    entry += np.repeat(base.astype(it), places)
+    entry += np.repeat(walks.base.astype(it), places)
     # per column: its entry cell, then the cell of its row change if the next place's row differs
     # (the next column's entry, one column back); a segment's end place holds no cell, its row being
     # the last column's change
@@ -587,15 +634,25 @@ def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: 
     walk[:, 0] = entry
     entry -= step
     walk[:-1, 1] = entry[1:]  # the next column's entry, one column back
-    keep = np.empty((total, 2), bool)
-    keep[:, 0] = True
-    keep[end, 0] = False
-    keep[:, 1] = change
-    cell = np.compress(keep.ravel(), walk.ravel())
+    # which of a place's two slots hold a cell, as the two bytes of a uint16 (two passes, not three): the
+    # entry's (not at a segment's end place), the row change's
+    entry_bit, change_bit = (0, 8) if np.little_endian else (8, 0)
+    keep = np.left_shift(change.view(np.uint8), change_bit, dtype=np.uint16)
+    keep |= np.uint16(1 << entry_bit)
+    keep[end] = 0
+    cell = walk.ravel().compress(keep.view(bool))
     count = np.zeros(n, np.int64)
     if len(first):  # cells a segment: its columns and its row changes
         count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (places[ok] - 1)
-    return count, cell, end_inside
+    return count, cell
+
+
+def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s walk in numpy, as ``(count, cell, end_inside)``: each segment's number of
+    cells (its cells follow the previous segments'), the cells, and whether each segment's end point
+    lies inside the grid (its last cell, if it has cells, is then the end point's)."""
+    walks = walk_setup(grid, x0, y0, x1, y1, frame)
+    return (*walk_places(walks), walks.end_inside)
 
 
 def ray_lengths(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray) -> np.ndarray:
