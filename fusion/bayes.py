@@ -399,25 +399,23 @@ class Bayes(Calculus):
         ).reshape(-1, 4)
 
     def add_groups(self, beams, weight=None) -> None:
-        """Numpy's path: :meth:`add_scan`'s clamped update scan by scan, over the groups of
-        :meth:`~Calculus.scan_groups` (each scan's log-odds looked up once for its group)."""
-        table, acc = self.scan_table(), self.acc
-        for g in self.scan_groups(beams, weight):
-            if g.strength is not None:  # a point sensor's spread hit: its own scan
-                w = None if g.weight is None else float(g.weight[0])
-                self.add_scan(self.params[int(g.sensor[0])], g.hit, g.free, w, g.strength)
+        """Numpy's path: :meth:`add_scan`'s clamped update scan by scan (:meth:`~Calculus.scan_updates`:
+        each scan's cells as its batch's once-per-scan rule keeps them), each scan's log-odds
+        looked up once (:meth:`scan_table`)."""
+        table, acc = self.scan_table().tolist(), self.acc
+        for s, hit, free, strength, w in self.scan_updates(beams, weight):
+            if strength is not None:  # a point sensor's spread hit
+                self.add_scan(self.params[s], hit, free, w, strength)
                 continue
-            t = table[g.sensor]
-            w = 1.0 if g.weight is None else g.weight
-            values = zip((w * t[:, 0]).tolist(), (w * t[:, 1]).tolist(), t[:, 2].tolist(), t[:, 3].tolist())
-            hit, free, hoff, foff = g.hit, g.free, g.hoff.tolist(), g.foff.tolist()
-            for k, (l_hit, l_miss, lo, hi) in enumerate(values):
-                for cells, value in ((hit[hoff[k] : hoff[k + 1]], l_hit), (free[foff[k] : foff[k + 1]], l_miss)):
-                    x = acc.take(cells)
-                    x += value
-                    acc[cells] = _clip(x, lo, hi, out=x)
-            self.cell_updates += len(g.hit) + len(g.free)
-            self.footprint_cells += len(g.hit) + len(g.free)
+            l_hit, l_miss, lo, hi = table[s]
+            if w is not None:
+                l_hit, l_miss = w * l_hit, w * l_miss
+            for cells, value in ((hit, l_hit), (free, l_miss)):
+                x = acc.take(cells)
+                x += value
+                acc[cells] = _clip(x, lo, hi, out=x)
+            self.cell_updates += len(hit) + len(free)
+            self.footprint_cells += len(hit) + len(free)
 
     def add_rays(self, beams, weight=None) -> None:
         """With the compiled kernel, the whole run in one call: each scan's rays walked, its cells

@@ -24,7 +24,7 @@ import numpy as np
 from certgrid.readers.base import CONE_KINDS, Sensor, wrap_angle
 
 from . import kernel, stereo
-from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths, walk_places, walk_setup
+from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths, walk_setup, walk_slots
 from .types import Beams, MapResult, Param
 
 __all__ = ["Calculus", "lobe_model", "composable_parts"]
@@ -286,6 +286,9 @@ class Calculus:
     #: Consecutive scans are traversed together, in batches of about this many (beam, cell)
     #: pairs: numpy's per-call cost is shared by the batch, and its arrays stay in cache.
     RAY_PAIRS = 1 << 16
+    #: numpy's walks are set up (:func:`~certgrid.fusion.geometry.walk_setup`) for this many rays at a
+    #: time: once for several batches, in arrays short enough to stay in cache.
+    SETUP_RAYS = 1 << 13
 
     def scans(self, beams: Beams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The scans of ray readings (the beams of one sensor at one time stamp): ``(starts, ends)``
@@ -317,25 +320,45 @@ class Calculus:
     def scan_updates(self, beams: Beams, weight: np.ndarray | None = None):
         """``(sensor, hit, free, strength, weight)`` per scan (the beams of one sensor at one time
         stamp: a laser scan, a point cloud), in time order; a laser hits its end cell, a point
-        sensor spreads its hit (:meth:`point_cells`).  The scans of :meth:`scan_groups`, one by one."""
-        for group in self.scan_groups(beams, weight):
-            sensor, w, hoff, foff = group.sensor.tolist(), group.weight, group.hoff.tolist(), group.foff.tolist()
-            for k, s in enumerate(sensor):
-                hit, free = group.hit[hoff[k] : hoff[k + 1]], group.free[foff[k] : foff[k + 1]]
-                yield s, hit, free, group.strength, None if w is None else float(w[k])
+        sensor spreads its hit (:meth:`point_cells`).  The scans of :meth:`scan_groups`, one by one
+        (numpy's each as its batch's once-per-scan rule keeps it, :meth:`slots_each_scan`)."""
+        for sensor, w, slots, groups in self.ray_batches(beams, weight):
+            if slots is not None:
+                ws = None if w is None else w.tolist()
+                for k, (hit, free) in enumerate(self.slots_each_scan(*slots)):
+                    yield int(sensor[k]), hit, free, None, None if ws is None else ws[k]
+                continue
+            for group in groups:
+                sensor, w, hoff, foff = group.sensor.tolist(), group.weight, group.hoff.tolist(), group.foff.tolist()
+                for k, s in enumerate(sensor):
+                    hit, free = group.hit[hoff[k] : hoff[k + 1]], group.free[foff[k] : foff[k + 1]]
+                    yield s, hit, free, group.strength, None if w is None else float(w[k])
 
     def scan_groups(self, beams: Beams, weight: np.ndarray | None = None) -> Iterator[ScanGroup]:
         """The scans as :class:`ScanGroup` runs of consecutive scans, in time order.
 
-        The rays of consecutive scans are traversed in one :func:`ray_cells` call per batch
-        (:data:`RAY_PAIRS`), then each scan is reduced on its own (:meth:`once_per_scan`); with
-        the compiled kernel (:mod:`~certgrid.fusion.kernel`), a batch without a spreading point
-        sensor is traversed and reduced in one call, to the same cells in the same order.  A
-        scan of a point sensor that spreads its hit is a group of its own.
+        The rays of consecutive scans are traversed together, a batch at a time (:meth:`ray_batches`),
+        then each scan is reduced on its own (:meth:`once_per_scan`); with the compiled kernel
+        (:mod:`~certgrid.fusion.kernel`), a batch without a spreading point sensor is traversed and
+        reduced in one call, to the same cells in the same order.  A scan of a point sensor that
+        spreads its hit is a group of its own.
         """
+        for sensor, w, slots, groups in self.ray_batches(beams, weight):
+            if slots is not None:
+                yield ScanGroup(sensor, w, *self.slots_once_per_scan(*slots))
+            else:
+                yield from groups
+
+    def ray_batches(self, beams: Beams, weight: np.ndarray | None = None):
+        """``(sensor, weight, slots, groups)`` per batch of consecutive scans (:data:`RAY_PAIRS`):
+        the scans' sensors and weights (None: all 1), then either numpy's walk of the batch (``slots``,
+        the arguments of :meth:`slots_once_per_scan`; ``groups`` None) or its :class:`ScanGroup`
+        runs (``slots`` None): the compiled kernel's, or a batch with a point sensor that spreads
+        its hit, walked by :func:`ray_cells`, scan by scan.  numpy's walks are set up
+        (:func:`~certgrid.fusion.geometry.walk_setup`) :data:`SETUP_RAYS` rays at a time."""
         starts, ends, ex, ey = self.scans(beams)
         spread = self.spreads(beams.sensor[starts])
-        walks = None  # numpy's walks, set up for every ray at once when a batch first needs them
+        walks, w0 = None, 0  # numpy's walks, set up for rays w0 on, a window of several batches at a time
         for s0, s1 in self.scan_batches(beams, starts, ex, ey, self.RAY_PAIRS):
             a, b = int(starts[s0]), int(ends[s1 - 1])
             first = starts[s0:s1]
@@ -346,41 +369,55 @@ class Calculus:
                 hit, hoff, free, foff = kernel.scans(
                     self.frame, self.stamps(), beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], beams.occupied[a:b], bounds
                 )
-                yield ScanGroup(sensor, w, hit, hoff, free, foff)
+                yield sensor, w, None, (ScanGroup(sensor, w, hit, hoff, free, foff),)
                 continue
             if not spread[s0:s1].any():
-                if walks is None:
-                    walks = walk_setup(self.frame.grid, beams.x, beams.y, ex, ey, self.frame)
-                part = walks.part(a, b)
-                walk = (*walk_places(part), part.end_inside)
-                yield ScanGroup(sensor, w, *self.batch_once_per_scan(*walk, beams.occupied[a:b], bounds))
-                continue
-            ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
-            hit = last & beams.occupied[a:b][ray]
-            pairs = np.searchsorted(ray, bounds).tolist()
-            for k, s in enumerate(range(s0, s1)):
-                lo, hi = pairs[k], pairs[k + 1]  # the scan's pairs
-                one, end = int(starts[s]), int(ends[s])  # its beams
-                if spread[s]:
-                    h, f, strength = self.point_cells(
-                        beams.take(slice(one, end)),
-                        ex[one:end],
-                        ey[one:end],
-                        ray[lo:hi] - (one - a),
-                        cell[lo:hi],
-                        hit[lo:hi],
+                if walks is None or b > w0 + len(walks.places):
+                    w0, w1 = a, min(len(beams), max(b, a + self.SETUP_RAYS))
+                    walks = walk_setup(
+                        self.frame.grid, beams.x[w0:w1], beams.y[w0:w1], ex[w0:w1], ey[w0:w1], self.frame
                     )
-                else:
-                    (h, f), strength = self.once_per_scan(cell[lo:hi], hit[lo:hi]), None
-                yield ScanGroup(
-                    sensor[k : k + 1],
-                    None if w is None else w[k : k + 1],
-                    h,
-                    np.r_[0, len(h)],
-                    f,
-                    np.r_[0, len(f)],
-                    strength,
+                part = walks.part(a - w0, b - w0)
+                slots = walk_slots(part, self.frame.size)
+                yield sensor, w, (*slots, part.end_inside, beams.occupied[a:b], bounds), None
+                continue
+            yield sensor, w, None, self.spread_groups(beams, weight, starts, ends, ex, ey, s0, s1)
+
+    def spread_groups(self, beams, weight, starts, ends, ex, ey, s0: int, s1: int) -> Iterator[ScanGroup]:
+        """A batch's scans ``s0:s1`` (some of a point sensor that spreads its hit), walked by
+        :func:`ray_cells`, one :class:`ScanGroup` a scan (:meth:`point_cells` or :meth:`once_per_scan`)."""
+        spread = self.spreads(beams.sensor[starts[s0:s1]])
+        a, b = int(starts[s0]), int(ends[s1 - 1])
+        first = starts[s0:s1]
+        sensor = beams.sensor[first].astype(np.int64)
+        w = None if weight is None else weight[first].astype(np.float64)
+        bounds = np.r_[first, b] - a
+        ray, cell, last = ray_cells(self.frame.grid, beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], self.frame)
+        hit = last & beams.occupied[a:b][ray]
+        pairs = np.searchsorted(ray, bounds).tolist()
+        for k, s in enumerate(range(s0, s1)):
+            lo, hi = pairs[k], pairs[k + 1]  # the scan's pairs
+            one, end = int(starts[s]), int(ends[s])  # its beams
+            if spread[k]:
+                h, f, strength = self.point_cells(
+                    beams.take(slice(one, end)),
+                    ex[one:end],
+                    ey[one:end],
+                    ray[lo:hi] - (one - a),
+                    cell[lo:hi],
+                    hit[lo:hi],
                 )
+            else:
+                (h, f), strength = self.once_per_scan(cell[lo:hi], hit[lo:hi]), None
+            yield ScanGroup(
+                sensor[k : k + 1],
+                None if w is None else w[k : k + 1],
+                h,
+                np.r_[0, len(h)],
+                f,
+                np.r_[0, len(f)],
+                strength,
+            )
 
     def batch_once_per_scan(
         self, count: np.ndarray, cell: np.ndarray, end_inside: np.ndarray, occupied: np.ndarray, bounds: np.ndarray
@@ -394,9 +431,7 @@ class Calculus:
         with a return) are found together, a pair's mark is its place in the batch (a hit's a negative
         one) and the kept cells are cut out of the batch's arrays at the end.
         """
-        if not hasattr(self, "_owner"):
-            self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
-        owner = self._owner
+        owner = self.owner()
         walked = np.zeros(len(count) + 1, np.int64)
         np.cumsum(count, out=walked[1:])  # each beam's first pair, and the end
         pairs = walked.take(bounds)
@@ -420,6 +455,95 @@ class Calculus:
             n_hit[k] = np.count_nonzero(np.equal(owner.take(hits), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi]))
             n_free[k] = np.count_nonzero(np.equal(owner.take(cells), order[lo:hi], out=keep_free[lo:hi]))
         return hit_cell.compress(keep_hit), n_hit.cumsum(), cell.compress(keep_free), n_free.cumsum()
+
+    def slots_once_per_scan(
+        self,
+        slots: np.ndarray,
+        starts: np.ndarray,
+        last: np.ndarray,
+        end_inside: np.ndarray,
+        occupied: np.ndarray,
+        bounds: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`batch_once_per_scan` of a batch walked into slots (:func:`~certgrid.fusion.geometry.walk_slots`):
+        the same ``(hit, hit_starts, free, free_starts)`` (:meth:`slot_marks`), the kept cells cut out
+        of the batch's arrays at the end."""
+        hit_cell, keep_hit, keep_free, marked = self.slot_marks(slots, starts, last, end_inside, occupied, bounds)
+        n_hit, n_free = [0], [0]  # each scan's kept cells, counted as found (no pass over the batch)
+        for lo, hi, h_lo, h_hi in marked:
+            n_hit.append(n_hit[-1] + np.count_nonzero(keep_hit[h_lo:h_hi]))
+            n_free.append(n_free[-1] + np.count_nonzero(keep_free[lo:hi]))
+        hoff, foff = np.array(n_hit, np.int64), np.array(n_free, np.int64)
+        return hit_cell.compress(keep_hit), hoff, slots.compress(keep_free), foff
+
+    def slots_each_scan(
+        self,
+        slots: np.ndarray,
+        starts: np.ndarray,
+        last: np.ndarray,
+        end_inside: np.ndarray,
+        occupied: np.ndarray,
+        bounds: np.ndarray,
+    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`slots_once_per_scan`'s ``(hit, free)``, scan by scan, each cut out as soon as its
+        marks are read (its slots still in cache, and no batch-long copy)."""
+        hit_cell, keep_hit, keep_free, marked = self.slot_marks(slots, starts, last, end_inside, occupied, bounds)
+        for lo, hi, h_lo, h_hi in marked:
+            yield hit_cell[h_lo:h_hi].compress(keep_hit[h_lo:h_hi]), slots[lo:hi].compress(keep_free[lo:hi])
+
+    def slot_marks(
+        self,
+        slots: np.ndarray,
+        starts: np.ndarray,
+        last: np.ndarray,
+        end_inside: np.ndarray,
+        occupied: np.ndarray,
+        bounds: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Iterator[tuple[int, int, int, int]]]:
+        """The once-per-scan rule (:meth:`once_per_scan`) on a batch walked into slots:
+        ``(hit_cell, keep_hit, keep_free, marked)``.
+
+        ``(slots, starts, last)`` is the batch's walk (:func:`~certgrid.fusion.geometry.walk_slots`,
+        its empty slots holding the cell past the frame's, ``frame.size``), ``occupied`` whether each
+        beam has a return and ``bounds`` (n_scans + 1) the scans' first beams and the number of beams.
+        ``hit_cell`` are the beams' hit cells (a walk's last cell, of a beam with a return).  Iterating
+        ``marked`` applies the rule scan by scan, yielding ``(lo, hi, h_lo, h_hi)`` once the scan's
+        slots ``lo:hi`` and hits ``h_lo:h_hi`` are marked in ``keep_free`` and ``keep_hit``: the ones
+        kept, each cell once, a hit winning, each at its last traversal.  The empty slots' mark is
+        cleared before a scan's marks are read, so none is kept; a cell the walk holds twice at once (a
+        column's entry, no row change) is one traversal: its second slot is the one kept.
+        """
+        owner = self.owner()
+        empty = self.frame.size
+        pairs = starts.take(bounds)  # each scan's first slot, and the end
+        hit = (last >= 0) & end_inside & occupied
+        hit_cell = slots.take(last.compress(hit))  # one a beam at most
+        at = np.zeros(len(hit) + 1, np.int64)
+        np.cumsum(hit, out=at[1:])
+        at = at.take(bounds)  # each scan's first hit
+        order = np.arange(len(slots), dtype=np.int32)
+        mark = -1 - np.arange(len(hit_cell), dtype=np.int32)  # negative: no free slot matches a hit cell's mark
+        cleared = np.iinfo(np.int32).min  # no slot's order, no hit's mark
+        keep_hit = np.empty(len(hit_cell), bool)
+        keep_free = np.empty(len(slots), bool)
+
+        def marked() -> Iterator[tuple[int, int, int, int]]:
+            for lo, hi, h_lo, h_hi in zip(pairs[:-1].tolist(), pairs[1:].tolist(), at[:-1].tolist(), at[1:].tolist()):
+                cells, hits = slots[lo:hi], hit_cell[h_lo:h_hi]
+                owner[cells] = order[lo:hi]
+                owner[hits] = mark[h_lo:h_hi]
+                owner[empty] = cleared
+                np.equal(owner.take(hits), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi])
+                np.equal(owner.take(cells), order[lo:hi], out=keep_free[lo:hi])
+                yield lo, hi, h_lo, h_hi
+
+        return hit_cell, keep_hit, keep_free, marked()
+
+    def owner(self) -> np.ndarray:
+        """The once-per-scan rule's marks, one a frame cell and one past them (scratch, not map state)."""
+        if not hasattr(self, "_owner"):
+            self._owner = np.zeros(self.frame.size + 1, np.int32)
+        return self._owner
 
     def point_cells(
         self, beams: Beams, ex: np.ndarray, ey: np.ndarray, ray: np.ndarray, cells: np.ndarray, hit: np.ndarray
@@ -459,9 +583,7 @@ class Calculus:
         afterwards is the one free (or hit) entry of its cell, whichever pair
         won the write.
         """
-        if not hasattr(self, "_owner"):
-            self._owner = np.zeros(self.frame.size, np.int32)  # scratch, not map state
-        owner = self._owner
+        owner = self.owner()
         order = np.arange(len(cells), dtype=np.int32)
         hit_cells = cells[hit]  # at most one a beam
         mark = -1 - order[: len(hit_cells)]  # negative: no free pair matches a hit cell's mark

@@ -36,6 +36,7 @@ __all__ = [
     "walk_counts",
     "walk_setup",
     "walk_places",
+    "walk_slots",
     "Walks",
     "ray_lengths",
     "batches",
@@ -598,14 +599,21 @@ def walk_setup(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: n
     )
 
 
-def walk_places(walks: Walks) -> tuple[np.ndarray, np.ndarray]:
-    """The set-up segments' walks (:func:`walk_setup`), as ``(count, cell)``: each segment's number of
-    cells (its cells follow the previous segments') and the cells (:func:`walk_counts`)."""
+def _place_slots(walks: Walks) -> tuple[np.ndarray, ...]:
+    """The set-up segments' places, two slots each: ``(slots, other, offset, first, end)``.
+
+    ``slots`` (places, 2) int64 holds, per place, its column's entry cell, then the next column's entry
+    one column back: the cell of the row change if the next place's row differs, else the entry cell
+    again.  A segment's end place (``end``, after its ``first``) holds no cell of the walk, its row
+    (``other``) being the last column's change; ``offset`` (n + 1) is where each segment's places start.
+    """
     places = walks.places
     n = len(places)
     ok = places > 0
-    offset = np.cumsum(places) - places
-    total = int(offset[-1] + places[-1]) if n else 0
+    offset = np.zeros(n + 1, np.int64)
+    np.cumsum(places, out=offset[1:])
+    total = int(offset[-1])
+    offset = offset[:-1]
     # cell arithmetic in 32 bits where every index and place number fits (half the memory traffic)
     it = np.int32 if max(total, walks.cells_bound) < 2**31 else np.int64
     k = np.arange(total, dtype=it)
@@ -624,27 +632,51 @@ def walk_places(walks: Walks) -> tuple[np.ndarray, np.ndarray]:
     k *= step
     entry += k
     entry += np.repeat(walks.base.astype(it), places)
-    # per column: its entry cell, then the cell of its row change if the next place's row differs
-    # (the next column's entry, one column back); a segment's end place holds no cell, its row being
-    # the last column's change
+    slots = np.empty((total, 2), np.int64)
+    slots[:, 0] = entry
+    entry -= step
+    slots[:-1, 1] = entry[1:]  # the next column's entry, one column back
+    return slots, other, np.append(offset, total), first, end
+
+
+def walk_places(walks: Walks) -> tuple[np.ndarray, np.ndarray]:
+    """The set-up segments' walks (:func:`walk_setup`), as ``(count, cell)``: each segment's number of
+    cells (its cells follow the previous segments') and the cells (:func:`walk_counts`): the slots of
+    :func:`_place_slots` that hold a cell, in order."""
+    slots, other, offset, first, end = _place_slots(walks)
+    total = len(slots)
     change = np.empty(total, bool)
     np.not_equal(other[1:], other[:-1], out=change[:-1])
     change[end] = False
-    walk = np.empty((total, 2), np.int64)  # per place: its entry cell, then its row change's
-    walk[:, 0] = entry
-    entry -= step
-    walk[:-1, 1] = entry[1:]  # the next column's entry, one column back
     # which of a place's two slots hold a cell, as the two bytes of a uint16 (two passes, not three): the
     # entry's (not at a segment's end place), the row change's
     entry_bit, change_bit = (0, 8) if np.little_endian else (8, 0)
     keep = np.left_shift(change.view(np.uint8), change_bit, dtype=np.uint16)
     keep |= np.uint16(1 << entry_bit)
     keep[end] = 0
-    cell = walk.ravel().compress(keep.view(bool))
-    count = np.zeros(n, np.int64)
+    cell = slots.ravel().compress(keep.view(bool))
+    count = np.zeros(len(walks.places), np.int64)
     if len(first):  # cells a segment: its columns and its row changes
-        count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (places[ok] - 1)
+        ok = walks.places > 0
+        count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (walks.places[ok] - 1)
     return count, cell
+
+
+def walk_slots(walks: Walks, empty: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The set-up segments' walks (:func:`walk_setup`) without the pass that drops empty slots:
+    ``(slots, starts, last)``.
+
+    ``slots`` (int64) holds every segment's cells in order, two slots a column (:func:`_place_slots`):
+    a column's entry cell, then its row change's cell or, if the row does not change, the entry cell
+    again (the same cell at once: the same walk to a rule that keeps each cell once); the end place's
+    two slots hold ``empty``.  Segment s's slots are ``starts[s]:starts[s + 1]``; ``last[s]`` is the slot
+    of its last cell (-1 if it has none): the second slot of the place before its end place.
+    """
+    slots, _other, offset, _first, end = _place_slots(walks)
+    slots[end] = empty
+    last = np.full(len(walks.places), -1, np.int64)
+    last[walks.places > 0] = 2 * end - 1
+    return slots.ravel(), 2 * offset, last
 
 
 def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
