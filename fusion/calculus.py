@@ -24,7 +24,7 @@ import numpy as np
 from certgrid.readers.base import CONE_KINDS, Sensor, wrap_angle
 
 from . import kernel, stereo
-from .geometry import ConeBlock, Frame, batches, cone_blocks, ray_cells, ray_lengths, walk_setup, walk_slots
+from .geometry import ConeBlock, Frame, batches, cone_blocks, counting, ray_cells, ray_lengths, walk_setup, walk_slots
 from .types import Beams, MapResult, Param
 
 __all__ = ["Calculus", "lobe_model", "composable_parts"]
@@ -470,11 +470,11 @@ class Calculus:
         of the batch's arrays at the end."""
         hit_cell, keep_hit, keep_free, marked = self.slot_marks(slots, starts, last, end_inside, occupied, bounds)
         n_hit, n_free = [0], [0]  # each scan's kept cells, counted as found (no pass over the batch)
-        for lo, hi, h_lo, h_hi in marked:
+        for lo, hi, h_lo, h_hi, _cells in marked:
             n_hit.append(n_hit[-1] + np.count_nonzero(keep_hit[h_lo:h_hi]))
             n_free.append(n_free[-1] + np.count_nonzero(keep_free[lo:hi]))
         hoff, foff = np.array(n_hit, np.int64), np.array(n_free, np.int64)
-        return hit_cell.compress(keep_hit), hoff, slots.compress(keep_free), foff
+        return hit_cell.compress(keep_hit), hoff, slots.compress(keep_free).astype(np.int64, copy=False), foff
 
     def slots_each_scan(
         self,
@@ -488,8 +488,8 @@ class Calculus:
         """:meth:`slots_once_per_scan`'s ``(hit, free)``, scan by scan, each cut out as soon as its
         marks are read (its slots still in cache, and no batch-long copy)."""
         hit_cell, keep_hit, keep_free, marked = self.slot_marks(slots, starts, last, end_inside, occupied, bounds)
-        for lo, hi, h_lo, h_hi in marked:
-            yield hit_cell[h_lo:h_hi].compress(keep_hit[h_lo:h_hi]), slots[lo:hi].compress(keep_free[lo:hi])
+        for lo, hi, h_lo, h_hi, cells in marked:
+            yield hit_cell[h_lo:h_hi].compress(keep_hit[h_lo:h_hi]), cells.compress(keep_free[lo:hi])
 
     def slot_marks(
         self,
@@ -499,7 +499,7 @@ class Calculus:
         end_inside: np.ndarray,
         occupied: np.ndarray,
         bounds: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Iterator[tuple[int, int, int, int]]]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Iterator[tuple[int, int, int, int, np.ndarray]]]:
         """The once-per-scan rule (:meth:`once_per_scan`) on a batch walked into slots:
         ``(hit_cell, keep_hit, keep_free, marked)``.
 
@@ -507,8 +507,9 @@ class Calculus:
         its empty slots holding the cell past the frame's, ``frame.size``), ``occupied`` whether each
         beam has a return and ``bounds`` (n_scans + 1) the scans' first beams and the number of beams.
         ``hit_cell`` are the beams' hit cells (a walk's last cell, of a beam with a return).  Iterating
-        ``marked`` applies the rule scan by scan, yielding ``(lo, hi, h_lo, h_hi)`` once the scan's
-        slots ``lo:hi`` and hits ``h_lo:h_hi`` are marked in ``keep_free`` and ``keep_hit``: the ones
+        ``marked`` applies the rule scan by scan, yielding ``(lo, hi, h_lo, h_hi, cells)`` once the
+        scan's slots ``lo:hi`` (``cells``, as int64) and hits ``h_lo:h_hi`` are marked in ``keep_free``
+        and ``keep_hit``: the ones
         kept, each cell once, a hit winning, each at its last traversal.  The empty slots' mark is
         cleared before a scan's marks are read, so none is kept; a cell the walk holds twice at once (a
         column's entry, no row change) is one traversal: its second slot is the one kept.
@@ -517,25 +518,25 @@ class Calculus:
         empty = self.frame.size
         pairs = starts.take(bounds)  # each scan's first slot, and the end
         hit = (last >= 0) & end_inside & occupied
-        hit_cell = slots.take(last.compress(hit))  # one a beam at most
+        hit_cell = slots.take(last.compress(hit)).astype(np.int64, copy=False)  # one a beam at most
         at = np.zeros(len(hit) + 1, np.int64)
         np.cumsum(hit, out=at[1:])
         at = at.take(bounds)  # each scan's first hit
-        order = np.arange(len(slots), dtype=np.int32)
+        order = counting(len(slots))
         mark = -1 - np.arange(len(hit_cell), dtype=np.int32)  # negative: no free slot matches a hit cell's mark
         cleared = np.iinfo(np.int32).min  # no slot's order, no hit's mark
         keep_hit = np.empty(len(hit_cell), bool)
         keep_free = np.empty(len(slots), bool)
 
-        def marked() -> Iterator[tuple[int, int, int, int]]:
+        def marked() -> Iterator[tuple[int, int, int, int, np.ndarray]]:
             for lo, hi, h_lo, h_hi in zip(pairs[:-1].tolist(), pairs[1:].tolist(), at[:-1].tolist(), at[1:].tolist()):
-                cells, hits = slots[lo:hi], hit_cell[h_lo:h_hi]
+                cells, hits = slots[lo:hi].astype(np.intp, copy=False), hit_cell[h_lo:h_hi]  # one cast, used twice
                 owner[cells] = order[lo:hi]
                 owner[hits] = mark[h_lo:h_hi]
                 owner[empty] = cleared
                 np.equal(owner.take(hits), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi])
                 np.equal(owner.take(cells), order[lo:hi], out=keep_free[lo:hi])
-                yield lo, hi, h_lo, h_hi
+                yield lo, hi, h_lo, h_hi, cells
 
         return hit_cell, keep_hit, keep_free, marked()
 

@@ -218,14 +218,21 @@ class Evidence(Calculus):
         """``(hit cells, w log(1 - k_O) a hit, free cells, w log(1 - k_E) a free cell)`` of a group of
         scans, the pairs without evidence (a mass of 0) left out, as :meth:`_scatter` leaves them; the
         terms are computed once a scan (``log1p`` gives an element the same value wherever it lies in
-        its array) and the update counts added.  A hit's empty mass and a free cell's occupied mass
-        are 0, so their terms, log(1 - 0) = -0.0, change no sum and are not returned."""
+        its array), one value for all the cells where every scan's is the same (one sensor, no
+        decay: ``np.add.at`` adds the same floats), and the update counts added.  A hit's empty mass
+        and a free cell's occupied mass are 0, so their terms, log(1 - 0) = -0.0, change no sum and
+        are not returned."""
         w = 1.0 if group.weight is None else group.weight
         ko, ke = k_o[group.sensor], k_e[group.sensor]
         out = []
         for cells, starts, mass in ((group.hit, group.hoff, ko), (group.free, group.foff, ke)):
             n = np.diff(starts)
-            terms = np.repeat(weighted_log1m(mass, w), n)
+            value = weighted_log1m(mass, w)
+            bits = value.view(np.int64)
+            if (mass > 0).all() and (bits == bits[0]).all():  # one term for all: no array a pair to add
+                terms = value[0]
+            else:
+                terms = np.repeat(value, n)
             if not (mass > 0).all():
                 keep = np.repeat(mass > 0, n)
                 cells, terms = cells.compress(keep), terms.compress(keep)

@@ -599,13 +599,28 @@ def walk_setup(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: n
     )
 
 
+_COUNTING = np.zeros(0, np.int32)  # 0, 1, 2, ...: counting(n)'s cache
+
+
+def counting(n: int, dtype=np.int32) -> np.ndarray:
+    """0, 1, ..., n - 1: for int32, a read-only view of a cached array (no pass to fill it each batch)."""
+    global _COUNTING
+    if np.dtype(dtype) != np.int32 or n >= 2**31:
+        return np.arange(n, dtype=dtype)
+    if len(_COUNTING) < n:
+        _COUNTING = np.arange(max(n, 2 * len(_COUNTING)), dtype=np.int32)
+        _COUNTING.flags.writeable = False
+    return _COUNTING[:n]
+
+
 def _place_slots(walks: Walks) -> tuple[np.ndarray, ...]:
     """The set-up segments' places, two slots each: ``(slots, other, offset, first, end)``.
 
-    ``slots`` (places, 2) int64 holds, per place, its column's entry cell, then the next column's entry
-    one column back: the cell of the row change if the next place's row differs, else the entry cell
-    again.  A segment's end place (``end``, after its ``first``) holds no cell of the walk, its row
-    (``other``) being the last column's change; ``offset`` (n + 1) is where each segment's places start.
+    ``slots`` (places, 2), int32 where every cell index fits (else int64), holds per place its column's
+    entry cell, then the next column's entry one column back: the cell of the row change if the next
+    place's row differs, else the entry cell again.  A segment's end place (``end``, after its
+    ``first``) holds no cell of the walk, its row (``other``) being the last column's change;
+    ``offset`` (n + 1) is where each segment's places start.
     """
     places = walks.places
     n = len(places)
@@ -616,8 +631,7 @@ def _place_slots(walks: Walks) -> tuple[np.ndarray, ...]:
     offset = offset[:-1]
     # cell arithmetic in 32 bits where every index and place number fits (half the memory traffic)
     it = np.int32 if max(total, walks.cells_bound) < 2**31 else np.int64
-    k = np.arange(total, dtype=it)
-    k -= np.repeat(offset.astype(it), places)
+    k = np.subtract(counting(total, it), np.repeat(offset.astype(it), places))
     # the rows (other coordinates) are >= 0 inside the clipped segment, so truncation is floor
     row = np.repeat(walks.dslope, places)
     row *= k
@@ -632,7 +646,7 @@ def _place_slots(walks: Walks) -> tuple[np.ndarray, ...]:
     k *= step
     entry += k
     entry += np.repeat(walks.base.astype(it), places)
-    slots = np.empty((total, 2), np.int64)
+    slots = np.empty((total, 2), it)  # 32 bits where they fit: half the bytes to write and read
     slots[:, 0] = entry
     entry -= step
     slots[:-1, 1] = entry[1:]  # the next column's entry, one column back
@@ -654,7 +668,7 @@ def walk_places(walks: Walks) -> tuple[np.ndarray, np.ndarray]:
     keep = np.left_shift(change.view(np.uint8), change_bit, dtype=np.uint16)
     keep |= np.uint16(1 << entry_bit)
     keep[end] = 0
-    cell = slots.ravel().compress(keep.view(bool))
+    cell = slots.ravel().compress(keep.view(bool)).astype(np.int64, copy=False)
     count = np.zeros(len(walks.places), np.int64)
     if len(first):  # cells a segment: its columns and its row changes
         ok = walks.places > 0
@@ -666,11 +680,12 @@ def walk_slots(walks: Walks, empty: int) -> tuple[np.ndarray, np.ndarray, np.nda
     """The set-up segments' walks (:func:`walk_setup`) without the pass that drops empty slots:
     ``(slots, starts, last)``.
 
-    ``slots`` (int64) holds every segment's cells in order, two slots a column (:func:`_place_slots`):
-    a column's entry cell, then its row change's cell or, if the row does not change, the entry cell
-    again (the same cell at once: the same walk to a rule that keeps each cell once); the end place's
-    two slots hold ``empty``.  Segment s's slots are ``starts[s]:starts[s + 1]``; ``last[s]`` is the slot
-    of its last cell (-1 if it has none): the second slot of the place before its end place.
+    ``slots`` (int32 where every cell index fits, else int64) holds every segment's cells in order, two
+    slots a column (:func:`_place_slots`): a column's entry cell, then its row change's cell or, if the
+    row does not change, the entry cell again (the same cell at once: the same walk to a rule that
+    keeps each cell once); the end place's two slots hold ``empty``.  Segment s's slots are
+    ``starts[s]:starts[s + 1]``; ``last[s]`` is the slot of its last cell (-1 if it has none): the
+    second slot of the place before its end place.
     """
     slots, _other, offset, _first, end = _place_slots(walks)
     slots[end] = empty
