@@ -63,13 +63,6 @@ class ScanGroup(NamedTuple):
     strength: np.ndarray | None = None
 
 
-def _kept(values: np.ndarray, keep: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The ``values`` kept, and where the kept ones of each run ``bounds[k]:bounds[k + 1]`` start (and the end)."""
-    kept = np.zeros(len(keep) + 1, np.int64)
-    np.cumsum(keep, out=kept[1:])
-    return values.compress(keep), kept.take(bounds)
-
-
 def lobe_model(sensor: Sensor, params: dict) -> str | None:
     """The sensor's own ``model`` if it names one, else the method's."""
     return sensor.model or params.get("model")
@@ -531,11 +524,12 @@ class Calculus:
         def marked() -> Iterator[tuple[int, int, int, int, np.ndarray]]:
             for lo, hi, h_lo, h_hi in zip(pairs[:-1].tolist(), pairs[1:].tolist(), at[:-1].tolist(), at[1:].tolist()):
                 cells, hits = slots[lo:hi].astype(np.intp, copy=False), hit_cell[h_lo:h_hi]  # one cast, used twice
-                owner[cells] = order[lo:hi]
-                owner[hits] = mark[h_lo:h_hi]
+                o, m = order[lo:hi], mark[h_lo:h_hi]
+                owner[cells] = o
+                owner[hits] = m
                 owner[empty] = cleared
-                np.equal(owner.take(hits), mark[h_lo:h_hi], out=keep_hit[h_lo:h_hi])
-                np.equal(owner.take(cells), order[lo:hi], out=keep_free[lo:hi])
+                np.equal(owner.take(hits), m, out=keep_hit[h_lo:h_hi])
+                np.equal(owner.take(cells), o, out=keep_free[lo:hi])
                 yield lo, hi, h_lo, h_hi, cells
 
         return hit_cell, keep_hit, keep_free, marked()

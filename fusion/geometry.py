@@ -551,8 +551,9 @@ class Walks(NamedTuple):
 
 
 def walk_setup(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
-    """:func:`ray_cells`'s walk set up for every segment (:class:`Walks`): what :func:`walk_places` needs
-    per segment, computed once for a whole run of segments (a few dozen passes over short arrays)."""
+    """:func:`ray_cells`'s walk set up for every segment (:class:`Walks`): what :func:`walk_places` and
+    :func:`walk_slots` need per segment (the clip, main axis, slope and strides: a few dozen passes
+    over arrays one value a segment), computed once for a run of segments walked in several batches."""
     res = grid.resolution
     eps = 1e-9
     W, H = grid.width, grid.height
