@@ -357,7 +357,8 @@ class Calculus:
             first = starts[s0:s1]
             sensor = beams.sensor[first].astype(np.int64)
             w = None if weight is None else weight[first].astype(np.float64)
-            bounds = np.r_[first, b] - a  # the scans' beams in the batch
+            bounds = np.append(first, b)  # the scans' beams in the batch
+            bounds -= a
             if kernel.compiled() and not spread[s0:s1].any():
                 hit, hoff, free, foff = kernel.scans(
                     self.frame, self.stamps(), beams.x[a:b], beams.y[a:b], ex[a:b], ey[a:b], beams.occupied[a:b], bounds
@@ -517,7 +518,7 @@ class Calculus:
         at = at.take(bounds)  # each scan's first hit
         order = counting(len(slots))
         mark = -1 - np.arange(len(hit_cell), dtype=np.int32)  # negative: no free slot matches a hit cell's mark
-        cleared = np.iinfo(np.int32).min  # no slot's order, no hit's mark
+        cleared = -(2**31)  # no slot's order, no hit's mark
         keep_hit = np.empty(len(hit_cell), bool)
         keep_free = np.empty(len(slots), bool)
 

@@ -626,10 +626,10 @@ def _place_slots(walks: Walks) -> tuple[np.ndarray, ...]:
     places = walks.places
     n = len(places)
     ok = places > 0
-    offset = np.zeros(n + 1, np.int64)
-    np.cumsum(places, out=offset[1:])
-    total = int(offset[-1])
-    offset = offset[:-1]
+    starts = np.zeros(n + 1, np.int64)
+    np.cumsum(places, out=starts[1:])
+    total = int(starts[-1])
+    offset = starts[:-1]
     # cell arithmetic in 32 bits where every index and place number fits (half the memory traffic)
     it = np.int32 if max(total, walks.cells_bound) < 2**31 else np.int64
     k = np.subtract(counting(total, it), np.repeat(offset.astype(it), places))
@@ -651,7 +651,7 @@ def _place_slots(walks: Walks) -> tuple[np.ndarray, ...]:
     slots[:, 0] = entry
     entry -= step
     slots[:-1, 1] = entry[1:]  # the next column's entry, one column back
-    return slots, other, np.append(offset, total), first, end
+    return slots, other, starts, first, end
 
 
 def walk_places(walks: Walks) -> tuple[np.ndarray, np.ndarray]:
