@@ -331,7 +331,8 @@ class Calculus:
         """The scans as :class:`ScanGroup` runs of consecutive scans, in time order.
 
         The rays of consecutive scans are traversed together, a batch at a time (:meth:`ray_batches`),
-        then each scan is reduced on its own (:meth:`once_per_scan`); with the compiled kernel
+        then each scan is reduced on its own (:meth:`once_per_scan`'s rule, numpy's on the batch's
+        slots: :meth:`slots_once_per_scan`); with the compiled kernel
         (:mod:`~certgrid.fusion.kernel`), a batch without a spreading point sensor is traversed and
         reduced in one call, to the same cells in the same order.  A scan of a point sensor that
         spreads its hit is a group of its own.
