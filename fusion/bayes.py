@@ -411,7 +411,7 @@ class Bayes(Calculus):
             if w is not None:
                 l_hit, l_miss = w * l_hit, w * l_miss
             for cells, value in ((hit, l_hit), (free, l_miss)):
-                x = acc.take(cells)
+                x = acc.take(cells, mode="wrap")  # faster than "raise"; the assignment checks the cells
                 x += value
                 acc[cells] = _clip(x, lo, hi, out=x)
             self.cell_updates += len(hit) + len(free)

@@ -530,8 +530,8 @@ class Calculus:
                 owner[cells] = o
                 owner[hits] = m
                 owner[empty] = cleared
-                np.equal(owner.take(hits), m, out=keep_hit[h_lo:h_hi])
-                np.equal(owner.take(cells), o, out=keep_free[lo:hi])
+                np.equal(owner.take(hits, mode="wrap"), m, out=keep_hit[h_lo:h_hi])  # "wrap": no index is
+                np.equal(owner.take(cells, mode="wrap"), o, out=keep_free[lo:hi])  # out of range, and it is faster
                 yield lo, hi, h_lo, h_hi, cells
 
         return hit_cell, keep_hit, keep_free, marked()
