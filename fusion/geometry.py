@@ -603,13 +603,18 @@ def walk_setup(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: n
 _COUNTING = np.zeros(0, np.int32)  # 0, 1, 2, ...: counting(n)'s cache
 
 
+#: :func:`counting` caches up to this many values (16 MB); longer counts are made when asked for.
+COUNTING_CACHE = 1 << 22
+
+
 def counting(n: int, dtype=np.int32) -> np.ndarray:
-    """0, 1, ..., n - 1: for int32, a read-only view of a cached array (no pass to fill it each batch)."""
+    """0, 1, ..., n - 1: for int32, a read-only view of a cached array (no pass to fill it each batch;
+    a count longer than :data:`COUNTING_CACHE` is made anew)."""
     global _COUNTING
-    if np.dtype(dtype) != np.int32 or n >= 2**31:
+    if np.dtype(dtype) != np.int32 or n > COUNTING_CACHE:
         return np.arange(n, dtype=dtype)
     if len(_COUNTING) < n:
-        _COUNTING = np.arange(max(n, 2 * len(_COUNTING)), dtype=np.int32)
+        _COUNTING = np.arange(min(COUNTING_CACHE, max(n, 2 * len(_COUNTING))), dtype=np.int32)
         _COUNTING.flags.writeable = False
     return _COUNTING[:n]
 

@@ -16,7 +16,7 @@ import pytest
 
 from certgrid.fusion import METHODS, kernel
 from certgrid.fusion.calculus import Calculus
-from certgrid.fusion.geometry import Frame, Grid, counting, walk_setup, walk_slots
+from certgrid.fusion.geometry import COUNTING_CACHE, Frame, Grid, counting, walk_setup, walk_slots
 from certgrid.fusion.pipeline import method_params
 from certgrid.fusion.types import Beams
 from certgrid.readers.base import Sensor
@@ -166,3 +166,5 @@ def test_counting_is_a_cached_read_only_count():
     assert np.array_equal(b, np.arange(5000)) and counting(3).base is counting(7).base
     c = counting(4, np.int64)
     assert c.dtype == np.int64 and c.flags.writeable and c.tolist() == [0, 1, 2, 3]
+    long = counting(COUNTING_CACHE + 3)  # past the cache: made anew, the cache not grown
+    assert long[-1] == COUNTING_CACHE + 2 and long.flags.writeable and len(counting(5).base) <= COUNTING_CACHE
