@@ -24,6 +24,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,6 +39,10 @@ __all__ = [
     "cone_arctan_spec",
     "ray_cells",
     "walk_counts",
+    "walk_setup",
+    "walk_places",
+    "walk_slots",
+    "Walks",
     "ray_lengths",
     "batches",
     "HEADING_CLASSES",
@@ -595,10 +600,33 @@ def ray_hits(grid: Grid, x0, y0, x1, y1, occupied: np.ndarray, frame: Frame | No
     return cell, ends.compress((count > 0) & end_inside & occupied)
 
 
-def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
-    """:func:`ray_cells`'s walk in numpy, as ``(count, cell, end_inside)``: each segment's number of
-    cells (its cells follow the previous segments'), the cells, and whether each segment's end point
-    lies inside the grid (its last cell, if it has cells, is then the end point's)."""
+class Walks(NamedTuple):
+    """Segments set up for their walks (:func:`walk_setup`), one value each: whether its end point lies in
+    the grid, its places (main-axis columns, then one for its end row; 0 if it misses the grid), the
+    row step a column ``d slope`` and the row at its first grid line ``intercept``, its cell step a
+    column, its row stride, its first column's cell at row 0, and its start and end rows.
+    ``cells_bound`` bounds every cell index (32-bit arithmetic where it and the places fit)."""
+
+    end_inside: np.ndarray
+    places: np.ndarray
+    dslope: np.ndarray
+    intercept: np.ndarray
+    step: np.ndarray
+    other_stride: np.ndarray
+    base: np.ndarray
+    start_row: np.ndarray
+    end_row: np.ndarray
+    cells_bound: int
+
+    def part(self, a: int, b: int) -> Walks:
+        """Segments ``a:b`` (views)."""
+        return self._replace(**{k: v[a:b] for k, v in self._asdict().items() if k != "cells_bound"})
+
+
+def walk_setup(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s walk set up for every segment (:class:`Walks`): what :func:`walk_places` and
+    :func:`walk_slots` need per segment (the clip, main axis, slope and strides: a few dozen passes
+    over arrays one value a segment), computed once for a run of segments walked in several batches."""
     res = grid.resolution
     eps = 1e-9
     W, H = grid.width, grid.height
@@ -630,45 +658,127 @@ def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: 
     base = (c_main + pad) * main_stride + pad * other_stride
     # per segment: its steps + 1 columns, then one place for the row its end lies in
     places = steps + 2
-    offset = np.cumsum(places) - places
-    total = int(places.sum())
+    bound = (H + 2 * pad + 2) * (width + 2)
+    return Walks(
+        end_inside,
+        places,
+        d * slope,
+        intercept,
+        d * main_stride,
+        other_stride,
+        base,
+        np.floor(a_other),
+        np.floor(b_other),
+        bound,
+    )
+
+
+_COUNTING = np.zeros(0, np.int32)  # 0, 1, 2, ...: counting(n)'s cache
+
+
+#: :func:`counting` caches up to this many values (16 MB); longer counts are made when asked for.
+COUNTING_CACHE = 1 << 22
+
+
+def counting(n: int, dtype=np.int32) -> np.ndarray:
+    """0, 1, ..., n - 1: for int32, a read-only view of a cached array (no pass to fill it each batch;
+    a count longer than :data:`COUNTING_CACHE` is made anew)."""
+    global _COUNTING
+    if np.dtype(dtype) != np.int32 or n > COUNTING_CACHE:
+        return np.arange(n, dtype=dtype)
+    if len(_COUNTING) < n:
+        _COUNTING = np.arange(min(COUNTING_CACHE, max(n, 2 * len(_COUNTING))), dtype=np.int32)
+        _COUNTING.flags.writeable = False
+    return _COUNTING[:n]
+
+
+def _place_slots(walks: Walks) -> tuple[np.ndarray, ...]:
+    """The set-up segments' places, two slots each: ``(slots, other, offset, first, end)``.
+
+    ``slots`` (places, 2), int32 where every cell index fits (else int64), holds per place its column's
+    entry cell, then the next column's entry one column back: the cell of the row change if the next
+    place's row differs, else the entry cell again.  A segment's end place (``end``, after its
+    ``first``) holds no cell of the walk, its row (``other``) being the last column's change;
+    ``offset`` (n + 1) is where each segment's places start.
+    """
+    places = walks.places
+    n = len(places)
+    ok = places > 0
+    starts = np.zeros(n + 1, np.int64)
+    np.cumsum(places, out=starts[1:])
+    total = int(starts[-1])
+    offset = starts[:-1]
     # cell arithmetic in 32 bits where every index and place number fits (half the memory traffic)
-    it = np.int32 if max(total, (H + 2 * pad + 2) * (width + 2)) < 2**31 else np.int64
-    k = np.arange(total, dtype=it)
-    k -= np.repeat(offset.astype(it), places)
+    it = np.int32 if max(total, walks.cells_bound) < 2**31 else np.int64
+    k = np.subtract(counting(total, it), np.repeat(offset.astype(it), places))
     # the rows (other coordinates) are >= 0 inside the clipped segment, so truncation is floor
-    row = np.repeat(d * slope, places)
+    row = np.repeat(walks.dslope, places)
     row *= k
-    row += np.repeat(intercept, places)
+    row += np.repeat(walks.intercept, places)
     other = row.astype(it)
     first, end = offset[ok], (offset + places - 1)[ok]
-    other[first] = np.floor(a_other[ok])  # the start cell's row
-    other[end] = np.floor(b_other[ok])  # the end cell's row
-    step = np.repeat((d * main_stride).astype(it), places)  # from a column to the next
-    entry = np.repeat(other_stride.astype(it), places)
+    other[first] = walks.start_row[ok]  # the start cell's row
+    other[end] = walks.end_row[ok]  # the end cell's row
+    step = np.repeat(walks.step.astype(it), places)  # from a column to the next
+    entry = np.repeat(walks.other_stride.astype(it), places)
     entry *= other
     k *= step
     entry += k
-    entry += np.repeat(base.astype(it), places)
-    # per column: its entry cell, then the cell of its row change if the next place's row differs
-    # (the next column's entry, one column back); a segment's end place holds no cell, its row being
-    # the last column's change
+    entry += np.repeat(walks.base.astype(it), places)
+    slots = np.empty((total, 2), it)  # 32 bits where they fit: half the bytes to write and read
+    slots[:, 0] = entry
+    entry -= step
+    slots[:-1, 1] = entry[1:]  # the next column's entry, one column back
+    return slots, other, starts, first, end
+
+
+def walk_places(walks: Walks) -> tuple[np.ndarray, np.ndarray]:
+    """The set-up segments' walks (:func:`walk_setup`), as ``(count, cell)``: each segment's number of
+    cells (its cells follow the previous segments') and the cells (:func:`walk_counts`): the slots of
+    :func:`_place_slots` that hold a cell, in order."""
+    slots, other, offset, first, end = _place_slots(walks)
+    total = len(slots)
     change = np.empty(total, bool)
     np.not_equal(other[1:], other[:-1], out=change[:-1])
     change[end] = False
-    walk = np.empty((total, 2), np.int64)  # per place: its entry cell, then its row change's
-    walk[:, 0] = entry
-    entry -= step
-    walk[:-1, 1] = entry[1:]  # the next column's entry, one column back
-    keep = np.empty((total, 2), bool)
-    keep[:, 0] = True
-    keep[end, 0] = False
-    keep[:, 1] = change
-    cell = np.compress(keep.ravel(), walk.ravel())
-    count = np.zeros(n, np.int64)
+    # which of a place's two slots hold a cell, as the two bytes of a uint16 (two passes, not three): the
+    # entry's (not at a segment's end place), the row change's
+    entry_bit, change_bit = (0, 8) if np.little_endian else (8, 0)
+    keep = np.left_shift(change.view(np.uint8), change_bit, dtype=np.uint16)
+    keep |= np.uint16(1 << entry_bit)
+    keep[end] = 0
+    cell = slots.ravel().compress(keep.view(bool)).astype(np.int64, copy=False)
+    count = np.zeros(len(walks.places), np.int64)
     if len(first):  # cells a segment: its columns and its row changes
-        count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (places[ok] - 1)
-    return count, cell, end_inside
+        ok = walks.places > 0
+        count[ok] = np.add.reduceat(change.view(np.uint8), first, dtype=np.int64) + (walks.places[ok] - 1)
+    return count, cell
+
+
+def walk_slots(walks: Walks, empty: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The set-up segments' walks (:func:`walk_setup`) without the pass that drops empty slots:
+    ``(slots, starts, last)``.
+
+    ``slots`` (int32 where every cell index fits, else int64) holds every segment's cells in order, two
+    slots a column (:func:`_place_slots`): a column's entry cell, then its row change's cell or, if the
+    row does not change, the entry cell again (the same cell at once: the same walk to a rule that
+    keeps each cell once); the end place's two slots hold ``empty``.  Segment s's slots are
+    ``starts[s]:starts[s + 1]``; ``last[s]`` is the slot of its last cell (-1 if it has none): the
+    second slot of the place before its end place.
+    """
+    slots, _other, offset, _first, end = _place_slots(walks)
+    slots[end] = empty
+    last = np.full(len(walks.places), -1, np.int64)
+    last[walks.places > 0] = 2 * end - 1
+    return slots.ravel(), 2 * offset, last
+
+
+def walk_counts(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray, frame: Frame | None = None):
+    """:func:`ray_cells`'s walk in numpy, as ``(count, cell, end_inside)``: each segment's number of
+    cells (its cells follow the previous segments'), the cells, and whether each segment's end point
+    lies inside the grid (its last cell, if it has cells, is then the end point's)."""
+    walks = walk_setup(grid, x0, y0, x1, y1, frame)
+    return (*walk_places(walks), walks.end_inside)
 
 
 def ray_lengths(grid: Grid, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray) -> np.ndarray:
