@@ -26,20 +26,22 @@ import time
 
 import numpy as np
 
-from certgrid.fusion import METHODS, geometry
+from certgrid.fusion import METHODS, geometry, kernel
 from certgrid.fusion.bench import CORRIDOR_BOUNDS, machine, synthetic_sonar_log
 from certgrid.fusion.parts import keep_freed_memory
 from certgrid.fusion.pipeline import GateSpec, GridSpec, build_map
 
 
 def build(log, sensors, method: str, arctan: str):
-    """(CPU seconds of the build, its integration most of them; map) with ``arctan`` ("numpy" or "polynomial")."""
+    """(CPU seconds of the build, its integration most of them; map) with ``arctan`` ("numpy" or "polynomial"),
+    on the numpy path (the compiled kernel, where built, would take the cones)."""
     before, geometry.ARCTAN = geometry.ARCTAN, arctan
     try:
         calc = METHODS[method]
-        t0 = time.thread_time()
-        out = build_map(log, sensors, calc, {}, grid=GridSpec(0.1, CORRIDOR_BOUNDS), gate=GateSpec(0.0, 0.0))
-        cpu = time.thread_time() - t0
+        with kernel.numpy_only():
+            t0 = time.thread_time()
+            out = build_map(log, sensors, calc, {}, grid=GridSpec(0.1, CORRIDOR_BOUNDS), gate=GateSpec(0.0, 0.0))
+            cpu = time.thread_time() - t0
     finally:
         geometry.ARCTAN = before
     return cpu, out
