@@ -255,8 +255,10 @@ class _Scan:
                 raise InputError(name, f"line {line}: a pose needs all of x, y, yaw")
             if is_pose:
                 p = [_number(name, line, c, _cell(cells, cols, c)) for c in POSE_COLUMNS]
-                if not all(math.isfinite(v) for v in p):
-                    raise InputError(name, f"line {line}: pose values must be finite numbers")
+                for c, v in zip(POSE_COLUMNS, p):
+                    if not math.isfinite(v):
+                        text = _cell(cells, cols, c)
+                        raise InputError(name, f"line {line}: column '{c}': {text!r} is not a finite number")
                 if why := angle_problem(p[2]):
                     raise InputError(name, f"line {line}: column 'yaw': {_cell(cells, cols, 'yaw')} {why}")
                 for c, v in zip(POSE_COLUMNS[:2], p):

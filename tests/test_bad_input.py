@@ -635,7 +635,7 @@ CSV_BAD = {
     "-inf range": (csv_rows()[:3] + ["1,,,,s0,-inf"], "line 4: column 'range': -inf is not a valid range"),
     "NaN time": (csv_rows()[:3] + ["nan,,,,s0,1"], "line 4: column 'time': nan is not a finite time"),
     "inf time": (csv_rows()[:3] + ["inf,0,0,0,,"], "line 4: column 'time': inf is not a finite time"),
-    "inf pose": (csv_rows()[:3] + ["1,inf,0,0,,"], "line 4: pose values must be finite numbers"),
+    "inf pose": (csv_rows()[:3] + ["1,inf,0,0,,"], "line 4: column 'x': 'inf' is not a finite number"),
     "NaN bearing": (
         ["time,x,y,yaw,sensor,range,bearing", "0,0,0,0,,,", "0,,,,s0,1,nan"],
         "line 3: column 'bearing': nan is not finite",
