@@ -361,11 +361,27 @@ def _merged_info(maps: list, counted: list[dict], params: dict, wall: float) -> 
         "order_dependent": maps[0].info["order_dependent"],
         "fusion": "reading",
         "robot_footprint": _footprints([m.info.get("robot_footprint") for m in maps]),
+        "beyond_max_range": _beyond([m.info.get("beyond_max_range") or {} for m in maps]),
         "groups": None,
         "grid_bytes": max(m.info.get("grid_bytes") or 0 for m in maps),
         "bytes_per_cell": maps[0].info.get("bytes_per_cell"),
         "timings": {"build_s": wall, "parts_integrate_s": math.fsum(m.info["timings"]["integrate_s"] for m in maps)},
     }
+
+
+def _beyond(parts: list[dict]) -> dict:
+    """The parts' no-returns that spread over many ranges (the report's ``beyond_max_range``), by
+    sensor: their readings summed, the span of all."""
+    out: dict = {}
+    for part in parts:
+        for name, b in part.items():
+            if name not in out:
+                out[name] = dict(b)
+                continue
+            o = out[name]
+            o.update(readings=o["readings"] + b["readings"], from_m=min(o["from_m"], b["from_m"]))
+            o["to_m"] = max(o["to_m"], b["to_m"])
+    return out
 
 
 def _footprints(parts: list[dict | None]) -> dict | None:
