@@ -665,193 +665,6 @@ static inline float clip01(float v) {
     return v > 1.0f ? 1.0f : v;
 }
 
-/* The inputs both quadratic lobes read: rho, theta and numpy's tanh (rows x m), R and one more value a
- * row (named ``row``), from o[0..4]; 0 (an exception set, bs released) if a count or buffer is refused. */
-typedef struct {
-    const float *rho, *theta, *th, *R, *row;
-} cone_inputs_t;
-
-static int cone_inputs(buffers_t *bs, PyObject **o, Py_ssize_t rows, Py_ssize_t m, const char *row, cone_inputs_t *c) {
-    if (rows < 0 || m < 0) {
-        PyErr_SetString(PyExc_ValueError, "bad counts");
-        return 0;
-    }
-    Py_ssize_t n = rows * m;
-    c->rho = get(bs, o[0], n, 4, 0, "rho");
-    c->theta = c->rho ? get(bs, o[1], n, 4, 0, "theta") : NULL;
-    c->th = c->theta ? get(bs, o[2], n, 4, 0, "tanh") : NULL;
-    c->R = c->th ? get(bs, o[3], rows, 4, 0, "R") : NULL;
-    c->row = c->R ? get(bs, o[4], rows, 4, 0, row) : NULL;
-    if (!c->row) release(bs);
-    return c->row != NULL;
-}
-
-/* quadratic_odds(rows, m, rho, theta, tanh, R, bo, a, inv_dr, inv_theta0, clip, lo, hi, out): the odds
- * P / (1 - P) of [Ivanjko09] eq 7-10 as certgrid.fusion.models.p_quadratic and logit compute them, every
- * float32 operation in their order (numpy's tanh of 2 rho - 2 rho_v given: its own vector loop), P clipped
- * to [lo, hi] first if clip.  rho, theta, tanh, out: rows x m; R, bo (b times occupied): one a row. */
-static PyObject *quadratic_odds(PyObject *self, PyObject *args) {
-    (void)self;
-    Py_ssize_t rows, m;
-    PyObject *o[6];
-    double a_, inv_dr_, inv_t0_, lo_, hi_;
-    int clip;
-    if (!PyArg_ParseTuple(args, "nnOOOOOdddpddO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &o[4], &a_, &inv_dr_,
-                          &inv_t0_, &clip, &lo_, &hi_, &o[5]))
-        return NULL;
-    buffers_t bs = {.n = 0};
-    cone_inputs_t c;
-    if (!cone_inputs(&bs, o, rows, m, "bo", &c)) return NULL;
-    const Py_ssize_t n = rows * m;
-    const float *rho = c.rho, *theta = c.theta, *th = c.th, *R = c.R, *bo = c.row;
-    float *out = get(&bs, o[5], n, 4, 1, "out");
-    if (!out) {
-        release(&bs);
-        return NULL;
-    }
-    const float a = (float)a_, na = -a, inv_dr = (float)inv_dr_, inv_t0 = (float)inv_t0_;
-    const float lo = clip ? (float)lo_ : -INFINITY, hi = clip ? (float)hi_ : INFINITY;
-    Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t r = 0; r < rows; r++) {
-        const float Rr = R[r], b = bo[r];
-        const Py_ssize_t o0 = r * m;
-        for (Py_ssize_t j = 0; j < m; j++) {
-            Py_ssize_t i = o0 + j;
-            float g = rho[i] - Rr;
-            g *= inv_dr;
-            float free_ = clip01(g + 2.0f);
-            free_ = free_ * free_;
-            free_ *= na;
-            free_ += a;
-            float occ = g * g;
-            occ = clip01(1.0f - occ);
-            occ *= b;
-            free_ += occ;
-            float t = theta[i] * inv_t0;
-            t = t * t;
-            float w = clip01(1.0f - t);
-            w *= 1.0f - th[i];
-            free_ *= w;
-            free_ += 0.5f;
-            free_ = free_ < lo ? lo : free_; /* no clip: the bounds are -inf and inf */
-            free_ = free_ > hi ? hi : free_;
-            float odds = 1.0f - free_;
-            out[i] = free_ / odds;
-        }
-    }
-    Py_END_ALLOW_THREADS
-    release(&bs);
-    Py_RETURN_NONE;
-}
-
-/* quadratic_masses(rows, m, rho, theta, tanh, R, fo, s, inv_dr, inv_theta0, m_o, m_e): the evidence pair
- * of [Ivanjko09] eq 17-20 (lobe alpha, eq 1) as certgrid.fusion.models.evidence computes it, every float32
- * operation in its order (numpy's tanh of 2 rho - 2 rho_v given).  fo: k_o / 2 times occupied, one a row. */
-static PyObject *quadratic_masses(PyObject *self, PyObject *args) {
-    (void)self;
-    Py_ssize_t rows, m;
-    PyObject *o[7];
-    double s_, inv_dr_, inv_t0_;
-    if (!PyArg_ParseTuple(args, "nnOOOOOdddOO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &o[4], &s_, &inv_dr_, &inv_t0_,
-                          &o[5], &o[6]))
-        return NULL;
-    buffers_t bs = {.n = 0};
-    cone_inputs_t c;
-    if (!cone_inputs(&bs, o, rows, m, "fo", &c)) return NULL;
-    const Py_ssize_t n = rows * m;
-    const float *rho = c.rho, *theta = c.theta, *th = c.th, *R = c.R, *fo = c.row;
-    float *mo = get(&bs, o[5], n, 4, 1, "m_o"), *me = mo ? get(&bs, o[6], n, 4, 1, "m_e") : NULL;
-    if (!me) {
-        release(&bs);
-        return NULL;
-    }
-    const float sq = (float)s_, nsq = -sq, inv_dr = (float)inv_dr_, inv_t0 = (float)inv_t0_;
-    const Py_ssize_t nrows = rows, ncols = m; /* not address-taken: the byte stores cannot alias them */
-    Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t r = 0; r < nrows; r++) {
-        const float Rr = R[r], f = fo[r];
-        const Py_ssize_t o0 = r * ncols;
-        for (Py_ssize_t j = 0; j < ncols; j++) {
-            Py_ssize_t i = o0 + j;
-            float g = rho[i] - Rr;
-            g *= inv_dr;
-            float f_e = g * nsq;
-            f_e = f_e < 0.0f ? 0.0f : f_e; /* np.clip(f_e, 0, s) */
-            f_e = f_e > sq ? sq : f_e;
-            f_e = f_e * f_e;
-            float f_o = g * g;
-            f_o = clip01(1.0f - f_o);
-            f_o *= f;
-            float t = theta[i] * inv_t0;
-            t = t * t;
-            float w = clip01(1.0f - t);
-            w *= 1.0f - th[i];
-            f_o *= w;
-            f_e *= w;
-            mo[i] = f_o, me[i] = f_e;
-        }
-    }
-    Py_END_ALLOW_THREADS
-    release(&bs);
-    Py_RETURN_NONE;
-}
-
-/* cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero: acc[base[r] + offset[j]] +=
- * (double)L[r, j] (times weight[r]), in row order as np.add.at adds them (and into low and high, a part of
- * a log); the number of L's that are not 0. */
-static PyObject *cone_scatter(PyObject *self, PyObject *args) {
-    (void)self;
-    Py_ssize_t rows, m;
-    PyObject *o[4], *ow = Py_None, *olow = Py_None, *ohigh = Py_None;
-    if (!PyArg_ParseTuple(args, "nnOOOO|OOO", &rows, &m, &o[0], &o[1], &o[2], &o[3], &ow, &olow, &ohigh)) return NULL;
-    if (rows < 0 || m < 0) {
-        PyErr_SetString(PyExc_ValueError, "bad counts");
-        return NULL;
-    }
-    buffers_t bs = {.n = 0};
-    const float *L = get(&bs, o[0], rows * m, 4, 0, "L");
-    const int64_t *base = L ? get(&bs, o[1], rows, 8, 0, "base") : NULL;
-    const int64_t *offset = base ? get(&bs, o[2], m, 8, 0, "offset") : NULL;
-    Py_buffer *ab = &bs.b[bs.n];
-    double *acc = NULL, *low = NULL, *high = NULL;
-    const double *w = NULL;
-    if (offset && PyObject_GetBuffer(o[3], ab, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) == 0) bs.n++, acc = ab->buf;
-    if (!acc) goto fail;
-    Py_ssize_t size = ab->len / 8;
-    if (ow != Py_None && !(w = get(&bs, ow, rows, 8, 0, "weight"))) goto fail;
-    if (olow != Py_None) {
-        low = get(&bs, olow, size, 8, 1, "low");
-        high = low ? get(&bs, ohigh, size, 8, 1, "high") : NULL;
-        if (!high) goto fail;
-    }
-    /* every cell index inside acc */
-    int64_t omin = 0, omax = 0;
-    for (Py_ssize_t j = 0; j < m; j++) omin = offset[j] < omin ? offset[j] : omin, omax = offset[j] > omax ? offset[j] : omax;
-    for (Py_ssize_t r = 0; r < rows; r++)
-        if (m && (base[r] + omin < 0 || base[r] + omax >= size)) {
-            PyErr_SetString(PyExc_ValueError, "a cone's cell lies outside the grid's frame");
-            goto fail;
-        }
-    int64_t nonzero = 0;
-    Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t r = 0; r < rows; r++) {
-        const float *Lr = L + r * m;
-        double *ar = acc + base[r], wr = w ? w[r] : 1.0;
-        for (Py_ssize_t j = 0; j < m; j++) {
-            double v = (double)Lr[j];
-            nonzero += Lr[j] != 0.0f;
-            if (w) v *= wr;
-            ar[offset[j]] += v;
-            if (low) low[base[r] + offset[j]] += v, high[base[r] + offset[j]] += v;
-        }
-    }
-    Py_END_ALLOW_THREADS
-    release(&bs);
-    return PyLong_FromLongLong(nonzero);
-fail:
-    release(&bs);
-    return NULL;
-}
 
 /* -- sonar cones, fused: a heading class's blocks in tiles, between numpy's own loops ------------ */
 
@@ -1068,7 +881,7 @@ CLONES static void tile_cone_arctan(Py_ssize_t n, const float *restrict X, const
     }
 }
 
-/* The quadratic lobe's odds P / (1 - P) of n kept pairs (quadratic_odds' operations in their order): g,
+/* The quadratic lobe's odds P / (1 - P) of n kept pairs (models.p_quadratic's and models.logit's float32 operations in their order): g,
  * the class-frame angle, tanh, and per pair the reading's heading in its class (WR) and b (B). */
 CLONES static void flat_odds(Py_ssize_t n, const float *restrict G, const float *restrict THETA,
                              const float *restrict TH, const float *restrict WR, const float *restrict B, float a,
@@ -1098,8 +911,8 @@ CLONES static void flat_odds(Py_ssize_t n, const float *restrict G, const float 
     }
 }
 
-/* The evidence pair of [Ivanjko09] eq 17-20 of n kept pairs (quadratic_masses' operations in their
- * order), f = k_o / 2 times occupied per pair (F), into MO and ME. */
+/* The evidence pair of [Ivanjko09] eq 17-20 of n kept pairs (models.evidence's float32 operations in
+ * their order), f = k_o / 2 times occupied per pair (F), into MO and ME. */
 CLONES static void flat_masses(Py_ssize_t n, const float *restrict G, const float *restrict THETA,
                                const float *restrict TH, const float *restrict WR, const float *restrict F,
                                float sq, float inv_t0, float *restrict MO, float *restrict ME) {
@@ -1155,7 +968,7 @@ static int64_t replay_log_odds(const piece_t *pc, int np_, const int32_t *KEEP, 
 }
 
 /* acc[base[r] + offset[j]] += (double)L (times w[r]) for the raw pairs of the pieces, L in raw order (as
- * expand_log_odds gives it), as cone_scatter adds; the number of L's not 0. */
+ * expand_log_odds gives it), in np.add.at's order; the number of L's not 0. */
 static int64_t scatter_log_odds(const piece_t *pc, int np_, const float *L, const int64_t *base, const int64_t *offset,
                                 const double *w, double *acc, double *low, double *high) {
     int64_t nonzero = 0;
@@ -1624,11 +1437,6 @@ static PyObject *negative_zero(PyObject *self, PyObject *args) {
 
 static PyMethodDef methods[] = {
     {"walk", walk, METH_VARARGS, "walk(n, x0, y0, x1, y1, grid) -> (ray, cell, last) bytearrays"},
-    {"quadratic_odds", quadratic_odds, METH_VARARGS,
-     "quadratic_odds(rows, m, rho, theta, tanh, R, bo, a, inv_dr, inv_theta0, clip, lo, hi, out)"},
-    {"quadratic_masses", quadratic_masses, METH_VARARGS,
-     "quadratic_masses(rows, m, rho, theta, tanh, R, fo, s, inv_dr, inv_theta0, m_o, m_e)"},
-    {"cone_scatter", cone_scatter, METH_VARARGS, "cone_scatter(rows, m, L, base, offset, acc[, weight][, low, high]) -> nonzero"},
 #ifdef CONE_PROFILE
     {"cone_profile", cone_profile, METH_NOARGS, "seconds per stage since the last call"},
 #endif

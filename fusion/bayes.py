@@ -351,25 +351,6 @@ class Bayes(Calculus):
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
         model = lobe_model(sensor, p)
-        if model == "quadratic" and kernel.compiled():  # the same floats, compiled between numpy's tanh and log
-            bounds = (self.low, self.high) if self.composing else None
-            w = None if weight is None else np.asarray(weight, np.float64)
-            self.footprint_cells += kernel.quadratic_log_odds(
-                self.acc,
-                blk,
-                R,
-                occupied,
-                theta0=sensor.half_angle,
-                p_e=p["p_e"],
-                p_o=p["p_o"],
-                delta_r=p["delta_r"],
-                rho_v=p["rho_v"],
-                clip=not _inside(model, p),
-                weight=w,
-                bounds=bounds,
-            )
-            self.cell_updates += blk.rho.size
-            return
         P = _p_cone(model, p, sensor, blk.rho, blk.theta, R, occupied)
         L32 = models.logit(P, clip=not _inside(model, p))
         self.footprint_cells += np.count_nonzero(L32 != 0)  # a bool count: 4x faster

@@ -175,19 +175,6 @@ class Evidence(Calculus):
         return True
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
-        if lobe_model(sensor, p) == "quadratic" and kernel.compiled():  # the same floats, the model in C
-            m_o, m_e = kernel.quadratic_masses(
-                blk,
-                R,
-                occupied,
-                theta0=sensor.half_angle,
-                k_o=p["k_o"],
-                k_e=p["k_e"],
-                delta_r=p["delta_r"],
-                rho_v=p["rho_v"],
-            )
-            self._scatter(blk.cell, m_o, m_e, weight)
-            return
         m_o, m_e = cone_evidence(sensor, p, blk, R, occupied)
         self._scatter(blk.cell, m_o, m_e, weight)  # the cells after the model (see ConeBlock)
 

@@ -36,8 +36,6 @@ __all__ = [
     "scans",
     "bayes_scans",
     "sum_scans",
-    "quadratic_log_odds",
-    "quadratic_masses",
     "cone_log_odds",
     "cone_sums",
     "negative_zero",
@@ -196,60 +194,6 @@ def sum_scans(
     return n_hit, n_free
 
 
-def _column(a, rows: int, dtype) -> np.ndarray:
-    """A scalar or an (rows, 1) column as a contiguous (rows,) array of ``dtype`` (values unchanged)."""
-    a = np.asarray(a, dtype)
-    return np.full(rows, a, dtype) if a.size == 1 and rows != 1 else np.ascontiguousarray(a.reshape(rows))
-
-
-def quadratic_log_odds(
-    acc: np.ndarray, blk, R, occupied, *, theta0, p_e, p_o, delta_r, rho_v, clip, weight=None, bounds=None
-) -> int:
-    """Bayes's update of ``acc`` by a block of cone readings with the quadratic lobe ([Ivanjko09] eq 7-10):
-    :func:`~certgrid.fusion.models.p_quadratic`, :func:`~certgrid.fusion.models.logit` and the
-    ``np.add.at`` of :meth:`Bayes.add_cone <certgrid.fusion.bayes.Bayes.add_cone>`, to the same floats.
-    numpy computes the ``tanh`` and the ``log`` (its own vector loops); C the rest, in two passes (the
-    model's float32 operations in their order, then the scatter in ``np.add.at``'s order).  Returns the
-    number of pairs with a nonzero log-odds.  ``bounds``: a part of a log's ``(low, high)``, which gain the
-    same values."""
-    F32 = np.float32
-    rho, theta = blk.rho, blk.theta
-    rows, m = rho.shape
-    th = rho * F32(2)  # models._twice_radial's tanh(2 (rho - rho_v)), as it computes it
-    th -= F32(2 * rho_v)
-    np.tanh(th, out=th)
-    bo = _column(F32((p_o - 0.5) / 2) * occupied, rows, F32)
-    R32 = _column(R, rows, F32)
-    odds = np.empty((rows, m), F32)
-    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
-    rho, theta = np.ascontiguousarray(rho), np.ascontiguousarray(theta)
-    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
-    _raykernel.quadratic_odds(rows, m, rho, theta, th, R32, bo, a, inv_dr, inv_t0, bool(clip), lo, hi, odds)
-    np.log(odds, out=odds)
-    w = None if weight is None else _column(weight, rows, np.float64)
-    base = np.ascontiguousarray(blk.base, dtype=np.int64)
-    offset = np.ascontiguousarray(blk.offset, dtype=np.int64)
-    extra = () if bounds is None else tuple(bounds)
-    return _raykernel.cone_scatter(rows, m, odds, base, offset, acc, w, *extra)
-
-
-def quadratic_masses(blk, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v) -> tuple[np.ndarray, np.ndarray]:
-    """``(m_o, m_e)`` of a block of cone readings with [Ivanjko09]'s lobe (eq 17-20, alpha of eq 1):
-    :func:`~certgrid.fusion.models.evidence` to the same floats (numpy computes the ``tanh``, C the
-    rest in one pass)."""
-    F32 = np.float32
-    rho, theta = np.ascontiguousarray(blk.rho), np.ascontiguousarray(blk.theta)
-    rows, m = rho.shape
-    th = rho * F32(2)  # models._twice_radial's tanh(2 (rho - rho_v)), as it computes it
-    th -= F32(2 * rho_v)
-    np.tanh(th, out=th)
-    fo = _column(F32(k_o / 2) * occupied, rows, F32)
-    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
-    m_o, m_e = np.empty((rows, m), F32), np.empty((rows, m), F32)
-    _raykernel.quadratic_masses(rows, m, rho, theta, th, _column(R, rows, F32), fo, s, inv_dr, inv_t0, m_o, m_e)
-    return m_o, m_e
-
-
 #: Pairs a fused cone call works on at a time (:func:`cone_log_odds`, :func:`cone_sums`): its float32
 #: tiles (32 kB each) stay in the second-level cache between numpy's loops and C's.
 TILE_PAIRS = 8192
@@ -348,7 +292,7 @@ def cone_log_odds(
     bounds=None,
     minus_zero=True,
 ) -> tuple[int, int]:
-    """:func:`quadratic_log_odds` of every block of a heading class (a
+    """:meth:`Bayes.add_cone <certgrid.fusion.bayes.Bayes.add_cone>` of every block of a heading class (a
     :class:`~certgrid.fusion.geometry.ConeClass`) in one call, to the same floats.  C computes each pair's
     dx, dy, rho and band and leaves out the numpy loops for a pair beyond the band or surely outside the lobe
     (:data:`LOBE_MARGIN`): its log-odds is log(1) = 0 exactly.  The others go in tiles of :data:`TILE_PAIRS`
@@ -370,7 +314,7 @@ def cone_log_odds(
 def cone_sums(
     calculus: str, sums: tuple, cls, R, occupied, *, theta0, k_o, k_e, delta_r, rho_v, weight=None
 ) -> tuple[int, int]:
-    """The evidence pairs of every block of a heading class (:func:`quadratic_masses`) added to a
+    """The evidence pairs of every block of a heading class (:func:`~certgrid.fusion.models.evidence`) added to a
     calculus's log sums as ``Evidence._scatter`` and its ``accumulate`` add them, to the same floats, in
     one call (tiles as :func:`cone_log_odds`, the pairs left out giving no evidence; numpy's ``log1p``).
     ``calculus`` ``"dempster"``: ``sums`` (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``:

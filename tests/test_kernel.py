@@ -99,7 +99,7 @@ def test_decay_weights_both_ways(laser_log, method):
     ids=["plain", "decay", "parts", "clipped"],
 )
 def test_sonar_bayes_quadratic_both_ways(options):
-    """Bayes's quadratic sonar lobe, compiled between numpy's tanh and log (kernel.quadratic_log_odds):
+    """Bayes's quadratic sonar lobe, compiled between numpy's loops (kernel.cone_log_odds):
     the numpy path's map, float for float (a part of a log with its clamp bounds; P clipped to
     [1e-6, 1 - 1e-6] where p_o reaches past it)."""
     out = []
@@ -117,7 +117,7 @@ def test_sonar_bayes_quadratic_both_ways(options):
 @pytest.mark.parametrize("method", ("dempster", "fuzzy"))
 @pytest.mark.parametrize("options", [{}, {"decay": 0.05}, {"parts": 2}], ids=["plain", "decay", "parts"])
 def test_sonar_evidence_quadratic_both_ways(method, options):
-    """dempster's and fuzzy's [Ivanjko09] eq 17-20 masses computed in C (kernel.quadratic_masses): the
+    """dempster's and fuzzy's [Ivanjko09] eq 17-20 masses computed in C (kernel.cone_sums): the
     numpy path's maps, float for float."""
     out = []
     for numpy_path in (True, False):
