@@ -170,12 +170,15 @@ def run(tasks: list[tuple], options: BuildOptions, work=None, pool=None) -> list
     return [work(*task) for task in tasks]
 
 
+def _local(options: BuildOptions) -> bool:
+    """Whether a build's parts run in local worker processes (not on Dask, not here)."""
+    return options.engine != "dask" and options.jobs > 1
+
+
 def _local_pool(options: BuildOptions):
     """One :func:`worker_pool` for both passes of a build's parts (what they saw, their maps),
     where they run in local processes; else nothing."""
-    if options.engine == "dask" or options.jobs <= 1:
-        return contextlib.nullcontext(None)
-    return worker_pool(options.jobs)
+    return worker_pool(options.jobs) if _local(options) else contextlib.nullcontext(None)
 
 
 #: The clients of a :func:`shared_dask_clients` block: (its exit stack, clients by key).
@@ -254,7 +257,8 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     reads = plan(prepared, spans) if plan else [(w, None) for w in spans]
     spans = [w for w, _ in reads]
     tasks = [(prepared.log_path, o, w, owned) for w, owned in reads]
-    with _parent(prepared), _local_pool(o) as pool, _shipping(pool) as work:  # the workers fork after
+    # the folder the maps come back through outlives the workers (they are stopped first), which fork after
+    with _parent(prepared), _shipping(o) as work, _local_pool(o) as pool:
         seen = None if (o.bounds or prepared.config.bounds) else _union(run(tasks, o, part_seen, pool))
         results = [_received(r) for r in run([(*task, seen) for task in tasks], o, work, pool)]
     complete = getattr(calculus, "parts_complete", None)
@@ -265,7 +269,7 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
     if not maps:
         raise _no_map(log, results)
     params = maps[0].info["parameters"]
-    result = merge_parts(calculus, maps, params, [prepared.log_path] * len(maps))
+    result = merge_parts(calculus, maps, _calculus_params(params), [prepared.log_path] * len(maps))
     result.info.update(_merged_info(maps, counted, params, time.perf_counter() - t0))
     result.info["engine"] = {
         "name": o.engine,
@@ -281,16 +285,25 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
 SHIP_BYTES = 1 << 16
 
 
+def _calculus_params(reported: dict) -> dict:
+    """The parameters a merge reads (``prior``, ``safe_set``: the calculus's, one set): the report's,
+    or where they differ by sensor (a dict by sensor name) its first sensor's, as one build combines
+    its sensor groups with the first's."""
+    first = next(iter(reported.values()), None)
+    return first if isinstance(first, dict) else reported
+
+
 @contextlib.contextmanager
-def _shipping(pool):
-    """The work of a part's map: :func:`part_map`, or in a local ``pool`` :func:`_shipped` into a
-    folder of its own (removed on leaving).  Pickled through the pool's pipe, the two maps of a
-    5 cm building (four float64 layers each) took 0.3 s to reach the parent; written and read as
-    files (in the page cache), a tenth of that."""
-    if pool is None:
+def _shipping(options: BuildOptions):
+    """The work of a part's map: :func:`part_map`, or where the parts run in a local pool
+    (:func:`_local_pool`) :func:`_shipped` into a folder of its own, removed on leaving (enter this
+    before the pool, so that its workers are stopped first).  Pickled through the pool's pipe, the
+    two maps of a 5 cm building (four float64 layers each) took 0.16-0.4 s to reach the parent;
+    written and read as files (in the page cache), 0.02 s a part."""
+    if not _local(options):
         yield part_map
         return
-    with tempfile.TemporaryDirectory(prefix="certgrid-parts-") as folder:
+    with tempfile.TemporaryDirectory(prefix="certgrid-parts-", ignore_cleanup_errors=True) as folder:
         yield functools.partial(_shipped, folder)
 
 

@@ -303,3 +303,34 @@ def test_parts_report_no_returns_spread_over_ranges_as_one_build_does():
     merged = fusion_parts._beyond([a, {}, b])
     assert merged["flaser"] == {"readings": 15, "from_m": 10.0, "to_m": 40.5, "max_range_m": 10.0}
     assert merged["rear"] == a["flaser"] and a["flaser"]["readings"] == 10  # the parts' own left as they were
+
+
+def test_the_folder_the_arrays_come_back_through_outlives_the_workers(tmp_path, monkeypatch):
+    """The workers are stopped before the folder is removed: removed first, a worker still writing
+    there (a build interrupted or failing) left files behind and a traceback (directory not empty)."""
+    import contextlib
+
+    monkeypatch.setattr(fusion_parts.tempfile, "tempdir", str(tmp_path))
+    real, left = fusion_parts.worker_pool, []
+
+    @contextlib.contextmanager
+    def watched(jobs):
+        with real(jobs) as pool:
+            yield pool
+        left.append([p.name for p in tmp_path.iterdir()])  # the workers stopped
+
+    monkeypatch.setattr(fusion_parts, "worker_pool", watched)
+    build_arrays(method="bayes", parts=2, jobs=2)
+    assert len(left) == 1 and len(left[0]) == 1 and left[0][0].startswith("certgrid-parts-")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("method", ["bayes", "fuzzy"])
+def test_parts_of_sensors_with_parameters_of_their_own_merge(method):
+    """One sonar with another lobe model: the report's parameters are by sensor, and the merge reads
+    the calculus's own (prior, safe set) from the first, as one build combines its groups."""
+    sets = (*GATE_OFF[1::2], "sensors.sonar0.model=ribo-pinz")
+    whole = build_log(str(CORRIDOR), BuildOptions(method=method, sets=sets))
+    split = build_log(str(CORRIDOR), BuildOptions(method=method, sets=sets, parts=2, jobs=2))
+    assert "sonar0" in whole.info["parameters"] and split.info["parameters"] == whole.info["parameters"]
+    np.testing.assert_allclose(split.occupancy, whole.occupancy, atol=1e-6, rtol=0)
