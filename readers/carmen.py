@@ -175,7 +175,20 @@ def _lines(path: str, most: int = MAX_LINE) -> Iterator[tuple[int, str]]:
             if rest:
                 yield n + 1, rest
     except (OSError, EOFError, zlib.error) as err:  # gzip.BadGzipFile is an OSError
-        raise InputError(path, f"line {n + 1}: corrupt or truncated gzip data ({err})") from None
+        raise InputError(path, f"line {_readable_lines(path, n) + 1}: corrupt or truncated gzip data ({err})") from None
+
+
+def _readable_lines(path: str, at_least: int) -> int:
+    """The whole lines a damaged gzip log gives before its damage (read again line by line: the
+    block that failed held them), ``at_least`` those already read."""
+    n = 0
+    try:
+        with gzip.open(path, "rt", encoding="ascii", errors="replace") as f:
+            while f.readline(MAX_LINE + 1).endswith("\n"):
+                n += 1
+    except (OSError, EOFError, zlib.error):
+        pass
+    return max(n, at_least)
 
 
 # ----------------------------------------------------------------------------

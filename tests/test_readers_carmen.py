@@ -105,6 +105,27 @@ def test_field_that_is_not_a_number_is_bad_input(tmp_path):
         open_log(str(path))
 
 
+@pytest.mark.parametrize("cut", [0.5, 0.9])
+def test_a_truncated_gzip_log_names_the_line_its_text_ends_at(tmp_path, cut):
+    """The text is read in large blocks; the line named is the first one gzip cannot give whole."""
+    import gzip
+
+    text = "\n".join(rr.carmen_lines() * 300) + "\n"  # 460 kB: two blocks of text
+    data = gzip.compress(text.encode(), compresslevel=0, mtime=0)  # stored: the text's bytes in order
+    path = tmp_path / "run.log.gz"
+    path.write_bytes(data[: int(len(data) * cut)])
+    whole = 0
+    try:
+        with gzip.open(path, "rt") as f:
+            for line in f:
+                whole += line.endswith("\n")
+    except (OSError, EOFError):
+        pass
+    assert whole > 100
+    with pytest.raises(InputError, match=rf"run\.log\.gz: line {whole + 1}: corrupt or truncated gzip"):
+        list(open_log(str(path)).chunks())
+
+
 def test_corrupt_gzip_is_bad_input(tmp_path):
     path = rr.write_carmen(tmp_path / "run.log.gz", gz=True)
     data = path.read_bytes()
