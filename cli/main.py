@@ -199,8 +199,8 @@ def parse_methods(ctx, param, value) -> tuple[str, ...]:
 @click.option(
     "--strict",
     is_flag=True,
-    help="A map with warnings (time stamps unusable, one pose or time for many scans, most readings "
-    "no-returns, almost no occupied cells, poses that jump) is an error: not written, exit 1.",
+    help="A map with any warning (stamps unusable, one pose or time for many scans, no-returns, almost "
+    "nothing occupied, poses that jump, parts with the gate on) is an error: not written, exit 1.",
 )
 @click.option("--3d", "three_d", is_flag=True, help="Voxel grid (rays, clouds, depth images): .npz .bt .pgm .png.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary on stderr.")

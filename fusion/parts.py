@@ -392,7 +392,7 @@ def _beyond(parts: list[dict]) -> dict:
                 out[name] = dict(b)
                 continue
             o = out[name]
-            o.update(readings=o["readings"] + b["readings"], from_m=min(o["from_m"], b["from_m"]))
+            o.update(readings=o["readings"] + b["readings"], of=o["of"] + b["of"], from_m=min(o["from_m"], b["from_m"]))
             o["to_m"] = max(o["to_m"], b["to_m"])
     return out
 

@@ -466,6 +466,7 @@ class _Counts:
     last: float = -math.inf
     no_returns: int = 0  # readings at or beyond max range, discarded or clearing
     beyond: dict = field(default_factory=dict)  # by sensor: its finite no-returns by decimetre
+    of_sensor: np.ndarray | int = 0  # by sensor: its readings
 
     def drop(self, reason: str, n: int) -> None:
         if n:
@@ -475,17 +476,21 @@ class _Counts:
         """Count finite readings at or beyond their sensor's max range by decimetre (to 200 m; one
         bin past it), to tell a no-return code (one value) from real returns (spread out)."""
         finite = np.isfinite(r)
-        sensor, r = sensor[finite], r[finite]
+        sensor, r = sensor[finite], r[finite]  # (each sensor's readings counted by the caller)
         for s in np.unique(sensor).tolist():
             bins = (np.minimum(r[sensor == s], BEYOND_BINS / 10) * 10).astype(np.int64)  # past 200 m: the last
             counted = np.bincount(bins, minlength=BEYOND_BINS + 1)
             self.beyond[s] = counted if s not in self.beyond else self.beyond[s] + counted
 
     def spread_beyond(self, sensors: list[Sensor]) -> dict:
-        """By sensor name: its finite no-returns that are not one no-return code (the two fullest
-        neighbouring decimetres, and those past 200 m, left out), and the span they lie in (m)."""
+        """By sensor name, for scanners and point sensors: its finite no-returns that are not one
+        no-return code (the two fullest neighbouring decimetres, and those past 200 m, left out), and
+        the span they lie in (m).  Not for sonar and infrared cones: their long readings are mostly
+        specular, and a max range below the sensor's reach is a choice of the model."""
         out = {}
         for s, bins in self.beyond.items():
+            if sensors[s].kind in CONE_KINDS:
+                continue
             spike = int(np.argmax(bins[:-1] + np.r_[bins[1:-1], 0]))  # the fullest two decimetres
             rest = bins[:-1].copy()
             rest[spike : spike + 2] = 0
@@ -493,6 +498,7 @@ class _Counts:
                 at = np.flatnonzero(rest)
                 out[sensors[s].name] = {
                     "readings": int(rest.sum()),
+                    "of": int(np.asarray(self.of_sensor)[s]),
                     "from_m": at[0] / 10,
                     "to_m": (at[-1] + 1) / 10,
                     "max_range_m": float(sensors[s].max_range),
@@ -554,6 +560,7 @@ def _checked(log: Log, sensors: list[Sensor], chunk, r: np.ndarray, counts: _Cou
     counts.drop("below min range", int(below.sum()))
     beyond = inside & ~below & (r >= rmax)
     counts.no_returns += int(beyond.sum())
+    counts.of_sensor = counts.of_sensor + np.bincount(chunk.sensor, minlength=len(sensors))
     if beyond.any():
         counts.beyond_max_range(chunk.sensor[beyond], r[beyond])
     counts.drop("no return (at or beyond max range)", int((beyond & ~clear).sum()))

@@ -35,7 +35,7 @@ JUMP_M = 1.0
 JUMP_FACTOR = 20.0
 #: Warn when over this share of the readings are no-returns.
 NO_RETURN_SHARE = 0.5
-#: Warn when over this share of the readings are no-returns of a sensor spread over many ranges.
+#: Warn when over this share of a sensor's readings are no-returns spread over many ranges.
 SPREAD_SHARE = 0.05
 #: Warn when under this share of the observed cells (or under MANY cells) are occupied.
 OCCUPIED_SHARE = 0.001
@@ -126,13 +126,22 @@ def map_warnings(info: dict, occupancy: np.ndarray, observed: np.ndarray) -> lis
         no_returns = int((r.get("discarded") or {}).get(NO_RETURN, 0))
     if total and no_returns > NO_RETURN_SHARE * total:
         out.append(f"most readings are no-returns ({no_returns:,} of {total:,}): check max_range")
-    for name, b in (info.get("beyond_max_range") or {}).items():
-        if total and b["readings"] > SPREAD_SHARE * total:
-            out.append(
-                f"{b['readings']:,} readings of {name} at or beyond its max range ({b['max_range_m']:g} m) lie "
-                f"from {b['from_m']:g} to {b['to_m']:g} m, not at one no-return value: real returns? "
-                f"(a larger sensors.{name}.max_range, or --max-range, keeps them)"
-            )
+    spread = {n: b for n, b in (info.get("beyond_max_range") or {}).items() if b["readings"] > SPREAD_SHARE * b["of"]}
+    if len(spread) == 1:
+        ((name, b),) = spread.items()
+        out.append(
+            f"{b['readings']:,} readings of {name} at or beyond its max range ({b['max_range_m']:g} m) lie "
+            f"from {b['from_m']:g} to {b['to_m']:g} m, not at one no-return value: real returns? "
+            f"(a larger sensors.{name}.max_range, or --max-range, keeps them)"
+        )
+    elif spread:
+        names = ", ".join(list(spread)[:3]) + (", ..." if len(spread) > 3 else "")
+        b = list(spread.values())
+        out.append(
+            f"{sum(x['readings'] for x in b):,} readings of {len(spread)} sensors ({names}) at or beyond their max "
+            f"range lie from {min(x['from_m'] for x in b):g} to {max(x['to_m'] for x in b):g} m, not at one "
+            "no-return value: real returns? (a larger max_range, or --max-range, keeps them)"
+        )
     gated = int((r.get("discarded") or {}).get(GATE, 0))
     parts = int((info.get("engine") or {}).get("parts_with_readings") or 1)
     if gated and parts > 1:  # a part does not inherit the gate's last pose from the part before

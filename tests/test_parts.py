@@ -298,10 +298,10 @@ def test_parts_maps_reach_the_parent_as_files_then_none_is_left(tmp_path, monkey
 
 def test_parts_report_no_returns_spread_over_ranges_as_one_build_does():
     """Each part counts its no-returns that spread over many ranges; the merged report sums them."""
-    a = {"flaser": {"readings": 10, "from_m": 10.0, "to_m": 30.0, "max_range_m": 10.0}}
-    b = {"flaser": {"readings": 5, "from_m": 12.0, "to_m": 40.5, "max_range_m": 10.0}, "rear": a["flaser"]}
+    a = {"flaser": {"readings": 10, "of": 100, "from_m": 10.0, "to_m": 30.0, "max_range_m": 10.0}}
+    b = {"flaser": {"readings": 5, "of": 50, "from_m": 12.0, "to_m": 40.5, "max_range_m": 10.0}, "rear": a["flaser"]}
     merged = fusion_parts._beyond([a, {}, b])
-    assert merged["flaser"] == {"readings": 15, "from_m": 10.0, "to_m": 40.5, "max_range_m": 10.0}
+    assert merged["flaser"] == {"readings": 15, "of": 150, "from_m": 10.0, "to_m": 40.5, "max_range_m": 10.0}
     assert merged["rear"] == a["flaser"] and a["flaser"]["readings"] == 10  # the parts' own left as they were
 
 

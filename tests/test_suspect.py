@@ -109,22 +109,47 @@ def test_parts_with_the_gate_on_say_their_map_can_differ(parts, gated, warned):
 
 def test_no_returns_spread_over_many_ranges_are_said_to_look_like_returns():
     """A laser whose max range is too short: its no-returns spread from it to 30 m (real walls),
-    against one whose no-returns are its code (one value, 81.83 m): only the first warns."""
+    against one whose no-returns are its code (one value, 81.83 m): only the first warns, its share
+    counted against its own readings."""
     from certgrid.fusion.pipeline import _Counts
 
     sensors = [Sensor("short", "laser", max_range=10.0), Sensor("coded", "laser", max_range=20.0)]
-    counts = _Counts(total=1000)
+    counts = _Counts(total=1000, of_sensor=np.array([600, 400]))  # each sensor's readings
     rng = np.random.default_rng(0)
     counts.beyond_max_range(np.zeros(300, np.int32), rng.uniform(10.0, 30.0, 300).astype(np.float32))
     counts.beyond_max_range(np.ones(300, np.int32), np.full(300, 81.83, np.float32))
     counts.beyond_max_range(np.ones(2, np.int32), np.array([np.inf, 1e30], np.float32))  # inf, and past 200 m
     spread = counts.spread_beyond(sensors)
-    assert list(spread) == ["short"] and 250 < spread["short"]["readings"] <= 300
+    assert list(spread) == ["short"] and 250 < spread["short"]["readings"] <= 300 and spread["short"]["of"] == 600
     assert 10.0 <= spread["short"]["from_m"] < 10.5 and 29.5 < spread["short"]["to_m"] <= 30.0
     info = {"readings": {"total": 1000}, "beyond_max_range": spread}
     said = [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
     assert (
         len(said) == 1 and said[0].startswith("2") and "readings of short at or beyond its max range (10 m)" in said[0]
     )
-    info["readings"]["total"] = 100_000  # a few hundred of 100,000: not worth a warning
+    spread["short"]["of"] = 100_000  # a few hundred of the sensor's 100,000: not worth a warning
     assert not [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
+
+
+def test_several_sensors_with_spread_no_returns_are_one_warning():
+    """Several scanners whose max range is too short: one line for all, each over 5 % of its own
+    readings (a sensor of many holds a small share of the log's: against all readings none would count)."""
+    spread = {
+        f"laser{k}": {"readings": 40, "of": 400, "from_m": 3.0, "to_m": 11.5 + k / 10, "max_range_m": 3.0}
+        for k in range(16)
+    }
+    info = {"readings": {"total": 6400}, "beyond_max_range": spread}
+    said = [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
+    assert said == [
+        "640 readings of 16 sensors (laser0, laser1, laser2, ...) at or beyond their max range lie from 3 to 13 m, "
+        "not at one no-return value: real returns? (a larger max_range, or --max-range, keeps them)"
+    ]
+
+
+def test_sonar_no_returns_spread_over_ranges_are_not_warned_of():
+    """A sonar's long readings are mostly specular and its short max range the model's choice."""
+    from certgrid.fusion.pipeline import _Counts
+
+    counts = _Counts(total=100, of_sensor=np.array([100]))
+    counts.beyond_max_range(np.zeros(50, np.int32), np.linspace(3.0, 9.0, 50).astype(np.float32))
+    assert counts.spread_beyond([Sensor("sonar0", "sonar", max_range=3.0)]) == {}
