@@ -44,6 +44,7 @@ from certgrid.readers.base import (
 from certgrid.readers.config import load_config
 
 from . import METHODS, kernel
+from .calculus import Calculus, lobe_model
 from .options import BuildOptions
 from .parts import build_in_parts
 from .prepare import PreparedBuild, build_prepared, method_parameters, prepare_build, prepare_log
@@ -154,14 +155,28 @@ def report_info(result: MapResult, prepared: PreparedBuild) -> dict:
         "frame": log.frame,
         "pose_source": log.pose_source,
         "time_stamps": log.time_stamps,
-        # the ray kernel that ran: "compiled" or "numpy" (docs/install.md); None without ray readings
-        "kernel": kernel.name() if any(s.kind not in CONE_KINDS for s in prepared.sensors) else None,
+        # the kernel that ran: "compiled" or "numpy" (docs/install.md); None where none serves the build
+        "kernel": kernel.name() if _kernel_serves(prepared, result.info.get("parameters") or {}) else None,
         "warnings": [
             *log.warnings,
             *track_warnings(log.poses),
             *map_warnings(result.info, result.occupancy, result.observed),
         ],
     }
+
+
+def _kernel_serves(prepared: PreparedBuild, parameters: dict) -> bool:
+    """Whether the compiled kernel has work in this build, where it runs: rays (laser, points), or
+    cones of the quadratic lobe in a calculus that integrates them compiled (bayes, dempster, fuzzy)."""
+    if any(s.kind not in CONE_KINDS for s in prepared.sensors):
+        return True
+    calculus = METHODS[prepared.options.method]
+    if calculus.add_cone_classes is Calculus.add_cone_classes:
+        return False
+    by_sensor = isinstance(next(iter(parameters.values()), None), dict)
+    return any(
+        lobe_model(s, parameters.get(s.name, {}) if by_sensor else parameters) == "quadratic" for s in prepared.sensors
+    )
 
 
 def report_summary(info: dict, method: str, *, reason: Callable[[str], str] = str) -> str:

@@ -406,5 +406,13 @@ def test_report_says_which_kernel_ran(tmp_path, monkeypatch):
         r = CliRunner().invoke(cli, ["build", str(STEREO), "-f", "json", "-q", "-o", str(stem)])
         assert r.exit_code == 0, r.output
         assert json.loads(stem.with_suffix(".json").read_text())["kernel"] == want
-    sonar = CliRunner().invoke(cli, ["build", str(CORRIDOR), "-f", "json", "-q", "-o", str(tmp_path / "sonar")])
-    assert sonar.exit_code == 0 and json.loads((tmp_path / "sonar.json").read_text())["kernel"] is None
+    # sonar cones: compiled with the quadratic lobe (bayes, dempster, fuzzy); no kernel serves the others
+    for args, want in (
+        ([], "compiled" if kernel.available() else "numpy"),
+        (["--method", "dempster"], "compiled" if kernel.available() else "numpy"),
+        (["--preset", "ribo-pinz"], None),
+        (["--method", "borenstein"], None),
+    ):
+        stem = tmp_path / f"sonar{len(args) and args[1]}"
+        sonar = CliRunner().invoke(cli, ["build", str(CORRIDOR), *args, "-f", "json", "-q", "-o", str(stem)])
+        assert sonar.exit_code == 0 and json.loads(stem.with_suffix(".json").read_text())["kernel"] == want, args
