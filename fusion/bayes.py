@@ -34,7 +34,7 @@ from certgrid.readers.base import CONE_KINDS, InputError, ParamName, Sensor
 from . import kernel, models
 from .calculus import Calculus, lobe_model
 from .evidence import CHAVEZ, chavez_lobe
-from .geometry import Frame, cone_blocks, cone_classes
+from .geometry import Frame, cone_blocks
 from .types import MapResult, Param
 
 try:  # np.clip's ufunc, without np.clip's Python wrapper (its cost, once a scan, shows in the numpy path)
@@ -324,29 +324,28 @@ class Bayes(Calculus):
         if model != "quadratic" or not kernel.compiled():
             return False
         bounds = (self.low, self.high) if self.composing else None
-        reach = self.cone_reach(sensor, p, part)
-        occupied = part.occupied.astype(np.float32)
         clip = not _inside(model, p)
         minus_zero = kernel.negative_zero(self.acc, *(bounds or ()))  # none: the +0.0 adds are left out
-        for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
-            r = cls.reading
-            changed, pairs = kernel.cone_log_odds(
+        theta0 = sensor.half_angle
+        q = {k: p[k] for k in ("p_e", "p_o", "delta_r", "rho_v")}
+        self.each_cone_class(
+            sensor,
+            p,
+            part,
+            weight,
+            lambda cls, R, occupied, w: kernel.cone_log_odds(
                 self.acc,
                 cls,
-                part.range[r],
-                occupied[r],
-                theta0=sensor.half_angle,
-                p_e=p["p_e"],
-                p_o=p["p_o"],
-                delta_r=p["delta_r"],
-                rho_v=p["rho_v"],
+                R,
+                occupied,
+                theta0=theta0,
+                **q,
                 clip=clip,
-                weight=None if weight is None else weight[r],
+                weight=w,
                 bounds=bounds,
                 minus_zero=minus_zero,
-            )
-            self.footprint_cells += changed
-            self.cell_updates += pairs
+            ),
+        )
         return True
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:

@@ -24,7 +24,18 @@ import numpy as np
 from certgrid.readers.base import CONE_KINDS, Sensor, wrap_angle
 
 from . import kernel, stereo
-from .geometry import ConeBlock, Frame, batches, cone_blocks, counting, ray_cells, ray_lengths, walk_setup, walk_slots
+from .geometry import (
+    ConeBlock,
+    Frame,
+    batches,
+    cone_blocks,
+    cone_classes,
+    counting,
+    ray_cells,
+    ray_lengths,
+    walk_setup,
+    walk_slots,
+)
 from .types import Beams, MapResult, Param
 
 __all__ = ["Calculus", "lobe_model", "composable_parts"]
@@ -142,6 +153,18 @@ class Calculus:
         reading) a heading class at a time (:func:`~certgrid.fusion.geometry.cone_classes`), the same
         floats as :meth:`add_cone` block by block; whether it did (False: no such path here)."""
         return False
+
+    def each_cone_class(self, sensor: Sensor, p: dict, part: Beams, weight: np.ndarray | None, integrate) -> None:
+        """``integrate(cls, range, occupied, weight)`` of each heading class of a group's cone readings
+        (:func:`~certgrid.fusion.geometry.cone_classes`; ``range``, ``occupied`` and ``weight`` its
+        readings'), which returns ``(pairs changing a cell, pairs)``: counted here."""
+        reach = self.cone_reach(sensor, p, part)
+        occupied = part.occupied.astype(np.float32)
+        for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
+            r = cls.reading
+            changed, pairs = integrate(cls, part.range[r], occupied[r], None if weight is None else weight[r])
+            self.footprint_cells += changed
+            self.cell_updates += pairs
 
     def add_rays(self, beams: Beams, weight: np.ndarray | None = None) -> None:
         """Add a time-ordered run of ray readings, scan by scan (:meth:`scan_updates`, :meth:`add_scan`)."""

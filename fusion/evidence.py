@@ -17,7 +17,6 @@ from certgrid.readers.base import Sensor
 
 from . import kernel, models
 from .calculus import Calculus, lobe_model
-from .geometry import cone_classes
 from .types import Param
 
 MODELS = ("quadratic", "ribo-pinz")
@@ -154,24 +153,16 @@ class Evidence(Calculus):
         layers = self.cone_sums()
         if layers is None or lobe_model(sensor, p) != "quadratic" or not kernel.compiled():
             return False
-        reach = self.cone_reach(sensor, p, part)
-        occupied = part.occupied.astype(np.float32)
-        for cls in cone_classes(self.frame, part.x, part.y, part.yaw, reach, sensor.half_angle):
-            r = cls.reading
-            changed, pairs = kernel.cone_sums(
-                *layers,
-                cls,
-                part.range[r],
-                occupied[r],
-                theta0=sensor.half_angle,
-                k_o=p["k_o"],
-                k_e=p["k_e"],
-                delta_r=p["delta_r"],
-                rho_v=p["rho_v"],
-                weight=None if weight is None else weight[r],
-            )
-            self.footprint_cells += changed
-            self.cell_updates += pairs
+        q = {k: p[k] for k in ("k_o", "k_e", "delta_r", "rho_v")}
+        self.each_cone_class(
+            sensor,
+            p,
+            part,
+            weight,
+            lambda cls, R, occupied, w: kernel.cone_sums(
+                *layers, cls, R, occupied, theta0=sensor.half_angle, **q, weight=w
+            ),
+        )
         return True
 
     def add_cone(self, sensor, p, blk, R, occupied, weight=None) -> None:
