@@ -477,7 +477,7 @@ class _Counts:
         bin past it), to tell a no-return code (one value) from real returns (spread out)."""
         finite = np.isfinite(r)
         sensor, r = sensor[finite], r[finite]  # (each sensor's readings counted by the caller)
-        for s in np.unique(sensor).tolist():
+        for s in np.flatnonzero(np.bincount(sensor)).tolist():  # np.unique would import numpy.ma (12 ms)
             bins = (np.minimum(r[sensor == s], BEYOND_BINS / 10) * 10).astype(np.int64)  # past 200 m: the last
             counted = np.bincount(bins, minlength=BEYOND_BINS + 1)
             self.beyond[s] = counted if s not in self.beyond else self.beyond[s] + counted

@@ -152,30 +152,44 @@ MAX_LINE = 1 << 20
 READ_BLOCK = 1 << 18
 
 
-def _lines(path: str, most: int = MAX_LINE) -> Iterator[tuple[int, str]]:
-    """``(line number, text)``; gzip and read errors become InputError, and so does a line
+def _line_blocks(path: str, most: int = MAX_LINE) -> Iterator[tuple[int, list[str]]]:
+    """``(number of its first line, lines)`` of the log's text a block at a time, each line without
+    its newline (:func:`_split_lines`); gzip and read errors become InputError, and so does a line
     longer than ``most`` characters, found while reading (never held whole)."""
     f = _open_text(path)
     n = 0
-    rest = ""  # the start of a line the last block ended inside
     try:
         with f:
-            # blocks of text (newlines translated, as readline does) split into lines: quicker than
-            # a readline a line (each asks the gzip file whether it is closed)
-            while block := f.read(READ_BLOCK):
-                lines = (rest + block).split("\n")
-                rest = lines.pop()
-                for line in lines:
-                    n += 1
-                    if len(line) > most:
-                        raise InputError(path, f"line {n}: longer than {most >> 20} MB (the longest line read)")
-                    yield n, line + "\n"
-                if len(rest) > most:
-                    raise InputError(path, f"line {n + 1}: longer than {most >> 20} MB (the longest line read)")
-            if rest:
-                yield n + 1, rest
+            for lines in _split_lines(path, f, most):
+                yield n + 1, lines
+                n += len(lines)
     except (OSError, EOFError, zlib.error) as err:  # gzip.BadGzipFile is an OSError
         raise InputError(path, f"line {_readable_lines(path, n) + 1}: corrupt or truncated gzip data ({err})") from None
+
+
+def _split_lines(path: str, f, most: int, size: int = -1) -> Iterator[list[str]]:
+    """The lines of the text file ``f`` from where it stands (``size`` characters; -1: to its end), without
+    their newlines, a block of :data:`READ_BLOCK` characters at a time: the lines ``readline`` gives, read
+    far quicker (a ``readline`` a line asks a gzip file whether it is closed).  A line longer than ``most``
+    characters is an InputError naming it, after the lines before it."""
+    rest = ""  # the start of a line the last block ended inside
+    n = 0  # the lines given
+    while size and (block := f.read(READ_BLOCK if size < 0 else min(READ_BLOCK, size))):
+        size -= len(block) if size > 0 else 0
+        lines = (rest + block).split("\n")
+        rest = lines.pop()
+        if lines and max(map(len, lines)) > most:
+            long = next(k for k, line in enumerate(lines) if len(line) > most)
+            if long:
+                yield lines[:long]
+            raise InputError(path, f"line {n + long + 1}: longer than {most >> 20} MB (the longest line read)")
+        if lines:
+            yield lines
+            n += len(lines)
+        if len(rest) > most:
+            raise InputError(path, f"line {n + 1}: longer than {most >> 20} MB (the longest line read)")
+    if rest:
+        yield [rest]
 
 
 def _readable_lines(path: str, at_least: int) -> int:
@@ -455,24 +469,35 @@ class _OdomLines:
         self.parsed: list[np.ndarray] = []  # (time, x, y, theta) of each batch parsed
         self.failed: list[tuple[array, list[str]]] = []  # a batch the bulk parse refused
 
-    def add(self, n: int, text: str) -> None:
-        if not self.count:
-            self.first = n
-        self.count += 1
-        self.numbers.append(n)
-        self.texts.append(text)
-        if len(self.texts) >= self.BATCH:
-            self._batch()
+    def take(self, first: int, lines: list[str]) -> list[tuple[int, str]]:
+        """Hold the ODOM lines of a block of lines (its first numbered ``first``); the others, numbered."""
+        odom = [text.startswith("ODOM") and text[4:5].isspace() for text in lines]
+        if not any(odom):
+            return list(enumerate(lines, first))
+        numbered = list(enumerate(lines, first))
+        self.extend([n for (n, _), o in zip(numbered, odom) if o], [t for t, o in zip(lines, odom) if o])
+        return [nt for nt, o in zip(numbered, odom) if not o]
 
-    def _batch(self) -> None:
-        if not self.texts:
+    def extend(self, numbers: list[int], texts: list[str]) -> None:
+        """Hold these ODOM lines (numbered), parsing each whole batch of them."""
+        if texts and not self.count:
+            self.first = numbers[0]
+        self.count += len(texts)
+        self.numbers.extend(numbers)
+        self.texts.extend(texts)
+        while len(self.texts) >= self.BATCH:
+            self._batch(self.BATCH)
+
+    def _batch(self, size: int) -> None:
+        numbers, texts = self.numbers[:size], self.texts[:size]
+        self.numbers, self.texts = self.numbers[size:], self.texts[size:]
+        if not texts:
             return
-        columns = None if self.failed else _odom_columns(self.texts)
+        columns = None if self.failed else _odom_columns(texts)
         if columns is None:  # after a refused batch every later one waits too (errors in file order)
-            self.failed.append((self.numbers, self.texts))
+            self.failed.append((numbers, texts))
         else:
             self.parsed.append(columns)
-        self.numbers, self.texts = array("q"), []
 
     def poses(self) -> np.ndarray:
         """``(time, x, y, theta)`` of every line, in file order: float64, shape (n, 4)."""
@@ -483,7 +508,7 @@ class _OdomLines:
 
     def batches(self) -> list[np.ndarray]:
         """:meth:`poses` in the batches they were parsed in (none concatenated: no copy)."""
-        self._batch()
+        self._batch(len(self.texts))
         for numbers, texts in self.failed:  # a line the bulk parse could not take: its own error
             out = []
             for n, text in zip(numbers, texts):
@@ -530,31 +555,29 @@ def _odom_columns(texts: list[str]) -> np.ndarray | None:
 
 
 def _parsed(
-    path: str, keys: tuple[str, ...] = KNOWN, odom: _OdomLines | None = None, lines: Iterator | None = None
+    path: str, keys: tuple[str, ...] = KNOWN, odom: _OdomLines | None = None, blocks: Iterator | None = None
 ) -> Iterator[tuple[int, str, object]]:
     """``(line number, keyword, parsed)``; parsed is None for skipped lines and for known
     lines whose keyword is not in ``keys`` (not parsed: the first pass checked them).  With
-    ``odom``, the ODOM lines go to it as text, not through here; ``lines``: ``(number, text)``
-    to read instead of the file's (:func:`_lines`)."""
-    for n, text in _lines(path) if lines is None else lines:
-        if odom is not None and text.startswith("ODOM") and text[4:5].isspace():
-            odom.add(n, text)
-            continue
-        if text.startswith("#"):  # comments are counted, never split
-            yield n, "#", None
-            continue
-        tokens = text.split()
-        if not tokens:
-            continue
-        key = tokens[0]
-        if key.startswith("#"):
-            yield n, "#", None
-        elif key not in keys:
-            yield n, key, None
-        elif key == "ODOM" and (odom := _quick_odom(tokens)):
-            yield n, key, odom
-        else:
-            yield n, key, parse_line(f"{path}: line {n}", tokens)
+    ``odom``, the ODOM lines go to it as text, a block at a time, not through here; ``blocks``:
+    ``(first line's number, lines)`` to read instead of the file's (:func:`_line_blocks`)."""
+    for first, lines in _line_blocks(path) if blocks is None else blocks:
+        for n, text in enumerate(lines, first) if odom is None else odom.take(first, lines):
+            if text.startswith("#"):  # comments are counted, never split
+                yield n, "#", None
+                continue
+            tokens = text.split()
+            if not tokens:
+                continue
+            key = tokens[0]
+            if key.startswith("#"):
+                yield n, "#", None
+            elif key not in keys:
+                yield n, key, None
+            elif key == "ODOM" and (odom_line := _quick_odom(tokens)):
+                yield n, key, odom_line
+            else:
+                yield n, key, parse_line(f"{path}: line {n}", tokens)
 
 
 # ----------------------------------------------------------------------------
@@ -793,7 +816,7 @@ class _LineTimes:
 class _Scan:
     """Counts, poses, sensor geometry and validation, before any reading is streamed."""
 
-    def __init__(self, path: str, lines: Iterator | None = None):
+    def __init__(self, path: str, blocks: Iterator | None = None):
         self.counts: dict[str, int] = {}
         self.first_line: dict[str, int] = {}
         self.first: dict[str, object] = {}
@@ -812,7 +835,7 @@ class _Scan:
         kept_bytes = 0
         odom = _OdomLines(path)
         tally = _RangeTally(self.histogram, self.dropped)
-        for n, key, line in _parsed(path, odom=odom, lines=lines):
+        for n, key, line in _parsed(path, odom=odom, blocks=blocks):
             self.counts[key] = self.counts.get(key, 0) + 1
             self.first_line.setdefault(key, n)
             if line is None:
@@ -950,7 +973,7 @@ def _range_scan(path: str, a: int, b: int) -> tuple[_Scan, int] | None:
             f.seek(a)  # ascii decodes byte for byte: a text position is the byte offset
         counter = [0]
         with f:
-            scan = _Scan(path, _stretch_lines(path, f, b - a, counter))
+            scan = _Scan(path, _stretch_blocks(path, f, b - a, counter))
         return scan, counter[0]
     except (InputError, OSError, _CarriageReturn):
         return None
@@ -960,20 +983,17 @@ class _CarriageReturn(Exception):
     """A line of a stretch ends in a carriage return (its line ends could be cut otherwise)."""
 
 
-def _stretch_lines(path: str, f, size: int, counter: list[int], most: int = MAX_LINE) -> Iterator[tuple[int, str]]:
-    """``(line number, text)`` of the ``size`` characters of ``f`` from where it stands (an ascii
-    text read without newline translation: a character a byte), as :func:`_lines` reads a file;
+def _stretch_blocks(
+    path: str, f, size: int, counter: list[int], most: int = MAX_LINE
+) -> Iterator[tuple[int, list[str]]]:
+    """``(first line's number, lines)`` of the ``size`` characters of ``f`` from where it stands (an ascii
+    text read without newline translation: a character a byte), as :func:`_line_blocks` reads a file;
     ``counter[0]``: the lines read."""
-    n = 0
-    while size > 0 and (line := f.readline(min(most + 1, size))):
-        n += 1
-        counter[0] = n
-        size -= len(line)
-        if "\r" in line:
+    for lines in _split_lines(path, f, most, size):
+        if any("\r" in line for line in lines):
             raise _CarriageReturn
-        if len(line) > most and not line.endswith("\n"):
-            raise InputError(path, f"line {n}: longer than {most >> 20} MB (the longest line read)")
-        yield n, line
+        yield counter[0] + 1, lines
+        counter[0] += len(lines)
 
 
 def _join_scans(scan: _Scan, later: _Scan, lines: int) -> bool:
@@ -1301,9 +1321,8 @@ class _OdomUnread:
     def read(self) -> np.ndarray:
         """``(time, x, y, theta)`` of the ODOM lines, as the first pass parsed them."""
         odom = _OdomLines(self.path)
-        for n, text in _lines(self.path):
-            if text.startswith("ODOM") and text[4:5].isspace():
-                odom.add(n, text)
+        for first, lines in _line_blocks(self.path):
+            odom.take(first, lines)
         return odom.poses()
 
 
@@ -1384,19 +1403,22 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
         window are parsed (the others pass with their time, for the clock-jump rule), and
         reading stops after the last of them."""
         k = -1
-        for n, text in _lines(path):
-            key = text.split(None, 1)[0] if not text.isspace() else ""
-            if key not in READING_LINES:
-                continue
-            k += 1
-            if k > last_inside:
-                return
-            if key not in index:
-                continue
-            if not inside[k]:
-                yield k, (key, float(line_times[k]), None, None, None)
-            else:
-                yield k, _reading(key, parse_line(f"{path}: line {n}", text.split()))
+        for first, lines in _line_blocks(path):
+            for n, text in enumerate(lines, first):
+                if text.startswith("ODOM"):  # most lines of many logs; no reading line
+                    continue
+                key = (text.split(None, 1) or ("",))[0]
+                if key not in READING_LINES:
+                    continue
+                k += 1
+                if k > last_inside:
+                    return
+                if key not in index:
+                    continue
+                if not inside[k]:
+                    yield k, (key, float(line_times[k]), None, None, None)
+                else:
+                    yield k, _reading(key, parse_line(f"{path}: line {n}", text.split()))
 
     def chunks() -> Iterator[Readings]:
         if jumped and not drop:

@@ -24,13 +24,13 @@ def _odom_log(path, n: int, bad: int | None = None):
 def test_odom_lines_parsed_in_batches(tmp_path, monkeypatch):
     monkeypatch.setattr(carmen._OdomLines, "BATCH", 7)
     held = []
-    add = carmen._OdomLines.add
+    extend = carmen._OdomLines.extend
 
-    def watched(self, n, text):
-        add(self, n, text)
+    def watched(self, numbers, texts):
+        extend(self, numbers, texts)
         held.append(len(self.texts))
 
-    monkeypatch.setattr(carmen._OdomLines, "add", watched)
+    monkeypatch.setattr(carmen._OdomLines, "extend", watched)
     scan = carmen._Scan(_odom_log(tmp_path / "a.log", 50))
     assert max(held) < 7  # never a whole log's text: one batch at most
     p = np.asarray(scan.poses["ODOM"])

@@ -27,7 +27,7 @@ from certgrid.cli.main import LAZY_COMMANDS, cli
 from certgrid.readers import InputError, ReadOptions, carmen
 
 INTEL = Path(__file__).parents[1] / ".." / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz"
-READ_LINES = carmen._lines
+READ_BLOCKS = carmen._line_blocks
 needs_intel = pytest.mark.skipif(not INTEL.exists(), reason=f"real data {INTEL} not present")
 
 #: Field texts where a quick conversion and the checked one could part: numbers float() and numpy
@@ -182,7 +182,7 @@ def test_quick_odom_takes_only_what_the_checked_parser_takes(fields):
 def test_a_small_log_is_read_once(tmp_path):
     path = rr.write_carmen(tmp_path / "run.log", gz=False)
     log = carmen.open_carmen(str(path), ReadOptions())
-    with mock.patch.object(carmen, "_lines", side_effect=AssertionError("read again")):
+    with mock.patch.object(carmen, "_line_blocks", side_effect=AssertionError("read again")):
         assert sum(len(c) for c in log.chunks()) == log.reading_count
 
 
@@ -194,7 +194,7 @@ def test_a_log_over_the_bound_is_read_again_and_gives_the_same_chunks(tmp_path):
     with mock.patch.object(carmen, "KEEP_BYTES", 2 * carmen.LINE_BYTES):  # over it after a few lines
         log = carmen.open_carmen(str(path), ReadOptions())
         reads = []
-        with mock.patch.object(carmen, "_lines", side_effect=lambda p: reads.append(p) or READ_LINES(p)):
+        with mock.patch.object(carmen, "_line_blocks", side_effect=lambda p: reads.append(p) or READ_BLOCKS(p)):
             assert sum(len(c) for c in log.chunks()) == log.reading_count
         assert reads == [str(path)]
         assert_same(outcome(path), kept)
@@ -299,5 +299,7 @@ def test_lines_read_in_blocks_are_the_lines_readline_gives(tmp_path, data):
     path = tmp_path / "run.log"
     path.write_bytes(data)
     with carmen._open_text(str(path)) as f:
-        want = list(enumerate(iter(f.readline, ""), 1))
-    assert list(carmen._lines(str(path))) == want
+        want = [(n, line.removesuffix("\n")) for n, line in enumerate(iter(f.readline, ""), 1)]
+    blocks = list(carmen._line_blocks(str(path)))
+    assert [(n, line) for first, lines in blocks for n, line in enumerate(lines, first)] == want
+    assert all(lines for _, lines in blocks)  # no empty block
