@@ -7,6 +7,12 @@
  * correctly, as Python's float() does (Clinger's fast path).  False, with out left partly
  * written, as soon as one token is anything else (inf, nan, more digits, an underscore, ...): the
  * caller then reads the tokens as before, and that reading decides.
+ *
+ * columns(texts, fields, out) -> bool: the whitespace-separated fields numbered ``fields`` (a tuple
+ * of distinct field numbers under 64) of each line in texts (a list of str) into the rows of out
+ * (float64, len(texts) x len(fields)), each read as decimals reads a token; False as soon as a line
+ * has fewer fields or one of those fields is anything else (the caller then reads the lines its own
+ * way).  Whitespace is what str.split() splits ASCII text at.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -88,8 +94,63 @@ static PyObject *decimals(PyObject *self, PyObject *args) {
     return PyBool_FromLong(ok);
 }
 
+/* ASCII whitespace as str.split() takes it: \t \n \v \f \r, the separators \x1c-\x1f, and space. */
+static int is_space(unsigned char c) { return c == ' ' || (c >= '\t' && c <= '\r') || (c >= 0x1c && c <= 0x1f); }
+
+#define MAX_COLUMN 64
+
+static PyObject *columns(PyObject *self, PyObject *args) {
+    PyObject *texts, *wanted, *out;
+    if (!PyArg_ParseTuple(args, "O!O!O", &PyList_Type, &texts, &PyTuple_Type, &wanted, &out)) return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(texts), k = PyTuple_GET_SIZE(wanted), last = -1;
+    Py_ssize_t slot[MAX_COLUMN]; /* field -> its place in a row of out, -1: not wanted */
+    for (Py_ssize_t f = 0; f < MAX_COLUMN; f++) slot[f] = -1;
+    for (Py_ssize_t j = 0; j < k; j++) {
+        Py_ssize_t f = PyLong_AsSsize_t(PyTuple_GET_ITEM(wanted, j));
+        if (f == -1 && PyErr_Occurred()) return NULL;
+        if (f < 0 || f >= MAX_COLUMN || slot[f] >= 0) {
+            PyErr_SetString(PyExc_ValueError, "columns: fields must be distinct, from 0 to 63");
+            return NULL;
+        }
+        slot[f] = j;
+        if (f > last) last = f;
+    }
+    Py_buffer view;
+    if (PyObject_GetBuffer(out, &view, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    if (view.len != n * k * (Py_ssize_t)sizeof(double)) {
+        PyBuffer_Release(&view);
+        PyErr_SetString(PyExc_ValueError, "columns: out must hold len(texts) * len(fields) float64 numbers");
+        return NULL;
+    }
+    double *v = (double *)view.buf;
+    int ok = k > 0;
+    for (Py_ssize_t i = 0; i < n && ok; i++) {
+        PyObject *t = PyList_GET_ITEM(texts, i);
+        if (!PyUnicode_Check(t) || !PyUnicode_IS_ASCII(t)) {
+            ok = 0;
+            break;
+        }
+        const unsigned char *s = PyUnicode_1BYTE_DATA(t);
+        Py_ssize_t len = PyUnicode_GET_LENGTH(t), at = 0, field = 0;
+        while (field <= last && ok) {
+            while (at < len && is_space(s[at])) at++;
+            if (at == len) {
+                ok = 0; /* fewer fields than wanted */
+                break;
+            }
+            Py_ssize_t start = at;
+            while (at < len && !is_space(s[at])) at++;
+            if (slot[field] >= 0) ok = fast_decimal((const char *)s + start, at - start, &v[i * k + slot[field]]);
+            field++;
+        }
+    }
+    PyBuffer_Release(&view);
+    return PyBool_FromLong(ok);
+}
+
 static PyMethodDef methods[] = {
     {"decimals", decimals, METH_VARARGS, "decimals(tokens, a, b, out) -> bool"},
+    {"columns", columns, METH_VARARGS, "columns(texts, fields, out) -> bool"},
     {NULL, NULL, 0, NULL},
 };
 

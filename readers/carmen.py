@@ -111,6 +111,7 @@ from .base import (
     time_problem,
     wrap_angle,
 )
+from .compiled import columns as compiled_columns
 from .compiled import decimals
 
 __all__ = ["accepts", "open_carmen", "parse_line", "flaser_bearings", "LaserLine", "SonarLine", "OdomLine"]
@@ -541,13 +542,18 @@ class _PoseBatches:
 
 def _odom_columns(texts: list[str]) -> np.ndarray | None:
     """``(time, x, y, theta)`` of well-formed ODOM lines parsed in bulk (float64, (n, 4)), or
-    None if one of them fails :func:`_odom`'s checks.  ``np.loadtxt`` parses the four fields in C,
-    twice as fast as splitting the lines in Python; it takes a number only where ``float()`` takes
-    it (a field it refuses, such as ``1_0``, sends the batch to :func:`_odom`, which decides)."""
-    try:
-        columns = np.loadtxt(texts, dtype=np.float64, comments=None, usecols=(7, 1, 2, 3), ndmin=2)
-    except ValueError:  # a line of fewer than 8 fields, or a field that is not a number
-        return None
+    None if one of them fails :func:`_odom`'s checks.  The compiled reader (:func:`~certgrid.readers.
+    compiled.columns`) takes the four fields where they are plain decimals, else ``np.loadtxt`` parses
+    them in C, twice as fast as splitting the lines in Python; both take a number only where
+    ``float()`` takes it, to its value (a field they refuse, such as ``1_0``, sends the batch to
+    :func:`_odom`, which decides)."""
+    fields = (7, 1, 2, 3)
+    columns = compiled_columns(texts, fields)
+    if columns is None:
+        try:
+            columns = np.loadtxt(texts, dtype=np.float64, comments=None, usecols=fields, ndmin=2)
+        except ValueError:  # a line of fewer than 8 fields, or a field that is not a number
+            return None
     t, x, y, th = columns.T
     good = (np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD) & (np.abs(th) < MAX_ANGLE)
     good &= np.abs(t) <= MAX_TIME  # NaN fails every test

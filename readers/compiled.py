@@ -53,3 +53,14 @@ def decimals(tokens: list[str], a: int, b: int) -> np.ndarray | None:
         return None
     out = np.empty(b - a, np.float64)
     return out if _textkernel.decimals(tokens, a, b, out) else None
+
+
+def columns(texts: list[str], fields: tuple[int, ...]) -> np.ndarray | None:
+    """The whitespace-separated fields numbered ``fields`` of each line of ``texts``, as float64 rows
+    ``(len(texts), len(fields))``, where the compiled reader takes every one of them (as
+    :func:`decimals` takes a token, and the line has them all), else None: the caller reads the lines
+    its own way, and that decides."""
+    if _textkernel is None or not enabled():
+        return None
+    out = np.empty((len(texts), len(fields)), np.float64)
+    return out if _textkernel.columns(texts, tuple(fields), out) else None

@@ -106,3 +106,54 @@ def test_a_real_log_reads_the_same_compiled_and_in_numpy(tmp_path):
     assert compiled_read[:2] == numpy_read[:2]
     for a in ("time", "x", "y", "yaw"):
         np.testing.assert_array_equal(getattr(compiled_read[2], a), getattr(numpy_read[2], a))
+
+
+def fast_columns(texts: list[str], fields=(7, 1, 2, 3)) -> list[list[float]] | None:
+    got = compiled.columns(texts, fields)
+    return None if got is None else got.tolist()
+
+
+WHITESPACE = st.sampled_from([" ", "  ", "\t", "\x0b", "\x0c", "\x1c", "\x1f", "\r"])
+FIELD = st.one_of(DECIMAL.filter(bool), st.sampled_from(["host", "nan", "1_0", "-inf", "\u00e9"]))
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(FIELD, min_size=0, max_size=11), WHITESPACE, st.booleans())
+def test_a_line_s_fields_are_str_split_s_as_float_reads_them_or_left(fields, gap, leading):
+    """A line taken gives exactly ``float()`` of ``str.split()``'s fields 7, 1, 2, 3 (whatever the ASCII
+    whitespace between them); one of fewer fields, or with one of those fields not a plain decimal
+    (or non-ASCII anywhere), is left to the caller."""
+    line = (gap if leading else "") + gap.join(["ODOM", *fields])
+    got = fast_columns([line])
+    tokens = line.split()
+    try:
+        want = [float(tokens[f]) for f in (7, 1, 2, 3)]
+    except (IndexError, ValueError):
+        want = None
+    if got is not None:
+        assert want is not None and all(same_float(a, b) for a, b in zip(got[0], want))
+    elif want is not None and line.isascii() and all(fast([tokens[f]]) is not None for f in (7, 1, 2, 3)):
+        pytest.fail(f"left a line of plain decimals: {line!r}")
+
+
+def test_columns_of_many_lines_and_what_stops_them():
+    lines = [f"ODOM {k * 0.01:.3f} -{k}.5 0.{k} 0 0 0 {1e9 + k / 8:.4f} host {k}" for k in range(1000)]
+    got = compiled.columns(lines, (7, 1, 2, 3))
+    want = np.loadtxt(lines, dtype=np.float64, comments=None, usecols=(7, 1, 2, 3), ndmin=2)
+    assert got.shape == (1000, 4) and got.tobytes() == want.tobytes()
+    assert fast_columns(lines[:5] + ["ODOM 1 2 3 4 5 6"] + lines[5:]) is None  # a line of 7 fields
+    assert fast_columns(lines + ["ODOM 1 2 3 4 5 6 1e400 h 1"]) is None  # a time float() reads as inf
+    assert fast_columns([]) == [] and fast_columns(["1 2"], (1, 0)) == [[2.0, 1.0]]
+    with pytest.raises(ValueError):
+        compiled._textkernel.columns(["1 2"], (1, 1), np.empty((1, 2)))
+    with compiled.numpy_only():
+        assert compiled.columns(lines, (7, 1)) is None  # the switch turns it off
+
+
+def test_odom_batches_read_the_same_with_and_without_the_compiled_reader():
+    lines = [f"ODOM {k * 0.01:.3f} -{k}.5 0.{k % 10} 0 0 0 {1e9 + k / 8:.4f} host {k}" for k in range(300)]
+    lines[7] = lines[7].replace(" 0 0 0 ", " 0 0 0x0 ")  # an unused field: taken by both
+    compiled_rows = carmen._odom_columns(lines)
+    with compiled.numpy_only():
+        numpy_rows = carmen._odom_columns(lines)
+    assert compiled_rows is not None and compiled_rows.tobytes() == numpy_rows.tobytes()
