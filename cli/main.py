@@ -306,14 +306,7 @@ def _say(outcome: Outcome, overwrite: bool, quiet: bool, note: str, said: set[st
             writers.write_outputs(outcome.files, overwrite)
         except InputError as write_err:
             err = write_err
-    if isinstance(err, MemoryError):
-        job = outcome.job
-        click.echo(
-            f"certgrid: {job.log}: ran out of memory building the {job.method} map: use a coarser -r/--resolution "
-            f"or smaller --bounds (a lower --max-cells refuses such maps before any work)",
-            err=True,
-        )
-    elif err is not None:
+    if err is not None:
         if (line := f"certgrid: {cli_message(err)}") not in said:
             said.add(line)
             click.echo(line, err=True)

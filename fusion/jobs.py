@@ -52,7 +52,7 @@ class Job:
 @dataclass(frozen=True)
 class Outcome:
     """How one job went: the map's report (``MapResult.info``) and its rendered files (path ->
-    bytes), or, if it failed, ``error``: the :class:`InputError` (bad input) or ``MemoryError``."""
+    bytes), or, if it failed, ``error``: the :class:`InputError` (bad input, or :func:`out_of_memory`)."""
 
     job: Job
     info: dict = field(default_factory=dict)
@@ -70,8 +70,20 @@ def run_job(job: Job, options: BuildOptions, render: Render, progress: Progress 
         with progress(label, prepared.reading_count) if progress else contextlib.nullcontext() as bar:
             result = run_build(prepared, progress=bar.update if bar else None)
         return Outcome(job, result.info, render(result, job.stem))
-    except (InputError, MemoryError) as err:
+    except InputError as err:
         return Outcome(job, error=err)
+    except MemoryError:
+        return Outcome(job, error=out_of_memory(job))
+
+
+def out_of_memory(job: Job) -> InputError:
+    """The error of a job that ran out of memory: what to change."""
+    problem = f"ran out of memory building the {job.method} map: use a coarser resolution or smaller bounds"
+    return InputError(
+        job.log,
+        problem + " (a lower max_cells refuses such maps before any work)",
+        params=("resolution", "bounds", "max_cells"),
+    )
 
 
 def run_jobs(

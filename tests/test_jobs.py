@@ -64,4 +64,6 @@ def test_a_map_out_of_memory_is_its_outcome(tmp_path, monkeypatch):
 
     monkeypatch.setattr(prepare, "build_map", no_memory)
     (outcome,) = run_jobs([Job(str(CORRIDOR), f"{tmp_path}/a", "bayes")], BuildOptions(), RENDER)
-    assert isinstance(outcome.error, MemoryError) and outcome.files == {} and outcome.info == {}
+    assert isinstance(outcome.error, InputError) and outcome.files == {} and outcome.info == {}
+    assert outcome.error.where == str(CORRIDOR) and "ran out of memory building the bayes map" in outcome.error.problem
+    assert set(outcome.error.params) == {"resolution", "bounds", "max_cells"}  # said as options by the command

@@ -41,5 +41,5 @@ def test_wheel_contains_every_module(tmp_path):
             assert inside in names, f"{folder}/{rel} missing from the wheel"
     assert not any(n.startswith(("tests/", "sample_logs/")) for n in names)
     entry = next(n for n in names if n.endswith("entry_points.txt"))
-    assert "certgrid = certgrid.cli.main:main" in zipfile.ZipFile(wheel).read(entry).decode()
+    assert "certgrid = certgrid.cli:run" in zipfile.ZipFile(wheel).read(entry).decode()
     assert wheel.name.startswith(f"certgrid-{version('certgrid')}-")

@@ -56,7 +56,7 @@ def test_running_out_of_memory_is_one_line(tmp_path, run, monkeypatch):
     assert res.exit_code == 1
     msg = one_line(res)
     assert msg.startswith(f"certgrid: {CORRIDOR}: ran out of memory building the bayes map")
-    assert "--max-cells" in msg and "-r/--resolution" in msg
+    assert "--max-cells" in msg and "coarser --resolution or smaller --bounds" in msg
     assert files_in(tmp_path) == []
 
 

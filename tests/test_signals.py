@@ -242,3 +242,24 @@ def test_ctrl_c_while_the_workers_are_forked_is_not_lost(tmp_path):
     assert done.returncode == 130, done.stderr
     assert done.stderr.strip().splitlines() == ["certgrid: interrupted by SIGINT; maps not finished were not written"]
     assert files_in(out) == []
+
+
+def test_ctrl_c_while_the_command_loads_is_one_line_and_130(tmp_path):
+    """Ctrl-C before certgrid's own handlers are in place (while numpy and the library load): the
+    console script's entry point says so in one line, exit 130, no traceback."""
+    script = (
+        "import sys\n"
+        "class Interrupting:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'certgrid.fusion.build':\n"
+        "            raise KeyboardInterrupt\n"
+        "sys.meta_path.insert(0, Interrupting())\n"
+        "from certgrid.cli import run\n"
+        "run()\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script, "build", str(CORRIDOR)], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert proc.returncode == 130
+    assert proc.stderr == "certgrid: interrupted by SIGINT while starting; nothing was written\n"
+    assert files_in(tmp_path) == []
