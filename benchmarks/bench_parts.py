@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_laser import cpu_model  # beside this script
+from bench_octomap import child_env
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The real logs beside the checkout (``../shared``), or beside a worktree's parent.
@@ -42,6 +43,8 @@ INTEL = next(
     ROOT.parent / "shared" / "realdata" / "radish-intel" / "intel-corrected.log.gz",
 )
 TARGET = 1.6
+#: The command, run by this Python (no launcher in between; its bytecode cached: ``child_env``).
+CERTGRID = [sys.executable, "-m", "certgrid.cli.main"]
 LASER = '[grid]\nresolution = 0.05\n[sensors.front]\nkind = "laser"\nx = 0.1\ny = 0.0\nyaw_deg = 0.0\nmax_range = 8.0\n'
 
 
@@ -70,7 +73,7 @@ def simulated_mcap(work: Path, trips: int) -> Path:
     path.write_text("x,y\n" + "1,3\n26,3\n" * trips)
     (work / "laser.toml").write_text(LASER)
     world = ROOT / "sample_logs" / "corridor_world.yaml"
-    cmd = ["certgrid", "simulate", str(world), "--config", str(work / "laser.toml"), "--path", str(path)]
+    cmd = [*CERTGRID, "simulate", str(world), "--config", str(work / "laser.toml"), "--path", str(path)]
     subprocess.run([*cmd, "--rate", "10", "--speed", "0.8", "--seed", "0", "-q", "-o", str(out)], check=True)
     return out
 
@@ -79,7 +82,7 @@ def timed(cmd: list[str]) -> tuple[float, float]:
     """Wall seconds and the CPU seconds of the whole process tree (the command and its workers)."""
     before = os.times()
     t = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_env())
     wall = time.perf_counter() - t
     after = os.times()
     return wall, after.children_user + after.children_system - before.children_user - before.children_system
@@ -88,7 +91,7 @@ def timed(cmd: list[str]) -> tuple[float, float]:
 def bench(log: Path, out: Path, repeat: int, extra: list[str]) -> tuple[tuple, tuple, float]:
     """((one process s, its CPU s), (parts s, their CPU s), max |occupancy difference|), each the
     run of least wall time."""
-    base = ["certgrid", "build", str(log), "-f", "npz", "--overwrite", "-q", *extra]
+    base = [*CERTGRID, "build", str(log), "-f", "npz", "--overwrite", "-q", *extra]
     one = [*base, "-o", str(out / "one") + "/"]
     parts = [*base, "--parts", "2", "--jobs", "2", "-o", str(out / "parts") + "/"]
     t_one = t_parts = (float("inf"), 0.0)
