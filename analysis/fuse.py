@@ -18,7 +18,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from certgrid.fusion import METHODS
+from certgrid.fusion import METHODS, models
 from certgrid.fusion.mapfusion import fuse_maps, result_of, union_grid
 from certgrid.fusion.pipeline import MAX_CELLS
 from certgrid.fusion.types import MapResult, check_value
@@ -149,7 +149,32 @@ def fuse_files(
             "rule": rules or calculus.combining,
         }
     )
+    clamped = clamped_cells(loaded) if name == "bayes" and rules["rule"] == "independent" else 0
+    if clamped:
+        result.info["warnings"] = [
+            f"{clamped:,} cells of the maps met a laser scan's clamp (clamp_min, clamp_max), and clamped updates "
+            "do not add: if the maps are time windows of one log, the fused map is not the one a single build "
+            "gives (a build with parts merges them exactly)"
+        ]
     return result
+
+
+def clamped_cells(maps: list[Map]) -> int:
+    """The cells, over ``maps`` (bayes), whose log-odds lie at a laser or point scan's clamp bound,
+    logit(clamp_min) or logit(clamp_max) (each map's, by sensor where they differ): a clamp was met there, so
+    those maps' evidence does not simply add ([Moravec88] eq 17 sums it)."""
+    count = 0
+    for m in maps:
+        by_sensor = [v for v in m.params.values() if isinstance(v, dict)] or [m.params]
+        bounds = {b for p in by_sensor for k in ("clamp_min", "clamp_max") if (b := p.get(k)) is not None}
+        log_odds = m.layers.get("log_odds")
+        if not bounds or log_odds is None:
+            continue
+        at = np.zeros(log_odds.shape, bool)
+        for b in bounds:
+            at |= np.abs(log_odds - float(models.logit(float(b)))) <= 1e-9
+        count += int(np.count_nonzero(at & m.observed))
+    return count
 
 
 def _as_map(m, k: int, max_cells: int) -> Map:

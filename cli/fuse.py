@@ -1,10 +1,6 @@
-"""``certgrid fuse``: combine certgrid maps of one calculus into one map
-(:func:`certgrid.analysis.fuse.fuse_files`).
-
-Maps of different sensors ([Moravec88] eq 15-17, [ChavezBendtsen] §4.1.2), or maps of parts
-of one log built apart: for bayes, dempster and fuzzy the fused map of the
-parts equals the map of the whole log to rounding.
-"""
+"""``certgrid fuse`` (:func:`certgrid.analysis.fuse.fuse_files`): maps of different sensors ([Moravec88] eq
+15-17, [ChavezBendtsen] §4.1.2), or of time windows of one log built apart: one build's map where the
+updates add (sonar; dempster, fuzzy), not where a laser scan's clamp was met (a warning says so)."""
 
 from __future__ import annotations
 
@@ -19,7 +15,7 @@ from certgrid.readers.mapfile import LatticeError
 
 from . import maps as mapcli
 from . import options
-from .common import Finite, output_stem
+from .common import Finite, flag_words, output_stem
 
 __all__ = ["fuse"]
 
@@ -129,6 +125,8 @@ def fuse(
             png_style=png_style,
         )
         writers.write_outputs(files, overwrite)
+    for warning in result.info.get("warnings", ()):
+        click.echo(f"certgrid: warning: {flag_words(warning, ('parts',))}", err=True)
     if not quiet:
         click.echo(
             f"fused {len(maps)} {name} maps ({result.grid.width} x {result.grid.height} cells); "

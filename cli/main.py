@@ -178,7 +178,7 @@ def parse_methods(ctx, param, value) -> tuple[str, ...]:
     default=1,
     show_default=True,
     help="Build each log as this many time windows (in parallel with --jobs or --engine dask), "
-    "then merge them with `certgrid fuse` semantics.",
+    "then merge them: exactly where the calculus's updates compose (docs/fusion.md).",
 )
 @click.option(
     "--engine",

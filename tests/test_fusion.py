@@ -332,3 +332,25 @@ def test_a_points_own_sigma_from_the_csv(tmp_path, run):
     bad = write(tmp_path / "b.csv", "time,x,y,yaw,sensor,range,bearing,sigma\n0,0,0,0,cam,1.0,0,-1\n")
     res = run("build", bad, "-c", cfg, "-o", f"{tmp_path}/bad/")
     assert res.exit_code == 1 and "line 2: column 'sigma': -1 is not a positive number" in res.stderr
+
+
+def test_fusing_maps_that_met_a_laser_clamp_says_they_may_not_be_one_build(tmp_path, run):
+    """Bayes laser scans are clamped after each scan: maps of time windows fused by eq 17 are not the
+    one-build map where a clamp was met, so fuse warns, counting those cells (by hand: 2 of 3 here)."""
+    from certgrid.fusion.bayes import scan_log_odds
+
+    params = {"prior": 0.5, "clamp_min": 0.1192, "clamp_max": 0.971}
+    *_, lo, hi = scan_log_odds(0.7, 0.4, params["clamp_min"], params["clamp_max"])  # the scans' clamp, as log-odds
+    assert abs(hi - logit(0.971)) < 1e-6 and abs(lo - logit(0.1192)) < 1e-6
+    observed = np.array([[True, True, True, False]])
+    first = write_map(tmp_path / "a.npz", "bayes", {"log_odds": np.array([[hi, 0.3, 0.0, hi]])}, observed, params)
+    second = write_map(tmp_path / "b.npz", "bayes", {"log_odds": np.array([[0.2, lo, 0.1, 0.0]])}, observed, params)
+    res = run("fuse", first, second, "-o", tmp_path / "fused")
+    assert res.exit_code == 0, res.output
+    (warning,) = [line for line in res.stderr.splitlines() if "warning" in line]
+    assert warning.startswith("certgrid: warning: 2 cells of the maps met a laser scan's clamp (clamp_min, clamp_max)")
+    assert "a build with --parts merges them exactly" in warning
+    assert len(fuse_files([first, second]).info["warnings"]) == 1
+    unclamped = write_map(tmp_path / "c.npz", "bayes", {"log_odds": np.array([[0.2, 0.4, 0.1, 0.0]])}, observed, params)
+    assert "warnings" not in fuse_files([unclamped, unclamped]).info  # sonar maps: no clamp met
+    assert "warnings" not in fuse_files([first, second], rule="reinforce").info  # thresholds, not sums
