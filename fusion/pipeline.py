@@ -125,7 +125,18 @@ class NoReadings(InputError):
 
 
 #: The parameters :func:`why_no_map`'s reasons may name.
-NO_MAP_PARAMS = ("start/end",)
+NO_MAP_PARAMS = ("start/end", "poses_from=LOG")
+
+
+def check_poses(log: Log) -> None:
+    """An InputError for a log without robot poses: nothing places its readings."""
+    if not len(log.poses):
+        raise InputError(
+            log.path,
+            "holds no robot poses (a CSV pose row has time, x, y, yaw; a bag or MCAP "
+            "needs a pose topic or /tf); take them from another log with poses_from=LOG",
+            params=("poses_from",),
+        )
 
 
 def why_no_map(readings: dict, span: tuple[float, float], poses, skipped: dict) -> str | None:
@@ -138,6 +149,7 @@ def why_no_map(readings: dict, span: tuple[float, float], poses, skipped: dict) 
             f"no reading falls inside the start/end window ({outside:,} readings outside it)"
             if outside
             else "the log holds no range readings"
+            + (" (its poses can place another log's: poses_from=LOG)" if len(poses) else "")
         )
     if readings["discarded"].get("outside pose span", 0) == readings["total"]:
         p0, p1 = poses.span
@@ -872,13 +884,7 @@ def build_map(
     where they commute, :meth:`~certgrid.fusion.calculus.Calculus.footprint_commutes`).  Not with ``groups``.
     """
     t_start = time.perf_counter()
-    if not len(log.poses):
-        raise InputError(
-            log.path,
-            "holds no robot poses (a CSV pose row has time, x, y, yaw; a bag or MCAP "
-            "needs a pose topic or /tf); take them from another log with poses_from=LOG",
-            params=("poses_from",),
-        )
+    check_poses(log)
     params = method_params(calculus, sensors, given_params, where)
     if decay and not calculus.decays:
         raise InputError(

@@ -20,7 +20,7 @@ from certgrid.readers.mounttrack import moving_track
 from . import METHODS
 from .footprint import Footprint
 from .options import MAX_SNAPSHOTS, BuildOptions
-from .pipeline import GateSpec, GridSpec, build_map, resolve_sensors, sensor_groups, table_warnings
+from .pipeline import GateSpec, GridSpec, build_map, check_poses, resolve_sensors, sensor_groups, table_warnings
 from .types import MapResult, resolve_params
 
 __all__ = [
@@ -130,6 +130,7 @@ def prepare_log(
     if given is None:
         given = method_parameters(options.method, cfg, METHODS[options.method], options.preset)
     check_snapshots(log, options)
+    check_poses(log)  # before the sensors' mounts: without poses no config would make a map
     sensors = resolve_sensors(
         log.sensors,
         cfg.sensors,

@@ -48,3 +48,23 @@ def test_tiago_sonar_with_odometry_fails_cleanly(tmp_path, run):
     assert len(err.splitlines()) == 1 and str(TIAGO / "sonar.bag") in err
     assert "no reading falls inside the pose track's time span" in err
     assert files_in(tmp_path / "out") == []
+
+
+def test_no_poses_is_said_before_the_sensors_a_config_would_place(tmp_path, run):
+    """A log without poses and without a config for its sensors: the poses are the blocker (no config
+    would make a map of it), so that is the one line, not the config tables to write."""
+    log = write(tmp_path / "r.csv", "time,sensor,range\n0,s0,1.0\n1,s1,1.5\n")
+    res = run("build", log, "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1 and res.stderr.count("\n") == 1
+    assert "holds no robot poses" in res.stderr and "not configured" not in res.stderr
+    assert files_in(tmp_path) == [log.name]
+
+
+def test_a_log_of_poses_alone_points_to_poses_from(tmp_path, run):
+    log = write(tmp_path / "track.csv", "time,x,y,yaw\n0,0,0,0\n1,1,0,0\n")
+    res = run("build", log, "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1
+    assert (
+        res.stderr.strip()
+        == f"certgrid: {log}: the log holds no range readings (its poses can place another log's: --poses LOG)"
+    )
