@@ -441,6 +441,11 @@ def _kept_chunks(blocks: Iterator[Readings], chunk_size: int) -> Iterator[Readin
 
 def open_csv(path: str, options: ReadOptions) -> Log:
     name = STDIN_NAME if path == "-" else path
+    if options.pose_source:  # nothing to choose among: not silently ignored
+        problem = (
+            f"a CSV log's poses are its x, y, yaw columns: pose_source {options.pose_source!r} has none to choose from"
+        )
+        raise InputError(name, problem, params=("pose_source",))
     if path == "-":  # spooled once, within max_stdin_bytes
         path = _spool_stdin(stdin_budget(options.extra))
     f = _open_text(path, name)

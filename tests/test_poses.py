@@ -68,3 +68,13 @@ def test_a_log_of_poses_alone_points_to_poses_from(tmp_path, run):
         res.stderr.strip()
         == f"certgrid: {log}: the log holds no range readings (its poses can place another log's: --poses LOG)"
     )
+
+
+def test_a_pose_source_for_a_csv_log_is_refused(tmp_path, run):
+    """A CSV log has one pose source, its columns: --pose-source is not silently ignored."""
+    res = run("build", CORRIDOR, "--pose-source", "/odom", "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1
+    assert res.stderr.strip() == (
+        f"certgrid: {CORRIDOR}: a CSV log's poses are its x, y, yaw columns: --pose-source '/odom' has none to choose from"
+    )
+    assert files_in(tmp_path) == []
