@@ -258,9 +258,12 @@ def build(
         for log in logs:
             stem, note = output_stem(base, "stdin" if log == "-" else log_stem(log))
             todo.append(Job(log, stem, method))
-    stems = [job.stem for job in todo]
-    if len(set(stems)) < len(stems):
-        raise click.UsageError("two logs would write maps of the same name; give them separate folders")
+    first: dict[str, Job] = {}
+    for job in todo:
+        if (twin := first.setdefault(job.stem, job)) is not job:
+            raise click.UsageError(
+                f"{twin.log} and {job.log} would both write {job.stem}.*; give them separate folders"
+            )
     with readable_errors():  # every output checked before any work; missing folders are made as maps are written
         for job in todo:
             writers.check_outputs(_planned_paths(job, options, formats, png_style), overwrite)

@@ -5,7 +5,7 @@ errors, exit 2), and a missing log as bad input for info as for build."""
 import json
 
 import pytest
-from conftest import CORRIDOR, files_in
+from conftest import CORRIDOR, SAMPLES, files_in
 
 from certgrid.cli.main import certgrid_version
 
@@ -88,3 +88,14 @@ def test_a_missing_log_is_bad_input_for_info_as_for_build(tmp_path, run):
             result.exit_code == 1
             and result.stderr.strip() == f"certgrid: {tmp_path / 'none.csv'}: no such file or folder"
         )
+
+
+def test_two_logs_of_one_name_are_named_before_any_work(tmp_path, run):
+    for d in ("d1", "d2"):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "run.csv").write_text((SAMPLES / "corridor.csv").read_text())
+    a, b = tmp_path / "d1" / "run.csv", tmp_path / "d2" / "run.csv"
+    res = run("build", a, b, "-c", SAMPLES / "corridor.toml", "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 2
+    assert f"Error: {a} and {b} would both write {tmp_path}/out/run.*; give them separate folders" in res.stderr
+    assert not (tmp_path / "out").exists()

@@ -75,6 +75,7 @@ def test_a_pose_source_for_a_csv_log_is_refused(tmp_path, run):
     res = run("build", CORRIDOR, "--pose-source", "/odom", "-o", f"{tmp_path}/out/")
     assert res.exit_code == 1
     assert res.stderr.strip() == (
-        f"certgrid: {CORRIDOR}: a CSV log's poses are its x, y, yaw columns: --pose-source '/odom' has none to choose from"
+        f"certgrid: {CORRIDOR}: a CSV log's poses are its x, y, yaw columns: "
+        "--pose-source '/odom' has none to choose from"
     )
     assert files_in(tmp_path) == []
