@@ -1379,6 +1379,8 @@ def _open_scanned(path: str, scan: _Scan, options: ReadOptions) -> Log:
     for key, n in scan.counts.items():
         if key == "#":
             skipped["comment lines"] = n
+        elif key in CARMEN_KEYWORDS and key not in KNOWN:  # a CARMEN line certgrid does not read (NEFF, TRUEPOS)
+            skipped[f"{key} lines (not used)"] = n
         elif key not in KNOWN:
             skipped[f"unknown line type {key}"] = n
     if outside:

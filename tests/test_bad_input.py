@@ -1386,7 +1386,7 @@ def fine_carmen_unknown_keywords_and_garbage_lines(tmp):
     log = write_carmen(tmp, lines=lines)
     assert built(tmp, log)["readings"]["used"] > 0
     skipped = described(log)["skipped"]
-    assert skipped["unknown line type NEFF"] == 1 and skipped["unknown line type TRUEPOS"] == 1
+    assert skipped["NEFF lines (not used)"] == 1 and skipped["TRUEPOS lines (not used)"] == 1
     assert sum(n for why, n in skipped.items() if why.startswith("unknown line type \ufffd")) == 1
 
 

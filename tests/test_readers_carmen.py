@@ -75,7 +75,7 @@ def test_flaser_beams_poses_and_mount(tmp_path):
     # no PARAM line: the line type's default max range (SICK no-return codes from 80 m)
     assert (s.name, s.kind, s.x, s.y, s.yaw, s.half_angle, s.max_range) == ("flaser", "laser", 0, 0, 0, 0, 80.0)
     assert s.source["max_range"].startswith("default for FLASER lines")
-    assert log.skipped == {"comment lines": 1, "unknown line type NEFF": 1}
+    assert log.skipped == {"comment lines": 1, "NEFF lines (not used)": 1}
 
 
 def test_robotlaser_without_laser_type_field(tmp_path):
@@ -170,7 +170,7 @@ def test_real_intel_log():
     assert not log.time_stamps and log.reordered == 4 * 180
     assert np.all(np.diff(log.poses.time) >= 0) and log.poses.time[0] == pytest.approx(32.9068)
     assert (log.poses.x[0], log.poses.y[0], log.poses.yaw[0]) == pytest.approx((0.600266, -0.0320327, -0.354665))
-    assert log.skipped == {"comment lines": 2, "unknown line type NEFF": 910}
+    assert log.skipped == {"comment lines": 2, "NEFF lines (not used)": 910}
 
 
 def test_param_lines_give_max_range_and_mount(tmp_path):

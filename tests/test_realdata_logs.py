@@ -98,7 +98,7 @@ def test_default_build_integrates_every_scan_and_adds_up(path):
     assert r["total"] == beams
     assert r["used"] + sum(r["discarded"].values()) == r["total"]
     assert set(r["discarded"]) <= {"no return (at or beyond max range)"}
-    assert result.info["reader"]["skipped"].get("unknown line type NEFF") == len(lines)
+    assert result.info["reader"]["skipped"].get("NEFF lines (not used)") == len(lines)
 
 
 @needs_realdata
@@ -175,8 +175,13 @@ needs_tiago = pytest.mark.skipif(
     [("sonar.bag", [f"base_sonar_0{k}_link" for k in (1, 2, 3)]), ("scan_lidar.bag", ["base_laser_link"])],
 )
 def test_tiago_bags_without_tf_ask_for_the_mount(bag, sensors, run, tmp_path):
-    """The bags hold no /tf: with no options, one line naming the tables that place every sensor."""
+    """The bags hold no poses and no /tf: with no options, one line saying there are no poses (no config
+    would make a map); with another recording's poses, one line naming the tables that place every sensor."""
     res = run("build", TIAGO / bag, "-o", f"{tmp_path}/")
+    assert res.exit_code == 1
+    (line,) = res.stderr.splitlines()
+    assert "holds no robot poses" in line and "--poses LOG" in line
+    res = run("build", TIAGO / bag, "--poses", TIAGO / "odometry.bag", "-o", f"{tmp_path}/")
     assert res.exit_code == 1
     (line,) = res.stderr.splitlines()
     assert all(f"'{s}'" in line and f"[sensors.{s}]" in line for s in sensors) and "x, y, yaw_deg" in line
