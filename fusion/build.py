@@ -104,6 +104,7 @@ def run_build(prepared: PreparedBuild, *, progress=None) -> MapResult:
     else:
         result = build_prepared(prepared, progress)
     result.info.update(report_info(result, prepared))
+    result.info["timings"] = {"open_s": prepared.open_s, **result.info.get("timings", {})}
     if before := result.info.get("robot_frame", {}).get("before_window"):
         result.info["reader"]["skipped"][BEFORE_WINDOW] = before
     if prepared.options.strict and result.info["warnings"]:

@@ -10,6 +10,7 @@ needs no map work done.  Then :func:`build_prepared` integrates the log (or the 
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 
 from certgrid.readers import ReadOptions, open_log
@@ -51,6 +52,8 @@ class PreparedBuild:
     config_path: str | None
     sensors: list[Sensor]
     given: dict
+    #: Seconds the config and the log took to open (the reader's first pass), before any map work.
+    open_s: float = 0.0
 
     @property
     def reading_count(self) -> int | None:
@@ -171,13 +174,15 @@ def prepare_build(log_path: str, options: BuildOptions = BuildOptions(), planar:
     Bad input (an unreadable log or config, a sensor nothing places, too many snapshots) is an
     :class:`~certgrid.readers.base.InputError`.
     """
+    t0 = time.perf_counter()
     cfg, cfg_path = load_build_config(log_path, options)
     calculus = METHODS[options.method]
     given = method_parameters(options.method, cfg, calculus, options.preset)  # before the log is opened
     if options.in_parts and calculus.combining is None and not hasattr(calculus, "compose"):
         raise InputError(log_path, f"{calculus.name} maps cannot be built in parts: {calculus.no_combining}")
     log = open_inputs(log_path, options.with_config(cfg))
-    return prepare_log(log, log_path, options, cfg, cfg_path, given, planar)
+    prepared = prepare_log(log, log_path, options, cfg, cfg_path, given, planar)
+    return dataclasses.replace(prepared, open_s=time.perf_counter() - t0)
 
 
 def robot_footprint(options: BuildOptions, cfg: Config) -> Footprint | None:
