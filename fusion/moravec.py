@@ -245,10 +245,31 @@ class Moravec(Calculus):
             )
         return [np.concatenate(c) for c in zip(*parts)]
 
+    #: Readings whose (reading, cell) pairs :meth:`_apply` holds at once (a group of whole batches).
+    APPLY_READINGS = 4096
+
     def _apply(self, beams: Beams, batch: np.ndarray) -> None:
+        """Apply these readings' batches, a group of whole batches at a time (:func:`batch_groups`: the
+        pairs held are bounded): each cell's (cell, batch) updates composed in batch order into one affine
+        map (:func:`~certgrid.fusion.folds.fold_runs`), then applied."""
+        cuts = batch_groups(batch, self.APPLY_READINGS)
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            seg_cell, a, c = self._updates(beams.take(slice(lo, hi)), batch[lo:hi])
+            if not len(seg_cell):
+                continue
+            cells, a, c = fold_runs(seg_cell, (a, c), compose_affine)
+            self.certainty[cells] = a * self.certainty[cells] + c
+            if self.composing:  # a (S C + T) + c
+                self.scale[cells] *= a
+                self.shift[cells] = a * self.shift[cells] + c
+            self.touched[cells] = True
+
+    def _updates(self, beams: Beams, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(cell, a, c)`` of each (cell, batch) these readings touch, in cell then batch order: the batch's
+        update of the cell, C := a C + c ([Moravec88] the no-hit then the hit formula, as the paper orders them)."""
         reading, cell, empty, surface, direct = self._pairs(beams)
         if not len(cell):
-            return
+            return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
         hit_sum = np.array([p["hit_sum"] for p in self.params])[beams.sensor]
         b = batch - batch[0]
         key = cell.astype(np.int64) * (int(b[-1]) + 1) + b[reading]
@@ -267,15 +288,9 @@ class Moravec(Calculus):
             not_hit = np.bincount(seg, np.log1p(-np.minimum(P, 1.0)))
         a = np.exp(not_empty + not_hit)  # C := C (1 - E), then C := C + P - C P
         c = -np.expm1(not_hit)
-        seg_cell = key[start] // (int(b[-1]) + 1)
-        cells, a, c = fold_runs(seg_cell, (a, c), compose_affine)
-        self.certainty[cells] = a * self.certainty[cells] + c
-        if self.composing:  # a (S C + T) + c
-            self.scale[cells] *= a
-            self.shift[cells] = a * self.shift[cells] + c
-        self.touched[cells] = True
         self.cell_updates += len(cell)
         self.footprint_cells += len(cell)
+        return key[start] // (int(b[-1]) + 1), a, c
 
     def add_footprint(self, cells: np.ndarray, t: float, x: float, y: float) -> None:
         """The no-hit formula C := C (1 - E) with E = ``k_e`` (a ray's, :meth:`ray_params`) on every
@@ -335,6 +350,20 @@ class Moravec(Calculus):
             c = m.layers["affine_scale"] * c + m.layers["affine_shift"]
         observed = np.logical_or.reduce([m.observed for m in maps])
         return cls._map(maps[0].grid, c.astype(F32), observed)
+
+
+def batch_groups(batch: np.ndarray, size: int) -> np.ndarray:
+    """Cuts ``[0, ..., len(batch)]`` into runs of whole batches of about ``size`` readings each (a batch
+    is never cut; one longer than ``size`` is a run of its own); one run where ``batch`` is not in order."""
+    n = len(batch)
+    if n <= size or (batch[1:] < batch[:-1]).any():
+        return np.array([0, n])
+    starts = np.flatnonzero(batch[1:] != batch[:-1]) + 1  # where a batch begins
+    if not len(starts):
+        return np.array([0, n])
+    at = np.searchsorted(starts, np.arange(size, n, size))  # the first batch begun at or past each mark
+    cuts = np.where(at < len(starts), starts[np.minimum(at, len(starts) - 1)], n)
+    return np.unique(np.r_[0, cuts, n])
 
 
 def part_windows(prepared, spans: list[tuple]) -> list[tuple]:

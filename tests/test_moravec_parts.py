@@ -194,3 +194,24 @@ def test_moravec_maps_built_apart_are_still_not_combined(tmp_path, run):
     )
     res = run("fuse", tmp_path / "a.npz", tmp_path / "a.npz", "-o", tmp_path / "b")
     one_line_error(res, "moravec maps cannot be combined")
+
+
+def test_batch_groups_cut_only_between_batches():
+    batch = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2, 2, 3, 4, 4], np.int64)
+    cuts = moravec.batch_groups(batch, 4)
+    assert cuts.tolist() == [0, 5, 10, 13]  # past 4 readings: at the next batch's start, each time
+    assert all(batch[c - 1] != batch[c] for c in cuts[1:-1])  # no batch is cut
+    assert moravec.batch_groups(batch, 100).tolist() == [0, 13]
+    assert moravec.batch_groups(np.array([0, 0, 0, 0, 0, 0]), 2).tolist() == [0, 6]  # one batch: whole
+    assert moravec.batch_groups(np.array([0, 2, 1, 3, 4, 5]), 2).tolist() == [0, 6]  # out of order: one run
+
+
+def test_batches_applied_in_small_groups_give_the_same_map(monkeypatch):
+    """The batches of a chunk are applied a bounded group at a time (the pairs held stay small): the
+    map is the one that applying a whole chunk's batches at once gives, to float32."""
+    whole = build_log(str(CORRIDOR), BuildOptions(method="moravec"))
+    monkeypatch.setattr(moravec.Moravec, "APPLY_READINGS", 7)
+    grouped = build_log(str(CORRIDOR), BuildOptions(method="moravec"))
+    assert whole.info["cell_updates"] == grouped.info["cell_updates"] > 0
+    np.testing.assert_allclose(grouped.layers["certainty"], whole.layers["certainty"], rtol=0, atol=2e-7)
+    np.testing.assert_array_equal(grouped.observed, whole.observed)
