@@ -129,7 +129,7 @@ def fuse(
         click.echo(f"certgrid: warning: {flag_words(warning, ('parts',))}", err=True)
     if not quiet:
         click.echo(
-            f"fused {len(maps)} {name} maps ({result.grid.width} x {result.grid.height} cells); "
+            f"fused {len(maps)} {name} map{'s' * (len(maps) > 1)} ({result.grid.width} x {result.grid.height} cells); "
             f"wrote {', '.join(files)}" + (f" ({note})" if note else ""),
             err=True,
         )

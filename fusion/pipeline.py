@@ -308,9 +308,9 @@ def _unmatched(c: Sensor, found: list[Sensor], where: str | None = None) -> str:
     return f"[sensors.{toml_key(c.name)}]{by} matches no sensor of {log} (its sensors: {', '.join(names)}){hint}"
 
 
-def _preset_places(name: str) -> bool:
-    """Whether a built-in robot preset has a sensor of this name."""
-    return any(name == p.name for make in ROBOTS.values() for p in make())
+def _presets_placing(names: list[str]) -> list[str]:
+    """The built-in robot presets that have a sensor of one of these names."""
+    return [robot for robot, make in ROBOTS.items() if any(p.name in names for p in make())]
 
 
 def _listed(words: list[str]) -> str:
@@ -331,8 +331,8 @@ def unconfigured(unplaced: list[tuple[Sensor, list[str]]], where: str, config_na
     if missing == ["max_range"]:
         fixes.append("give max_range=M for every sensor")
         params.append("max_range=M")
-    if any(_preset_places(u.name) for u in alike):
-        fixes.append("use robot=NAME")
+    if presets := _presets_placing([u.name for u in alike]):
+        fixes.append(f"use robot=NAME ({', '.join(presets)} has such sensors)")
         params.append("robot")
     seen = f" ({s.source['name']})" if "name" in s.source else ""
     who = f"sensor '{s.name}'{seen} is" if len(alike) == 1 else f"sensors {_listed([repr(u.name) for u in alike])} are"

@@ -226,3 +226,17 @@ def test_a_repeated_column_is_refused(tmp_path, run):
     res = run("build", twice, "-o", f"{tmp_path}/out/")
     assert res.exit_code == 1 and "line 1: column 'time' appears more than once" in res.stderr
     assert files_in(tmp_path / "out") == []
+
+
+def test_sensors_a_robot_preset_has_are_pointed_to_it(tmp_path, run):
+    """The corridor's sonars without their config: the one line names the tables, and the preset that has
+    sensors of those names; a sensor no preset has gets no such hint."""
+    log = tmp_path / "run.csv"
+    log.write_text((SAMPLES / "corridor.csv").read_text())
+    res = run("build", log, "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1 and res.stderr.count("\n") == 1
+    assert "[sensors.sonar0]" in res.stderr and "or use --robot NAME (pioneer3dx has such sensors))" in res.stderr
+    other = tmp_path / "other.csv"
+    other.write_text("time,x,y,yaw,sensor,range\n0,0,0,0,s9,1\n")
+    res = run("build", other, "-o", f"{tmp_path}/out/")
+    assert res.exit_code == 1 and "--robot" not in res.stderr
