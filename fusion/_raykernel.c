@@ -1021,25 +1021,29 @@ static int64_t scatter_kept_log_odds(Py_ssize_t n, const float *L, const int64_t
 }
 
 /* The kept pairs' evidence as Evidence._scatter and the calculi's accumulate pick it: every pair with
- * evidence (m_o + m_e > 0) gives its cell, -m_e (float64) and weight (CA, LA, WA); every pair with m_o > 0
- * also its cell, -m_o and weight (CB, LB, WB) and for dempster -(m_o / (1 - m_e)) (LR).  Branch-free (a
- * slot past each count is written).  Returns the first count; *nb the second. */
+ * evidence (m_o + m_e > 0, counted in *nev) adds w log(1 - m_e) to the first sum; those with m_e > 0 give
+ * their cell, -m_e (float64) and weight (CA, LA, WA): the others' term, log1p(-0) w = -0, changes no sum
+ * (x + -0 is x for every x), so it is neither computed nor added.  Every pair with m_o > 0 also gives its
+ * cell, -m_o and weight (CB, LB, WB) and for dempster -(m_o / (1 - m_e)) (LR).  Branch-free (a slot past
+ * each count is written).  Returns the first count; *nb the second. */
 static Py_ssize_t flat_pick(Py_ssize_t n, const float *restrict MO, const float *restrict ME,
                             const int64_t *restrict CELL, const double *restrict W, int dempster,
                             int64_t *restrict CA, double *restrict LA, double *restrict WA, int64_t *restrict CB,
-                            double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb) {
-    Py_ssize_t ka = 0, kb = 0;
+                            double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb,
+                            Py_ssize_t *nev) {
+    Py_ssize_t ka = 0, kb = 0, ke = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
         const float f_o = MO[i], f_e = ME[i];
         const int64_t c = CELL[i];
         const double wt = W ? W[i] : 1.0;
         CA[ka] = c, LA[ka] = -(double)f_e, WA[ka] = wt;
-        ka += f_o + f_e > 0.0f;
+        ka += f_e > 0.0f;
+        ke += f_o + f_e > 0.0f;
         CB[kb] = c, LB[kb] = -(double)f_o, WB[kb] = wt;
         if (dempster) LR[kb] = -((double)f_o / (1.0 - (double)f_e));
         kb += f_o > 0.0f;
     }
-    *nb = kb;
+    *nb = kb, *nev = ke;
     return ka;
 }
 
@@ -1049,8 +1053,9 @@ static Py_ssize_t flat_pick(Py_ssize_t n, const float *restrict MO, const float 
 __attribute__((target("avx512f"))) static Py_ssize_t flat_pick_avx512(
     Py_ssize_t n, const float *restrict MO, const float *restrict ME, const int64_t *restrict CELL,
     const double *restrict W, int dempster, int64_t *restrict CA, double *restrict LA, double *restrict WA,
-    int64_t *restrict CB, double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb) {
-    Py_ssize_t ka = 0, kb = 0;
+    int64_t *restrict CB, double *restrict LB, double *restrict LR, double *restrict WB, Py_ssize_t *nb,
+    Py_ssize_t *nev) {
+    Py_ssize_t ka = 0, kb = 0, ke = 0;
     const __m512 zero = _mm512_setzero_ps();
     const __m512d one = _mm512_set1_pd(1.0);
     const __m512i sign = _mm512_set1_epi64((long long)0x8000000000000000ULL);
@@ -1058,9 +1063,11 @@ __attribute__((target("avx512f"))) static Py_ssize_t flat_pick_avx512(
         const __mmask8 live = n - i >= 8 ? (__mmask8)0xFF : (__mmask8)((1u << (n - i)) - 1);
         const __m512 fo16 = _mm512_maskz_loadu_ps((__mmask16)live, MO + i);
         const __m512 fe16 = _mm512_maskz_loadu_ps((__mmask16)live, ME + i);
-        /* m_o + m_e > 0 and m_o > 0 in float32, as numpy compares them */
-        const __mmask8 am = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, _mm512_add_ps(fo16, fe16), zero, _CMP_GT_OQ);
-        if (!am) continue; /* bm lies inside am */
+        /* m_o + m_e > 0, m_e > 0 and m_o > 0 in float32, as numpy compares them */
+        const __mmask8 em = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, _mm512_add_ps(fo16, fe16), zero, _CMP_GT_OQ);
+        if (!em) continue; /* am and bm lie inside em */
+        ke += __builtin_popcount(em);
+        const __mmask8 am = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, fe16, zero, _CMP_GT_OQ);
         const __mmask8 bm = (__mmask8)_mm512_mask_cmp_ps_mask((__mmask16)live, fo16, zero, _CMP_GT_OQ);
         const __m512d d = _mm512_cvtps_pd(_mm512_castps512_ps256(fo16)), e = _mm512_cvtps_pd(_mm512_castps512_ps256(fe16));
         const __m512i c = _mm512_maskz_loadu_epi64(live, CELL + i);
@@ -1082,7 +1089,7 @@ __attribute__((target("avx512f"))) static Py_ssize_t flat_pick_avx512(
         if (W) _mm512_storeu_pd(WB + kb, _mm512_maskz_compress_pd(bm, wt));
         kb += __builtin_popcount(bm);
     }
-    *nb = kb;
+    *nb = kb, *nev = ke;
     return ka;
 }
 #endif
@@ -1380,17 +1387,17 @@ static PyObject *cones(PyObject *self, PyObject *args) {
                 count += replay_log_odds(pc, np_, KEEP, DXc, base, offset, w, acc[0], acc[1], acc[2]);
             PROF(6);
         } else if (nc > 0) {
-            Py_ssize_t nb = 0;
+            Py_ssize_t nb = 0, ne = 0;
             const int dempster = kind == CONE_DEMPSTER;
             flat_masses(nc, Gc, THETAc, THc, WRc, Bc, (float)prm[0], inv_t0, DXc, DYc);
             PROF(4);
             Py_ssize_t na =
 #ifdef CONE_AVX512
                 avx512 ? flat_pick_avx512(nc, DXc, DYc, CELLc, w ? Wc : NULL, dempster, CA, LG, WA, CB, LG + T + 16,
-                                          LG + 2 * T + 32, WB, &nb) :
+                                          LG + 2 * T + 32, WB, &nb, &ne) :
 #endif
                        flat_pick(nc, DXc, DYc, CELLc, w ? Wc : NULL, dempster, CA, LG, WA, CB, LG + T + 16,
-                                 LG + 2 * T + 32, WB, &nb);
+                                 LG + 2 * T + 32, WB, &nb, &ne);
             PROF(7);
             memmove(LG + na, LG + T + 16, (size_t)nb * sizeof(double));
             if (dempster) memmove(LG + na + nb, LG + 2 * T + 32, (size_t)nb * sizeof(double));
@@ -1404,7 +1411,7 @@ static PyObject *cones(PyObject *self, PyObject *args) {
             add_at(acc[0], CA, LG, w ? WA : NULL, na);
             add_at(acc[1], CB, LG + na, w ? WB : NULL, nb);
             if (dempster) add_at(acc[2], CB, LG + na + nb, w ? WB : NULL, nb);
-            count += na;
+            count += ne;
             PROF(6);
         }
     }

@@ -28,6 +28,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+try:  # numpy's clip ufunc itself, without np.clip's wrappers (3 us a call)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip
+
 __all__ = [
     "Grid",
     "Frame",
@@ -182,7 +187,7 @@ def cone_arctan_f32(y: np.ndarray, x: np.ndarray, limit: np.float32 = CONE_ATAN_
     d = np.maximum(x, np.abs(y))
     np.maximum(d, np.float32(1e-30), out=d)  # the origin: q = 0
     q = np.divide(y, d, out=d)
-    np.clip(q, -np.float32(limit), np.float32(limit), out=q)
+    _clip(q, -np.float32(limit), np.float32(limit), out=q)
     s = np.multiply(q, q)
     r = np.multiply(s, coeffs[-1])
     for c in coeffs[-2:0:-1]:

@@ -12,6 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
+try:  # numpy's clip ufunc itself: np.clip's wrappers cost 3 us a call, a tenth of a block's pass
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip
+
 F32 = np.float32
 
 
@@ -25,7 +30,7 @@ def _hump(t):
     """max(0, 1 - t^2) for the fresh array ``t``, in place (t^2 >= 0, so a clip to [0, 1])."""
     np.multiply(t, t, out=t)
     np.subtract(F32(1), t, out=t)
-    return np.clip(t, F32(0), F32(1), out=t)
+    return _clip(t, F32(0), F32(1), out=t)
 
 
 def angular_modulation(theta, theta0):
@@ -100,7 +105,7 @@ def p_quadratic(rho, theta, R, *, theta0, p_e, p_o, delta_r, rho_v, occupied=1.0
     a = F32((p_e - 0.5) / 2)
     g = _band(rho, R, delta_r)
     free = _fresh(g + F32(2))
-    np.clip(free, F32(0), F32(1), out=free)
+    _clip(free, F32(0), F32(1), out=free)
     np.multiply(free, free, out=free)
     free *= -a
     free += a
@@ -131,7 +136,7 @@ def p_ribo_pinz(rho, theta, R, *, p_o, delta_r, rho_v, occupied=1.0, theta0=None
     g = _band(rho, R, delta_r)
     free = _fresh(g + F32(1))
     np.negative(free, out=free)
-    np.clip(free, F32(0), F32(1), out=free)
+    _clip(free, F32(0), F32(1), out=free)
     np.multiply(free, free, out=free)
     free *= F32((p_e - 0.5) / 2)
     occ = _hump(g)
@@ -175,7 +180,7 @@ def logit(p, clip: bool = True):
     caller knows ``p`` lies inside, a float32 array this function may overwrite)."""
     p = np.asarray(p, dtype=F32)
     if clip:
-        p = np.clip(p, F32(P_EPS), F32(1 - P_EPS))
+        p = _clip(p, F32(P_EPS), F32(1 - P_EPS))
     odds = _fresh(F32(1) - p)
     np.divide(p, odds, out=odds)
     return np.log(odds, out=odds)
@@ -204,7 +209,7 @@ def evidence(rho, theta, R, *, model, theta0, k_o, k_e, delta_r, rho_v, occupied
     s = F32(np.sqrt(k_e / 2))
     g = _band(rho, R, delta_r)
     f_e = _fresh(g * -s)
-    np.clip(f_e, F32(0), s, out=f_e)
+    _clip(f_e, F32(0), s, out=f_e)
     np.multiply(f_e, f_e, out=f_e)
     f_o = _hump(g)
     f_o *= F32(k_o / 2) * occupied
