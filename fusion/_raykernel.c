@@ -1102,6 +1102,25 @@ static void add_at(double *s, const int64_t *c, const double *l, const double *w
         for (Py_ssize_t k = 0; k < n; k++) s[c[k]] += l[k];
 }
 
+/* s[c[k]] += l[k] and t[c[k]] += m[k] (times w[k]), in order, as np.add.at adds each: one pass over the
+ * cells and weights for dempster's two band sums (each sum gets its terms in the same order as apart). */
+static void add_at2(double *s, double *t, const int64_t *c, const double *l, const double *m, const double *w,
+                    Py_ssize_t n) {
+    if (w)
+        for (Py_ssize_t k = 0; k < n; k++) {
+            const int64_t ck = c[k];
+            const double wk = w[k];
+            s[ck] += l[k] * wk;
+            t[ck] += m[k] * wk;
+        }
+    else
+        for (Py_ssize_t k = 0; k < n; k++) {
+            const int64_t ck = c[k];
+            s[ck] += l[k];
+            t[ck] += m[k];
+        }
+}
+
 /* f(args...) for its side effect (out= given): 0, or -1 with the exception set. */
 static int call(PyObject *f, PyObject **argv, size_t n) {
     PyObject *r = PyObject_Vectorcall(f, argv, n, NULL);
@@ -1409,8 +1428,10 @@ static PyObject *cones(PyObject *self, PyObject *args) {
             if (bad < 0) goto fail;
             PROF(5);
             add_at(acc[0], CA, LG, w ? WA : NULL, na);
-            add_at(acc[1], CB, LG + na, w ? WB : NULL, nb);
-            if (dempster) add_at(acc[2], CB, LG + na + nb, w ? WB : NULL, nb);
+            if (dempster)
+                add_at2(acc[1], acc[2], CB, LG + na, LG + na + nb, w ? WB : NULL, nb);
+            else
+                add_at(acc[1], CB, LG + na, w ? WB : NULL, nb);
             count += ne;
             PROF(6);
         }
