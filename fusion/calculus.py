@@ -141,7 +141,7 @@ class Calculus:
         """Add a time-ordered run of cone readings, in broadcast blocks (:meth:`cone_footprints`, :meth:`add_cone`),
         or a group's heading classes in compiled calls where the calculus has them (:meth:`add_cone_classes`)."""
         for sensor, p, index in self.cone_groups(beams):
-            part = beams.take(index)
+            part = beams if len(index) == len(beams) else beams.take(index)  # the group: every reading, in order
             if self.add_cone_classes(sensor, p, part, None if weight is None else weight[index]):
                 continue
             for _, _, blk, R, occupied in self.group_footprints(sensor, p, index, part):
@@ -279,9 +279,13 @@ class Calculus:
     def cone_groups(self, beams: Beams) -> Iterator[tuple[Sensor, dict, np.ndarray]]:
         """Indices of the readings of sensors with equal lobe profiles (model, lobe, range, parameters)."""
         groups: dict[tuple, list[int]] = {}
-        for s in np.unique(beams.sensor).tolist():
+        present = np.bincount(beams.sensor, minlength=len(self.sensors))  # np.unique's sensors, in order
+        for s in np.flatnonzero(present).tolist():
             groups.setdefault(self._profile(s), []).append(s)
         for members in groups.values():
+            if len(groups) == 1:  # every reading, in order
+                yield self.sensors[members[0]], self.params[members[0]], np.arange(len(beams))
+                continue
             index = np.flatnonzero(np.isin(beams.sensor, members))
             yield self.sensors[members[0]], self.params[members[0]], index
 

@@ -480,7 +480,8 @@ def cone_classes(
     py = (fy * cos - fx * sin).astype(np.float32)
     order = _class_then_reach(heading, cells)
     heading, cells = heading[order], cells[order]
-    keys, starts = np.unique(heading, return_index=True)
+    starts = np.flatnonzero(np.r_[len(heading) > 0, heading[1:] != heading[:-1]])  # np.unique's (heading sorted)
+    keys = heading[starts]
     ends = np.append(starts[1:], len(order))
     arctan = cone_arctan_spec(half_angle)
     # per-reading values in block order, once: a class takes slices (views), not gathers

@@ -476,10 +476,13 @@ class _Counts:
         """Count finite readings at or beyond their sensor's max range by decimetre (to 200 m; one
         bin past it), to tell a no-return code (one value) from real returns (spread out)."""
         finite = np.isfinite(r)
-        sensor, r = sensor[finite], r[finite]  # (each sensor's readings counted by the caller)
-        for s in np.unique(sensor).tolist():
-            bins = (np.minimum(r[sensor == s], BEYOND_BINS / 10) * 10).astype(np.int64)  # past 200 m: the last
-            counted = np.bincount(bins, minlength=BEYOND_BINS + 1)
+        sensor, r = sensor[finite].astype(np.int64), r[finite]  # (each sensor's readings counted by the caller)
+        bins = (np.minimum(r, BEYOND_BINS / 10) * 10).astype(np.int64)  # past 200 m: the last
+        width = BEYOND_BINS + 1
+        rows = int(sensor.max()) + 1 if len(sensor) else 0
+        by_sensor = np.bincount(sensor * width + bins, minlength=rows * width).reshape(rows, width)  # all sensors
+        for s in np.flatnonzero(by_sensor.any(axis=1)).tolist():
+            counted = by_sensor[s]
             self.beyond[s] = counted if s not in self.beyond else self.beyond[s] + counted
 
     def spread_beyond(self, sensors: list[Sensor]) -> dict:
