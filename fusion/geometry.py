@@ -28,6 +28,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+try:  # numpy's clip ufunc itself, without np.clip's wrappers (3 us a call)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip
+
 __all__ = [
     "Grid",
     "Frame",
@@ -182,7 +187,7 @@ def cone_arctan_f32(y: np.ndarray, x: np.ndarray, limit: np.float32 = CONE_ATAN_
     d = np.maximum(x, np.abs(y))
     np.maximum(d, np.float32(1e-30), out=d)  # the origin: q = 0
     q = np.divide(y, d, out=d)
-    np.clip(q, -np.float32(limit), np.float32(limit), out=q)
+    _clip(q, -np.float32(limit), np.float32(limit), out=q)
     s = np.multiply(q, q)
     r = np.multiply(s, coeffs[-1])
     for c in coeffs[-2:0:-1]:
@@ -475,7 +480,8 @@ def cone_classes(
     py = (fy * cos - fx * sin).astype(np.float32)
     order = _class_then_reach(heading, cells)
     heading, cells = heading[order], cells[order]
-    keys, starts = np.unique(heading, return_index=True)
+    starts = np.flatnonzero(np.r_[len(heading) > 0, heading[1:] != heading[:-1]])  # np.unique's (heading sorted)
+    keys = heading[starts]
     ends = np.append(starts[1:], len(order))
     arctan = cone_arctan_spec(half_angle)
     # per-reading values in block order, once: a class takes slices (views), not gathers
