@@ -130,14 +130,25 @@ def prior_log_odds(prior: float) -> float:
     return float(models.logit(prior))
 
 
+#: Cells :func:`logistic` computes at a time (its float64 temporary stays in the cache).
+LOGISTIC_BLOCK = 1 << 15
+
+
 def logistic(log_odds: np.ndarray) -> np.ndarray:
-    """p = 1 / (1 + exp(-L)), as float32 occupancy: 0.5 + 0.5 tanh(L / 2), computed in
-    one temporary (the same operations in the same order, so the same values)."""
-    p = np.multiply(log_odds, 0.5)
-    np.tanh(p, out=p)
-    p *= 0.5
-    p += 0.5
-    return p.astype(F32)
+    """p = 1 / (1 + exp(-L)), as float32 occupancy: 0.5 + 0.5 tanh(L / 2), in float64 then rounded,
+    :data:`LOGISTIC_BLOCK` cells at a time in one small temporary (elementwise: the same values as one
+    pass over the whole grid, without a grid-sized float64 temporary)."""
+    flat = np.ascontiguousarray(log_odds).reshape(-1)
+    out = np.empty(flat.shape, F32)
+    tmp = np.empty(min(len(flat), LOGISTIC_BLOCK))
+    for a in range(0, len(flat), LOGISTIC_BLOCK):
+        p = tmp[: len(flat) - a] if a + LOGISTIC_BLOCK > len(flat) else tmp
+        np.multiply(flat[a : a + LOGISTIC_BLOCK], 0.5, out=p)
+        np.tanh(p, out=p)
+        p *= 0.5
+        p += 0.5
+        out[a : a + len(p)] = p
+    return out.reshape(np.shape(log_odds))
 
 
 def _p_cone(model: str, p: dict, sensor: Sensor, rho, theta, R, occupied):

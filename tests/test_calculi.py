@@ -406,3 +406,20 @@ def test_every_calculus_on_every_sample_log(log):
             near = (np.abs(y - 2.0) < 0.5) | (np.abs(y - 4.0) < 0.5)  # the corridor's walls
             # fuzzy's conservative map keeps the wedges of outlier readings beyond the walls occupied
             assert near.mean() > (0.5 if method == "fuzzy" else 0.8), (method, near.mean())
+
+
+@pytest.mark.parametrize("shape", [(97, 1 << 9), (1,), (0, 4), (3, 1 << 15), (2, 3, 5)])
+def test_occupancy_computed_block_by_block_is_one_pass_s(shape):
+    """Bayes's occupancy 0.5 + 0.5 tanh(L / 2) is computed a block of cells at a time: the float32 values
+    are those of one pass over the grid (blocks cut anywhere, tails included), and p(0) is exactly 0.5."""
+    from certgrid.fusion import bayes
+
+    rng = np.random.default_rng(3)
+    log_odds = rng.normal(0.0, 4.0, shape)
+    log_odds.flat[:3] = [0.0, -0.0, 800.0][: log_odds.size]
+    one_pass = np.tanh(np.multiply(log_odds, 0.5)) * 0.5 + 0.5
+    got = bayes.logistic(log_odds)
+    assert got.dtype == np.float32 and got.shape == shape
+    assert got.tobytes() == one_pass.astype(np.float32).tobytes()
+    if log_odds.size:
+        assert got.flat[0] == 0.5 and got.flat[min(2, log_odds.size - 1)] in (0.5, 1.0)
