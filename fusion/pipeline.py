@@ -511,12 +511,14 @@ class _Counts:
             rest[spike : spike + 2] = 0
             if rest.any():
                 at = np.flatnonzero(rest)
+                code = spike + int(bins[spike + 1] > bins[spike])  # the fuller of the two: a no-return code's
                 out[sensors[s].name] = {
                     "readings": int(rest.sum()),
                     "of": int(np.asarray(self.of_sensor)[s]),
                     "from_m": at[0] / 10,
                     "to_m": (at[-1] + 1) / 10,
                     "max_range_m": float(sensors[s].max_range),
+                    "code_m": code / 10 if bins[code] else None,  # its decimetre's start
                 }
         return out
 

@@ -129,10 +129,13 @@ def map_warnings(info: dict, occupancy: np.ndarray, observed: np.ndarray) -> lis
     spread = {n: b for n, b in (info.get("beyond_max_range") or {}).items() if b["readings"] > SPREAD_SHARE * b["of"]}
     if len(spread) == 1:
         ((name, b),) = spread.items()
+        code = b.get("code_m")
+        keeps = f"sensors.{name}.max_range = {b['to_m']:g}, or --max-range {b['to_m']:g}, keeps them"
+        if code is not None and code >= b["to_m"]:  # the spread lies below the no-return value
+            keeps += f" and leaves out the no-return value near {code:g} m"
         out.append(
             f"{b['readings']:,} readings of {name} at or beyond its max range ({b['max_range_m']:g} m) lie "
-            f"from {b['from_m']:g} to {b['to_m']:g} m, not at one no-return value: real returns? "
-            f"(a larger sensors.{name}.max_range, or --max-range, keeps them)"
+            f"from {b['from_m']:g} to {b['to_m']:g} m, not at one no-return value: real returns? ({keeps})"
         )
     elif spread:
         names = ", ".join(list(spread)[:3]) + (", ..." if len(spread) > 3 else "")
@@ -140,7 +143,8 @@ def map_warnings(info: dict, occupancy: np.ndarray, observed: np.ndarray) -> lis
         out.append(
             f"{sum(x['readings'] for x in b):,} readings of {len(spread)} sensors ({names}) at or beyond their max "
             f"range lie from {min(x['from_m'] for x in b):g} to {max(x['to_m'] for x in b):g} m, not at one "
-            "no-return value: real returns? (a larger max_range, or --max-range, keeps them)"
+            f"no-return value: real returns? (max_range {max(x['to_m'] for x in b):g}, or --max-range "
+            f"{max(x['to_m'] for x in b):g}, keeps them)"
         )
     gated = int((r.get("discarded") or {}).get(GATE, 0))
     parts = int((info.get("engine") or {}).get("parts_with_readings") or 1)

@@ -127,6 +127,8 @@ def test_no_returns_spread_over_many_ranges_are_said_to_look_like_returns():
     assert (
         len(said) == 1 and said[0].startswith("2") and "readings of short at or beyond its max range (10 m)" in said[0]
     )
+    to = spread["short"]["to_m"]  # no one value stands out below it: no code to leave out
+    assert said[0].endswith(f"(sensors.short.max_range = {to:g}, or --max-range {to:g}, keeps them)")
     spread["short"]["of"] = 100_000  # a few hundred of the sensor's 100,000: not worth a warning
     assert not [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
 
@@ -142,7 +144,7 @@ def test_several_sensors_with_spread_no_returns_are_one_warning():
     said = [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
     assert said == [
         "640 readings of 16 sensors (laser0, laser1, laser2, ...) at or beyond their max range lie from 3 to 13 m, "
-        "not at one no-return value: real returns? (a larger max_range, or --max-range, keeps them)"
+        "not at one no-return value: real returns? (max_range 13, or --max-range 13, keeps them)"
     ]
 
 
@@ -153,3 +155,23 @@ def test_sonar_no_returns_spread_over_ranges_are_not_warned_of():
     counts = _Counts(total=100, of_sensor=np.array([100]))
     counts.beyond_max_range(np.zeros(50, np.int32), np.linspace(3.0, 9.0, 50).astype(np.float32))
     assert counts.spread_beyond([Sensor("sonar0", "sonar", max_range=3.0)]) == {}
+
+
+def test_the_suggested_max_range_keeps_the_returns_and_leaves_the_no_return_code_out():
+    """A laser whose returns reach 50.8 m and whose no-return code is 51.15 m (the Edmonton log's): the
+    warning suggests a max range at the returns' top, below the code, and names the code."""
+    from certgrid.fusion.pipeline import _Counts
+
+    counts = _Counts(total=2000, of_sensor=np.array([2000]))
+    rng = np.random.default_rng(1)
+    counts.beyond_max_range(np.zeros(600, np.int32), rng.uniform(10.0, 50.79, 600).astype(np.float32))
+    counts.beyond_max_range(np.zeros(300, np.int32), np.full(300, 51.15, np.float32))
+    spread = counts.spread_beyond([Sensor("flaser", "laser", max_range=10.0)])
+    b = spread["flaser"]
+    assert b["readings"] == 600 and b["to_m"] == 50.8 and b["code_m"] == 51.1
+    info = {"readings": {"total": 2000}, "beyond_max_range": spread}
+    (said,) = [w for w in map_warnings(info, np.full(100, 0.9, np.float32), np.ones(100, bool)) if "max range" in w]
+    assert said.endswith(
+        "(sensors.flaser.max_range = 50.8, or --max-range 50.8, keeps them "
+        "and leaves out the no-return value near 51.1 m)"
+    )
