@@ -313,8 +313,10 @@ def _presets_placing(names: list[str]) -> list[str]:
     return [robot for robot, make in ROBOTS.items() if any(p.name in names for p in make())]
 
 
-def _listed(words: list[str]) -> str:
-    """``a``, ``a and b``, ``a, b and c``."""
+def _listed(words: list[str], most: int = 4) -> str:
+    """``a``, ``a and b``, ``a, b and c``; more than ``most``: ``a, b, ... and z (26 in all)``."""
+    if len(words) > most:
+        return f"{words[0]}, {words[1]}, ... and {words[-1]} ({len(words)} in all)"
     return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
 
 
@@ -326,7 +328,10 @@ def unconfigured(unplaced: list[tuple[Sensor, list[str]]], where: str, config_na
     names = ", ".join({"yaw": "yaw_deg", "half_angle": "half_angle_deg"}.get(k, k) for k in missing)
     alike = [u for u, m in unplaced if m == missing]  # the sensors that lack the same fields
     tables = _listed([f"[sensors.{toml_key(u.name)}]" for u in alike])
-    fixes = [f"add {names} to a {tables} table" if len(alike) == 1 else f"add {names} to {tables} tables"]
+    add = names + (
+        ", and half_angle_deg for a sonar or infrared," if "kind" in missing and "half_angle" not in missing else ""
+    )
+    fixes = [f"add {add} to a {tables} table" if len(alike) == 1 else f"add {add} to {tables} tables"]
     params = []
     if missing == ["max_range"]:
         fixes.append("give max_range=M for every sensor")

@@ -236,6 +236,8 @@ def test_sensors_a_robot_preset_has_are_pointed_to_it(tmp_path, run):
     res = run("build", log, "-o", f"{tmp_path}/out/")
     assert res.exit_code == 1 and res.stderr.count("\n") == 1
     assert "[sensors.sonar0]" in res.stderr and "or use --robot NAME (pioneer3dx has such sensors))" in res.stderr
+    assert "sensors 'sonar0', 'sonar1', ... and 'sonar15' (16 in all) are not configured" in res.stderr
+    assert "add kind, x, y, yaw_deg, max_range, and half_angle_deg for a sonar or infrared, to" in res.stderr
     other = tmp_path / "other.csv"
     other.write_text("time,x,y,yaw,sensor,range\n0,0,0,0,s9,1\n")
     res = run("build", other, "-o", f"{tmp_path}/out/")
