@@ -12,6 +12,7 @@ calculus's own rule.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Iterable
@@ -19,7 +20,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from certgrid.fusion import METHODS, models
-from certgrid.fusion.mapfusion import fuse_maps, result_of, union_grid
+from certgrid.fusion.mapfusion import embed, fuse_maps, result_of, union_grid
 from certgrid.fusion.pipeline import MAX_CELLS
 from certgrid.fusion.types import MapResult, check_value
 from certgrid.readers.base import InputError, certgrid_version, file_digest
@@ -149,22 +150,36 @@ def fuse_files(
             "rule": rules or calculus.combining,
         }
     )
-    clamped = clamped_cells(loaded) if name == "bayes" and rules["rule"] == "independent" else 0
-    if clamped:
-        result.info["warnings"] = [
-            f"{clamped:,} cells of the maps met a laser scan's clamp (clamp_min, clamp_max), and clamped updates "
-            "do not add: if the maps are time windows of one log, the fused map is not the one a single build "
-            "gives (a build with parts merges them exactly)"
-        ]
+    result.info["warnings"] = fuse_warnings(loaded, results, grid, result.info["inputs"], rules.get("rule"))
     return result
 
 
-def clamped_cells(maps: list[Map]) -> int:
-    """The cells, over ``maps`` (bayes), whose log-odds lie at a laser or point scan's clamp bound,
-    logit(clamp_min) or logit(clamp_max) (each map's, by sensor where they differ): a clamp was met there, so
-    those maps' evidence does not simply add ([Moravec88] eq 17 sums it)."""
-    count = 0
-    for m in maps:
+def fuse_warnings(maps: list[Map], results: list[MapResult], grid, inputs: list[dict], rule: str | None) -> list[str]:
+    """What makes a fused map suspect: one map given twice (its evidence counted twice), and for bayes
+    maps summed by [Moravec88] eq 17, cells where a laser scan's clamp was met (clamped updates do not
+    add: time windows of one log fused are not the map one build gives)."""
+    out = []
+    digests = [i.get("sha256") for i in inputs]
+    twice = [i["path"] for k, i in enumerate(inputs) if i.get("sha256") and i["sha256"] in digests[:k]]
+    if twice:
+        out.append(f"{twice[0]} is the same map as one before it (one SHA-256): its evidence is counted twice")
+    clamped = clamped_cells(maps, results, grid) if maps[0].method == "bayes" and rule == "independent" else 0
+    if clamped:
+        out.append(
+            f"{clamped:,} of the fused map's cells met a laser scan's clamp (clamp_min, clamp_max) in a map, and "
+            "clamped updates do not add: if the maps are time windows of one log, the fused map is not the "
+            "one a single build gives (a build with --parts merges them exactly)"
+        )
+    return out
+
+
+def clamped_cells(maps: list[Map], results: list[MapResult], grid) -> int:
+    """The cells of ``grid`` (covering the bayes ``maps``, ``results`` their MapResults) where a map's
+    log-odds lie at a laser or point scan's clamp bound, logit(clamp_min) or logit(clamp_max) (each map's,
+    by sensor where they differ): a clamp was met there, so the maps' evidence does not simply add
+    ([Moravec88] eq 17 sums it)."""
+    anywhere = np.zeros(grid.shape, bool)
+    for m, r in zip(maps, results):
         by_sensor = [v for v in m.params.values() if isinstance(v, dict)] or [m.params]
         bounds = {b for p in by_sensor for k in ("clamp_min", "clamp_max") if (b := p.get(k)) is not None}
         log_odds = m.layers.get("log_odds")
@@ -173,8 +188,8 @@ def clamped_cells(maps: list[Map]) -> int:
         at = np.zeros(log_odds.shape, bool)
         for b in bounds:
             at |= np.abs(log_odds - float(models.logit(float(b)))) <= 1e-9
-        count += int(np.count_nonzero(at & m.observed))
-    return count
+        anywhere |= embed(dataclasses.replace(r, observed=at & m.observed), grid, {}).observed
+    return int(np.count_nonzero(anywhere))
 
 
 def _as_map(m, k: int, max_cells: int) -> Map:

@@ -348,9 +348,29 @@ def test_fusing_maps_that_met_a_laser_clamp_says_they_may_not_be_one_build(tmp_p
     res = run("fuse", first, second, "-o", tmp_path / "fused")
     assert res.exit_code == 0, res.output
     (warning,) = [line for line in res.stderr.splitlines() if "warning" in line]
-    assert warning.startswith("certgrid: warning: 2 cells of the maps met a laser scan's clamp (clamp_min, clamp_max)")
+    assert warning.startswith(
+        "certgrid: warning: 2 of the fused map's cells met a laser scan's clamp (clamp_min, clamp_max)"
+    )
     assert "a build with --parts merges them exactly" in warning
     assert len(fuse_files([first, second]).info["warnings"]) == 1
     unclamped = write_map(tmp_path / "c.npz", "bayes", {"log_odds": np.array([[0.2, 0.4, 0.1, 0.0]])}, observed, params)
-    assert "warnings" not in fuse_files([unclamped, unclamped]).info  # sonar maps: no clamp met
-    assert "warnings" not in fuse_files([first, second], rule="reinforce").info  # thresholds, not sums
+    assert fuse_files([first, unclamped]).info["warnings"][0].startswith("1 of the fused map's cells")
+    assert (
+        fuse_files(
+            [unclamped, write_map(tmp_path / "d.npz", "bayes", {"log_odds": np.array([[0.1] * 4])}, observed, params)]
+        ).info["warnings"]
+        == []
+    )  # no clamp met
+    assert fuse_files([first, second], rule="reinforce").info["warnings"] == []  # thresholds, not sums
+
+
+def test_fusing_one_map_twice_says_its_evidence_counts_twice(tmp_path, run):
+    params = {"prior": 0.5}
+    a = write_map(tmp_path / "a.npz", "bayes", {"log_odds": np.array([[0.4, 0.0]])}, np.array([[True, False]]), params)
+    res = run("fuse", a, a, "-o", tmp_path / "fused", "-q")
+    assert res.exit_code == 0
+    assert (
+        res.stderr
+        == f"certgrid: warning: {a} is the same map as one before it (one SHA-256): its evidence is counted twice\n"
+    )
+    assert np.load(tmp_path / "fused.npz")["log_odds"][0, 0] == pytest.approx(0.8)  # fused as asked, and said
