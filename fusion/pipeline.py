@@ -128,13 +128,20 @@ class NoReadings(InputError):
 NO_MAP_PARAMS = ("start/end", "poses_from=LOG")
 
 
+#: Where a log of each format keeps its poses (what :func:`check_poses` says a log without them lacks).
+POSES_IN = {
+    "csv": "a CSV log keeps them in rows of time, x, y, yaw",
+    "carmen": "a CARMEN log keeps them in ODOM lines and its laser lines",
+}
+
+
 def check_poses(log: Log) -> None:
     """An InputError for a log without robot poses: nothing places its readings."""
     if not len(log.poses):
+        where = POSES_IN.get(log.format, "a bag or MCAP keeps them in an odometry or pose topic, or /tf")
         raise InputError(
             log.path,
-            "holds no robot poses (a CSV pose row has time, x, y, yaw; a bag or MCAP "
-            "needs a pose topic or /tf); take them from another log with poses_from=LOG",
+            f"holds no robot poses ({where}); take them from another log with poses_from=LOG",
             params=("poses_from",),
         )
 

@@ -38,7 +38,7 @@ BAD_LOGS = [
     ("time,x,y,yaw,sensor,range\n0,0,0,0,s0,abc\n", "line 2: column 'range': 'abc' is not a number"),
     ("time,x,y,yaw,sensor,range\n0,0,0,0,,\n1,0,0,0,s0,nan\n", "line 3: column 'range': nan is not a valid range"),
     ("time,x,y,yaw,sensor,range\n0,0,0,0,,\n1,0,0,0,s0,-1\n", "line 3: column 'range': -1.0 is not a valid range"),
-    ("time,sensor,range\n0,s0,1\n", "holds no robot poses (a CSV pose row has time, x, y, yaw"),
+    ("time,sensor,range\n0,s0,1\n", "holds no robot poses (a CSV log keeps them in rows of time, x, y, yaw)"),
     (
         "time,x,y,yaw,sensor,range\n0,0,0,0,,\n1,0,0,0,,\n5,,,,s0,1\n",
         "no reading falls inside the pose track's time span",
