@@ -62,7 +62,8 @@ def options_table(name: str, command: click.Command) -> str:
             rows.append(f"| `{cell(opts)}` | {cell(meaning) or '&nbsp;'} |")
     lines = [f"`certgrid {name} {usage}`", ""]
     if rows:
-        lines += ["| option | meaning |", "|---|---|", *rows, "| `-h, --help` | Show the help and exit. |"]
+        opts, meaning = command.get_help_option(ctx).get_help_record(ctx)  # click's own line
+        lines += ["| option | meaning |", "|---|---|", *rows, f"| `{cell(opts)}` | {cell(meaning)} |"]
     return "\n".join(lines) + "\n"
 
 
