@@ -1274,7 +1274,8 @@ def _topics(scan: _Scan, selected, pose_key) -> list[dict]:
         elif key == "#":
             entry.update(used_as="skipped", why="comment lines")
         else:
-            entry.update(used_as="skipped", why="unknown line type")
+            known = key in CARMEN_KEYWORDS  # NEFF, TRUEPOS, ...: CARMEN's, not read by certgrid
+            entry.update(used_as="skipped", why="a CARMEN line type not used" if known else "unknown line type")
         out.append(entry)
     return out
 
