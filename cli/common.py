@@ -44,8 +44,7 @@ LOG_SUFFIXES = (".csv", ".mcap", ".bag", ".db3", ".log", ".txt", ".clf")
 
 
 class Finite(click.FloatRange):
-    """A float option that must be a finite number in its range (click's FloatRange lets
-    ``nan`` through every bound and ``inf`` through open ones): a usage error, exit 2."""
+    """A finite float in its range (click's FloatRange lets nan and inf through); else a usage error, exit 2."""
 
     name = "number"
 

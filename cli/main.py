@@ -261,9 +261,10 @@ def build(
     first: dict[str, Job] = {}
     for job in todo:
         if (twin := first.setdefault(job.stem, job)) is not job:
-            raise click.UsageError(
-                f"{twin.log} and {job.log} would both write {job.stem}.*; give them separate folders"
-            )
+            same = twin.log == job.log
+            two = f"{job.log} is given twice: both would" if same else f"{twin.log} and {job.log} would both"
+            fix = "give it once" if same else "build them with separate -o folders, one command each"
+            raise click.UsageError(f"{two} write {job.stem}.*; {fix}")
     with readable_errors():  # every output checked before any work; missing folders are made as maps are written
         for job in todo:
             writers.check_outputs(_planned_paths(job, options, formats, png_style), overwrite)
