@@ -276,7 +276,7 @@ def build_in_parts(prepared: PreparedBuild) -> MapResult:
         "parts": len(spans),
         "parts_with_readings": len(maps),
         "scheduler": o.scheduler,
-        "windows": [list(w) for w in spans],
+        "windows": [[None if t is None else round(t, 6) for t in w] for w in spans],  # s, to the microsecond
     }
     return result
 
