@@ -192,5 +192,5 @@ READING_OPTIONS = (
         help="Refuse a log on standard input ('-') larger than this [default: 4 GiB].",
     ),
     click.option("--start", type=Finite(), help="Skip readings before this many seconds from the log start."),
-    click.option("--end", type=Finite(), help="Skip readings after this many seconds from the log start."),
+    click.option("--end", type=Finite(), help="Skip readings from this many seconds after the log start on."),
 )
