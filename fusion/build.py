@@ -191,8 +191,10 @@ def report_summary(info: dict, method: str, *, reason: Callable[[str], str] = st
     reordered = reader["reordered"]
     stamps = info.get("time_stamps")
     config = info["config"]["path"] if info["config"] else "none"
+    engine = info.get("engine") or {}
+    parts = f" in {engine['parts']} parts" if engine.get("parts", 1) > 1 else ""
     return (
-        f"{info['inputs'][0]['path']}: {method}, {r['used']} of {r['total']} readings used"
+        f"{info['inputs'][0]['path']}: {method}{parts}, {r['used']} of {r['total']} readings used"
         + (f" (dropped: {dropped})" if dropped else "")
         + (f"; not read: {skipped}" if skipped else "")
         + (

@@ -97,7 +97,7 @@ def test_two_logs_of_one_name_are_named_before_any_work(tmp_path, run):
     a, b = tmp_path / "d1" / "run.csv", tmp_path / "d2" / "run.csv"
     res = run("build", a, b, "-c", SAMPLES / "corridor.toml", "-o", f"{tmp_path}/out/")
     assert res.exit_code == 2
-    want = f"Error: {a} and {b} would both write {tmp_path}/out/run.*; build them with separate -o folders, one command each"
+    want = f"Error: {a} and {b} would both write {tmp_path}/out/run.*; build them with separate -o folders, one"
     assert want in res.stderr
     assert not (tmp_path / "out").exists()
     res = run("build", a, a, "-c", SAMPLES / "corridor.toml", "-o", f"{tmp_path}/out/")

@@ -334,3 +334,11 @@ def test_parts_of_sensors_with_parameters_of_their_own_merge(method):
     split = build_log(str(CORRIDOR), BuildOptions(method=method, sets=sets, parts=2, jobs=2))
     assert "sonar0" in whole.info["parameters"] and split.info["parameters"] == whole.info["parameters"]
     np.testing.assert_allclose(split.occupancy, whole.occupancy, atol=1e-6, rtol=0)
+
+
+def test_the_summary_line_says_a_map_was_built_in_parts(tmp_path, run):
+    res = run("build", CORRIDOR, "--parts", "3", "-o", f"{tmp_path}/")
+    assert res.exit_code == 0
+    assert res.stderr.splitlines()[-1].startswith(f"{CORRIDOR}: bayes in 3 parts, ")  # after the gate's warning
+    res = run("build", CORRIDOR, "-o", f"{tmp_path}/one/")
+    assert res.stderr.splitlines()[-1].startswith(f"{CORRIDOR}: bayes, ")
