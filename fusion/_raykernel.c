@@ -14,6 +14,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <float.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -1449,6 +1450,211 @@ fail:
     return NULL;
 }
 
+/* -- sonar cones: the readings of a group in heading-class order (geometry.cone_classes) ---------- */
+
+/* A stable counting sort of order[0:n] (a permutation) by (key[order[i]] >> shift) & mask (< nb values) into out;
+ * cnt[k] ends as where key k's run ends. */
+static void count_sort(Py_ssize_t n, const int64_t *order, const uint16_t *key, int shift, int mask, int64_t *cnt,
+                       int nb, int64_t *out) {
+    memset(cnt, 0, (size_t)nb * sizeof(int64_t));
+    for (Py_ssize_t i = 0; i < n; i++) cnt[(key[i] >> shift) & mask]++; /* counts: any order */
+    int64_t at = 0;
+    for (int k = 0; k < nb; k++) {
+        const int64_t c = cnt[k];
+        cnt[k] = at, at += c;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) out[cnt[(key[order[i]] >> shift) & mask]++] = order[i];
+}
+
+/* Each of the n items (size bytes) of a put in order's order, through scratch. */
+static void permute(Py_ssize_t n, void *a, size_t size, const int64_t *order, void *scratch) {
+    if (size == 8) {
+        const int64_t *s = a;
+        int64_t *d = scratch;
+        for (Py_ssize_t j = 0; j < n; j++) d[j] = s[order[j]];
+    } else {
+        const int32_t *s = a;
+        int32_t *d = scratch;
+        for (Py_ssize_t j = 0; j < n; j++) d[j] = s[order[j]];
+    }
+    memcpy(a, scratch, (size_t)n * size);
+}
+
+/* cone_rows(n, sx, sy, yaw, reach, (origin_x, origin_y, res, wp, pad, pi, width), cos, sin, order, base, px, py,
+ * within, cells, counts, scratch) -> whether it ran: geometry._class_rows's numpy operations in C (the same
+ * float64 operations in the same order), the readings sorted by heading class, then by reach quantised to 16
+ * bits (numpy's two stable sorts: the same order); counts gets each class's readings.  False where a value lies
+ * outside the domain these loops cover (not finite, a negative reach, a cell index past 2^52): numpy's path runs.
+ * scratch: at least 20 n bytes, 8-byte aligned. */
+static PyObject *cone_rows(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t n;
+    PyObject *o[14];
+    double gox, goy, res, pi, width;
+    long long wp, pad;
+    if (!PyArg_ParseTuple(args, "nOOOO(dddLLdd)OOOOOOOOOO", &n, &o[0], &o[1], &o[2], &o[3], &gox, &goy, &res, &wp,
+                          &pad, &pi, &width, &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13]))
+        return NULL;
+    buffers_t bs = {.n = 0};
+    const int nc = 64;
+    const double *sx = get(&bs, o[0], n, 8, 0, "sx"), *sy = sx ? get(&bs, o[1], n, 8, 0, "sy") : NULL;
+    const double *yaw = sy ? get(&bs, o[2], n, 8, 0, "yaw") : NULL, *reach = yaw ? get(&bs, o[3], n, 8, 0, "reach") : NULL;
+    const double *cs = reach ? get(&bs, o[4], nc, 8, 0, "cos") : NULL, *sn = cs ? get(&bs, o[5], nc, 8, 0, "sin") : NULL;
+    int64_t *order = sn ? get(&bs, o[6], n, 8, 1, "order") : NULL, *base = order ? get(&bs, o[7], n, 8, 1, "base") : NULL;
+    float *px = base ? get(&bs, o[8], n, 4, 1, "px") : NULL, *py = px ? get(&bs, o[9], n, 4, 1, "py") : NULL;
+    float *within = py ? get(&bs, o[10], n, 4, 1, "within") : NULL;
+    double *cells = within ? get(&bs, o[11], n, 8, 1, "cells") : NULL;
+    int64_t *counts = cells ? get(&bs, o[12], nc, 8, 1, "counts") : NULL;
+    Py_buffer *sb = &bs.b[bs.n];
+    if (!counts || PyObject_GetBuffer(o[13], sb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    if (sb->len < 20 * n || ((uintptr_t)sb->buf & 7)) {
+        release(&bs);
+        PyErr_SetString(PyExc_ValueError, "cone_rows: scratch of at least 20 n bytes, 8-byte aligned");
+        return NULL;
+    }
+    int64_t *tmp = sb->buf;
+    uint16_t *q = (uint16_t *)(tmp + n), *hd = q + n;
+    int64_t cnt[256];
+    int ok = 1;
+    const double lim = 4503599627370496.0; /* 2^52 */
+    Py_BEGIN_ALLOW_THREADS
+    double top = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double c = reach[i] / res, gx = (sx[i] - gox) / res, gy = (sy[i] - goy) / res, t = (yaw[i] + pi) / width;
+        if (!(c >= 0.0 && c <= DBL_MAX) || !(fabs(gx) < lim) || !(fabs(gy) < lim) || !(fabs(t) < lim)) {
+            ok = 0;
+            break;
+        }
+        cells[i] = c;
+        top = c > top ? c : top;
+        const double ci = floor(gy), cj = floor(gx);
+        const double fx = (gx - cj) * res, fy = (gy - ci) * res;
+        base[i] = ((int64_t)ci + pad) * wp + ((int64_t)cj + pad);
+        const double whole = floor(t);
+        within[i] = (float)((t - whole - 0.5) * width);
+        const int64_t r = (int64_t)whole % nc;
+        const int h = (int)(r < 0 ? r + nc : r);
+        hd[i] = (uint16_t)h;
+        px[i] = (float)(fx * cs[h] + fy * sn[h]);
+        py[i] = (float)(fy * cs[h] - fx * sn[h]);
+    }
+    if (ok) {
+        if (top > 0.0) {
+            const double scale = 65535.0 / top;
+            for (Py_ssize_t i = 0; i < n; i++) q[i] = (uint16_t)(cells[i] * scale);
+        } else
+            memset(q, 0, (size_t)n * sizeof(uint16_t));
+        for (Py_ssize_t i = 0; i < n; i++) tmp[i] = i;
+        count_sort(n, tmp, q, 0, 255, cnt, 256, order);
+        count_sort(n, order, q, 8, 255, cnt, 256, tmp);
+        count_sort(n, tmp, hd, 0, 63, cnt, nc, order);
+        for (int k = 0; k < nc; k++) counts[k] = cnt[k] - (k ? cnt[k - 1] : 0);
+        permute(n, base, 8, order, tmp);
+        permute(n, cells, 8, order, tmp);
+        permute(n, px, 4, order, tmp);
+        permute(n, py, 4, order, tmp);
+        permute(n, within, 4, order, tmp);
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    return PyBool_FromLong(ok);
+}
+
+/* cone_needs(cells, starts, leasts, need): for each class c (rows starts[c]:starts[c + 1] of the float64 reaches
+ * cells, its template's nondecreasing least distances leasts[c]), each row's template cells needed: the running
+ * maximum of searchsorted(least, cells[r], "right") (geometry.cone_classes), by one merge a class (a running
+ * maximum never goes back, so the count of least <= cell only needs extending).  The reaches hold no NaN. */
+static PyObject *cone_needs(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *ocells, *ostarts, *leasts, *oneed;
+    if (!PyArg_ParseTuple(args, "OOO!O", &ocells, &ostarts, &PyTuple_Type, &leasts, &oneed)) return NULL;
+    buffers_t bs = {.n = 0};
+    Py_buffer *b = &bs.b[0];
+    if (PyObject_GetBuffer(ocells, b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t n = b->len / 8, nc = PyTuple_GET_SIZE(leasts);
+    const double *cells = b->buf;
+    const int64_t *starts = get(&bs, ostarts, nc + 1, 8, 0, "starts");
+    int64_t *need = starts ? get(&bs, oneed, n, 8, 1, "need") : NULL;
+    if (!need) {
+        release(&bs);
+        return NULL;
+    }
+    if (nc >= 0 && (starts[0] != 0 || starts[nc] != n)) goto bad;
+    for (Py_ssize_t c = 0; c < nc; c++)
+        if (starts[c + 1] < starts[c]) goto bad;
+    for (Py_ssize_t c = 0; c < nc; c++) {
+        Py_buffer lb;
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(leasts, c), &lb, PyBUF_C_CONTIGUOUS) < 0) {
+            release(&bs);
+            return NULL;
+        }
+        const double *least = lb.buf;
+        const int64_t M = lb.len / 8;
+        int64_t j = 0;
+        for (int64_t r = starts[c]; r < starts[c + 1]; r++) {
+            const double v = cells[r];
+            while (j < M && least[j] <= v) j++;
+            need[r] = j;
+        }
+        PyBuffer_Release(&lb);
+    }
+    release(&bs);
+    Py_RETURN_NONE;
+bad:
+    release(&bs);
+    PyErr_SetString(PyExc_ValueError, "cone_needs: the classes' rows must be consecutive and cover the reaches");
+    return NULL;
+}
+
+/* wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi as numpy computes it (readers.base.wrap_angle; tau = 2 pi):
+ * numpy's remainder is fmod, then tau added to a remainder of the other sign, +0 for a zero one (npy_divmod).
+ * For x = a + pi in [0, 2 tau) fmod is x or x - tau (exact: Sterbenz), and for x in (-tau, 0) it is x itself:
+ * no call; fmod (exact in any C library) elsewhere. */
+static PyObject *wrap(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t n;
+    PyObject *oa, *oo;
+    double pi, tau;
+    if (!PyArg_ParseTuple(args, "nOOdd", &n, &oa, &oo, &pi, &tau)) return NULL;
+    if (!(tau > 0.0 && tau <= DBL_MAX)) {
+        PyErr_SetString(PyExc_ValueError, "wrap: a positive finite period");
+        return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    const double *a = get(&bs, oa, n, 8, 0, "a");
+    double *out = a ? get(&bs, oo, n, 8, 1, "out") : NULL;
+    if (!out) {
+        release(&bs);
+        return NULL;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double x = a[i] + pi;
+        double m;
+        if (x >= 0.0 && x < tau)
+            m = x;
+        else if (x >= tau && x < 2.0 * tau)
+            m = x - tau;
+        else if (x < 0.0 && x > -tau)
+            m = x;
+        else
+            m = fmod(x, tau);
+        if (m != 0.0) {
+            if (m < 0.0) m += tau; /* tau > 0: the signs differ */
+        } else
+            m = 0.0; /* copysign(0, tau) */
+        out[i] = m - pi;
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    Py_RETURN_NONE;
+}
+
 /* negative_zero(a, ...) -> whether any of the float64 buffers holds a -0. */
 static PyObject *negative_zero(PyObject *self, PyObject *args) {
     (void)self;
@@ -1468,6 +1674,12 @@ static PyMethodDef methods[] = {
 #ifdef CONE_PROFILE
     {"cone_profile", cone_profile, METH_NOARGS, "seconds per stage since the last call"},
 #endif
+    {"cone_rows", cone_rows, METH_VARARGS,
+     "cone_rows(n, sx, sy, yaw, reach, grid, cos, sin, order, base, px, py, within, cells, counts) -> whether it ran: a "
+     "group's cone readings in heading-class order (geometry.cone_classes)."},
+    {"wrap", wrap, METH_VARARGS, "wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi, numpy's floats."},
+    {"cone_needs", cone_needs, METH_VARARGS,
+     "cone_needs(cells, starts, leasts, need): each class's running maximum of searchsorted(least, cells, 'right')."},
     {"cones", cones, METH_VARARGS,
      "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count, "
      "pairs)"},

@@ -458,6 +458,32 @@ def cone_classes(
     frame: Frame, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray, reach: np.ndarray, half_angle: float
 ) -> Iterator[ConeClass]:
     """The heading classes :func:`cone_blocks` cuts its blocks from, in its order (same parameters)."""
+    from . import kernel  # here, not at the top: kernel stays free of geometry's imports
+
+    wp, res = frame.shape[1], frame.grid.resolution
+    rows = kernel.cone_rows(frame, sx, sy, yaw, reach, *class_cos_sin()) if kernel.compiled() else None
+    order, base, px, py, within, cells, keys, starts, ends = rows or _class_rows(frame, sx, sy, yaw, reach)
+    arctan = cone_arctan_spec(half_angle)
+    farthest = np.maximum.reduceat(cells, starts).tolist() if starts else []  # each class's farthest reach
+    templates = [
+        _class_offsets(float(half_angle), -(-math.ceil(top) // RADIUS_STEP) * RADIUS_STEP, k, wp, res)
+        for k, top in zip(keys, farthest)
+    ]
+    # template cells each reading needs: those no farther than its reach from its cell (C: one call for all)
+    needs = kernel.cone_needs(cells, starts, ends, [t[3] for t in templates]) if rows else None
+    for a, b, (offset, ox, oy, least) in zip(starts, ends, templates):
+        if needs is None:
+            need = np.maximum.accumulate(np.searchsorted(least, cells[a:b], side="right"))
+        else:
+            need = needs[a:b]
+        r = slice(a, b)
+        yield ConeClass(order[r], base[r], px[r], py[r], within[r], offset, ox, oy, need, BLOCK_PAIRS, arctan)
+
+
+def _class_rows(frame: Frame, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray, reach: np.ndarray) -> tuple:
+    """:func:`cone_classes`'s readings in block order (by heading class, then reach: :func:`_class_then_reach`):
+    ``(order, base, px, py, within, cells, keys, starts, ends)``, ``cells`` the reaches in cells and the last
+    three lists of the classes present, their first and past-the-last rows (as :class:`ConeClass` has them)."""
     g = frame.grid
     res = g.resolution
     wp = frame.shape[1]
@@ -474,8 +500,8 @@ def cone_classes(
     whole = np.floor(turns)
     heading = whole.astype(np.int64) % HEADING_CLASSES
     within = ((turns - whole - 0.5) * width).astype(np.float32)  # heading in its class, from its centre
-    centres = (np.arange(HEADING_CLASSES) + 0.5) * width - math.pi
-    cos, sin = np.cos(centres)[heading], np.sin(centres)[heading]
+    cos, sin = class_cos_sin()
+    cos, sin = cos[heading], sin[heading]
     px = (fx * cos + fy * sin).astype(np.float32)  # sensor offset in the class frame
     py = (fy * cos - fx * sin).astype(np.float32)
     order = _class_then_reach(heading, cells)
@@ -483,16 +509,17 @@ def cone_classes(
     starts = np.flatnonzero(np.r_[len(heading) > 0, heading[1:] != heading[:-1]])  # np.unique's (heading sorted)
     keys = heading[starts]
     ends = np.append(starts[1:], len(order))
-    arctan = cone_arctan_spec(half_angle)
     # per-reading values in block order, once: a class takes slices (views), not gathers
     base, px, py, within = base[order], px[order], py[order], within[order]
-    for k, a, b in zip(keys.tolist(), starts.tolist(), ends.tolist()):
-        radius = -(-math.ceil(float(cells[a:b].max())) // RADIUS_STEP) * RADIUS_STEP  # the class's farthest reach
-        offset, ox, oy, least = _class_offsets(float(half_angle), radius, k, wp, res)
-        # template cells each reading needs: those no farther than its reach from its cell
-        need = np.maximum.accumulate(np.searchsorted(least, cells[a:b], side="right"))
-        r = slice(a, b)
-        yield ConeClass(order[r], base[r], px[r], py[r], within[r], offset, ox, oy, need, BLOCK_PAIRS, arctan)
+    return order, base, px, py, within, cells, keys.tolist(), starts.tolist(), ends.tolist()
+
+
+@lru_cache(maxsize=1)
+def class_cos_sin() -> tuple[np.ndarray, np.ndarray]:
+    """The cosine and sine (float64, numpy's) of each heading class's centre direction, from -pi."""
+    width = 2 * math.pi / HEADING_CLASSES
+    centres = (np.arange(HEADING_CLASSES) + 0.5) * width - math.pi
+    return np.cos(centres), np.sin(centres)
 
 
 def _class_then_reach(heading: np.ndarray, cells: np.ndarray) -> np.ndarray:

@@ -36,6 +36,9 @@ __all__ = [
     "scans",
     "bayes_scans",
     "sum_scans",
+    "wrap_angle",
+    "cone_rows",
+    "cone_needs",
     "cone_log_odds",
     "cone_sums",
     "negative_zero",
@@ -104,6 +107,17 @@ def ends(x, y, r, yaw) -> tuple[np.ndarray, np.ndarray]:
     if compiled() and same_trig():
         return _ends(x, y, r, yaw)
     return x + r * np.cos(yaw), y + r * np.sin(yaw)
+
+
+def wrap_angle(a) -> np.ndarray:
+    """:func:`certgrid.readers.base.wrap_angle` (``(a + pi) % (2 pi) - pi``, float64): compiled where the kernel
+    runs (numpy's remainder, operation by operation: the same floats), else numpy's."""
+    if not compiled():
+        return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+    a = _f64(a)
+    out = np.empty_like(a)
+    _raykernel.wrap(a.size, a, out, np.pi, 2 * np.pi)
+    return out
 
 
 class Stamps:
@@ -192,6 +206,51 @@ def sum_scans(
     n_hit, n_free = np.zeros(args[1], np.int64), np.zeros(args[1], np.int64)
     _raykernel.sums(*args, free_sum, _f64(free_value), hit_sums[0], _f64(hit_value), n_hit, n_free, *hit_sums[1:])
     return n_hit, n_free
+
+
+def _row_scratch(n: int) -> np.ndarray:
+    """:func:`cone_rows`'s scratch (20 bytes a reading), the thread's own, kept between calls (not map state)."""
+    need = (20 * n + 7) // 8
+    buf = getattr(_scratch, "rows", None)
+    if buf is None or len(buf) < need:
+        buf = _scratch.rows = np.empty(max(need, 1 << 14), np.int64)
+    return buf
+
+
+def cone_rows(frame, sx, sy, yaw, reach, cos, sin) -> tuple | None:
+    """:func:`geometry._class_rows <certgrid.fusion.geometry._class_rows>` in C, to the same values (the same
+    float64 operations in the same order; the same two stable sorts' order): the readings of
+    :func:`~certgrid.fusion.geometry.cone_classes` in block order.  ``cos``, ``sin``: the 64 heading classes'
+    (:func:`~certgrid.fusion.geometry.class_cos_sin`).  None where a value lies outside what C covers (not
+    finite, a negative reach, a cell index past 2^52): numpy's path then."""
+    if len(cos) != 64:
+        return None
+    g = frame.grid
+    sx, sy, yaw, reach = (_f64(a) for a in (sx, sy, yaw, reach))
+    n = len(sx)
+    order, base, cells = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.float64)
+    px, py, within = (np.empty(n, np.float32) for _ in range(3))
+    counts = np.zeros(64, np.int64)
+    grid = (g.origin_x, g.origin_y, g.resolution, frame.shape[1], frame.pad, math.pi, 2 * math.pi / 64)
+    out = (order, base, px, py, within, cells, counts, _row_scratch(n))
+    if not _raykernel.cone_rows(n, sx, sy, yaw, reach, grid, _f64(cos), _f64(sin), *out):
+        return None
+    keys = np.flatnonzero(counts)
+    ends = np.cumsum(counts)[keys]
+    starts = ends - counts[keys]
+    return order, base, px, py, within, cells, keys.tolist(), starts.tolist(), ends.tolist()
+
+
+def cone_needs(cells: np.ndarray, starts: list, ends: list, leasts: list) -> np.ndarray:
+    """Each row's template cells needed (int64), class by class (rows ``starts[c]:ends[c]``, consecutive, of the
+    float64 reaches ``cells``, no NaN; ``leasts[c]`` its template's sorted least distances): what
+    :func:`~certgrid.fusion.geometry.cone_classes` computes, ``maximum.accumulate(searchsorted(least, cells,
+    "right"))``, by one merge a class in C (comparisons only: the same integers)."""
+    cells = _f64(cells)
+    need = np.empty(len(cells), np.int64)
+    bounds = np.array([*starts[:1], *ends] if starts else [0], np.int64)
+    _raykernel.cone_needs(cells, bounds, tuple(_f64(v) for v in leasts), need)
+    return need
 
 
 #: Pairs a fused cone call works on at a time (:func:`cone_log_odds`, :func:`cone_sums`): its float32

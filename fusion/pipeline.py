@@ -530,6 +530,10 @@ class _Gate:
         self.amin = math.radians(spec.min_rotation_deg)
         self.last: dict[int, tuple[float, float, float]] = {}
 
+    def passes_all(self) -> bool:
+        """Whether the gate keeps every reading (no sensor gated, or no least pose change)."""
+        return not self.on.any() or (self.dmin <= 0 and self.amin <= 0)
+
     def __call__(self, sensor: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
         keep = np.ones(len(sensor), bool)
         gated = np.flatnonzero(self.on[sensor])
@@ -620,15 +624,16 @@ def _place(
         counts.drop("sensor outside the grid", int((keep & ~near).sum()))
         keep &= near
     idx = np.flatnonzero(keep)
-    passed = gate(chunk.sensor[idx], rx[idx], ry[idx], ryaw[idx])
-    counts.drop("pose-change gate", int((~passed).sum()))
-    idx = idx[passed]
+    if not gate.passes_all():  # (no gathers for a gate that drops nothing)
+        passed = gate(chunk.sensor[idx], rx[idx], ry[idx], ryaw[idx])
+        counts.drop("pose-change gate", int((~passed).sum()))
+        idx = idx[passed]
     if not len(idx):
         return None
     counts.used += len(idx)
     occupied = ~beyond[idx]
     rng = np.where(occupied, r[idx], rmax[idx]).astype(np.float32) if planar is None else reach[idx]
-    yaw = wrap_angle(ryaw[idx] + myaw[idx] + bearing[idx])
+    yaw = kernel.wrap_angle(ryaw[idx] + myaw[idx] + bearing[idx])  # wrap_angle's floats
     return Beams(
         chunk.time[idx],
         chunk.sensor[idx],

@@ -1,0 +1,139 @@
+"""The compiled placement of cone readings gives numpy's values, bit for bit.
+
+``kernel.cone_rows`` (the readings of a group in heading-class order), ``kernel.cone_needs`` (each row's
+template cells) and ``kernel.wrap_angle`` (the beam headings of ``_place``) against the numpy path they stand
+in for, on random readings, wrapped headings, headings on a class's edge, tied reaches and edge values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from certgrid.fusion import geometry, kernel
+from certgrid.fusion.geometry import Frame, Grid, cone_classes
+from certgrid.fusion.pipeline import GateSpec, _Gate
+from certgrid.readers.base import wrap_angle
+
+needs_compiled = pytest.mark.skipif(not kernel.available(), reason="the compiled kernel is not built here")
+
+
+@pytest.fixture(autouse=True)
+def compiled_kernel():
+    """The compiled kernel on (where built), whatever ``CERTGRID_NUMPY`` says: its values are what is tested."""
+    with kernel.numpy_only(not kernel.available()):
+        yield
+
+
+FIELDS = ("reading", "base", "px", "py", "within", "offset", "ox", "oy", "need")
+
+
+def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal dtypes and bytes (so -0.0 is not 0.0, and a NaN is the same NaN)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a.view(np.uint8), b.view(np.uint8))
+
+
+def readings(seed: int, n: int):
+    """Random sonar readings around a 27 m x 6 m grid: any heading (some 2 pi off, some on a class's edge)."""
+    rng = np.random.default_rng(seed)
+    sx, sy = rng.uniform(-2.0, 30.0, n), rng.uniform(-1.0, 8.0, n)
+    yaw = rng.uniform(-math.pi, math.pi, n) + 2 * math.pi * rng.integers(-3, 4, n)
+    width = 2 * math.pi / geometry.HEADING_CLASSES
+    edge = rng.random(n) < 0.2
+    yaw[edge] = np.round(yaw[edge] / width) * width - math.pi
+    reach = rng.uniform(0.0, 3.5, n)
+    reach[rng.random(n) < 0.3] = 3.5  # ties
+    return sx, sy, yaw, reach
+
+
+FRAME = Frame.for_reach(Grid(-1.3, 0.7, 0.1, 270, 60), 3.5)
+
+
+def both_ways(sx, sy, yaw, reach, half_angle):
+    with kernel.numpy_only():
+        ref = list(cone_classes(FRAME, sx, sy, yaw, reach, half_angle))
+    return ref, list(cone_classes(FRAME, sx, sy, yaw, reach, half_angle))
+
+
+@needs_compiled
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("half_angle", [math.radians(12.5), math.radians(7.5), math.radians(30.0)])
+def test_heading_classes_are_numpy_s(seed, half_angle):
+    ref, got = both_ways(*readings(seed, 500 + 700 * seed), half_angle)
+    assert len(ref) == len(got) > 10
+    for a, b in zip(ref, got):
+        for f in FIELDS:
+            assert same_bits(getattr(a, f), getattr(b, f)), f
+        assert a.blocks == b.blocks
+
+
+@needs_compiled
+def test_the_compiled_rows_run(monkeypatch):
+    calls = []
+    rows = kernel.cone_rows
+    monkeypatch.setattr(kernel, "cone_rows", lambda *a: calls.append(rows(*a)) or calls[-1])
+    list(cone_classes(FRAME, *readings(1, 100), math.radians(12.5)))
+    assert len(calls) == 1 and calls[0] is not None
+
+
+@needs_compiled
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -0.5])
+def test_values_c_does_not_cover_go_to_numpy(bad):
+    sx, sy, yaw, reach = readings(2, 300)
+    reach[7] = bad
+    assert kernel.cone_rows(FRAME, sx, sy, yaw, reach, *geometry.class_cos_sin()) is None
+    if bad == -0.5:  # numpy's path: a negative reach (the same classes both ways)
+        ref, got = both_ways(sx, sy, yaw, reach, math.radians(12.5))
+        for a, b in zip(ref, got):
+            assert all(same_bits(getattr(a, f), getattr(b, f)) for f in FIELDS)
+
+
+@needs_compiled
+def test_no_readings():
+    empty = np.zeros(0)
+    assert list(cone_classes(FRAME, empty, empty, empty, empty, 0.2)) == []
+
+
+@needs_compiled
+def test_needs_by_hand():
+    """searchsorted(least, cell, 'right') is the count of least distances <= the cell; then the running max."""
+    least = np.array([0.0, 0.5, 0.5, 1.2])
+    cells = np.array([0.4, 0.5, 0.3, 2.0, 0.0, 1.2])
+    # class 0: rows 0-3 -> counts 1, 3, 1, 4 -> 1, 3, 3, 4; class 1: rows 4-5 -> counts 1, 4
+    need = kernel.cone_needs(cells, [0, 4], [4, 6], [least, least])
+    assert need.tolist() == [1, 3, 3, 4, 1, 4]
+    assert kernel.cone_needs(np.zeros(0), [], [], []).tolist() == []
+
+
+EDGES = np.array([0.0, -0.0, np.pi, -np.pi, 2 * np.pi, -2 * np.pi, 3 * np.pi, -3 * np.pi, 1e300, -1e300, 5e-324])
+
+
+@needs_compiled
+def test_wrap_angle_is_numpy_s():
+    rng = np.random.default_rng(0)
+    near = np.concatenate([EDGES, np.nextafter(EDGES, np.inf), np.nextafter(EDGES, -np.inf)])
+    a = np.concatenate(
+        [near, near - np.pi, rng.uniform(-20, 20, 20000), rng.uniform(-1e6, 1e6, 2000), np.pi + 1e-16 * rng.random(99)]
+    )
+    assert same_bits(kernel.wrap_angle(a), wrap_angle(a))
+    with np.errstate(invalid="ignore"):
+        odd = np.array([np.inf, -np.inf, np.nan])
+        assert same_bits(kernel.wrap_angle(odd), wrap_angle(odd))
+    # by hand: -pi wraps to -pi, pi to -pi, 3 pi / 2 to -pi / 2 (numpy's float of it)
+    assert kernel.wrap_angle(np.array([-np.pi, np.pi])).tolist() == [-np.pi, -np.pi]
+    assert kernel.wrap_angle(np.array([1.5 * np.pi]))[0] == (1.5 * np.pi + np.pi) - 2 * np.pi - np.pi
+
+
+def test_a_gate_of_no_least_change_passes_all():
+    from certgrid.readers.presets import pioneer3dx
+
+    sensors = pioneer3dx()  # its sonars are not gated
+    gated = [dataclasses.replace(s, gate=True) for s in sensors]
+    assert _Gate(sensors, GateSpec(None, 5.0), 0.1).passes_all()
+    assert _Gate(gated, GateSpec(0.0, 0.0), 0.1).passes_all()
+    assert not _Gate(gated, GateSpec(None, 5.0), 0.1).passes_all()
+    assert not _Gate(gated, GateSpec(0.0, 5.0), 0.1).passes_all()
