@@ -1452,18 +1452,27 @@ fail:
 
 /* -- sonar cones: the readings of a group in heading-class order (geometry.cone_classes) ---------- */
 
-/* A stable counting sort of order[0:n] (a permutation) by (key[order[i]] >> shift) & mask (< nb values) into out;
- * cnt[k] ends as where key k's run ends. */
-static void count_sort(Py_ssize_t n, const int64_t *order, const uint16_t *key, int shift, int mask, int64_t *cnt,
-                       int nb, int64_t *out) {
-    memset(cnt, 0, (size_t)nb * sizeof(int64_t));
-    for (Py_ssize_t i = 0; i < n; i++) cnt[(key[i] >> shift) & mask]++; /* counts: any order */
-    int64_t at = 0;
-    for (int k = 0; k < nb; k++) {
+/* The readings' order by key (22 bits: heading class << 16 | quantised reach), ties in reading order: two
+ * stable counting sorts of 11 bits (LSD radix), the same order as numpy's stable sort by reach, then by class. */
+static void key_order(Py_ssize_t n, const uint32_t *key, uint32_t *idx1, uint32_t *key1, int64_t *order) {
+    int64_t cnt[2048];
+    memset(cnt, 0, sizeof cnt);
+    for (Py_ssize_t i = 0; i < n; i++) cnt[key[i] & 2047]++;
+    for (int64_t k = 0, at = 0; k < 2048; k++) {
         const int64_t c = cnt[k];
         cnt[k] = at, at += c;
     }
-    for (Py_ssize_t i = 0; i < n; i++) out[cnt[(key[order[i]] >> shift) & mask]++] = order[i];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const int64_t at = cnt[key[i] & 2047]++;
+        idx1[at] = (uint32_t)i, key1[at] = key[i];
+    }
+    memset(cnt, 0, sizeof cnt);
+    for (Py_ssize_t i = 0; i < n; i++) cnt[key[i] >> 11]++;
+    for (int64_t k = 0, at = 0; k < 2048; k++) {
+        const int64_t c = cnt[k];
+        cnt[k] = at, at += c;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) order[cnt[key1[i] >> 11]++] = idx1[i];
 }
 
 /* Each of the n items (size bytes) of a put in order's order, through scratch. */
@@ -1485,7 +1494,7 @@ static void permute(Py_ssize_t n, void *a, size_t size, const int64_t *order, vo
  * float64 operations in the same order), the readings sorted by heading class, then by reach quantised to 16
  * bits (numpy's two stable sorts: the same order); counts gets each class's readings.  False where a value lies
  * outside the domain these loops cover (not finite, a negative reach, a cell index past 2^52): numpy's path runs.
- * scratch: at least 20 n bytes, 8-byte aligned. */
+ * scratch: at least 12 n bytes, 8-byte aligned. */
 static PyObject *cone_rows(PyObject *self, PyObject *args) {
     (void)self;
     Py_ssize_t n;
@@ -1511,14 +1520,13 @@ static PyObject *cone_rows(PyObject *self, PyObject *args) {
         return NULL;
     }
     bs.n++;
-    if (sb->len < 20 * n || ((uintptr_t)sb->buf & 7)) {
+    if (sb->len < 12 * n || ((uintptr_t)sb->buf & 7) || n >= ((Py_ssize_t)1 << 31)) {
         release(&bs);
-        PyErr_SetString(PyExc_ValueError, "cone_rows: scratch of at least 20 n bytes, 8-byte aligned");
+        PyErr_SetString(PyExc_ValueError, "cone_rows: scratch of at least 12 n bytes, 8-byte aligned, n < 2^31");
         return NULL;
     }
-    int64_t *tmp = sb->buf;
-    uint16_t *q = (uint16_t *)(tmp + n), *hd = q + n;
-    int64_t cnt[256];
+    int64_t *tmp = sb->buf; /* 8 n bytes: the sort's indices and keys, then the gathers' */
+    uint32_t *key = (uint32_t *)(tmp + n), *idx1 = (uint32_t *)tmp, *key1 = idx1 + n;
     int ok = 1;
     const double lim = 4503599627370496.0; /* 2^52 */
     Py_BEGIN_ALLOW_THREADS
@@ -1538,21 +1546,17 @@ static PyObject *cone_rows(PyObject *self, PyObject *args) {
         within[i] = (float)((t - whole - 0.5) * width);
         const int64_t r = (int64_t)whole % nc;
         const int h = (int)(r < 0 ? r + nc : r);
-        hd[i] = (uint16_t)h;
+        key[i] = (uint32_t)h << 16;
+        counts[h]++;
         px[i] = (float)(fx * cs[h] + fy * sn[h]);
         py[i] = (float)(fy * cs[h] - fx * sn[h]);
     }
     if (ok) {
         if (top > 0.0) {
             const double scale = 65535.0 / top;
-            for (Py_ssize_t i = 0; i < n; i++) q[i] = (uint16_t)(cells[i] * scale);
-        } else
-            memset(q, 0, (size_t)n * sizeof(uint16_t));
-        for (Py_ssize_t i = 0; i < n; i++) tmp[i] = i;
-        count_sort(n, tmp, q, 0, 255, cnt, 256, order);
-        count_sort(n, order, q, 8, 255, cnt, 256, tmp);
-        count_sort(n, tmp, hd, 0, 63, cnt, nc, order);
-        for (int k = 0; k < nc; k++) counts[k] = cnt[k] - (k ? cnt[k - 1] : 0);
+            for (Py_ssize_t i = 0; i < n; i++) key[i] |= (uint16_t)(cells[i] * scale);
+        }
+        key_order(n, key, idx1, key1, order);
         permute(n, base, 8, order, tmp);
         permute(n, cells, 8, order, tmp);
         permute(n, px, 4, order, tmp);
@@ -1611,10 +1615,138 @@ bad:
     return NULL;
 }
 
-/* wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi as numpy computes it (readers.base.wrap_angle; tau = 2 pi):
- * numpy's remainder is fmod, then tau added to a remainder of the other sign, +0 for a zero one (npy_divmod).
- * For x = a + pi in [0, 2 tau) fmod is x or x - tau (exact: Sterbenz), and for x in (-tau, 0) it is x itself:
- * no call; fmod (exact in any C library) elsewhere. */
+/* numpy's (a + pi) % tau - pi (npy_divmod: fmod, then tau added to a remainder of the other sign, +0 for a
+ * zero one), tau > 0.  For x = a + pi in [0, 2 tau) fmod is x or x - tau (exact: Sterbenz), for x in (-tau, 0)
+ * x itself: no call; fmod (exact in any C library) elsewhere. */
+static inline double np_wrap(double a, double pi, double tau) {
+    const double x = a + pi;
+    double m;
+    if (x >= 0.0 && x < tau)
+        m = x;
+    else if (x >= tau && x < 2.0 * tau)
+        m = x - tau;
+    else if (x < 0.0 && x > -tau)
+        m = x;
+    else
+        m = fmod(x, tau);
+    if (m != 0.0) {
+        if (m < 0.0) m += tau; /* tau > 0: the signs differ */
+    } else
+        m = 0.0; /* copysign(0, tau) */
+    return m - pi;
+}
+
+/* origins(n, rx, ry, ryaw, sensor, mx, my, sx, sy) -> whether it ran: each reading's sensor origin, pipeline._place's
+ * rx + c mx - s my, ry + s mx + c my (c, s the cosine and sine of ryaw as cos_sin takes them; mx, my the
+ * mount of the reading's sensor, int32 indices into the tables).  False where a yaw is not finite (numpy's path:
+ * the C library's cos and sin are checked against numpy's on finite angles, kernel.same_trig). */
+static PyObject *origins(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t n;
+    PyObject *o[8];
+    if (!PyArg_ParseTuple(args, "nOOOOOOOO", &n, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7])) return NULL;
+    buffers_t bs = {.n = 0};
+    Py_buffer *tb = &bs.b[0];
+    if (PyObject_GetBuffer(o[4], tb, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t ns = tb->len / 8;
+    const double *mx = tb->buf, *my = get(&bs, o[5], ns, 8, 0, "my");
+    const double *rx = my ? get(&bs, o[0], n, 8, 0, "rx") : NULL, *ry = rx ? get(&bs, o[1], n, 8, 0, "ry") : NULL;
+    const double *ryaw = ry ? get(&bs, o[2], n, 8, 0, "ryaw") : NULL;
+    const int32_t *sensor = ryaw ? get(&bs, o[3], n, 4, 0, "sensor") : NULL;
+    double *sx = sensor ? get(&bs, o[6], n, 8, 1, "sx") : NULL, *sy = sx ? get(&bs, o[7], n, 8, 1, "sy") : NULL;
+    if (!sy) {
+        release(&bs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sensor[i] < 0 || sensor[i] >= ns) {
+            release(&bs);
+            PyErr_SetString(PyExc_ValueError, "origins: a sensor index outside the tables");
+            return NULL;
+        }
+    int ok = 1;
+    Py_BEGIN_ALLOW_THREADS
+    /* pipeline.cos_sin: once a run of equal values (== : 0 and -0 are one run) where the runs are fewer than
+     * half the values (readers.base.equal_runs), else value by value */
+    Py_ssize_t runs = n > 0;
+    for (Py_ssize_t i = 1; i < n; i++) runs += ryaw[i] != ryaw[i - 1];
+    const int by_run = n >= 2 && 2 * runs <= n;
+    double c = 0.0, sn = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double a = ryaw[i];
+        if (!isfinite(a)) {
+            ok = 0;
+            break;
+        }
+        if (i == 0 || !by_run || a != ryaw[i - 1]) c = cos(a), sn = sin(a);
+        const double x = mx[sensor[i]], y = my[sensor[i]];
+        sx[i] = rx[i] + c * x - sn * y;
+        sy[i] = ry[i] + sn * x + c * y;
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    return PyBool_FromLong(ok);
+}
+
+/* headings(idx, ryaw, sensor, myaw, bearing, out, pi, tau): out[j] = np_wrap(ryaw[i] + myaw[sensor[i]] + bearing[i])
+ * for i = idx[j] (pipeline._place's beam headings; bearing float32, as a float64). */
+static PyObject *headings(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *o[6];
+    double pi, tau;
+    if (!PyArg_ParseTuple(args, "OOOOOOdd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &pi, &tau)) return NULL;
+    if (!(tau > 0.0 && tau <= DBL_MAX)) {
+        PyErr_SetString(PyExc_ValueError, "headings: a positive finite period");
+        return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    Py_buffer *b = &bs.b[0];
+    if (PyObject_GetBuffer(o[0], b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t m = b->len / 8;
+    const int64_t *idx = b->buf;
+    b = &bs.b[1];
+    if (PyObject_GetBuffer(o[1], b, PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    const Py_ssize_t n = b->len / 8;
+    const double *ryaw = b->buf;
+    const int32_t *sensor = get(&bs, o[2], n, 4, 0, "sensor");
+    Py_buffer *tb = &bs.b[bs.n];
+    if (!sensor || PyObject_GetBuffer(o[3], tb, PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    const Py_ssize_t ns = tb->len / 8;
+    const double *myaw = tb->buf;
+    const float *bearing = get(&bs, o[4], n, 4, 0, "bearing");
+    double *out = bearing ? get(&bs, o[5], m, 8, 1, "out") : NULL;
+    if (!out) {
+        release(&bs);
+        return NULL;
+    }
+    for (Py_ssize_t j = 0; j < m; j++)
+        if (idx[j] < 0 || idx[j] >= n || sensor[idx[j]] < 0 || sensor[idx[j]] >= ns) {
+            release(&bs);
+            PyErr_SetString(PyExc_ValueError, "headings: an index outside the readings or the table");
+            return NULL;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < m; j++) {
+        const Py_ssize_t i = idx[j];
+        out[j] = np_wrap(ryaw[i] + myaw[sensor[i]] + (double)bearing[i], pi, tau);
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    Py_RETURN_NONE;
+}
+
+/* wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi as numpy computes it (readers.base.wrap_angle; tau = 2 pi;
+ * np_wrap). */
 static PyObject *wrap(PyObject *self, PyObject *args) {
     (void)self;
     Py_ssize_t n;
@@ -1633,23 +1765,7 @@ static PyObject *wrap(PyObject *self, PyObject *args) {
         return NULL;
     }
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t i = 0; i < n; i++) {
-        const double x = a[i] + pi;
-        double m;
-        if (x >= 0.0 && x < tau)
-            m = x;
-        else if (x >= tau && x < 2.0 * tau)
-            m = x - tau;
-        else if (x < 0.0 && x > -tau)
-            m = x;
-        else
-            m = fmod(x, tau);
-        if (m != 0.0) {
-            if (m < 0.0) m += tau; /* tau > 0: the signs differ */
-        } else
-            m = 0.0; /* copysign(0, tau) */
-        out[i] = m - pi;
-    }
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = np_wrap(a[i], pi, tau);
     Py_END_ALLOW_THREADS
     release(&bs);
     Py_RETURN_NONE;
@@ -1680,6 +1796,10 @@ static PyMethodDef methods[] = {
     {"wrap", wrap, METH_VARARGS, "wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi, numpy's floats."},
     {"cone_needs", cone_needs, METH_VARARGS,
      "cone_needs(cells, starts, leasts, need): each class's running maximum of searchsorted(least, cells, 'right')."},
+    {"origins", origins, METH_VARARGS,
+     "origins(n, rx, ry, ryaw, sensor, mx, my, sx, sy) -> whether it ran: the readings' sensor origins."},
+    {"headings", headings, METH_VARARGS,
+     "headings(idx, ryaw, sensor, myaw, bearing, out, pi, tau): the beams' wrapped headings."},
     {"cones", cones, METH_VARARGS,
      "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count, "
      "pairs)"},

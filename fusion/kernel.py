@@ -37,6 +37,8 @@ __all__ = [
     "bayes_scans",
     "sum_scans",
     "wrap_angle",
+    "sensor_origins",
+    "headings",
     "cone_rows",
     "cone_needs",
     "cone_log_odds",
@@ -117,6 +119,29 @@ def wrap_angle(a) -> np.ndarray:
     a = _f64(a)
     out = np.empty_like(a)
     _raykernel.wrap(a.size, a, out, np.pi, 2 * np.pi)
+    return out
+
+
+def sensor_origins(rx, ry, ryaw, sensor, mx, my) -> tuple[np.ndarray, np.ndarray] | None:
+    """Each reading's sensor origin ``(rx + c mx - s my, ry + s mx + c my)`` (``c``, ``s``: cos and sin of the
+    robot's ``ryaw``; ``mx``, ``my``: float64 tables of the sensors' mounts, ``sensor`` int32 indices into them),
+    compiled, to the floats ``pipeline._place`` computes: where the kernel runs and the C library's cos and sin
+    are numpy's (:func:`same_trig`); else (or for a yaw that is not finite) None."""
+    if not (compiled() and same_trig()):
+        return None
+    rx, ry, ryaw, mx, my = (_f64(a) for a in (rx, ry, ryaw, mx, my))
+    sensor = np.ascontiguousarray(sensor, np.int32)
+    sx, sy = np.empty_like(rx), np.empty_like(rx)
+    return (sx, sy) if _raykernel.origins(len(rx), rx, ry, ryaw, sensor, mx, my, sx, sy) else None
+
+
+def headings(idx, ryaw, sensor, myaw, bearing) -> np.ndarray:
+    """The beams' headings ``wrap_angle(ryaw[idx] + myaw[sensor[idx]] + bearing[idx])`` in one compiled pass
+    (``myaw`` a float64 table of the mounts' yaws, ``bearing`` float32): the floats of those numpy operations."""
+    idx = np.ascontiguousarray(idx, np.int64)
+    out = np.empty(len(idx), np.float64)
+    sensor, bearing = np.ascontiguousarray(sensor, np.int32), np.ascontiguousarray(bearing, np.float32)
+    _raykernel.headings(idx, _f64(ryaw), sensor, _f64(myaw), bearing, out, np.pi, 2 * np.pi)
     return out
 
 
@@ -209,8 +234,8 @@ def sum_scans(
 
 
 def _row_scratch(n: int) -> np.ndarray:
-    """:func:`cone_rows`'s scratch (20 bytes a reading), the thread's own, kept between calls (not map state)."""
-    need = (20 * n + 7) // 8
+    """:func:`cone_rows`'s scratch (12 bytes a reading), the thread's own, kept between calls (not map state)."""
+    need = (12 * n + 7) // 8
     buf = getattr(_scratch, "rows", None)
     if buf is None or len(buf) < need:
         buf = _scratch.rows = np.empty(max(need, 1 << 14), np.int64)

@@ -602,20 +602,22 @@ def _place(
     if checked is None:
         return None
     rx, ry, ryaw, rmax, beyond, keep = checked
-    mx = np.array([s.x for s in sensors])[chunk.sensor]
-    my = np.array([s.y for s in sensors])[chunk.sensor]
-    myaw = np.array([s.yaw for s in sensors])[chunk.sensor]
+    mounts = tuple(np.array([getattr(s, k) for s in sensors], np.float64) for k in ("x", "y", "yaw"))
     r = chunk.range
     planar = _projected(sensors, chunk, np.where(beyond, rmax, r), beyond)
     if planar is not None:
         reach, bearing, outside = planar
         counts.drop(OUTSIDE_BAND, int((keep & outside).sum()))
         keep &= ~outside
+    # compiled: the same floats in one pass, no per-reading mount arrays (planar readings: numpy's)
+    origins = None if planar is not None else kernel.sensor_origins(rx, ry, ryaw, chunk.sensor, *mounts[:2])
+    if origins is None:
+        mx, my = mounts[0][chunk.sensor], mounts[1][chunk.sensor]
+        c, s = cos_sin(ryaw)
+        sx = rx + c * mx - s * my
+        sy = ry + s * mx + c * my
     else:
-        bearing = chunk.bearing.astype(np.float64)
-    c, s = cos_sin(ryaw)
-    sx = rx + c * mx - s * my
-    sy = ry + s * mx + c * my
+        sx, sy = origins
     if frame is not None:  # sensors too far outside the grid to touch it
         g = frame.grid
         k = frame.reach_cells() * g.resolution
@@ -633,7 +635,11 @@ def _place(
     counts.used += len(idx)
     occupied = ~beyond[idx]
     rng = np.where(occupied, r[idx], rmax[idx]).astype(np.float32) if planar is None else reach[idx]
-    yaw = kernel.wrap_angle(ryaw[idx] + myaw[idx] + bearing[idx])  # wrap_angle's floats
+    if origins is None:
+        bearing = chunk.bearing.astype(np.float64) if planar is None else bearing
+        yaw = wrap_angle(ryaw[idx] + mounts[2][chunk.sensor[idx]] + bearing[idx])
+    else:  # the same floats, one compiled pass
+        yaw = kernel.headings(idx, ryaw, chunk.sensor, mounts[2], chunk.bearing)
     return Beams(
         chunk.time[idx],
         chunk.sensor[idx],
@@ -643,7 +649,9 @@ def _place(
         rng,
         occupied,
         None if chunk.sigma is None else chunk.sigma[idx],
-        wrap_angle(ryaw[idx] + myaw[idx]) if any(s.covariance == "stereo" for s in sensors) else None,
+        wrap_angle(ryaw[idx] + mounts[2][chunk.sensor[idx]])
+        if any(s.covariance == "stereo" for s in sensors)
+        else None,
     )
 
 

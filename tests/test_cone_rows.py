@@ -15,7 +15,7 @@ import pytest
 
 from certgrid.fusion import geometry, kernel
 from certgrid.fusion.geometry import Frame, Grid, cone_classes
-from certgrid.fusion.pipeline import GateSpec, _Gate
+from certgrid.fusion.pipeline import GateSpec, _Gate, cos_sin
 from certgrid.readers.base import wrap_angle
 
 needs_compiled = pytest.mark.skipif(not kernel.available(), reason="the compiled kernel is not built here")
@@ -137,3 +137,66 @@ def test_a_gate_of_no_least_change_passes_all():
     assert _Gate(gated, GateSpec(0.0, 0.0), 0.1).passes_all()
     assert not _Gate(gated, GateSpec(None, 5.0), 0.1).passes_all()
     assert not _Gate(gated, GateSpec(0.0, 5.0), 0.1).passes_all()
+
+
+def numpy_origins(rx, ry, ryaw, sensor, mx, my):
+    c, s = cos_sin(ryaw)
+    return rx + c * mx[sensor] - s * my[sensor], ry + s * mx[sensor] + c * my[sensor]
+
+
+@needs_compiled
+@pytest.mark.parametrize("run", [1, 2, 16, 40])
+def test_sensor_origins_are_numpy_s(run):
+    """Runs of one robot yaw (cos_sin takes each run's once where runs are fewer than half the readings),
+    0.0 and -0.0 in one run (equal values: sin(0.0) = +0.0 for both), mounts on the axes (zero products)."""
+    if not kernel.same_trig():
+        pytest.skip("the C library's cos and sin are not numpy's here")
+    rng = np.random.default_rng(run)
+    steps = 3000 // run
+    ryaw = np.repeat(rng.uniform(-4.0, 4.0, steps), run)
+    ryaw[: 2 * run] = np.repeat([0.0, -0.0], run)
+    ryaw[run : run + run // 2] = 0.0  # a run of 0.0 then -0.0: one run of equal values
+    n = len(ryaw)
+    rx, ry = -rng.uniform(-1.0, 1.0, n), np.repeat(rng.uniform(-5.0, 5.0, steps), run)
+    sensor = rng.integers(0, 4, n).astype(np.int32)
+    mx, my = np.array([0.0, 0.2, -0.1, 0.0]), np.array([0.0, -0.0, 0.13, -0.05])
+    ry[: 2 * run], sensor[: 2 * run] = -0.0, 1  # sy = -0 + s 0.2 + c (-0): -0 for s = -0, +0 for s = +0
+    got = kernel.sensor_origins(rx, ry, ryaw, sensor, mx, my)
+    ref = numpy_origins(rx, ry, ryaw, sensor, mx, my)
+    assert got is not None and all(same_bits(a, b) for a, b in zip(got, ref))
+    one_by_one = ry + np.sin(ryaw) * mx[sensor] + np.cos(ryaw) * my[sensor]
+    assert same_bits(one_by_one, ref[1]) == (run == 1)  # the run of 0.0 and -0.0 shows (where runs are taken)
+    ryaw[5] = np.nan  # not finite: numpy's path
+    assert kernel.sensor_origins(rx, ry, ryaw, sensor, mx, my) is None
+
+
+@needs_compiled
+def test_headings_are_numpy_s():
+    rng = np.random.default_rng(7)
+    n = 5000
+    ryaw = rng.uniform(-3.5, 3.5, n)
+    ryaw[:20] = [np.pi, -np.pi, 0.0, -0.0, *(np.pi - 1e-16 * np.arange(16))]
+    sensor = rng.integers(0, 3, n).astype(np.int32)
+    myaw = np.array([0.0, np.pi / 2, -np.pi])
+    bearing = rng.uniform(-2.0, 2.0, n).astype(np.float32)
+    idx = np.flatnonzero(rng.random(n) < 0.9)
+    ref = wrap_angle(ryaw[idx] + myaw[sensor[idx]] + bearing.astype(np.float64)[idx])
+    assert same_bits(kernel.headings(idx, ryaw, sensor, myaw, bearing), ref)
+
+
+@needs_compiled
+def test_the_synthetic_corridor_is_placed_as_numpy_places_it():
+    """pipeline._place's beams, compiled (sensor_origins, headings, cone_rows) and numpy's, field by field."""
+    from certgrid.fusion.bench import CORRIDOR_BOUNDS, synthetic_sonar_log
+    from certgrid.fusion.pipeline import _Counts, _place
+
+    log, sensors = synthetic_sonar_log(5000, chunk=2048)
+    frame = Frame.for_reach(Grid.covering(*CORRIDOR_BOUNDS, 0.1, snap=False), 3.0)
+    out = []
+    for numpy_path in (True, False):
+        with kernel.numpy_only(numpy_path):
+            gate, counts = _Gate(sensors, GateSpec(0.0, 0.0), 0.1), _Counts()
+            out.append([_place(log, sensors, c, frame, gate, counts) for c in log.chunks()])
+    for a, b in zip(*out):
+        for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied"):
+            assert same_bits(getattr(a, f), getattr(b, f)), f
