@@ -12,6 +12,7 @@ The numpy path runs when the compiled kernel is not importable, when the environ
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 
@@ -360,6 +361,32 @@ def negative_zero(*arrays: np.ndarray) -> bool:
     return bool(_raykernel.negative_zero(*(np.ascontiguousarray(a, np.float64) for a in arrays)))
 
 
+@functools.lru_cache(maxsize=256)
+def _bayes_params(theta0: float, p_e: float, p_o: float, delta_r: float, rho_v: float, clip: bool) -> tuple:
+    """:func:`cone_log_odds`'s float32 factor of ``occupied`` and its parameters to C (once a sensor profile)."""
+    F32 = np.float32
+    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
+    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
+    return F32((p_o - 0.5) / 2), (
+        a,
+        inv_dr,
+        inv_t0,
+        float(F32(2 * rho_v)),
+        lo,
+        hi,
+        1.0 if clip else 0.0,
+        _lobe_tan(theta0),
+    )
+
+
+@functools.lru_cache(maxsize=256)
+def _evidence_params(theta0: float, k_o: float, k_e: float, delta_r: float, rho_v: float) -> tuple:
+    """:func:`cone_sums`'s float32 factor of ``occupied`` and its parameters to C (once a sensor profile)."""
+    F32 = np.float32
+    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
+    return F32(k_o / 2), (s, inv_dr, inv_t0, float(F32(2 * rho_v)), _lobe_tan(theta0))
+
+
 def cone_log_odds(
     acc: np.ndarray,
     cls,
@@ -386,11 +413,8 @@ def cone_log_odds(
     blocks' order.  ``R``, ``occupied`` and ``weight``: one a row of the class.  ``minus_zero`` False:
     ``acc`` and ``bounds`` hold no -0.0 (:func:`negative_zero`), so the +0.0 of a pair left out changes no
     sum and is not added.  Returns the number of nonzero log-odds and of pairs (``ConeClass.pairs``)."""
-    F32 = np.float32
-    bo = F32((p_o - 0.5) / 2) * np.asarray(occupied, F32)
-    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
-    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
-    params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0, _lobe_tan(theta0))
+    factor, params = _bayes_params(float(theta0), float(p_e), float(p_o), float(delta_r), float(rho_v), bool(clip))
+    bo = factor * np.asarray(occupied, np.float32)
     sums = (acc,) if bounds is None else (acc, *bounds)
     return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums, minus_zero)
 
@@ -403,9 +427,7 @@ def cone_sums(
     one call (tiles as :func:`cone_log_odds`, the pairs left out giving no evidence; numpy's ``log1p``).
     ``calculus`` ``"dempster"``: ``sums`` (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``:
     (log(1 - mu_E), log(1 - mu_O)).  Returns the number of pairs with evidence and of pairs."""
-    F32 = np.float32
-    fo = F32(k_o / 2) * np.asarray(occupied, F32)
-    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
-    params = (s, inv_dr, inv_t0, float(F32(2 * rho_v)), _lobe_tan(theta0))
+    factor, params = _evidence_params(float(theta0), float(k_o), float(k_e), float(delta_r), float(rho_v))
+    fo = factor * np.asarray(occupied, np.float32)
     kind = {"dempster": _DEMPSTER, "fuzzy": _FUZZY}[calculus]
     return _cone_call(kind, np.log1p, cls, R, fo, weight, params, sums)
