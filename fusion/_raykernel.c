@@ -1475,26 +1475,12 @@ static void key_order(Py_ssize_t n, const uint32_t *key, uint32_t *idx1, uint32_
     for (Py_ssize_t i = 0; i < n; i++) order[cnt[key1[i] >> 11]++] = idx1[i];
 }
 
-/* Each of the n items (size bytes) of a put in order's order, through scratch. */
-static void permute(Py_ssize_t n, void *a, size_t size, const int64_t *order, void *scratch) {
-    if (size == 8) {
-        const int64_t *s = a;
-        int64_t *d = scratch;
-        for (Py_ssize_t j = 0; j < n; j++) d[j] = s[order[j]];
-    } else {
-        const int32_t *s = a;
-        int32_t *d = scratch;
-        for (Py_ssize_t j = 0; j < n; j++) d[j] = s[order[j]];
-    }
-    memcpy(a, scratch, (size_t)n * size);
-}
-
 /* cone_rows(n, sx, sy, yaw, reach, (origin_x, origin_y, res, wp, pad, pi, width), cos, sin, order, base, px, py,
  * within, cells, counts, scratch) -> whether it ran: geometry._class_rows's numpy operations in C (the same
  * float64 operations in the same order), the readings sorted by heading class, then by reach quantised to 16
  * bits (numpy's two stable sorts: the same order); counts gets each class's readings.  False where a value lies
  * outside the domain these loops cover (not finite, a negative reach, a cell index past 2^52): numpy's path runs.
- * scratch: at least 12 n bytes, 8-byte aligned. */
+ * scratch: at least 40 n bytes, 8-byte aligned. */
 static PyObject *cone_rows(PyObject *self, PyObject *args) {
     (void)self;
     Py_ssize_t n;
@@ -1520,13 +1506,16 @@ static PyObject *cone_rows(PyObject *self, PyObject *args) {
         return NULL;
     }
     bs.n++;
-    if (sb->len < 12 * n || ((uintptr_t)sb->buf & 7) || n >= ((Py_ssize_t)1 << 31)) {
+    if (sb->len < 40 * n || ((uintptr_t)sb->buf & 7) || n >= ((Py_ssize_t)1 << 31)) {
         release(&bs);
-        PyErr_SetString(PyExc_ValueError, "cone_rows: scratch of at least 12 n bytes, 8-byte aligned, n < 2^31");
+        PyErr_SetString(PyExc_ValueError, "cone_rows: scratch of at least 40 n bytes, 8-byte aligned, n < 2^31");
         return NULL;
     }
-    int64_t *tmp = sb->buf; /* 8 n bytes: the sort's indices and keys, then the gathers' */
-    uint32_t *key = (uint32_t *)(tmp + n), *idx1 = (uint32_t *)tmp, *key1 = idx1 + n;
+    /* scratch: the values in reading order (base, reach; px, py, within), then the sort's keys and indices */
+    int64_t *B = sb->buf;
+    double *C = (double *)(B + n);
+    float *PX = (float *)(C + n), *PY = PX + n, *WI = PY + n;
+    uint32_t *key = (uint32_t *)(WI + n), *idx1 = key + n, *key1 = idx1 + n;
     int ok = 1;
     const double lim = 4503599627370496.0; /* 2^52 */
     Py_BEGIN_ALLOW_THREADS
@@ -1537,31 +1526,30 @@ static PyObject *cone_rows(PyObject *self, PyObject *args) {
             ok = 0;
             break;
         }
-        cells[i] = c;
+        C[i] = c;
         top = c > top ? c : top;
         const double ci = floor(gy), cj = floor(gx);
         const double fx = (gx - cj) * res, fy = (gy - ci) * res;
-        base[i] = ((int64_t)ci + pad) * wp + ((int64_t)cj + pad);
+        B[i] = ((int64_t)ci + pad) * wp + ((int64_t)cj + pad);
         const double whole = floor(t);
-        within[i] = (float)((t - whole - 0.5) * width);
+        WI[i] = (float)((t - whole - 0.5) * width);
         const int64_t r = (int64_t)whole % nc;
         const int h = (int)(r < 0 ? r + nc : r);
         key[i] = (uint32_t)h << 16;
         counts[h]++;
-        px[i] = (float)(fx * cs[h] + fy * sn[h]);
-        py[i] = (float)(fy * cs[h] - fx * sn[h]);
+        PX[i] = (float)(fx * cs[h] + fy * sn[h]);
+        PY[i] = (float)(fy * cs[h] - fx * sn[h]);
     }
     if (ok) {
         if (top > 0.0) {
             const double scale = 65535.0 / top;
-            for (Py_ssize_t i = 0; i < n; i++) key[i] |= (uint16_t)(cells[i] * scale);
+            for (Py_ssize_t i = 0; i < n; i++) key[i] |= (uint16_t)(C[i] * scale);
         }
         key_order(n, key, idx1, key1, order);
-        permute(n, base, 8, order, tmp);
-        permute(n, cells, 8, order, tmp);
-        permute(n, px, 4, order, tmp);
-        permute(n, py, 4, order, tmp);
-        permute(n, within, 4, order, tmp);
+        for (Py_ssize_t j = 0; j < n; j++) {
+            const int64_t i = order[j];
+            base[j] = B[i], cells[j] = C[i], px[j] = PX[i], py[j] = PY[i], within[j] = WI[i];
+        }
     }
     Py_END_ALLOW_THREADS
     release(&bs);

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import threading
 
 import numpy as np
@@ -235,12 +236,23 @@ def sum_scans(
 
 
 def _row_scratch(n: int) -> np.ndarray:
-    """:func:`cone_rows`'s scratch (12 bytes a reading), the thread's own, kept between calls (not map state)."""
-    need = (12 * n + 7) // 8
+    """:func:`cone_rows`'s scratch (40 bytes a reading), the thread's own, kept between calls (not map state)."""
+    need = (40 * n + 7) // 8
     buf = getattr(_scratch, "rows", None)
     if buf is None or len(buf) < need:
         buf = _scratch.rows = np.empty(max(need, 1 << 14), np.int64)
     return buf
+
+
+def _row_block(n: int) -> np.ndarray:
+    """The bytes of :func:`cone_rows`'s arrays (36 a reading): the thread's last block again where nothing refers
+    to it any more (no array of an earlier call is alive: its pages are not faulted in afresh), else a new one."""
+    last = getattr(_scratch, "block", None)
+    # references to an unused block: the thread's attribute, ``last`` and getrefcount's argument
+    if last is not None and len(last) >= 36 * n and sys.getrefcount(last) <= 3:
+        return last
+    block = _scratch.block = np.empty(max(36 * n, 1 << 16), np.uint8)
+    return block
 
 
 def cone_rows(frame, sx, sy, yaw, reach, cos, sin) -> tuple | None:
@@ -254,8 +266,11 @@ def cone_rows(frame, sx, sy, yaw, reach, cos, sin) -> tuple | None:
     g = frame.grid
     sx, sy, yaw, reach = (_f64(a) for a in (sx, sy, yaw, reach))
     n = len(sx)
-    order, base, cells = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.float64)
-    px, py, within = (np.empty(n, np.float32) for _ in range(3))
+    block = _row_block(n)
+    order, base, cells = (
+        block[k * 8 * n : (k + 1) * 8 * n].view(t) for k, t in enumerate((np.int64, np.int64, np.float64))
+    )
+    px, py, within = (block[(24 + 4 * k) * n : (28 + 4 * k) * n].view(np.float32) for k in range(3))
     counts = np.zeros(64, np.int64)
     grid = (g.origin_x, g.origin_y, g.resolution, frame.shape[1], frame.pad, math.pi, 2 * math.pi / 64)
     out = (order, base, px, py, within, cells, counts, _row_scratch(n))

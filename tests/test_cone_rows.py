@@ -200,3 +200,20 @@ def test_the_synthetic_corridor_is_placed_as_numpy_places_it():
     for a, b in zip(*out):
         for f in ("time", "sensor", "x", "y", "yaw", "range", "occupied"):
             assert same_bits(getattr(a, f), getattr(b, f)), f
+
+
+@needs_compiled
+def test_classes_kept_are_not_overwritten():
+    """cone_rows reuses its arrays' block only when no array of an earlier call is alive."""
+    half_angle = math.radians(12.5)
+    kept = list(cone_classes(FRAME, *readings(1, 800), half_angle))
+    copies = [(c.base.copy(), c.px.copy(), c.need.copy()) for c in kept]
+    block = kernel._scratch.block
+    again = list(cone_classes(FRAME, *readings(2, 900), half_angle))
+    assert kernel._scratch.block is not block
+    for c, (base, px, need) in zip(kept, copies):
+        assert same_bits(c.base, base) and same_bits(c.px, px) and same_bits(c.need, need)
+    del kept, again, c, block
+    address = kernel._scratch.block.ctypes.data  # (a reference held here would keep the block from reuse)
+    assert len(list(cone_classes(FRAME, *readings(3, 700), half_angle))) > 10
+    assert kernel._scratch.block.ctypes.data == address  # none alive: the same pages again
