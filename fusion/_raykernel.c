@@ -1733,6 +1733,63 @@ static PyObject *headings(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* range_flags(r, inside, sensor, rmin, rmax, clear, rmax_out, beyond, keep, of_sensor) -> (below, beyond, dropped)
+ * or None: pipeline._checked's range checks in one pass (comparisons of the float32 ranges with their sensor's
+ * float32 limits: numpy's booleans): rmax_out the reading's max range, beyond its no-returns (inside the pose span,
+ * not below min range, at or beyond max range), keep the readings kept (no-returns only where the sensor clears),
+ * of_sensor each sensor's readings (np.bincount); the numbers below min range, beyond and no-returns dropped.
+ * None (nothing counted) for a sensor index outside the tables: numpy's path. */
+static PyObject *range_flags(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *o[10];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9]))
+        return NULL;
+    buffers_t bs = {.n = 0};
+    Py_buffer *b = &bs.b[0];
+    if (PyObject_GetBuffer(o[0], b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t n = b->len / 4;
+    const float *r = b->buf;
+    b = &bs.b[1];
+    if (PyObject_GetBuffer(o[3], b, PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    const Py_ssize_t ns = b->len / 4;
+    const float *rmin = b->buf, *rmax = get(&bs, o[4], ns, 4, 0, "rmax");
+    const uint8_t *clear = rmax ? get(&bs, o[5], ns, 1, 0, "clear") : NULL;
+    const uint8_t *inside = clear ? get(&bs, o[1], n, 1, 0, "inside") : NULL;
+    const int32_t *sensor = inside ? get(&bs, o[2], n, 4, 0, "sensor") : NULL;
+    float *rmax_out = sensor ? get(&bs, o[6], n, 4, 1, "rmax_out") : NULL;
+    uint8_t *beyond = rmax_out ? get(&bs, o[7], n, 1, 1, "beyond") : NULL;
+    uint8_t *keep = beyond ? get(&bs, o[8], n, 1, 1, "keep") : NULL;
+    int64_t *of_sensor = keep ? get(&bs, o[9], ns, 8, 1, "of_sensor") : NULL;
+    if (!of_sensor) {
+        release(&bs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sensor[i] < 0 || sensor[i] >= ns) {
+            release(&bs);
+            Py_RETURN_NONE;
+        }
+    long long nbelow = 0, nbeyond = 0, ndrop = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < ns; k++) of_sensor[k] = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const int32_t s = sensor[i];
+        const float v = r[i], hi = rmax[s];
+        const int in = inside[i] != 0, below = in && v < rmin[s], far = in && !below && v >= hi;
+        const int dropped = far && !clear[s];
+        rmax_out[i] = hi, beyond[i] = (uint8_t)far, keep[i] = (uint8_t)(in && !below && !dropped);
+        of_sensor[s]++, nbelow += below, nbeyond += far, ndrop += dropped;
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    return Py_BuildValue("LLL", nbelow, nbeyond, ndrop);
+}
+
 /* wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi as numpy computes it (readers.base.wrap_angle; tau = 2 pi;
  * np_wrap). */
 static PyObject *wrap(PyObject *self, PyObject *args) {
@@ -1788,6 +1845,9 @@ static PyMethodDef methods[] = {
      "origins(n, rx, ry, ryaw, sensor, mx, my, sx, sy) -> whether it ran: the readings' sensor origins."},
     {"headings", headings, METH_VARARGS,
      "headings(idx, ryaw, sensor, myaw, bearing, out, pi, tau): the beams' wrapped headings."},
+    {"range_flags", range_flags, METH_VARARGS,
+     "range_flags(r, inside, sensor, rmin, rmax, clear, rmax_out, beyond, keep, of_sensor) -> (below, beyond, "
+     "dropped) or None: the readings' range checks."},
     {"cones", cones, METH_VARARGS,
      "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count, "
      "pairs)"},

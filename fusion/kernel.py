@@ -39,6 +39,7 @@ __all__ = [
     "bayes_scans",
     "sum_scans",
     "wrap_angle",
+    "range_flags",
     "sensor_origins",
     "headings",
     "cone_rows",
@@ -74,6 +75,10 @@ def _grid(frame_or_grid, frame=None) -> tuple:
 
 def _f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
 
 
 def walk(grid, x0, y0, x1, y1, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -122,6 +127,22 @@ def wrap_angle(a) -> np.ndarray:
     out = np.empty_like(a)
     _raykernel.wrap(a.size, a, out, np.pi, 2 * np.pi)
     return out
+
+
+def range_flags(r, inside, sensor, rmin, rmax, clear) -> tuple | None:
+    """A chunk's range checks in one compiled pass (``pipeline._checked``'s booleans): ``(rmax, beyond, keep,
+    of_sensor, below, n_beyond, dropped)``, ``rmax`` each reading's max range (float32), ``beyond`` its
+    no-returns, ``keep`` the readings kept, ``of_sensor`` each sensor's readings and the numbers below min range,
+    beyond max range and of no-returns dropped.  ``rmin``, ``rmax`` (float32) and ``clear`` (bool): tables by
+    sensor.  None where the kernel does not run, ``r`` is not float32 or a sensor index lies outside the tables."""
+    if not compiled() or np.asarray(r).dtype != np.float32:
+        return None
+    n = len(r)
+    out = (np.empty(n, np.float32), np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(len(rmin), np.int64))
+    args = (np.ascontiguousarray(r), np.ascontiguousarray(inside, np.bool_), np.ascontiguousarray(sensor, np.int32))
+    tables = (_f32(rmin), _f32(rmax), np.ascontiguousarray(clear, np.bool_))
+    counted = _raykernel.range_flags(*args, *tables, *out)
+    return None if counted is None else (*out, *counted)
 
 
 def sensor_origins(rx, ry, ryaw, sensor, mx, my) -> tuple[np.ndarray, np.ndarray] | None:

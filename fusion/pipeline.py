@@ -572,9 +572,22 @@ def _checked(log: Log, sensors: list[Sensor], chunk, r: np.ndarray, counts: _Cou
         across = inside & (log.poses.gap(measured) > max_pose_gap)
         counts.drop(POSE_GAP, int(across.sum()))
         inside &= ~across
-    rmin = np.array([s.min_range for s in sensors], np.float32)[chunk.sensor]
-    rmax = np.array([s.max_range for s in sensors], np.float32)[chunk.sensor]
-    clear = np.array([s.no_return == "clear" for s in sensors])[chunk.sensor]
+    tables = (
+        np.array([s.min_range for s in sensors], np.float32),
+        np.array([s.max_range for s in sensors], np.float32),
+        np.array([s.no_return == "clear" for s in sensors]),
+    )
+    flags = kernel.range_flags(r, inside, chunk.sensor, *tables)  # compiled: the same booleans in one pass
+    if flags is not None:
+        rmax, beyond, keep, of_sensor, below, n_beyond, dropped = flags
+        counts.drop("below min range", below)
+        counts.no_returns += n_beyond
+        counts.of_sensor = counts.of_sensor + of_sensor
+        if n_beyond:
+            counts.beyond_max_range(chunk.sensor[beyond], r[beyond])
+        counts.drop("no return (at or beyond max range)", dropped)
+        return rx, ry, ryaw, rmax, beyond, keep
+    rmin, rmax, clear = (t[chunk.sensor] for t in tables)
     below = inside & (r < rmin)
     counts.drop("below min range", int(below.sum()))
     beyond = inside & ~below & (r >= rmax)

@@ -217,3 +217,33 @@ def test_classes_kept_are_not_overwritten():
     address = kernel._scratch.block.ctypes.data  # (a reference held here would keep the block from reuse)
     assert len(list(cone_classes(FRAME, *readings(3, 700), half_angle))) > 10
     assert kernel._scratch.block.ctypes.data == address  # none alive: the same pages again
+
+
+@needs_compiled
+def test_range_checks_are_numpy_s(monkeypatch):
+    """pipeline._checked compiled (kernel.range_flags) and numpy's: the same flags, max ranges and counts (the
+    drops in the same order); readings below min range, beyond max range, of clearing sensors, outside the poses."""
+    from certgrid.fusion.bench import synthetic_sonar_log
+    from certgrid.fusion.pipeline import _checked, _Counts
+
+    log, sensors = synthetic_sonar_log(6000, chunk=2500)
+    sensors = [
+        dataclasses.replace(s, min_range=0.5 + 0.05 * (i % 3), no_return="clear" if i % 2 else s.no_return)
+        for i, s in enumerate(sensors)
+    ]
+    log = dataclasses.replace(log, sensors=sensors, poses=log.poses.window(0.5, 30.0))
+    ran, flags = [], kernel.range_flags
+    monkeypatch.setattr(kernel, "range_flags", lambda *a: ran.append(flags(*a)) or ran[-1])
+    out = []
+    for numpy_path in (True, False):
+        with kernel.numpy_only(numpy_path):
+            counts = _Counts()
+            got = [_checked(log, sensors, c, c.range, counts, None) for c in log.chunks()]
+            out.append((got, counts))
+    (ref, a), (got, b) = out
+    assert len(ran) == 6 and ran[:3] == [None] * 3 and all(f is not None for f in ran[3:])  # numpy's, then C's
+    for x, y in zip(ref, got):
+        assert all(same_bits(u, v) for u, v in zip(x, y))
+    assert list(a.dropped.items()) == list(b.dropped.items()) and len(a.dropped) == 3
+    assert a.no_returns == b.no_returns > 0 and same_bits(a.of_sensor, b.of_sensor)
+    assert a.beyond.keys() == b.beyond.keys() and all(same_bits(a.beyond[k], b.beyond[k]) for k in a.beyond)
