@@ -1478,7 +1478,7 @@ static void key_order(Py_ssize_t n, const uint32_t *key, uint32_t *idx1, uint32_
 /* cone_rows(n, sx, sy, yaw, reach, (origin_x, origin_y, res, wp, pad, pi, width), cos, sin, order, base, px, py,
  * within, cells, counts, scratch) -> whether it ran: geometry._class_rows's numpy operations in C (the same
  * float64 operations in the same order), the readings sorted by heading class, then by reach quantised to 16
- * bits (numpy's two stable sorts: the same order); counts gets each class's readings.  False where a value lies
+ * bits (numpy's two stable sorts: the same order); counts (64, zeroed here) gets each class's readings.  False where a value lies
  * outside the domain these loops cover (not finite, a negative reach, a cell index past 2^52): numpy's path runs.
  * scratch: at least 40 n bytes, 8-byte aligned. */
 static PyObject *cone_rows(PyObject *self, PyObject *args) {
@@ -1519,6 +1519,7 @@ static PyObject *cone_rows(PyObject *self, PyObject *args) {
     int ok = 1;
     const double lim = 4503599627370496.0; /* 2^52 */
     Py_BEGIN_ALLOW_THREADS
+    for (int k = 0; k < nc; k++) counts[k] = 0;
     double top = 0.0;
     for (Py_ssize_t i = 0; i < n; i++) {
         const double c = reach[i] / res, gx = (sx[i] - gox) / res, gy = (sy[i] - goy) / res, t = (yaw[i] + pi) / width;

@@ -292,7 +292,7 @@ def cone_rows(frame, sx, sy, yaw, reach, cos, sin) -> tuple | None:
         block[k * 8 * n : (k + 1) * 8 * n].view(t) for k, t in enumerate((np.int64, np.int64, np.float64))
     )
     px, py, within = (block[(24 + 4 * k) * n : (28 + 4 * k) * n].view(np.float32) for k in range(3))
-    counts = np.zeros(64, np.int64)
+    counts = np.empty(64, np.int64)
     grid = (g.origin_x, g.origin_y, g.resolution, frame.shape[1], frame.pad, math.pi, 2 * math.pi / 64)
     out = (order, base, px, py, within, cells, counts, _row_scratch(n))
     if not _raykernel.cone_rows(n, sx, sy, yaw, reach, grid, _f64(cos), _f64(sin), *out):

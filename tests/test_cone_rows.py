@@ -247,3 +247,15 @@ def test_range_checks_are_numpy_s(monkeypatch):
     assert list(a.dropped.items()) == list(b.dropped.items()) and len(a.dropped) == 3
     assert a.no_returns == b.no_returns > 0 and same_bits(a.of_sensor, b.of_sensor)
     assert a.beyond.keys() == b.beyond.keys() and all(same_bits(a.beyond[k], b.beyond[k]) for k in a.beyond)
+
+
+@needs_compiled
+def test_rows_twice_are_the_same():
+    """The C function sets every output itself (its class counts too): a second call gives the same rows."""
+    sx, sy, yaw, reach = readings(4, 600)
+    first = kernel.cone_rows(FRAME, sx, sy, yaw, reach, *geometry.class_cos_sin())
+    kept = [a.copy() if isinstance(a, np.ndarray) else a for a in first]
+    del first
+    second = kernel.cone_rows(FRAME, sx, sy, yaw, reach, *geometry.class_cos_sin())
+    assert all(same_bits(a, b) if isinstance(a, np.ndarray) else a == b for a, b in zip(kept, second))
+    assert sum(e - s for s, e in zip(second[7], second[8])) == 600
