@@ -14,6 +14,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <float.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -1449,6 +1450,373 @@ fail:
     return NULL;
 }
 
+/* -- sonar cones: the readings of a group in heading-class order (geometry.cone_classes) ---------- */
+
+/* The readings' order by key (22 bits: heading class << 16 | quantised reach), ties in reading order: two
+ * stable counting sorts of 11 bits (LSD radix), the same order as numpy's stable sort by reach, then by class. */
+static void key_order(Py_ssize_t n, const uint32_t *key, uint32_t *idx1, uint32_t *key1, int64_t *order) {
+    int64_t cnt[2048];
+    memset(cnt, 0, sizeof cnt);
+    for (Py_ssize_t i = 0; i < n; i++) cnt[key[i] & 2047]++;
+    for (int64_t k = 0, at = 0; k < 2048; k++) {
+        const int64_t c = cnt[k];
+        cnt[k] = at, at += c;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const int64_t at = cnt[key[i] & 2047]++;
+        idx1[at] = (uint32_t)i, key1[at] = key[i];
+    }
+    memset(cnt, 0, sizeof cnt);
+    for (Py_ssize_t i = 0; i < n; i++) cnt[key[i] >> 11]++;
+    for (int64_t k = 0, at = 0; k < 2048; k++) {
+        const int64_t c = cnt[k];
+        cnt[k] = at, at += c;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) order[cnt[key1[i] >> 11]++] = idx1[i];
+}
+
+/* cone_rows(n, sx, sy, yaw, reach, (origin_x, origin_y, res, wp, pad, pi, width), cos, sin, order, base, px, py,
+ * within, cells, counts, scratch) -> whether it ran: geometry._class_rows's numpy operations in C (the same
+ * float64 operations in the same order), the readings sorted by heading class, then by reach quantised to 16
+ * bits (numpy's two stable sorts: the same order); counts (64, zeroed here) gets each class's readings.  False where a value lies
+ * outside the domain these loops cover (not finite, a negative reach, a cell index past 2^52): numpy's path runs.
+ * scratch: at least 40 n bytes, 8-byte aligned. */
+static PyObject *cone_rows(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t n;
+    PyObject *o[14];
+    double gox, goy, res, pi, width;
+    long long wp, pad;
+    if (!PyArg_ParseTuple(args, "nOOOO(dddLLdd)OOOOOOOOOO", &n, &o[0], &o[1], &o[2], &o[3], &gox, &goy, &res, &wp,
+                          &pad, &pi, &width, &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13]))
+        return NULL;
+    buffers_t bs = {.n = 0};
+    const int nc = 64;
+    const double *sx = get(&bs, o[0], n, 8, 0, "sx"), *sy = sx ? get(&bs, o[1], n, 8, 0, "sy") : NULL;
+    const double *yaw = sy ? get(&bs, o[2], n, 8, 0, "yaw") : NULL, *reach = yaw ? get(&bs, o[3], n, 8, 0, "reach") : NULL;
+    const double *cs = reach ? get(&bs, o[4], nc, 8, 0, "cos") : NULL, *sn = cs ? get(&bs, o[5], nc, 8, 0, "sin") : NULL;
+    int64_t *order = sn ? get(&bs, o[6], n, 8, 1, "order") : NULL, *base = order ? get(&bs, o[7], n, 8, 1, "base") : NULL;
+    float *px = base ? get(&bs, o[8], n, 4, 1, "px") : NULL, *py = px ? get(&bs, o[9], n, 4, 1, "py") : NULL;
+    float *within = py ? get(&bs, o[10], n, 4, 1, "within") : NULL;
+    double *cells = within ? get(&bs, o[11], n, 8, 1, "cells") : NULL;
+    int64_t *counts = cells ? get(&bs, o[12], nc, 8, 1, "counts") : NULL;
+    Py_buffer *sb = &bs.b[bs.n];
+    if (!counts || PyObject_GetBuffer(o[13], sb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    if (sb->len < 40 * n || ((uintptr_t)sb->buf & 7) || n >= ((Py_ssize_t)1 << 31)) {
+        release(&bs);
+        PyErr_SetString(PyExc_ValueError, "cone_rows: scratch of at least 40 n bytes, 8-byte aligned, n < 2^31");
+        return NULL;
+    }
+    /* scratch: the values in reading order (base, reach; px, py, within), then the sort's keys and indices */
+    int64_t *B = sb->buf;
+    double *C = (double *)(B + n);
+    float *PX = (float *)(C + n), *PY = PX + n, *WI = PY + n;
+    uint32_t *key = (uint32_t *)(WI + n), *idx1 = key + n, *key1 = idx1 + n;
+    int ok = 1;
+    const double lim = 4503599627370496.0; /* 2^52 */
+    Py_BEGIN_ALLOW_THREADS
+    for (int k = 0; k < nc; k++) counts[k] = 0;
+    double top = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double c = reach[i] / res, gx = (sx[i] - gox) / res, gy = (sy[i] - goy) / res, t = (yaw[i] + pi) / width;
+        if (!(c >= 0.0 && c <= DBL_MAX) || !(fabs(gx) < lim) || !(fabs(gy) < lim) || !(fabs(t) < lim)) {
+            ok = 0;
+            break;
+        }
+        C[i] = c;
+        top = c > top ? c : top;
+        const double ci = floor(gy), cj = floor(gx);
+        const double fx = (gx - cj) * res, fy = (gy - ci) * res;
+        B[i] = ((int64_t)ci + pad) * wp + ((int64_t)cj + pad);
+        const double whole = floor(t);
+        WI[i] = (float)((t - whole - 0.5) * width);
+        const int64_t r = (int64_t)whole % nc;
+        const int h = (int)(r < 0 ? r + nc : r);
+        key[i] = (uint32_t)h << 16;
+        counts[h]++;
+        PX[i] = (float)(fx * cs[h] + fy * sn[h]);
+        PY[i] = (float)(fy * cs[h] - fx * sn[h]);
+    }
+    if (ok) {
+        if (top > 0.0) {
+            const double scale = 65535.0 / top;
+            for (Py_ssize_t i = 0; i < n; i++) key[i] |= (uint16_t)(C[i] * scale);
+        }
+        key_order(n, key, idx1, key1, order);
+        for (Py_ssize_t j = 0; j < n; j++) {
+            const int64_t i = order[j];
+            base[j] = B[i], cells[j] = C[i], px[j] = PX[i], py[j] = PY[i], within[j] = WI[i];
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    return PyBool_FromLong(ok);
+}
+
+/* cone_needs(cells, starts, leasts, need): for each class c (rows starts[c]:starts[c + 1] of the float64 reaches
+ * cells, its template's nondecreasing least distances leasts[c]), each row's template cells needed: the running
+ * maximum of searchsorted(least, cells[r], "right") (geometry.cone_classes), by one merge a class (a running
+ * maximum never goes back, so the count of least <= cell only needs extending).  The reaches hold no NaN. */
+static PyObject *cone_needs(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *ocells, *ostarts, *leasts, *oneed;
+    if (!PyArg_ParseTuple(args, "OOO!O", &ocells, &ostarts, &PyTuple_Type, &leasts, &oneed)) return NULL;
+    buffers_t bs = {.n = 0};
+    Py_buffer *b = &bs.b[0];
+    if (PyObject_GetBuffer(ocells, b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t n = b->len / 8, nc = PyTuple_GET_SIZE(leasts);
+    const double *cells = b->buf;
+    const int64_t *starts = get(&bs, ostarts, nc + 1, 8, 0, "starts");
+    int64_t *need = starts ? get(&bs, oneed, n, 8, 1, "need") : NULL;
+    if (!need) {
+        release(&bs);
+        return NULL;
+    }
+    if (nc >= 0 && (starts[0] != 0 || starts[nc] != n)) goto bad;
+    for (Py_ssize_t c = 0; c < nc; c++)
+        if (starts[c + 1] < starts[c]) goto bad;
+    for (Py_ssize_t c = 0; c < nc; c++) {
+        Py_buffer lb;
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(leasts, c), &lb, PyBUF_C_CONTIGUOUS) < 0) {
+            release(&bs);
+            return NULL;
+        }
+        const double *least = lb.buf;
+        const int64_t M = lb.len / 8;
+        int64_t j = 0;
+        for (int64_t r = starts[c]; r < starts[c + 1]; r++) {
+            const double v = cells[r];
+            while (j < M && least[j] <= v) j++;
+            need[r] = j;
+        }
+        PyBuffer_Release(&lb);
+    }
+    release(&bs);
+    Py_RETURN_NONE;
+bad:
+    release(&bs);
+    PyErr_SetString(PyExc_ValueError, "cone_needs: the classes' rows must be consecutive and cover the reaches");
+    return NULL;
+}
+
+/* numpy's (a + pi) % tau - pi (npy_divmod: fmod, then tau added to a remainder of the other sign, +0 for a
+ * zero one), tau > 0.  For x = a + pi in [0, 2 tau) fmod is x or x - tau (exact: Sterbenz), for x in (-tau, 0)
+ * x itself: no call; fmod (exact in any C library) elsewhere. */
+static inline double np_wrap(double a, double pi, double tau) {
+    const double x = a + pi;
+    double m;
+    if (x >= 0.0 && x < tau)
+        m = x;
+    else if (x >= tau && x < 2.0 * tau)
+        m = x - tau;
+    else if (x < 0.0 && x > -tau)
+        m = x;
+    else
+        m = fmod(x, tau);
+    if (m != 0.0) {
+        if (m < 0.0) m += tau; /* tau > 0: the signs differ */
+    } else
+        m = 0.0; /* copysign(0, tau) */
+    return m - pi;
+}
+
+/* origins(n, rx, ry, ryaw, sensor, mx, my, sx, sy) -> whether it ran: each reading's sensor origin, pipeline._place's
+ * rx + c mx - s my, ry + s mx + c my (c, s the cosine and sine of ryaw as cos_sin takes them; mx, my the
+ * mount of the reading's sensor, int32 indices into the tables).  False where a yaw is not finite (numpy's path:
+ * the C library's cos and sin are checked against numpy's on finite angles, kernel.same_trig). */
+static PyObject *origins(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t n;
+    PyObject *o[8];
+    if (!PyArg_ParseTuple(args, "nOOOOOOOO", &n, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7])) return NULL;
+    buffers_t bs = {.n = 0};
+    Py_buffer *tb = &bs.b[0];
+    if (PyObject_GetBuffer(o[4], tb, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t ns = tb->len / 8;
+    const double *mx = tb->buf, *my = get(&bs, o[5], ns, 8, 0, "my");
+    const double *rx = my ? get(&bs, o[0], n, 8, 0, "rx") : NULL, *ry = rx ? get(&bs, o[1], n, 8, 0, "ry") : NULL;
+    const double *ryaw = ry ? get(&bs, o[2], n, 8, 0, "ryaw") : NULL;
+    const int32_t *sensor = ryaw ? get(&bs, o[3], n, 4, 0, "sensor") : NULL;
+    double *sx = sensor ? get(&bs, o[6], n, 8, 1, "sx") : NULL, *sy = sx ? get(&bs, o[7], n, 8, 1, "sy") : NULL;
+    if (!sy) {
+        release(&bs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sensor[i] < 0 || sensor[i] >= ns) {
+            release(&bs);
+            PyErr_SetString(PyExc_ValueError, "origins: a sensor index outside the tables");
+            return NULL;
+        }
+    int ok = 1;
+    Py_BEGIN_ALLOW_THREADS
+    /* pipeline.cos_sin: once a run of equal values (== : 0 and -0 are one run) where the runs are fewer than
+     * half the values (readers.base.equal_runs), else value by value */
+    Py_ssize_t runs = n > 0;
+    for (Py_ssize_t i = 1; i < n; i++) runs += ryaw[i] != ryaw[i - 1];
+    const int by_run = n >= 2 && 2 * runs <= n;
+    double c = 0.0, sn = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double a = ryaw[i];
+        if (!isfinite(a)) {
+            ok = 0;
+            break;
+        }
+        if (i == 0 || !by_run || a != ryaw[i - 1]) c = cos(a), sn = sin(a);
+        const double x = mx[sensor[i]], y = my[sensor[i]];
+        sx[i] = rx[i] + c * x - sn * y;
+        sy[i] = ry[i] + sn * x + c * y;
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    return PyBool_FromLong(ok);
+}
+
+/* headings(idx, ryaw, sensor, myaw, bearing, out, pi, tau): out[j] = np_wrap(ryaw[i] + myaw[sensor[i]] + bearing[i])
+ * for i = idx[j] (pipeline._place's beam headings; bearing float32, as a float64). */
+static PyObject *headings(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *o[6];
+    double pi, tau;
+    if (!PyArg_ParseTuple(args, "OOOOOOdd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &pi, &tau)) return NULL;
+    if (!(tau > 0.0 && tau <= DBL_MAX)) {
+        PyErr_SetString(PyExc_ValueError, "headings: a positive finite period");
+        return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    Py_buffer *b = &bs.b[0];
+    if (PyObject_GetBuffer(o[0], b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t m = b->len / 8;
+    const int64_t *idx = b->buf;
+    b = &bs.b[1];
+    if (PyObject_GetBuffer(o[1], b, PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    const Py_ssize_t n = b->len / 8;
+    const double *ryaw = b->buf;
+    const int32_t *sensor = get(&bs, o[2], n, 4, 0, "sensor");
+    Py_buffer *tb = &bs.b[bs.n];
+    if (!sensor || PyObject_GetBuffer(o[3], tb, PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    const Py_ssize_t ns = tb->len / 8;
+    const double *myaw = tb->buf;
+    const float *bearing = get(&bs, o[4], n, 4, 0, "bearing");
+    double *out = bearing ? get(&bs, o[5], m, 8, 1, "out") : NULL;
+    if (!out) {
+        release(&bs);
+        return NULL;
+    }
+    for (Py_ssize_t j = 0; j < m; j++)
+        if (idx[j] < 0 || idx[j] >= n || sensor[idx[j]] < 0 || sensor[idx[j]] >= ns) {
+            release(&bs);
+            PyErr_SetString(PyExc_ValueError, "headings: an index outside the readings or the table");
+            return NULL;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < m; j++) {
+        const Py_ssize_t i = idx[j];
+        out[j] = np_wrap(ryaw[i] + myaw[sensor[i]] + (double)bearing[i], pi, tau);
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    Py_RETURN_NONE;
+}
+
+/* range_flags(r, inside, sensor, rmin, rmax, clear, rmax_out, beyond, keep, of_sensor) -> (below, beyond, dropped)
+ * or None: pipeline._checked's range checks in one pass (comparisons of the float32 ranges with their sensor's
+ * float32 limits: numpy's booleans): rmax_out the reading's max range, beyond its no-returns (inside the pose span,
+ * not below min range, at or beyond max range), keep the readings kept (no-returns only where the sensor clears),
+ * of_sensor each sensor's readings (np.bincount); the numbers below min range, beyond and no-returns dropped.
+ * None (nothing counted) for a sensor index outside the tables: numpy's path. */
+static PyObject *range_flags(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *o[10];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9]))
+        return NULL;
+    buffers_t bs = {.n = 0};
+    Py_buffer *b = &bs.b[0];
+    if (PyObject_GetBuffer(o[0], b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs.n++;
+    const Py_ssize_t n = b->len / 4;
+    const float *r = b->buf;
+    b = &bs.b[1];
+    if (PyObject_GetBuffer(o[3], b, PyBUF_C_CONTIGUOUS) < 0) {
+        release(&bs);
+        return NULL;
+    }
+    bs.n++;
+    const Py_ssize_t ns = b->len / 4;
+    const float *rmin = b->buf, *rmax = get(&bs, o[4], ns, 4, 0, "rmax");
+    const uint8_t *clear = rmax ? get(&bs, o[5], ns, 1, 0, "clear") : NULL;
+    const uint8_t *inside = clear ? get(&bs, o[1], n, 1, 0, "inside") : NULL;
+    const int32_t *sensor = inside ? get(&bs, o[2], n, 4, 0, "sensor") : NULL;
+    float *rmax_out = sensor ? get(&bs, o[6], n, 4, 1, "rmax_out") : NULL;
+    uint8_t *beyond = rmax_out ? get(&bs, o[7], n, 1, 1, "beyond") : NULL;
+    uint8_t *keep = beyond ? get(&bs, o[8], n, 1, 1, "keep") : NULL;
+    int64_t *of_sensor = keep ? get(&bs, o[9], ns, 8, 1, "of_sensor") : NULL;
+    if (!of_sensor) {
+        release(&bs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sensor[i] < 0 || sensor[i] >= ns) {
+            release(&bs);
+            Py_RETURN_NONE;
+        }
+    long long nbelow = 0, nbeyond = 0, ndrop = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < ns; k++) of_sensor[k] = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const int32_t s = sensor[i];
+        const float v = r[i], hi = rmax[s];
+        const int in = inside[i] != 0, below = in && v < rmin[s], far = in && !below && v >= hi;
+        const int dropped = far && !clear[s];
+        rmax_out[i] = hi, beyond[i] = (uint8_t)far, keep[i] = (uint8_t)(in && !below && !dropped);
+        of_sensor[s]++, nbelow += below, nbeyond += far, ndrop += dropped;
+    }
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    return Py_BuildValue("LLL", nbelow, nbeyond, ndrop);
+}
+
+/* wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi as numpy computes it (readers.base.wrap_angle; tau = 2 pi;
+ * np_wrap). */
+static PyObject *wrap(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_ssize_t n;
+    PyObject *oa, *oo;
+    double pi, tau;
+    if (!PyArg_ParseTuple(args, "nOOdd", &n, &oa, &oo, &pi, &tau)) return NULL;
+    if (!(tau > 0.0 && tau <= DBL_MAX)) {
+        PyErr_SetString(PyExc_ValueError, "wrap: a positive finite period");
+        return NULL;
+    }
+    buffers_t bs = {.n = 0};
+    const double *a = get(&bs, oa, n, 8, 0, "a");
+    double *out = a ? get(&bs, oo, n, 8, 1, "out") : NULL;
+    if (!out) {
+        release(&bs);
+        return NULL;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = np_wrap(a[i], pi, tau);
+    Py_END_ALLOW_THREADS
+    release(&bs);
+    Py_RETURN_NONE;
+}
+
 /* negative_zero(a, ...) -> whether any of the float64 buffers holds a -0. */
 static PyObject *negative_zero(PyObject *self, PyObject *args) {
     (void)self;
@@ -1468,6 +1836,19 @@ static PyMethodDef methods[] = {
 #ifdef CONE_PROFILE
     {"cone_profile", cone_profile, METH_NOARGS, "seconds per stage since the last call"},
 #endif
+    {"cone_rows", cone_rows, METH_VARARGS,
+     "cone_rows(n, sx, sy, yaw, reach, grid, cos, sin, order, base, px, py, within, cells, counts) -> whether it ran: a "
+     "group's cone readings in heading-class order (geometry.cone_classes)."},
+    {"wrap", wrap, METH_VARARGS, "wrap(n, a, out, pi, tau): out = (a + pi) % tau - pi, numpy's floats."},
+    {"cone_needs", cone_needs, METH_VARARGS,
+     "cone_needs(cells, starts, leasts, need): each class's running maximum of searchsorted(least, cells, 'right')."},
+    {"origins", origins, METH_VARARGS,
+     "origins(n, rx, ry, ryaw, sensor, mx, my, sx, sy) -> whether it ran: the readings' sensor origins."},
+    {"headings", headings, METH_VARARGS,
+     "headings(idx, ryaw, sensor, myaw, bearing, out, pi, tau): the beams' wrapped headings."},
+    {"range_flags", range_flags, METH_VARARGS,
+     "range_flags(r, inside, sensor, rmin, rmax, clear, rmax_out, beyond, keep, of_sensor) -> (below, beyond, "
+     "dropped) or None: the readings' range checks."},
     {"cones", cones, METH_VARARGS,
      "cones(kind, angle, angle_fn, tanh, log, tiles, template, rows, (need, pairs), params, sums[, simd, zeros]) -> (count, "
      "pairs)"},

@@ -12,7 +12,9 @@ The numpy path runs when the compiled kernel is not importable, when the environ
 
 from __future__ import annotations
 
+import functools
 import math
+import sys
 import threading
 
 import numpy as np
@@ -36,6 +38,12 @@ __all__ = [
     "scans",
     "bayes_scans",
     "sum_scans",
+    "wrap_angle",
+    "range_flags",
+    "sensor_origins",
+    "headings",
+    "cone_rows",
+    "cone_needs",
     "cone_log_odds",
     "cone_sums",
     "negative_zero",
@@ -67,6 +75,10 @@ def _grid(frame_or_grid, frame=None) -> tuple:
 
 def _f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
 
 
 def walk(grid, x0, y0, x1, y1, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -104,6 +116,56 @@ def ends(x, y, r, yaw) -> tuple[np.ndarray, np.ndarray]:
     if compiled() and same_trig():
         return _ends(x, y, r, yaw)
     return x + r * np.cos(yaw), y + r * np.sin(yaw)
+
+
+def wrap_angle(a) -> np.ndarray:
+    """:func:`certgrid.readers.base.wrap_angle` (``(a + pi) % (2 pi) - pi``, float64): compiled where the kernel
+    runs (numpy's remainder, operation by operation: the same floats), else numpy's."""
+    if not compiled():
+        return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+    a = _f64(a)
+    out = np.empty_like(a)
+    _raykernel.wrap(a.size, a, out, np.pi, 2 * np.pi)
+    return out
+
+
+def range_flags(r, inside, sensor, rmin, rmax, clear) -> tuple | None:
+    """A chunk's range checks in one compiled pass (``pipeline._checked``'s booleans): ``(rmax, beyond, keep,
+    of_sensor, below, n_beyond, dropped)``, ``rmax`` each reading's max range (float32), ``beyond`` its
+    no-returns, ``keep`` the readings kept, ``of_sensor`` each sensor's readings and the numbers below min range,
+    beyond max range and of no-returns dropped.  ``rmin``, ``rmax`` (float32) and ``clear`` (bool): tables by
+    sensor.  None where the kernel does not run, ``r`` is not float32 or a sensor index lies outside the tables."""
+    if not compiled() or np.asarray(r).dtype != np.float32:
+        return None
+    n = len(r)
+    out = (np.empty(n, np.float32), np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(len(rmin), np.int64))
+    args = (np.ascontiguousarray(r), np.ascontiguousarray(inside, np.bool_), np.ascontiguousarray(sensor, np.int32))
+    tables = (_f32(rmin), _f32(rmax), np.ascontiguousarray(clear, np.bool_))
+    counted = _raykernel.range_flags(*args, *tables, *out)
+    return None if counted is None else (*out, *counted)
+
+
+def sensor_origins(rx, ry, ryaw, sensor, mx, my) -> tuple[np.ndarray, np.ndarray] | None:
+    """Each reading's sensor origin ``(rx + c mx - s my, ry + s mx + c my)`` (``c``, ``s``: cos and sin of the
+    robot's ``ryaw``; ``mx``, ``my``: float64 tables of the sensors' mounts, ``sensor`` int32 indices into them),
+    compiled, to the floats ``pipeline._place`` computes: where the kernel runs and the C library's cos and sin
+    are numpy's (:func:`same_trig`); else (or for a yaw that is not finite) None."""
+    if not (compiled() and same_trig()):
+        return None
+    rx, ry, ryaw, mx, my = (_f64(a) for a in (rx, ry, ryaw, mx, my))
+    sensor = np.ascontiguousarray(sensor, np.int32)
+    sx, sy = np.empty_like(rx), np.empty_like(rx)
+    return (sx, sy) if _raykernel.origins(len(rx), rx, ry, ryaw, sensor, mx, my, sx, sy) else None
+
+
+def headings(idx, ryaw, sensor, myaw, bearing) -> np.ndarray:
+    """The beams' headings ``wrap_angle(ryaw[idx] + myaw[sensor[idx]] + bearing[idx])`` in one compiled pass
+    (``myaw`` a float64 table of the mounts' yaws, ``bearing`` float32): the floats of those numpy operations."""
+    idx = np.ascontiguousarray(idx, np.int64)
+    out = np.empty(len(idx), np.float64)
+    sensor, bearing = np.ascontiguousarray(sensor, np.int32), np.ascontiguousarray(bearing, np.float32)
+    _raykernel.headings(idx, _f64(ryaw), sensor, _f64(myaw), bearing, out, np.pi, 2 * np.pi)
+    return out
 
 
 class Stamps:
@@ -194,6 +256,65 @@ def sum_scans(
     return n_hit, n_free
 
 
+def _row_scratch(n: int) -> np.ndarray:
+    """:func:`cone_rows`'s scratch (40 bytes a reading), the thread's own, kept between calls (not map state)."""
+    need = (40 * n + 7) // 8
+    buf = getattr(_scratch, "rows", None)
+    if buf is None or len(buf) < need:
+        buf = _scratch.rows = np.empty(max(need, 1 << 14), np.int64)
+    return buf
+
+
+def _row_block(n: int) -> np.ndarray:
+    """The bytes of :func:`cone_rows`'s arrays (36 a reading): the thread's last block again where nothing refers
+    to it any more (no array of an earlier call is alive: its pages are not faulted in afresh), else a new one."""
+    last = getattr(_scratch, "block", None)
+    # references to an unused block: the thread's attribute, ``last`` and getrefcount's argument
+    if last is not None and len(last) >= 36 * n and sys.getrefcount(last) <= 3:
+        return last
+    block = _scratch.block = np.empty(max(36 * n, 1 << 16), np.uint8)
+    return block
+
+
+def cone_rows(frame, sx, sy, yaw, reach, cos, sin) -> tuple | None:
+    """:func:`geometry._class_rows <certgrid.fusion.geometry._class_rows>` in C, to the same values (the same
+    float64 operations in the same order; the same two stable sorts' order): the readings of
+    :func:`~certgrid.fusion.geometry.cone_classes` in block order.  ``cos``, ``sin``: the 64 heading classes'
+    (:func:`~certgrid.fusion.geometry.class_cos_sin`).  None where a value lies outside what C covers (not
+    finite, a negative reach, a cell index past 2^52): numpy's path then."""
+    if len(cos) != 64:
+        return None
+    g = frame.grid
+    sx, sy, yaw, reach = (_f64(a) for a in (sx, sy, yaw, reach))
+    n = len(sx)
+    block = _row_block(n)
+    order, base, cells = (
+        block[k * 8 * n : (k + 1) * 8 * n].view(t) for k, t in enumerate((np.int64, np.int64, np.float64))
+    )
+    px, py, within = (block[(24 + 4 * k) * n : (28 + 4 * k) * n].view(np.float32) for k in range(3))
+    counts = np.empty(64, np.int64)
+    grid = (g.origin_x, g.origin_y, g.resolution, frame.shape[1], frame.pad, math.pi, 2 * math.pi / 64)
+    out = (order, base, px, py, within, cells, counts, _row_scratch(n))
+    if not _raykernel.cone_rows(n, sx, sy, yaw, reach, grid, _f64(cos), _f64(sin), *out):
+        return None
+    keys = np.flatnonzero(counts)
+    ends = np.cumsum(counts)[keys]
+    starts = ends - counts[keys]
+    return order, base, px, py, within, cells, keys.tolist(), starts.tolist(), ends.tolist()
+
+
+def cone_needs(cells: np.ndarray, starts: list, ends: list, leasts: list) -> np.ndarray:
+    """Each row's template cells needed (int64), class by class (rows ``starts[c]:ends[c]``, consecutive, of the
+    float64 reaches ``cells``, no NaN; ``leasts[c]`` its template's sorted least distances): what
+    :func:`~certgrid.fusion.geometry.cone_classes` computes, ``maximum.accumulate(searchsorted(least, cells,
+    "right"))``, by one merge a class in C (comparisons only: the same integers)."""
+    cells = _f64(cells)
+    need = np.empty(len(cells), np.int64)
+    bounds = np.array([*starts[:1], *ends] if starts else [0], np.int64)
+    _raykernel.cone_needs(cells, bounds, tuple(_f64(v) for v in leasts), need)
+    return need
+
+
 #: Pairs a fused cone call works on at a time (:func:`cone_log_odds`, :func:`cone_sums`): its float32
 #: tiles (32 kB each) stay in the second-level cache between numpy's loops and C's.
 TILE_PAIRS = 8192
@@ -276,6 +397,32 @@ def negative_zero(*arrays: np.ndarray) -> bool:
     return bool(_raykernel.negative_zero(*(np.ascontiguousarray(a, np.float64) for a in arrays)))
 
 
+@functools.lru_cache(maxsize=256)
+def _bayes_params(theta0: float, p_e: float, p_o: float, delta_r: float, rho_v: float, clip: bool) -> tuple:
+    """:func:`cone_log_odds`'s float32 factor of ``occupied`` and its parameters to C (once a sensor profile)."""
+    F32 = np.float32
+    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
+    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
+    return F32((p_o - 0.5) / 2), (
+        a,
+        inv_dr,
+        inv_t0,
+        float(F32(2 * rho_v)),
+        lo,
+        hi,
+        1.0 if clip else 0.0,
+        _lobe_tan(theta0),
+    )
+
+
+@functools.lru_cache(maxsize=256)
+def _evidence_params(theta0: float, k_o: float, k_e: float, delta_r: float, rho_v: float) -> tuple:
+    """:func:`cone_sums`'s float32 factor of ``occupied`` and its parameters to C (once a sensor profile)."""
+    F32 = np.float32
+    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
+    return F32(k_o / 2), (s, inv_dr, inv_t0, float(F32(2 * rho_v)), _lobe_tan(theta0))
+
+
 def cone_log_odds(
     acc: np.ndarray,
     cls,
@@ -302,11 +449,8 @@ def cone_log_odds(
     blocks' order.  ``R``, ``occupied`` and ``weight``: one a row of the class.  ``minus_zero`` False:
     ``acc`` and ``bounds`` hold no -0.0 (:func:`negative_zero`), so the +0.0 of a pair left out changes no
     sum and is not added.  Returns the number of nonzero log-odds and of pairs (``ConeClass.pairs``)."""
-    F32 = np.float32
-    bo = F32((p_o - 0.5) / 2) * np.asarray(occupied, F32)
-    lo, hi = float(F32(1e-6)), float(F32(1 - 1e-6))  # models.P_EPS
-    a, inv_dr, inv_t0 = (float(F32(v)) for v in ((p_e - 0.5) / 2, 1 / delta_r, 1 / theta0))
-    params = (a, inv_dr, inv_t0, float(F32(2 * rho_v)), lo, hi, 1.0 if clip else 0.0, _lobe_tan(theta0))
+    factor, params = _bayes_params(float(theta0), float(p_e), float(p_o), float(delta_r), float(rho_v), bool(clip))
+    bo = factor * np.asarray(occupied, np.float32)
     sums = (acc,) if bounds is None else (acc, *bounds)
     return _cone_call(_BAYES, np.log, cls, R, bo, weight, params, sums, minus_zero)
 
@@ -319,9 +463,7 @@ def cone_sums(
     one call (tiles as :func:`cone_log_odds`, the pairs left out giving no evidence; numpy's ``log1p``).
     ``calculus`` ``"dempster"``: ``sums`` (log Q(O), log Q(E), log Q(O,E) / Q(O)); ``"fuzzy"``:
     (log(1 - mu_E), log(1 - mu_O)).  Returns the number of pairs with evidence and of pairs."""
-    F32 = np.float32
-    fo = F32(k_o / 2) * np.asarray(occupied, F32)
-    s, inv_dr, inv_t0 = (float(F32(v)) for v in (np.sqrt(k_e / 2), 1 / delta_r, 1 / theta0))
-    params = (s, inv_dr, inv_t0, float(F32(2 * rho_v)), _lobe_tan(theta0))
+    factor, params = _evidence_params(float(theta0), float(k_o), float(k_e), float(delta_r), float(rho_v))
+    fo = factor * np.asarray(occupied, np.float32)
     kind = {"dempster": _DEMPSTER, "fuzzy": _FUZZY}[calculus]
     return _cone_call(kind, np.log1p, cls, R, fo, weight, params, sums)

@@ -544,6 +544,10 @@ class _Gate:
         self.amin = math.radians(spec.min_rotation_deg)
         self.last: dict[int, tuple[float, float, float]] = {}
 
+    def passes_all(self) -> bool:
+        """Whether the gate keeps every reading (no sensor gated, or no least pose change)."""
+        return not self.on.any() or (self.dmin <= 0 and self.amin <= 0)
+
     def __call__(self, sensor: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
         keep = np.ones(len(sensor), bool)
         gated = np.flatnonzero(self.on[sensor])
@@ -582,9 +586,22 @@ def _checked(log: Log, sensors: list[Sensor], chunk, r: np.ndarray, counts: _Cou
         across = inside & (log.poses.gap(measured) > max_pose_gap)
         counts.drop(POSE_GAP, int(across.sum()))
         inside &= ~across
-    rmin = np.array([s.min_range for s in sensors], np.float32)[chunk.sensor]
-    rmax = np.array([s.max_range for s in sensors], np.float32)[chunk.sensor]
-    clear = np.array([s.no_return == "clear" for s in sensors])[chunk.sensor]
+    tables = (
+        np.array([s.min_range for s in sensors], np.float32),
+        np.array([s.max_range for s in sensors], np.float32),
+        np.array([s.no_return == "clear" for s in sensors]),
+    )
+    flags = kernel.range_flags(r, inside, chunk.sensor, *tables)  # compiled: the same booleans in one pass
+    if flags is not None:
+        rmax, beyond, keep, of_sensor, below, n_beyond, dropped = flags
+        counts.drop("below min range", below)
+        counts.no_returns += n_beyond
+        counts.of_sensor = counts.of_sensor + of_sensor
+        if n_beyond:
+            counts.beyond_max_range(chunk.sensor[beyond], r[beyond])
+        counts.drop("no return (at or beyond max range)", dropped)
+        return rx, ry, ryaw, rmax, beyond, keep
+    rmin, rmax, clear = (t[chunk.sensor] for t in tables)
     below = inside & (r < rmin)
     counts.drop("below min range", int(below.sum()))
     beyond = inside & ~below & (r >= rmax)
@@ -612,20 +629,22 @@ def _place(
     if checked is None:
         return None
     rx, ry, ryaw, rmax, beyond, keep = checked
-    mx = np.array([s.x for s in sensors])[chunk.sensor]
-    my = np.array([s.y for s in sensors])[chunk.sensor]
-    myaw = np.array([s.yaw for s in sensors])[chunk.sensor]
+    mounts = tuple(np.array([getattr(s, k) for s in sensors], np.float64) for k in ("x", "y", "yaw"))
     r = chunk.range
     planar = _projected(sensors, chunk, np.where(beyond, rmax, r), beyond)
     if planar is not None:
         reach, bearing, outside = planar
         counts.drop(OUTSIDE_BAND, int((keep & outside).sum()))
         keep &= ~outside
+    # compiled: the same floats in one pass, no per-reading mount arrays (planar readings: numpy's)
+    origins = None if planar is not None else kernel.sensor_origins(rx, ry, ryaw, chunk.sensor, *mounts[:2])
+    if origins is None:
+        mx, my = mounts[0][chunk.sensor], mounts[1][chunk.sensor]
+        c, s = cos_sin(ryaw)
+        sx = rx + c * mx - s * my
+        sy = ry + s * mx + c * my
     else:
-        bearing = chunk.bearing.astype(np.float64)
-    c, s = cos_sin(ryaw)
-    sx = rx + c * mx - s * my
-    sy = ry + s * mx + c * my
+        sx, sy = origins
     if frame is not None:  # sensors too far outside the grid to touch it
         g = frame.grid
         k = frame.reach_cells() * g.resolution
@@ -634,15 +653,20 @@ def _place(
         counts.drop("sensor outside the grid", int((keep & ~near).sum()))
         keep &= near
     idx = np.flatnonzero(keep)
-    passed = gate(chunk.sensor[idx], rx[idx], ry[idx], ryaw[idx])
-    counts.drop("pose-change gate", int((~passed).sum()))
-    idx = idx[passed]
+    if not gate.passes_all():  # (no gathers for a gate that drops nothing)
+        passed = gate(chunk.sensor[idx], rx[idx], ry[idx], ryaw[idx])
+        counts.drop("pose-change gate", int((~passed).sum()))
+        idx = idx[passed]
     if not len(idx):
         return None
     counts.used += len(idx)
     occupied = ~beyond[idx]
     rng = np.where(occupied, r[idx], rmax[idx]).astype(np.float32) if planar is None else reach[idx]
-    yaw = wrap_angle(ryaw[idx] + myaw[idx] + bearing[idx])
+    if origins is None:
+        bearing = chunk.bearing.astype(np.float64) if planar is None else bearing
+        yaw = wrap_angle(ryaw[idx] + mounts[2][chunk.sensor[idx]] + bearing[idx])
+    else:  # the same floats, one compiled pass
+        yaw = kernel.headings(idx, ryaw, chunk.sensor, mounts[2], chunk.bearing)
     return Beams(
         chunk.time[idx],
         chunk.sensor[idx],
@@ -652,7 +676,9 @@ def _place(
         rng,
         occupied,
         None if chunk.sigma is None else chunk.sigma[idx],
-        wrap_angle(ryaw[idx] + myaw[idx]) if any(s.covariance == "stereo" for s in sensors) else None,
+        wrap_angle(ryaw[idx] + mounts[2][chunk.sensor[idx]])
+        if any(s.covariance == "stereo" for s in sensors)
+        else None,
     )
 
 
