@@ -542,9 +542,9 @@ class _PoseBatches:
 
 def _odom_columns(texts: list[str]) -> np.ndarray | None:
     """``(time, x, y, theta)`` of well-formed ODOM lines parsed in bulk (float64, (n, 4)), or
-    None if one of them fails :func:`_odom`'s checks.  The compiled reader (:func:`~certgrid.readers.
-    compiled.columns`) takes the four fields where they are plain decimals, else ``np.loadtxt`` parses
-    them in C, twice as fast as splitting the lines in Python; both take a number only where
+    None if one of them fails :func:`_odom`'s checks.  The compiled reader
+    (:func:`~certgrid.readers.compiled.columns`) takes the four fields where they are plain decimals,
+    else ``np.loadtxt`` parses them in C, twice as fast as splitting the lines in Python; both take a number only where
     ``float()`` takes it, to its value (a field they refuse, such as ``1_0``, sends the batch to
     :func:`_odom`, which decides)."""
     fields = (7, 1, 2, 3)
