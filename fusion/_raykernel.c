@@ -152,6 +152,22 @@ static void *get(buffers_t *bs, PyObject *obj, Py_ssize_t count, Py_ssize_t item
     return b->buf;
 }
 
+/* A C-contiguous buffer of any number of items of itemsize bytes (read-only): its items, their count in *count. */
+static void *sized(buffers_t *bs, PyObject *obj, Py_ssize_t itemsize, Py_ssize_t *count) {
+    Py_buffer *b = &bs->b[bs->n];
+    if (PyObject_GetBuffer(obj, b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    bs->n++;
+    *count = b->len / itemsize;
+    return b->buf;
+}
+
+/* Whether each of the n indices lies in [0, size). */
+static int within(const int32_t *index, Py_ssize_t n, Py_ssize_t size) {
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (index[i] < 0 || index[i] >= size) return 0;
+    return 1;
+}
+
 /* A bytearray of n int64 (to shrink later) or NULL. */
 static PyObject *new_int64(Py_ssize_t n) { return PyByteArray_FromStringAndSize(NULL, n * (Py_ssize_t)sizeof(int64_t)); }
 
@@ -1566,11 +1582,10 @@ static PyObject *cone_needs(PyObject *self, PyObject *args) {
     PyObject *ocells, *ostarts, *leasts, *oneed;
     if (!PyArg_ParseTuple(args, "OOO!O", &ocells, &ostarts, &PyTuple_Type, &leasts, &oneed)) return NULL;
     buffers_t bs = {.n = 0};
-    Py_buffer *b = &bs.b[0];
-    if (PyObject_GetBuffer(ocells, b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
-    bs.n++;
-    const Py_ssize_t n = b->len / 8, nc = PyTuple_GET_SIZE(leasts);
-    const double *cells = b->buf;
+    Py_ssize_t n;
+    const Py_ssize_t nc = PyTuple_GET_SIZE(leasts);
+    const double *cells = sized(&bs, ocells, 8, &n);
+    if (!cells) return NULL;
     const int64_t *starts = get(&bs, ostarts, nc + 1, 8, 0, "starts");
     int64_t *need = starts ? get(&bs, oneed, n, 8, 1, "need") : NULL;
     if (!need) {
@@ -1635,11 +1650,10 @@ static PyObject *origins(PyObject *self, PyObject *args) {
     PyObject *o[8];
     if (!PyArg_ParseTuple(args, "nOOOOOOOO", &n, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7])) return NULL;
     buffers_t bs = {.n = 0};
-    Py_buffer *tb = &bs.b[0];
-    if (PyObject_GetBuffer(o[4], tb, PyBUF_C_CONTIGUOUS) < 0) return NULL;
-    bs.n++;
-    const Py_ssize_t ns = tb->len / 8;
-    const double *mx = tb->buf, *my = get(&bs, o[5], ns, 8, 0, "my");
+    Py_ssize_t ns;
+    const double *mx = sized(&bs, o[4], 8, &ns);
+    if (!mx) return NULL;
+    const double *my = get(&bs, o[5], ns, 8, 0, "my");
     const double *rx = my ? get(&bs, o[0], n, 8, 0, "rx") : NULL, *ry = rx ? get(&bs, o[1], n, 8, 0, "ry") : NULL;
     const double *ryaw = ry ? get(&bs, o[2], n, 8, 0, "ryaw") : NULL;
     const int32_t *sensor = ryaw ? get(&bs, o[3], n, 4, 0, "sensor") : NULL;
@@ -1648,12 +1662,11 @@ static PyObject *origins(PyObject *self, PyObject *args) {
         release(&bs);
         return NULL;
     }
-    for (Py_ssize_t i = 0; i < n; i++)
-        if (sensor[i] < 0 || sensor[i] >= ns) {
-            release(&bs);
-            PyErr_SetString(PyExc_ValueError, "origins: a sensor index outside the tables");
-            return NULL;
-        }
+    if (!within(sensor, n, ns)) {
+        release(&bs);
+        PyErr_SetString(PyExc_ValueError, "origins: a sensor index outside the tables");
+        return NULL;
+    }
     int ok = 1;
     Py_BEGIN_ALLOW_THREADS
     /* pipeline.cos_sin: once a run of equal values (== : 0 and -0 are one run) where the runs are fewer than
@@ -1690,40 +1703,24 @@ static PyObject *headings(PyObject *self, PyObject *args) {
         return NULL;
     }
     buffers_t bs = {.n = 0};
-    Py_buffer *b = &bs.b[0];
-    if (PyObject_GetBuffer(o[0], b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
-    bs.n++;
-    const Py_ssize_t m = b->len / 8;
-    const int64_t *idx = b->buf;
-    b = &bs.b[1];
-    if (PyObject_GetBuffer(o[1], b, PyBUF_C_CONTIGUOUS) < 0) {
-        release(&bs);
-        return NULL;
-    }
-    bs.n++;
-    const Py_ssize_t n = b->len / 8;
-    const double *ryaw = b->buf;
-    const int32_t *sensor = get(&bs, o[2], n, 4, 0, "sensor");
-    Py_buffer *tb = &bs.b[bs.n];
-    if (!sensor || PyObject_GetBuffer(o[3], tb, PyBUF_C_CONTIGUOUS) < 0) {
-        release(&bs);
-        return NULL;
-    }
-    bs.n++;
-    const Py_ssize_t ns = tb->len / 8;
-    const double *myaw = tb->buf;
-    const float *bearing = get(&bs, o[4], n, 4, 0, "bearing");
+    Py_ssize_t m, n = 0, ns = 0;
+    const int64_t *idx = sized(&bs, o[0], 8, &m);
+    const double *ryaw = idx ? sized(&bs, o[1], 8, &n) : NULL;
+    const int32_t *sensor = ryaw ? get(&bs, o[2], n, 4, 0, "sensor") : NULL;
+    const double *myaw = sensor ? sized(&bs, o[3], 8, &ns) : NULL;
+    const float *bearing = myaw ? get(&bs, o[4], n, 4, 0, "bearing") : NULL;
     double *out = bearing ? get(&bs, o[5], m, 8, 1, "out") : NULL;
     if (!out) {
         release(&bs);
         return NULL;
     }
-    for (Py_ssize_t j = 0; j < m; j++)
-        if (idx[j] < 0 || idx[j] >= n || sensor[idx[j]] < 0 || sensor[idx[j]] >= ns) {
-            release(&bs);
-            PyErr_SetString(PyExc_ValueError, "headings: an index outside the readings or the table");
-            return NULL;
-        }
+    int ok = within(sensor, n, ns);
+    for (Py_ssize_t j = 0; j < m && ok; j++) ok = idx[j] >= 0 && idx[j] < n;
+    if (!ok) {
+        release(&bs);
+        PyErr_SetString(PyExc_ValueError, "headings: an index outside the readings or the table");
+        return NULL;
+    }
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t j = 0; j < m; j++) {
         const Py_ssize_t i = idx[j];
@@ -1746,19 +1743,10 @@ static PyObject *range_flags(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9]))
         return NULL;
     buffers_t bs = {.n = 0};
-    Py_buffer *b = &bs.b[0];
-    if (PyObject_GetBuffer(o[0], b, PyBUF_C_CONTIGUOUS) < 0) return NULL;
-    bs.n++;
-    const Py_ssize_t n = b->len / 4;
-    const float *r = b->buf;
-    b = &bs.b[1];
-    if (PyObject_GetBuffer(o[3], b, PyBUF_C_CONTIGUOUS) < 0) {
-        release(&bs);
-        return NULL;
-    }
-    bs.n++;
-    const Py_ssize_t ns = b->len / 4;
-    const float *rmin = b->buf, *rmax = get(&bs, o[4], ns, 4, 0, "rmax");
+    Py_ssize_t n, ns = 0;
+    const float *r = sized(&bs, o[0], 4, &n);
+    const float *rmin = r ? sized(&bs, o[3], 4, &ns) : NULL;
+    const float *rmax = rmin ? get(&bs, o[4], ns, 4, 0, "rmax") : NULL;
     const uint8_t *clear = rmax ? get(&bs, o[5], ns, 1, 0, "clear") : NULL;
     const uint8_t *inside = clear ? get(&bs, o[1], n, 1, 0, "inside") : NULL;
     const int32_t *sensor = inside ? get(&bs, o[2], n, 4, 0, "sensor") : NULL;
@@ -1770,11 +1758,10 @@ static PyObject *range_flags(PyObject *self, PyObject *args) {
         release(&bs);
         return NULL;
     }
-    for (Py_ssize_t i = 0; i < n; i++)
-        if (sensor[i] < 0 || sensor[i] >= ns) {
-            release(&bs);
-            Py_RETURN_NONE;
-        }
+    if (!within(sensor, n, ns)) {
+        release(&bs);
+        Py_RETURN_NONE;
+    }
     long long nbelow = 0, nbeyond = 0, ndrop = 0;
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t k = 0; k < ns; k++) of_sensor[k] = 0;
