@@ -136,12 +136,17 @@ def bench(title: str, sensors, frame, beams, repeat: int) -> bool:
     return ok and met
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def arguments(doc: str) -> argparse.Namespace:
+    """The laser benchmarks' options: ``--log`` (the Intel log), ``--scans`` (of the synthetic log), ``--repeat``."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     ap.add_argument("--log", default=str(DEFAULT_LOG), help="the Intel Research Lab CARMEN log")
     ap.add_argument("--scans", type=int, default=2000, help="scans of the synthetic log")
     ap.add_argument("--repeat", type=int, default=5)
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+def main() -> None:
+    args = arguments(__doc__)
     if not kernel.available():
         raise SystemExit("the compiled kernel is not built here (pip install . with a C compiler; docs/install.md)")
     flags = [f for f in sysconfig.get_config_var("CFLAGS").split() if f.startswith(("-O", "-f", "-m"))]

@@ -19,12 +19,11 @@ Run from the repository root::
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 from pathlib import Path
 
-from bench_laser import DEFAULT_LOG, cpu_model, load_rays, synthetic_rays, traversed_cells  # beside this script
+from bench_laser import arguments, cpu_model, load_rays, synthetic_rays, traversed_cells  # beside this script
 
 from certgrid.fusion import METHODS, kernel
 from certgrid.fusion.pipeline import method_params
@@ -99,11 +98,7 @@ def stages(title: str, sensors, frame, beams, repeat: int) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--log", default=str(DEFAULT_LOG), help="the Intel Research Lab CARMEN log")
-    ap.add_argument("--scans", type=int, default=2000, help="scans of the synthetic log")
-    ap.add_argument("--repeat", type=int, default=5)
-    args = ap.parse_args()
+    args = arguments(__doc__)
     print(f"CPU: {cpu_model()}; {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f}")
     if Path(args.log).exists():
         _log, sensors, _grid, frame, beams, _counts, _t = load_rays(args.log, 0.05, 20.0)
